@@ -1,0 +1,9 @@
+"""topomem: a lifelong topological memory for mobile robots (EPMN places + SMN regions)."""
+
+__version__ = "0.1.0"
+
+from .memory import Estimate, Memory  # noqa: E402
+from .params import LayerParams, MemoryParams  # noqa: E402
+from .store import MapFileError  # noqa: E402
+
+__all__ = ["Memory", "Estimate", "MemoryParams", "LayerParams", "MapFileError", "__version__"]

@@ -1,0 +1,150 @@
+"""EPMN: the episodic-procedural layer, a map of places (SPEC section 2).
+
+The I-RKM core does the clustering and temporal counts; this layer adds the encoding of a frame
+(features, then position / l_p), the procedural links (what the robot did to get from place m to
+place n, enough to drive it again) and the replay sequences of Eq. 17-18.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .irkm import IRKM
+from .params import LayerParams
+
+# Running sums kept per directed link m -> n.
+LINK_FIELDS = ("count", "duration_s", "distance_m", "dx_m", "dy_m", "sin_turn", "cos_turn")
+_COUNT, _DUR, _DIST, _DX, _DY, _SIN, _COS = range(len(LINK_FIELDS))
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in radians folded into [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class EpisodicLayer(IRKM):
+    """Places. Input x = [f ; p / l_p] with f the unit-norm features and p the (x, y) metres."""
+
+    def __init__(self, params: LayerParams, n_features: int, position_scale_m: float, n_labels: int = 0):
+        dim = n_features + 2
+        context_dims = {"all": dim, "features": n_features, "none": 0}[params.context]
+        super().__init__(params, dim, context_dims, n_labels)
+        self.n_features = int(n_features)
+        self.position_scale_m = float(position_scale_m)
+        self.links_: dict[tuple[int, int], np.ndarray] = {}
+        self.links_from_: dict[int, set[int]] = {}  # m -> {n}, for removal
+        self.links_to_: dict[int, set[int]] = {}
+        # The last frame at the current place: x, y, heading (rad), time (s), odometer (m).
+        self.anchor_: np.ndarray | None = None
+        self.odometer_m_ = 0.0
+        self.last_pose_: np.ndarray | None = None
+
+    def encode(self, features: np.ndarray, position: np.ndarray) -> np.ndarray:
+        return np.concatenate((features, np.asarray(position, float) / self.position_scale_m))
+
+    def positions(self, slots) -> np.ndarray:
+        """Stored (x, y) in metres of the given slots."""
+        return self.state_[slots, self.n_features : self.dim] * self.position_scale_m
+
+    # ------------------------------------------------------------ procedural links
+    def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float) -> None:
+        """Accumulate the action of a transition prev -> winner, measured from the last frame at prev."""
+        pose = np.array([x, y, heading, time])
+        if self.last_pose_ is not None:
+            self.odometer_m_ += math.hypot(x - self.last_pose_[0], y - self.last_pose_[1])
+        self.last_pose_ = pose
+        here = np.array([x, y, heading, time, self.odometer_m_])
+        if prev >= 0 and prev != winner and self.anchor_ is not None:
+            a = self.anchor_
+            c, s = math.cos(a[2]), math.sin(a[2])
+            ddx, ddy = x - a[0], y - a[1]
+            turn = wrap_angle(heading - a[2])
+            key = (prev, winner)
+            stats = self.links_.get(key)
+            if stats is None:
+                stats = np.zeros(len(LINK_FIELDS))
+                self.links_[key] = stats
+                self.links_from_.setdefault(prev, set()).add(winner)
+                self.links_to_.setdefault(winner, set()).add(prev)
+            stats += (1.0, time - a[3], here[4] - a[4], c * ddx + s * ddy, -s * ddx + c * ddy,
+                      math.sin(turn), math.cos(turn))
+        self.anchor_ = here
+
+    def break_motion(self) -> None:
+        """Forget the anchor so that the next transition is not taken as a drivable action."""
+        self.anchor_ = None
+        self.last_pose_ = None
+
+    def link_action(self, m: int, n: int) -> dict[str, float] | None:
+        """Mean action of link m -> n (slots): turn (rad), distance (m), duration (s), speed (m/s),
+        dx, dy (m, in the robot frame at m), count; None if the robot never went m -> n."""
+        stats = self.links_.get((m, n))
+        if stats is None:
+            return None
+        k = stats[_COUNT]
+        dur = stats[_DUR] / k
+        dist = stats[_DIST] / k
+        return {
+            "count": float(k),
+            "turn_rad": math.atan2(stats[_SIN], stats[_COS]),
+            "distance_m": dist,
+            "duration_s": dur,
+            "speed_mps": dist / dur if dur > 0 else 0.0,
+            "dx_m": stats[_DX] / k,
+            "dy_m": stats[_DY] / k,
+        }
+
+    def on_remove(self, slot: int) -> None:
+        for n in self.links_from_.pop(slot, set()):
+            self.links_.pop((slot, n), None)
+            self.links_to_[n].discard(slot)
+        for m in self.links_to_.pop(slot, set()):
+            self.links_.pop((m, slot), None)
+            self.links_from_[m].discard(slot)
+
+    # ------------------------------------------------------------ replay
+    def replay_sequence(self, start: int, depth: int) -> list[int]:
+        """Eq. 17-18: u(0) = start, u(i) = argmax_n P[u(i-1), n], at most depth steps."""
+        seq = [start]
+        for _ in range(depth):
+            nxt = self.successor(seq[-1])
+            if nxt < 0:
+                break
+            seq.append(nxt)
+        return seq
+
+    def check_consistency(self) -> None:
+        super().check_consistency()
+        live = set(self.id_to_slot_.values())
+        for m, n in self.links_:
+            assert m in live and n in live, f"procedural link {m}->{n} to a dead node"
+            assert n in self.links_from_[m] and m in self.links_to_[n], "link index inconsistent"
+
+    def get_state(self):
+        arrays, meta = super().get_state()
+        keys = sorted(self.links_)
+        arrays["links"] = np.array(
+            [[m, n, *self.links_[(m, n)]] for m, n in keys], dtype=np.float64
+        ).reshape(-1, 2 + len(LINK_FIELDS))
+        arrays["motion"] = np.array(
+            [self.odometer_m_]
+            + (list(self.anchor_) if self.anchor_ is not None else [np.nan] * 5)
+            + (list(self.last_pose_) if self.last_pose_ is not None else [np.nan] * 4)
+        )
+        meta.update(n_features=self.n_features, position_scale_m=self.position_scale_m)
+        return arrays, meta
+
+    def set_state(self, arrays, meta):
+        super().set_state(arrays, meta)
+        self.links_, self.links_from_, self.links_to_ = {}, {}, {}
+        for row in arrays["links"]:
+            m, n = int(row[0]), int(row[1])
+            self.links_[(m, n)] = row[2:].copy()
+            self.links_from_.setdefault(m, set()).add(n)
+            self.links_to_.setdefault(n, set()).add(m)
+        motion = arrays["motion"]
+        self.odometer_m_ = float(motion[0])
+        self.anchor_ = None if np.isnan(motion[1]) else motion[1:6].copy()
+        self.last_pose_ = None if np.isnan(motion[6]) else motion[6:10].copy()

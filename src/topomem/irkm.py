@@ -1,0 +1,450 @@
+"""The Incremental Recurrent Kernel Machine: one growing layer of topomem (SPEC section 1).
+
+State lives in preallocated arrays indexed by *slot* that grow by doubling. A node keeps its
+public id for life; a pruned node's slot is reused by a later node under a new id, so no id a user
+holds is ever renumbered. Per step the work is one matrix-vector product over the live slots plus
+O(degree) bookkeeping around the winner.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import LayerParams
+
+_INITIAL_CAPACITY = 64
+
+
+@dataclass
+class StepResult:
+    """What one step of a layer decided. Slots are internal; ids are public."""
+
+    winner: int  # slot of the node that represents this input (the new node after an insertion)
+    best: int  # slot of the best-matching node before any insertion
+    second: int  # slot of the second best (-1 if the layer has one node)
+    activity: float  # a_b = K_b in (0, 1]
+    inserted: bool
+
+
+class IRKM:
+    """A growing recursive-kernel network over inputs of dimension `dim`.
+
+    `context_dims` leading input dimensions carry the Gamma context (0 disables it).
+    """
+
+    def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0):
+        params.validate()
+        if dim < 1 or not (0 <= context_dims <= dim):
+            raise ValueError(f"bad layer shape: dim={dim}, context_dims={context_dims}")
+        self.params = params
+        self.dim = int(dim)
+        self.context_dims = int(context_dims)
+        cap = _INITIAL_CAPACITY
+        width = self.dim + self.context_dims
+        # Weight and context side by side so that one product gives both distances.
+        self.state_ = np.zeros((cap, width))
+        self.sqnorm_ = np.zeros(cap)  # alpha1 |w|^2 + alpha2 |c|^2 per slot
+        self.kernel_ = np.zeros(cap)  # carried K_j(t-1)
+        self.regularity_ = np.ones(cap)
+        self.alive_ = np.zeros(cap, dtype=bool)
+        self.ids_ = np.full(cap, -1, dtype=np.int64)
+        self.labels_ = np.zeros((cap, max(n_labels, 4)))  # V[j, l]
+        self.edges_: dict[int, dict[int, int]] = {}  # slot -> {slot: age}
+        self.next_: dict[int, dict[int, float]] = {}  # temporal counts P[m, n], by row
+        self.prev_of_: dict[int, set[int]] = {}  # column index of P, for removal
+        self.id_to_slot_: dict[int, int] = {}
+        self.free_: list[int] = []  # heap of reusable slots
+        self.high_ = 0  # slots [0, high_) have ever been used
+        self.next_id_ = 0
+        self.prev_winner_ = -1  # slot that won the previous step (-1: none, context is 0)
+        self.n_seen_ = 0  # inputs learned; the first two become nodes
+
+    # ----------------------------------------------------------------- views
+    @property
+    def weights_(self) -> np.ndarray:
+        return self.state_[:, : self.dim]
+
+    @property
+    def contexts_(self) -> np.ndarray:
+        return self.state_[:, self.dim :]
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.id_to_slot_)
+
+    @property
+    def n_edges(self) -> int:
+        return sum(len(e) for e in self.edges_.values()) // 2
+
+    @property
+    def n_label_columns(self) -> int:
+        return self.labels_.shape[1]
+
+    def live_slots(self) -> np.ndarray:
+        """Slots of the live nodes, ascending."""
+        return np.flatnonzero(self.alive_[: self.high_])
+
+    def slot(self, node_id: int) -> int:
+        try:
+            return self.id_to_slot_[int(node_id)]
+        except KeyError:
+            raise KeyError(f"no node with id {node_id} in this layer") from None
+
+    def label_of(self, slot: int) -> int:
+        """argmax_l V[slot, l], or -1 when the node has no label counts."""
+        row = self.labels_[slot]
+        if not row.any():
+            return -1
+        return int(np.argmax(row))
+
+    def labels_of(self, slots: np.ndarray) -> np.ndarray:
+        rows = self.labels_[slots]
+        out = np.argmax(rows, axis=1)
+        out[~rows.any(axis=1)] = -1
+        return out
+
+    # ----------------------------------------------------------------- growth
+    def _ensure_capacity(self, n: int) -> None:
+        cap = self.state_.shape[0]
+        if n <= cap:
+            return
+        new = cap
+        while new < n:
+            new *= 2
+
+        def grow(a: np.ndarray, fill) -> np.ndarray:
+            b = np.full((new,) + a.shape[1:], fill, dtype=a.dtype)
+            b[:cap] = a
+            return b
+
+        self.state_ = grow(self.state_, 0.0)
+        self.sqnorm_ = grow(self.sqnorm_, 0.0)
+        self.kernel_ = grow(self.kernel_, 0.0)
+        self.regularity_ = grow(self.regularity_, 1.0)
+        self.alive_ = grow(self.alive_, False)
+        self.ids_ = grow(self.ids_, -1)
+        self.labels_ = grow(self.labels_, 0.0)
+
+    def ensure_label_columns(self, n: int) -> None:
+        cols = self.labels_.shape[1]
+        if n <= cols:
+            return
+        new = cols
+        while new < n:
+            new *= 2
+        grown = np.zeros((self.labels_.shape[0], new))
+        grown[:, :cols] = self.labels_
+        self.labels_ = grown
+
+    def _refresh_norm(self, slots) -> None:
+        p = self.params
+        w = self.state_[slots, : self.dim]
+        c = self.state_[slots, self.dim :]
+        self.sqnorm_[slots] = p.alpha1 * np.einsum("...i,...i->...", w, w) + p.alpha2 * np.einsum(
+            "...i,...i->...", c, c
+        )
+
+    def _new_node(self, weight: np.ndarray, context: np.ndarray, kernel: float) -> int:
+        if self.free_:
+            slot = heapq.heappop(self.free_)
+        else:
+            slot = self.high_
+            self._ensure_capacity(slot + 1)
+            self.high_ += 1
+        self.state_[slot, : self.dim] = weight
+        self.state_[slot, self.dim :] = context
+        self._refresh_norm(slot)
+        self.kernel_[slot] = kernel
+        self.regularity_[slot] = 1.0
+        self.alive_[slot] = True
+        self.labels_[slot] = 0.0
+        self.ids_[slot] = self.next_id_
+        self.id_to_slot_[self.next_id_] = slot
+        self.next_id_ += 1
+        self.edges_[slot] = {}
+        return slot
+
+    # ----------------------------------------------------------------- edges
+    def connect(self, a: int, b: int) -> None:
+        """Create the edge a-b, or reset its age to 0."""
+        self.edges_[a][b] = 0
+        self.edges_[b][a] = 0
+
+    def disconnect(self, a: int, b: int) -> None:
+        self.edges_[a].pop(b, None)
+        self.edges_[b].pop(a, None)
+
+    def neighbours(self, slot: int) -> np.ndarray:
+        return np.fromiter(self.edges_[slot].keys(), dtype=np.int64, count=len(self.edges_[slot]))
+
+    def _age_edges(self, slot: int) -> None:
+        row = self.edges_[slot]
+        for n in row:
+            row[n] += 1
+            self.edges_[n][slot] = row[n]
+
+    def _drop_old_edges(self, slot: int) -> None:
+        amax = self.params.a_max
+        old = [n for n, age in self.edges_[slot].items() if age > amax]
+        for n in old:
+            self.disconnect(slot, n)
+
+    # ----------------------------------------------------------------- the step
+    def global_context(self) -> np.ndarray:
+        """C(t) = beta w_b(t-1) + (1 - beta) c_b(t-1), over the context dims; 0 at the start."""
+        b = self.prev_winner_
+        if b < 0 or self.context_dims == 0:
+            return np.zeros(self.context_dims)
+        beta = self.params.beta
+        return beta * self.state_[b, : self.context_dims] + (1.0 - beta) * self.state_[b, self.dim :]
+
+    def reset_context(self) -> None:
+        """Fresh recurrent state: C = 0 and every K = 1 (SPEC 5, inference from a fresh start)."""
+        self.prev_winner_ = -1
+        self.kernel_[: self.high_] = np.where(self.alive_[: self.high_], 1.0, 0.0)
+
+    def kernel_values(self, x: np.ndarray, context: np.ndarray) -> np.ndarray:
+        """K_j(t) for every slot in [0, high_) (0 for dead slots), from the carried K_j(t-1)."""
+        p = self.params
+        n = self.high_
+        q = np.concatenate((p.alpha1 * x, p.alpha2 * context))
+        qn = p.alpha1 * float(x @ x) + p.alpha2 * float(context @ context)
+        d = self.sqnorm_[:n] - 2.0 * (self.state_[:n] @ q) + qn
+        np.maximum(d, 0.0, out=d)
+        k = np.exp(-d / (2.0 * p.sigma_i2) + (self.kernel_[:n] - 1.0) / p.sigma2)
+        k[~self.alive_[:n]] = 0.0
+        return k
+
+    def may_insert(self, best: int, label: int) -> bool:
+        """Extra insertion gate; the semantic layer adds its label test here."""
+        return True
+
+    def rate_factor(self, best: int, label: int) -> float:
+        """Extra factor on the learning rates; the semantic layer's psi (Eq. 16)."""
+        return 1.0
+
+    def step(
+        self,
+        x: np.ndarray,
+        label: int = -1,
+        learn: bool = True,
+        insert: bool = True,
+        temporal: bool = True,
+    ) -> StepResult:
+        """One input through the layer. `label` is a column index of V or -1 for none."""
+        if learn and self.n_seen_ < 2:
+            return self._seed_node(x, label)
+        context = self.global_context()
+        k = self.kernel_values(x, context)
+        self.kernel_[: self.high_] = k
+        best = int(np.argmax(k))
+        activity = float(k[best])
+        k[best] = -1.0
+        second = int(np.argmax(k)) if self.n_nodes > 1 else -1
+        if not learn:
+            self.prev_winner_ = best
+            return StepResult(best, best, second, activity, False)
+
+        p = self.params
+        self.n_seen_ += 1
+        self._age_edges(best)
+        inserted = (
+            insert
+            and second >= 0
+            and activity < p.rho_a
+            and self.regularity_[best] < p.rho_r
+            and self.may_insert(best, label)
+        )
+        if inserted:
+            w = 0.5 * (x + self.state_[best, : self.dim])
+            c = 0.5 * (context + self.state_[best, self.dim :])
+            winner = self._new_node(w, c, activity)
+            self.connect(winner, best)
+            self.connect(winner, second)
+            self.disconnect(best, second)
+            if label >= 0:
+                self.labels_[winner, label] = 1.0
+        else:
+            winner = best
+            if second >= 0:
+                self.connect(best, second)
+            self._adapt(best, x, context, label)
+            if label >= 0:
+                self._count_label(best, label)
+        self._drop_old_edges(best)
+        if temporal:
+            self._count_transition(self.prev_winner_, winner)
+        self.prev_winner_ = winner
+        return StepResult(winner, best, second, activity, inserted)
+
+    def _seed_node(self, x: np.ndarray, label: int) -> StepResult:
+        """The first two inputs become the first two nodes, joined by an edge."""
+        context = self.global_context()
+        slot = self._new_node(x, context, 1.0)
+        if label >= 0:
+            self.labels_[slot, label] = 1.0
+        if self.n_seen_ == 1:
+            other = int(self.live_slots()[0])
+            self.connect(slot, other)
+        self._count_transition(self.prev_winner_, slot)
+        self.prev_winner_ = slot
+        self.n_seen_ += 1
+        return StepResult(slot, slot, -1, 1.0, True)
+
+    def _adapt(self, best: int, x: np.ndarray, context: np.ndarray, label: int) -> None:
+        """Eq. 9 increments for the winner and its neighbours, then Eq. 10 habituation."""
+        p = self.params
+        nbrs = self.neighbours(best)
+        slots = np.concatenate(([best], nbrs))
+        rates = np.full(slots.size, p.gamma_n)
+        rates[0] = p.gamma_b
+        rates *= self.regularity_[slots] * self.rate_factor(best, label)
+        target = np.concatenate((x, context))
+        self.state_[slots] += rates[:, None] * (target[None, :] - self.state_[slots])
+        self._refresh_norm(slots)
+        taus = np.full(slots.size, p.tau_n)
+        taus[0] = p.tau_b
+        r = self.regularity_[slots]
+        self.regularity_[slots] = r + taus * p.lam * (1.0 - r) - taus
+
+    def _count_label(self, slot: int, label: int) -> None:
+        """Eq. 19-21: reward the input's label, penalise the others, clamp at 0."""
+        p = self.params
+        row = self.labels_[slot]
+        row -= p.phi_minus
+        row[label] += p.phi_minus + p.phi_plus
+        np.maximum(row, 0.0, out=row)
+
+    def _count_transition(self, prev: int, cur: int) -> None:
+        if prev < 0 or prev == cur:
+            return
+        row = self.next_.setdefault(prev, {})
+        row[cur] = row.get(cur, 0.0) + 1.0
+        self.prev_of_.setdefault(cur, set()).add(prev)
+
+    def successor(self, slot: int) -> int:
+        """Eq. 13: argmax_n P[slot, n] (the lowest slot on ties), or -1 for an empty row."""
+        row = self.next_.get(slot)
+        if not row:
+            return -1
+        return max(row.items(), key=lambda kv: (kv[1], -kv[0]))[0]
+
+    # ----------------------------------------------------------------- removal
+    def prune(self) -> list[int]:
+        """Eq. 11: remove nodes with no edge whose regularity exceeds mean + std. Returns ids."""
+        live = self.live_slots()
+        if live.size < 3:
+            return []
+        r = self.regularity_[live]
+        threshold = r.mean() + r.std()
+        candidates = live[r > threshold]
+        doomed = [int(s) for s in candidates if not self.edges_[int(s)]]
+        return [self.remove(s) for s in doomed]
+
+    def remove(self, slot: int) -> int:
+        """Remove one node and every reference to it. Returns its id."""
+        for n in list(self.edges_[slot]):
+            self.disconnect(slot, n)
+        del self.edges_[slot]
+        for n in self.next_.pop(slot, {}):
+            self.prev_of_[n].discard(slot)
+        for m in self.prev_of_.pop(slot, set()):
+            self.next_[m].pop(slot, None)
+            if not self.next_[m]:
+                del self.next_[m]
+        node_id = int(self.ids_[slot])
+        del self.id_to_slot_[node_id]
+        self.ids_[slot] = -1
+        self.alive_[slot] = False
+        self.kernel_[slot] = 0.0
+        self.labels_[slot] = 0.0
+        self.state_[slot] = 0.0
+        self.sqnorm_[slot] = 0.0
+        self.regularity_[slot] = 1.0
+        heapq.heappush(self.free_, slot)
+        if self.prev_winner_ == slot:
+            self.prev_winner_ = -1
+        self.on_remove(slot)
+        return node_id
+
+    def on_remove(self, slot: int) -> None:
+        """Hook for a layer's own per-node structures."""
+
+    # ----------------------------------------------------------------- checks
+    def check_consistency(self) -> None:
+        """Raise AssertionError if any index structure disagrees with the live set."""
+        live = set(int(s) for s in self.live_slots())
+        assert live == set(self.id_to_slot_.values()), "id map and live set differ"
+        assert set(self.edges_) == live, "edge table rows differ from live set"
+        for a, row in self.edges_.items():
+            for b, age in row.items():
+                assert b in live and b != a, f"dangling or self edge {a}-{b}"
+                assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
+        for m, row in self.next_.items():
+            assert m in live, f"temporal row of dead slot {m}"
+            for n in row:
+                assert n in live and m in self.prev_of_.get(n, ()), f"temporal {m}->{n} inconsistent"
+        assert not set(self.free_) & live, "free slot is alive"
+        r = self.regularity_[list(live)]
+        lo = 1.0 - 1.0 / self.params.lam
+        assert np.all(r <= 1.0 + 1e-12) and np.all(r >= lo - 1e-9), "regularity out of range"
+
+    # ----------------------------------------------------------------- persistence
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """Everything learned and carried, as arrays plus JSON-able scalars."""
+        n = self.high_
+        edges = [(a, b, age) for a, row in self.edges_.items() for b, age in row.items() if a < b]
+        temporal = [(m, n_, c) for m, row in self.next_.items() for n_, c in row.items()]
+        arrays = {
+            "state": self.state_[:n].copy(),
+            "kernel": self.kernel_[:n].copy(),
+            "regularity": self.regularity_[:n].copy(),
+            "alive": self.alive_[:n].copy(),
+            "ids": self.ids_[:n].copy(),
+            "labels": self.labels_[:n].copy(),
+            "edges": np.array(edges, dtype=np.int64).reshape(-1, 3),
+            "temporal": np.array(temporal, dtype=np.float64).reshape(-1, 3),
+            "free": np.array(sorted(self.free_), dtype=np.int64),
+        }
+        meta = {
+            "dim": self.dim,
+            "context_dims": self.context_dims,
+            "high": self.high_,
+            "next_id": self.next_id_,
+            "prev_winner": self.prev_winner_,
+            "n_seen": self.n_seen_,
+        }
+        return arrays, meta
+
+    def set_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        n = int(meta["high"])
+        if arrays["state"].shape != (n, self.dim + self.context_dims):
+            raise ValueError(f"layer state has shape {arrays['state'].shape}, expected {(n, self.dim + self.context_dims)}")
+        self._ensure_capacity(max(n, 1))
+        self.ensure_label_columns(arrays["labels"].shape[1])
+        self.high_ = n
+        self.state_[:n] = arrays["state"]
+        self.kernel_[:n] = arrays["kernel"]
+        self.regularity_[:n] = arrays["regularity"]
+        self.alive_[:n] = arrays["alive"]
+        self.ids_[:n] = arrays["ids"]
+        self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
+        self._refresh_norm(np.arange(n))
+        live = self.live_slots()
+        self.id_to_slot_ = {int(self.ids_[s]): int(s) for s in live}
+        self.edges_ = {int(s): {} for s in live}
+        for a, b, age in arrays["edges"].tolist():
+            self.edges_[a][b] = age
+            self.edges_[b][a] = age
+        self.next_, self.prev_of_ = {}, {}
+        for m, n_, c in arrays["temporal"].tolist():
+            self.next_.setdefault(int(m), {})[int(n_)] = c
+            self.prev_of_.setdefault(int(n_), set()).add(int(m))
+        self.free_ = [int(s) for s in arrays["free"]]
+        heapq.heapify(self.free_)
+        self.next_id_ = int(meta["next_id"])
+        self.prev_winner_ = int(meta["prev_winner"])
+        self.n_seen_ = int(meta["n_seen"])
