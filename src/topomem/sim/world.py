@@ -1,0 +1,177 @@
+"""Worlds: an occupancy grid with labelled rooms and a distance field for fast ray casting.
+
+A grid is read once (ROS map_server YAML + PNG/PGM) and never copied per frame. Cell (row, col)
+covers x in [ox + col r, ox + (col + 1) r), y in [oy + (H - 1 - row) r, ...): the image's first
+row is the top (largest y), as in map_server.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from matplotlib.path import Path as Polygon
+from PIL import Image
+from scipy.ndimage import distance_transform_edt
+
+
+@dataclass
+class Room:
+    label: str  # the place label users see, e.g. "CR-A", "kitchen"
+    name: str  # unique room name, e.g. "1-CR-1"
+    outline: np.ndarray  # K x 2 polygon vertices, metres
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.outline.mean(axis=0)
+
+
+@dataclass
+class World:
+    """An occupancy grid (True = occupied or unknown), its resolution (m/cell) and origin (m)."""
+
+    occupied: np.ndarray
+    resolution: float
+    origin: np.ndarray
+    rooms: list[Room] = field(default_factory=list)
+    name: str = "world"
+
+    def __post_init__(self):
+        self.occupied = np.ascontiguousarray(self.occupied, dtype=bool)
+        self.origin = np.asarray(self.origin, float)[:2]
+        h, w = self.occupied.shape
+        # metres to the nearest occupied cell, for sphere-traced rays and clearance
+        self.clearance = (distance_transform_edt(~self.occupied) * self.resolution).astype(np.float32)
+        self._room_raster = None
+        self._room_step = 0.1
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """xmin, xmax, ymin, ymax in metres."""
+        h, w = self.occupied.shape
+        ox, oy = self.origin
+        return ox, ox + w * self.resolution, oy, oy + h * self.resolution
+
+    def cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, cols, inside) for points xy (..., 2) in metres."""
+        xy = np.asarray(xy, float)
+        h, w = self.occupied.shape
+        col = np.floor((xy[..., 0] - self.origin[0]) / self.resolution).astype(np.int64)
+        row = h - 1 - np.floor((xy[..., 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1), inside
+
+    def is_free(self, xy) -> np.ndarray:
+        r, c, inside = self.cells(xy)
+        return inside & ~self.occupied[r, c]
+
+    def clearance_at(self, xy) -> np.ndarray:
+        r, c, inside = self.cells(xy)
+        return np.where(inside, self.clearance[r, c], 0.0)
+
+    # ---------------------------------------------------------------- rooms
+    def _build_room_raster(self) -> None:
+        """Room index per 0.1 m cell over the rooms' bounding box (-1 outside every room)."""
+        if not self.rooms:
+            self._room_raster = (np.zeros((1, 1), np.int16) - 1, np.zeros(2))
+            return
+        pts = np.concatenate([r.outline for r in self.rooms])
+        lo = pts.min(axis=0) - 0.5
+        hi = pts.max(axis=0) + 0.5
+        s = self._room_step
+        nx_, ny_ = int(np.ceil((hi[0] - lo[0]) / s)), int(np.ceil((hi[1] - lo[1]) / s))
+        gx, gy = np.meshgrid(lo[0] + (np.arange(nx_) + 0.5) * s, lo[1] + (np.arange(ny_) + 0.5) * s)
+        q = np.column_stack((gx.ravel(), gy.ravel()))
+        raster = np.full(q.shape[0], -1, np.int16)
+        # later rooms do not override earlier ones: polygons of real maps overlap at doorways
+        for i in range(len(self.rooms) - 1, -1, -1):
+            inside = Polygon(self.rooms[i].outline).contains_points(q)
+            raster[inside] = i
+        self._room_raster = (raster.reshape(ny_, nx_), lo)
+
+    def room_index(self, xy) -> np.ndarray:
+        """Index into `rooms` for each point (-1 where no room)."""
+        if self._room_raster is None:
+            self._build_room_raster()
+        raster, lo = self._room_raster
+        xy = np.asarray(xy, float)
+        ix = np.floor((xy[..., 0] - lo[0]) / self._room_step).astype(np.int64)
+        iy = np.floor((xy[..., 1] - lo[1]) / self._room_step).astype(np.int64)
+        ny_, nx_ = raster.shape
+        ok = (ix >= 0) & (ix < nx_) & (iy >= 0) & (iy < ny_)
+        return np.where(ok, raster[np.clip(iy, 0, ny_ - 1), np.clip(ix, 0, nx_ - 1)], -1)
+
+    def label_at(self, xy) -> str | None:
+        """The room label at one point, or None outside every room."""
+        i = int(self.room_index(np.asarray(xy, float)))
+        return None if i < 0 else self.rooms[i].label
+
+    def room_code(self, idx: np.ndarray) -> np.ndarray:
+        """A stable integer per room (from its name), -1 -> 0; drives wall appearance."""
+        if not hasattr(self, "_codes"):
+            self._codes = np.array([zlib.crc32(r.name.encode()) for r in self.rooms] + [0], dtype=np.int64)
+        return self._codes[idx]
+
+
+# -------------------------------------------------------------------- readers
+def load_ros_map(yaml_path: str | Path, labels_path: str | Path | None = None) -> World:
+    """Read a ROS map_server map (YAML + image); `labels_path` adds labels.json room polygons."""
+    yaml_path = Path(yaml_path)
+    if not yaml_path.is_file():
+        raise FileNotFoundError(f"map YAML not found: {yaml_path}")
+    try:
+        meta = yaml.safe_load(yaml_path.read_text())
+        image = yaml_path.parent / meta["image"]
+        res = float(meta["resolution"])
+        origin = meta.get("origin", [0.0, 0.0, 0.0])
+    except (yaml.YAMLError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{yaml_path} is not a map_server YAML (needs image, resolution, origin): {e}") from None
+    if not image.is_file():
+        raise FileNotFoundError(f"map image not found: {image}")
+    pix = np.asarray(Image.open(image).convert("L"), dtype=np.float64) / 255.0
+    if meta.get("negate", 0):
+        pix = 1.0 - pix
+    occ_prob = 1.0 - pix
+    free_thresh = float(meta.get("free_thresh", 0.196))
+    # unknown counts as occupied: a simulated robot must not drive or see through it
+    occupied = occ_prob > free_thresh
+    origin = np.array(origin[:2], float)
+    occupied, origin = crop_to_free(occupied, res, origin)
+    rooms = load_room_labels(labels_path) if labels_path else []
+    return World(occupied, res, origin, rooms, name=yaml_path.parent.parent.name)
+
+
+def crop_to_free(occupied: np.ndarray, res: float, origin: np.ndarray, margin_m: float = 1.0):
+    """Cut a grid down to its free cells' bounding box plus a margin; returns (grid, origin).
+    COLD maps are 98 % unknown: cropping makes the distance field 30 times cheaper."""
+    free_rows = np.flatnonzero(~occupied.all(axis=1))
+    free_cols = np.flatnonzero(~occupied.all(axis=0))
+    if free_rows.size == 0:
+        raise ValueError("the map has no free cell")
+    h, w = occupied.shape
+    m = int(round(margin_m / res))
+    r0, r1 = max(free_rows[0] - m, 0), min(free_rows[-1] + m, h - 1)
+    c0, c1 = max(free_cols[0] - m, 0), min(free_cols[-1] + m, w - 1)
+    new_origin = np.array([origin[0] + c0 * res, origin[1] + (h - 1 - r1) * res])
+    return occupied[r0 : r1 + 1, c0 : c1 + 1].copy(), new_origin
+
+
+def load_room_labels(path: str | Path) -> list[Room]:
+    """Rooms from a labels.json: rooms -> "S-LABEL-K" -> outline: segments [[x0,y0,0],[x1,y1,0]]."""
+    data = json.loads(Path(path).read_text())
+    rooms = []
+    for name, room in data.get("rooms", {}).items():
+        segs = np.asarray(room["outline"], float)[:, :, :2]
+        pts = segs[:, 0, :]
+        parts = name.split("-")
+        label = "-".join(parts[1:-1]) if len(parts) >= 3 else name
+        rooms.append(Room(label=label, name=name, outline=pts))
+    return rooms
