@@ -67,7 +67,7 @@ class LayerParams:
 # Measured defaults (docs/model-choices.md). Table 2 needs 4 wins before a node may spawn another,
 # too slow for 0.1 m at 5 cm per frame; sigma2 = 1.4 makes even a perfect map insert forever once
 # frames lie further apart than about l_p, because the recursion remembers the previous mismatch.
-_EPISODIC_DEFAULT = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="features")
+_EPISODIC_DEFAULT = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
 _SEMANTIC_DEFAULT = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
 
 
@@ -77,11 +77,11 @@ class MemoryParams:
 
     episodic: LayerParams = field(default_factory=lambda: LayerParams(**_EPISODIC_DEFAULT))
     semantic: LayerParams = field(default_factory=lambda: LayerParams(**_SEMANTIC_DEFAULT))
-    position_scale_m: float = 0.1  # l_p: metres of position offset that cost one unit of distance
+    position_scale_m: float = 0.15  # l_p: metres of position offset that cost one unit of distance
     batch_size: int = 10  # frames per mini-batch (replay and pruning after each)
     replay: str = "recent"  # recent: bounded, from the last batch's winners; paper: every node; off
     replay_depth: int = 3  # K: steps after the start node
-    replay_random: int = 2  # recent schedule: extra start nodes drawn with the seeded RNG
+    replay_random: int = 50  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time
 
     @classmethod

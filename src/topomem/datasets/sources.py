@@ -1,0 +1,198 @@
+"""Open a source by name: a COLD sequence folder, a CARMEN log, a ROS bag, or `sim:office`.
+
+    sim:office                 the built-in office, one tour of every room
+    sim:office:laps=10:seed=3  options after colons
+    path/to/cold/seq1_cloudy1  a COLD folder (places.lst; std_cam/ images if present, else the
+                               map/ and align.json drive the simulated sensors)
+    path/to/log.gz             a CARMEN log (FLASER with corrected poses, ODOM as odometry)
+    path/to/run.bag, run/      a ROS 1 bag or ROS 2 bag folder (needs the `ros` extra)
+"""
+
+from __future__ import annotations
+
+import gzip
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from ..frame import Frame
+from ..sim import Camera, Laser, Odometry, build_office, tour
+from ..sim.motion import apply_alignment, read_places_lst
+from ..sim.stream import simulate
+from ..sim.world import World, load_ros_map
+
+
+@dataclass
+class Source:
+    """A stream of frames and what is known about it."""
+
+    name: str
+    kind: str  # sim, cold, cold-images, carmen, rosbag
+    n_frames: int
+    frames: Callable[[], Iterator[Frame]]  # a fresh iterator on every call
+    world: World | None = None
+    info: dict = field(default_factory=dict)
+
+
+def _parse_options(parts: list[str]) -> dict[str, str]:
+    out = {}
+    for p in parts:
+        if "=" not in p:
+            raise ValueError(f"bad source option {p!r}: expected key=value, as in sim:office:laps=3")
+        k, v = p.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.0, seed: int = 0) -> Source:
+    """Open `spec` (see the module doc). Raises FileNotFoundError or ValueError naming the problem."""
+    odometry = Odometry.level(odometry_noise) if odometry_noise else Odometry()
+    if spec.startswith("sim:"):
+        parts = spec.split(":")
+        if parts[1] != "office":
+            raise ValueError(f"unknown simulated world {parts[1]!r}: the built-in one is sim:office")
+        opts = _parse_options(parts[2:])
+        unknown = set(opts) - {"laps", "seed", "speed"}
+        if unknown:
+            raise ValueError(f"unknown sim:office option(s) {sorted(unknown)}; known: laps, seed, speed")
+        wseed = int(opts.get("seed", seed))
+        world = build_office(wseed)
+        times, poses = tour(world, laps=int(opts.get("laps", 1)), seed=wseed, speed_mps=float(opts.get("speed", 0.3)))
+        return Source(spec, "sim", len(poses),
+                      lambda: simulate(world, times, poses, None, odometry=odometry, condition=condition, seed=seed),
+                      world, {"condition": condition})
+    path = Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(f"source not found: {spec}")
+    if path.is_dir() and (path / "places.lst").is_file():
+        return _cold(path, condition, odometry, seed)
+    if path.is_dir() and (path / "metadata.yaml").is_file() or path.suffix == ".bag":
+        from .rosbag import open_rosbag
+
+        return open_rosbag(path)
+    if path.is_file() and _looks_like_carmen(path):
+        return _carmen(path)
+    raise ValueError(
+        f"unknown source format: {spec} (expected a COLD folder with places.lst, a CARMEN log, a ROS bag, or sim:office)"
+    )
+
+
+# ----------------------------------------------------------------- COLD
+def _cold(path: Path, condition: str, odometry: Odometry, seed: int) -> Source:
+    times, raw, labels, names = read_places_lst(path / "places.lst")
+    images = path / "std_cam"
+    name = f"{path.parent.name}/{path.name}"
+    if images.is_dir():
+        poses = raw
+        cam = Camera()
+
+        def frames():
+            from PIL import Image
+
+            odo = odometry.run(poses, np.random.Generator(np.random.PCG64([seed, 7])))
+            for i, fn in enumerate(names):
+                img = Image.open(images / fn).convert("RGB").resize((cam.width, cam.height), Image.BILINEAR)
+                yield _frame(i, times, poses, odo, labels[i], image=np.asarray(img))
+
+        return Source(name, "cold-images", len(times), frames, None, {"images": str(images)})
+    for need in ("map/map.yaml", "align.json"):
+        if not (path / need).is_file():
+            raise FileNotFoundError(f"COLD folder {path} has no std_cam/ images and no {need} to simulate them")
+    world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
+    # Frames report poses in this run's map frame, so the maps can be drawn over its occupancy grid.
+    # (Neither places.lst's frame nor the map frame is shared between runs of a lab.)
+    poses = apply_alignment(raw, path / "align.json")
+    t = times - times[0]
+    return Source(name, "cold", len(t),
+                  lambda: simulate(world, t, poses, labels, odometry=odometry, condition=condition, seed=seed),
+                  world, {"condition": condition, "reference_nodes": _reference_nodes(path),
+                          "align": str(path / "align.json")})
+
+
+def _reference_nodes(path: Path) -> int | None:
+    f = path / "reference_topomap" / "nodes.dat"
+    if not f.is_file():
+        return None
+    return sum(1 for line in f.read_text().splitlines() if line.strip())
+
+
+def _frame(i, times, poses, odo, label, image=None, laser=None) -> Frame:
+    if i:
+        dt = max(times[i] - times[i - 1], 1e-6)
+        turn = float((poses[i, 2] - poses[i - 1, 2] + math.pi) % (2 * math.pi) - math.pi)
+        speed = float(np.hypot(*(poses[i, :2] - poses[i - 1, :2])) / dt)
+    else:
+        turn = speed = 0.0
+    return Frame(i, float(times[i] - times[0]), poses[i].copy(), odo[i].copy(), turn, speed, image, laser, label)
+
+
+# ----------------------------------------------------------------- CARMEN
+def _open_text(path: Path):
+    with open(path, "rb") as fh:
+        magic = fh.read(2)
+    if magic == b"\x1f\x8b":
+        return gzip.open(path, "rt", errors="replace")
+    return open(path, "rt", errors="replace")
+
+
+def _looks_like_carmen(path: Path) -> bool:
+    try:
+        with _open_text(path) as fh:
+            for _, line in zip(range(200), fh):
+                if line.startswith(("FLASER", "ODOM", "ROBOTLASER1")):
+                    return True
+    except (OSError, EOFError, UnicodeDecodeError):
+        return False
+    return False
+
+
+def read_carmen(path: str | Path) -> dict[str, np.ndarray]:
+    """FLASER scans with corrected poses and ODOM interpolated at each scan's time.
+
+    Returns times (s, from the first scan), poses (N x 3 corrected), odometry (N x 3), ranges (N x beams)."""
+    path = Path(path)
+    odom, scans = [], []
+    with _open_text(path) as fh:
+        for n, line in enumerate(fh, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                if parts[0] == "ODOM":
+                    odom.append([float(parts[7]), float(parts[1]), float(parts[2]), float(parts[3])])
+                elif parts[0] == "FLASER":
+                    k = int(parts[1])
+                    vals = [float(v) for v in parts[2 : 2 + k + 7]]
+                    scans.append((vals[k + 6], vals[k : k + 3], vals[:k]))
+            except (ValueError, IndexError):
+                raise ValueError(f"{path}:{n}: malformed {parts[0]} line") from None
+    if not scans:
+        raise ValueError(f"{path} holds no FLASER scans")
+    t = np.array([s[0] for s in scans])
+    poses = np.array([s[1] for s in scans])
+    beams = {len(s[2]) for s in scans}
+    if len(beams) != 1:
+        raise ValueError(f"{path}: scans have differing beam counts {sorted(beams)}")
+    ranges = np.array([s[2] for s in scans])
+    if odom:
+        o = np.array(odom)
+        o = o[np.argsort(o[:, 0], kind="stable")]
+        heading = np.unwrap(o[:, 3])
+        odo = np.column_stack([np.interp(t, o[:, 0], o[:, 1]), np.interp(t, o[:, 0], o[:, 2]),
+                               (np.interp(t, o[:, 0], heading) + math.pi) % (2 * math.pi) - math.pi])
+    else:
+        odo = poses.copy()
+    return {"times": t - t[0], "poses": poses, "odometry": odo, "ranges": ranges}
+
+
+def _carmen(path: Path) -> Source:
+    d = read_carmen(path)
+
+    def frames():
+        for i in range(len(d["times"])):
+            yield _frame(i, d["times"], d["poses"], d["odometry"], None, laser=d["ranges"][i])
+
+    return Source(path.name, "carmen", len(d["times"]), frames, None, {"beams": int(d["ranges"].shape[1])})

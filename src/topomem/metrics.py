@@ -1,0 +1,176 @@
+"""The paper's evaluation protocol (SPEC 5): one learning pass, then a frozen inference pass.
+
+`learn_pass` feeds every frame once, in order, replaying after every mini-batch; `inference_pass`
+runs the sequence again through the frozen map from a fresh recurrent start and scores each frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .datasets.sources import Source
+from .features import RandomCNN, laser_features
+from .frame import Frame
+from .memory import Memory
+
+THRESHOLDS_M = (0.1, 0.25, 0.5)
+
+
+class Featurizer:
+    """Frame -> feature vector: the random CNN on the image, laser features on the scan, or both
+    (each block unit-norm, then joined; the memory rescales the whole to unit norm)."""
+
+    def __init__(self, use: str = "auto", seed: int = 0, dim: int = 256):
+        if use not in ("auto", "camera", "laser", "both"):
+            raise ValueError(f"features must be auto, camera, laser or both, got {use!r}")
+        self.use = use
+        self.cnn = RandomCNN(dim=dim, seed=seed)
+
+    def batch(self, frames: list[Frame]) -> np.ndarray:
+        f0 = frames[0]
+        use = self.use
+        if use == "auto":
+            use = "camera" if f0.image is not None else "laser"
+        parts = []
+        if use in ("camera", "both"):
+            if f0.image is None:
+                raise ValueError("this source has no camera images; use --features laser")
+            parts.append(self.cnn(np.stack([f.image for f in frames])))
+        if use in ("laser", "both"):
+            if f0.laser is None:
+                raise ValueError("this source has no laser scans; use --features camera")
+            parts.append(laser_features(np.stack([f.laser for f in frames])))
+        return np.concatenate(parts, axis=1)
+
+
+@dataclass
+class Pass:
+    """Per-frame records of one pass over a source."""
+
+    frames: list[dict] = field(default_factory=list)
+    features: list[np.ndarray] = field(default_factory=list)
+    ms_per_frame: list[float] = field(default_factory=list)
+    nodes_over_time: list[tuple[int, int]] = field(default_factory=list)  # (episodic, semantic)
+    tqe_over_time: list[float] = field(default_factory=list)
+
+
+def _chunks(it, n):
+    buf = []
+    for x in it:
+        buf.append(x)
+        if len(buf) == n:
+            yield buf
+            buf = []
+    if buf:
+        yield buf
+
+
+def _inputs(frame: Frame, use_odometry: bool):
+    p = frame.odometry if use_odometry else frame.pose
+    return p[:2], float(p[2])
+
+
+def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry: bool = False,
+               progress=None) -> Pass:
+    """Feed every frame once (learning). Time per frame includes sensors and features."""
+    out = Pass()
+    frames_iter = source.frames()
+    while True:
+        t0 = time.perf_counter()
+        chunk = []
+        for f in frames_iter:
+            chunk.append(f)
+            if len(chunk) == 32:
+                break
+        if not chunk:
+            break
+        feats = featurizer.batch(chunk)
+        t_sense = (time.perf_counter() - t0) / len(chunk)
+        for fr, fv in zip(chunk, feats):
+            t1 = time.perf_counter()
+            pos, heading = _inputs(fr, use_odometry)
+            est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
+            out.ms_per_frame.append(1e3 * (time.perf_counter() - t1 + t_sense))
+            out.features.append(fv)
+            out.frames.append({"episodic_node": est.episodic_node, "true": fr.pose[:2].copy()})
+            out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
+            x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
+            out.tqe_over_time.append(float(np.linalg.norm(x - mem.episodic.weights_[mem.episodic.slot(est.episodic_node)])))
+        if progress:
+            progress(len(chunk))
+    mem.replay()  # the input stopped
+    mem.prune()
+    return out
+
+
+def node_truth(learned: Pass) -> dict[int, np.ndarray]:
+    """Each EPMN node's ground-truth position: mean true position of the frames it won (scoring only)."""
+    sums: dict[int, list] = {}
+    for r in learned.frames:
+        s = sums.setdefault(r["episodic_node"], [np.zeros(2), 0])
+        s[0] += r["true"]
+        s[1] += 1
+    return {k: v[0] / v[1] for k, v in sums.items()}
+
+
+def inference_pass(mem: Memory, source: Source, features: list[np.ndarray] | None, featurizer: Featurizer,
+                   use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
+                   progress=None) -> tuple[dict, list[dict]]:
+    """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
+
+    With `truth` (node id -> true position), positions are scored against ground truth: the node's
+    true position vs the frame's true pose (for drifting odometry)."""
+    mem.reset_context()
+    ep, sm = mem.episodic, mem.semantic
+    rows = []
+    frames_iter = source.frames()
+    k = 0
+    for chunk in _chunks(frames_iter, 32):
+        feats = features[k : k + len(chunk)] if features is not None else list(featurizer.batch(chunk))
+        k += len(chunk)
+        for fr, fv in zip(chunk, feats):
+            pos, heading = _inputs(fr, use_odometry)
+            est = mem.localize(fv, pos, heading)
+            eslot = ep.slot(est.episodic_node)
+            sslot = sm.slot(est.semantic_node)
+            x = ep.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
+            w = ep.weights_[eslot]
+            node_pos = est.position if truth is None else truth.get(est.episodic_node, est.position)
+            ref = fr.pose[:2] if truth is not None else pos
+            rows.append({
+                "index": fr.index, "time": fr.time,
+                "true_x": fr.pose[0], "true_y": fr.pose[1], "true_heading": fr.pose[2],
+                "odom_x": fr.odometry[0], "odom_y": fr.odometry[1], "odom_heading": fr.odometry[2],
+                "label": fr.label, "episodic_node": est.episodic_node, "semantic_node": est.semantic_node,
+                "predicted_label": est.label,
+                "node_x": float(node_pos[0]), "node_y": float(node_pos[1]),
+                "position_error_m": float(np.linalg.norm(np.asarray(node_pos) - ref)),
+                "tqe_episodic": float(np.linalg.norm(x - w)),
+                "tqe_semantic": float(np.linalg.norm(w - sm.weights_[sslot])),
+            })
+        if progress:
+            progress(len(chunk))
+    return summarize(mem, rows), rows
+
+
+def summarize(mem: Memory, rows: list[dict]) -> dict:
+    err = np.array([r["position_error_m"] for r in rows])
+    labelled = [r for r in rows if r["label"] is not None]
+    epmn = {
+        "nodes": mem.episodic.n_nodes,
+        "edges": mem.episodic.n_edges,
+        "tqe": float(np.mean([r["tqe_episodic"] for r in rows])),
+        "position_error_m": float(err.mean()),
+    }
+    for t in THRESHOLDS_M:
+        epmn[f"accuracy_{t}m"] = float(np.mean(err <= t))
+    smn = {
+        "nodes": mem.semantic.n_nodes,
+        "edges": mem.semantic.n_edges,
+        "tqe": float(np.mean([r["tqe_semantic"] for r in rows])),
+        "label_accuracy": float(np.mean([r["predicted_label"] == r["label"] for r in labelled])) if labelled else None,
+    }
+    return {"frames": len(rows), "epmn": epmn, "smn": smn}

@@ -1,0 +1,124 @@
+"""Figures a person can look at: the paper's Figure 2 for a run, camera strips, worlds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .memory import Memory  # noqa: E402
+from .sim.world import World  # noqa: E402
+
+
+def _draw_world(ax, world: World | None, rooms: bool = False) -> None:
+    if world is None:
+        return
+    x0, x1, y0, y1 = world.extent
+    ax.imshow(~world.occupied, cmap="gray", extent=(x0, x1, y0, y1), origin="upper", alpha=0.45,
+              interpolation="nearest")
+    if rooms:
+        for r in world.rooms:
+            c = r.centre
+            ax.text(c[0], c[1], r.label, fontsize=7, ha="center", color="tab:blue")
+
+
+def _label_colours(labels):
+    names = sorted({l for l in labels if l is not None})
+    cmap = plt.get_cmap("tab20")
+    return {n: cmap(i % 20) for i, n in enumerate(names)}
+
+
+def plot_path(ax, path: np.ndarray, world: World | None = None) -> None:
+    """The robot's path (N x 2, m) over the occupancy map."""
+    _draw_world(ax, world, rooms=True)
+    ax.plot(path[:, 0], path[:, 1], "-", color="tab:red", lw=0.8)
+    ax.plot(*path[0], "go", ms=5, label="start")
+    ax.set(title="path", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+
+
+def plot_episodic(ax, mem: Memory, world: World | None = None) -> None:
+    """EPMN places and edges over the occupancy map."""
+    _draw_world(ax, world)
+    g = mem.to_networkx()
+    xy = {n: (d["x"], d["y"]) for n, d in g.nodes(data=True)}
+    segs = [(xy[a], xy[b]) for a, b, d in g.edges(data=True) if d["age"] is not None and a < b]
+    if segs:
+        from matplotlib.collections import LineCollection
+
+        ax.add_collection(LineCollection(segs, colors="tab:gray", linewidths=0.5))
+    pts = np.array(list(xy.values())) if xy else np.zeros((0, 2))
+    ax.scatter(pts[:, 0], pts[:, 1], s=4, c="tab:orange", zorder=3)
+    ax.set(title=f"EPMN: {g.number_of_nodes()} places, {mem.episodic.n_edges} edges", xlabel="x (m)",
+           ylabel="y (m)", aspect="equal")
+
+
+def plot_semantic(ax, mem: Memory, world: World | None = None) -> None:
+    """SMN regions coloured by label, with the places they hold."""
+    _draw_world(ax, world)
+    g = mem.to_networkx()
+    sg = mem.to_networkx("semantic")
+    colours = _label_colours([d["label"] for _, d in sg.nodes(data=True)])
+    for n, d in g.nodes(data=True):
+        lab = sg.nodes[d["region"]]["label"]
+        ax.plot(d["x"], d["y"], ".", ms=2, color=colours.get(lab, "k"))
+    for a, b in sg.edges():
+        ax.plot([sg.nodes[a]["x"], sg.nodes[b]["x"]], [sg.nodes[a]["y"], sg.nodes[b]["y"]], "k-", lw=0.6)
+    for lab, c in colours.items():
+        pts = [(d["x"], d["y"]) for _, d in sg.nodes(data=True) if d["label"] == lab]
+        ax.scatter(*np.array(pts).T, s=40, color=c, edgecolors="k", label=lab, zorder=3)
+    ax.legend(fontsize=6, loc="best", markerscale=0.6)
+    ax.set(title=f"SMN: {sg.number_of_nodes()} regions", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+
+
+def figure_run(mem: Memory, path: np.ndarray, world: World | None, nodes_over_time, tqe_over_time,
+               out_dir: str | Path, title: str = "") -> list[Path]:
+    """Write map.png (path, EPMN, SMN) and growth.png (node counts and TQE over time) to out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 3, figsize=(18, 6.5))
+    plot_path(axes[0], path, world)
+    plot_episodic(axes[1], mem, world)
+    plot_semantic(axes[2], mem, world)
+    lo, hi = path.min(axis=0) - 1.0, path.max(axis=0) + 1.0
+    for ax in axes:
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+    fig.suptitle(title)
+    fig.tight_layout()
+    files = [out / "map.png"]
+    fig.savefig(files[0], dpi=110)
+    plt.close(fig)
+    if nodes_over_time:
+        counts = np.array(nodes_over_time)
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4))
+        a1.plot(counts[:, 0], label="EPMN places")
+        a1.plot(counts[:, 1], label="SMN regions")
+        a1.set(xlabel="frame", ylabel="nodes", title="map size")
+        a1.legend()
+        tqe = np.asarray(tqe_over_time)
+        k = max(1, len(tqe) // 100)
+        a2.plot(np.convolve(tqe, np.ones(k) / k, mode="same"))
+        a2.set(xlabel="frame", ylabel="TQE (input space)", title="EPMN quantization error (running mean)")
+        fig.tight_layout()
+        files.append(out / "growth.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    return files
+
+
+def figure_camera_strip(images: list[np.ndarray], out_file: str | Path, titles=None) -> Path:
+    """A strip of camera frames along a route."""
+    fig, axes = plt.subplots(1, len(images), figsize=(2.2 * len(images), 2.0))
+    for i, (ax, im) in enumerate(zip(np.atleast_1d(axes), images)):
+        ax.imshow(im)
+        ax.set_axis_off()
+        if titles:
+            ax.set_title(titles[i], fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_file, dpi=110)
+    plt.close(fig)
+    return Path(out_file)
