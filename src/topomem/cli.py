@@ -24,7 +24,7 @@ console = Console(stderr=True, emoji=False)
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[red]error:[/red] {msg}")
+    console.print(f"[red]error:[/red] {msg}", soft_wrap=True, markup=True, highlight=False)
     raise typer.Exit(code=2)
 
 

@@ -70,7 +70,8 @@ def plot_semantic(ax, mem: Memory, world: World | None = None) -> None:
     for lab, c in colours.items():
         pts = [(d["x"], d["y"]) for _, d in sg.nodes(data=True) if d["label"] == lab]
         ax.scatter(*np.array(pts).T, s=40, color=c, edgecolors="k", label=lab, zorder=3)
-    ax.legend(fontsize=6, loc="best", markerscale=0.6)
+    if colours:
+        ax.legend(fontsize=6, loc="best", markerscale=0.6)
     ax.set(title=f"SMN: {sg.number_of_nodes()} regions", xlabel="x (m)", ylabel="y (m)", aspect="equal")
 
 

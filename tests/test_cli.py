@@ -1,0 +1,109 @@
+"""The command line and the readers, end to end."""
+
+import gzip
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from topomem import Memory
+from topomem.cli import app
+from topomem.datasets import open_source
+from topomem.datasets.sources import read_carmen
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+needs_data = pytest.mark.skipif(not (DATA / "cold").is_dir(), reason=f"shared data not found at {DATA}")
+runner = CliRunner()
+
+
+def write_carmen(path, n=30, gz=False):
+    lines = ["# message formats defined: ODOM FLASER", "PARAM robot_frontlaser_offset 0.0 nohost 0"]
+    for i in range(n):
+        t = 0.2 * i
+        lines.append(f"ODOM {0.1 * i:.3f} 0.0 0.0 0.5 0 0 {t - 0.05:.3f} host {t:.3f}")
+        ranges = " ".join(f"{2.0 + np.sin(k / 10 + 0.1 * i):.3f}" for k in range(180))
+        lines.append(f"FLASER 180 {ranges} {0.1 * i + 0.01:.3f} 0.02 0.0 {0.1 * i:.3f} 0.0 0.0 {t:.3f} host {t:.3f}")
+    text = "\n".join(lines) + "\n"
+    if gz:
+        with gzip.open(path, "wt") as fh:
+            fh.write(text)
+    else:
+        Path(path).write_text(text)
+
+
+def test_carmen_reader_round_trip(tmp_path):
+    write_carmen(tmp_path / "a.log", gz=True)
+    d = read_carmen(tmp_path / "a.log")
+    assert d["ranges"].shape == (30, 180)
+    assert d["poses"][3] == pytest.approx([0.31, 0.02, 0.0])
+    # ODOM interpolated at the scan time: halfway between two odometry lines
+    assert d["odometry"][3, 0] == pytest.approx(0.3 + 0.025, abs=1e-6)
+    (tmp_path / "bad.log").write_text("FLASER 180 1 2 3\n")
+    with pytest.raises(ValueError, match="malformed FLASER"):
+        read_carmen(tmp_path / "bad.log")
+
+
+def test_map_info_plot_eval_on_a_small_log(tmp_path):
+    write_carmen(tmp_path / "run.log", n=60)
+    r = runner.invoke(app, ["map", str(tmp_path / "run.log"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    for key in ("source", "frames", "epmn", "smn", "timing", "params", "version"):
+        assert key in m
+    assert m["frames"] == 60 and m["smn"]["label_accuracy"] is None
+    assert {"nodes", "edges", "tqe", "position_error_m", "accuracy_0.1m"} <= set(m["epmn"])
+    assert (tmp_path / "o" / "figures" / "map.png").stat().st_size > 1000
+    rows = (tmp_path / "o" / "frames.csv").read_text().splitlines()
+    assert len(rows) == 61 and "episodic_node" in rows[0]
+    assert Memory.load(tmp_path / "o" / "map.db").n_frames_ == 60
+    r = runner.invoke(app, ["info", str(tmp_path / "o" / "map.db")])
+    assert r.exit_code == 0 and "places" in r.output
+    r = runner.invoke(app, ["plot", str(tmp_path / "o" / "map.db"), "--out", str(tmp_path / "p")])
+    assert r.exit_code == 0 and (tmp_path / "p" / "map.png").is_file()
+    r = runner.invoke(app, ["eval", str(tmp_path / "run.log"), "--map", str(tmp_path / "o" / "map.db"),
+                            "--out", str(tmp_path / "e")])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["epmn"]["accuracy_0.25m"] > 0.9
+
+
+def test_clear_errors(tmp_path):
+    r = runner.invoke(app, ["map", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "not found" in r.output
+    (tmp_path / "x.txt").write_text("hello\n")
+    r = runner.invoke(app, ["map", str(tmp_path / "x.txt"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "unknown source format" in r.output
+    (tmp_path / "bad.db").write_bytes(b"junk" * 100)
+    r = runner.invoke(app, ["info", str(tmp_path / "bad.db")])
+    assert r.exit_code == 2 and "not a readable topomem map" in r.output
+    r = runner.invoke(app, ["map", "sim:mars", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "unknown simulated world" in r.output
+
+
+def test_sim_source_frames():
+    src = open_source("sim:office:laps=1:seed=2")
+    frames = [f for _, f in zip(range(5), src.frames())]
+    assert frames[0].image.shape == (48, 64, 3) and frames[0].laser.shape == (180,)
+    assert all(f.label is not None for f in frames)
+    again = [f for _, f in zip(range(5), open_source("sim:office:laps=1:seed=2").frames())]
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(frames, again))
+
+
+@needs_data
+@pytest.mark.parametrize("seq", ["freiburg/seq1_cloudy1", "saarbruecken/seq1_cloudy1"])
+def test_cold_maps_with_sane_metrics(tmp_path, seq):
+    r = runner.invoke(app, ["map", str(DATA / "cold" / seq), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["epmn"]["accuracy_0.25m"] > 0.9
+    assert m["smn"]["label_accuracy"] > 0.8
+    assert m["epmn"]["nodes"] < m["frames"]
+
+
+@needs_data
+def test_carmen_intel_log_maps(tmp_path):
+    r = runner.invoke(app, ["map", str(DATA / "carmen" / "intel-corrected.log.gz"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["frames"] == 910 and m["epmn"]["accuracy_0.5m"] > 0.8
