@@ -94,6 +94,12 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         w.writeheader()
         w.writerows(rows)
     path = np.array([[r["true_x"], r["true_y"]] for r in rows])
+    if learned and learned.snapshots:
+        from .plots import figure_camera_strip
+
+        (out / "figures").mkdir(parents=True, exist_ok=True)
+        figure_camera_strip([s[1] for s in learned.snapshots], out / "figures" / "camera_strip.png",
+                            [f"frame {s[0]}: {s[2]}" for s in learned.snapshots])
     figure_run(mem, path, source.world, learned.nodes_over_time if learned else [],
                learned.tqe_over_time if learned else [], out / "figures", title=source.name)
     return result

@@ -55,6 +55,7 @@ class Pass:
     ms_per_frame: list[float] = field(default_factory=list)
     nodes_over_time: list[tuple[int, int]] = field(default_factory=list)  # (episodic, semantic)
     tqe_over_time: list[float] = field(default_factory=list)
+    snapshots: list[tuple[int, np.ndarray, str | None]] = field(default_factory=list)  # camera strip
 
 
 def _chunks(it, n):
@@ -89,7 +90,10 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             break
         feats = featurizer.batch(chunk)
         t_sense = (time.perf_counter() - t0) / len(chunk)
+        every = max(1, source.n_frames // 8)
         for fr, fv in zip(chunk, feats):
+            if fr.image is not None and fr.index % every == 0 and len(out.snapshots) < 8:
+                out.snapshots.append((fr.index, fr.image, fr.label))
             t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
