@@ -105,6 +105,18 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     return result
 
 
+def _load_map(map_file: Path, allow_empty: bool = False) -> Memory:
+    from .store import MapFileError
+
+    try:
+        mem = Memory.load(map_file)
+    except MapFileError as e:
+        _fail(str(e))
+    if mem.episodic is None and not allow_empty:
+        _fail(f"{map_file} holds an empty map")
+    return mem
+
+
 def _print_table(result: dict) -> None:
     t = Table(title=f"topomem: {result['source']} ({result['frames']} frames)")
     t.add_column("layer")
@@ -167,12 +179,7 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
 @app.command()
 def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
     """What a map file holds."""
-    from .store import MapFileError
-
-    try:
-        mem = Memory.load(map_file)
-    except MapFileError as e:
-        _fail(str(e))
+    mem = _load_map(map_file, allow_empty=True)
     c = Console(emoji=False)
     c.print(f"map {map_file}: {mem.n_frames_} frames learned, seed {mem.seed}, labels {mem.label_names()}")
     if mem.episodic is not None:
@@ -187,14 +194,8 @@ def plot(map_file: Path = typer.Argument(..., help="a map.db"),
          out: Path = typer.Option(Path("."), help="output folder")) -> None:
     """Draw a saved map: EPMN places and SMN regions."""
     from .plots import figure_run
-    from .store import MapFileError
 
-    try:
-        mem = Memory.load(map_file)
-    except MapFileError as e:
-        _fail(str(e))
-    if mem.episodic is None:
-        _fail(f"{map_file} holds an empty map")
+    mem = _load_map(map_file)
     g = mem.to_networkx()
     path = np.array([[d["x"], d["y"]] for _, d in g.nodes(data=True)])
     files = figure_run(mem, path, None, [], [], out, title=str(map_file))
