@@ -75,8 +75,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "kind": source.kind,
         "frames": metrics["frames"],
         "epmn": metrics["epmn"],
-        "smn": metrics["smn"] if any(r["label"] is not None for r in rows) else
-        {**metrics["smn"], "label_accuracy": None},
+        "smn": metrics["smn"],
         "timing": {"ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))},
         "condition": condition,
         "odometry_noise": odometry_noise,

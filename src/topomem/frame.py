@@ -21,3 +21,12 @@ class Frame:
     laser: np.ndarray | None = None  # ranges in metres, evenly spaced over the scan's field
     label: str | None = None  # true place label, when known
     features: np.ndarray | None = None  # precomputed sensory features, when the source has them
+
+
+def action_at(times: np.ndarray, poses: np.ndarray, i: int) -> tuple[float, float]:
+    """(turn rad, speed m/s) from frame i - 1 to frame i; (0, 0) for the first frame."""
+    if i == 0:
+        return 0.0, 0.0
+    dt = max(float(times[i] - times[i - 1]), 1e-6)
+    turn = float((poses[i, 2] - poses[i - 1, 2] + np.pi) % (2 * np.pi) - np.pi)
+    return turn, float(np.hypot(*(poses[i, :2] - poses[i - 1, :2])) / dt)

@@ -18,7 +18,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from ..frame import Frame
+from ..frame import Frame, action_at
 from ..sim import Camera, Laser, Odometry, build_office, tour
 from ..sim.motion import apply_alignment, read_places_lst
 from ..sim.stream import simulate
@@ -120,12 +120,7 @@ def _reference_nodes(path: Path) -> int | None:
 
 
 def _frame(i, times, poses, odo, label, image=None, laser=None) -> Frame:
-    if i:
-        dt = max(times[i] - times[i - 1], 1e-6)
-        turn = float((poses[i, 2] - poses[i - 1, 2] + math.pi) % (2 * math.pi) - math.pi)
-        speed = float(np.hypot(*(poses[i, :2] - poses[i - 1, :2])) / dt)
-    else:
-        turn = speed = 0.0
+    turn, speed = action_at(times, poses, i)
     return Frame(i, float(times[i] - times[0]), poses[i].copy(), odo[i].copy(), turn, speed, image, laser, label)
 
 

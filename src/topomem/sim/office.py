@@ -30,16 +30,16 @@ def build_office(seed: int = 0) -> World:
     xw = 3.0  # west corridor, x in [1, 3]
     c_lo, c_hi = 6.5, 8.5  # main corridor, y
     depth_n, depth_s = 5.0, 5.5
-    width_cells = lambda: float(rng.choice([3.5, 4.0, 4.5, 5.0, 5.5]))
+    room_width = lambda: float(rng.choice([3.5, 4.0, 4.5, 5.0, 5.5]))
 
     rooms: list[Room] = []
     walls: list[tuple[float, float, float, float]] = []  # wall rectangles (x0, y0, x1, y1)
     doors: list[tuple[float, float, float, float]] = []  # gaps cut after walls
 
-    def row(names, y_wall, y_far, side):
+    def row(names, y_wall, y_far):
         x = xw
         for i, name in enumerate(names):
-            w = width_cells()
+            w = room_width()
             x1 = x + w
             y0, y1 = sorted((y_wall, y_far))
             rooms.append(Room(label=name, name=f"{name}", outline=_rect(x, y0, x1, y1)))
@@ -54,8 +54,8 @@ def build_office(seed: int = 0) -> World:
             x = x1
         return x
 
-    xe_n = row(north, c_hi, c_hi + depth_n, "n")
-    xe_s = row(south, c_lo, c_lo - depth_s, "s")
+    xe_n = row(north, c_hi, c_hi + depth_n)
+    xe_s = row(south, c_lo, c_lo - depth_s)
     xe = max(xe_n, xe_s) + 1.5
     y_min, y_max = c_lo - depth_s, c_hi + depth_n
     rooms.append(Room(label="corridor", name="corridor-main", outline=_rect(xw, c_lo, xe, c_hi)))

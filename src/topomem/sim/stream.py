@@ -6,7 +6,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..frame import Frame
+from ..frame import Frame, action_at
 from .sensors import Camera, Laser, Odometry, frame_rng
 from .world import World
 
@@ -24,12 +24,7 @@ def simulate(world: World, times: np.ndarray, poses: np.ndarray, labels: Sequenc
     for i in range(len(poses)):
         pose = poses[i]
         render = world_poses[i]
-        if i:
-            dt = max(times[i] - times[i - 1], 1e-6)
-            turn = float((pose[2] - poses[i - 1, 2] + np.pi) % (2 * np.pi) - np.pi)
-            speed = float(np.hypot(*(pose[:2] - poses[i - 1, :2])) / dt)
-        else:
-            turn, speed = 0.0, 0.0
+        turn, speed = action_at(times, poses, i)
         label = labels[i] if labels is not None else world.label_at(render[:2])
         yield Frame(
             index=i, time=float(times[i]), pose=pose.copy(), odometry=odo[i].copy(), turn_rad=turn, speed_mps=speed,

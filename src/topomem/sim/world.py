@@ -43,7 +43,6 @@ class World:
     def __post_init__(self):
         self.occupied = np.ascontiguousarray(self.occupied, dtype=bool)
         self.origin = np.asarray(self.origin, float)[:2]
-        h, w = self.occupied.shape
         # metres to the nearest occupied cell, for sphere-traced rays and clearance
         self.clearance = (distance_transform_edt(~self.occupied) * self.resolution).astype(np.float32)
         self._room_raster = None
