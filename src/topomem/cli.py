@@ -65,7 +65,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
                 learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k))
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
-            metrics, rows = inference_pass(mem, source, learned.features if learned else None, featurizer, use_odo,
+            metrics, rows = inference_pass(mem, source, learned, featurizer, use_odo,
                                            truth, progress=lambda k: bar.advance(task, k))
     except ValueError as e:
         _fail(str(e))

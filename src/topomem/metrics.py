@@ -6,6 +6,7 @@ runs the sequence again through the frozen map from a fresh recurrent start and 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -56,6 +57,7 @@ class Pass:
     nodes_over_time: list[tuple[int, int]] = field(default_factory=list)  # (episodic, semantic)
     tqe_over_time: list[float] = field(default_factory=list)
     snapshots: list[tuple[int, np.ndarray, str | None]] = field(default_factory=list)  # camera strip
+    records: list[Frame] = field(default_factory=list)  # the frames without their sensor data
 
 
 def _chunks(it, n):
@@ -99,6 +101,7 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
             out.ms_per_frame.append(1e3 * (time.perf_counter() - t1 + t_sense))
             out.features.append(fv)
+            out.records.append(dataclasses.replace(fr, image=None, laser=None))
             out.frames.append({"episodic_node": est.episodic_node, "true": fr.pose[:2].copy()})
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
             x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
@@ -120,20 +123,23 @@ def node_truth(learned: Pass) -> dict[int, np.ndarray]:
     return {k: v[0] / v[1] for k, v in sums.items()}
 
 
-def inference_pass(mem: Memory, source: Source, features: list[np.ndarray] | None, featurizer: Featurizer,
+def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
                    use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
                    progress=None) -> tuple[dict, list[dict]]:
     """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
+
+    With `learned` (the learning pass over the same source) its frames and features are reused, so
+    the sensors are not simulated twice; without it the source is read and featurized again.
 
     With `truth` (node id -> true position), positions are scored against ground truth: the node's
     true position vs the frame's true pose (for drifting odometry)."""
     mem.reset_context()
     ep, sm = mem.episodic, mem.semantic
     rows = []
-    frames_iter = source.frames()
+    frames_iter = iter(learned.records) if learned is not None else source.frames()
     k = 0
     for chunk in _chunks(frames_iter, 32):
-        feats = features[k : k + len(chunk)] if features is not None else list(featurizer.batch(chunk))
+        feats = learned.features[k : k + len(chunk)] if learned is not None else list(featurizer.batch(chunk))
         k += len(chunk)
         for fr, fv in zip(chunk, feats):
             pos, heading = _inputs(fr, use_odometry)
