@@ -107,3 +107,44 @@ def test_carmen_intel_log_maps(tmp_path):
     assert r.exit_code == 0, r.output
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert m["frames"] == 910 and m["epmn"]["accuracy_0.5m"] > 0.8
+
+
+def _circle_source(name, n, radius, centre=(0.0, 0.0)):
+    from topomem.datasets.sources import Source
+    from topomem.frame import Frame
+
+    def frames():
+        for i in range(n):
+            a = 2 * np.pi * i / n
+            p = np.array([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), a + np.pi / 2])
+            f = np.concatenate([np.sin(p[:2, None] * np.arange(1, 5)).ravel(), [1.0]])
+            yield Frame(i, 0.2 * i, p, p.copy(), label="ring", features=f)
+
+    return Source(name, "test", n, frames)
+
+
+def test_eval_reports_what_lies_on_the_map():
+    from topomem.metrics import Featurizer, inference_pass, learn_pass
+
+    mem = Memory()
+    fz = Featurizer()
+    learned = learn_pass(mem, _circle_source("a", 400, 4.0), fz)
+    own, _ = inference_pass(mem, _circle_source("a", 400, 4.0), learned, fz)
+    assert own["epmn"]["on_map_share"] == 1.0 and own["epmn"]["accuracy_0.1m"] > 0.9
+    # another run: the same ring, then a ring 20 m away that the map never saw
+    from itertools import chain
+
+    near, far = _circle_source("b", 300, 4.0), _circle_source("c", 300, 4.0, centre=(20.0, 0.0))
+    both = _circle_source("bc", 600, 4.0)
+    both.frames = lambda: (dataclasses_replace(f, i) for i, f in enumerate(chain(near.frames(), far.frames())))
+    other, _ = inference_pass(mem, both, None, fz)
+    assert other["epmn"]["on_map_share"] == pytest.approx(0.5)
+    assert other["epmn"]["accuracy_0.1m"] < 0.55
+    assert other["epmn"]["accuracy_0.1m_on_map"] > 0.9
+    assert other["timing"]["ms_per_frame_median"] > 0
+
+
+def dataclasses_replace(frame, i):
+    import dataclasses
+
+    return dataclasses.replace(frame, index=i)

@@ -127,3 +127,18 @@ def test_cold_trajectory_stays_in_free_space():
     share = w.is_free(poses[:, :2]).mean()
     assert share > 0.95, share
     assert w.label_at(poses[0, :2]) is not None
+
+
+def test_rigid_transform_points_and_poses_agree(tmp_path):
+    import json
+
+    from topomem.sim.motion import Rigid2D
+
+    (tmp_path / "align.json").write_text(json.dumps({"theta_rad": math.pi / 2, "tx": 1.0, "ty": -2.0}))
+    t = Rigid2D.from_align_json(tmp_path / "align.json")
+    poses = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, math.pi / 2]])
+    out = t.poses(poses)
+    assert out[:, :2] == pytest.approx(t.points(poses[:, :2]))
+    assert out[0] == pytest.approx([1.0, -1.0, math.pi / 2])
+    assert out[1, :2] == pytest.approx([-1.0, -2.0]) and abs(out[1, 2]) == pytest.approx(math.pi)
+    assert apply_alignment(poses, tmp_path / "align.json") == pytest.approx(out)

@@ -45,7 +45,7 @@ def _load_params(config: Optional[Path]) -> MemoryParams:
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None) -> dict:
     from .datasets import open_source
-    from .metrics import Featurizer, inference_pass, learn_pass, node_truth
+    from .metrics import Featurizer, inference_pass, learn_pass, node_truth, timing
     from .plots import figure_run
 
     try:
@@ -69,14 +69,14 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
                                            truth, progress=lambda k: bar.advance(task, k))
     except ValueError as e:
         _fail(str(e))
-    ms = np.array(learned.ms_per_frame) if learned else np.array([np.nan])
     result = {
         "source": source.name,
         "kind": source.kind,
         "frames": metrics["frames"],
         "epmn": metrics["epmn"],
         "smn": metrics["smn"],
-        "timing": {"ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))},
+        # learning: sensors, features and both layers; eval: sensors, features and localization
+        "timing": timing(learned.ms_per_frame) if learned else metrics["timing"],
         "condition": condition,
         "odometry_noise": odometry_noise,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
@@ -100,7 +100,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         figure_camera_strip([s[1] for s in learned.snapshots], out / "figures" / "camera_strip.png",
                             [f"frame {s[0]}: {s[2]}" for s in learned.snapshots])
     figure_run(mem, path, source.world, learned.nodes_over_time if learned else [],
-               learned.tqe_over_time if learned else [], out / "figures", title=source.name)
+               learned.tqe_over_time if learned else [], out / "figures", title=source.name,
+               to_world=source.to_world)
     return result
 
 
@@ -129,6 +130,9 @@ def _print_table(result: dict) -> None:
     acc = "n/a (no labels)" if s["label_accuracy"] is None else f"{100 * s['label_accuracy']:.1f} % labels"
     t.add_row("SMN regions", str(s["nodes"]), str(s["edges"]), f"{s['tqe']:.4f}", acc)
     Console(emoji=False).print(t)
+    if e.get("accuracy_0.1m_on_map") is not None and e["on_map_share"] < 1.0:
+        Console(emoji=False).print(f"on the map (a place within 0.5 m): {100 * e['on_map_share']:.1f} % of frames, "
+                                   f"{100 * e['accuracy_0.1m_on_map']:.1f} % of those within 0.1 m")
     Console(emoji=False).print(f"time per frame: median {result['timing']['ms_per_frame_median']:.2f} ms, "
                     f"p99 {result['timing']['ms_per_frame_p99']:.2f} ms (sensors, features, both layers)")
 

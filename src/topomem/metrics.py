@@ -34,6 +34,8 @@ class Featurizer:
         f0 = frames[0]
         use = self.use
         if use == "auto":
+            if f0.features is not None:  # the source computed its own
+                return np.stack([f.features for f in frames])
             use = "camera" if f0.image is not None else "laser"
         parts = []
         if use in ("camera", "both"):
@@ -138,10 +140,14 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     rows = []
     frames_iter = iter(learned.records) if learned is not None else source.frames()
     k = 0
+    ms = []
+    t0 = time.perf_counter()
     for chunk in _chunks(frames_iter, 32):
         feats = learned.features[k : k + len(chunk)] if learned is not None else list(featurizer.batch(chunk))
         k += len(chunk)
+        t_sense = (time.perf_counter() - t0) / len(chunk)
         for fr, fv in zip(chunk, feats):
+            t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
             est = mem.localize(fv, pos, heading)
             eslot = ep.slot(est.episodic_node)
@@ -157,16 +163,44 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
                 "label": fr.label, "episodic_node": est.episodic_node, "semantic_node": est.semantic_node,
                 "predicted_label": est.label,
                 "node_x": float(node_pos[0]), "node_y": float(node_pos[1]),
+                "ref_x": float(ref[0]), "ref_y": float(ref[1]),
                 "position_error_m": float(np.linalg.norm(np.asarray(node_pos) - ref)),
                 "tqe_episodic": float(np.linalg.norm(x - w)),
                 "tqe_semantic": float(np.linalg.norm(w - sm.weights_[sslot])),
             })
+            ms.append(1e3 * (time.perf_counter() - t1 + t_sense))
         if progress:
             progress(len(chunk))
-    return summarize(mem, rows), rows
+        t0 = time.perf_counter()
+    if truth is not None:
+        nodes = np.array(list(truth.values()))
+    else:
+        nodes = ep.positions(ep.live_slots())
+    metrics = summarize(mem, rows, nodes)
+    metrics["timing"] = timing(ms)
+    return metrics, rows
 
 
-def summarize(mem: Memory, rows: list[dict]) -> dict:
+def timing(ms_per_frame: list[float]) -> dict:
+    ms = np.asarray(ms_per_frame, float)
+    return {"ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))}
+
+
+def _nearest_distance(points: np.ndarray, nodes: np.ndarray, chunk: int = 1024) -> np.ndarray:
+    out = np.empty(len(points))
+    for k in range(0, len(points), chunk):
+        p = points[k : k + chunk]
+        out[k : k + chunk] = np.sqrt(((p[:, None, :] - nodes[None, :, :]) ** 2).sum(-1).min(axis=1))
+    return out
+
+
+COVERED_M = 0.5  # a frame is on the map when some place lies within this distance
+
+
+def summarize(mem: Memory, rows: list[dict], node_positions: np.ndarray | None = None) -> dict:
+    """Metrics over per-frame rows. With the map's node positions, also the share of frames that
+    lie on the map (a place within COVERED_M) and the accuracy among those: what matters when
+    another run, which may go where the map never went, is localized against it."""
     err = np.array([r["position_error_m"] for r in rows])
     labelled = [r for r in rows if r["label"] is not None]
     epmn = {
@@ -177,6 +211,11 @@ def summarize(mem: Memory, rows: list[dict]) -> dict:
     }
     for t in THRESHOLDS_M:
         epmn[f"accuracy_{t}m"] = float(np.mean(err <= t))
+    if node_positions is not None and len(node_positions):
+        refs = np.array([[r["ref_x"], r["ref_y"]] for r in rows])
+        on_map = _nearest_distance(refs, node_positions) <= COVERED_M
+        epmn["on_map_share"] = float(on_map.mean())
+        epmn["accuracy_0.1m_on_map"] = float(np.mean(err[on_map] <= 0.1)) if on_map.any() else None
     smn = {
         "nodes": mem.semantic.n_nodes,
         "edges": mem.semantic.n_edges,

@@ -32,58 +32,76 @@ def _label_colours(labels):
     return {n: cmap(i % 20) for i, n in enumerate(names)}
 
 
+def _identity(xy: np.ndarray) -> np.ndarray:
+    return np.asarray(xy, float)
+
+
+def _node_xy(g, to_world) -> tuple[list, np.ndarray]:
+    ids = list(g.nodes)
+    xy = np.array([[g.nodes[n]["x"], g.nodes[n]["y"]] for n in ids]).reshape(-1, 2)
+    return ids, to_world(xy)
+
+
 def plot_path(ax, path: np.ndarray, world: World | None = None) -> None:
-    """The robot's path (N x 2, m) over the occupancy map."""
+    """The robot's path (N x 2, m, in the world's frame) over the occupancy map."""
     _draw_world(ax, world, rooms=True)
     ax.plot(path[:, 0], path[:, 1], "-", color="tab:red", lw=0.8)
     ax.plot(*path[0], "go", ms=5, label="start")
     ax.set(title="path", xlabel="x (m)", ylabel="y (m)", aspect="equal")
 
 
-def plot_episodic(ax, mem: Memory, world: World | None = None) -> None:
+def plot_episodic(ax, mem: Memory, world: World | None = None, to_world=_identity) -> None:
     """EPMN places and edges over the occupancy map."""
+    from matplotlib.collections import LineCollection
+
     _draw_world(ax, world)
     g = mem.to_networkx()
-    xy = {n: (d["x"], d["y"]) for n, d in g.nodes(data=True)}
-    segs = [(xy[a], xy[b]) for a, b, d in g.edges(data=True) if d["age"] is not None and a < b]
-    if segs:
-        from matplotlib.collections import LineCollection
-
-        ax.add_collection(LineCollection(segs, colors="tab:gray", linewidths=0.5))
-    pts = np.array(list(xy.values())) if xy else np.zeros((0, 2))
+    ids, pts = _node_xy(g, to_world)
+    row = {n: i for i, n in enumerate(ids)}
+    segs = [(pts[row[a]], pts[row[b]]) for a, b, d in g.edges(data=True) if d["age"] is not None and a < b]
+    ax.add_collection(LineCollection(segs, colors="tab:gray", linewidths=0.5))
     ax.scatter(pts[:, 0], pts[:, 1], s=4, c="tab:orange", zorder=3)
     ax.set(title=f"EPMN: {g.number_of_nodes()} places, {mem.episodic.n_edges} edges", xlabel="x (m)",
            ylabel="y (m)", aspect="equal")
 
 
-def plot_semantic(ax, mem: Memory, world: World | None = None) -> None:
+def plot_semantic(ax, mem: Memory, world: World | None = None, to_world=_identity) -> None:
     """SMN regions coloured by label, with the places they hold."""
+    from matplotlib.collections import LineCollection
+
     _draw_world(ax, world)
     g = mem.to_networkx()
     sg = mem.to_networkx("semantic")
     colours = _label_colours([d["label"] for _, d in sg.nodes(data=True)])
-    for n, d in g.nodes(data=True):
-        lab = sg.nodes[d["region"]]["label"]
-        ax.plot(d["x"], d["y"], ".", ms=2, color=colours.get(lab, "k"))
-    for a, b in sg.edges():
-        ax.plot([sg.nodes[a]["x"], sg.nodes[b]["x"]], [sg.nodes[a]["y"], sg.nodes[b]["y"]], "k-", lw=0.6)
+    ids, pts = _node_xy(g, to_world)
+    place_labels = [sg.nodes[g.nodes[n]["region"]]["label"] for n in ids]
+    sids, spts = _node_xy(sg, to_world)
+    srow = {n: i for i, n in enumerate(sids)}
+    ax.add_collection(LineCollection([(spts[srow[a]], spts[srow[b]]) for a, b in sg.edges()], colors="k",
+                                     linewidths=0.6))
+    slabels = [sg.nodes[n]["label"] for n in sids]
     for lab, c in colours.items():
-        pts = [(d["x"], d["y"]) for _, d in sg.nodes(data=True) if d["label"] == lab]
-        ax.scatter(*np.array(pts).T, s=40, color=c, edgecolors="k", label=lab, zorder=3)
+        here = np.array([l == lab for l in place_labels], bool)
+        ax.scatter(pts[here, 0], pts[here, 1], s=2, color=c)
+        mine = np.array([l == lab for l in slabels], bool)
+        ax.scatter(spts[mine, 0], spts[mine, 1], s=40, color=c, edgecolors="k", label=lab, zorder=3)
     if colours:
         ax.legend(fontsize=6, loc="best", markerscale=0.6)
     ax.set(title=f"SMN: {sg.number_of_nodes()} regions", xlabel="x (m)", ylabel="y (m)", aspect="equal")
 
 
 def figure_run(mem: Memory, path: np.ndarray, world: World | None, nodes_over_time, tqe_over_time,
-               out_dir: str | Path, title: str = "") -> list[Path]:
-    """Write map.png (path, EPMN, SMN) and growth.png (node counts and TQE over time) to out_dir."""
+               out_dir: str | Path, title: str = "", to_world=None) -> list[Path]:
+    """Write map.png (path, EPMN, SMN) and growth.png (node counts and TQE over time) to out_dir.
+    `to_world` maps the frames' positions into the world's frame (COLD: places.lst -> map)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    to_world = to_world or _identity
+    path = to_world(path)
     fig, axes = plt.subplots(1, 3, figsize=(18, 6.5))
     plot_path(axes[0], path, world)
-    plot_episodic(axes[1], mem, world)
-    plot_semantic(axes[2], mem, world)
+    plot_episodic(axes[1], mem, world, to_world)
+    plot_semantic(axes[2], mem, world, to_world)
     lo, hi = path.min(axis=0) - 1.0, path.max(axis=0) + 1.0
     for ax in axes:
         ax.set_xlim(lo[0], hi[0])

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..frame import Frame, action_at
 from ..sim import Camera, Laser, Odometry, build_office, tour
-from ..sim.motion import apply_alignment, read_places_lst
+from ..sim.motion import Rigid2D, read_places_lst
 from ..sim.stream import simulate
 from ..sim.world import World, load_ros_map
 
@@ -35,6 +35,7 @@ class Source:
     frames: Callable[[], Iterator[Frame]]  # a fresh iterator on every call
     world: World | None = None
     info: dict = field(default_factory=dict)
+    to_world: Callable[[np.ndarray], np.ndarray] | None = None  # frame poses -> world frame, for figures
 
 
 def _parse_options(parts: list[str]) -> dict[str, str]:
@@ -102,14 +103,15 @@ def _cold(path: Path, condition: str, odometry: Odometry, seed: int) -> Source:
         if not (path / need).is_file():
             raise FileNotFoundError(f"COLD folder {path} has no std_cam/ images and no {need} to simulate them")
     world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
-    # Frames report poses in this run's map frame, so the maps can be drawn over its occupancy grid.
-    # (Neither places.lst's frame nor the map frame is shared between runs of a lab.)
-    poses = apply_alignment(raw, path / "align.json")
+    # Frames report poses in places.lst's frame, which the runs of a lab share (each run's map frame
+    # differs), so that a map of one run can localize another; the sensors are simulated in this
+    # run's map frame, and figures are drawn there through `to_world`.
+    align = Rigid2D.from_align_json(path / "align.json")
     t = times - times[0]
     return Source(name, "cold", len(t),
-                  lambda: simulate(world, t, poses, labels, odometry=odometry, condition=condition, seed=seed),
-                  world, {"condition": condition, "reference_nodes": _reference_nodes(path),
-                          "align": str(path / "align.json")})
+                  lambda: simulate(world, t, align.poses(raw), labels, odometry=odometry, condition=condition,
+                                   seed=seed, frame_poses=raw),
+                  world, {"condition": condition, "reference_nodes": _reference_nodes(path)}, to_world=align.points)
 
 
 def _reference_nodes(path: Path) -> int | None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,16 +40,36 @@ def read_places_lst(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]
     return np.array(times), np.array(poses), labels, names
 
 
+@dataclass(frozen=True)
+class Rigid2D:
+    """p' = R(theta) p + (tx, ty), heading' = heading + theta."""
+
+    theta: float = 0.0
+    tx: float = 0.0
+    ty: float = 0.0
+
+    @classmethod
+    def from_align_json(cls, path: str | Path) -> "Rigid2D":
+        a = json.loads(Path(path).read_text())
+        return cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
+
+    def points(self, xy: np.ndarray) -> np.ndarray:
+        """Transform points (..., 2)."""
+        xy = np.asarray(xy, float)
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return np.stack((c * xy[..., 0] - s * xy[..., 1] + self.tx, s * xy[..., 0] + c * xy[..., 1] + self.ty), -1)
+
+    def poses(self, poses: np.ndarray) -> np.ndarray:
+        """Transform poses (N x 3)."""
+        out = np.empty_like(np.asarray(poses, float))
+        out[:, :2] = self.points(poses[:, :2])
+        out[:, 2] = (poses[:, 2] + self.theta + math.pi) % (2 * math.pi) - math.pi
+        return out
+
+
 def apply_alignment(poses: np.ndarray, align_path: str | Path) -> np.ndarray:
     """Map places.lst poses into the map frame: p_map = R(theta) p + t, heading + theta."""
-    a = json.loads(Path(align_path).read_text())
-    th, tx, ty = float(a["theta_rad"]), float(a["tx"]), float(a["ty"])
-    c, s = math.cos(th), math.sin(th)
-    out = np.empty_like(poses)
-    out[:, 0] = c * poses[:, 0] - s * poses[:, 1] + tx
-    out[:, 1] = s * poses[:, 0] + c * poses[:, 1] + ty
-    out[:, 2] = (poses[:, 2] + th + math.pi) % (2 * math.pi) - math.pi
-    return out
+    return Rigid2D.from_align_json(align_path).poses(poses)
 
 
 # ------------------------------------------------------------------ planning
