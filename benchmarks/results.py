@@ -1,6 +1,7 @@
 """Regenerate docs/results.md: the paper's protocol on the shared COLD runs and laser logs.
 
-Run: python benchmarks/results.py [--data ../shared/data] [--out out/results]
+Run: python benchmarks/results.py [--data ../shared/data] [--out out/results] [--quick]
+--quick runs only the paper protocol and the laser logs. Two runs go at a time (two cores).
 """
 
 from __future__ import annotations
@@ -9,13 +10,23 @@ import argparse
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-PAPER = {  # Table 3, cloudy 1-3 of each lab: acc EPMN %, acc SMN %
+PAPER = {  # Table 3 rows of the same names: acc EPMN %, acc SMN %
     "freiburg/seq1_cloudy1": (94.0, 94.4), "freiburg/seq2_cloudy1": (94.0, 96.4),
     "freiburg/seq3_cloudy1": (91.4, 94.3), "saarbruecken/seq1_cloudy1": (91.5, 92.0),
     "saarbruecken/seq2_cloudy1": (82.1, 83.0),
 }
+CROSS = [("freiburg", "seq1_cloudy1", "seq2_cloudy1"), ("freiburg", "seq1_cloudy1", "seq3_cloudy1"),
+         ("freiburg", "seq2_cloudy1", "seq1_cloudy1"), ("saarbruecken", "seq1_cloudy1", "seq2_cloudy1"),
+         ("saarbruecken", "seq2_cloudy1", "seq1_cloudy1")]
+LOGS = ("intel-corrected.log.gz", "freiburg-079-corrected.log.gz")
+
+HEAD = ("| run | frames | EPMN nodes | reference topomap nodes | TQE EPMN | TQE SMN | acc EPMN 0.1 m % | "
+        "acc EPMN 0.25 m % | acc SMN % | SMN nodes | paper EPMN / SMN % | ms/frame |\n|" + "---|" * 12)
+HEAD_EVAL = ("| run | map | frames | on the map % | acc EPMN 0.1 m % (on the map) | acc EPMN 0.25 m % | "
+             "acc SMN % | ms/frame |\n|" + "---|" * 8)
 
 
 def run(args: list[str]) -> dict:
@@ -24,52 +35,109 @@ def run(args: list[str]) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
-def row(name, m, paper=None):
+def pct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:.1f}"
+
+
+def row(name: str, m: dict, paper=None) -> str:
     e, s = m["epmn"], m["smn"]
-    la = "n/a" if s["label_accuracy"] is None else f"{100 * s['label_accuracy']:.1f}"
     p = f"{paper[0]:.1f} / {paper[1]:.1f}" if paper else ""
     ref = m.get("reference_topomap_nodes") or ""
     return (f"| {name} | {m['frames']} | {e['nodes']} ({e['nodes'] / m['frames']:.2f}/frame) | {ref} | {e['tqe']:.3f} | "
-            f"{s['tqe']:.3f} | {100 * e['accuracy_0.1m']:.1f} | {100 * e['accuracy_0.25m']:.1f} | {la} | {s['nodes']} | "
-            f"{p} | {m['timing']['ms_per_frame_median']:.2f} |")
+            f"{s['tqe']:.3f} | {pct(e['accuracy_0.1m'])} | {pct(e['accuracy_0.25m'])} | {pct(s['label_accuracy'])} | "
+            f"{s['nodes']} | {p} | {m['timing']['ms_per_frame_median']:.2f} |")
 
 
-HEAD = ("| run | frames | EPMN nodes | reference topomap nodes | TQE EPMN | TQE SMN | acc EPMN 0.1 m % | "
-        "acc EPMN 0.25 m % | acc SMN % | SMN nodes | paper EPMN / SMN % | ms/frame |\n|" + "---|" * 12)
+def row_eval(name: str, map_name: str, m: dict) -> str:
+    e, s = m["epmn"], m["smn"]
+    return (f"| {name} | {map_name} | {m['frames']} | {pct(e.get('on_map_share'))} | {pct(e['accuracy_0.1m'])} "
+            f"({pct(e.get('accuracy_0.1m_on_map'))}) | {pct(e['accuracy_0.25m'])} | {pct(s['label_accuracy'])} | "
+            f"{m['timing']['ms_per_frame_median']:.2f} |")
+
+
+def targets(results: dict[str, dict]) -> list[str]:
+    """Which paper-protocol rows meet the issue's targets, said plainly."""
+    lines = []
+    for name, m in results.items():
+        e, s = m["epmn"], m["smn"]
+        missed = []
+        if e["accuracy_0.1m"] < 0.95:
+            missed.append(f"EPMN {pct(e['accuracy_0.1m'])} % < 95 %")
+        if s["label_accuracy"] is not None and s["label_accuracy"] < 0.95:
+            missed.append(f"SMN {pct(s['label_accuracy'])} % < 95 %")
+        if e["nodes"] >= m["frames"] / 3:
+            missed.append(f"{e['nodes']} nodes >= a third of {m['frames']} frames")
+        lines.append(f"- {name}: " + ("all targets met" if not missed else "missed: " + "; ".join(missed)))
+    return lines
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
     ap.add_argument("--out", default="out/results")
-    ap.add_argument("--all", action="store_true", help="also sunny, night, drift and cross-run (slow)")
+    ap.add_argument("--quick", action="store_true", help="paper protocol and laser logs only")
     a = ap.parse_args()
     data, out = Path(a.data), Path(a.out)
-    seqs = list(PAPER)
-    lines = ["# Results", "", "Regenerate with `python benchmarks/results.py` (writes this file).", ""]
-    for title, extra in (("Paper protocol (cloudy rendering, recorded pose as odometry)", []),
-                         ("Sunny rendering", ["--condition", "sunny"]),
-                         ("Night rendering", ["--condition", "night"]),
-                         ("Odometry drift (level 1: ~2 % of distance), scored on ground truth", ["--odometry-noise", "1"]))[
-                         : None if a.all else 1]:
-        lines += [f"## {title}", "", HEAD]
-        for s in seqs:
-            tag = s.replace("/", "_") + "_" + "_".join(extra).replace("-", "")
-            m = run(["map", str(data / "cold" / s), "--out", str(out / tag), *extra])
-            lines.append(row(s, m, PAPER[s] if not extra else None))
-            print(lines[-1], flush=True)
-        lines.append("")
-    lines += ["## Cross-run localization (map one run, `eval` another of the same lab)", "", HEAD]
-    for lab, a_, b_ in (("freiburg", "seq1_cloudy1", "seq2_cloudy1"),) if a.all else ():
-        m = run(["eval", str(data / "cold" / lab / b_), "--map", str(out / f"{lab}_{a_}_" / "map.db"),
-                 "--out", str(out / f"eval_{lab}_{b_}_on_{a_}")])
-        lines.append(row(f"{lab}/{b_} on map of {a_}", m))
-    lines += ["", "## Laser logs (CARMEN, laser features, corrected pose as position)", "", HEAD]
-    for log in ("intel-corrected.log.gz", "freiburg-079-corrected.log.gz"):
-        m = run(["map", str(data / "carmen" / log), "--out", str(out / log.split(".")[0])])
-        lines.append(row(log, m))
-        print(lines[-1], flush=True)
-    Path("docs/results.md").write_text("\n".join(lines) + "\n")
+    cold = lambda s: str(data / "cold" / s)
+    jobs: dict[str, list[str]] = {}
+    sections = [("paper", []), ("sunny", ["--condition", "sunny"]), ("night", ["--condition", "night"]),
+                ("drift", ["--odometry-noise", "1"])]
+    for sec, extra in sections[: 1 if a.quick else None]:
+        for s in PAPER:
+            jobs[f"{sec}:{s}"] = ["map", cold(s), "--out", str(out / sec / s), *extra]
+    for log in LOGS:
+        jobs[f"log:{log}"] = ["map", str(data / "carmen" / log), "--out", str(out / "logs" / log)]
+    with ThreadPoolExecutor(2) as pool:
+        done = dict(zip(jobs, pool.map(run, jobs.values())))
+    evals: dict[str, tuple[str, dict]] = {}
+    if not a.quick:
+        ejobs = {}
+        for s in PAPER:  # the cloudy map, localizing the same run rendered at night and in sun
+            for cond in ("night", "sunny"):
+                ejobs[f"light:{s}:{cond}"] = (f"{s} ({cond})", f"{s} (cloudy)", ["eval", cold(s), "--map",
+                                              str(out / "paper" / s / "map.db"), "--condition", cond,
+                                              "--out", str(out / "light" / cond / s)])
+        for lab, m_, r_ in CROSS:
+            ejobs[f"cross:{lab}/{r_}:{m_}"] = (f"{lab}/{r_}", f"{lab}/{m_}", ["eval", cold(f"{lab}/{r_}"), "--map",
+                                               str(out / "paper" / f"{lab}/{m_}" / "map.db"),
+                                               "--out", str(out / "cross" / lab / f"{r_}_on_{m_}")])
+        with ThreadPoolExecutor(2) as pool:
+            res = list(pool.map(run, [j[2] for j in ejobs.values()]))
+        evals = {k: (j[0], j[1], r) for (k, j), r in zip(ejobs.items(), res)}
+
+    L = ["# Results", "",
+         "Regenerate with `python benchmarks/results.py` (this file; `--quick` for the paper protocol and the",
+         "laser logs only). Every row is one `topomem map` or `topomem eval` with `MemoryParams()` defaults",
+         "(docs/model-choices.md); output folders under `out/results/`.",
+         "",
+         "The shared COLD folders hold no images: the camera is simulated along the real trajectory in",
+         "the real occupancy map (64 x 48, random-weight CNN features), with the real place labels of",
+         "places.lst. Positions are places.lst's, which the runs of one lab share. Paper columns: Table 3's",
+         "EPMN / SMN accuracy for the sequence of the same name (recorded images, so not the same input).",
+         "", "## Paper protocol (cloudy rendering, recorded pose as odometry)", "", HEAD]
+    paper_rows = {}
+    for s in PAPER:
+        m = done[f"paper:{s}"]
+        paper_rows[s] = m
+        L.append(row(s, m, PAPER[s]))
+    L += ["", "Targets (EPMN >= 95 % at 0.1 m, SMN >= 95 %, fewer nodes than a third of the frames):", ""]
+    L += targets(paper_rows)
+    if not a.quick:
+        for sec, title in (("sunny", "Sunny rendering (map learned in sun)"),
+                           ("night", "Night rendering (map learned at night)"),
+                           ("drift", "Odometry drift (level 1, about 2 % of distance), scored on ground truth")):
+            L += ["", f"## {title}", "", HEAD]
+            L += [row(s, done[f"{sec}:{s}"]) for s in PAPER]
+        L += ["", "## Across lighting: the cloudy map localizing the same run at night and in sun", "", HEAD_EVAL]
+        L += [row_eval(n, mp, m) for k, (n, mp, m) in evals.items() if k.startswith("light:")]
+        L += ["", "## Cross-run: a map of one run localizing another run of the same lab", "",
+              "A frame is on the map when a place lies within 0.5 m of it; the other runs also drive where",
+              "the map's run never went.", "", HEAD_EVAL]
+        L += [row_eval(n, mp, m) for k, (n, mp, m) in evals.items() if k.startswith("cross:")]
+    L += ["", "## Laser logs (CARMEN; laser features; corrected pose as position; no labels)", "", HEAD]
+    L += [row(log, done[f"log:{log}"]) for log in LOGS]
+    Path("docs/results.md").write_text("\n".join(L) + "\n")
+    print("\n".join(L))
 
 
 if __name__ == "__main__":

@@ -43,13 +43,13 @@ def _load_params(config: Optional[Path]) -> MemoryParams:
 
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
-         features: str, mem: Memory | None = None) -> dict:
+         features: str, mem: Memory | None = None, topics: dict | None = None) -> dict:
     from .datasets import open_source
     from .metrics import Featurizer, inference_pass, learn_pass, node_truth, timing
     from .plots import figure_run
 
     try:
-        source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed)
+        source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics)
     except (FileNotFoundError, ValueError, ImportError) as e:
         _fail(str(e))
     learning = mem is None
@@ -105,6 +105,11 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     return result
 
 
+def _check_condition(condition: str) -> None:
+    if condition not in ("cloudy", "sunny", "night"):
+        _fail(f"unknown condition {condition!r}: use cloudy, sunny or night")
+
+
 def _load_map(map_file: Path, allow_empty: bool = False) -> Memory:
     from .store import MapFileError
 
@@ -152,11 +157,15 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             condition: str = typer.Option("cloudy", help="simulated light: cloudy, sunny or night"),
             odometry_noise: float = typer.Option(0.0, help="simulated wheel-odometry drift level (0 = recorded pose)"),
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
+            odom_topic: Optional[str] = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: the first)"),
+            image_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage"),
+            scan_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/LaserScan"),
+            label_topic: Optional[str] = typer.Option(None, help="bag topic of std_msgs/String place labels"),
             seed: int = typer.Option(0, help="seed")) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
-    if condition not in ("cloudy", "sunny", "night"):
-        _fail(f"unknown condition {condition!r}: use cloudy, sunny or night")
-    _print_table(_run(source, out, _load_params(config), seed, condition, odometry_noise, features))
+    _check_condition(condition)
+    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
+    _print_table(_run(source, out, _load_params(config), seed, condition, odometry_noise, features, topics=topics))
 
 
 @app.command("eval")
@@ -166,8 +175,14 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              condition: str = typer.Option("cloudy", help="simulated light"),
              odometry_noise: float = typer.Option(0.0, help="simulated odometry drift level"),
              features: str = typer.Option("auto", help="auto, camera, laser or both"),
+             odom_topic: Optional[str] = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: the first)"),
+             image_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage"),
+             scan_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/LaserScan"),
+             label_topic: Optional[str] = typer.Option(None, help="bag topic of std_msgs/String place labels"),
              seed: int = typer.Option(1, help="seed of this run's sensor noise")) -> None:
     """Localize another run against a saved map, without learning."""
+    _check_condition(condition)
+    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     from .store import MapFileError
 
     try:
@@ -176,7 +191,7 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
         _fail(str(e))
     if mem.episodic is None:
         _fail(f"{map_file} holds an empty map")
-    _print_table(_run(source, out, mem.params, seed, condition, odometry_noise, features, mem=mem))
+    _print_table(_run(source, out, mem.params, seed, condition, odometry_noise, features, mem=mem, topics=topics))
 
 
 @app.command()

@@ -48,8 +48,10 @@ def _parse_options(parts: list[str]) -> dict[str, str]:
     return out
 
 
-def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.0, seed: int = 0) -> Source:
-    """Open `spec` (see the module doc). Raises FileNotFoundError or ValueError naming the problem."""
+def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.0, seed: int = 0,
+                topics: dict[str, str | None] | None = None) -> Source:
+    """Open `spec` (see the module doc). `topics` chooses a bag's topics (odom_topic, image_topic,
+    scan_topic, label_topic). Raises FileNotFoundError or ValueError naming the problem."""
     odometry = Odometry.level(odometry_noise) if odometry_noise else Odometry()
     if spec.startswith("sim:"):
         parts = spec.split(":")
@@ -73,7 +75,7 @@ def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.
     if path.is_dir() and (path / "metadata.yaml").is_file() or path.suffix == ".bag":
         from .rosbag import open_rosbag
 
-        return open_rosbag(path)
+        return open_rosbag(path, **(topics or {}))
     if path.is_file() and _looks_like_carmen(path):
         return _carmen(path)
     raise ValueError(
