@@ -33,9 +33,10 @@ class Featurizer:
     def batch(self, frames: list[Frame]) -> np.ndarray:
         f0 = frames[0]
         use = self.use
+        if f0.features is not None and (use == "auto" or (f0.image is None and f0.laser is None)):
+            # computed by the source, or by this featurizer in the learning pass
+            return np.stack([f.features for f in frames])
         if use == "auto":
-            if f0.features is not None:  # the source computed its own
-                return np.stack([f.features for f in frames])
             use = "camera" if f0.image is not None else "laser"
         parts = []
         if use in ("camera", "both"):
@@ -54,12 +55,11 @@ class Pass:
     """Per-frame records of one pass over a source."""
 
     frames: list[dict] = field(default_factory=list)
-    features: list[np.ndarray] = field(default_factory=list)
     ms_per_frame: list[float] = field(default_factory=list)
     nodes_over_time: list[tuple[int, int]] = field(default_factory=list)  # (episodic, semantic)
     tqe_over_time: list[float] = field(default_factory=list)
     snapshots: list[tuple[int, np.ndarray, str | None]] = field(default_factory=list)  # camera strip
-    records: list[Frame] = field(default_factory=list)  # the frames without their sensor data
+    records: list[Frame] = field(default_factory=list)  # the frames with features, without sensor data
 
 
 def _chunks(it, n):
@@ -102,8 +102,7 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             pos, heading = _inputs(fr, use_odometry)
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
             out.ms_per_frame.append(1e3 * (time.perf_counter() - t1 + t_sense))
-            out.features.append(fv)
-            out.records.append(dataclasses.replace(fr, image=None, laser=None))
+            out.records.append(dataclasses.replace(fr, image=None, laser=None, features=fv))
             out.frames.append({"episodic_node": est.episodic_node, "true": fr.pose[:2].copy()})
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
             x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
@@ -139,12 +138,10 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     ep, sm = mem.episodic, mem.semantic
     rows = []
     frames_iter = iter(learned.records) if learned is not None else source.frames()
-    k = 0
     ms = []
     t0 = time.perf_counter()
     for chunk in _chunks(frames_iter, 32):
-        feats = learned.features[k : k + len(chunk)] if learned is not None else list(featurizer.batch(chunk))
-        k += len(chunk)
+        feats = featurizer.batch(chunk)  # the learning pass's records carry their features
         t_sense = (time.perf_counter() - t0) / len(chunk)
         for fr, fv in zip(chunk, feats):
             t1 = time.perf_counter()
