@@ -222,3 +222,12 @@ def test_semantic_gate_and_psi():
     sm.reset_context()
     res = sm.step(np.array([9.0, 9.0]))  # unlabelled input drops the label test
     assert res.inserted
+
+
+def test_winner_is_the_nearest_even_when_every_kernel_underflows():
+    # 40 and 60 units away: both K are exp(-hundreds) = 0.0 in floating point
+    net, (a, b) = layer_with([[0.0, 0.0], [100.0, 0.0]], context_dims=0)
+    net.reset_context()
+    res = net.step(np.array([160.0, 0.0]), learn=False)
+    assert net.kernel_[a] == 0.0 and net.kernel_[b] == 0.0
+    assert res.best == b and res.second == a

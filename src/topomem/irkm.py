@@ -206,17 +206,23 @@ class IRKM:
         self.prev_winner_ = -1
         self.kernel_[: self.high_] = np.where(self.alive_[: self.high_], 1.0, 0.0)
 
-    def kernel_values(self, x: np.ndarray, context: np.ndarray) -> np.ndarray:
-        """K_j(t) for every slot in [0, high_) (0 for dead slots), from the carried K_j(t-1)."""
+    def energies(self, x: np.ndarray, context: np.ndarray) -> np.ndarray:
+        """T_j = -ln K_j(t) = d_j / (2 sigma_i^2) + (1 - K_j(t-1)) / sigma^2 for every slot in
+        [0, high_) (inf for dead slots). The winner is chosen on T, not on K: far from every node
+        all K underflow to 0 and argmax K would pick slot 0, while T still orders the nodes."""
         p = self.params
         n = self.high_
         q = np.concatenate((p.alpha1 * x, p.alpha2 * context))
         qn = p.alpha1 * float(x @ x) + p.alpha2 * float(context @ context)
         d = self.sqnorm_[:n] - 2.0 * (self.state_[:n] @ q) + qn
         np.maximum(d, 0.0, out=d)
-        k = np.exp(-d / (2.0 * p.sigma_i2) + (self.kernel_[:n] - 1.0) / p.sigma2)
-        k[~self.alive_[:n]] = 0.0
-        return k
+        t = d / (2.0 * p.sigma_i2) + (1.0 - self.kernel_[:n]) / p.sigma2
+        t[~self.alive_[:n]] = np.inf
+        return t
+
+    def kernel_values(self, x: np.ndarray, context: np.ndarray) -> np.ndarray:
+        """K_j(t) for every slot in [0, high_) (0 for dead slots), from the carried K_j(t-1)."""
+        return np.exp(-self.energies(x, context))
 
     def may_insert(self, best: int, label: int) -> bool:
         """Extra insertion gate; the semantic layer adds its label test here."""
@@ -238,12 +244,12 @@ class IRKM:
         if learn and self.n_seen_ < 2:
             return self._seed_node(x, label)
         context = self.global_context()
-        k = self.kernel_values(x, context)
-        self.kernel_[: self.high_] = k
-        best = int(np.argmax(k))
-        activity = float(k[best])
-        k[best] = -1.0
-        second = int(np.argmax(k)) if self.n_nodes > 1 else -1
+        t = self.energies(x, context)
+        self.kernel_[: self.high_] = np.exp(-t)
+        best = int(np.argmin(t))
+        activity = float(self.kernel_[best])
+        t[best] = np.inf
+        second = int(np.argmin(t)) if self.n_nodes > 1 else -1
         if not learn:
             self.prev_winner_ = best
             return StepResult(best, best, second, activity, False)
