@@ -306,3 +306,29 @@ def test_localize_needs_a_map_and_does_not_learn():
 
 def test_version_exposed():
     assert topomem.__version__
+
+
+def test_replay_may_add_regions_but_never_places():
+    frames = [loop_frame(i) for i in range(120)]
+    mem = Memory(MemoryParams(replay="off"))
+    feed(mem, frames)
+    # relabel half the places: replaying them must open regions with the new label
+    ep = mem.episodic
+    z = mem.labels_.add("west")
+    ep.ensure_label_columns(z + 1)
+    mem.semantic.ensure_label_columns(z + 1)
+    west = ep.live_slots()[ep.positions(ep.live_slots())[:, 0] < 0]
+    ep.labels_[west] = 0.0
+    ep.labels_[west, z] = 5.0
+    n_ep, n_sm = ep.n_nodes, mem.semantic.n_nodes
+    k_ep = ep.kernel_[: ep.high_].copy()
+    k_sm = mem.semantic.kernel_[: mem.semantic.high_].copy()
+    mem.params = MemoryParams(replay="paper", replay_semantic_insertion=True)
+    mem.replay()
+    assert ep.n_nodes == n_ep
+    assert mem.semantic.n_nodes > n_sm
+    sm = mem.semantic
+    assert "west" in {mem.labels_.name(l) for l in sm.labels_of(sm.live_slots())}
+    assert np.array_equal(ep.kernel_[: ep.high_], k_ep)
+    assert np.array_equal(sm.kernel_[: k_sm.size], k_sm)
+    mem.check_consistency()

@@ -193,7 +193,8 @@ class Memory:
         self.recent_ = []
         if not starts:
             return 0
-        saved = (ep.kernel_.copy(), ep.prev_winner_, sm.kernel_.copy(), sm.prev_winner_)
+        # the live recurrent state; replay may add regions, so restore into the prefix only
+        saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
         for start in starts:
             seq = ep.replay_sequence(start, self.params.replay_depth)
@@ -202,9 +203,11 @@ class Memory:
             for u in seq:
                 z = ep.label_of(u)
                 res = ep.step(ep.weights_[u].copy(), z, insert=False, temporal=False)
-                sm.step(ep.weights_[res.winner].copy(), z, insert=False, temporal=False)
+                sm.step(ep.weights_[res.winner].copy(), z, insert=self.params.replay_semantic_insertion, temporal=False)
                 fed += 1
-        ep.kernel_, ep.prev_winner_, sm.kernel_, sm.prev_winner_ = saved
+        for layer, kernel, prev in saved:
+            layer.kernel_[: kernel.size] = kernel
+            layer.prev_winner_ = prev
         return fed
 
     def prune(self) -> tuple[list[int], list[int]]:

@@ -81,7 +81,8 @@ class MemoryParams:
     batch_size: int = 10  # frames per mini-batch (replay and pruning after each)
     replay: str = "recent"  # recent: bounded, from the last batch's winners; paper: every node; off
     replay_depth: int = 3  # K: steps after the start node
-    replay_random: int = 50  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
+    replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
+    replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time
 
     @classmethod
@@ -92,6 +93,7 @@ class MemoryParams:
             semantic=LayerParams(context="all"),
             position_scale_m=0.2,
             replay="paper",
+            replay_semantic_insertion=False,
         )
 
     def validate(self) -> None:
