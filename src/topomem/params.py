@@ -67,7 +67,7 @@ class LayerParams:
 # Measured defaults (docs/model-choices.md). Table 2 needs 4 wins before a node may spawn another,
 # too slow for 0.1 m at 5 cm per frame; sigma2 = 1.4 makes even a perfect map insert forever once
 # frames lie further apart than about l_p, because the recursion remembers the previous mismatch.
-_EPISODIC_DEFAULT = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
+_EPISODIC_DEFAULT = dict(rho_a=0.7, rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
 _SEMANTIC_DEFAULT = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
 
 
