@@ -46,12 +46,17 @@ class IRKM:
         width = self.dim + self.context_dims
         # Weight and context side by side so that one product gives both distances.
         self.state_ = np.zeros((cap, width))
-        self.sqnorm_ = np.zeros(cap)  # alpha1 |w|^2 + alpha2 |c|^2 per slot
+        # alpha1 |w|^2 + alpha2 |c|^2 per slot; inf on free slots, so that their distance is inf
+        # without a mask in the per-step pass
+        self.sqnorm_ = np.full(cap, np.inf)
         self.kernel_ = np.zeros(cap)  # carried K_j(t-1)
         self.regularity_ = np.ones(cap)
         self.alive_ = np.zeros(cap, dtype=bool)
         self.ids_ = np.full(cap, -1, dtype=np.int64)
         self.labels_ = np.zeros((cap, max(n_labels, 4)))  # V[j, l]
+        self._norm_weights = np.concatenate((np.full(self.dim, params.alpha1), np.full(self.context_dims, params.alpha2)))
+        self._c_input = 1.0 / (2.0 * params.sigma_i2)
+        self._c_recursion = 1.0 / params.sigma2
         self.edges_: dict[int, dict[int, int]] = {}  # slot -> {slot: age}
         self.next_: dict[int, dict[int, float]] = {}  # temporal counts P[m, n], by row
         self.prev_of_: dict[int, set[int]] = {}  # column index of P, for removal
@@ -121,7 +126,7 @@ class IRKM:
             return b
 
         self.state_ = grow(self.state_, 0.0)
-        self.sqnorm_ = grow(self.sqnorm_, 0.0)
+        self.sqnorm_ = grow(self.sqnorm_, np.inf)
         self.kernel_ = grow(self.kernel_, 0.0)
         self.regularity_ = grow(self.regularity_, 1.0)
         self.alive_ = grow(self.alive_, False)
@@ -140,12 +145,8 @@ class IRKM:
         self.labels_ = grown
 
     def _refresh_norm(self, slots) -> None:
-        p = self.params
-        w = self.state_[slots, : self.dim]
-        c = self.state_[slots, self.dim :]
-        self.sqnorm_[slots] = p.alpha1 * np.einsum("...i,...i->...", w, w) + p.alpha2 * np.einsum(
-            "...i,...i->...", c, c
-        )
+        rows = self.state_[slots]
+        self.sqnorm_[slots] = (rows * rows) @ self._norm_weights
 
     def _new_node(self, weight: np.ndarray, context: np.ndarray, kernel: float) -> int:
         if self.free_:
@@ -214,10 +215,14 @@ class IRKM:
         n = self.high_
         q = np.concatenate((p.alpha1 * x, p.alpha2 * context))
         qn = p.alpha1 * float(x @ x) + p.alpha2 * float(context @ context)
-        d = self.sqnorm_[:n] - 2.0 * (self.state_[:n] @ q) + qn
-        np.maximum(d, 0.0, out=d)
-        t = d / (2.0 * p.sigma_i2) + (1.0 - self.kernel_[:n]) / p.sigma2
-        t[~self.alive_[:n]] = np.inf
+        t = self.state_[:n] @ q
+        t *= -2.0
+        t += self.sqnorm_[:n]
+        t += qn
+        np.maximum(t, 0.0, out=t)  # rounding; free slots stay at inf
+        t *= self._c_input
+        t += self._c_recursion
+        t -= self._c_recursion * self.kernel_[:n]
         return t
 
     def kernel_values(self, x: np.ndarray, context: np.ndarray) -> np.ndarray:
@@ -245,7 +250,7 @@ class IRKM:
             return self._seed_node(x, label)
         context = self.global_context()
         t = self.energies(x, context)
-        self.kernel_[: self.high_] = np.exp(-t)
+        np.exp(np.negative(t), out=self.kernel_[: self.high_])
         best = int(np.argmin(t))
         activity = float(self.kernel_[best])
         t[best] = np.inf
@@ -303,18 +308,22 @@ class IRKM:
     def _adapt(self, best: int, x: np.ndarray, context: np.ndarray, label: int) -> None:
         """Eq. 9 increments for the winner and its neighbours, then Eq. 10 habituation."""
         p = self.params
-        nbrs = self.neighbours(best)
-        slots = np.concatenate(([best], nbrs))
+        row = self.edges_[best]
+        slots = np.empty(len(row) + 1, np.int64)
+        slots[0] = best
+        slots[1:] = np.fromiter(row, dtype=np.int64, count=len(row))
+        r = self.regularity_[slots]
         rates = np.full(slots.size, p.gamma_n)
         rates[0] = p.gamma_b
-        rates *= self.regularity_[slots] * self.rate_factor(best, label)
-        target = np.concatenate((x, context))
-        self.state_[slots] += rates[:, None] * (target[None, :] - self.state_[slots])
-        self._refresh_norm(slots)
+        rates *= r
+        rates *= self.rate_factor(best, label)
+        rows = self.state_[slots]
+        rows += rates[:, None] * (np.concatenate((x, context)) - rows)
+        self.state_[slots] = rows
+        self.sqnorm_[slots] = (rows * rows) @ self._norm_weights
         taus = np.full(slots.size, p.tau_n)
         taus[0] = p.tau_b
-        r = self.regularity_[slots]
-        self.regularity_[slots] = r + taus * p.lam * (1.0 - r) - taus
+        self.regularity_[slots] = r + taus * (p.lam * (1.0 - r) - 1.0)
 
     def _count_label(self, slot: int, label: int) -> None:
         """Eq. 19-21: reward the input's label, penalise the others, clamp at 0."""
@@ -368,7 +377,7 @@ class IRKM:
         self.kernel_[slot] = 0.0
         self.labels_[slot] = 0.0
         self.state_[slot] = 0.0
-        self.sqnorm_[slot] = 0.0
+        self.sqnorm_[slot] = np.inf
         self.regularity_[slot] = 1.0
         heapq.heappush(self.free_, slot)
         if self.prev_winner_ == slot:
@@ -439,6 +448,7 @@ class IRKM:
         self.ids_[:n] = arrays["ids"]
         self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
         self._refresh_norm(np.arange(n))
+        self.sqnorm_[:n][~self.alive_[:n]] = np.inf
         live = self.live_slots()
         self.id_to_slot_ = {int(self.ids_[s]): int(s) for s in live}
         self.edges_ = {int(s): {} for s in live}
