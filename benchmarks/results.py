@@ -25,8 +25,8 @@ LOGS = ("intel-corrected.log.gz", "freiburg-079-corrected.log.gz")
 
 HEAD = ("| run | frames | EPMN nodes | reference topomap nodes | TQE EPMN | TQE SMN | acc EPMN 0.1 m % | "
         "acc EPMN 0.25 m % | acc SMN % | SMN nodes | paper EPMN / SMN % | ms/frame |\n|" + "---|" * 12)
-HEAD_EVAL = ("| run | map | frames | on the map % | acc EPMN 0.1 m % (on the map) | acc EPMN 0.25 m % | "
-             "acc SMN % | ms/frame |\n|" + "---|" * 8)
+HEAD_EVAL = ("| run | map | frames | on the map % | a place within 0.1 m % | acc EPMN 0.1 m % (on the map) | "
+             "acc EPMN 0.25 m % | acc SMN % | ms/frame |\n|" + "---|" * 9)
 
 
 def run(args: list[str]) -> dict:
@@ -50,7 +50,8 @@ def row(name: str, m: dict, paper=None) -> str:
 
 def row_eval(name: str, map_name: str, m: dict) -> str:
     e, s = m["epmn"], m["smn"]
-    return (f"| {name} | {map_name} | {m['frames']} | {pct(e.get('on_map_share'))} | {pct(e['accuracy_0.1m'])} "
+    return (f"| {name} | {map_name} | {m['frames']} | {pct(e.get('on_map_share'))} | "
+            f"{pct(e.get('place_within_0.1m_share'))} | {pct(e['accuracy_0.1m'])} "
             f"({pct(e.get('accuracy_0.1m_on_map'))}) | {pct(e['accuracy_0.25m'])} | {pct(s['label_accuracy'])} | "
             f"{m['timing']['ms_per_frame_median']:.2f} |")
 
@@ -132,7 +133,8 @@ def main() -> None:
         L += [row_eval(n, mp, m) for k, (n, mp, m) in evals.items() if k.startswith("light:")]
         L += ["", "## Cross-run: a map of one run localizing another run of the same lab", "",
               "A frame is on the map when a place lies within 0.5 m of it; the other runs also drive where",
-              "the map's run never went.", "", HEAD_EVAL]
+              "the map's run never went. \"A place within 0.1 m\" is the share of frames for which the map has",
+              "any place within 0.1 m: the bound on the 0.1 m accuracy.", "", HEAD_EVAL]
         L += [row_eval(n, mp, m) for k, (n, mp, m) in evals.items() if k.startswith("cross:")]
     L += ["", "## Laser logs (CARMEN; laser features; corrected pose as position; no labels)", "", HEAD]
     L += [row(log, done[f"log:{log}"]) for log in LOGS]

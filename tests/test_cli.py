@@ -90,23 +90,53 @@ def test_sim_source_frames():
     assert all(np.array_equal(a.image, b.image) for a, b in zip(frames, again))
 
 
-@needs_data
-@pytest.mark.parametrize("seq", ["freiburg/seq1_cloudy1", "saarbruecken/seq1_cloudy1"])
-def test_cold_maps_with_sane_metrics(tmp_path, seq):
-    r = runner.invoke(app, ["map", str(DATA / "cold" / seq), "--out", str(tmp_path / "o")])
-    assert r.exit_code == 0, r.output
-    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
-    assert m["epmn"]["accuracy_0.25m"] > 0.9
-    assert m["smn"]["label_accuracy"] > 0.8
-    assert m["epmn"]["nodes"] < m["frames"]
+COLD_RUNS = ["freiburg/seq1_cloudy1", "freiburg/seq2_cloudy1", "freiburg/seq3_cloudy1",
+             "saarbruecken/seq1_cloudy1", "saarbruecken/seq2_cloudy1"]
+
+
+@pytest.fixture(scope="module")
+def cold_maps(tmp_path_factory):
+    """`topomem map` of every shared COLD run, once for the module."""
+    out = {}
+    for seq in COLD_RUNS:
+        d = tmp_path_factory.mktemp(seq.replace("/", "_"))
+        r = runner.invoke(app, ["map", str(DATA / "cold" / seq), "--out", str(d)])
+        assert r.exit_code == 0, r.output
+        out[seq] = d
+    return out
 
 
 @needs_data
-def test_carmen_intel_log_maps(tmp_path):
-    r = runner.invoke(app, ["map", str(DATA / "carmen" / "intel-corrected.log.gz"), "--out", str(tmp_path / "o")])
+@pytest.mark.parametrize("seq", COLD_RUNS)
+def test_cold_maps_with_sane_metrics(cold_maps, seq):
+    d = cold_maps[seq]
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["epmn"]["accuracy_0.1m"] > 0.9 and m["epmn"]["accuracy_0.25m"] > 0.99
+    assert m["smn"]["label_accuracy"] > 0.9
+    assert m["epmn"]["nodes"] < m["frames"] / 2 and m["smn"]["nodes"] < m["epmn"]["nodes"] / 4
+    assert (d / "figures" / "camera_strip.png").is_file()
+
+
+@needs_data
+def test_eval_a_freiburg_run_against_another(cold_maps, tmp_path):
+    r = runner.invoke(app, ["eval", str(DATA / "cold" / "freiburg" / "seq2_cloudy1"),
+                            "--map", str(cold_maps["freiburg/seq1_cloudy1"] / "map.db"), "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    # seq2 also drives where seq1 never went; where it overlaps, the map localizes it
+    assert 0.5 < m["epmn"]["on_map_share"] < 1.0
+    assert m["epmn"]["accuracy_0.1m_on_map"] > 0.3 and m["epmn"]["accuracy_0.25m"] > 0.5
+    assert m["smn"]["label_accuracy"] > 0.5
+
+
+@needs_data
+@pytest.mark.parametrize("log", ["intel-corrected.log.gz", "freiburg-079-corrected.log.gz"])
+def test_carmen_logs_map(tmp_path, log):
+    r = runner.invoke(app, ["map", str(DATA / "carmen" / log), "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
-    assert m["frames"] == 910 and m["epmn"]["accuracy_0.5m"] > 0.8
+    assert m["frames"] == {"intel-corrected.log.gz": 910, "freiburg-079-corrected.log.gz": 4791}[log]
+    assert m["epmn"]["accuracy_0.5m"] > 0.8 and m["smn"]["label_accuracy"] is None
 
 
 def _circle_source(name, n, radius, centre=(0.0, 0.0)):

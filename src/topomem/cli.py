@@ -21,6 +21,7 @@ from .params import MemoryParams
 app = typer.Typer(add_completion=False, help="topomem: a lifelong topological memory for mobile robots.",
                   no_args_is_help=True)
 console = Console(stderr=True, emoji=False)
+stdout = Console(emoji=False, soft_wrap=True)
 
 
 def _fail(msg: str) -> None:
@@ -134,11 +135,11 @@ def _print_table(result: dict) -> None:
               f"{100 * e['accuracy_0.1m']:.1f} % within 0.1 m")
     acc = "n/a (no labels)" if s["label_accuracy"] is None else f"{100 * s['label_accuracy']:.1f} % labels"
     t.add_row("SMN regions", str(s["nodes"]), str(s["edges"]), f"{s['tqe']:.4f}", acc)
-    Console(emoji=False).print(t)
+    stdout.print(t)
     if e.get("accuracy_0.1m_on_map") is not None and e["on_map_share"] < 1.0:
-        Console(emoji=False).print(f"on the map (a place within 0.5 m): {100 * e['on_map_share']:.1f} % of frames, "
+        stdout.print(f"on the map (a place within 0.5 m): {100 * e['on_map_share']:.1f} % of frames, "
                                    f"{100 * e['accuracy_0.1m_on_map']:.1f} % of those within 0.1 m")
-    Console(emoji=False).print(f"time per frame: median {result['timing']['ms_per_frame_median']:.2f} ms, "
+    stdout.print(f"time per frame: median {result['timing']['ms_per_frame_median']:.2f} ms, "
                     f"p99 {result['timing']['ms_per_frame_p99']:.2f} ms (sensors, features, both layers)")
 
 
@@ -147,7 +148,7 @@ def demo(out: Path = typer.Option(Path("topomem-demo"), help="output folder"),
          seed: int = typer.Option(0, help="seed of the office, sensors and memory")) -> None:
     """The built-in office, end to end: map it, score it, write map.db, metrics.json, frames.csv, figures."""
     _print_table(_run("sim:office:laps=2", out, MemoryParams(), seed, "cloudy", 0.0, "auto"))
-    Console(emoji=False).print(f"wrote {out}/map.db, metrics.json, frames.csv, figures/")
+    stdout.print(f"wrote {out}/map.db, metrics.json, frames.csv, figures/")
 
 
 @app.command("map")
@@ -198,7 +199,7 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
 def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
     """What a map file holds."""
     mem = _load_map(map_file, allow_empty=True)
-    c = Console(emoji=False)
+    c = stdout
     c.print(f"map {map_file}: {mem.n_frames_} frames learned, seed {mem.seed}, labels {mem.label_names()}")
     if mem.episodic is not None:
         c.print(f"EPMN: {mem.episodic.n_nodes} places, {mem.episodic.n_edges} edges, "
@@ -217,7 +218,7 @@ def plot(map_file: Path = typer.Argument(..., help="a map.db"),
     g = mem.to_networkx()
     path = np.array([[d["x"], d["y"]] for _, d in g.nodes(data=True)])
     files = figure_run(mem, path, None, [], [], out, title=str(map_file))
-    Console(emoji=False).print("wrote " + ", ".join(str(f) for f in files))
+    stdout.print("wrote " + ", ".join(str(f) for f in files))
 
 
 def main() -> None:  # pragma: no cover

@@ -210,8 +210,11 @@ def summarize(mem: Memory, rows: list[dict], node_positions: np.ndarray | None =
         epmn[f"accuracy_{t}m"] = float(np.mean(err <= t))
     if node_positions is not None and len(node_positions):
         refs = np.array([[r["ref_x"], r["ref_y"]] for r in rows])
-        on_map = _nearest_distance(refs, node_positions) <= COVERED_M
+        nearest = _nearest_distance(refs, node_positions)
+        on_map = nearest <= COVERED_M
         epmn["on_map_share"] = float(on_map.mean())
+        # the bound on accuracy_0.1m: frames for which the map has any place within 0.1 m
+        epmn["place_within_0.1m_share"] = float(np.mean(nearest <= 0.1))
         epmn["accuracy_0.1m_on_map"] = float(np.mean(err[on_map] <= 0.1)) if on_map.any() else None
     smn = {
         "nodes": mem.semantic.n_nodes,
