@@ -54,7 +54,7 @@ class Featurizer:
 class Pass:
     """Per-frame records of one pass over a source."""
 
-    frames: list[dict] = field(default_factory=list)
+    winners: list[int] = field(default_factory=list)  # EPMN winner id per frame
     ms_per_frame: list[float] = field(default_factory=list)
     nodes_over_time: list[tuple[int, int]] = field(default_factory=list)  # (episodic, semantic)
     tqe_over_time: list[float] = field(default_factory=list)
@@ -82,19 +82,11 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
                progress=None) -> Pass:
     """Feed every frame once (learning). Time per frame includes sensors and features."""
     out = Pass()
-    frames_iter = source.frames()
-    while True:
-        t0 = time.perf_counter()
-        chunk = []
-        for f in frames_iter:
-            chunk.append(f)
-            if len(chunk) == 32:
-                break
-        if not chunk:
-            break
+    every = max(1, source.n_frames // 8)
+    t0 = time.perf_counter()
+    for chunk in _chunks(source.frames(), 32):
         feats = featurizer.batch(chunk)
-        t_sense = (time.perf_counter() - t0) / len(chunk)
-        every = max(1, source.n_frames // 8)
+        t_sense = (time.perf_counter() - t0) / len(chunk)  # simulation or decoding, and features
         for fr, fv in zip(chunk, feats):
             if fr.image is not None and fr.index % every == 0 and len(out.snapshots) < 8:
                 out.snapshots.append((fr.index, fr.image, fr.label))
@@ -103,12 +95,13 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
             out.ms_per_frame.append(1e3 * (time.perf_counter() - t1 + t_sense))
             out.records.append(dataclasses.replace(fr, image=None, laser=None, features=fv))
-            out.frames.append({"episodic_node": est.episodic_node, "true": fr.pose[:2].copy()})
+            out.winners.append(est.episodic_node)
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
             x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
             out.tqe_over_time.append(float(np.linalg.norm(x - mem.episodic.weights_[mem.episodic.slot(est.episodic_node)])))
         if progress:
             progress(len(chunk))
+        t0 = time.perf_counter()
     mem.replay()  # the input stopped
     mem.prune()
     return out
@@ -116,12 +109,14 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
 
 def node_truth(learned: Pass) -> dict[int, np.ndarray]:
     """Each EPMN node's ground-truth position: mean true position of the frames it won (scoring only)."""
-    sums: dict[int, list] = {}
-    for r in learned.frames:
-        s = sums.setdefault(r["episodic_node"], [np.zeros(2), 0])
-        s[0] += r["true"]
-        s[1] += 1
-    return {k: v[0] / v[1] for k, v in sums.items()}
+    ids = np.array(learned.winners)
+    true = np.array([r.pose[:2] for r in learned.records])
+    order = np.unique(ids)
+    idx = np.searchsorted(order, ids)
+    sums = np.zeros((order.size, 2))
+    np.add.at(sums, idx, true)
+    counts = np.bincount(idx, minlength=order.size)
+    return {int(n): sums[i] / counts[i] for i, n in enumerate(order)}
 
 
 def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
