@@ -22,22 +22,32 @@ def cast_rays(world: World, origin: np.ndarray, angles: np.ndarray, max_range: f
     """Distance (m) from `origin` along each absolute angle (rad) to the first occupied cell,
     capped at max_range."""
     ox, oy = float(origin[0]), float(origin[1])
-    dx, dy = np.cos(angles), np.sin(angles)
-    t = np.zeros(angles.shape)
-    eps = 0.5 * world.resolution
-    active = np.ones(angles.shape, bool)
+    h, w = world.occupied.shape
+    gx, gy = float(world.origin[0]), float(world.origin[1])
+    res = world.resolution
+    clearance = world.clearance.ravel()
+    eps = 0.5 * res
+    out = np.zeros(angles.shape)
+    # the rays still travelling, compacted as they finish
+    idx = np.arange(angles.size)
+    dx, dy = np.cos(angles).ravel(), np.sin(angles).ravel()
+    t = np.zeros(angles.size)
     for _ in range(200):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        px, py = ox + t[idx] * dx[idx], oy + t[idx] * dy[idx]
-        r, c, inside = world.cells(np.stack((px, py), axis=-1))
-        step = np.where(inside, world.clearance[r, c], 0.0)
+        col = np.floor((ox + t * dx - gx) / res).astype(np.int64)
+        row = h - 1 - np.floor((oy + t * dy - gy) / res).astype(np.int64)
+        inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        step = np.where(inside, clearance[np.clip(row, 0, h - 1) * w + np.clip(col, 0, w - 1)], 0.0)
         hit = (step < eps) | ~inside
-        t[idx] += np.where(hit, 0.0, np.maximum(step - eps, eps))
-        done = hit | (t[idx] >= max_range)
-        active[idx[done]] = False
-    return np.minimum(t, max_range)
+        t += np.where(hit, 0.0, np.maximum(step - eps, eps))
+        done = hit | (t >= max_range)
+        if done.any():
+            out.flat[idx[done]] = t[done]
+            keep = ~done
+            idx, dx, dy, t = idx[keep], dx[keep], dy[keep], t[keep]
+            if idx.size == 0:
+                break
+    out.flat[idx] = t  # rays still open after the step budget
+    return np.minimum(out, max_range)
 
 
 @dataclass(frozen=True)
