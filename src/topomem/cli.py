@@ -143,6 +143,13 @@ def _print_table(result: dict) -> None:
                     f"p99 {result['timing']['ms_per_frame_p99']:.2f} ms (sensors, features, both layers)")
 
 
+# bag topics, shared by map and eval
+ODOM_TOPIC = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: the first)")
+IMAGE_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage")
+SCAN_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/LaserScan")
+LABEL_TOPIC = typer.Option(None, help="bag topic of std_msgs/String place labels")
+
+
 @app.command()
 def demo(out: Path = typer.Option(Path("topomem-demo"), help="output folder"),
          seed: int = typer.Option(0, help="seed of the office, sensors and memory")) -> None:
@@ -158,10 +165,8 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             condition: str = typer.Option("cloudy", help="simulated light: cloudy, sunny or night"),
             odometry_noise: float = typer.Option(0.0, help="simulated wheel-odometry drift level (0 = recorded pose)"),
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
-            odom_topic: Optional[str] = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: the first)"),
-            image_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage"),
-            scan_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/LaserScan"),
-            label_topic: Optional[str] = typer.Option(None, help="bag topic of std_msgs/String place labels"),
+            odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
+            scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
             seed: int = typer.Option(0, help="seed")) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
@@ -176,22 +181,13 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              condition: str = typer.Option("cloudy", help="simulated light"),
              odometry_noise: float = typer.Option(0.0, help="simulated odometry drift level"),
              features: str = typer.Option("auto", help="auto, camera, laser or both"),
-             odom_topic: Optional[str] = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: the first)"),
-             image_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage"),
-             scan_topic: Optional[str] = typer.Option(None, help="bag topic of sensor_msgs/LaserScan"),
-             label_topic: Optional[str] = typer.Option(None, help="bag topic of std_msgs/String place labels"),
+             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
+             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
              seed: int = typer.Option(1, help="seed of this run's sensor noise")) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
-    from .store import MapFileError
-
-    try:
-        mem = Memory.load(map_file)
-    except MapFileError as e:
-        _fail(str(e))
-    if mem.episodic is None:
-        _fail(f"{map_file} holds an empty map")
+    mem = _load_map(map_file)
     _print_table(_run(source, out, mem.params, seed, condition, odometry_noise, features, mem=mem, topics=topics))
 
 
