@@ -190,3 +190,38 @@ def test_node_truth_is_the_mean_true_position_of_won_frames():
     truth = node_truth(learned)
     assert set(truth) == {3, 7}
     assert truth[7] == pytest.approx([1.0, 1 / 3]) and truth[3] == pytest.approx([5.0, 5.0])
+
+
+def test_cold_folder_with_real_images_uses_them(tmp_path):
+    from PIL import Image
+
+    seq = tmp_path / "seq_with_images"
+    (seq / "std_cam").mkdir(parents=True)
+    lines = []
+    rng = np.random.default_rng(0)
+    for i in range(12):
+        name = f"t{1000 + 0.2 * i:.6f}_x{0.05 * i:.6f}_y0.000000_a0.000000.jpeg"
+        Image.fromarray(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)).save(seq / "std_cam" / name)
+        lines.append(f"{name} {'CR-A' if i < 6 else 'KT'}")
+    (seq / "places.lst").write_text("\n".join(lines) + "\n")
+    src = open_source(str(seq))
+    assert src.kind == "cold-images" and src.n_frames == 12
+    frames = list(src.frames())
+    assert frames[3].image.shape == (48, 64, 3) and frames[3].label == "CR-A"
+    assert frames[3].pose == pytest.approx([0.15, 0.0, 0.0]) and frames[3].time == pytest.approx(0.6)
+    expect = np.asarray(Image.open(seq / "std_cam" / lines[3].split()[0]).convert("RGB").resize((64, 48), Image.BILINEAR))
+    assert np.array_equal(frames[3].image, expect)
+    r = runner.invoke(app, ["map", str(seq), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["kind"] == "cold-images"
+
+
+def test_cold_folder_errors(tmp_path):
+    seq = tmp_path / "s"
+    seq.mkdir()
+    (seq / "places.lst").write_text("t1.0_x0.0_y0.0_a0.0.jpeg CR-A\nnot a cold line\n")
+    with pytest.raises(ValueError, match=r"places.lst:2: expected"):
+        open_source(str(seq))
+    (seq / "places.lst").write_text("t1.0_x0.0_y0.0_a0.0.jpeg CR-A\n")
+    with pytest.raises(FileNotFoundError, match="no std_cam/ images and no map/map.yaml"):
+        open_source(str(seq))
