@@ -332,3 +332,16 @@ def test_replay_may_add_regions_but_never_places():
     assert np.array_equal(ep.kernel_[: ep.high_], k_ep)
     assert np.array_equal(sm.kernel_[: k_sm.size], k_sm)
     mem.check_consistency()
+
+
+def test_paper_preset_is_table_2():
+    p = MemoryParams.paper()
+    for layer in (p.episodic, p.semantic):
+        assert (layer.alpha1, layer.alpha2, layer.sigma_i2, layer.sigma2) == (0.5, 0.5, 1.1, 1.4)
+        assert (layer.rho_a, layer.rho_r, layer.gamma_b, layer.gamma_n, layer.tau_b) == (0.75, 0.1, 0.2, 0.001, 0.5)
+        assert (layer.psi, layer.lam, layer.context) == (0.001, 1.05, "all")
+    assert p.replay == "paper" and p.batch_size == 10 and not p.replay_semantic_insertion
+    mem = Memory(p)
+    feed(mem, [loop_frame(i) for i in range(40)])
+    mem.check_consistency()
+    assert MemoryParams.from_dict(p.to_dict()) == p
