@@ -178,9 +178,6 @@ class IRKM:
         self.edges_[a].pop(b, None)
         self.edges_[b].pop(a, None)
 
-    def neighbours(self, slot: int) -> np.ndarray:
-        return np.fromiter(self.edges_[slot].keys(), dtype=np.int64, count=len(self.edges_[slot]))
-
     def _age_edges(self, slot: int) -> None:
         row = self.edges_[slot]
         for n in row:

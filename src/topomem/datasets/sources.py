@@ -19,7 +19,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from ..frame import Frame, action_at
-from ..sim import Camera, Laser, Odometry, build_office, tour
+from ..sim import Camera, Odometry, build_office, tour
 from ..sim.motion import Rigid2D, read_places_lst
 from ..sim.stream import simulate
 from ..sim.world import World, load_ros_map
