@@ -44,10 +44,10 @@ def _load_params(config: Optional[Path]) -> MemoryParams:
 
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
-         features: str, mem: Memory | None = None, topics: dict | None = None) -> dict:
+         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known") -> dict:
     from .datasets import open_source
-    from .metrics import Featurizer, inference_pass, learn_pass, node_truth, timing
-    from .plots import figure_run
+    from .metrics import Featurizer, inference_pass, learn_pass, map_ate, node_truth, timing
+    from .plots import figure_localization, figure_run
 
     try:
         source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics)
@@ -56,7 +56,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     learning = mem is None
     mem = mem or Memory(params, seed=seed)
     featurizer = Featurizer(features, seed=seed)
-    use_odo = odometry_noise > 0
+    # the localizer runs whenever the odometry is not the recorded pose
+    use_odo = odometry_noise > 0 or start == "unknown"
     out.mkdir(parents=True, exist_ok=True)
     learned = None
     try:
@@ -67,7 +68,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
             metrics, rows = inference_pass(mem, source, learned, featurizer, use_odo,
-                                           truth, progress=lambda k: bar.advance(task, k))
+                                           truth, progress=lambda k: bar.advance(task, k), start=start, seed=seed)
     except ValueError as e:
         _fail(str(e))
     result = {
@@ -76,6 +77,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "frames": metrics["frames"],
         "epmn": metrics["epmn"],
         "smn": metrics["smn"],
+        "localization": metrics["localization"],
         # learning: sensors, features and both layers; eval: sensors, features and localization
         "timing": timing(learned.ms_per_frame) if learned else metrics["timing"],
         "condition": condition,
@@ -86,8 +88,14 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "seed": seed,
         "version": __version__,
     }
+    if truth is not None:
+        result["epmn"]["map_ate_m"] = map_ate(mem, truth)
     if learning:
         mem.save(out / "map.db")
+        with open(out / "growth.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["frame", "episodic_nodes", "semantic_nodes"])
+            w.writerows((i, e, s) for i, (e, s) in enumerate(learned.nodes_over_time))
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
     with open(out / "frames.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
@@ -103,6 +111,10 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     figure_run(mem, path, source.world, learned.nodes_over_time if learned else [],
                learned.tqe_over_time if learned else [], out / "figures", title=source.name,
                to_world=source.to_world)
+    if use_odo:
+        figure_localization(mem, rows, source.world, out / "figures" / "localization.png",
+                            title=f"{source.name}: odometry noise {odometry_noise}, start {start}",
+                            to_world=source.to_world)
     return result
 
 
@@ -139,6 +151,12 @@ def _print_table(result: dict) -> None:
     if e.get("accuracy_0.1m_on_map") is not None and e["on_map_share"] < 1.0:
         stdout.print(f"on the map (a place within 0.5 m): {100 * e['on_map_share']:.1f} % of frames, "
                                    f"{100 * e['accuracy_0.1m_on_map']:.1f} % of those within 0.1 m")
+    loc = result.get("localization")
+    if loc and result.get("odometry_noise", 0) > 0 or (loc and loc.get("start") == "unknown"):
+        rel = loc["relocalized_after_frames"]
+        stdout.print(f"localization: {100 * loc['accuracy_0.25m']:.1f} % within 0.25 m, median {loc['median_error_m']:.3f} m "
+                     f"(raw odometry {loc['odometry_median_error_m']:.2f} m); "
+                     + ("never relocalized" if rel is None else f"relocalized after {rel} frames"))
     stdout.print(f"time per frame: median {result['timing']['ms_per_frame_median']:.2f} ms, "
                     f"p99 {result['timing']['ms_per_frame_p99']:.2f} ms (sensors, features, both layers)")
 
@@ -181,14 +199,19 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              condition: str = typer.Option("cloudy", help="simulated light"),
              odometry_noise: float = typer.Option(0.0, help="simulated odometry drift level"),
              features: str = typer.Option("auto", help="auto, camera, laser or both"),
+             start: str = typer.Option("known", help="known: the run starts at its true pose; unknown: its odometry "
+                                       "is moved by a seeded random rigid transform and only the images can place it"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-             seed: int = typer.Option(1, help="seed of this run's sensor noise")) -> None:
+             seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start")) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
+    if start not in ("known", "unknown"):
+        _fail(f"unknown --start {start!r}: use known or unknown")
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     mem = _load_map(map_file)
-    _print_table(_run(source, out, mem.params, seed, condition, odometry_noise, features, mem=mem, topics=topics))
+    _print_table(_run(source, out, mem.params, seed, condition, odometry_noise, features, mem=mem, topics=topics,
+                      start=start))
 
 
 @app.command()

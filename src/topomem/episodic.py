@@ -11,17 +11,13 @@ import math
 
 import numpy as np
 
+from .geometry import wrap_angle
 from .irkm import IRKM
 from .params import LayerParams
 
 # Running sums kept per directed link m -> n.
 LINK_FIELDS = ("count", "duration_s", "distance_m", "dx_m", "dy_m", "sin_turn", "cos_turn")
 _COUNT, _DUR, _DIST, _DX, _DY, _SIN, _COS = range(len(LINK_FIELDS))
-
-
-def wrap_angle(a: float) -> float:
-    """Angle in radians folded into [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class EpisodicLayer(IRKM):
@@ -36,6 +32,10 @@ class EpisodicLayer(IRKM):
         self.links_: dict[tuple[int, int], np.ndarray] = {}
         self.links_from_: dict[int, set[int]] = {}  # m -> {n}, for removal
         self.links_to_: dict[int, set[int]] = {}
+        # per slot: the mean viewing direction (cos, sin) of the frames the place won, and the
+        # frame count at which it was made (the localizer does not take the newest as evidence)
+        self.view_ = np.zeros((self.state_.shape[0], 2))
+        self.born_ = np.zeros(self.state_.shape[0], dtype=np.int64)
         # The last frame at the current place: x, y, heading (rad), time (s), odometer (m).
         self.anchor_: np.ndarray | None = None
         self.odometer_m_ = 0.0
@@ -48,9 +48,55 @@ class EpisodicLayer(IRKM):
         """Stored (x, y) in metres of the given slots."""
         return self.state_[slots, self.n_features : self.dim] * self.position_scale_m
 
+    def move_places(self, slots: np.ndarray, xy: np.ndarray) -> None:
+        """Set the stored positions (metres) of the given slots, e.g. after a loop closure."""
+        self.state_[slots, self.n_features : self.dim] = np.asarray(xy, float) / self.position_scale_m
+        self._refresh_norm(slots)
+
+    def appearance(self, features: np.ndarray) -> np.ndarray:
+        """Cosine between unit-norm `features` and each slot's stored features, slots [0, high_)
+        (-inf for free slots). One product over the map; the norms come from the cached squared
+        norms when the layer carries no context."""
+        n, nf = self.high_, self.n_features
+        feats = self.state_[:n, :nf]
+        dots = feats @ features
+        if self.context_dims == 0:
+            pos = self.state_[:n, nf : self.dim]
+            sq = self.sqnorm_[:n] / self.params.alpha1 - (pos * pos).sum(1)
+        else:
+            sq = np.einsum("ij,ij->i", feats, feats)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = dots / np.sqrt(np.maximum(sq, 1e-12))
+        cos[~self.alive_[:n]] = -np.inf
+        return cos
+
+    def see(self, slot: int, heading: float, frame: int, inserted: bool) -> None:
+        """Record that `slot` won a frame seen at `heading` (rad): a running mean of the viewing
+        direction (rate gamma_b; a new place takes the frame's), and its birth frame."""
+        u = np.array([math.cos(heading), math.sin(heading)])
+        if inserted:
+            self.view_[slot] = u
+            self.born_[slot] = frame
+        else:
+            self.view_[slot] += self.params.gamma_b * (u - self.view_[slot])
+
+    def _ensure_capacity(self, n: int) -> None:
+        cap = self.state_.shape[0]
+        super()._ensure_capacity(n)
+        new = self.state_.shape[0]
+        if new > cap and hasattr(self, "view_"):
+            view = np.zeros((new, 2))
+            view[:cap] = self.view_
+            born = np.zeros(new, dtype=np.int64)
+            born[:cap] = self.born_
+            self.view_, self.born_ = view, born
+
     # ------------------------------------------------------------ procedural links
-    def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float) -> None:
-        """Accumulate the action of a transition prev -> winner, measured from the last frame at prev."""
+    def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float
+                      ) -> tuple[bool, np.ndarray] | None:
+        """Accumulate the action of a transition prev -> winner, measured from the last frame at prev.
+        Returns (whether the link is new, the motion (dx, dy, dtheta) in the frame of the last pose
+        at prev) for a transition, None otherwise."""
         pose = np.array([x, y, heading, time])
         if self.last_pose_ is not None:
             self.odometer_m_ += math.hypot(x - self.last_pose_[0], y - self.last_pose_[1])
@@ -63,14 +109,18 @@ class EpisodicLayer(IRKM):
             turn = wrap_angle(heading - a[2])
             key = (prev, winner)
             stats = self.links_.get(key)
-            if stats is None:
+            new = stats is None
+            if new:
                 stats = np.zeros(len(LINK_FIELDS))
                 self.links_[key] = stats
                 self.links_from_.setdefault(prev, set()).add(winner)
                 self.links_to_.setdefault(winner, set()).add(prev)
-            stats += (1.0, time - a[3], here[4] - a[4], c * ddx + s * ddy, -s * ddx + c * ddy,
-                      math.sin(turn), math.cos(turn))
+            rel = np.array([c * ddx + s * ddy, -s * ddx + c * ddy, turn])
+            stats += (1.0, time - a[3], here[4] - a[4], rel[0], rel[1], math.sin(turn), math.cos(turn))
+            self.anchor_ = here
+            return new, rel
         self.anchor_ = here
+        return None
 
     def break_motion(self) -> None:
         """Forget the anchor so that the next transition is not taken as a drivable action."""
@@ -97,6 +147,8 @@ class EpisodicLayer(IRKM):
         }
 
     def on_remove(self, slot: int) -> None:
+        self.view_[slot] = 0.0
+        self.born_[slot] = 0
         for n in self.links_from_.pop(slot, set()):
             self.links_.pop((slot, n), None)
             self.links_to_[n].discard(slot)
@@ -133,6 +185,8 @@ class EpisodicLayer(IRKM):
             + (list(self.anchor_) if self.anchor_ is not None else [np.nan] * 5)
             + (list(self.last_pose_) if self.last_pose_ is not None else [np.nan] * 4)
         )
+        arrays["view"] = self.view_[: self.high_].copy()
+        arrays["born"] = self.born_[: self.high_].copy()
         meta.update(n_features=self.n_features, position_scale_m=self.position_scale_m)
         return arrays, meta
 
@@ -144,6 +198,12 @@ class EpisodicLayer(IRKM):
             self.links_[(m, n)] = row[2:].copy()
             self.links_from_.setdefault(m, set()).add(n)
             self.links_to_.setdefault(n, set()).add(m)
+        n = self.high_
+        if "view" in arrays:  # maps written before the localizer have no viewing directions
+            if arrays["view"].shape != (n, 2) or arrays["born"].shape != (n,):
+                raise ValueError("episodic view/born arrays do not match the layer's size")
+            self.view_[:n] = arrays["view"]
+            self.born_[:n] = arrays["born"]
         motion = arrays["motion"]
         self.odometer_m_ = float(motion[0])
         self.anchor_ = None if np.isnan(motion[1]) else motion[1:6].copy()

@@ -10,7 +10,9 @@ import networkx as nx
 import numpy as np
 
 from .episodic import EpisodicLayer
+from .geometry import relative_pose
 from .labels import LabelSet
+from .localize import Candidates, Localizer
 from .params import MemoryParams
 from .semantic import SemanticLayer
 
@@ -26,6 +28,9 @@ class Estimate:
     activity: float  # EPMN winner's activity a_b in (0, 1]
     semantic_activity: float
     inserted: bool  # this frame created the place
+    pose: np.ndarray  # the robot's (x, y, heading) in the map frame: the input pose, or the localizer's
+    confidence: float  # share of the belief near `pose` (1 when the input is the recorded pose)
+    localized: bool  # the memory knows where the robot is; False while it is lost
 
 
 class Memory:
@@ -53,6 +58,10 @@ class Memory:
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
+        # odometry input (observe/localize with odometry=True): the belief over the robot's pose
+        self.localizer_ = Localizer(params.localizer, seed=self.seed)
+        self.last_odometry_: np.ndarray | None = None  # the previous frame's odometry pose
+        self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
 
     # ------------------------------------------------------------ input checks
     @property
@@ -94,10 +103,17 @@ class Memory:
         self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx)
 
     # ------------------------------------------------------------ frames
-    def observe(self, features, position, heading=None, label=None, time=None) -> Estimate:
+    def observe(self, features, position, heading=None, label=None, time=None, odometry: bool = False) -> Estimate:
         """Learn one frame: features (any length, scaled to unit norm), position (x, y) metres,
-        heading radians, label a place name, time seconds. Returns the estimate for this frame."""
+        heading radians, label a place name, time seconds. Returns the estimate for this frame.
+
+        With `odometry=True` the position and heading are the robot's odometry, which may drift
+        and may live in any frame: only its increment since the last frame is used. The memory
+        then learns at its own map-frame estimate (the localizer's), closes loops where the images
+        recognize a known place, and corrects the places since the last confident match."""
         f, p = self._check_frame(features, position, heading, time)
+        if odometry and heading is None:
+            raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
         LabelSet.check(label)
         if self.episodic is None:
             self._build(f.size)
@@ -109,37 +125,113 @@ class Memory:
             sm.ensure_label_columns(z + 1)
         t = self._frame_time(time)
         h = self._frame_heading(p, heading)
+        if odometry:
+            pose, conf, ok = self._track(f, np.array([p[0], p[1], h]), learning=True)
+        else:
+            pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
-        res = ep.step(ep.encode(f, p), z)
+        res = ep.step(ep.encode(f, pose[:2]), z)
+        ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
+        # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         sres = sm.step(ep.weights_[res.winner].copy(), z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
-        est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted)
+        est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok)
         if self.n_frames_ % self.params.batch_size == 0:
             self.replay()
             self.prune()
         return est
 
-    def localize(self, features, position, heading=None) -> Estimate:
-        """The estimate for a frame without learning; the recurrent context keeps running."""
+    def localize(self, features, position, heading=None, odometry: bool = False) -> Estimate:
+        """The estimate for a frame without learning; the recurrent context keeps running.
+        With `odometry=True` the position and heading are odometry (see `observe`): the localizer
+        tracks the robot on the map from the odometry increments and the images."""
         if self.episodic is None or self.episodic.n_nodes == 0:
             raise ValueError("this memory is empty: observe frames before localizing")
         f, p = self._check_frame(features, position, heading, None)
+        if odometry:
+            if heading is None:
+                raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
+            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]), learning=False)
+        else:
+            pose, conf, ok = np.array([p[0], p[1], 0.0 if heading is None else float(heading)]), 1.0, True
         ep, sm = self.episodic, self.semantic
-        res = ep.step(ep.encode(f, p), learn=False)
+        res = ep.step(ep.encode(f, pose[:2]), learn=False)
         sres = sm.step(ep.weights_[res.winner].copy(), learn=False)
-        return self._estimate(res.winner, res.activity, sres.winner, sres.activity, False)
+        return self._estimate(res.winner, res.activity, sres.winner, sres.activity, False, pose, conf, ok)
 
     def reset_context(self) -> None:
-        """Start the recurrence afresh (C = 0, every K = 1), as for a new run."""
+        """Start the recurrence afresh (C = 0, every K = 1), as for a new run. A run fed as
+        odometry then starts where its first odometry pose says (its frame is the map frame);
+        call `relocalize` after this for a start anywhere else."""
         if self.episodic is not None:
             self.episodic.reset_context()
             self.semantic.reset_context()
             self.episodic.break_motion()
         self.last_position_ = None
         self.last_time_ = None
+        self.last_odometry_ = None
+        self.start_ = "odometry"
+
+    def relocalize(self, pose=None) -> None:
+        """Restart the belief over the robot's pose. With `pose` (x, y, heading in the map frame)
+        the next odometry frame is taken to be there; with None the robot may be anywhere on the
+        map (a kidnapped robot): the belief starts uniform and converges from what it sees."""
+        if pose is not None:
+            q = np.asarray(pose, dtype=np.float64)
+            if q.shape != (3,) or not np.all(np.isfinite(q)):
+                raise ValueError(f"pose must be three finite numbers (x, y, heading), got {pose!r}")
+            self.start_ = q.copy()
+        else:
+            self.start_ = "unknown"
+        self.last_odometry_ = None
+        if self.episodic is not None:
+            self.episodic.break_motion()
+
+    # ------------------------------------------------------------ the localizer
+    def _track(self, f: np.ndarray, odo: np.ndarray, learning: bool) -> tuple[np.ndarray, float, bool]:
+        """One frame of the belief: predict by the odometry increment, correct by appearance."""
+        loc = self.localizer_
+        if self.last_odometry_ is None:
+            if isinstance(self.start_, str) and self.start_ == "unknown":
+                ep = self.episodic
+                loc.start_unknown(ep.positions(ep.live_slots()) if ep is not None else np.zeros((0, 2)))
+            else:
+                loc.start_at(odo if isinstance(self.start_, str) else self.start_)
+        else:
+            loc.predict(relative_pose(self.last_odometry_, odo))
+        self.last_odometry_ = odo
+        loc.correct(self._candidates(f, learning, None if loc.lost_ else loc.pose_))
+        return loc.estimate()
+
+    def _candidates(self, f: np.ndarray, learning: bool, near: np.ndarray | None) -> Candidates | None:
+        """The places that look most like this frame, and the places nearest the last estimate
+        `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
+        even when aliased places elsewhere look better). While learning, the places made in the
+        last `young_frames` frames are left out: they were placed by this very odometry, so they
+        are no evidence against its drift."""
+        ep = self.episodic
+        if ep is None or ep.n_nodes == 0:
+            return None
+        lp = self.params.localizer
+        cos = ep.appearance(f)
+        if learning:
+            cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
+        k = min(lp.candidates, cos.size)
+        top = np.argpartition(-cos, k - 1)[:k]
+        if near is not None and lp.local_candidates:
+            d2 = ((ep.positions(slice(0, ep.high_)) - near[:2]) ** 2).sum(1)
+            d2[~np.isfinite(cos)] = np.inf
+            m = min(lp.local_candidates, d2.size)
+            local = np.argpartition(d2, m - 1)[:m]
+            top = np.union1d(top, local)
+        top = top[np.isfinite(cos[top])]
+        if top.size == 0:
+            return None
+        c = cos[top]
+        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (c - c.max())))
 
     def _frame_time(self, time) -> float:
         if time is not None:
@@ -158,9 +250,13 @@ class Memory:
                 return math.atan2(d[1], d[0])
         return self.last_heading_
 
-    def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool) -> Estimate:
+    def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
+                  confidence: float, localized: bool) -> Estimate:
         ep, sm = self.episodic, self.semantic
         return Estimate(
+            pose=pose,
+            confidence=float(confidence),
+            localized=bool(localized),
             episodic_node=int(ep.ids_[e]),
             semantic_node=int(sm.ids_[s]),
             label=self.labels_.name(sm.label_of(s)),

@@ -15,6 +15,7 @@ import numpy as np
 from .datasets.sources import Source
 from .features import RandomCNN, laser_features
 from .frame import Frame
+from .geometry import align_rigid, rigid_transform
 from .memory import Memory
 
 THRESHOLDS_M = (0.1, 0.25, 0.5)
@@ -78,6 +79,14 @@ def _inputs(frame: Frame, use_odometry: bool):
     return p[:2], float(p[2])
 
 
+def unknown_start_transform(seed: int) -> tuple[float, float, float]:
+    """The seeded rigid transform (tx, ty m, theta rad) that `--start unknown` applies to a run's
+    odometry, so that its frame has nothing to do with the map's: only the images can place it."""
+    rng = np.random.Generator(np.random.PCG64([int(seed), 0x5A27]))
+    tx, ty = rng.uniform(-100.0, 100.0, 2)
+    return float(tx), float(ty), float(rng.uniform(-np.pi, np.pi))
+
+
 def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry: bool = False,
                progress=None) -> Pass:
     """Feed every frame once (learning). Time per frame includes sensors and features."""
@@ -92,12 +101,12 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
                 out.snapshots.append((fr.index, fr.image, fr.label))
             t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
-            est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
+            est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry)
             out.ms_per_frame.append(1e3 * (time.perf_counter() - t1 + t_sense))
             out.records.append(dataclasses.replace(fr, image=None, laser=None, features=fv))
             out.winners.append(est.episodic_node)
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
-            x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
+            x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])
             out.tqe_over_time.append(float(np.linalg.norm(x - mem.episodic.weights_[mem.episodic.slot(est.episodic_node)])))
         if progress:
             progress(len(chunk))
@@ -121,15 +130,26 @@ def node_truth(learned: Pass) -> dict[int, np.ndarray]:
 
 def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
                    use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
-                   progress=None) -> tuple[dict, list[dict]]:
+                   progress=None, start: str = "known", seed: int = 0) -> tuple[dict, list[dict]]:
     """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
 
     With `learned` (the learning pass over the same source) its frames and features are reused, so
     the sensors are not simulated twice; without it the source is read and featurized again.
 
     With `truth` (node id -> true position), positions are scored against ground truth: the node's
-    true position vs the frame's true pose (for drifting odometry)."""
+    true position vs the frame's true pose (for drifting odometry).
+
+    With `use_odometry` the memory's localizer places every frame from the odometry increments and
+    the images. `start="unknown"` first moves the odometry by a seeded random rigid transform and
+    starts the belief uniform over the map (a kidnapped robot); "known" starts at the first
+    odometry pose, which is the true one."""
+    if start not in ("known", "unknown"):
+        raise ValueError(f"start must be 'known' or 'unknown', got {start!r}")
     mem.reset_context()
+    move = unknown_start_transform(seed) if start == "unknown" else None
+    if move is not None:
+        use_odometry = True
+        mem.relocalize(None)
     ep, sm = mem.episodic, mem.semantic
     rows = []
     frames_iter = iter(learned.records) if learned is not None else source.frames()
@@ -138,16 +158,22 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     for chunk in _chunks(frames_iter, 32):
         feats = featurizer.batch(chunk)  # the learning pass's records carry their features
         t_sense = (time.perf_counter() - t0) / len(chunk)
-        for fr, fv in zip(chunk, feats):
+        odo_in = np.array([f.odometry for f in chunk]) if use_odometry else None
+        if move is not None:
+            odo_in = rigid_transform(odo_in, *move)
+        for k, (fr, fv) in enumerate(zip(chunk, feats)):
             t1 = time.perf_counter()
-            pos, heading = _inputs(fr, use_odometry)
-            est = mem.localize(fv, pos, heading)
+            if use_odometry:
+                pos, heading = odo_in[k, :2], float(odo_in[k, 2])
+            else:
+                pos, heading = _inputs(fr, False)
+            est = mem.localize(fv, pos, heading, odometry=use_odometry)
             eslot = ep.slot(est.episodic_node)
             sslot = sm.slot(est.semantic_node)
-            x = ep.encode(fv / (np.linalg.norm(fv) or 1.0), pos)
+            x = ep.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])
             w = ep.weights_[eslot]
             node_pos = est.position if truth is None else truth.get(est.episodic_node, est.position)
-            ref = fr.pose[:2] if truth is not None else pos
+            ref = fr.pose[:2] if (truth is not None or use_odometry) else pos
             rows.append({
                 "index": fr.index, "time": fr.time,
                 "true_x": fr.pose[0], "true_y": fr.pose[1], "true_heading": fr.pose[2],
@@ -159,6 +185,8 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
                 "position_error_m": float(np.linalg.norm(np.asarray(node_pos) - ref)),
                 "tqe_episodic": float(np.linalg.norm(x - w)),
                 "tqe_semantic": float(np.linalg.norm(w - sm.weights_[sslot])),
+                "est_x": float(est.pose[0]), "est_y": float(est.pose[1]), "est_heading": float(est.pose[2]),
+                "confidence": est.confidence, "localized": est.localized,
             })
             ms.append(1e3 * (time.perf_counter() - t1 + t_sense))
         if progress:
@@ -169,8 +197,61 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     else:
         nodes = ep.positions(ep.live_slots())
     metrics = summarize(mem, rows, nodes)
+    metrics["localization"] = localization_metrics(rows, nodes)
+    metrics["localization"]["start"] = start
     metrics["timing"] = timing(ms)
     return metrics, rows
+
+
+RELOCALIZED_M = 0.5  # a relocalized estimate stays within this distance ...
+RELOCALIZED_FRAMES = 20  # ... for this many frames in a row
+
+
+def relocalized_after(err: np.ndarray) -> int | None:
+    """The first frame from which the estimate stays within RELOCALIZED_M of the truth for
+    RELOCALIZED_FRAMES frames (None if never)."""
+    ok = (np.asarray(err) <= RELOCALIZED_M).astype(np.int64)
+    n = RELOCALIZED_FRAMES
+    if ok.size < n:
+        return None
+    run = np.convolve(ok, np.ones(n, dtype=np.int64), mode="valid")  # run[i] = sum ok[i:i+n]
+    hit = np.flatnonzero(run == n)
+    return int(hit[0]) if hit.size else None
+
+
+def localization_metrics(rows: list[dict], node_positions: np.ndarray | None = None) -> dict:
+    """The estimate against ground truth (scoring only), and the raw odometry for comparison."""
+    est = np.array([[r["est_x"], r["est_y"]] for r in rows])
+    true = np.array([[r["true_x"], r["true_y"]] for r in rows])
+    odo = np.array([[r["odom_x"], r["odom_y"]] for r in rows])
+    err = np.linalg.norm(est - true, axis=1)
+    out = {
+        "accuracy_0.25m": float(np.mean(err <= 0.25)),
+        "accuracy_0.5m": float(np.mean(err <= 0.5)),
+        "median_error_m": float(np.median(err)),
+        "odometry_median_error_m": float(np.median(np.linalg.norm(odo - true, axis=1))),
+        "relocalized_after_frames": relocalized_after(err),
+        "localized_share": float(np.mean([bool(r["localized"]) for r in rows])),
+        # reported localized but more than 0.5 m off: what a lost robot must never be
+        "false_localized_share": float(np.mean([bool(r["localized"]) and e > RELOCALIZED_M for r, e in zip(rows, err)])),
+    }
+    if node_positions is not None and len(node_positions):
+        on_map = _nearest_distance(true, node_positions) <= COVERED_M
+        out["accuracy_0.5m_on_map"] = float(np.mean(err[on_map] <= 0.5)) if on_map.any() else None
+    return out
+
+
+def map_ate(mem: Memory, truth: dict[int, np.ndarray]) -> float | None:
+    """RMS distance between each live place's stored position and its ground-truth position (the
+    mean true position of the frames it won), after the best rigid alignment (as evo's APE)."""
+    ep = mem.episodic
+    ids = [i for i in truth if i in ep.id_to_slot_]
+    if len(ids) < 3:
+        return None
+    stored = ep.positions([ep.slot(i) for i in ids])
+    ref = np.array([truth[i] for i in ids])
+    r, t = align_rigid(stored, ref)
+    return float(np.sqrt(np.mean(np.sum((stored @ r.T + t - ref) ** 2, axis=1))))
 
 
 def timing(ms_per_frame: list[float]) -> dict:

@@ -64,6 +64,56 @@ class LayerParams:
             raise ValueError(f"LayerParams.context must be one of {CONTEXT_MODES}, got {self.context!r}")
 
 
+@dataclass(frozen=True)
+class LocalizerParams:
+    """The belief over the robot's pose on the map (topomem.localize), used whenever the input
+    position is odometry rather than the recorded pose. Defaults measured (docs/localization.md)."""
+
+    n_particles: int = 256  # pose hypotheses
+    candidates: int = 16  # places offered per frame: the best by appearance
+    local_candidates: int = 8  # and the places nearest the last estimate
+    appearance_kappa: float = 10.0  # appearance likelihood exp(kappa (cos - best cos))
+    place_sigma_m: float = 0.3  # how far from a place a hypothesis may be and still see it
+    heading_kappa: float = 2.0  # how much a place's viewing direction must agree
+    floor: float = 0.3  # likelihood of a hypothesis near no candidate place
+    trans_noise: float = 0.1  # motion noise: share of the distance driven
+    trans_floor_m: float = 0.005
+    rot_noise: float = 0.1  # share of the angle turned
+    rot_per_m: float = 0.05  # rad per metre driven
+    rot_floor_rad: float = 0.005
+    resample_ess: float = 0.5  # resample when the effective sample size falls below this share
+    alpha_slow: float = 0.01  # augmented MCL: long-term mean likelihood rate
+    alpha_fast: float = 0.2  # short-term rate
+    inject_floor: float = 0.02  # share of hypotheses redrawn at the best places every frame
+    inject_max: float = 0.5
+    inject_lost: float = 0.9  # share redrawn on the first frame of an unknown start
+    inject_sigma_m: float = 0.1
+    inject_weight: float = 0.5  # an injected hypothesis's weight, relative to the mean, while lost
+    inject_weight_tracking: float = 0.01  # and while the belief is localized
+    inject_sigma_rad: float = 0.15
+    start_sigma_m: float = 0.05
+    start_sigma_rad: float = 0.02
+    cluster_m: float = 0.5  # the estimate is the mean of the strongest cluster of this radius
+    confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
+    settle_frames: int = 5  # an unknown start is not localized before this many frames
+    young_frames: int = 30  # mapping: places younger than this are not evidence (they are the odometry)
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int" or isinstance(f.default, int):
+                if isinstance(v, bool) or not isinstance(v, int) or v < (1 if f.name in ("n_particles", "candidates") else 0):
+                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= 1, got {v!r}")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
+        for name in ("place_sigma_m", "cluster_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):
+            if getattr(self, name) > 1:
+                raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
+
+
 # Measured defaults (docs/model-choices.md). Table 2 needs 4 wins before a node may spawn another,
 # too slow for 0.1 m at 5 cm per frame; sigma2 = 1.4 makes even a perfect map insert forever once
 # frames lie further apart than about l_p, because the recursion remembers the previous mismatch.
@@ -84,6 +134,7 @@ class MemoryParams:
     replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
     replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time
+    localizer: LocalizerParams = field(default_factory=LocalizerParams)
 
     @classmethod
     def paper(cls) -> "MemoryParams":
@@ -99,6 +150,7 @@ class MemoryParams:
     def validate(self) -> None:
         self.episodic.validate()
         self.semantic.validate()
+        self.localizer.validate()
         if not (math.isfinite(self.position_scale_m) and self.position_scale_m > 0):
             raise ValueError(f"MemoryParams.position_scale_m must be > 0 metres, got {self.position_scale_m!r}")
         if not isinstance(self.batch_size, int) or self.batch_size < 1:
@@ -131,4 +183,10 @@ class MemoryParams:
                     raise ValueError(f"unknown {key} layer parameter(s): {sorted(bad)}")
                 base = getattr(cls(), key)
                 d[key] = dataclasses.replace(base, **sub)
+        if "localizer" in d:
+            sub = dict(d["localizer"])
+            bad = set(sub) - {f.name for f in dataclasses.fields(LocalizerParams)}
+            if bad:
+                raise ValueError(f"unknown localizer parameter(s): {sorted(bad)}")
+            d["localizer"] = LocalizerParams(**sub)
         return cls(**d)

@@ -129,6 +129,39 @@ def figure_run(mem: Memory, path: np.ndarray, world: World | None, nodes_over_ti
     return files
 
 
+def figure_localization(mem: Memory, rows: list[dict], world: World | None, out_file: str | Path,
+                        title: str = "", to_world=None) -> Path:
+    """The localizer's estimate, the raw odometry and the truth over the map, and the error over time."""
+    to_world = to_world or _identity
+    true = to_world(np.array([[r["true_x"], r["true_y"]] for r in rows]))
+    est = to_world(np.array([[r["est_x"], r["est_y"]] for r in rows]))
+    odo = to_world(np.array([[r["odom_x"], r["odom_y"]] for r in rows]))
+    fig, (ax, a2) = plt.subplots(1, 2, figsize=(15, 6.5), gridspec_kw={"width_ratios": [1.6, 1]})
+    _draw_world(ax, world)
+    _, places = _node_xy(mem.to_networkx(), to_world)
+    if len(places):
+        ax.scatter(places[:, 0], places[:, 1], s=5, c="0.6", label="places")
+    ax.plot(odo[:, 0], odo[:, 1], "-", c="tab:red", lw=1, alpha=0.8, label="raw odometry")
+    ax.plot(true[:, 0], true[:, 1], "-", c="k", lw=1.5, label="truth")
+    lost = np.array([not r["localized"] for r in rows])
+    ax.scatter(est[~lost, 0], est[~lost, 1], s=4, c="tab:blue", label="estimate (localized)")
+    ax.scatter(est[lost, 0], est[lost, 1], s=4, c="tab:orange", label="estimate (lost)")
+    lo = np.minimum(true.min(0), est.min(0)) - 1.0
+    hi = np.maximum(true.max(0), est.max(0)) + 1.0
+    ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal", title=title)
+    ax.legend(loc="best", fontsize=8)
+    err = np.linalg.norm(est - true, axis=1)
+    a2.semilogy(np.maximum(err, 1e-3), lw=1, label="estimate")
+    a2.semilogy(np.maximum(np.linalg.norm(odo - true, axis=1), 1e-3), lw=1, c="tab:red", label="raw odometry")
+    a2.axhline(0.25, c="0.5", ls="--", lw=1)
+    a2.set(xlabel="frame", ylabel="error against truth (m)", title="position error")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_file, dpi=110)
+    plt.close(fig)
+    return Path(out_file)
+
+
 def figure_camera_strip(images: list[np.ndarray], out_file: str | Path, titles=None) -> Path:
     """A strip of camera frames along a route."""
     fig, axes = plt.subplots(1, len(images), figsize=(2.2 * len(images), 2.0))

@@ -53,9 +53,14 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
         "last_time": memory.last_time_,
         "last_position": None if memory.last_position_ is None else memory.last_position_.tolist(),
         "last_heading": memory.last_heading_,
+        "last_odometry": None if memory.last_odometry_ is None else memory.last_odometry_.tolist(),
+        "start": memory.start_ if isinstance(memory.start_, str) else list(map(float, memory.start_)),
         "layers": {},
     }
     arrays: dict[str, np.ndarray] = {}
+    larr, lmeta = memory.localizer_.get_state()
+    meta["localizer"] = lmeta
+    arrays.update({f"localizer/{k}": v for k, v in larr.items()})
     if memory.episodic is not None:
         for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
             arr, lmeta = layer.get_state()
@@ -162,6 +167,15 @@ def load_memory(path: Path):
     mem.last_time_ = meta["last_time"]
     mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"])
     mem.last_heading_ = meta["last_heading"]
+    if "localizer" in meta:  # maps written before the localizer start it afresh
+        mem.last_odometry_ = None if meta["last_odometry"] is None else np.array(meta["last_odometry"], dtype=float)
+        start = meta["start"]
+        mem.start_ = start if isinstance(start, str) else np.array(start, dtype=float)
+        try:
+            mem.localizer_.set_state({k[len("localizer/"):]: v for k, v in arrays.items() if k.startswith("localizer/")},
+                                     meta["localizer"])
+        except (KeyError, ValueError, TypeError) as e:
+            raise MapFileError(f"{path} holds a damaged localizer state: {e}") from None
     layers = meta["layers"]
     if layers:
         mem._build(int(layers["episodic"]["n_features"]))

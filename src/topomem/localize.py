@@ -1,0 +1,214 @@
+"""Where the robot is on the learned map: a belief from odometry increments and what it sees.
+
+The belief is a set of weighted pose hypotheses (particles) in the map frame. Each frame:
+
+1. `predict` moves every hypothesis by the odometry *increment* since the last frame (in the robot
+   frame), with noise that grows with the motion. The absolute odometry is never used, so a run
+   whose odometry lives in a frame unrelated to the map is handled like any other.
+2. `correct` weighs the hypotheses by what the camera sees, through the memory: the memory hands
+   over the few places whose stored features look most like the frame (their position, heading and
+   appearance score), and a hypothesis is as likely as the appearance of the places around it.
+   Aliased places (corridors look alike) simply leave several clusters alive; the odometry between
+   frames moves them apart until the sequence decides.
+3. A share of the hypotheses is re-drawn at the best-looking places when the evidence says the
+   belief has lost the robot (the short-term mean likelihood falls below the long-term one, as in
+   augmented MCL), plus a small constant share: this is what relocalizes a kidnapped robot.
+
+`estimate` returns the pose of the strongest cluster and its confidence: the share of belief within
+`cluster_m` of it. The estimate is `localized` only when that share is high and the belief has
+seen enough frames since its start.
+
+The filter's state is a few explicit arrays (`particles_`, `weights_`, the two likelihood averages
+and its RNG), saved with the map. Nothing here reads ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import compose_increment, wrap_angle
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """The places the memory offers for one frame: what the robot might be looking at."""
+
+    xy: np.ndarray  # (K, 2) stored positions, metres, map frame
+    heading: np.ndarray  # (K, 2) mean viewing direction as a vector (cos, sin), length <= 1
+    score: np.ndarray  # (K,) appearance likelihood relative to the best candidate, in (0, 1]
+
+
+class Localizer:
+    """A particle belief over the robot's pose in the map frame.
+
+    Parameters are stored as given (see `topomem.params.LocalizerParams`); learned state carries a
+    trailing underscore:
+
+    particles_ : (P, 3) float64, x m, y m, heading rad
+    weights_ : (P,) float64, normalized
+    w_slow_, w_fast_ : long- and short-term mean likelihood (augmented MCL)
+    frames_ : frames since the belief was (re)started
+    """
+
+    def __init__(self, params, seed: int = 0):
+        self.params = params
+        self.rng_ = np.random.Generator(np.random.PCG64([int(seed), 0x10CA1]))
+        p = params.n_particles
+        self.particles_ = np.zeros((p, 3))
+        self.weights_ = np.full(p, 1.0 / p)
+        self.w_slow_ = 0.0
+        self.w_fast_ = 0.0
+        self.frames_ = 0
+        self.lost_ = True  # no start pose yet
+        self.pose_ = np.zeros(3)  # the last estimate
+
+    # ------------------------------------------------------------ starting
+    def start_at(self, pose) -> None:
+        """A known start: every hypothesis at `pose` (x, y, heading), with a little spread."""
+        pr = self.params
+        n = pr.n_particles
+        self.particles_[:, 0] = pose[0] + pr.start_sigma_m * self.rng_.standard_normal(n)
+        self.particles_[:, 1] = pose[1] + pr.start_sigma_m * self.rng_.standard_normal(n)
+        self.particles_[:, 2] = wrap_angle(pose[2] + pr.start_sigma_rad * self.rng_.standard_normal(n))
+        self.weights_.fill(1.0 / n)
+        self.w_slow_ = self.w_fast_ = 0.0
+        self.frames_ = self.params.settle_frames  # a known start counts as settled
+        self.lost_ = False
+        self.pose_ = np.asarray(pose, dtype=np.float64).copy()
+
+    def start_unknown(self, places_xy: np.ndarray) -> None:
+        """A kidnapped start: hypotheses spread over the whole map (around random places, any
+        heading). With no place at all the belief stays lost until there is one."""
+        pr = self.params
+        n = pr.n_particles
+        self.weights_.fill(1.0 / n)
+        self.w_slow_ = self.w_fast_ = 0.0
+        self.frames_ = 0
+        self.lost_ = True
+        if len(places_xy) == 0:
+            self.particles_[:] = 0.0
+            return
+        pick = self.rng_.integers(0, len(places_xy), n)
+        self.particles_[:, :2] = places_xy[pick] + pr.inject_sigma_m * self.rng_.standard_normal((n, 2))
+        self.particles_[:, 2] = self.rng_.uniform(-math.pi, math.pi, n)
+
+    # ------------------------------------------------------------ the filter
+    def predict(self, delta) -> None:
+        """Move every hypothesis by the odometry increment (dx, dy in the robot frame, dtheta)."""
+        pr = self.params
+        dx, dy, dth = float(delta[0]), float(delta[1]), float(delta[2])
+        n = pr.n_particles
+        dist = math.hypot(dx, dy)
+        s_t = pr.trans_noise * dist + pr.trans_floor_m
+        s_r = pr.rot_noise * abs(dth) + pr.rot_per_m * dist + pr.rot_floor_rad
+        noise = self.rng_.standard_normal((n, 3))
+        compose_increment(self.particles_, dx + s_t * noise[:, 0], dy + s_t * noise[:, 1], dth + s_r * noise[:, 2])
+        self.frames_ += 1
+
+    def correct(self, cand: Candidates | None) -> None:
+        """Weigh the hypotheses by the appearance of the places near them, resample, inject."""
+        pr = self.params
+        if cand is None or len(cand.score) == 0:
+            return
+        pts = self.particles_
+        d2 = ((pts[:, None, :2] - cand.xy[None, :, :]) ** 2).sum(-1)  # (P, K)
+        u = np.stack((np.cos(pts[:, 2]), np.sin(pts[:, 2])), 1)
+        hv = cand.heading
+        # a place seen facing one way says little about a robot facing the other way
+        facing = u @ hv.T - np.linalg.norm(hv, axis=1)[None, :]  # <= 0
+        k = np.exp(-d2 * (0.5 / pr.place_sigma_m**2) + pr.heading_kappa * facing) * cand.score[None, :]
+        like = pr.floor + k.max(axis=1)
+        mean_like = float(self.weights_ @ like)
+        if self.w_slow_ == 0.0:
+            self.w_slow_ = self.w_fast_ = mean_like
+        else:
+            self.w_slow_ += pr.alpha_slow * (mean_like - self.w_slow_)
+            self.w_fast_ += pr.alpha_fast * (mean_like - self.w_fast_)
+        w = self.weights_ * like
+        w /= w.sum()
+        self.weights_ = w
+        ess = 1.0 / float(w @ w)
+        if ess < pr.resample_ess * pr.n_particles:
+            self._resample()
+        share = pr.inject_floor + max(0.0, 1.0 - self.w_fast_ / self.w_slow_) if self.w_slow_ > 0 else 1.0
+        if self.lost_ and self.frames_ <= 1:
+            share = max(share, pr.inject_lost)
+        m = int(round(min(share, pr.inject_max) * pr.n_particles))
+        if m:
+            self._inject(cand, m)
+
+    def _resample(self) -> None:
+        """Systematic resampling: one uniform draw, P evenly spaced pointers."""
+        n = self.params.n_particles
+        c = np.cumsum(self.weights_)
+        c[-1] = 1.0
+        idx = np.searchsorted(c, (self.rng_.random() + np.arange(n)) / n)
+        self.particles_ = self.particles_[idx]
+        self.weights_ = np.full(n, 1.0 / n)
+
+    def _inject(self, cand: Candidates, m: int) -> None:
+        """Replace the m weakest hypotheses by poses drawn at the best-looking places."""
+        pr = self.params
+        pick = self.rng_.choice(len(cand.score), size=m, p=cand.score / cand.score.sum())
+        slots = np.argpartition(self.weights_, m - 1)[:m] if m < pr.n_particles else np.arange(m)
+        hv = cand.heading[pick]
+        strength = np.linalg.norm(hv, axis=1)
+        known = strength > 0.5
+        heading = np.where(known, np.arctan2(hv[:, 1], hv[:, 0]) + pr.inject_sigma_rad * self.rng_.standard_normal(m),
+                           self.rng_.uniform(-math.pi, math.pi, m))
+        self.particles_[slots, :2] = cand.xy[pick] + pr.inject_sigma_m * self.rng_.standard_normal((m, 2))
+        self.particles_[slots, 2] = wrap_angle(heading)
+        # an injected hypothesis starts below the mean weight, far below it while the belief
+        # tracks the robot: only a sequence of frames can make it win
+        iw = pr.inject_weight if self.lost_ else pr.inject_weight_tracking
+        self.weights_[slots] = iw / pr.n_particles
+        self.weights_ /= self.weights_.sum()
+
+    # ------------------------------------------------------------ the answer
+    def estimate(self) -> tuple[np.ndarray, float, bool]:
+        """(pose x, y, heading; confidence in [0, 1]; localized). The pose is the weighted mean of
+        the strongest cluster: the belief is binned into cells of `cluster_m`, the heaviest cell
+        (with its 8 neighbours) is taken, and the share of belief within `cluster_m` of its mean is
+        the confidence."""
+        pr = self.params
+        pts, w = self.particles_, self.weights_
+        cell = np.floor(pts[:, :2] / pr.cluster_m).astype(np.int64)
+        key = cell[:, 0] * 1_000_003 + cell[:, 1]
+        uniq, inv = np.unique(key, return_inverse=True)
+        mass = np.bincount(inv, weights=w, minlength=uniq.size)
+        member = int(np.flatnonzero(inv == int(np.argmax(mass)))[0])
+        bx, by = cell[member]
+        near = (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
+        wn = w[near]
+        xy = (pts[near, :2] * wn[:, None]).sum(0) / wn.sum()
+        inside = ((pts[:, :2] - xy) ** 2).sum(1) <= pr.cluster_m**2
+        wi = w[inside] if inside.any() else wn
+        src = pts[inside] if inside.any() else pts[near]
+        xy = (src[:, :2] * wi[:, None]).sum(0) / wi.sum()
+        heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))
+        confidence = float(w[((pts[:, :2] - xy) ** 2).sum(1) <= pr.cluster_m**2].sum())
+        localized = confidence >= pr.confident and self.frames_ >= pr.settle_frames
+        self.lost_ = not localized
+        self.pose_ = np.array([xy[0], xy[1], heading])
+        return self.pose_.copy(), confidence, bool(localized)
+
+    # ------------------------------------------------------------ persistence
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        arrays = {"particles": self.particles_.copy(), "weights": self.weights_.copy(), "pose": self.pose_.copy()}
+        meta = {"w_slow": self.w_slow_, "w_fast": self.w_fast_, "frames": self.frames_, "lost": self.lost_,
+                "rng": self.rng_.bit_generator.state}
+        return arrays, meta
+
+    def set_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        n = self.params.n_particles
+        if arrays["particles"].shape != (n, 3) or arrays["weights"].shape != (n,):
+            raise ValueError(f"localizer state does not hold {n} particles")
+        self.particles_ = arrays["particles"].astype(np.float64).copy()
+        self.weights_ = arrays["weights"].astype(np.float64).copy()
+        self.pose_ = arrays["pose"].astype(np.float64).copy()
+        self.w_slow_, self.w_fast_ = float(meta["w_slow"]), float(meta["w_fast"])
+        self.frames_, self.lost_ = int(meta["frames"]), bool(meta["lost"])
+        self.rng_.bit_generator.state = meta["rng"]
