@@ -55,7 +55,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         _fail(str(e))
     learning = mem is None
     mem = mem or Memory(params, seed=seed)
-    featurizer = Featurizer(features, seed=seed)
+    # the CNN weights belong to the map: a run localized against it must see through the same ones
+    featurizer = Featurizer(features, seed=mem.seed)
     # the localizer runs whenever the odometry is not the recorded pose
     use_odo = odometry_noise > 0 or start == "unknown"
     out.mkdir(parents=True, exist_ok=True)
