@@ -38,7 +38,7 @@ class Candidates:
 
     xy: np.ndarray  # (K, 2) stored positions, metres, map frame
     heading: np.ndarray  # (K, 2) mean viewing direction as a vector (cos, sin), length <= 1
-    score: np.ndarray  # (K,) appearance likelihood relative to the best candidate, in (0, 1]
+    score: np.ndarray  # (K,) appearance likelihood in (0, 1]: 1 is a perfect match
 
 
 class Localizer:
@@ -152,7 +152,8 @@ class Localizer:
     def _inject(self, cand: Candidates, m: int) -> None:
         """Replace the m weakest hypotheses by poses drawn at the best-looking places."""
         pr = self.params
-        pick = self.rng_.choice(len(cand.score), size=m, p=cand.score / cand.score.sum())
+        p = cand.score / cand.score.sum()
+        pick = self.rng_.choice(len(cand.score), size=m, p=p)
         slots = np.argpartition(self.weights_, m - 1)[:m] if m < pr.n_particles else np.arange(m)
         hv = cand.heading[pick]
         strength = np.linalg.norm(hv, axis=1)

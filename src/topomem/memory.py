@@ -14,6 +14,7 @@ from .geometry import relative_pose
 from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .params import MemoryParams
+from .posegraph import PlaceGraph
 from .semantic import SemanticLayer
 
 
@@ -62,6 +63,8 @@ class Memory:
         self.localizer_ = Localizer(params.localizer, seed=self.seed)
         self.last_odometry_: np.ndarray | None = None  # the previous frame's odometry pose
         self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
+        self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
+        self.n_closures_ = 0
 
     # ------------------------------------------------------------ input checks
     @property
@@ -133,7 +136,9 @@ class Memory:
         res = ep.step(ep.encode(f, pose[:2]), z)
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
-        ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
+        motion = ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
+        if odometry and self.params.localizer.loop_closure:
+            self._close_loops(prev, res.winner, res.inserted, pose, motion)
         sres = sm.step(ep.weights_[res.winner].copy(), z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
@@ -206,6 +211,31 @@ class Memory:
         loc.correct(self._candidates(f, learning, None if loc.lost_ else loc.pose_))
         return loc.estimate()
 
+    def _close_loops(self, prev: int, winner: int, inserted: bool, pose: np.ndarray, motion) -> None:
+        """Keep the pose graph of places and driven links; re-solve it when a link closes a loop
+        (contradicts the stored positions by more than closure_m) and move the places."""
+        ep, g = self.episodic, self.graph_
+        wid = int(ep.ids_[winner])
+        if wid not in g:
+            g.add_place(wid, (*ep.positions(winner), pose[2]))
+        closure = False
+        if motion is not None and motion[0] and prev >= 0:
+            pid = int(ep.ids_[prev])
+            if pid not in g:
+                v = ep.view_[prev]
+                g.add_place(pid, (*ep.positions(prev), math.atan2(v[1], v[0])))
+            rel = motion[1]
+            g.add_link(pid, wid, rel, math.hypot(rel[0], rel[1]))
+            a = (*ep.positions(prev), g.initial_[pid][2])
+            closure = not inserted and g.residual(a, ep.positions(winner), rel) > self.params.localizer.closure_m
+        moved = g.update(solve=closure)
+        if closure:
+            self.n_closures_ += 1
+        live = [(ep.id_to_slot_[i], d) for i, d in moved.items() if i in ep.id_to_slot_]
+        if live:
+            slots = np.array([s for s, _ in live])
+            ep.move_places(slots, ep.positions(slots) + np.array([d for _, d in live]))
+
     def _candidates(self, f: np.ndarray, learning: bool, near: np.ndarray | None) -> Candidates | None:
         """The places that look most like this frame, and the places nearest the last estimate
         `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
@@ -230,8 +260,8 @@ class Memory:
         top = top[np.isfinite(cos[top])]
         if top.size == 0:
             return None
-        c = cos[top]
-        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (c - c.max())))
+        # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
+        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
 
     def _frame_time(self, time) -> float:
         if time is not None:

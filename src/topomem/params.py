@@ -97,16 +97,27 @@ class LocalizerParams:
     confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
     settle_frames: int = 5  # an unknown start is not localized before this many frames
     young_frames: int = 30  # mapping: places younger than this are not evidence (they are the odometry)
+    loop_closure: bool = True  # mapping from odometry: optimize the places' pose graph at loop closures
+    closure_m: float = 0.3  # a new link that contradicts the stored positions by more closes a loop
+    closure_iterations: int = 2  # iSAM2 updates at a closure
+    link_sigma_m: float = 0.05  # between-factor noise of a driven link: base ...
+    link_sigma_per_m: float = 0.05  # ... plus this per metre driven
+    link_sigma_rad: float = 0.03
+    link_sigma_rad_per_m: float = 0.03
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.type == "int" or isinstance(f.default, int):
-                if isinstance(v, bool) or not isinstance(v, int) or v < (1 if f.name in ("n_particles", "candidates") else 0):
-                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= 1, got {v!r}")
+            v, d = getattr(self, f.name), f.default
+            if isinstance(d, bool):
+                if not isinstance(v, bool):
+                    raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
+            elif isinstance(d, int):
+                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations") else 0
+                if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
-        for name in ("place_sigma_m", "cluster_m"):
+        for name in ("place_sigma_m", "cluster_m", "link_sigma_m", "link_sigma_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):

@@ -60,7 +60,9 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     arrays: dict[str, np.ndarray] = {}
     larr, lmeta = memory.localizer_.get_state()
     meta["localizer"] = lmeta
+    meta["closures"] = memory.n_closures_
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
+    arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.episodic is not None:
         for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
             arr, lmeta = layer.get_state()
@@ -174,6 +176,8 @@ def load_memory(path: Path):
         try:
             mem.localizer_.set_state({k[len("localizer/"):]: v for k, v in arrays.items() if k.startswith("localizer/")},
                                      meta["localizer"])
+            mem.graph_.set_state({k[len("graph/"):]: v for k, v in arrays.items() if k.startswith("graph/")})
+            mem.n_closures_ = int(meta["closures"])
         except (KeyError, ValueError, TypeError) as e:
             raise MapFileError(f"{path} holds a damaged localizer state: {e}") from None
     layers = meta["layers"]

@@ -1,0 +1,153 @@
+"""Loop closure: the places as a pose graph of driven links, optimized incrementally (GTSAM iSAM2).
+
+Every place learned from odometry becomes a Pose2 variable (its stored position, and the heading
+the robot had when it made it). Every link the robot drives for the first time becomes a between
+factor: the odometry's motion from the last frame at one place to the first frame at the next, the
+thing odometry measures well. A link that contradicts the stored positions by more than
+`closure_m` is a loop closure: the images brought the robot back to a known place that the
+odometry had drifted away from. Then iSAM2 re-solves the graph and the places since the last
+confident match move by what the solution says (as deltas, so that what Eq. 9 learned of each
+place on top of the graph is kept).
+
+The graph is not saved in the map file: the factors are (`factors_`), and a loaded memory
+rebuilds the graph from them in one batch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+FACTOR_FIELDS = ("a", "b", "dx", "dy", "dtheta", "distance")
+
+
+class PlaceGraph:
+    """A pose graph over place ids. `add_place`, `add_link`, then `closures()` tells what moved.
+
+    factors_ : (F, 6) rows of FACTOR_FIELDS (a = -1: the prior of place b)
+    initial_ : place id -> (x, y, heading) at insertion
+    solved_ : place id -> (x, y) of the last solution read (what deltas are taken against)
+    """
+
+    def __init__(self, params):
+        self.params = params
+        self.factors_: list[tuple[float, ...]] = []
+        self.initial_: dict[int, tuple[float, float, float]] = {}
+        self.solved_: dict[int, np.ndarray] = {}
+        self._isam = None
+        self._pending = None  # (graph, values) not yet handed to iSAM2
+
+    # ------------------------------------------------------------ building
+    def _gtsam(self):
+        import gtsam
+
+        if self._isam is None:
+            self._isam = gtsam.ISAM2()
+        if self._pending is None:
+            self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values())
+        return gtsam
+
+    def __contains__(self, place: int) -> bool:
+        return place in self.initial_
+
+    def add_place(self, place: int, pose) -> None:
+        """A new variable at `pose`; the first place of the graph is held by a prior."""
+        gtsam = self._gtsam()
+        graph, values = self._pending
+        x, y, h = (float(v) for v in pose)
+        values.insert(place, gtsam.Pose2(x, y, h))
+        self.initial_[place] = (x, y, h)
+        self.solved_[place] = np.array([x, y])
+        if len(self.initial_) == 1:
+            graph.add(gtsam.PriorFactorPose2(place, gtsam.Pose2(x, y, h), self._noise(0.0, prior=True)))
+            self.factors_.append((-1.0, float(place), x, y, h, 0.0))
+
+    def _noise(self, distance: float, prior: bool = False):
+        import gtsam
+
+        pr = self.params
+        if prior:
+            return gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-3]))
+        s_xy = pr.link_sigma_m + pr.link_sigma_per_m * distance
+        s_th = pr.link_sigma_rad + pr.link_sigma_rad_per_m * distance
+        return gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, s_th]))
+
+    def add_link(self, a: int, b: int, rel, distance: float) -> None:
+        """The robot drove from place a to place b by `rel` (dx, dy, dtheta in a's frame)."""
+        gtsam = self._gtsam()
+        graph, _ = self._pending
+        dx, dy, dth = (float(v) for v in rel)
+        graph.add(gtsam.BetweenFactorPose2(a, b, gtsam.Pose2(dx, dy, dth), self._noise(distance)))
+        self.factors_.append((float(a), float(b), dx, dy, dth, float(distance)))
+
+    @staticmethod
+    def residual(pose_a, xy_b, rel) -> float:
+        """How far place b lies from where place a and the driven motion put it (metres)."""
+        c, s = math.cos(pose_a[2]), math.sin(pose_a[2])
+        px = pose_a[0] + c * rel[0] - s * rel[1]
+        py = pose_a[1] + s * rel[0] + c * rel[1]
+        return math.hypot(px - xy_b[0], py - xy_b[1])
+
+    # ------------------------------------------------------------ solving
+    def update(self, solve: bool) -> dict[int, np.ndarray]:
+        """Hand the pending variables and factors to iSAM2. With `solve` (a loop closed), read
+        the new solution and return place id -> (dx, dy) moved since the last solution read."""
+        if self._pending is None:
+            return {}
+        gtsam = self._gtsam()
+        graph, values = self._pending
+        self._pending = None
+        self._isam.update(graph, values)
+        if not solve:
+            return {}
+        for _ in range(self.params.closure_iterations - 1):
+            self._isam.update()
+        est = self._isam.calculateEstimate()
+        keys = np.array(gtsam.KeyVector(est.keys()), dtype=np.int64)
+        poses = gtsam.utilities.extractPose2(est)
+        moved = {}
+        for k, p in zip(keys.tolist(), poses[:, :2]):
+            old = self.solved_.get(k)
+            if old is not None:
+                d = p - old
+                if d @ d > 1e-8:
+                    moved[k] = d
+            self.solved_[k] = p.copy()
+        return moved
+
+    # ------------------------------------------------------------ persistence
+    def get_state(self) -> dict[str, np.ndarray]:
+        ids = sorted(self.initial_)
+        return {
+            "factors": np.array(self.factors_, dtype=np.float64).reshape(-1, len(FACTOR_FIELDS)),
+            "initial": np.array([[i, *self.initial_[i]] for i in ids], dtype=np.float64).reshape(-1, 4),
+            "solved": np.array([[i, *self.solved_[i]] for i in ids], dtype=np.float64).reshape(-1, 3),
+        }
+
+    def set_state(self, arrays: dict[str, np.ndarray]) -> None:
+        """Rebuild the graph from saved factors and initial values, in one batch."""
+        self.factors_, self.initial_, self.solved_ = [], {}, {}
+        self._isam, self._pending = None, None
+        init, solved, factors = arrays["initial"], arrays["solved"], arrays["factors"]
+        if init.ndim != 2 or init.shape[1] != 4 or solved.shape != (len(init), 3) or factors.ndim != 2 \
+                or factors.shape[1] != len(FACTOR_FIELDS):
+            raise ValueError("pose graph arrays have the wrong shape")
+        if not len(init):
+            return
+        gtsam = self._gtsam()
+        graph, values = self._pending
+        for i, x, y, h in init.tolist():
+            values.insert(int(i), gtsam.Pose2(x, y, h))
+            self.initial_[int(i)] = (x, y, h)
+        for row in factors.tolist():
+            a, b, dx, dy, dth, dist = row
+            if a < 0:
+                graph.add(gtsam.PriorFactorPose2(int(b), gtsam.Pose2(dx, dy, dth), self._noise(0.0, prior=True)))
+            else:
+                if int(a) not in self.initial_ or int(b) not in self.initial_:
+                    raise ValueError(f"pose graph factor {int(a)}->{int(b)} names an unknown place")
+                graph.add(gtsam.BetweenFactorPose2(int(a), int(b), gtsam.Pose2(dx, dy, dth), self._noise(dist)))
+            self.factors_.append(tuple(row))
+        self.update(False)
+        self.solved_ = {int(i): np.array([x, y]) for i, x, y in solved.tolist()}
