@@ -192,7 +192,9 @@ class Localizer:
         heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))
         confidence = float(w[((pts[:, :2] - xy) ** 2).sum(1) <= pr.cluster_m**2].sum())
         localized = confidence >= pr.confident and self.frames_ >= pr.settle_frames
-        self.lost_ = not localized
+        if localized:
+            # only a kidnapped start is lost: a belief that spreads while it tracks stays cautious
+            self.lost_ = False
         self.pose_ = np.array([xy[0], xy[1], heading])
         return self.pose_.copy(), confidence, bool(localized)
 

@@ -10,7 +10,7 @@ import networkx as nx
 import numpy as np
 
 from .episodic import EpisodicLayer
-from .geometry import relative_pose
+from .geometry import relative_pose, wrap_angle
 from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .params import MemoryParams
@@ -65,6 +65,12 @@ class Memory:
         self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
         self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
         self.n_closures_ = 0
+        # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
+        # recognized an old place (slot and position of the last), metres since the last match
+        self.map_pose_ = np.zeros(3)
+        self.streak_ = 0
+        self.streak_last_: tuple[int, np.ndarray] | None = None
+        self.since_match_m_ = 0.0
 
     # ------------------------------------------------------------ input checks
     @property
@@ -129,7 +135,7 @@ class Memory:
         t = self._frame_time(time)
         h = self._frame_heading(p, heading)
         if odometry:
-            pose, conf, ok = self._track(f, np.array([p[0], p[1], h]), learning=True)
+            pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]))
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
@@ -196,6 +202,52 @@ class Memory:
             self.episodic.break_motion()
 
     # ------------------------------------------------------------ the localizer
+    def _dead_reckon(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """Mapping from odometry: the map-frame pose is the last one moved by the odometry
+        increment, and snaps to an old place when `closure_frames` frames in a row recognize old
+        places near it (cosine >= closure_cos, within search_m, spaced as the odometry moved).
+        The snap makes the next link contradict the stored positions, which closes the loop in
+        the pose graph (`_close_loops`). The particle belief is not used here: while the map is
+        being made, the places around the robot are its own odometry, and aliased views elsewhere
+        would pull it away (measured: docs/localization.md)."""
+        lp = self.params.localizer
+        if self.last_odometry_ is None:
+            self.map_pose_ = (odo if isinstance(self.start_, str) else self.start_).copy()
+            self.streak_, self.streak_last_ = 0, None
+        else:
+            inc = relative_pose(self.last_odometry_, odo)
+            c, s_ = math.cos(self.map_pose_[2]), math.sin(self.map_pose_[2])
+            self.map_pose_ = np.array([self.map_pose_[0] + c * inc[0] - s_ * inc[1],
+                                       self.map_pose_[1] + s_ * inc[0] + c * inc[1],
+                                       wrap_angle(float(self.map_pose_[2] + inc[2]))])
+            self.since_match_m_ += math.hypot(inc[0], inc[1])
+        self.last_odometry_ = odo
+        ep = self.episodic
+        match = -1
+        if ep is not None and ep.n_nodes:
+            cos = ep.appearance(f)
+            cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
+            d2 = ((ep.positions(slice(0, ep.high_)) - self.map_pose_[:2]) ** 2).sum(1)
+            cos[d2 > lp.search_m**2] = -np.inf
+            j = int(np.argmax(cos))
+            if cos[j] >= lp.closure_cos:
+                match = j
+        if match < 0:
+            self.streak_, self.streak_last_ = 0, None
+        else:
+            xy = ep.positions(match)
+            consistent = False
+            if self.streak_last_ is not None:
+                _, last_xy = self.streak_last_
+                consistent = abs(math.dist(xy, last_xy) - math.hypot(*inc[:2])) <= lp.closure_spacing_m
+            self.streak_ = self.streak_ + 1 if consistent else 1
+            self.streak_last_ = (match, xy.copy())
+            if self.streak_ >= lp.closure_frames:
+                self.map_pose_ = np.array([xy[0], xy[1], self.map_pose_[2]])
+                self.since_match_m_ = 0.0
+        conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
+        return self.map_pose_.copy(), conf, True
+
     def _track(self, f: np.ndarray, odo: np.ndarray, learning: bool) -> tuple[np.ndarray, float, bool]:
         """One frame of the belief: predict by the odometry increment, correct by appearance."""
         loc = self.localizer_
@@ -247,12 +299,14 @@ class Memory:
             return None
         lp = self.params.localizer
         cos = ep.appearance(f)
+        d2 = None if near is None else ((ep.positions(slice(0, ep.high_)) - near[:2]) ** 2).sum(1)
         if learning:
             cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
+            if d2 is not None:  # mapping knows where it is up to the drift: close loops near it only
+                cos[d2 > lp.search_m**2] = -np.inf
         k = min(lp.candidates, cos.size)
         top = np.argpartition(-cos, k - 1)[:k]
-        if near is not None and lp.local_candidates:
-            d2 = ((ep.positions(slice(0, ep.high_)) - near[:2]) ** 2).sum(1)
+        if d2 is not None and lp.local_candidates:
             d2[~np.isfinite(cos)] = np.inf
             m = min(lp.local_candidates, d2.size)
             local = np.argpartition(d2, m - 1)[:m]
@@ -261,7 +315,8 @@ class Memory:
         if top.size == 0:
             return None
         # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
-        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
+        kappa = lp.learning_kappa if learning else lp.appearance_kappa
+        return Candidates(ep.positions(top), ep.view_[top], np.exp(kappa * (cos[top] - 1.0)))
 
     def _frame_time(self, time) -> float:
         if time is not None:

@@ -72,7 +72,8 @@ class LocalizerParams:
     n_particles: int = 256  # pose hypotheses
     candidates: int = 16  # places offered per frame: the best by appearance
     local_candidates: int = 8  # and the places nearest the last estimate
-    appearance_kappa: float = 10.0  # appearance likelihood exp(kappa (cos - best cos))
+    appearance_kappa: float = 10.0  # appearance likelihood exp(kappa (cos - 1)) against a map
+    learning_kappa: float = 40.0  # and while mapping, where only a near-identical view may close a loop
     place_sigma_m: float = 0.3  # how far from a place a hypothesis may be and still see it
     heading_kappa: float = 2.0  # how much a place's viewing direction must agree
     floor: float = 0.3  # likelihood of a hypothesis near no candidate place
@@ -97,6 +98,10 @@ class LocalizerParams:
     confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
     settle_frames: int = 5  # an unknown start is not localized before this many frames
     young_frames: int = 30  # mapping: places younger than this are not evidence (they are the odometry)
+    search_m: float = 3.0  # mapping: loops close only with places this near the estimate
+    closure_cos: float = 0.97  # mapping: a view this like an old place's recognizes it ...
+    closure_frames: int = 3  # ... in this many frames in a row ...
+    closure_spacing_m: float = 0.3  # ... whose places lie as far apart as the odometry moved
     loop_closure: bool = True  # mapping from odometry: optimize the places' pose graph at loop closures
     closure_m: float = 0.3  # a new link that contradicts the stored positions by more closes a loop
     closure_iterations: int = 2  # iSAM2 updates at a closure
@@ -117,7 +122,7 @@ class LocalizerParams:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
-        for name in ("place_sigma_m", "cluster_m", "link_sigma_m", "link_sigma_rad"):
+        for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):

@@ -61,6 +61,10 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     larr, lmeta = memory.localizer_.get_state()
     meta["localizer"] = lmeta
     meta["closures"] = memory.n_closures_
+    meta["mapping"] = {"pose": memory.map_pose_.tolist(), "streak": memory.streak_,
+                       "streak_last": None if memory.streak_last_ is None
+                       else [memory.streak_last_[0], memory.streak_last_[1].tolist()],
+                       "since_match_m": memory.since_match_m_}
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.episodic is not None:
@@ -178,6 +182,12 @@ def load_memory(path: Path):
                                      meta["localizer"])
             mem.graph_.set_state({k[len("graph/"):]: v for k, v in arrays.items() if k.startswith("graph/")})
             mem.n_closures_ = int(meta["closures"])
+            mp = meta["mapping"]
+            mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)
+            mem.streak_ = int(mp["streak"])
+            sl = mp["streak_last"]
+            mem.streak_last_ = None if sl is None else (int(sl[0]), np.array(sl[1], dtype=float).reshape(2))
+            mem.since_match_m_ = float(mp["since_match_m"])
         except (KeyError, ValueError, TypeError) as e:
             raise MapFileError(f"{path} holds a damaged localizer state: {e}") from None
     layers = meta["layers"]
