@@ -71,6 +71,7 @@ class Memory:
         self.streak_ = 0
         self.streak_last_: tuple[int, np.ndarray] | None = None
         self.since_match_m_ = 0.0
+        self.entry_odometry_: np.ndarray | None = None  # odometry when the robot entered the current place
 
     # ------------------------------------------------------------ input checks
     @property
@@ -144,7 +145,7 @@ class Memory:
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         motion = ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
-            self._close_loops(prev, res.winner, res.inserted, pose, motion)
+            self._close_loops(prev, res.winner, res.inserted, pose, motion, np.array([p[0], p[1], h]))
         sres = sm.step(ep.weights_[res.winner].copy(), z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
@@ -184,6 +185,7 @@ class Memory:
         self.last_position_ = None
         self.last_time_ = None
         self.last_odometry_ = None
+        self.entry_odometry_ = None
         self.start_ = "odometry"
 
     def relocalize(self, pose=None) -> None:
@@ -198,6 +200,7 @@ class Memory:
         else:
             self.start_ = "unknown"
         self.last_odometry_ = None
+        self.entry_odometry_ = None
         if self.episodic is not None:
             self.episodic.break_motion()
 
@@ -243,7 +246,10 @@ class Memory:
             self.streak_ = self.streak_ + 1 if consistent else 1
             self.streak_last_ = (match, xy.copy())
             if self.streak_ >= lp.closure_frames:
-                self.map_pose_ = np.array([xy[0], xy[1], self.map_pose_[2]])
+                # heading drifts too: take the place's viewing direction where it has a clear one
+                v = ep.view_[match]
+                h = math.atan2(v[1], v[0]) if v @ v > 0.5 else self.map_pose_[2]
+                self.map_pose_ = np.array([xy[0], xy[1], h])
                 self.since_match_m_ = 0.0
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
@@ -263,10 +269,15 @@ class Memory:
         loc.correct(self._candidates(f, learning, None if loc.lost_ else loc.pose_))
         return loc.estimate()
 
-    def _close_loops(self, prev: int, winner: int, inserted: bool, pose: np.ndarray, motion) -> None:
+    def _close_loops(self, prev: int, winner: int, inserted: bool, pose: np.ndarray, motion, odo: np.ndarray) -> None:
         """Keep the pose graph of places and driven links; re-solve it when a link closes a loop
-        (contradicts the stored positions by more than closure_m) and move the places."""
+        (contradicts the stored positions by more than closure_m) and move the places. A link's
+        factor is the odometry's motion from the frame that entered the previous place to the
+        frame that enters this one: place to place, as the variables are places."""
         ep, g = self.episodic, self.graph_
+        entered = self.entry_odometry_
+        if winner != prev or entered is None:
+            self.entry_odometry_ = odo
         wid = int(ep.ids_[winner])
         if wid not in g:
             g.add_place(wid, (*ep.positions(winner), pose[2]))
@@ -276,7 +287,7 @@ class Memory:
             if pid not in g:
                 v = ep.view_[prev]
                 g.add_place(pid, (*ep.positions(prev), math.atan2(v[1], v[0])))
-            rel = motion[1]
+            rel = relative_pose(entered, odo) if entered is not None else motion[1]
             g.add_link(pid, wid, rel, math.hypot(rel[0], rel[1]))
             a = (*ep.positions(prev), g.initial_[pid][2])
             closure = not inserted and g.residual(a, ep.positions(winner), rel) > self.params.localizer.closure_m

@@ -43,7 +43,10 @@ class PlaceGraph:
         import gtsam
 
         if self._isam is None:
-            self._isam = gtsam.ISAM2()
+            ip = gtsam.ISAM2Params()
+            ip.setRelinearizeThreshold(0.01)  # a closure is a large correction: relinearize at once
+            ip.relinearizeSkip = 1
+            self._isam = gtsam.ISAM2(ip)
         if self._pending is None:
             self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values())
         return gtsam

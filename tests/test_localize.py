@@ -1,0 +1,227 @@
+"""The localizer and loop closure on hand-made worlds: aliasing, a kidnapped start, a loop closed
+after drift, and that no estimate reads ground truth."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from topomem import Memory, MemoryParams
+from topomem.datasets.sources import Source
+from topomem.frame import Frame
+from topomem.geometry import align_rigid, relative_pose, rigid_transform, wrap_angle
+from topomem.metrics import Featurizer, inference_pass, learn_pass, map_ate, node_truth, relocalized_after
+
+
+def corridor_features(x, y, distinct=False):
+    """Corridor views that depend only on x: two corridors at different y look the same, unless
+    `distinct` (the far end of corridor B has a poster of its own)."""
+    k = np.arange(1, 9)
+    f = np.concatenate([np.sin(1.3 * x * k / 4), np.cos(1.3 * x * k / 4), np.zeros(8)])
+    if distinct:
+        f[16:] = 2.0 * np.cos(k * (x - 8.0))
+    return f
+
+
+def path(points, step=0.05):
+    """Poses along straight segments through `points`, heading along the motion."""
+    out = []
+    for (x0, y0), (x1, y1) in zip(points[:-1], points[1:]):
+        n = max(1, int(round(math.hypot(x1 - x0, y1 - y0) / step)))
+        h = math.atan2(y1 - y0, x1 - x0)
+        for i in range(n):
+            out.append((x0 + (x1 - x0) * i / n, y0 + (y1 - y0) * i / n, h))
+    return np.array(out)
+
+
+def two_corridors():
+    """Corridor A along y = 0 and corridor B along y = 6, both driven east, x from 0 to 10;
+    only B's last two metres look different."""
+    a = path([(0, 0), (10, 0)])
+    b = path([(0, 6), (10, 6)])
+    feats = [corridor_features(x, y, distinct=(y > 3 and x > 8)) for x, y, _ in np.vstack([a, b])]
+    return np.vstack([a, b]), np.array(feats), len(a)
+
+
+def learned(poses, feats, params=None):
+    mem = Memory(params, seed=0)
+    for i, (p, f) in enumerate(zip(poses, feats)):
+        mem.observe(f, p[:2], heading=p[2], time=0.2 * i)
+    return mem
+
+
+def test_aliased_corridors_are_resolved_by_the_sequence():
+    poses, feats, na = two_corridors()
+    mem = learned(poses, feats)
+    # a kidnapped robot drives corridor B from x = 1: the first metres look like A as much as B
+    b = poses[na:]
+    run = b[(b[:, 0] >= 1.0)]
+    odo = rigid_transform(run, 40.0, -25.0, 2.0)  # a frame unrelated to the map
+    mem.reset_context()
+    mem.relocalize(None)
+    ests = [mem.localize(corridor_features(x, y, distinct=x > 8), o[:2], o[2], odometry=True)
+            for (x, y, _), o in zip(run, odo)]
+    early = [e for e, p in zip(ests, run) if 2.0 < p[0] < 6.0]
+    # while the views are ambiguous the belief keeps both corridors: never a confident wrong answer
+    assert all(not e.localized or abs(e.pose[1] - 6.0) < 0.5 for e in early)
+    assert min(e.confidence for e in early) < 0.8
+    # once B's own end has been seen the belief is in B, localized, and right
+    late = [(e, p) for e, p in zip(ests, run) if p[0] > 9.0]
+    assert late
+    for e, p in late:
+        assert e.localized
+        assert math.hypot(e.pose[0] - p[0], e.pose[1] - p[1]) < 0.3
+
+
+def loop(n=160, radius=3.0, laps=1.0, phase=0.0):
+    """Poses on a circle driven anticlockwise, and features that identify the place uniquely."""
+    a = 2 * math.pi * (np.arange(int(n * laps)) / n + phase)
+    poses = np.column_stack([radius * np.cos(a), radius * np.sin(a), wrap_angle(a + math.pi / 2)])
+    return poses
+
+
+def loop_features(p):
+    k = np.arange(1, 7)
+    return np.concatenate([np.sin(k * p[0] / 1.5), np.cos(k * p[1] / 1.5), np.sin(k * (p[0] + p[1]) / 2.0)])
+
+
+def test_kidnapped_robot_relocalizes_and_says_so_while_lost():
+    truth = loop(laps=2.0)
+    mem = learned(truth, [loop_features(p) for p in truth])
+    rng = np.random.default_rng(5)
+    for trial in range(3):
+        start = int(rng.integers(0, 160))
+        run = loop(laps=0.5, phase=start / 160)
+        odo = rigid_transform(run, *rng.uniform(-30, 30, 2), rng.uniform(-3, 3))
+        mem.reset_context()
+        mem.relocalize(None)
+        err, loc = [], []
+        for p, o in zip(run, odo):
+            e = mem.localize(loop_features(p), o[:2], o[2], odometry=True)
+            err.append(math.hypot(e.pose[0] - p[0], e.pose[1] - p[1]))
+            loc.append(e.localized)
+        assert not loc[0], "a robot that has seen one frame from nowhere is not localized"
+        r = relocalized_after(np.array(err))
+        assert r is not None and r <= 30, (trial, r)
+        # reported localized means right
+        assert all(e <= 0.5 for e, ok in zip(err, loc) if ok)
+
+
+def drifting_odometry(truth, rad_per_m=0.03, seed=0):
+    """Odometry that turns too much, a little per metre: positions drift off the truth."""
+    out = np.empty_like(truth)
+    out[0] = truth[0]
+    for i in range(1, len(truth)):
+        inc = relative_pose(truth[i - 1], truth[i])
+        d = math.hypot(inc[0], inc[1])
+        c, s = math.cos(out[i - 1, 2]), math.sin(out[i - 1, 2])
+        out[i, 0] = out[i - 1, 0] + c * inc[0] - s * inc[1]
+        out[i, 1] = out[i - 1, 1] + s * inc[0] + c * inc[1]
+        out[i, 2] = wrap_angle(out[i - 1, 2] + inc[2] + rad_per_m * d)
+    return out
+
+
+def map_after(truth, odo, params):
+    mem = Memory(params, seed=0)
+    winners = []
+    for i, (p, o) in enumerate(zip(truth, odo)):
+        e = mem.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * i, odometry=True)
+        winners.append(e.episodic_node)
+    ep = mem.episodic
+    # the ground-truth position of each place: the mean true position of the frames it won
+    ids = np.array(winners)
+    keep = [i for i in np.unique(ids) if i in ep.id_to_slot_]
+    true = np.array([truth[ids == i, :2].mean(0) for i in keep])
+    stored = ep.positions([ep.slot(i) for i in keep])
+    r, t = align_rigid(stored, true)
+    return mem, float(np.sqrt(np.mean(np.sum((stored @ r.T + t - true) ** 2, 1))))
+
+
+def test_loop_closed_after_drift_corrects_the_places():
+    truth = loop(n=200, radius=4.0, laps=1.6)
+    odo = drifting_odometry(truth)
+    assert np.hypot(*(odo[199, :2] - truth[199, :2])) > 1.0  # a lap drifts over a metre
+    p = MemoryParams()
+    closed, ate = map_after(truth, odo, p)
+    open_, ate_open = map_after(truth, odo, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, loop_closure=False)))
+    assert closed.n_closures_ >= 1 and open_.n_closures_ == 0
+    # the closure must not make the map worse (today it improves it little: docs/localization.md)
+    assert ate < ate_open, (ate, ate_open)
+    # and the second lap reuses the first lap's places instead of making a new set
+    first_lap, _ = map_after(truth[:200], odo[:200], p)
+    assert closed.episodic.n_nodes <= 1.1 * first_lap.episodic.n_nodes
+
+
+def frames_of(truth, odo, feats, labels=None):
+    return [Frame(i, 0.2 * i, truth[i].copy(), odo[i].copy(), features=feats[i],
+                  label=None if labels is None else labels[i]) for i in range(len(truth))]
+
+
+def source_of(frames):
+    return Source("hand-made", "sim", len(frames), lambda: iter([dataclasses.replace(f) for f in frames]))
+
+
+def test_no_estimate_reads_ground_truth():
+    truth = loop(n=160, laps=1.5)
+    odo = drifting_odometry(truth, rad_per_m=0.02)
+    feats = np.array([loop_features(p) for p in truth])
+    rng = np.random.default_rng(0)
+    noise = truth + rng.normal(0, 5.0, truth.shape)  # ground truth replaced by noise
+    results = []
+    for poses in (truth, noise):
+        mem = Memory(seed=0)
+        src = source_of(frames_of(poses, odo, feats))
+        lp = learn_pass(mem, src, Featurizer(), use_odometry=True)
+        _, rows = inference_pass(mem, src, lp, Featurizer(), use_odometry=True, start="unknown", seed=3)
+        results.append((mem.episodic.positions(mem.episodic.live_slots()), np.array([[r["est_x"], r["est_y"], r["est_heading"]] for r in rows])))
+    assert np.array_equal(results[0][0], results[1][0]), "the map changed with the ground truth"
+    assert np.array_equal(results[0][1], results[1][1]), "the estimate changed with the ground truth"
+
+
+def test_scoring_helpers():
+    err = np.r_[np.ones(10), np.zeros(25)]
+    assert relocalized_after(err) == 10
+    err[20] = 1.0
+    assert relocalized_after(err) is None  # 21..34 is only 14 frames
+    assert relocalized_after(np.zeros(5)) is None
+    # map ATE is blind to a rigid motion of the whole map, not to a distortion
+    truth = loop(n=80)
+    mem = learned(truth, [loop_features(p) for p in truth])
+    ep = mem.episodic
+    lp = type("P", (), {})()
+    ids = [int(ep.ids_[s]) for s in ep.live_slots()]
+    true = {i: ep.positions(ep.slot(i)) for i in ids}
+    assert map_ate(mem, true) == pytest.approx(0.0, abs=1e-9)
+    moved = rigid_transform(np.column_stack([np.array(list(true.values())), np.zeros(len(ids))]), 3.0, -2.0, 0.7)
+    assert map_ate(mem, {i: moved[k, :2] for k, i in enumerate(ids)}) == pytest.approx(0.0, abs=1e-9)
+    bent = {i: v * np.array([1.2, 1.0]) for i, v in true.items()}
+    assert map_ate(mem, bent) > 0.1
+    del lp
+
+
+def test_localizer_state_round_trips_through_the_map_file(tmp_path):
+    truth = loop(laps=1.5)
+    odo = drifting_odometry(truth)
+    mem = Memory(seed=0)
+    for i, (p, o) in enumerate(zip(truth[:150], odo[:150])):
+        mem.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * i, odometry=True)
+    mem.save(tmp_path / "m.db")
+    back = Memory.load(tmp_path / "m.db")
+    assert np.array_equal(back.localizer_.particles_, mem.localizer_.particles_)
+    assert np.array_equal(back.map_pose_, mem.map_pose_)
+    assert back.graph_.factors_ == mem.graph_.factors_
+    a = [mem.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * (150 + i), odometry=True)
+         for i, (p, o) in enumerate(zip(truth[150:], odo[150:]))]
+    b = [back.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * (150 + i), odometry=True)
+         for i, (p, o) in enumerate(zip(truth[150:], odo[150:]))]
+    assert [e.episodic_node for e in a] == [e.episodic_node for e in b]
+    assert np.allclose([e.pose for e in a], [e.pose for e in b], atol=1e-6)
+
+
+def test_odometry_input_needs_a_heading_and_relocalize_checks_its_pose():
+    mem = Memory()
+    with pytest.raises(ValueError, match="heading"):
+        mem.observe(np.ones(4), (0.0, 0.0), odometry=True)
+    with pytest.raises(ValueError, match="pose"):
+        mem.relocalize((1.0, float("nan"), 0.0))
