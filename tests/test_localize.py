@@ -146,8 +146,8 @@ def test_loop_closed_after_drift_corrects_the_places():
     closed, ate = map_after(truth, odo, p)
     open_, ate_open = map_after(truth, odo, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, loop_closure=False)))
     assert closed.n_closures_ >= 1 and open_.n_closures_ == 0
-    # the closure must not make the map worse (today it improves it little: docs/localization.md)
-    assert ate < ate_open, (ate, ate_open)
+    assert ate < 0.5 * ate_open, (ate, ate_open)
+    assert ate < 0.2
     # and the second lap reuses the first lap's places instead of making a new set
     first_lap, _ = map_after(truth[:200], odo[:200], p)
     assert closed.episodic.n_nodes <= 1.1 * first_lap.episodic.n_nodes

@@ -71,7 +71,8 @@ class Memory:
         self.streak_ = 0
         self.streak_last_: tuple[int, np.ndarray] | None = None
         self.since_match_m_ = 0.0
-        self.entry_odometry_: np.ndarray | None = None  # odometry when the robot entered the current place
+        # the last place of the pose graph the robot entered, and the odometry when it did
+        self.last_vouched_: tuple[int, np.ndarray] | None = None
 
     # ------------------------------------------------------------ input checks
     @property
@@ -143,9 +144,9 @@ class Memory:
         res = ep.step(ep.encode(f, pose[:2]), z)
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
-        motion = ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
+        ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
-            self._close_loops(prev, res.winner, res.inserted, pose, motion, np.array([p[0], p[1], h]))
+            self._close_loops(f, prev, res.winner, res.inserted, pose, np.array([p[0], p[1], h]))
         sres = sm.step(ep.weights_[res.winner].copy(), z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
@@ -185,7 +186,7 @@ class Memory:
         self.last_position_ = None
         self.last_time_ = None
         self.last_odometry_ = None
-        self.entry_odometry_ = None
+        self.last_vouched_ = None
         self.start_ = "odometry"
 
     def relocalize(self, pose=None) -> None:
@@ -200,7 +201,7 @@ class Memory:
         else:
             self.start_ = "unknown"
         self.last_odometry_ = None
-        self.entry_odometry_ = None
+        self.last_vouched_ = None
         if self.episodic is not None:
             self.episodic.break_motion()
 
@@ -269,28 +270,41 @@ class Memory:
         loc.correct(self._candidates(f, learning, None if loc.lost_ else loc.pose_))
         return loc.estimate()
 
-    def _close_loops(self, prev: int, winner: int, inserted: bool, pose: np.ndarray, motion, odo: np.ndarray) -> None:
-        """Keep the pose graph of places and driven links; re-solve it when a link closes a loop
-        (contradicts the stored positions by more than closure_m) and move the places. A link's
-        factor is the odometry's motion from the frame that entered the previous place to the
-        frame that enters this one: place to place, as the variables are places."""
-        ep, g = self.episodic, self.graph_
-        entered = self.entry_odometry_
-        if winner != prev or entered is None:
-            self.entry_odometry_ = odo
+    def _close_loops(self, f: np.ndarray, prev: int, winner: int, inserted: bool, pose: np.ndarray,
+                     odo: np.ndarray) -> None:
+        """Keep the pose graph of places; re-solve it when a link closes a loop (contradicts the
+        stored positions by more than closure_m) and move the places by the solution.
+
+        Only a place the robot can vouch for joins the graph: one it just made, one of the current
+        stretch (younger than young_frames), or an old place whose view matches the frame (cosine
+        >= closure_cos). A drifted position alone may make an old place win; such a visit stays a
+        driven action in the EPMN but never constrains the graph. Each factor is the odometry's
+        motion from entering the last vouched place to entering this one (place to place, as the
+        variables are places), once per pair of places, so the graph grows with the map only."""
+        if winner == prev and not inserted:
+            return
+        ep, g, lp = self.episodic, self.graph_, self.params.localizer
+        w = ep.weights_[winner, : ep.n_features]
+        seen = float(w @ f) / max(float(np.linalg.norm(w)), 1e-12) >= lp.closure_cos
+        if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames or seen):
+            return
         wid = int(ep.ids_[winner])
-        if wid not in g:
-            g.add_place(wid, (*ep.positions(winner), pose[2]))
+        last = self.last_vouched_
         closure = False
-        if motion is not None and motion[0] and prev >= 0:
-            pid = int(ep.ids_[prev])
-            if pid not in g:
-                v = ep.view_[prev]
-                g.add_place(pid, (*ep.positions(prev), math.atan2(v[1], v[0])))
-            rel = relative_pose(entered, odo) if entered is not None else motion[1]
-            g.add_link(pid, wid, rel, math.hypot(rel[0], rel[1]))
-            a = (*ep.positions(prev), g.initial_[pid][2])
-            closure = not inserted and g.residual(a, ep.positions(winner), rel) > self.params.localizer.closure_m
+        if not g.initial_:
+            g.add_place(wid, (*ep.positions(winner), pose[2]))
+        elif last is not None and last[0] != wid and (last[0], wid) not in g.pairs_:
+            lid, lodo = last
+            if wid not in g:
+                g.add_place(wid, (*ep.positions(winner), pose[2]))
+            rel = relative_pose(lodo, odo)
+            g.add_link(lid, wid, rel, math.hypot(rel[0], rel[1]))
+            old = not inserted and ep.born_[winner] <= self.n_frames_ - lp.young_frames
+            if old and lid in ep.id_to_slot_:
+                a = (*ep.positions(ep.slot(lid)), g.initial_[lid][2])
+                closure = g.residual(a, ep.positions(winner), rel) > lp.closure_m
+        if wid in g:
+            self.last_vouched_ = (wid, odo.copy())
         moved = g.update(solve=closure)
         if closure:
             self.n_closures_ += 1

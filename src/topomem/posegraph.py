@@ -35,6 +35,7 @@ class PlaceGraph:
         self.factors_: list[tuple[float, ...]] = []
         self.initial_: dict[int, tuple[float, float, float]] = {}
         self.solved_: dict[int, np.ndarray] = {}
+        self.pairs_: set[tuple[int, int]] = set()  # (a, b) that already have a factor
         self._isam = None
         self._pending = None  # (graph, values) not yet handed to iSAM2
 
@@ -83,6 +84,7 @@ class PlaceGraph:
         dx, dy, dth = (float(v) for v in rel)
         graph.add(gtsam.BetweenFactorPose2(a, b, gtsam.Pose2(dx, dy, dth), self._noise(distance)))
         self.factors_.append((float(a), float(b), dx, dy, dth, float(distance)))
+        self.pairs_.add((a, b))
 
     @staticmethod
     def residual(pose_a, xy_b, rel) -> float:
@@ -130,7 +132,7 @@ class PlaceGraph:
 
     def set_state(self, arrays: dict[str, np.ndarray]) -> None:
         """Rebuild the graph from saved factors and initial values, in one batch."""
-        self.factors_, self.initial_, self.solved_ = [], {}, {}
+        self.factors_, self.initial_, self.solved_, self.pairs_ = [], {}, {}, set()
         self._isam, self._pending = None, None
         init, solved, factors = arrays["initial"], arrays["solved"], arrays["factors"]
         if init.ndim != 2 or init.shape[1] != 4 or solved.shape != (len(init), 3) or factors.ndim != 2 \
@@ -151,6 +153,7 @@ class PlaceGraph:
                 if int(a) not in self.initial_ or int(b) not in self.initial_:
                     raise ValueError(f"pose graph factor {int(a)}->{int(b)} names an unknown place")
                 graph.add(gtsam.BetweenFactorPose2(int(a), int(b), gtsam.Pose2(dx, dy, dth), self._noise(dist)))
+                self.pairs_.add((int(a), int(b)))
             self.factors_.append(tuple(row))
         self.update(False)
         self.solved_ = {int(i): np.array([x, y]) for i, x, y in solved.tolist()}

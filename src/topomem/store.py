@@ -65,7 +65,8 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
                        "streak_last": None if memory.streak_last_ is None
                        else [memory.streak_last_[0], memory.streak_last_[1].tolist()],
                        "since_match_m": memory.since_match_m_,
-                       "entry_odometry": None if memory.entry_odometry_ is None else memory.entry_odometry_.tolist()}
+                       "last_vouched": None if memory.last_vouched_ is None
+                       else [memory.last_vouched_[0], memory.last_vouched_[1].tolist()]}
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.episodic is not None:
@@ -189,8 +190,8 @@ def load_memory(path: Path):
             sl = mp["streak_last"]
             mem.streak_last_ = None if sl is None else (int(sl[0]), np.array(sl[1], dtype=float).reshape(2))
             mem.since_match_m_ = float(mp["since_match_m"])
-            eo = mp["entry_odometry"]
-            mem.entry_odometry_ = None if eo is None else np.array(eo, dtype=float).reshape(3)
+            lv = mp["last_vouched"]
+            mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3))
         except (KeyError, ValueError, TypeError) as e:
             raise MapFileError(f"{path} holds a damaged localizer state: {e}") from None
     layers = meta["layers"]
