@@ -290,6 +290,8 @@ class Memory:
             return
         wid = int(ep.ids_[winner])
         last = self.last_vouched_
+        if last is not None and last[0] not in g:  # its factors were dropped (see PlaceGraph.update)
+            last = None
         closure = False
         if not g.initial_:
             g.add_place(wid, (*ep.positions(winner), pose[2]))
@@ -311,7 +313,12 @@ class Memory:
         live = [(ep.id_to_slot_[i], d) for i, d in moved.items() if i in ep.id_to_slot_]
         if live:
             slots = np.array([s for s, _ in live])
-            ep.move_places(slots, ep.positions(slots) + np.array([d for _, d in live]))
+            d = np.array([d for _, d in live])
+            ep.move_places(slots, ep.positions(slots) + d[:, :2])
+            # the viewing directions turn with their places
+            c, s_ = np.cos(d[:, 2]), np.sin(d[:, 2])
+            v = ep.view_[slots]
+            ep.view_[slots] = np.column_stack((c * v[:, 0] - s_ * v[:, 1], s_ * v[:, 0] + c * v[:, 1]))
 
     def _candidates(self, f: np.ndarray, learning: bool, near: np.ndarray | None) -> Candidates | None:
         """The places that look most like this frame, and the places nearest the last estimate

@@ -98,7 +98,8 @@ class LocalizerParams:
     confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
     settle_frames: int = 5  # an unknown start is not localized before this many frames
     young_frames: int = 30  # mapping: places younger than this are not evidence (they are the odometry)
-    search_m: float = 3.0  # mapping: loops close only with places this near the estimate
+    search_m: float = 1000.0  # mapping: loops close only with places this near the estimate (measured: the
+    # office's heading drift puts lap 2 tens of metres off, so by default the whole building)
     closure_cos: float = 0.97  # mapping: a view this like an old place's recognizes it ...
     closure_frames: int = 3  # ... in this many frames in a row ...
     closure_spacing_m: float = 0.3  # ... whose places lie as far apart as the odometry moved

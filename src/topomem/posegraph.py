@@ -27,7 +27,7 @@ class PlaceGraph:
 
     factors_ : (F, 6) rows of FACTOR_FIELDS (a = -1: the prior of place b)
     initial_ : place id -> (x, y, heading) at insertion
-    solved_ : place id -> (x, y) of the last solution read (what deltas are taken against)
+    solved_ : place id -> (x, y, heading) of the last solution read (what deltas are taken against)
     """
 
     def __init__(self, params):
@@ -36,6 +36,7 @@ class PlaceGraph:
         self.initial_: dict[int, tuple[float, float, float]] = {}
         self.solved_: dict[int, np.ndarray] = {}
         self.pairs_: set[tuple[int, int]] = set()  # (a, b) that already have a factor
+        self.rejected_ = 0  # updates iSAM2 could not solve (their factors were dropped)
         self._isam = None
         self._pending = None  # (graph, values) not yet handed to iSAM2
 
@@ -62,7 +63,7 @@ class PlaceGraph:
         x, y, h = (float(v) for v in pose)
         values.insert(place, gtsam.Pose2(x, y, h))
         self.initial_[place] = (x, y, h)
-        self.solved_[place] = np.array([x, y])
+        self.solved_[place] = np.array([x, y, h])
         if len(self.initial_) == 1:
             graph.add(gtsam.PriorFactorPose2(place, gtsam.Pose2(x, y, h), self._noise(0.0, prior=True)))
             self.factors_.append((-1.0, float(place), x, y, h, 0.0))
@@ -97,29 +98,48 @@ class PlaceGraph:
     # ------------------------------------------------------------ solving
     def update(self, solve: bool) -> dict[int, np.ndarray]:
         """Hand the pending variables and factors to iSAM2. With `solve` (a loop closed), read
-        the new solution and return place id -> (dx, dy) moved since the last solution read."""
+        the new solution and return place id -> (dx, dy, dtheta) moved since the last solution
+        read."""
         if self._pending is None:
             return {}
-        gtsam = self._gtsam()
-        graph, values = self._pending
-        self._pending = None
-        self._isam.update(graph, values)
+        n_new = self._pending[0].size()
+        try:
+            self._flush(self.params.closure_iterations if solve else 1)
+        except RuntimeError:
+            # iSAM2 can refuse an update as ill-conditioned after a long incremental history:
+            # rebuild it from every factor in one batch; if even that fails, drop the new ones
+            try:
+                self.set_state(self.get_state())
+            except RuntimeError:
+                self.rejected_ += 1
+                state = self.get_state()
+                state["factors"] = state["factors"][: len(self.factors_) - n_new]
+                self.set_state(state)
+                return {}
         if not solve:
             return {}
-        for _ in range(self.params.closure_iterations - 1):
-            self._isam.update()
+        import gtsam
+
         est = self._isam.calculateEstimate()
         keys = np.array(gtsam.KeyVector(est.keys()), dtype=np.int64)
         poses = gtsam.utilities.extractPose2(est)
         moved = {}
-        for k, p in zip(keys.tolist(), poses[:, :2]):
+        for k, p in zip(keys.tolist(), poses):
             old = self.solved_.get(k)
             if old is not None:
                 d = p - old
+                d[2] = math.remainder(d[2], 2.0 * math.pi)
                 if d @ d > 1e-8:
                     moved[k] = d
             self.solved_[k] = p.copy()
         return moved
+
+    def _flush(self, iterations: int) -> None:
+        graph, values = self._pending
+        self._pending = None
+        self._isam.update(graph, values)
+        for _ in range(iterations - 1):
+            self._isam.update()
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> dict[str, np.ndarray]:
@@ -127,7 +147,7 @@ class PlaceGraph:
         return {
             "factors": np.array(self.factors_, dtype=np.float64).reshape(-1, len(FACTOR_FIELDS)),
             "initial": np.array([[i, *self.initial_[i]] for i in ids], dtype=np.float64).reshape(-1, 4),
-            "solved": np.array([[i, *self.solved_[i]] for i in ids], dtype=np.float64).reshape(-1, 3),
+            "solved": np.array([[i, *self.solved_[i]] for i in ids], dtype=np.float64).reshape(-1, 4),
         }
 
     def set_state(self, arrays: dict[str, np.ndarray]) -> None:
@@ -135,16 +155,18 @@ class PlaceGraph:
         self.factors_, self.initial_, self.solved_, self.pairs_ = [], {}, {}, set()
         self._isam, self._pending = None, None
         init, solved, factors = arrays["initial"], arrays["solved"], arrays["factors"]
-        if init.ndim != 2 or init.shape[1] != 4 or solved.shape != (len(init), 3) or factors.ndim != 2 \
+        if init.ndim != 2 or init.shape[1] != 4 or solved.shape != (len(init), 4) or factors.ndim != 2 \
                 or factors.shape[1] != len(FACTOR_FIELDS):
             raise ValueError("pose graph arrays have the wrong shape")
         if not len(init):
             return
         gtsam = self._gtsam()
         graph, values = self._pending
+        used = {int(b) for b in factors[:, 1]} | {int(a) for a in factors[:, 0] if a >= 0}
         for i, x, y, h in init.tolist():
-            values.insert(int(i), gtsam.Pose2(x, y, h))
-            self.initial_[int(i)] = (x, y, h)
+            if int(i) in used:  # a variable no factor names would leave the system indeterminate
+                values.insert(int(i), gtsam.Pose2(x, y, h))
+                self.initial_[int(i)] = (x, y, h)
         for row in factors.tolist():
             a, b, dx, dy, dth, dist = row
             if a < 0:
@@ -155,5 +177,5 @@ class PlaceGraph:
                 graph.add(gtsam.BetweenFactorPose2(int(a), int(b), gtsam.Pose2(dx, dy, dth), self._noise(dist)))
                 self.pairs_.add((int(a), int(b)))
             self.factors_.append(tuple(row))
-        self.update(False)
-        self.solved_ = {int(i): np.array([x, y]) for i, x, y in solved.tolist()}
+        self._flush(1)
+        self.solved_ = {int(i): np.array([x, y, h]) for i, x, y, h in solved.tolist() if int(i) in self.initial_}
