@@ -15,6 +15,37 @@ CONTEXT_MODES = ("all", "features", "none")
 REPLAY_SCHEDULES = ("recent", "paper", "off")
 
 
+# Bounds on the work per mini-batch, so that no configuration can make a run never finish:
+# replay feeds at most (batch_size + replay_random) * (replay_depth + 1) inputs per batch.
+MAX_REPLAY_DEPTH = 100
+MAX_REPLAY_RANDOM = 1000
+MAX_BATCH_SIZE = 100_000
+
+
+def _check_types(obj: Any, cls_name: str) -> None:
+    """Strict types: a bool is not a number here ("alpha1": true), a string is not a bool
+    ("prune": "no" would be truthy), and an int field takes no float."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        if kind == "bool":
+            ok = isinstance(v, bool)
+            want = "true or false"
+        elif kind == "int":
+            ok = isinstance(v, int) and not isinstance(v, bool)
+            want = "an integer"
+        elif kind == "float":
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            want = "a number"
+        elif kind == "str":
+            ok = isinstance(v, str)
+            want = "a string"
+        else:
+            continue
+        if not ok:
+            raise ValueError(f"{cls_name}.{f.name} must be {want}, got {type(v).__name__} {v!r}")
+
+
 @dataclass(frozen=True)
 class LayerParams:
     """One I-RKM layer (SPEC section 1). Units: distances in the layer's input space."""
@@ -40,6 +71,7 @@ class LayerParams:
     prune: bool = True  # Eq. 11 node removal after every mini-batch
 
     def validate(self) -> None:
+        _check_types(self, "LayerParams")
         positive = ("sigma_i2", "sigma2", "lam")
         unit = ("alpha1", "alpha2", "beta", "rho_a", "gamma_b", "gamma_n", "tau_b", "tau_n", "psi")
         for name in positive:
@@ -97,6 +129,10 @@ class MemoryParams:
         )
 
     def validate(self) -> None:
+        _check_types(self, "MemoryParams")
+        for name in ("episodic", "semantic"):
+            if not isinstance(getattr(self, name), LayerParams):
+                raise ValueError(f"MemoryParams.{name} must be a LayerParams, got {type(getattr(self, name)).__name__}")
         self.episodic.validate()
         self.semantic.validate()
         if not (math.isfinite(self.position_scale_m) and self.position_scale_m > 0):
@@ -109,6 +145,12 @@ class MemoryParams:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {v!r}")
+        if self.replay_depth > MAX_REPLAY_DEPTH:
+            raise ValueError(f"MemoryParams.replay_depth must be <= {MAX_REPLAY_DEPTH} steps, got {self.replay_depth!r}")
+        if self.replay_random > MAX_REPLAY_RANDOM:
+            raise ValueError(f"MemoryParams.replay_random must be <= {MAX_REPLAY_RANDOM}, got {self.replay_random!r}")
+        if self.batch_size > MAX_BATCH_SIZE:
+            raise ValueError(f"MemoryParams.batch_size must be <= {MAX_BATCH_SIZE}, got {self.batch_size!r}")
         if not (math.isfinite(self.frame_interval_s) and self.frame_interval_s > 0):
             raise ValueError(f"MemoryParams.frame_interval_s must be > 0 seconds, got {self.frame_interval_s!r}")
 
@@ -117,6 +159,8 @@ class MemoryParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "MemoryParams":
+        if not isinstance(d, dict):
+            raise ValueError(f"memory parameters must be a mapping of names to values, got {type(d).__name__}")
         d = dict(d)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
@@ -125,6 +169,8 @@ class MemoryParams:
         layer_fields = {f.name for f in dataclasses.fields(LayerParams)}
         for key in ("episodic", "semantic"):
             if key in d:
+                if not isinstance(d[key], dict):
+                    raise ValueError(f"{key} layer parameters must be a mapping, got {type(d[key]).__name__}")
                 sub = dict(d[key])
                 bad = set(sub) - layer_fields
                 if bad:

@@ -13,11 +13,15 @@ import hashlib
 import json
 import os
 import sqlite3
+import stat
+import tempfile
+import urllib.parse
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from .mapcheck import MapContentError, check_layer, check_meta, decode_array
 from .params import MemoryParams
 
 FORMAT_VERSION = 1
@@ -65,19 +69,95 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     return meta, arrays
 
 
-def save_memory(memory, path: Path) -> None:
-    """Write `memory` to `path` (atomic replace)."""
-    path = Path(path)
+def _umask() -> int:
+    """The process umask, read without changing it (os.umask would race other threads)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0o022
+
+
+def _save_target(path: Path) -> Path:
+    """The file a save replaces: a symlink's target (so the link stays a link), never a FIFO,
+    device, socket or directory."""
     if path.is_dir():
         raise ValueError(f"{path} is a directory; give a file name such as {path / 'map.db'}")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path
+    try:
+        st = os.stat(target)
+    except FileNotFoundError:
+        return target
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{path} is a directory; give a file name such as {path / 'map.db'}")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{path} is not a regular file (a FIFO, device or socket): refusing to replace it")
+    return target
+
+
+def _tmp_prefix(target: Path) -> str:
+    return f".{target.name}.tmp-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True
+    return True
+
+
+def clean_stale_temporaries(target: Path) -> list[Path]:
+    """Remove temporary files that a killed save of `target` left behind: those named
+    `.NAME.tmp-PID-*` whose process PID no longer runs on this machine. Returns what was removed."""
+    prefix = _tmp_prefix(target)
+    removed = []
+    try:
+        entries = list(os.scandir(target.parent))
+    except OSError:
+        return removed
+    for e in entries:
+        if not e.name.startswith(prefix):
+            continue
+        pid = e.name[len(prefix):].split("-", 1)[0]
+        if not pid.isdigit() or _pid_alive(int(pid)):
+            continue
+        try:
+            if e.is_file(follow_symlinks=False):
+                os.unlink(e.path)
+                removed.append(Path(e.path))
+        except OSError:
+            pass
+    return removed
+
+
+def save_memory(memory, path: Path) -> None:
+    """Write `memory` to `path` (atomic replace).
+
+    The map is written to a temporary file of a unique name (`.NAME.tmp-PID-RANDOM`) beside the
+    target, synced, and renamed over it; a symlink is written through to its target; the file
+    keeps the mode of the file it replaces. Temporaries of killed saves are removed first."""
+    path = Path(path)
+    target = _save_target(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
     meta, arrays = _collect(memory)
     checksum = _checksum(meta, arrays)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        tmp.unlink()
-    con = sqlite3.connect(tmp)
     try:
+        mode = stat.S_IMODE(os.stat(target).st_mode)
+    except FileNotFoundError:
+        mode = 0o666 & ~_umask()
+    clean_stale_temporaries(target)
+    fd, tmp_name = tempfile.mkstemp(prefix=f"{_tmp_prefix(target)}{os.getpid()}-", dir=target.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    con = None
+    try:
+        con = sqlite3.connect(tmp)
+        con.execute("PRAGMA journal_mode=OFF")  # a failed save discards the whole file: no journal
         with con:
             con.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
             con.execute(
@@ -92,14 +172,33 @@ def save_memory(memory, path: Path) -> None:
                             (k, le.dtype.str, json.dumps(list(a.shape)), le.tobytes()))
             _write_readable(con, memory)
         con.close()
+        con = None
+        os.chmod(tmp, mode)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, target)
+        _fsync_dir(target.parent)
     except BaseException:
-        con.close()
-        if tmp.exists():
+        if con is not None:
+            con.close()
+        try:
             tmp.unlink()
+        except FileNotFoundError:
+            pass
         raise
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _write_readable(con: sqlite3.Connection, memory) -> None:
@@ -117,24 +216,86 @@ def _write_readable(con: sqlite3.Connection, memory) -> None:
         con.executemany("INSERT INTO edges VALUES (?, ?, ?, ?)", rows)
 
 
-def load_memory(path: Path):
-    """Read a map file; raises MapFileError naming what is wrong."""
-    from .memory import Memory
+# The two tables load reads, exactly as save creates them: a crafted file cannot swap in a view,
+# a virtual table or generated columns.
+_SCHEMA = {
+    "meta": "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "arrays": "CREATE TABLE arrays (name TEXT PRIMARY KEY, dtype TEXT NOT NULL, shape TEXT NOT NULL, data BLOB NOT NULL)",
+}
+MAX_ROWS = 64  # meta holds 14 keys and arrays 20; more is not a map this topomem wrote
+MAX_SCHEMA_ROWS = 64
+_VM_STEPS = 10_000  # progress-handler calls (of 1000 SQLite VM steps each) a load may take
 
-    path = Path(path)
-    if not path.is_file():
-        raise MapFileError(f"map file not found: {path}")
+
+def _uri(path: Path) -> str:
+    """A read-only SQLite URI for `path`, with `#`, `?`, `%` and spaces percent-encoded."""
+    return "file:" + urllib.parse.quote(str(path.resolve()), safe="/") + "?mode=ro"
+
+
+def _check_schema(con: sqlite3.Connection) -> None:
+    rows = con.execute("SELECT type, name, sql FROM sqlite_master LIMIT ?", (MAX_SCHEMA_ROWS + 1,)).fetchall()
+    if len(rows) > MAX_SCHEMA_ROWS:
+        raise MapContentError("its schema holds too many objects")
+    kinds = {}
+    for kind, name, sql in rows:
+        if kind not in ("table", "index"):
+            raise MapContentError(f"its schema holds a {kind} {name!r}; a topomem map holds only tables")
+        if kind == "index" and sql is not None:
+            raise MapContentError(f"its schema holds an index {name!r} that topomem does not write")
+        kinds[name] = (kind, sql)
+    for name, sql in _SCHEMA.items():
+        if name not in kinds:
+            raise MapContentError(f"it has no {name!r} table")
+        if kinds[name] != ("table", sql):
+            raise MapContentError(f"its {name!r} table is not the one topomem writes: {kinds[name][1]!r}")
+
+
+def _read_tables(path: Path) -> tuple[dict, list]:
+    """The meta and arrays tables, read with bounded effort and memory."""
+    size = path.stat().st_size
+    con = sqlite3.connect(_uri(path), uri=True)
+    steps = [0]
+
+    def progress() -> int:
+        steps[0] += 1
+        return 1 if steps[0] > _VM_STEPS else 0
+
+    con.set_progress_handler(progress, 1000)
+    if hasattr(con, "setlimit"):  # Python >= 3.11: no string or blob larger than the file
+        con.setlimit(sqlite3.SQLITE_LIMIT_LENGTH, max(size, 1 << 16))
     try:
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-        try:
-            meta = {k: json.loads(v) for k, v in con.execute("SELECT key, value FROM meta")}
-            raw = con.execute("SELECT name, dtype, shape, data FROM arrays").fetchall()
-        finally:
-            con.close()
-    except sqlite3.DatabaseError as e:
+        _check_schema(con)
+        meta_rows = con.execute("SELECT key, value FROM meta LIMIT ?", (MAX_ROWS + 1,)).fetchall()
+        raw = con.execute("SELECT name, dtype, shape, data FROM arrays LIMIT ?", (MAX_ROWS + 1,)).fetchall()
+    finally:
+        con.close()
+    if len(meta_rows) > MAX_ROWS or len(raw) > MAX_ROWS:
+        raise MapContentError("its tables hold more rows than a topomem map has")
+    meta = {}
+    for k, v in meta_rows:
+        if not isinstance(k, str) or not isinstance(v, str):
+            raise MapContentError("its meta table holds a value that is not text")
+        meta[k] = json.loads(v)
+    return meta, raw
+
+
+def load_memory(path: Path):
+    """Read a map file; raises MapFileError naming what is wrong. The file is untrusted: its
+    schema is checked before anything is read, what is read is bounded by the file's size, and
+    every key, shape and index is checked before a Memory is built from it."""
+    path = Path(path)
+    if not path.exists():
+        raise MapFileError(f"map file not found: {path}")
+    if not path.is_file():
+        raise MapFileError(f"{path} is not a regular file")
+    try:
+        meta, raw = _read_tables(path)
+    except sqlite3.Error as e:
         raise MapFileError(f"{path} is not a readable topomem map (corrupt or truncated SQLite file: {e})") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, RecursionError, UnicodeError) as e:
         raise MapFileError(f"{path} has a corrupt meta table: {e}") from None
+    except MapContentError as e:
+        raise MapFileError(f"{path} is not a topomem map: {e}") from None
     if meta.get("magic") != MAGIC:
         raise MapFileError(f"{path} is an SQLite file but not a topomem map")
     version = meta.get("format_version")
@@ -142,17 +303,42 @@ def load_memory(path: Path):
         raise MapFileError(
             f"{path} has map format version {version}; this topomem {__version__} reads up to {FORMAT_VERSION}: upgrade topomem"
         )
-    arrays: dict[str, np.ndarray] = {}
     try:
+        params = check_meta(meta)
+        arrays: dict[str, np.ndarray] = {}
         for name, dtype, shape, data in raw:
-            arrays[name] = np.frombuffer(data, dtype=np.dtype(dtype)).reshape(json.loads(shape)).copy()
-    except (ValueError, TypeError) as e:
-        raise MapFileError(f"{path} holds a damaged array: {e}") from None
+            if not isinstance(name, str) or not isinstance(shape, str):
+                raise MapContentError("its arrays table holds a name or shape that is not text")
+            arrays[name] = decode_array(name, dtype, json.loads(shape), data)
+        layers = meta["layers"]
+        split = {}
+        for name in ("episodic", "semantic"):
+            prefix = name + "/"
+            split[name] = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+            if layers:
+                check_layer(name, split[name], layers[name], len(meta["labels"]))
+        stray = [k for k in arrays if not k.startswith(("episodic/", "semantic/"))] + \
+            ([k for k in arrays] if not layers else [])
+        if stray:
+            raise MapContentError(f"it holds arrays of no layer: {sorted(set(stray))[:5]}")
+    except MapContentError as e:
+        raise MapFileError(f"{path} is damaged: {e}") from None
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise MapFileError(f"{path} holds a damaged array shape: {e}") from None
     checksum = meta.pop("checksum", None)
     if checksum != _checksum(meta, arrays):
         raise MapFileError(f"{path} fails its checksum: the file is corrupt or truncated")
+    try:
+        mem = _build_memory(meta, params, split)
+        mem.check_consistency()
+    except (ValueError, TypeError, KeyError, IndexError, AssertionError) as e:
+        raise MapFileError(f"{path} is damaged: its state is inconsistent ({e})") from None
+    return mem
 
-    params = MemoryParams.from_dict(meta["params"])
+
+def _build_memory(meta: dict, params: MemoryParams, split: dict):
+    from .memory import Memory
+
     mem = Memory(params, seed=meta["seed"])
     mem.rng_.bit_generator.state = meta["rng"]
     for name in meta["labels"]:
@@ -160,13 +346,15 @@ def load_memory(path: Path):
     mem.n_frames_ = meta["n_frames"]
     mem.recent_ = list(meta["recent"])
     mem.last_time_ = meta["last_time"]
-    mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"])
+    mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"], float)
     mem.last_heading_ = meta["last_heading"]
     layers = meta["layers"]
     if layers:
         mem._build(int(layers["episodic"]["n_features"]))
         for name, layer in (("episodic", mem.episodic), ("semantic", mem.semantic)):
-            prefix = name + "/"
-            arr = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
-            layer.set_state(arr, layers[name])
+            layer.set_state(split[name], layers[name])
+        if any(s >= mem.episodic.high_ for s in mem.recent_):
+            raise ValueError("meta 'recent' names a slot beyond the map")
+    elif mem.recent_:
+        raise ValueError("an empty map has recent winners")
     return mem

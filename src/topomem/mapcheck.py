@@ -1,0 +1,191 @@
+"""Checks of a map file's content before anything is built from it.
+
+A map file is untrusted input: it may be truncated, corrupt, hand-edited or crafted. `store` reads
+the two tables with bounded sizes; this module checks that what was read has the layout that
+`Memory.save` writes (keys, types, shapes, index ranges), so that a bad file raises one
+`MapFileError` naming the problem instead of failing somewhere deep in the model.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .episodic import LINK_FIELDS
+from .params import MemoryParams
+
+# dtype strings a map may hold, as written by save (little-endian)
+DTYPES = {"<f8": np.float64, "<i8": np.int64, "|b1": np.bool_}
+MAX_ID = 2**62
+
+
+class MapContentError(ValueError):
+    """Raised by the checks here; store turns it into a MapFileError naming the file."""
+
+
+def _fail(msg: str) -> None:
+    raise MapContentError(msg)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def decode_array(name: str, dtype: Any, shape: Any, data: Any) -> np.ndarray:
+    """One row of the arrays table as an array, after checking dtype, shape and size."""
+    if not isinstance(dtype, str) or dtype not in DTYPES:
+        _fail(f"array {name!r} has dtype {dtype!r}; a map holds only {sorted(DTYPES)}")
+    if not (isinstance(shape, list) and len(shape) <= 2 and all(_is_int(s) and s >= 0 for s in shape)):
+        _fail(f"array {name!r} has a bad shape {shape!r}")
+    if not isinstance(data, bytes):
+        _fail(f"array {name!r} holds no bytes")
+    dt = np.dtype(DTYPES[dtype]).newbyteorder("<") if dtype != "|b1" else np.dtype(np.bool_)
+    want = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+    if want != len(data):
+        _fail(f"array {name!r} has shape {shape} ({want} bytes) but holds {len(data)} bytes")
+    a = np.frombuffer(data, dtype=dt).reshape(shape)
+    return a.astype(DTYPES[dtype])  # native byte order, a private copy
+
+
+META_TYPES = {
+    "magic": str, "format_version": int, "topomem_version": str, "params": dict, "seed": int,
+    "rng": dict, "labels": list, "n_frames": int, "recent": list, "last_time": "num?",
+    "last_position": "list?", "last_heading": "num", "layers": dict,
+}
+LAYER_META = ("dim", "context_dims", "high", "next_id", "prev_winner", "n_seen")
+
+
+def check_meta(meta: dict) -> MemoryParams:
+    """Keys and types of the meta table; returns the validated parameters."""
+    missing = [k for k in META_TYPES if k not in meta]
+    if missing:
+        _fail(f"meta table lacks {missing}")
+    for key, kind in META_TYPES.items():
+        v = meta[key]
+        ok = {
+            str: lambda: isinstance(v, str),
+            int: lambda: _is_int(v),
+            dict: lambda: isinstance(v, dict),
+            list: lambda: isinstance(v, list),
+            "num": lambda: _is_num(v),
+            "num?": lambda: v is None or _is_num(v),
+            "list?": lambda: v is None or isinstance(v, list),
+        }[kind]()
+        if not ok:
+            _fail(f"meta {key!r} has the wrong type: {type(v).__name__}")
+    try:
+        params = MemoryParams.from_dict(meta["params"])
+        params.validate()
+    except (ValueError, TypeError) as e:
+        _fail(f"meta 'params' is invalid: {e}")
+    if meta["seed"] < 0 or meta["n_frames"] < 0:
+        _fail("meta 'seed' and 'n_frames' must be >= 0")
+    labels = meta["labels"]
+    if not all(isinstance(z, str) and z.strip() for z in labels) or len(set(labels)) != len(labels):
+        _fail("meta 'labels' must be distinct non-empty strings")
+    lp = meta["last_position"]
+    if lp is not None and not (len(lp) == 2 and all(_is_num(v) for v in lp)):
+        _fail(f"meta 'last_position' must be two finite numbers, got {lp!r}")
+    if not all(_is_int(s) and s >= 0 for s in meta["recent"]):
+        _fail("meta 'recent' must hold slot numbers >= 0")
+    layers = meta["layers"]
+    if layers and set(layers) != {"episodic", "semantic"}:
+        _fail(f"meta 'layers' must name episodic and semantic, got {sorted(layers)}")
+    for name, lm in layers.items():
+        if not isinstance(lm, dict):
+            _fail(f"meta layer {name!r} is not an object")
+        need = LAYER_META + (("n_features", "position_scale_m") if name == "episodic" else ())
+        lacking = [k for k in need if k not in lm]
+        if lacking:
+            _fail(f"meta layer {name!r} lacks {lacking}")
+        for k in LAYER_META:
+            if not _is_int(lm[k]) or not (-1 <= lm[k] < MAX_ID):
+                _fail(f"meta layer {name!r} {k!r} must be an integer, got {lm[k]!r}")
+    if layers:
+        nf = layers["episodic"]["n_features"]
+        if not _is_int(nf) or nf < 1:
+            _fail(f"meta 'n_features' must be an integer >= 1, got {nf!r}")
+        if layers["episodic"]["position_scale_m"] != params.position_scale_m:
+            _fail("meta 'position_scale_m' of the episodic layer differs from the parameters")
+        for name in ("episodic", "semantic"):
+            layer_params = getattr(params, name)
+            dim = nf + 2
+            ctx = {"all": dim, "features": nf, "none": 0}[layer_params.context]
+            lm = layers[name]
+            if (lm["dim"], lm["context_dims"]) != (dim, ctx):
+                _fail(f"meta layer {name!r} has dim {lm['dim']} context {lm['context_dims']}, "
+                      f"the parameters give {dim} and {ctx}")
+    return params
+
+
+def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: int) -> None:
+    """Shapes, dtypes and index ranges of one layer's arrays."""
+    n = lm["high"]
+    width = lm["dim"] + lm["context_dims"]
+    expect = {
+        "state": ((n, width), np.float64), "kernel": ((n,), np.float64), "regularity": ((n,), np.float64),
+        "alive": ((n,), np.bool_), "ids": ((n,), np.int64), "labels": ((n, None), np.float64),
+        "edges": ((None, 3), np.int64), "temporal": ((None, 3), np.float64), "free": ((None,), np.int64),
+    }
+    if name == "episodic":
+        expect["links"] = ((None, 2 + len(LINK_FIELDS)), np.float64)
+        expect["motion"] = ((10,), np.float64)
+    missing = sorted(set(expect) - set(arr))
+    if missing:
+        _fail(f"{name} layer lacks arrays {missing}")
+    extra = sorted(set(arr) - set(expect))
+    if extra:
+        _fail(f"{name} layer has unknown arrays {extra}")
+    for key, (shape, dtype) in expect.items():
+        a = arr[key]
+        if a.dtype != dtype or a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            _fail(f"{name}/{key} has shape {a.shape} {a.dtype}, expected {tuple('N' if s is None else s for s in shape)} {np.dtype(dtype)}")
+    if n < 0:
+        _fail(f"{name} layer has a negative node count")
+    for key in ("state", "kernel", "regularity", "labels"):
+        if not np.all(np.isfinite(arr[key])):
+            _fail(f"{name}/{key} holds NaN or inf")
+    if np.any((arr["kernel"] < 0) | (arr["kernel"] > 1)) or np.any((arr["regularity"] < 0) | (arr["regularity"] > 1)):
+        _fail(f"{name} kernel or regularity values lie outside [0, 1]")
+    if np.any(arr["labels"] < 0):
+        _fail(f"{name}/labels holds negative counts")
+    if arr["labels"].shape[1] > n_label_names and np.any(arr["labels"][:, n_label_names:]):
+        _fail(f"{name}/labels counts a label the map does not name")
+    alive, ids = arr["alive"], arr["ids"]
+    live_ids = ids[alive]
+    if np.any(live_ids < 0) or np.any(live_ids >= lm["next_id"]) or np.unique(live_ids).size != live_ids.size:
+        _fail(f"{name}/ids must be distinct and below next_id")
+    if np.any(ids[~alive] != -1):
+        _fail(f"{name}/ids gives an id to a removed node")
+    dead = np.flatnonzero(~alive)
+    if sorted(arr["free"].tolist()) != dead.tolist():
+        _fail(f"{name}/free differs from the removed slots")
+
+    def live(idx: np.ndarray, what: str) -> None:
+        if idx.size and (np.any(idx != np.floor(idx)) or np.any(idx < 0) or np.any(idx >= n) or not np.all(alive[idx.astype(np.int64)])):
+            _fail(f"{name}/{what} refers to a node that does not exist")
+
+    e = arr["edges"]
+    live(e[:, :2], "edges")
+    if e.size and (np.any(e[:, 0] >= e[:, 1]) or np.any(e[:, 2] < 0)):
+        _fail(f"{name}/edges must list each edge once (a < b) with an age >= 0")
+    t = arr["temporal"]
+    live(t[:, :2], "temporal")
+    if t.size and not (np.all(np.isfinite(t[:, 2])) and np.all(t[:, 2] > 0)):
+        _fail(f"{name}/temporal counts must be finite and > 0")
+    if name == "episodic":
+        links = arr["links"]
+        live(links[:, :2], "links")
+        if links.size and not (np.all(np.isfinite(links[:, 2:])) and np.all(links[:, 2] >= 1)):
+            _fail(f"{name}/links hold non-finite values or counts below 1")
+    pw = lm["prev_winner"]
+    if pw != -1 and not (0 <= pw < n and alive[pw]):
+        _fail(f"{name} prev_winner {pw} is not a node")
+    if lm["n_seen"] < 0 or lm["next_id"] < 0:
+        _fail(f"{name} counters must be >= 0")

@@ -1,0 +1,320 @@
+"""The map file as untrusted input, and saves that never lose or litter: paths, schema, hand
+edits, fuzzing, concurrent and killed saves, symlinks, FIFOs and file modes."""
+
+import json
+import math
+import os
+import sqlite3
+import stat
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from topomem import MapFileError, Memory
+from topomem import store
+
+
+def small_memory(n=40, seed=0):
+    mem = Memory(seed=seed)
+    for i in range(n):
+        a = 2 * math.pi * i / 40
+        p = (3 * math.cos(a), 3 * math.sin(a))
+        f = np.array([math.sin(p[0]), math.cos(p[1]), math.sin(2 * p[0]), 1.0])
+        mem.observe(f, p, heading=a, label="north" if p[1] > 0 else "south", time=0.2 * i)
+    return mem
+
+
+def state_of(mem):
+    meta, arrays = store._collect(mem)
+    return json.dumps(meta, sort_keys=True), {k: v.tobytes() + str(v.shape).encode() for k, v in arrays.items()}
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    d = tmp_path_factory.mktemp("saved")
+    mem = small_memory()
+    mem.save(d / "map.db")
+    return mem, d / "map.db"
+
+
+@pytest.mark.parametrize("name", ["site#2.db", "what?.db", "100%.db", "a%20b.db", "sp ace.db", "q?mode=rw#x.db"])
+def test_paths_with_uri_characters_load_the_right_file(tmp_path, name):
+    decoy = small_memory(12, seed=1)
+    for d in ("site", "what", "100", "a b", "sp ace", "q"):
+        decoy.save(tmp_path / d)  # the file a bad URI would open instead
+    mem = small_memory(30, seed=2)
+    mem.save(tmp_path / name)
+    back = Memory.load(tmp_path / name)
+    assert back.n_frames_ == 30 and state_of(back) == state_of(mem)
+
+
+def _rewrite(src, dst, sql_statements):
+    dst.write_bytes(src.read_bytes())
+    con = sqlite3.connect(dst)
+    for s in sql_statements:
+        con.execute(s)
+    con.commit()
+    con.close()
+
+
+def test_a_recursive_view_in_meta_is_refused_fast(saved, tmp_path):
+    _, path = saved
+    bad = tmp_path / "view.db"
+    _rewrite(path, bad, [
+        "ALTER TABLE meta RENAME TO meta_old",
+        "CREATE VIEW meta AS WITH RECURSIVE r(key, value) AS (SELECT 'k', '0' UNION ALL "
+        "SELECT key, value || value FROM r) SELECT key, value FROM r",
+    ])
+    t0 = time.perf_counter()
+    with pytest.raises(MapFileError, match="view 'meta'"):
+        Memory.load(bad)
+    assert time.perf_counter() - t0 < 2.0
+
+
+@pytest.mark.parametrize("statements, message", [
+    (["CREATE TRIGGER t AFTER INSERT ON meta BEGIN SELECT 1; END"], "trigger"),
+    (["CREATE INDEX i ON arrays(dtype)"], "index 'i'"),
+    (["ALTER TABLE meta ADD COLUMN extra TEXT"], "'meta' table is not the one"),
+    (["DROP TABLE arrays"], "no 'arrays' table"),
+    (["CREATE VIEW v AS SELECT 1"], "view 'v'"),
+])
+def test_schema_other_than_the_written_one_is_refused(saved, tmp_path, statements, message):
+    _, path = saved
+    bad = tmp_path / "bad.db"
+    _rewrite(path, bad, statements)
+    with pytest.raises(MapFileError, match=message):
+        Memory.load(bad)
+
+
+def _resign(path, edit_meta=None, edit_arrays=None):
+    """A deliberate hand edit that also recomputes the checksum: the layout checks must name it."""
+    con = sqlite3.connect(path)
+    meta = {k: json.loads(v) for k, v in con.execute("SELECT key, value FROM meta")}
+    arrays = {n: (d, json.loads(s), b) for n, d, s, b in con.execute("SELECT name, dtype, shape, data FROM arrays")}
+    meta.pop("checksum")
+    if edit_meta:
+        edit_meta(meta)
+    if edit_arrays:
+        edit_arrays(arrays)
+    decoded = {}
+    for n, (d, s, b) in arrays.items():
+        try:
+            decoded[n] = np.frombuffer(b, dtype=np.dtype(d)).reshape(s)
+        except ValueError:
+            decoded[n] = np.frombuffer(b, dtype=np.uint8)
+    checksum = store._checksum(meta, decoded)
+    con.execute("DELETE FROM meta")
+    con.execute("DELETE FROM arrays")
+    con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
+    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(checksum),))
+    con.executemany("INSERT INTO arrays VALUES (?, ?, ?, ?)", [(n, d, json.dumps(s), b) for n, (d, s, b) in arrays.items()])
+    con.commit()
+    con.close()
+
+
+def _drop(key):
+    return lambda m: m.pop(key)
+
+
+def _set(key, value):
+    return lambda m: m.__setitem__(key, value)
+
+
+def _layer_meta(key, value):
+    return lambda m: m["layers"]["episodic"].__setitem__(key, value)
+
+
+def _shape(name, shape):
+    def edit(a):
+        d, _, b = a[name]
+        a[name] = (d, shape, b)
+    return edit
+
+
+def _array_drop(name):
+    return lambda a: a.pop(name)
+
+
+def _ids_dup(a):
+    d, s, b = a["episodic/ids"]
+    ids = np.frombuffer(b, dtype="<i8").copy()
+    ids[1] = ids[0]
+    a["episodic/ids"] = (d, s, ids.tobytes())
+
+
+def _edge_to_nowhere(a):
+    d, s, b = a["episodic/edges"]
+    e = np.frombuffer(b, dtype="<i8").reshape(s).copy()
+    e[0, 1] = 10_000
+    a["episodic/edges"] = (d, s, e.tobytes())
+
+
+def _nan_state(a):
+    d, s, b = a["semantic/state"]
+    st_ = np.frombuffer(b, dtype="<f8").copy()
+    st_[3] = np.nan
+    a["semantic/state"] = (d, s, st_.tobytes())
+
+
+@pytest.mark.parametrize("edit_meta, edit_arrays, message", [
+    (_drop("rng"), None, r"lacks \['rng'\]"),
+    (_drop("layers"), None, r"lacks \['layers'\]"),
+    (_set("n_frames", "many"), None, "'n_frames' has the wrong type"),
+    (_set("labels", ["a", "a"]), None, "distinct"),
+    (_set("params", {"batch_size": 0}), None, "batch_size"),
+    (_set("params", {"episodic": {"alpha1": True}}), None, "alpha1"),
+    (_set("rng", {"bit_generator": "nope"}), None, "inconsistent"),
+    (_set("last_position", [1.0]), None, "last_position"),
+    (_layer_meta("high", 10**6), None, "shape"),
+    (_layer_meta("dim", 3), None, "dim 3"),
+    (_layer_meta("prev_winner", 99999), None, "prev_winner"),
+    (lambda m: m["layers"]["semantic"].pop("n_seen"), None, r"lacks \['n_seen'\]"),
+    (None, _shape("episodic/state", [3, 3]), "holds .* bytes"),
+    (None, _shape("episodic/kernel", [-1]), "bad shape"),
+    (None, _array_drop("semantic/free"), r"lacks arrays \['free'\]"),
+    (None, _ids_dup, "distinct"),
+    (None, _edge_to_nowhere, "does not exist"),
+    (None, _nan_state, "NaN"),
+    (None, lambda a: a.__setitem__("episodic/extra", ("<f8", [1], b"\0" * 8)), "unknown arrays"),
+    (None, lambda a: a.__setitem__("episodic/state", ("O", [1], b"\0" * 8)), "dtype 'O'"),
+])
+def test_hand_edited_maps_name_the_problem(saved, tmp_path, edit_meta, edit_arrays, message):
+    _, path = saved
+    bad = tmp_path / "edited.db"
+    bad.write_bytes(path.read_bytes())
+    _resign(bad, edit_meta, edit_arrays)
+    with pytest.raises(MapFileError, match=message):
+        Memory.load(bad)
+
+
+def test_resigned_unchanged_map_still_loads(saved, tmp_path):
+    # the edit helper itself is faithful: with no edit the map loads as saved
+    mem, path = saved
+    copy = tmp_path / "same.db"
+    copy.write_bytes(path.read_bytes())
+    _resign(copy)
+    assert state_of(Memory.load(copy)) == state_of(mem)
+
+
+def test_fuzz_byte_flips_and_truncations(saved, tmp_path):
+    """Every damaged copy either loads the identical state or raises MapFileError."""
+    mem, path = saved
+    data = path.read_bytes()
+    want = state_of(mem)
+    rng = np.random.default_rng(8)
+    bad = tmp_path / "fuzz.db"
+    offsets = np.unique(np.concatenate([np.arange(0, 100), rng.integers(0, len(data), 400)]))
+    outcomes = {"identical": 0, "refused": 0}
+    for off in offsets.tolist():
+        b = bytearray(data)
+        b[off] ^= int(rng.integers(1, 256))
+        bad.write_bytes(bytes(b))
+        try:
+            got = Memory.load(bad)
+        except MapFileError:
+            outcomes["refused"] += 1
+            continue
+        assert state_of(got) == want, f"flip at {off} loaded a different state"
+        outcomes["identical"] += 1
+    flips = dict(outcomes)
+    for cut in np.unique(rng.integers(0, len(data), 60)).tolist() + [0, 1, 99, 100, 4096]:
+        bad.write_bytes(data[:cut])
+        try:
+            got = Memory.load(bad)
+        except MapFileError:
+            outcomes["refused"] += 1
+            continue
+        # only the tables written for other tools (nodes, edges) may be cut off unnoticed
+        assert state_of(got) == want, f"truncation at {cut} loaded a different state"
+        outcomes["identical"] += 1
+    assert flips["refused"] > 50 and flips["identical"] > 0, flips
+    assert outcomes["refused"] - flips["refused"] > 40, outcomes
+
+
+def test_two_threads_saving_one_path_never_corrupt_it(tmp_path):
+    a, b = small_memory(30, seed=1), small_memory(50, seed=2)
+    path = tmp_path / "map.db"
+    errors = []
+    for _ in range(10):
+        barrier = threading.Barrier(2)
+
+        def save(m):
+            try:
+                barrier.wait()
+                m.save(path)
+            except Exception as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        ts = [threading.Thread(target=save, args=(m,)) for m in (a, b)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+        assert Memory.load(path).n_frames_ in (30, 50)
+    assert not errors
+    assert [p.name for p in tmp_path.iterdir()] == ["map.db"]
+
+
+def test_a_killed_save_leaves_litter_that_the_next_save_removes(tmp_path):
+    path = tmp_path / "map.db"
+    small_memory(20).save(path)
+    script = (
+        "import os, sys, numpy as np; from topomem import Memory; import topomem.store as s\n"
+        "m = Memory()\n"
+        "for i in range(30): m.observe(np.array([1.0, i % 3, 0.5]), (0.1 * i, 0.0))\n"
+        "s._write_readable = lambda *a: os._exit(9)\n"  # die mid-save, no cleanup
+        f"m.save({str(path)!r})\n"
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True)
+    assert r.returncode == 9, r.stderr
+    litter = [p for p in tmp_path.iterdir() if p.name != "map.db"]
+    assert litter and all(p.name.startswith(".map.db.tmp-") for p in litter)
+    assert Memory.load(path).n_frames_ == 20  # the killed save lost nothing
+    small_memory(25).save(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["map.db"]
+    # a temporary of a live process (this one) is not touched
+    mine = tmp_path / f".map.db.tmp-{os.getpid()}-abc"
+    mine.write_bytes(b"in progress")
+    small_memory(25).save(path)
+    assert mine.exists()
+
+
+def test_save_writes_through_a_symlink_and_keeps_the_mode(tmp_path):
+    real = tmp_path / "maps" / "real.db"
+    real.parent.mkdir()
+    small_memory(20).save(real)
+    os.chmod(real, 0o640)
+    link = tmp_path / "map.db"
+    link.symlink_to(real)
+    small_memory(33).save(link)
+    assert link.is_symlink() and os.readlink(link) == str(real)
+    assert Memory.load(real).n_frames_ == 33
+    assert stat.S_IMODE(real.stat().st_mode) == 0o640
+    assert sorted(p.name for p in real.parent.iterdir()) == ["real.db"]
+
+
+def test_new_file_mode_follows_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        small_memory(12).save(tmp_path / "m.db")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "m.db").stat().st_mode) == 0o640
+
+
+def test_save_refuses_fifos_and_devices(tmp_path):
+    fifo = tmp_path / "pipe.db"
+    os.mkfifo(fifo)
+    mem = small_memory(12)
+    with pytest.raises(ValueError, match="not a regular file"):
+        mem.save(fifo)
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    with pytest.raises(ValueError, match="not a regular file"):
+        mem.save("/dev/null")
+    with pytest.raises(MapFileError, match="not a regular file"):
+        Memory.load(fifo)
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe.db"]
