@@ -22,8 +22,8 @@ def loop_frame(i, n=200, radius=4.0, phase=0.0):
     return f, p, a + math.pi / 2, label
 
 
-def feed(mem, frames):
-    return [mem.observe(f, p, heading=h, label=z, time=0.2 * i) for i, (f, p, h, z) in enumerate(frames)]
+def feed(mem, frames, start=0):
+    return [mem.observe(f, p, heading=h, label=z, time=0.2 * i) for i, (f, p, h, z) in enumerate(frames, start)]
 
 
 def snapshot(mem):
@@ -201,7 +201,7 @@ def test_atomic_save_keeps_previous_file(tmp_path, monkeypatch):
     feed(mem, [loop_frame(i) for i in range(30)])
     mem.save(path)
     before = path.read_bytes()
-    feed(mem, [loop_frame(i) for i in range(30, 60)])
+    feed(mem, [loop_frame(i) for i in range(30, 60)], start=30)
 
     import topomem.store as store
 

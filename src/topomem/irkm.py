@@ -244,7 +244,9 @@ class IRKM:
     ) -> StepResult:
         """One input through the layer. `label` is a column index of V or -1 for none."""
         if learn and self.n_seen_ < 2:
-            return self._seed_node(x, label)
+            if insert:
+                return self._seed_node(x, label)
+            learn = False  # a layer still seeding its first two nodes learns nothing from replay
         context = self.global_context()
         t = self.energies(x, context)
         np.exp(np.negative(t), out=self.kernel_[: self.high_])

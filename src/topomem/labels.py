@@ -6,6 +6,8 @@ labels appear. This class maps the user's strings to those columns and back.
 
 from __future__ import annotations
 
+from .checks import check_label_text
+
 
 class LabelSet:
     """Strings <-> column indices, in order of first appearance (so the map is deterministic)."""
@@ -31,6 +33,7 @@ class LabelSet:
             raise ValueError(f"label must be a string or None, got {type(label).__name__} {label!r}")
         if not label.strip():
             raise ValueError("label must be a non-empty string")
+        check_label_text(label)
 
     def add(self, name: str) -> int:
         """Column of `name`, creating it on first sight."""

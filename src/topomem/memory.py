@@ -9,6 +9,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
+from .checks import check_position, check_time_order, is_complex, unit_norm
 from .episodic import EpisodicLayer
 from .labels import LabelSet
 from .params import MemoryParams
@@ -60,6 +61,8 @@ class Memory:
         return None if self.episodic is None else self.episodic.n_features
 
     def _check_frame(self, features, position, heading, time):
+        if is_complex(features) or (isinstance(features, (list, tuple)) and any(is_complex(v) for v in features)):
+            raise ValueError("features must be real numbers, got complex values")
         try:
             f = np.asarray(features, dtype=np.float64)
         except (TypeError, ValueError):
@@ -70,6 +73,8 @@ class Memory:
             raise ValueError(f"features have length {f.size}, this memory was built on length {self.n_features}")
         if not np.all(np.isfinite(f)):
             raise ValueError("features contain NaN or inf")
+        if is_complex(position) or (isinstance(position, (list, tuple)) and any(is_complex(v) for v in position)):
+            raise ValueError("position must be real numbers (x, y) in metres, got complex values")
         try:
             p = np.asarray(position, dtype=np.float64)
         except (TypeError, ValueError):
@@ -78,13 +83,12 @@ class Memory:
             raise ValueError(f"position must be two numbers (x, y) in metres, got shape {p.shape}")
         if not np.all(np.isfinite(p)):
             raise ValueError("position contains NaN or inf")
+        check_position(p)
         for name, v in (("heading", heading), ("time", time)):
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v)):
-                raise ValueError(f"{name} must be a finite number or None, got {v!r}")
-        norm = float(np.linalg.norm(f))
-        if norm > 0:
-            f = f / norm
-        return f, p
+            if v is not None and (isinstance(v, bool) or is_complex(v) or not isinstance(v, (int, float, np.number))
+                                  or not math.isfinite(v)):
+                raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
+        return unit_norm(f), p
 
     def _build(self, n_features: int) -> None:
         p = self.params
@@ -99,6 +103,7 @@ class Memory:
         heading radians, label a place name, time seconds. Returns the estimate for this frame."""
         f, p = self._check_frame(features, position, heading, time)
         LabelSet.check(label)
+        check_time_order(self.last_time_, time)
         if self.episodic is None:
             self._build(f.size)
         ep, sm = self.episodic, self.semantic
@@ -191,7 +196,7 @@ class Memory:
         ep, sm = self.episodic, self.semantic
         starts = self.replay_starts()
         self.recent_ = []
-        if not starts:
+        if not starts or ep.n_nodes < 2:  # one place: nothing to consolidate, and no region to add
             return 0
         # the live recurrent state; replay may add regions, so restore into the prefix only
         saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import gzip
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
 
+from ..checks import check_pose_line
 from ..frame import Frame, action_at
 from ..sim import Camera, Odometry, build_office, tour
 from ..sim.motion import Rigid2D, read_places_lst
@@ -48,6 +50,27 @@ def _parse_options(parts: list[str]) -> dict[str, str]:
     return out
 
 
+MAX_LAPS = 1000
+
+
+def _sim_options(opts: dict[str, str], seed: int) -> tuple[int, int, float]:
+    """laps (1..MAX_LAPS), seed (>= 0) and speed (m/s, 0.05..2: the robot must move, and the
+    planner's 0.1 m grid at 5 Hz needs at most 2 m/s) of sim:office."""
+    try:
+        laps = int(opts.get("laps", 1))
+        wseed = int(opts.get("seed", seed))
+        speed = float(opts.get("speed", 0.3))
+    except ValueError as e:
+        raise ValueError(f"bad sim:office option: {e} (laps and seed are integers, speed is m/s)") from None
+    if not 1 <= laps <= MAX_LAPS:
+        raise ValueError(f"sim:office laps must be 1..{MAX_LAPS}, got {laps}")
+    if wseed < 0:
+        raise ValueError(f"sim:office seed must be >= 0, got {wseed}")
+    if not (math.isfinite(speed) and 0.05 <= speed <= 2.0):
+        raise ValueError(f"sim:office speed must be 0.05..2 m/s, got {speed}")
+    return laps, wseed, speed
+
+
 def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.0, seed: int = 0,
                 topics: dict[str, str | None] | None = None) -> Source:
     """Open `spec` (see the module doc). `topics` chooses a bag's topics (odom_topic, image_topic,
@@ -61,9 +84,9 @@ def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.
         unknown = set(opts) - {"laps", "seed", "speed"}
         if unknown:
             raise ValueError(f"unknown sim:office option(s) {sorted(unknown)}; known: laps, seed, speed")
-        wseed = int(opts.get("seed", seed))
+        laps, wseed, speed = _sim_options(opts, seed)
         world = build_office(wseed)
-        times, poses = tour(world, laps=int(opts.get("laps", 1)), seed=wseed, speed_mps=float(opts.get("speed", 0.3)))
+        times, poses = tour(world, laps=laps, seed=wseed, speed_mps=speed)
         return Source(spec, "sim", len(poses),
                       lambda: simulate(world, times, poses, None, odometry=odometry, condition=condition, seed=seed),
                       world, {"condition": condition})
@@ -154,20 +177,20 @@ def read_carmen(path: str | Path) -> dict[str, np.ndarray]:
     Returns times (s, from the first scan), poses (N x 3 corrected), odometry (N x 3), ranges (N x beams)."""
     path = Path(path)
     odom, scans = [], []
-    with _open_text(path) as fh:
-        for n, line in enumerate(fh, 1):
-            parts = line.split()
-            if not parts:
-                continue
-            try:
-                if parts[0] == "ODOM":
-                    odom.append([float(parts[7]), float(parts[1]), float(parts[2]), float(parts[3])])
-                elif parts[0] == "FLASER":
-                    k = int(parts[1])
-                    vals = [float(v) for v in parts[2 : 2 + k + 7]]
-                    scans.append((vals[k + 6], vals[k : k + 3], vals[:k]))
-            except (ValueError, IndexError):
-                raise ValueError(f"{path}:{n}: malformed {parts[0]} line") from None
+    try:
+        with _open_text(path) as fh:
+            for n, line in enumerate(fh, 1):
+                parts = line.split()
+                if not parts or parts[0] not in ("ODOM", "FLASER"):
+                    continue
+                try:
+                    row = _carmen_line(parts)
+                except (ValueError, IndexError):
+                    raise ValueError(f"{path}:{n}: malformed {parts[0]} line") from None
+                _check_carmen_row(f"{path}:{n}", parts[0], row)
+                (odom if parts[0] == "ODOM" else scans).append(row)
+    except (EOFError, gzip.BadGzipFile, zlib.error) as e:
+        raise ValueError(f"{path} is a truncated or corrupt gzip file: {e}") from None
     if not scans:
         raise ValueError(f"{path} holds no FLASER scans")
     t = np.array([s[0] for s in scans])
@@ -184,7 +207,37 @@ def read_carmen(path: str | Path) -> dict[str, np.ndarray]:
                                (np.interp(t, o[:, 0], heading) + math.pi) % (2 * math.pi) - math.pi])
     else:
         odo = poses.copy()
+    # Logger clocks jitter (intel: 4 scans stamped up to 0.9 s before the previous one); a frame
+    # stream's time never runs backwards, so such a scan keeps the previous scan's time.
+    t = np.maximum.accumulate(t)
     return {"times": t - t[0], "poses": poses, "odometry": odo, "ranges": ranges}
+
+
+MAX_BEAMS = 100_000
+MAX_RANGE_M = 1e4
+
+
+def _carmen_line(parts: list[str]):
+    if parts[0] == "ODOM":
+        return [float(parts[7]), float(parts[1]), float(parts[2]), float(parts[3])]
+    k = int(parts[1])
+    if not 1 <= k <= MAX_BEAMS:
+        raise ValueError(f"beam count {k}")
+    vals = [float(v) for v in parts[2 : 2 + k + 7]]
+    return (vals[k + 6], vals[k : k + 3], vals[:k])
+
+
+def _check_carmen_row(where: str, kind: str, row) -> None:
+    """Absurd but parseable values are refused with file:line (SPEC bounds in topomem.checks)."""
+    if kind == "ODOM":
+        t, x, y, a = row
+        check_pose_line(where, x, y, a, t)
+        return
+    t, (x, y, a), ranges = row
+    check_pose_line(where, x, y, a, t)
+    r = np.asarray(ranges)
+    if not (np.all(np.isfinite(r)) and np.all(r >= 0) and np.all(r <= MAX_RANGE_M)):
+        raise ValueError(f"{where}: FLASER ranges must be finite metres in [0, {MAX_RANGE_M:g}]")
 
 
 def _carmen(path: Path) -> Source:

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from ..checks import check_pose_line
 from .world import World
 
 _PLACE = re.compile(r"t(?P<t>[-\d.]+)_x(?P<x>[-\d.e]+)_y(?P<y>[-\d.e]+)_a(?P<a>[-\d.e]+)\.\w+$")
@@ -31,8 +32,15 @@ def read_places_lst(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]
         m = _PLACE.search(parts[0]) if parts else None
         if m is None or len(parts) < 2:
             raise ValueError(f"{path}:{n}: expected 't<time>_x<x>_y<y>_a<heading>.jpeg LABEL', got {line[:80]!r}")
-        times.append(float(m["t"]))
-        poses.append((float(m["x"]), float(m["y"]), float(m["a"])))
+        try:
+            t, pose = float(m["t"]), (float(m["x"]), float(m["y"]), float(m["a"]))
+        except ValueError:
+            raise ValueError(f"{path}:{n}: bad number in {parts[0][:80]!r}") from None
+        check_pose_line(f"{path}:{n}", *pose, t)
+        if times and t < times[-1]:
+            raise ValueError(f"{path}:{n}: time {t} runs backwards (previous line: {times[-1]})")
+        times.append(t)
+        poses.append(pose)
         labels.append(parts[1])
         names.append(parts[0])
     if not times:
