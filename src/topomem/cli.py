@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Optional
@@ -25,22 +26,87 @@ stdout = Console(emoji=False, soft_wrap=True)
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[red]error:[/red] {msg}", soft_wrap=True, markup=True, highlight=False)
+    from rich.markup import escape
+
+    msg = " ".join(str(msg).split())  # one line, whatever the message held
+    console.print(f"[red]error:[/red] {escape(msg)}", soft_wrap=True, markup=True, highlight=False)
     raise typer.Exit(code=2)
 
 
 def _load_params(config: Optional[Path]) -> MemoryParams:
+    import yaml
+
     if config is None:
         return MemoryParams()
     if not config.is_file():
         _fail(f"config file not found: {config}")
     try:
-        data = json.loads(config.read_text()) if config.suffix == ".json" else __import__("yaml").safe_load(config.read_text())
-        params = MemoryParams.from_dict(data.get("params", data) if isinstance(data, dict) else {})
+        text = config.read_text()
+        data = json.loads(text) if config.suffix == ".json" else yaml.safe_load(text)
+    except (ValueError, yaml.YAMLError, OSError) as e:
+        _fail(f"bad config {config}: not valid {'JSON' if config.suffix == '.json' else 'YAML'}: "
+              + " ".join(str(e).split()))
+    if isinstance(data, dict) and "params" in data:
+        data = data["params"]
+    if not isinstance(data, dict):
+        _fail(f"bad config {config}: expected a mapping of parameter names to values, got {type(data).__name__}")
+    try:
+        params = MemoryParams.from_dict(data)
         params.validate()
     except (ValueError, TypeError) as e:
         _fail(f"bad config {config}: {e}")
     return params
+
+
+FEATURES = ("auto", "camera", "laser", "both")
+MAX_ODOMETRY_NOISE = 100.0
+INCOMPLETE = "INCOMPLETE"  # present while a command writes its output folder
+
+
+def _check_common(seed: int, odometry_noise: float, features: str) -> None:
+    """Options shared by map and eval, checked before anything runs."""
+    if seed < 0:
+        _fail(f"--seed must be an integer >= 0, got {seed}")
+    if not (math.isfinite(odometry_noise) and 0 <= odometry_noise <= MAX_ODOMETRY_NOISE):
+        _fail(f"--odometry-noise must be a number in [0, {MAX_ODOMETRY_NOISE:g}], got {odometry_noise}")
+    if features not in FEATURES:
+        _fail(f"--features must be one of {', '.join(FEATURES)}, got {features!r}")
+
+
+def _prepare_out(out: str, force: bool = False, writes_map: bool = True) -> Path:
+    """The output folder, created and marked INCOMPLETE until the command finishes. A folder that
+    holds a map.db is not overwritten without --force (eval never overwrites a map's folder)."""
+    if not out.strip():
+        _fail("--out is empty: give an output folder")
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        _fail(f"--out {out} exists and is not a folder")
+    if (path / "map.db").exists():
+        if not writes_map:
+            _fail(f"--out {out} holds a map.db: write the evaluation to another folder")
+        if not force:
+            _fail(f"--out {out} already holds a map.db: choose another folder, or give --force to replace it")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        (path / INCOMPLETE).write_text("topomem is writing this folder; if this file remains, the run was "
+                                       "interrupted and the other files here are not a complete result.\n")
+    except OSError as e:
+        _fail(f"cannot write to --out {out}: {e.strerror or e}")
+    return path
+
+
+def _finish_out(path: Path) -> None:
+    (path / INCOMPLETE).unlink(missing_ok=True)
+
+
+def _run_into(out: Path, *args, **kwargs) -> dict:
+    """`_run`, with file-system errors as one-line errors; the folder stays INCOMPLETE on failure."""
+    try:
+        result = _run(*args, **kwargs)
+    except OSError as e:
+        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+    _finish_out(out)
+    return result
 
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
@@ -150,34 +216,43 @@ SCAN_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/LaserScan")
 LABEL_TOPIC = typer.Option(None, help="bag topic of std_msgs/String place labels")
 
 
+FORCE = typer.Option(False, "--force", help="replace a map.db already in --out")
+
+
 @app.command()
-def demo(out: Path = typer.Option(Path("topomem-demo"), help="output folder"),
-         seed: int = typer.Option(0, help="seed of the office, sensors and memory")) -> None:
+def demo(out: str = typer.Option("topomem-demo", help="output folder"),
+         seed: int = typer.Option(0, help="seed of the office, sensors and memory"),
+         force: bool = FORCE) -> None:
     """The built-in office, end to end: map it, score it, write map.db, metrics.json, frames.csv, figures."""
-    _print_table(_run("sim:office:laps=2", out, MemoryParams(), seed, "cloudy", 0.0, "auto"))
+    _check_common(seed, 0.0, "auto")
+    path = _prepare_out(out, force)
+    _print_table(_run_into(path, "sim:office:laps=2", path, MemoryParams(), seed, "cloudy", 0.0, "auto"))
     stdout.print(f"wrote {out}/map.db, metrics.json, frames.csv, figures/")
 
 
 @app.command("map")
 def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS bag, or sim:office[:laps=N]"),
-            out: Path = typer.Option(..., help="output folder"),
+            out: str = typer.Option(..., help="output folder"),
             config: Optional[Path] = typer.Option(None, help="JSON or YAML file of memory parameters"),
             condition: str = typer.Option("cloudy", help="simulated light: cloudy, sunny or night"),
             odometry_noise: float = typer.Option(0.0, help="simulated wheel-odometry drift level (0 = recorded pose)"),
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-            seed: int = typer.Option(0, help="seed")) -> None:
+            seed: int = typer.Option(0, help="seed"), force: bool = FORCE) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
+    _check_common(seed, odometry_noise, features)
+    params = _load_params(config)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
-    _print_table(_run(source, out, _load_params(config), seed, condition, odometry_noise, features, topics=topics))
+    path = _prepare_out(out, force)
+    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics))
 
 
 @app.command("eval")
 def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              map_file: Path = typer.Option(..., "--map", help="a map.db written by `topomem map`"),
-             out: Path = typer.Option(..., help="output folder"),
+             out: str = typer.Option(..., help="output folder"),
              condition: str = typer.Option("cloudy", help="simulated light"),
              odometry_noise: float = typer.Option(0.0, help="simulated odometry drift level"),
              features: str = typer.Option("auto", help="auto, camera, laser or both"),
@@ -186,9 +261,12 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              seed: int = typer.Option(1, help="seed of this run's sensor noise")) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
+    _check_common(seed, odometry_noise, features)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     mem = _load_map(map_file)
-    _print_table(_run(source, out, mem.params, seed, condition, odometry_noise, features, mem=mem, topics=topics))
+    path = _prepare_out(out, writes_map=False)
+    _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
+                           topics=topics))
 
 
 @app.command()
@@ -206,14 +284,19 @@ def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
 
 @app.command()
 def plot(map_file: Path = typer.Argument(..., help="a map.db"),
-         out: Path = typer.Option(Path("."), help="output folder")) -> None:
+         out: str = typer.Option(".", help="output folder")) -> None:
     """Draw a saved map: EPMN places and SMN regions."""
     from .plots import figure_run
 
     mem = _load_map(map_file)
+    if not out.strip():
+        _fail("--out is empty: give an output folder")
     g = mem.to_networkx()
     path = np.array([[d["x"], d["y"]] for _, d in g.nodes(data=True)])
-    files = figure_run(mem, path, None, [], [], out, title=str(map_file))
+    try:
+        files = figure_run(mem, path, None, [], [], Path(out), title=str(map_file))
+    except OSError as e:
+        _fail(f"cannot write to --out {out}: {e.strerror or e}")
     stdout.print("wrote " + ", ".join(str(f) for f in files))
 
 

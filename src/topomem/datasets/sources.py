@@ -114,13 +114,18 @@ def _cold(path: Path, condition: str, odometry: Odometry, seed: int) -> Source:
     if images.is_dir():
         poses = raw
         cam = Camera()
+        line_no = _line_numbers(path / "places.lst")
 
         def frames():
             from PIL import Image
 
             odo = odometry.run(poses, np.random.Generator(np.random.PCG64([seed, 7])))
             for i, fn in enumerate(names):
-                img = Image.open(images / fn).convert("RGB").resize((cam.width, cam.height), Image.BILINEAR)
+                try:
+                    with Image.open(images / fn) as im:
+                        img = im.convert("RGB").resize((cam.width, cam.height), Image.BILINEAR)
+                except (OSError, Image.DecompressionBombError, SyntaxError) as e:
+                    raise ValueError(f"{images / fn} (places.lst:{line_no[i]}) is not a readable image: {e}") from None
                 yield _frame(i, times, poses, odo, labels[i], image=np.asarray(img))
 
         return Source(name, "cold-images", len(times), frames, None, {"images": str(images)})
@@ -137,6 +142,11 @@ def _cold(path: Path, condition: str, odometry: Odometry, seed: int) -> Source:
                   lambda: simulate(world, t, align.poses(raw), labels, odometry=odometry, condition=condition,
                                    seed=seed, frame_poses=raw),
                   world, {"condition": condition, "reference_nodes": _reference_nodes(path)}, to_world=align.points)
+
+
+def _line_numbers(places: Path) -> list[int]:
+    """The line number of each frame of places.lst (blank lines are skipped by the reader)."""
+    return [n for n, line in enumerate(places.read_text().splitlines(), 1) if line.strip()]
 
 
 def _reference_nodes(path: Path) -> int | None:

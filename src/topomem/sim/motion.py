@@ -58,8 +58,14 @@ class Rigid2D:
 
     @classmethod
     def from_align_json(cls, path: str | Path) -> "Rigid2D":
-        a = json.loads(Path(path).read_text())
-        return cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
+        try:
+            a = json.loads(Path(path).read_text())
+            out = cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: expected {{\"theta_rad\": r, \"tx\": m, \"ty\": m}} ({type(e).__name__}: {e})") from None
+        if not all(math.isfinite(v) for v in (out.theta, out.tx, out.ty)) or max(abs(out.tx), abs(out.ty)) > 1e5:
+            raise ValueError(f"{path}: theta_rad, tx and ty must be finite (|t| <= 1e5 m)")
+        return out
 
     def points(self, xy: np.ndarray) -> np.ndarray:
         """Transform points (..., 2)."""

@@ -8,6 +8,7 @@ row is the top (largest y), as in map_server.
 from __future__ import annotations
 
 import json
+import math
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,24 +129,51 @@ def load_ros_map(yaml_path: str | Path, labels_path: str | Path | None = None) -
         raise FileNotFoundError(f"map YAML not found: {yaml_path}")
     try:
         meta = yaml.safe_load(yaml_path.read_text())
+        if not isinstance(meta["image"], str):
+            raise TypeError("image must be a file name")
         image = yaml_path.parent / meta["image"]
         res = float(meta["resolution"])
         origin = meta.get("origin", [0.0, 0.0, 0.0])
-    except (yaml.YAMLError, KeyError, TypeError, ValueError) as e:
+        origin = [float(v) for v in origin[:2]]
+        free_thresh = float(meta.get("free_thresh", 0.196))
+    except (yaml.YAMLError, KeyError, TypeError, ValueError, IndexError) as e:
         raise ValueError(f"{yaml_path} is not a map_server YAML (needs image, resolution, origin): {e}") from None
+    if not (math.isfinite(res) and 0 < res <= 10):
+        raise ValueError(f"{yaml_path}: resolution must be in (0, 10] metres per cell, got {res}")
+    if len(origin) != 2 or not all(math.isfinite(v) and abs(v) <= 1e5 for v in origin):
+        raise ValueError(f"{yaml_path}: origin must be finite metres [x, y, yaw], got {meta.get('origin')!r}")
+    if not (math.isfinite(free_thresh) and 0 <= free_thresh <= 1):
+        raise ValueError(f"{yaml_path}: free_thresh must lie in [0, 1], got {free_thresh}")
+    folder = yaml_path.parent.resolve()
+    if not image.resolve().is_relative_to(folder):
+        raise ValueError(f"{yaml_path}: image {meta['image']!r} lies outside the map's folder {folder}")
     if not image.is_file():
         raise FileNotFoundError(f"map image not found: {image}")
-    pix = np.asarray(Image.open(image).convert("L"), dtype=np.float64) / 255.0
+    pix = _read_grey(image)
     if meta.get("negate", 0):
         pix = 1.0 - pix
     occ_prob = 1.0 - pix
-    free_thresh = float(meta.get("free_thresh", 0.196))
     # unknown counts as occupied: a simulated robot must not drive or see through it
     occupied = occ_prob > free_thresh
     origin = np.array(origin[:2], float)
     occupied, origin = crop_to_free(occupied, res, origin)
     rooms = load_room_labels(labels_path) if labels_path else []
     return World(occupied, res, origin, rooms, name=yaml_path.parent.parent.name)
+
+
+MAX_MAP_PIXELS = 100_000_000
+
+
+def _read_grey(image: Path) -> np.ndarray:
+    """The map image as grey levels in [0, 1]; ValueError for a truncated or non-image file."""
+    try:
+        with Image.open(image) as im:
+            if im.width * im.height > MAX_MAP_PIXELS:
+                raise ValueError(f"map image {image} has {im.width} x {im.height} pixels, more than {MAX_MAP_PIXELS}")
+            grey = im.convert("L")
+    except (OSError, Image.DecompressionBombError, SyntaxError) as e:
+        raise ValueError(f"map image {image} is not a readable image (truncated or corrupt): {e}") from None
+    return np.asarray(grey, dtype=np.float64) / 255.0
 
 
 def crop_to_free(occupied: np.ndarray, res: float, origin: np.ndarray, margin_m: float = 1.0):
@@ -165,11 +193,25 @@ def crop_to_free(occupied: np.ndarray, res: float, origin: np.ndarray, margin_m:
 
 def load_room_labels(path: str | Path) -> list[Room]:
     """Rooms from a labels.json: rooms -> "S-LABEL-K" -> outline: segments [[x0,y0,0],[x1,y1,0]]."""
-    data = json.loads(Path(path).read_text())
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as e:
+        raise ValueError(f"{path} is not valid JSON: {e}") from None
+    rooms_in = data.get("rooms", {}) if isinstance(data, dict) else None
+    if not isinstance(rooms_in, dict):
+        raise ValueError(f"{path}: expected {{\"rooms\": {{NAME: {{\"outline\": [[[x0, y0, 0], [x1, y1, 0]], ...]}}}}}}")
     rooms = []
-    for name, room in data.get("rooms", {}).items():
-        segs = np.asarray(room["outline"], float)[:, :, :2]
-        pts = segs[:, 0, :]
+    for name, room in rooms_in.items():
+        try:
+            segs = np.asarray(room["outline"], float)
+            if segs.ndim != 3 or segs.shape[1] != 2 or segs.shape[2] < 2 or segs.shape[0] < 3:
+                raise ValueError(f"outline has shape {segs.shape}, expected K >= 3 segments of two points")
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: room {name!r} has a bad outline: {e}") from None
+        if not np.all(np.isfinite(segs)):
+            raise ValueError(f"{path}: room {name!r} outline holds NaN or inf")
+        pts = segs[:, 0, :2]
         parts = name.split("-")
         label = "-".join(parts[1:-1]) if len(parts) >= 3 else name
         rooms.append(Room(label=label, name=name, outline=pts))
