@@ -13,8 +13,9 @@ from topomem.cli import app
 from topomem.datasets import open_source
 from topomem.datasets.sources import read_carmen
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-needs_data = pytest.mark.skipif(not (DATA / "cold").is_dir(), reason=f"shared data not found at {DATA}")
+from conftest import DATA  # noqa: E402
+
+needs_data = pytest.mark.needs_data  # skipped without the data, a failure in CI (conftest.py)
 runner = CliRunner()
 
 

@@ -1,7 +1,6 @@
 """Worlds, ray casting, camera, laser, odometry and features."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +10,9 @@ from topomem.sim import Camera, Laser, Odometry, Planner, build_office, cast_ray
 from topomem.sim.motion import apply_alignment, read_places_lst
 from topomem.sim.world import World, load_ros_map
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-needs_data = pytest.mark.skipif(not (DATA / "cold").is_dir(), reason=f"shared data not found at {DATA}")
+from conftest import DATA  # noqa: E402
+
+needs_data = pytest.mark.needs_data  # skipped without the data, a failure in CI (conftest.py)
 
 
 def box_world():
