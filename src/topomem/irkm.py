@@ -144,9 +144,14 @@ class IRKM:
         grown[:, :cols] = self.labels_
         self.labels_ = grown
 
+    def _sqnorms(self, rows: np.ndarray) -> np.ndarray:
+        """alpha1 |w|^2 + alpha2 |c|^2 per row, each row summed on its own (a matrix-vector
+        product may round a row differently depending on the rows beside it, and then a loaded map
+        would not continue bit for bit as the saved one)."""
+        return (rows * rows * self._norm_weights).sum(axis=-1)
+
     def _refresh_norm(self, slots) -> None:
-        rows = self.state_[slots]
-        self.sqnorm_[slots] = (rows * rows) @ self._norm_weights
+        self.sqnorm_[slots] = self._sqnorms(self.state_[slots])
 
     def _new_node(self, weight: np.ndarray, context: np.ndarray, kernel: float) -> int:
         if self.free_:
@@ -226,6 +231,17 @@ class IRKM:
         """K_j(t) for every slot in [0, high_) (0 for dead slots), from the carried K_j(t-1)."""
         return np.exp(-self.energies(x, context))
 
+    def check_input(self, x, label: int = -1) -> None:
+        """Raise ValueError, before anything changes, unless x is a finite real vector of length
+        `dim` and label a V column (-1 for none)."""
+        if not isinstance(x, np.ndarray) or x.shape != (self.dim,) or x.dtype.kind != "f":
+            shape = getattr(x, "shape", None)
+            raise ValueError(f"layer input must be a float array of shape ({self.dim},), got {type(x).__name__} {shape}")
+        if not np.isfinite(x).all():
+            raise ValueError("layer input contains NaN or inf")
+        if isinstance(label, bool) or not isinstance(label, (int, np.integer)) or not -1 <= label < self.labels_.shape[1]:
+            raise ValueError(f"label must be -1 or a column of V in [0, {self.labels_.shape[1]}), got {label!r}")
+
     def may_insert(self, best: int, label: int) -> bool:
         """Extra insertion gate; the semantic layer adds its label test here."""
         return True
@@ -243,6 +259,7 @@ class IRKM:
         temporal: bool = True,
     ) -> StepResult:
         """One input through the layer. `label` is a column index of V or -1 for none."""
+        self.check_input(x, label)
         if learn and self.n_seen_ < 2:
             if insert:
                 return self._seed_node(x, label)
@@ -319,7 +336,7 @@ class IRKM:
         rows = self.state_[slots]
         rows += rates[:, None] * (np.concatenate((x, context)) - rows)
         self.state_[slots] = rows
-        self.sqnorm_[slots] = (rows * rows) @ self._norm_weights
+        self.sqnorm_[slots] = self._sqnorms(rows)
         taus = np.full(slots.size, p.tau_n)
         taus[0] = p.tau_b
         self.regularity_[slots] = r + taus * (p.lam * (1.0 - r) - 1.0)
