@@ -42,11 +42,13 @@ MUTANTS = {
         "episodic.py", "turn = wrap_angle(heading - a[2])", "turn = wrap_angle(a[2] - heading)"),
     "insertion allowed at activity == rho_a": (
         "irkm.py", "and activity < p.rho_a", "and activity <= p.rho_a"),
+    "one-frame glitches never judged": (
+        "irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
 NEW_TESTS = ["tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
-             "tests/test_inputs.py", "tests/test_store.py"]
+             "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
 

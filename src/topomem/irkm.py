@@ -53,6 +53,10 @@ class IRKM:
         self.regularity_ = np.ones(cap)
         self.alive_ = np.zeros(cap, dtype=bool)
         self.ids_ = np.full(cap, -1, dtype=np.int64)
+        # a node just inserted for a live input unlike every node holds the slot that won before it
+        # (>= 0) until the next live input decides: -2 a glitch (the input went straight back to
+        # that slot's neighbourhood), -1 a place (and every node that needs no such test)
+        self.pending_ = np.full(cap, -1, dtype=np.int64)
         self.labels_ = np.zeros((cap, max(n_labels, 4)))  # V[j, l]
         self._norm_weights = np.concatenate((np.full(self.dim, params.alpha1), np.full(self.context_dims, params.alpha2)))
         self._c_input = 1.0 / (2.0 * params.sigma_i2)
@@ -131,6 +135,7 @@ class IRKM:
         self.regularity_ = grow(self.regularity_, 1.0)
         self.alive_ = grow(self.alive_, False)
         self.ids_ = grow(self.ids_, -1)
+        self.pending_ = grow(self.pending_, -1)
         self.labels_ = grow(self.labels_, 0.0)
 
     def ensure_label_columns(self, n: int) -> None:
@@ -153,7 +158,7 @@ class IRKM:
     def _refresh_norm(self, slots) -> None:
         self.sqnorm_[slots] = self._sqnorms(self.state_[slots])
 
-    def _new_node(self, weight: np.ndarray, context: np.ndarray, kernel: float) -> int:
+    def _new_node(self, weight: np.ndarray, context: np.ndarray, kernel: float, anchor: int = -1) -> int:
         if self.free_:
             slot = heapq.heappop(self.free_)
         else:
@@ -168,6 +173,7 @@ class IRKM:
         self.alive_[slot] = True
         self.labels_[slot] = 0.0
         self.ids_[slot] = self.next_id_
+        self.pending_[slot] = anchor
         self.id_to_slot_[self.next_id_] = slot
         self.next_id_ += 1
         self.edges_[slot] = {}
@@ -258,7 +264,8 @@ class IRKM:
         insert: bool = True,
         temporal: bool = True,
     ) -> StepResult:
-        """One input through the layer. `label` is a column index of V or -1 for none."""
+        """One input through the layer. `label` is a column index of V or -1 for none.
+        `temporal=False` marks a replayed input: no temporal count, and it confirms no node."""
         self.check_input(x, label)
         if learn and self.n_seen_ < 2:
             if insert:
@@ -277,6 +284,8 @@ class IRKM:
 
         p = self.params
         self.n_seen_ += 1
+        if temporal:
+            self._judge_glitch(best, second)
         self._age_edges(best)
         inserted = (
             insert
@@ -288,7 +297,9 @@ class IRKM:
         if inserted:
             w = 0.5 * (x + self.state_[best, : self.dim])
             c = 0.5 * (context + self.state_[best, self.dim :])
-            winner = self._new_node(w, c, activity)
+            # an input unlike every node: a glitch, or a new place; the next live input decides
+            glitch = temporal and activity < p.glitch_activity and self.prev_winner_ >= 0
+            winner = self._new_node(w, c, activity, anchor=self.prev_winner_ if glitch else -1)
             self.connect(winner, best)
             self.connect(winner, second)
             self.disconnect(best, second)
@@ -306,6 +317,17 @@ class IRKM:
             self._count_transition(self.prev_winner_, winner)
         self.prev_winner_ = winner
         return StepResult(winner, best, second, activity, inserted)
+
+    def _judge_glitch(self, best: int, second: int) -> None:
+        """The live input after a node inserted for an unlike input: if it is won by the node that
+        won before that insertion, or a neighbour of it, while the new node is neither winner nor
+        runner-up, the robot never left: the new node was a one-frame glitch (pruned)."""
+        new = self.prev_winner_
+        if new < 0 or self.pending_[new] < 0:
+            return
+        anchor = int(self.pending_[new])
+        back = best == anchor or best in self.edges_.get(anchor, ())
+        self.pending_[new] = -2 if back and new not in (best, second) else -1
 
     def _seed_node(self, x: np.ndarray, label: int) -> StepResult:
         """The first two inputs become the first two nodes, joined by an edge."""
@@ -365,15 +387,20 @@ class IRKM:
 
     # ----------------------------------------------------------------- removal
     def prune(self) -> list[int]:
-        """Eq. 11: remove nodes with no edge whose regularity exceeds mean + std. Returns ids."""
+        """Eq. 11: remove nodes with no edge whose regularity exceeds mean + std; and (a
+        departure, docs/model-choices.md) one-frame glitches: nodes inserted for a live input of
+        activity below `glitch_activity` after which the very next live input went back to where
+        the robot was (see `_judge_glitch`). Returns the removed ids."""
         live = self.live_slots()
-        if live.size < 3:
-            return []
-        r = self.regularity_[live]
-        threshold = r.mean() + r.std()
-        candidates = live[r > threshold]
-        doomed = [int(s) for s in candidates if not self.edges_[int(s)]]
-        return [self.remove(s) for s in doomed]
+        doomed = set()
+        if live.size >= 3:
+            r = self.regularity_[live]
+            threshold = r.mean() + r.std()
+            candidates = live[r > threshold]
+            doomed = {int(s) for s in candidates if not self.edges_[int(s)]}
+        if self.params.prune_glitches:
+            doomed |= set(live[self.pending_[live] == -2].tolist())
+        return [self.remove(s) for s in sorted(doomed)]
 
     def remove(self, slot: int) -> int:
         """Remove one node and every reference to it. Returns its id."""
@@ -389,6 +416,8 @@ class IRKM:
         node_id = int(self.ids_[slot])
         del self.id_to_slot_[node_id]
         self.ids_[slot] = -1
+        self.pending_[slot] = -1
+        self.pending_[self.pending_ == slot] = -1  # a node waiting on this one as its anchor
         self.alive_[slot] = False
         self.kernel_[slot] = 0.0
         self.labels_[slot] = 0.0
@@ -427,14 +456,16 @@ class IRKM:
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
         """Everything learned and carried, as arrays plus JSON-able scalars."""
         n = self.high_
-        edges = [(a, b, age) for a, row in self.edges_.items() for b, age in row.items() if a < b]
-        temporal = [(m, n_, c) for m, row in self.next_.items() for n_, c in row.items()]
+        # sorted: the saved state does not depend on the order in which dicts were filled
+        edges = sorted((a, b, age) for a, row in self.edges_.items() for b, age in row.items() if a < b)
+        temporal = sorted((m, n_, c) for m, row in self.next_.items() for n_, c in row.items())
         arrays = {
             "state": self.state_[:n].copy(),
             "kernel": self.kernel_[:n].copy(),
             "regularity": self.regularity_[:n].copy(),
             "alive": self.alive_[:n].copy(),
             "ids": self.ids_[:n].copy(),
+            "pending": self.pending_[:n].copy(),
             "labels": self.labels_[:n].copy(),
             "edges": np.array(edges, dtype=np.int64).reshape(-1, 3),
             "temporal": np.array(temporal, dtype=np.float64).reshape(-1, 3),
@@ -462,6 +493,8 @@ class IRKM:
         self.regularity_[:n] = arrays["regularity"]
         self.alive_[:n] = arrays["alive"]
         self.ids_[:n] = arrays["ids"]
+        # maps saved before confirmation existed: every node counts as confirmed
+        self.pending_[:n] = arrays["pending"] if "pending" in arrays else -1
         self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
         self._refresh_norm(np.arange(n))
         self.sqnorm_[:n][~self.alive_[:n]] = np.inf

@@ -136,6 +136,8 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
     if name == "episodic":
         expect["links"] = ((None, 2 + len(LINK_FIELDS)), np.float64)
         expect["motion"] = ((10,), np.float64)
+    optional = {"pending": ((n,), np.int64)}  # absent from maps saved before confirmation
+    expect.update({k: v for k, v in optional.items() if k in arr})
     missing = sorted(set(expect) - set(arr))
     if missing:
         _fail(f"{name} layer lacks arrays {missing}")
@@ -184,6 +186,10 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
         live(links[:, :2], "links")
         if links.size and not (np.all(np.isfinite(links[:, 2:])) and np.all(links[:, 2] >= 1)):
             _fail(f"{name}/links hold non-finite values or counts below 1")
+    if "pending" in arr:
+        pend = arr["pending"]
+        if np.any(pend < -2) or np.any(pend >= n) or np.any(pend[~alive] != -1) or not np.all(alive[pend[pend >= 0]]):
+            _fail(f"{name}/pending holds values outside [-2, N) or refers to removed nodes")
     pw = lm["prev_winner"]
     if pw != -1 and not (0 <= pw < n and alive[pw]):
         _fail(f"{name} prev_winner {pw} is not a node")

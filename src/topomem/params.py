@@ -69,11 +69,15 @@ class LayerParams:
     r_e: float = 0.001  # Table 2 lists it without a use; kept for the record, unused
     context: str = "features"  # which input dims the Gamma context carries: all, features, none
     prune: bool = True  # Eq. 11 node removal after every mini-batch
+    # prune one-frame glitches too: a node inserted for a live input unlike every node (activity
+    # < glitch_activity) after which the next live input goes straight back (docs/model-choices.md)
+    prune_glitches: bool = True
+    glitch_activity: float = 0.05
 
     def validate(self) -> None:
         _check_types(self, "LayerParams")
         positive = ("sigma_i2", "sigma2", "lam")
-        unit = ("alpha1", "alpha2", "beta", "rho_a", "gamma_b", "gamma_n", "tau_b", "tau_n", "psi")
+        unit = ("alpha1", "alpha2", "beta", "rho_a", "gamma_b", "gamma_n", "tau_b", "tau_n", "psi", "glitch_activity")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -121,8 +125,8 @@ class MemoryParams:
     def paper(cls) -> "MemoryParams":
         """Table 2 as written, context over the whole input, replay from every node."""
         return cls(
-            episodic=LayerParams(context="all"),
-            semantic=LayerParams(context="all"),
+            episodic=LayerParams(context="all", prune_glitches=False),
+            semantic=LayerParams(context="all", prune_glitches=False),
             position_scale_m=0.2,
             replay="paper",
             replay_semantic_insertion=False,
