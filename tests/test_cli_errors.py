@@ -187,7 +187,18 @@ def test_empty_or_corrupt_std_cam_images(tmp_path, content, needle):
     (seq / "places.lst").write_text("\n".join(f"{n} CR-A" for n in names) + "\n")
     r = runner.invoke(app, ["map", str(seq), "--out", str(tmp_path / "o")])
     assert_one_line_error(r, needle, names[5], "places.lst:6")
-    assert (tmp_path / "o" / "INCOMPLETE").is_file()  # a failed run is marked as such
+    assert not (tmp_path / "o").exists()  # it failed before writing anything: nothing is left
+
+
+def test_a_run_that_fails_before_writing_leaves_no_folder(tmp_path):
+    r = runner.invoke(app, ["map", str(tmp_path / "no-such-source"), "--out", str(tmp_path / "o")])
+    assert_one_line_error(r, "not found")
+    assert not (tmp_path / "o").exists()
+    (tmp_path / "keep").mkdir()
+    (tmp_path / "keep" / "notes.txt").write_text("mine")
+    r = runner.invoke(app, ["map", "sim:office:speed=0", "--out", str(tmp_path / "keep")])
+    assert_one_line_error(r, "speed")
+    assert sorted(p.name for p in (tmp_path / "keep").iterdir()) == ["notes.txt"]
 
 
 def test_map_refuses_to_replace_a_map_without_force(log, tmp_path):

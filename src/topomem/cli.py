@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -81,6 +82,7 @@ def _prepare_out(out: str, force: bool = False, writes_map: bool = True) -> Path
     path = Path(out)
     if path.exists() and not path.is_dir():
         _fail(f"--out {out} exists and is not a folder")
+    _BEFORE[path] = _listing(path) if path.is_dir() else None
     if (path / "map.db").exists():
         if not writes_map:
             _fail(f"--out {out} holds a map.db: write the evaluation to another folder")
@@ -95,17 +97,44 @@ def _prepare_out(out: str, force: bool = False, writes_map: bool = True) -> Path
     return path
 
 
+_BEFORE: dict[Path, dict | None] = {}  # what each output folder held before the command
+
+
+def _listing(path: Path) -> dict:
+    return {e.name: e.stat().st_mtime_ns for e in os.scandir(path)}
+
+
 def _finish_out(path: Path) -> None:
     (path / INCOMPLETE).unlink(missing_ok=True)
+
+
+def _undo_untouched(path: Path) -> None:
+    """A command that failed before writing anything leaves the folder as it found it; one that
+    wrote something leaves the INCOMPLETE marker."""
+    before = _BEFORE.pop(path, None)
+    try:
+        now = _listing(path)
+        now.pop(INCOMPLETE, None)
+        if now == (before or {}):
+            (path / INCOMPLETE).unlink(missing_ok=True)
+            if before is None:
+                path.rmdir()
+    except OSError:
+        pass
 
 
 def _run_into(out: Path, *args, **kwargs) -> dict:
     """`_run`, with file-system errors as one-line errors; the folder stays INCOMPLETE on failure."""
     try:
-        result = _run(*args, **kwargs)
-    except OSError as e:
-        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+        try:
+            result = _run(*args, **kwargs)
+        except OSError as e:
+            _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+    except BaseException:
+        _undo_untouched(out)
+        raise
     _finish_out(out)
+    _BEFORE.pop(out, None)
     return result
 
 
