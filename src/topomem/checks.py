@@ -32,13 +32,12 @@ def check_position(p: np.ndarray, what: str = "position") -> None:
 def unit_norm(f: np.ndarray) -> np.ndarray:
     """f / |f| without overflow or underflow: features of 1e200 or 1e-300 keep their direction.
     An all-zero vector stays zero."""
-    norm = float(np.linalg.norm(f))
-    if 1e-150 < norm < 1e150:
-        return f / norm
     peak = float(np.max(np.abs(f)))
     if peak == 0.0:
         return f
-    g = f / peak  # now max |g| = 1: the norm lies in [1, sqrt(n)]
+    if 1e-150 < peak < 1e150:  # the norm lies in [peak, sqrt(n) peak]: no overflow, no underflow
+        return f / float(np.linalg.norm(f))
+    g = f / peak  # now max |g| = 1
     return g / float(np.linalg.norm(g))
 
 
