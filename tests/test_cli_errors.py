@@ -247,3 +247,11 @@ def test_bad_map_files_in_info(tmp_path):
     (tmp_path / "schema.db").write_bytes(bytes(data))
     assert_one_line_error(runner.invoke(app, ["info", str(tmp_path / "schema.db")]), "schema.db")
     assert_one_line_error(runner.invoke(app, ["info", str(tmp_path)]), "not a regular file")
+
+
+def test_a_one_frame_run_gives_one_place(tmp_path):
+    write_carmen(tmp_path / "one.log", n=1)
+    r = runner.invoke(app, ["map", str(tmp_path / "one.log"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["frames"] == 1 and m["epmn"]["nodes"] == 1 and m["smn"]["nodes"] == 1
