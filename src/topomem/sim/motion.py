@@ -15,6 +15,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from ..checks import check_pose_line
 from .world import World
 
 _PLACE = re.compile(r"t(?P<t>[-\d.]+)_x(?P<x>[-\d.e]+)_y(?P<y>[-\d.e]+)_a(?P<a>[-\d.e]+)\.\w+$")
@@ -31,8 +32,15 @@ def read_places_lst(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]
         m = _PLACE.search(parts[0]) if parts else None
         if m is None or len(parts) < 2:
             raise ValueError(f"{path}:{n}: expected 't<time>_x<x>_y<y>_a<heading>.jpeg LABEL', got {line[:80]!r}")
-        times.append(float(m["t"]))
-        poses.append((float(m["x"]), float(m["y"]), float(m["a"])))
+        try:
+            t, pose = float(m["t"]), (float(m["x"]), float(m["y"]), float(m["a"]))
+        except ValueError:
+            raise ValueError(f"{path}:{n}: bad number in {parts[0][:80]!r}") from None
+        check_pose_line(f"{path}:{n}", *pose, t)
+        if times and t < times[-1]:
+            raise ValueError(f"{path}:{n}: time {t} runs backwards (previous line: {times[-1]})")
+        times.append(t)
+        poses.append(pose)
         labels.append(parts[1])
         names.append(parts[0])
     if not times:
@@ -50,8 +58,14 @@ class Rigid2D:
 
     @classmethod
     def from_align_json(cls, path: str | Path) -> "Rigid2D":
-        a = json.loads(Path(path).read_text())
-        return cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
+        try:
+            a = json.loads(Path(path).read_text())
+            out = cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: expected {{\"theta_rad\": r, \"tx\": m, \"ty\": m}} ({type(e).__name__}: {e})") from None
+        if not all(math.isfinite(v) for v in (out.theta, out.tx, out.ty)) or max(abs(out.tx), abs(out.ty)) > 1e5:
+            raise ValueError(f"{path}: theta_rad, tx and ty must be finite (|t| <= 1e5 m)")
+        return out
 
     def points(self, xy: np.ndarray) -> np.ndarray:
         """Transform points (..., 2)."""
