@@ -64,6 +64,8 @@ class Localizer:
         self.frames_ = 0
         self.lost_ = True  # no start pose yet
         self.pose_ = np.zeros(3)  # the last estimate
+        self.support_ = 1.0  # running appearance support of the estimate
+        self.cand_: Candidates | None = None  # the last frame's candidates (not saved: one frame)
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -76,6 +78,7 @@ class Localizer:
         self.weights_.fill(1.0 / n)
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = self.params.settle_frames  # a known start counts as settled
+        self.support_ = 1.0
         self.lost_ = False
         self.pose_ = np.asarray(pose, dtype=np.float64).copy()
 
@@ -88,6 +91,7 @@ class Localizer:
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = 0
         self.lost_ = True
+        self.support_ = 0.0
         if len(places_xy) == 0:
             self.particles_[:] = 0.0
             return
@@ -111,6 +115,7 @@ class Localizer:
     def correct(self, cand: Candidates | None) -> None:
         """Weigh the hypotheses by the appearance of the places near them, resample, inject."""
         pr = self.params
+        self.cand_ = cand
         if cand is None or len(cand.score) == 0:
             return
         pts = self.particles_
@@ -191,7 +196,18 @@ class Localizer:
         xy = (src[:, :2] * wi[:, None]).sum(0) / wi.sum()
         heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))
         confidence = float(w[((pts[:, :2] - xy) ** 2).sum(1) <= pr.cluster_m**2].sum())
-        localized = confidence >= pr.confident and self.frames_ >= pr.settle_frames
+        # does the map around the estimate look like what the robot sees, as well as the best
+        # place anywhere does? (a running mean of that ratio): a tight belief in a place that does
+        # not look like the images is not localized
+        cand = self.cand_
+        support = 0.0
+        if cand is not None and len(cand.score):
+            near = ((cand.xy - xy) ** 2).sum(1) <= pr.cluster_m**2
+            # relative to the best-looking place anywhere: light and season dim every score alike
+            support = float(cand.score[near].max() / cand.score.max()) if near.any() else 0.0
+        self.support_ += pr.support_rate * (support - self.support_)
+        localized = (confidence >= pr.confident and self.frames_ >= pr.settle_frames
+                     and self.support_ >= pr.support_min)
         if localized:
             # only a kidnapped start is lost: a belief that spreads while it tracks stays cautious
             self.lost_ = False
@@ -202,6 +218,7 @@ class Localizer:
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
         arrays = {"particles": self.particles_.copy(), "weights": self.weights_.copy(), "pose": self.pose_.copy()}
         meta = {"w_slow": self.w_slow_, "w_fast": self.w_fast_, "frames": self.frames_, "lost": self.lost_,
+                "support": self.support_,
                 "rng": self.rng_.bit_generator.state}
         return arrays, meta
 
@@ -214,4 +231,5 @@ class Localizer:
         self.pose_ = arrays["pose"].astype(np.float64).copy()
         self.w_slow_, self.w_fast_ = float(meta["w_slow"]), float(meta["w_fast"])
         self.frames_, self.lost_ = int(meta["frames"]), bool(meta["lost"])
+        self.support_ = float(meta["support"])
         self.rng_.bit_generator.state = meta["rng"]

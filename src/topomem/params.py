@@ -133,6 +133,8 @@ class LocalizerParams:
     cluster_m: float = 0.5  # the estimate is the mean of the strongest cluster of this radius
     confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
     settle_frames: int = 5  # an unknown start is not localized before this many frames
+    support_min: float = 0.3  # nor while the places near the estimate look less like the images than
+    support_rate: float = 0.2  # the best place anywhere (running mean of the ratio of their scores)
     young_frames: int = 30  # mapping: places younger than this are not evidence (they are the odometry)
     search_m: float = 1000.0  # mapping: loops close only with places this near the estimate (measured: the
     # office's heading drift puts lap 2 tens of metres off, so by default the whole building)
@@ -162,7 +164,7 @@ class LocalizerParams:
         for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):
+        for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
 
