@@ -226,3 +226,42 @@ def test_cold_folder_errors(tmp_path):
     (seq / "places.lst").write_text("t1.0_x0.0_y0.0_a0.0.jpeg CR-A\n")
     with pytest.raises(FileNotFoundError, match="no std_cam/ images and no map/map.yaml"):
         open_source(str(seq))
+
+
+@needs_data
+def test_eval_drifting_and_kidnapped_against_the_map(cold_maps, tmp_path):
+    """The localizer through the CLI: the run against its own map from drifting odometry (known
+    start) and from an unknown start; the new frames.csv columns and metrics keys are there."""
+    seq = DATA / "cold" / "freiburg" / "seq1_cloudy1"
+    mp = cold_maps["freiburg/seq1_cloudy1"] / "map.db"
+    for start in ("known", "unknown"):
+        out = tmp_path / start
+        r = runner.invoke(app, ["eval", str(seq), "--map", str(mp), "--out", str(out), "--odometry-noise", "1",
+                                "--start", start])
+        assert r.exit_code == 0, r.output
+        m = json.loads((out / "metrics.json").read_text())
+        loc = m["localization"]
+        assert set(loc) >= {"accuracy_0.25m", "accuracy_0.5m", "median_error_m", "odometry_median_error_m",
+                            "relocalized_after_frames", "accuracy_0.5m_on_map"}
+        # far better than the raw odometry, which drifts metres off
+        assert loc["odometry_median_error_m"] > 1.0
+        assert loc["median_error_m"] < 0.15 and loc["accuracy_0.25m"] > 0.85, loc
+        assert loc["relocalized_after_frames"] is not None and loc["relocalized_after_frames"] <= 30
+        with open(out / "frames.csv") as fh:
+            head = fh.readline().strip().split(",")
+        assert {"est_x", "est_y", "est_heading", "localized"} <= set(head)
+        assert (out / "figures" / "localization.png").is_file()
+    r = runner.invoke(app, ["eval", str(seq), "--map", str(mp), "--out", str(tmp_path / "bad"), "--start", "maybe"])
+    assert r.exit_code == 2 and "--start" in r.output
+
+
+def test_map_writes_growth_csv(tmp_path):
+    write_carmen(tmp_path / "run.log", n=40)
+    r = runner.invoke(app, ["map", str(tmp_path / "run.log"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    rows = (tmp_path / "o" / "growth.csv").read_text().splitlines()
+    assert rows[0] == "frame,episodic_nodes,semantic_nodes" and len(rows) == 41
+    last = rows[-1].split(",")
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    # the count after the last frame; pruning at the end of the pass may remove a node after it
+    assert int(last[0]) == 39 and int(last[1]) >= m["epmn"]["nodes"]
