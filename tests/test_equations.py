@@ -13,6 +13,13 @@ from topomem.semantic import SemanticLayer
 PAPER = LayerParams(context="all")
 
 
+@pytest.fixture(autouse=True, params=["numba32", "numba", "numpy"])
+def engine(request, monkeypatch):
+    """Every equation holds under each engine (the compiled ones and the NumPy reference)."""
+    monkeypatch.setenv("TOPOMEM_ENGINE", request.param)
+    return request.param
+
+
 def layer_with(nodes, params=PAPER, context_dims=None, cls=IRKM):
     """A layer whose nodes have the given weights (contexts 0), joined in a chain."""
     nodes = np.asarray(nodes, float)

@@ -27,10 +27,11 @@ def wrap_angle(a: float) -> float:
 class EpisodicLayer(IRKM):
     """Places. Input x = [f ; p / l_p] with f the unit-norm features and p the (x, y) metres."""
 
-    def __init__(self, params: LayerParams, n_features: int, position_scale_m: float, n_labels: int = 0):
+    def __init__(self, params: LayerParams, n_features: int, position_scale_m: float, n_labels: int = 0,
+                 engine: str | None = None):
         dim = n_features + 2
         context_dims = {"all": dim, "features": n_features, "none": 0}[params.context]
-        super().__init__(params, dim, context_dims, n_labels)
+        super().__init__(params, dim, context_dims, n_labels, low_dims=n_features, engine=engine)
         self.n_features = int(n_features)
         self.position_scale_m = float(position_scale_m)
         self.links_: dict[tuple[int, int], np.ndarray] = {}

@@ -2,13 +2,20 @@
 
 State lives in preallocated arrays indexed by *slot* that grow by doubling. A node keeps its
 public id for life; a pruned node's slot is reused by a later node under a new id, so no id a user
-holds is ever renumbered. Per step the work is one matrix-vector product over the live slots plus
-O(degree) bookkeeping around the winner.
+holds is ever renumbered. Per step the work is one pass over the live slots plus O(degree)
+bookkeeping around the winner.
+
+Two engines run the step. "numba" and "numba32" (the default when numba imports) use the compiled
+kernels of `_kernels.py`: one fused pass for distances, kernel recursion, winner and second, and one
+call for the update; "numba32" reads the feature columns from a float32 copy. "numpy" is the
+reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
+Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable.
 """
 
 from __future__ import annotations
 
 import heapq
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +23,23 @@ import numpy as np
 from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
+
+try:
+    from . import _kernels
+except ImportError:  # numba missing or broken: the reference engine still works
+    _kernels = None
+
+ENGINES = ("numba32", "numba", "numpy")
+
+
+def default_engine() -> str:
+    """TOPOMEM_ENGINE if set, else numba32 when numba imports, else numpy."""
+    name = os.environ.get("TOPOMEM_ENGINE", "").strip().lower()
+    if name:
+        if name not in ENGINES:
+            raise ValueError(f"TOPOMEM_ENGINE must be one of {ENGINES}, got {name!r}")
+        return name
+    return "numba32" if _kernels is not None else "numpy"
 
 
 @dataclass
@@ -32,13 +56,22 @@ class StepResult:
 class IRKM:
     """A growing recursive-kernel network over inputs of dimension `dim`.
 
-    `context_dims` leading input dimensions carry the Gamma context (0 disables it).
+    `context_dims` leading input dimensions carry the Gamma context (0 disables it). `low_dims`
+    leading input dimensions (and their context copies) are bounded in magnitude, as unit-norm
+    features are: the numba32 engine keeps them in float32; the rest stay in float64.
     """
 
-    def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0):
+    def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,
+                 low_dims: int = 0, engine: str | None = None):
         params.validate()
-        if dim < 1 or not (0 <= context_dims <= dim):
-            raise ValueError(f"bad layer shape: dim={dim}, context_dims={context_dims}")
+        if dim < 1 or not (0 <= context_dims <= dim) or not (0 <= low_dims <= dim):
+            raise ValueError(f"bad layer shape: dim={dim}, context_dims={context_dims}, low_dims={low_dims}")
+        engine = default_engine() if engine is None else engine
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        if engine != "numpy" and _kernels is None:
+            raise ValueError(f"engine {engine!r} needs numba, which does not import here; use 'numpy'")
+        self.engine = engine
         self.params = params
         self.dim = int(dim)
         self.context_dims = int(context_dims)
@@ -66,6 +99,21 @@ class IRKM:
         self.next_id_ = 0
         self.prev_winner_ = -1  # slot that won the previous step (-1: none, context is 0)
         self.n_seen_ = 0  # inputs learned; the first two become nodes
+        # compiled engines: which columns go through the expansion (low) and which are summed
+        # as differences in float64 (high); numba32 mirrors the low columns in float32
+        self._compiled = engine != "numpy"
+        self._mirror = engine == "numba32"
+        if self._mirror:
+            low = [k for k in range(low_dims)] + [self.dim + k for k in range(min(low_dims, self.context_dims))]
+        else:
+            low = list(range(width))
+        self._low_cols = np.array(low, dtype=np.int64)
+        self._hi_cols = np.array([k for k in range(width) if k not in set(low)], dtype=np.int64)
+        self.low_ = np.zeros((cap, len(low) if self._mirror else 0), dtype=np.float32)
+        self.lown_ = np.zeros(cap)
+        self._q = np.zeros(width)  # [x ; C(t)] of the last compiled step
+        self._qlow = np.zeros(len(low), dtype=np.float32 if self._mirror else np.float64)
+        self._zero = np.float32(0.0) if self._mirror else 0.0
 
     # ----------------------------------------------------------------- views
     @property
@@ -100,6 +148,8 @@ class IRKM:
 
     def label_of(self, slot: int) -> int:
         """argmax_l V[slot, l], or -1 when the node has no label counts."""
+        if self._compiled:
+            return _kernels.label_of(self.labels_, slot)
         row = self.labels_[slot]
         if not row.any():
             return -1
@@ -132,6 +182,8 @@ class IRKM:
         self.alive_ = grow(self.alive_, False)
         self.ids_ = grow(self.ids_, -1)
         self.labels_ = grow(self.labels_, 0.0)
+        self.low_ = grow(self.low_, 0.0)
+        self.lown_ = grow(self.lown_, 0.0)
 
     def ensure_label_columns(self, n: int) -> None:
         cols = self.labels_.shape[1]
@@ -145,6 +197,11 @@ class IRKM:
         self.labels_ = grown
 
     def _refresh_norm(self, slots) -> None:
+        if self._compiled:
+            slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
+            _kernels.refresh(self.state_, slots, self._norm_weights, self._low_cols, self.sqnorm_, self._mirror,
+                             self.low_, self.lown_)
+            return
         rows = self.state_[slots]
         self.sqnorm_[slots] = (rows * rows) @ self._norm_weights
 
@@ -245,13 +302,22 @@ class IRKM:
         """One input through the layer. `label` is a column index of V or -1 for none."""
         if learn and self.n_seen_ < 2:
             return self._seed_node(x, label)
-        context = self.global_context()
-        t = self.energies(x, context)
-        np.exp(np.negative(t), out=self.kernel_[: self.high_])
-        best = int(np.argmin(t))
+        if self._compiled:
+            p = self.params
+            low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
+            best, second, _ = _kernels.scan(
+                x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
+                self._hi_cols, self.state_, low, lown, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
+                self._zero, self._c_input, self._c_recursion)
+            context = self._q[self.dim :]
+        else:
+            context = self.global_context()
+            t = self.energies(x, context)
+            np.exp(np.negative(t), out=self.kernel_[: self.high_])
+            best = int(np.argmin(t))
+            t[best] = np.inf
+            second = int(np.argmin(t)) if self.n_nodes > 1 else -1
         activity = float(self.kernel_[best])
-        t[best] = np.inf
-        second = int(np.argmin(t)) if self.n_nodes > 1 else -1
         if not learn:
             self.prev_winner_ = best
             return StepResult(best, best, second, activity, False)
@@ -268,7 +334,7 @@ class IRKM:
         )
         if inserted:
             w = 0.5 * (x + self.state_[best, : self.dim])
-            c = 0.5 * (context + self.state_[best, self.dim :])
+            c = 0.5 * (context + self.state_[best, self.dim :])  # before _new_node may grow the arrays
             winner = self._new_node(w, c, activity)
             self.connect(winner, best)
             self.connect(winner, second)
@@ -309,6 +375,12 @@ class IRKM:
         slots = np.empty(len(row) + 1, np.int64)
         slots[0] = best
         slots[1:] = np.fromiter(row, dtype=np.int64, count=len(row))
+        if self._compiled:
+            # step() has just written [x ; C(t)] into self._q
+            _kernels.adapt(self.state_, self.regularity_, slots, self._q, p.gamma_b, p.gamma_n,
+                           float(self.rate_factor(best, label)), p.tau_b, p.tau_n, p.lam, self._norm_weights,
+                           self._low_cols, self.sqnorm_, self._mirror, self.low_, self.lown_)
+            return
         r = self.regularity_[slots]
         rates = np.full(slots.size, p.gamma_n)
         rates[0] = p.gamma_b
@@ -325,6 +397,9 @@ class IRKM:
     def _count_label(self, slot: int, label: int) -> None:
         """Eq. 19-21: reward the input's label, penalise the others, clamp at 0."""
         p = self.params
+        if self._compiled:
+            _kernels.count_label(self.labels_, slot, label, p.phi_plus, p.phi_minus)
+            return
         row = self.labels_[slot]
         row -= p.phi_minus
         row[label] += p.phi_minus + p.phi_plus

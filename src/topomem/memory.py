@@ -91,7 +91,7 @@ class Memory:
         self.episodic = EpisodicLayer(p.episodic, n_features, p.position_scale_m)
         sem_dim = n_features + 2
         sem_ctx = {"all": sem_dim, "features": n_features, "none": 0}[p.semantic.context]
-        self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx)
+        self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx, low_dims=n_features)
 
     # ------------------------------------------------------------ frames
     def observe(self, features, position, heading=None, label=None, time=None) -> Estimate:
