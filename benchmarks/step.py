@@ -1,22 +1,35 @@
 """Microseconds per Memory.observe against maps of about 500-4000 episodic nodes.
 
-Run: python benchmarks/step.py
+Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N]
+  --quick  the 2,000-place cases only (under a minute)
+  --busy   repeat every case beside one competing CPU-bound process; those rows carry "busy": true
+  --json   one JSON row per case on stdout instead of the table
+
 Features: 256 values + 2 position values; frames labelled by 4 m x 2 m rooms (and once unlabelled,
-where the SMN grows as large as the EPMN, as SPEC 3 says it must). Maps are built by a lawnmower sweep that never revisits;
-the timed frames then revisit the sweep (so the node count stays near its size). The floor is one
-squared-distance pass of a query against the same node array: |w|^2 - 2 W x + |x|^2 with cached
-norms (the best single pass), and the naive ((W - x)^2).sum(1) beside it.
+where the SMN grows as large as the EPMN, as SPEC 3 says it must). Maps are built by a lawnmower
+sweep that never revisits; the timed frames then revisit the sweep (so the node count stays near
+its size). The floor is the fastest single squared-distance pass of one query against the same node
+array that this machine does: |w|^2 - 2 W x + |x|^2 with cached norms, in float64 and float32, with
+one BLAS thread and with all of them; the best median of the four is the floor.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from topomem import Memory, MemoryParams
 
 D = 256
+SIZES = (500, 1000, 2000, 4000)
+CASES = (("off", True), ("recent", True), ("off", False))  # (replay, labelled)
 
 
 def features_at(p: np.ndarray, proj: np.ndarray) -> np.ndarray:
@@ -55,30 +68,80 @@ def timeit(fn, n):
         t0 = time.perf_counter_ns()
         fn(k)
         ts[k] = time.perf_counter_ns() - t0
-    return np.median(ts) / 1e3, np.percentile(ts, 99) / 1e3
+    return ts / 1e3
+
+
+def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str]:
+    """Best median over float64/float32 and one/all BLAS threads of one distance pass."""
+    best = (np.inf, "")
+    for dtype in (np.float64, np.float32):
+        Wd = np.ascontiguousarray(W, dtype=dtype)
+        sq = (Wd * Wd).sum(1)
+        qs = [x.astype(dtype) for x in xs]
+        for threads in (1, os.cpu_count() or 1):
+            with threadpool_limits(threads, user_api="blas"):
+                t = float(np.median(timeit(lambda k: sq - 2.0 * (Wd @ qs[k % len(qs)]) + qs[k % len(qs)] @ qs[k % len(qs)], n)))
+            if t < best[0]:
+                best = (t, f"{np.dtype(dtype).name}, {threads} thread{'s' if threads > 1 else ''}")
+    return best
+
+
+def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    proj = rng.normal(0, 1.5, (D, 2))
+    mem, path = build(target, replay, proj, labelled)
+    ep = mem.episodic
+    revisit = path[rng.integers(0, len(path), n_frames)] + rng.normal(0, 0.02, (n_frames, 2))
+    frames = [features_at(p, proj) for p in revisit]
+    labels = [room(p) if labelled else None for p in revisit]
+    # whole mini-batches, so that every frame's share of replay is in the mean
+    n = n_frames - n_frames % mem.params.batch_size
+    ts = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), n)
+    W = ep.weights_[: ep.high_]
+    xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])]
+    floor, how = floor_us(W, xs, 1000)
+    return {
+        "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
+        "busy": busy, "engine": ep.engine, "frames": n, "median_us": round(float(np.median(ts)), 1),
+        "p99_us": round(float(np.percentile(ts, 99)), 1), "mean_us": round(float(ts.mean()), 1),
+        "max_us": round(float(ts.max()), 1), "floor_us": round(floor, 1), "floor": how,
+    }
 
 
 def main() -> None:
-    rng = np.random.default_rng(0)
-    proj = rng.normal(0, 1.5, (D, 2))
-    print(f"{'nodes':>6} {'regions':>7} {'replay':>7} {'median us':>10} {'p99 us':>9} {'floor us':>9} "
-          f"{'naive us':>9} {'ratio':>6}")
-    for target in (500, 1000, 2000, 4000):
-        for replay, labelled in (("off", True), ("recent", True), ("off", False)):
-            mem, path = build(target, replay, proj, labelled)
-            ep = mem.episodic
-            revisit = path[rng.integers(0, len(path), 2000)] + rng.normal(0, 0.02, (2000, 2))
-            frames = [features_at(p, proj) for p in revisit]
-            labels = [room(p) if labelled else None for p in revisit]
-            t_obs = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), 2000)
-            n = ep.high_
-            W = np.ascontiguousarray(ep.weights_[:n])
-            sq = (W * W).sum(1)
-            xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames, revisit)]
-            t_floor = timeit(lambda k: sq - 2.0 * (W @ xs[k]) + xs[k] @ xs[k], 2000)
-            t_naive = timeit(lambda k: ((W - xs[k]) ** 2).sum(1), 500)
-            print(f"{ep.n_nodes:>6} {mem.semantic.n_nodes:>7} {replay:>7} {t_obs[0]:>10.0f} {t_obs[1]:>9.0f} {t_floor[0]:>9.0f} "
-                  f"{t_naive[0]:>9.0f} {t_obs[0] / t_floor[0]:>6.2f}")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="the 2,000-place cases only")
+    ap.add_argument("--busy", action="store_true", help="repeat the cases beside one CPU-bound process")
+    ap.add_argument("--json", action="store_true", help="one JSON row per case")
+    ap.add_argument("--frames", type=int, default=2000, help="timed frames per case")
+    a = ap.parse_args()
+    sizes = (2000,) if a.quick else SIZES
+    rows = []
+    if not a.json:
+        print(f"{'nodes':>6} {'regions':>7} {'replay':>7} {'busy':>5} {'median us':>10} {'p99 us':>9} {'mean us':>8} "
+              f"{'floor us':>9} {'ratio':>6}  floor")
+    for busy in ((False, True) if a.busy else (False,)):
+        hog = None
+        if busy:  # one competing CPU-bound process for the whole of these cases
+            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        try:
+            for target in sizes:
+                for replay, labelled in CASES:
+                    r = run_case(target, replay, labelled, a.frames, busy)
+                    rows.append(r)
+                    if a.json:
+                        print(json.dumps(r), flush=True)
+                    else:
+                        reg = f"{r['regions']}" + ("" if labelled else "*")
+                        print(f"{r['nodes']:>6} {reg:>7} {replay:>7} {str(busy):>5} {r['median_us']:>10.0f} "
+                              f"{r['p99_us']:>9.0f} {r['mean_us']:>8.0f} {r['floor_us']:>9.0f} "
+                              f"{r['median_us'] / r['floor_us']:>6.2f}  {r['floor']}", flush=True)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+    if not a.json:
+        print("* unlabelled: the SMN drops its label test and grows like the EPMN")
 
 
 if __name__ == "__main__":

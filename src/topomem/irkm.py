@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import threads
 from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
@@ -72,6 +73,7 @@ class IRKM:
         if engine != "numpy" and _kernels is None:
             raise ValueError(f"engine {engine!r} needs numba, which does not import here; use 'numpy'")
         self.engine = engine
+        self.threads = 1  # BLAS threads of the NumPy engine (the compiled ones call no BLAS)
         self.params = params
         self.dim = int(dim)
         self.context_dims = int(context_dims)
@@ -300,6 +302,12 @@ class IRKM:
         temporal: bool = True,
     ) -> StepResult:
         """One input through the layer. `label` is a column index of V or -1 for none."""
+        if not self._compiled:
+            with threads.limit(self.threads):
+                return self._step(x, label, learn, insert, temporal)
+        return self._step(x, label, learn, insert, temporal)
+
+    def _step(self, x: np.ndarray, label: int, learn: bool, insert: bool, temporal: bool) -> StepResult:
         if learn and self.n_seen_ < 2:
             return self._seed_node(x, label)
         if self._compiled:

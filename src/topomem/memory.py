@@ -11,6 +11,7 @@ import numpy as np
 
 from .episodic import EpisodicLayer
 from .labels import LabelSet
+from . import threads
 from .params import MemoryParams
 from .semantic import SemanticLayer
 
@@ -50,6 +51,7 @@ class Memory:
         self.semantic: SemanticLayer | None = None
         self.n_frames_ = 0
         self.recent_: list[int] = []  # EPMN winners of the current mini-batch (slots)
+        self.pending_: list[list[int]] = []  # replay sequences owed, as EPMN node ids, oldest first
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -92,6 +94,7 @@ class Memory:
         sem_dim = n_features + 2
         sem_ctx = {"all": sem_dim, "features": n_features, "none": 0}[p.semantic.context]
         self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx, low_dims=n_features)
+        self.episodic.threads = self.semantic.threads = threads.resolve(p.threads)
 
     # ------------------------------------------------------------ frames
     def observe(self, features, position, heading=None, label=None, time=None) -> Estimate:
@@ -117,8 +120,12 @@ class Memory:
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted)
+        if self.pending_:
+            self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
-            self.replay()
+            self._queue_replay()
+            if self.params.replay_budget < 0:
+                self._replay_some(None)
             self.prune()
         return est
 
@@ -186,21 +193,50 @@ class Memory:
         return starts
 
     def replay(self) -> int:
-        """Eq. 17-18: feed remembered sequences to both layers (learning on, insertion off).
+        """Eq. 17-18: feed remembered sequences to both layers (learning on, insertion off): what
+        earlier mini-batches still owe, then the current one's. Call it when the input stops.
         The live recurrent state is restored afterwards. Returns the number of inputs replayed."""
-        ep, sm = self.episodic, self.semantic
+        if self.episodic is None:
+            return 0
+        self._queue_replay()
+        return self._replay_some(None)
+
+    def _queue_replay(self) -> None:
+        """Owe the replay of the mini-batch that just ended: its sequences join `pending_`."""
+        ep = self.episodic
         starts = self.replay_starts()
         self.recent_ = []
-        if not starts:
+        ids = ep.ids_
+        self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, self.params.replay_depth)] for s in starts]
+
+    def _replay_quota(self) -> int | None:
+        """Replay inputs for this frame: what is owed spread over the frames left in this mini-batch
+        (all of it on its last frame), capped at replay_budget when that is > 0."""
+        done = self.n_frames_ % self.params.batch_size  # frames of this mini-batch so far, this one included
+        if done == 0:  # the mini-batch ends on this frame
+            return None
+        left = self.params.batch_size - done + 1
+        owed = sum(len(seq) for seq in self.pending_)
+        quota = -(-owed // left)
+        budget = self.params.replay_budget
+        return min(quota, budget) if budget > 0 else quota
+
+    def _replay_some(self, budget: int | None) -> int:
+        """Feed whole pending sequences, oldest first, up to `budget` inputs (at least one sequence;
+        None: all). Nodes pruned since a sequence was queued are skipped. Returns inputs fed."""
+        ep, sm = self.episodic, self.semantic
+        if not self.pending_:
             return 0
         # the live recurrent state; replay may add regions, so restore into the prefix only
         saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
-        for start in starts:
-            seq = ep.replay_sequence(start, self.params.replay_depth)
+        while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
+            seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             ep.reset_context()
             sm.reset_context()
             for u in seq:
+                if u is None:
+                    continue
                 z = ep.label_of(u)
                 res = ep.step(ep.weights_[u].copy(), z, insert=False, temporal=False)
                 sm.step(ep.weights_[res.winner].copy(), z, insert=self.params.replay_semantic_insertion, temporal=False)

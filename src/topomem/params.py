@@ -84,6 +84,12 @@ class MemoryParams:
     replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
     replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time
+    # Replay inputs per observe: 0 spreads what a mini-batch owes evenly over the next mini-batch;
+    # k > 0 caps it at k (whole sequences, at least one); -1 replays all of it on the frame that
+    # ends the mini-batch (the schedule of topomem 0.1). Whatever is left is done by replay().
+    replay_budget: int = 0
+    # BLAS threads the memory may use outside its compiled step; 0: TOPOMEM_THREADS, else 1
+    threads: int = 0
 
     @classmethod
     def paper(cls) -> "MemoryParams":
@@ -109,6 +115,10 @@ class MemoryParams:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {v!r}")
+        if not isinstance(self.replay_budget, int) or isinstance(self.replay_budget, bool) or self.replay_budget < -1:
+            raise ValueError(f"MemoryParams.replay_budget must be an integer >= -1, got {self.replay_budget!r}")
+        if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 0:
+            raise ValueError(f"MemoryParams.threads must be an integer >= 0 (0: TOPOMEM_THREADS, else 1), got {self.threads!r}")
         if not (math.isfinite(self.frame_interval_s) and self.frame_interval_s > 0):
             raise ValueError(f"MemoryParams.frame_interval_s must be > 0 seconds, got {self.frame_interval_s!r}")
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import threads
 from .irkm import IRKM
 
 
@@ -26,5 +27,6 @@ class SemanticLayer(IRKM):
         """Slot of the region (nearest SMN weight) for each row of `weights`; no recursion."""
         live = self.live_slots()
         w = self.weights_[live]
-        d = (weights * weights).sum(1)[:, None] - 2.0 * weights @ w.T + (w * w).sum(1)[None, :]
+        with threads.limit(self.threads):
+            d = (weights * weights).sum(1)[:, None] - 2.0 * weights @ w.T + (w * w).sum(1)[None, :]
         return live[np.argmin(d, axis=1)]

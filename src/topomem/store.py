@@ -50,6 +50,7 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
         "labels": memory.labels_.names,
         "n_frames": memory.n_frames_,
         "recent": [int(s) for s in memory.recent_],
+        "pending": [[int(i) for i in seq] for seq in memory.pending_],
         "last_time": memory.last_time_,
         "last_position": None if memory.last_position_ is None else memory.last_position_.tolist(),
         "last_heading": memory.last_heading_,
@@ -159,6 +160,7 @@ def load_memory(path: Path):
         mem.labels_.add(name)
     mem.n_frames_ = meta["n_frames"]
     mem.recent_ = list(meta["recent"])
+    mem.pending_ = [list(seq) for seq in meta.get("pending", [])]  # absent in maps of topomem 0.1
     mem.last_time_ = meta["last_time"]
     mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"])
     mem.last_heading_ = meta["last_heading"]

@@ -1,0 +1,139 @@
+"""Real-time behaviour: replay spread over frames within a budget, and BLAS thread limits."""
+
+import math
+
+import numpy as np
+import pytest
+
+from topomem import Memory, MemoryParams, threads
+from topomem.irkm import IRKM
+
+from test_memory import assert_same_map, loop_frame
+
+
+def fed_per_frame(mem, n, start=0):
+    """Observe n loop frames; per frame, the replay inputs fed and what was pending before it."""
+    fed, owed_before = [], []
+    orig = mem._replay_some
+
+    def spy(budget):
+        k = orig(budget)
+        fed[-1] += k
+        return k
+
+    mem._replay_some = spy
+    for i in range(start, start + n):
+        owed_before.append(sum(len(s) for s in mem.pending_))
+        fed.append(0)
+        f, p, h, z = loop_frame(i, 300)
+        mem.observe(f, p, heading=h, label=z, time=0.2 * i)
+    mem._replay_some = orig
+    return fed, owed_before
+
+
+def test_replay_is_spread_over_the_next_mini_batch():
+    mem = Memory(MemoryParams(batch_size=10), seed=1)
+    fed, owed = fed_per_frame(mem, 60)
+    # the frame that ends a mini-batch queues its replay and feeds none of it
+    assert all(fed[i] == 0 for i in range(9, 60, 10) if owed[i] == 0)
+    for b in range(1, 5):
+        frames = range(10 * b, 10 * b + 10)
+        total = owed[10 * b]
+        assert total > 0
+        # evenly spread: every frame feeds at most ceil(owed / 10) (whole sequences may add up to
+        # one sequence's length), and the whole debt is paid within the mini-batch
+        per = math.ceil(total / 10)
+        assert max(fed[i] for i in frames) <= per + mem.params.replay_depth
+        assert sum(fed[i] for i in frames) <= total
+        assert sum(fed[i] for i in frames) >= total - 2 * (mem.params.replay_depth + 1)  # pruned nodes skipped
+        assert sum(1 for i in frames if fed[i] > 0) >= 5
+
+
+def test_budget_caps_each_frame_and_the_rest_waits_for_the_batch_end():
+    mem = Memory(MemoryParams(batch_size=10, replay_budget=4), seed=1)
+    fed, owed = fed_per_frame(mem, 40)
+    for i in range(10, 40):
+        if i % 10 != 9:  # not the last frame of a mini-batch
+            assert fed[i] <= 4
+    assert max(fed) > 4  # the last frame of a mini-batch pays what is left
+
+
+def test_all_at_once_schedule_is_topomem_0_1():
+    mem = Memory(MemoryParams(batch_size=10, replay_budget=-1), seed=1)
+    fed, owed = fed_per_frame(mem, 40)
+    assert all(o == 0 for o in owed)
+    assert all(fed[i] > 0 for i in range(9, 40, 10))
+    assert all(fed[i] == 0 for i in range(40) if i % 10 != 9)
+
+
+def test_replay_flushes_what_is_owed_and_restores_the_live_state():
+    mem = Memory(seed=2)
+    fed_per_frame(mem, 13)
+    assert mem.pending_ and mem.recent_
+    k = mem.episodic.kernel_.copy()
+    prev = mem.episodic.prev_winner_
+    owed = sum(len(s) for s in mem.pending_)
+    assert mem.replay() >= owed
+    assert mem.pending_ == [] and mem.recent_ == []
+    assert np.array_equal(mem.episodic.kernel_, k) and mem.episodic.prev_winner_ == prev
+
+
+def test_pending_sequence_with_a_pruned_node_skips_it():
+    mem = Memory(seed=2)
+    fed_per_frame(mem, 12)
+    ep = mem.episodic
+    victim = mem.pending_[0][0]
+    ep.remove(ep.slot(victim))
+    n = sum(len(s) for s in mem.pending_)
+    gone = sum(s.count(victim) for s in mem.pending_)
+    assert mem._replay_some(None) == n - gone
+    mem.check_consistency()
+
+
+def test_save_load_mid_debt_continues_identically(tmp_path):
+    whole, part = Memory(seed=4), Memory(seed=4)
+    fed_per_frame(whole, 90)
+    fed_per_frame(part, 44)
+    assert part.pending_  # saved while replay is still owed
+    part.save(tmp_path / "m.db")
+    resumed = Memory.load(tmp_path / "m.db")
+    assert resumed.pending_ == part.pending_
+    fed_per_frame(resumed, 46, start=44)
+    assert_same_map(whole, resumed)
+    assert resumed.pending_ == whole.pending_
+
+
+def test_thread_count_from_params_or_environment(monkeypatch):
+    monkeypatch.delenv("TOPOMEM_THREADS", raising=False)
+    assert threads.resolve(0) == 1 and threads.resolve(3) == 3
+    monkeypatch.setenv("TOPOMEM_THREADS", "2")
+    assert threads.resolve(0) == 2 and threads.resolve(1) == 1
+    mem = Memory()
+    mem.observe([1.0, 0.0], (0.0, 0.0))
+    assert mem.episodic.threads == 2 and mem.semantic.threads == 2
+    monkeypatch.setenv("TOPOMEM_THREADS", "many")
+    with pytest.raises(ValueError, match="TOPOMEM_THREADS"):
+        threads.resolve(0)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="threads"):
+            MemoryParams(threads=bad).validate()
+    with pytest.raises(ValueError, match="replay_budget"):
+        MemoryParams(replay_budget=-2).validate()
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_reference_engine_runs_blas_within_the_limit(monkeypatch, n):
+    monkeypatch.setenv("TOPOMEM_ENGINE", "numpy")
+    seen = []
+    orig = IRKM.energies
+
+    def spy(self, x, context):
+        seen.append(threads.blas_threads())
+        return orig(self, x, context)
+
+    monkeypatch.setattr(IRKM, "energies", spy)
+    mem = Memory(MemoryParams(threads=n))
+    for i in range(20):
+        f, p, h, z = loop_frame(i)
+        mem.observe(f, p, label=z)
+    assert seen and set(seen) == {n}
