@@ -71,9 +71,11 @@ def timeit(fn, n):
     return ts / 1e3
 
 
-def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str]:
-    """Best median over float64/float32 and one/all BLAS threads of one distance pass."""
+def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str, float]:
+    """Best median over float64/float32 and one/all BLAS threads of one distance pass, how, and
+    the best median with one thread (what a memory that takes one core can hope for)."""
     best = (np.inf, "")
+    one = np.inf
     for dtype in (np.float64, np.float32):
         Wd = np.ascontiguousarray(W, dtype=dtype)
         sq = (Wd * Wd).sum(1)
@@ -83,7 +85,9 @@ def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str]:
                 t = float(np.median(timeit(lambda k: sq - 2.0 * (Wd @ qs[k % len(qs)]) + qs[k % len(qs)] @ qs[k % len(qs)], n)))
             if t < best[0]:
                 best = (t, f"{np.dtype(dtype).name}, {threads} thread{'s' if threads > 1 else ''}")
-    return best
+            if threads == 1:
+                one = min(one, t)
+    return best[0], best[1], one
 
 
 def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool, seed: int = 0) -> dict:
@@ -99,12 +103,13 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     ts = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), n)
     W = ep.weights_[: ep.high_]
     xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])]
-    floor, how = floor_us(W, xs, 1000)
+    floor, how, floor1 = floor_us(W, xs, 1000)
     return {
         "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
         "busy": busy, "engine": ep.engine, "frames": n, "median_us": round(float(np.median(ts)), 1),
         "p99_us": round(float(np.percentile(ts, 99)), 1), "mean_us": round(float(ts.mean()), 1),
         "max_us": round(float(ts.max()), 1), "floor_us": round(floor, 1), "floor": how,
+        "floor_1thread_us": round(floor1, 1),
     }
 
 
@@ -119,7 +124,7 @@ def main() -> None:
     rows = []
     if not a.json:
         print(f"{'nodes':>6} {'regions':>7} {'replay':>7} {'busy':>5} {'median us':>10} {'p99 us':>9} {'mean us':>8} "
-              f"{'floor us':>9} {'ratio':>6}  floor")
+              f"{'floor us':>9} {'ratio':>6} {'1-thread floor':>14}  floor")
     for busy in ((False, True) if a.busy else (False,)):
         hog = None
         if busy:  # one competing CPU-bound process for the whole of these cases
@@ -135,7 +140,7 @@ def main() -> None:
                         reg = f"{r['regions']}" + ("" if labelled else "*")
                         print(f"{r['nodes']:>6} {reg:>7} {replay:>7} {str(busy):>5} {r['median_us']:>10.0f} "
                               f"{r['p99_us']:>9.0f} {r['mean_us']:>8.0f} {r['floor_us']:>9.0f} "
-                              f"{r['median_us'] / r['floor_us']:>6.2f}  {r['floor']}", flush=True)
+                              f"{r['median_us'] / r['floor_us']:>6.2f} {r['floor_1thread_us']:>14.0f}  {r['floor']}", flush=True)
         finally:
             if hog is not None:
                 hog.kill()

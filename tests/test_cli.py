@@ -53,6 +53,9 @@ def test_map_info_plot_eval_on_a_small_log(tmp_path):
     for key in ("source", "frames", "epmn", "smn", "timing", "params", "version"):
         assert key in m
     assert m["frames"] == 60 and m["smn"]["label_accuracy"] is None
+    t = m["timing"]  # the memory's share of the learning pass is reported
+    assert 0 < t["memory_ms_per_frame_median"] <= t["ms_per_frame_median"]
+    assert 0 < t["memory_s_total"] < t["learning_s_total"]
     assert {"nodes", "edges", "tqe", "position_error_m", "accuracy_0.1m"} <= set(m["epmn"])
     assert (tmp_path / "o" / "figures" / "map.png").stat().st_size > 1000
     rows = (tmp_path / "o" / "frames.csv").read_text().splitlines()

@@ -46,7 +46,7 @@ def _load_params(config: Optional[Path]) -> MemoryParams:
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None, topics: dict | None = None) -> dict:
     from .datasets import open_source
-    from .metrics import Featurizer, inference_pass, learn_pass, node_truth, timing
+    from .metrics import Featurizer, inference_pass, learn_pass, memory_timing, node_truth, timing
     from .plots import figure_run
 
     try:
@@ -77,7 +77,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "epmn": metrics["epmn"],
         "smn": metrics["smn"],
         # learning: sensors, features and both layers; eval: sensors, features and localization
-        "timing": timing(learned.ms_per_frame) if learned else metrics["timing"],
+        "timing": {**timing(learned.ms_per_frame), **memory_timing(learned)} if learned else metrics["timing"],
         "condition": condition,
         "odometry_noise": odometry_noise,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
@@ -141,6 +141,11 @@ def _print_table(result: dict) -> None:
                                    f"{100 * e['accuracy_0.1m_on_map']:.1f} % of those within 0.1 m")
     stdout.print(f"time per frame: median {result['timing']['ms_per_frame_median']:.2f} ms, "
                     f"p99 {result['timing']['ms_per_frame_p99']:.2f} ms (sensors, features, both layers)")
+    if "memory_ms_per_frame_median" in result["timing"]:
+        tm = result["timing"]
+        stdout.print(f"the memory alone: median {tm['memory_ms_per_frame_median']:.2f} ms, p99 "
+                     f"{tm['memory_ms_per_frame_p99']:.2f} ms per frame; {tm['memory_s_total']:.1f} s of the "
+                     f"{tm['learning_s_total']:.1f} s learning pass")
 
 
 # bag topics, shared by map and eval

@@ -60,6 +60,8 @@ class Pass:
     tqe_over_time: list[float] = field(default_factory=list)
     snapshots: list[tuple[int, np.ndarray, str | None]] = field(default_factory=list)  # camera strip
     records: list[Frame] = field(default_factory=list)  # the frames with features, without sensor data
+    memory_ms: list[float] = field(default_factory=list)  # Memory.observe alone, per frame
+    memory_flush_ms: float = 0.0  # the replay still owed when the input stopped, and the last pruning
 
 
 def _chunks(it, n):
@@ -92,8 +94,11 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
                 out.snapshots.append((fr.index, fr.image, fr.label))
             t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
+            t2 = time.perf_counter()
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time)
-            out.ms_per_frame.append(1e3 * (time.perf_counter() - t1 + t_sense))
+            t3 = time.perf_counter()
+            out.memory_ms.append(1e3 * (t3 - t2))
+            out.ms_per_frame.append(1e3 * (t3 - t1 + t_sense))
             out.records.append(dataclasses.replace(fr, image=None, laser=None, features=fv))
             out.winners.append(est.episodic_node)
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
@@ -102,8 +107,10 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
         if progress:
             progress(len(chunk))
         t0 = time.perf_counter()
+    t1 = time.perf_counter()
     mem.replay()  # the input stopped
     mem.prune()
+    out.memory_flush_ms = 1e3 * (time.perf_counter() - t1)
     return out
 
 
@@ -176,6 +183,14 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
 def timing(ms_per_frame: list[float]) -> dict:
     ms = np.asarray(ms_per_frame, float)
     return {"ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))}
+
+
+def memory_timing(learned: Pass) -> dict:
+    """The memory's share of a learning pass: Memory.observe alone, and the final replay."""
+    ms = np.asarray(learned.memory_ms, float)
+    return {"memory_ms_per_frame_median": float(np.median(ms)), "memory_ms_per_frame_p99": float(np.percentile(ms, 99)),
+            "memory_ms_per_frame_mean": float(ms.mean()), "memory_s_total": float(ms.sum() + learned.memory_flush_ms) / 1e3,
+            "learning_s_total": float(np.sum(learned.ms_per_frame) + learned.memory_flush_ms) / 1e3}
 
 
 def _nearest_distance(points: np.ndarray, nodes: np.ndarray, chunk: int = 1024) -> np.ndarray:
