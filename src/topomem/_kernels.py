@@ -23,10 +23,40 @@ _FASTMATH = {"reassoc", "contract"}
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, alive, kernel, n, q, qlow,
-         zero, c_in, c_rec):
+def _dots(low, qlow, n, zero, out):
+    """out[j] = low[j] . qlow for j < n, four rows at a time (each query load serves four rows)."""
+    m = low.shape[1]
+    j = 0
+    while j + 4 <= n:
+        s0 = zero
+        s1 = zero
+        s2 = zero
+        s3 = zero
+        for i in range(m):
+            v = qlow[i]
+            s0 += low[j, i] * v
+            s1 += low[j + 1, i] * v
+            s2 += low[j + 2, i] * v
+            s3 += low[j + 3, i] * v
+        out[j] = s0
+        out[j + 1] = s1
+        out[j + 2] = s2
+        out[j + 3] = s3
+        j += 4
+    while j < n:
+        s = zero
+        for i in range(m):
+            s += low[j, i] * qlow[i]
+        out[j] = s
+        j += 1
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, n, q, qlow,
+         zero, c_in, c_rec, scratch):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`.
-    Returns (best, second, T_best); second is -1 when fewer than two slots are alive."""
+    Returns (best, second, T_best); second is -1 when fewer than two slots are alive.
+    `hi` holds the high columns of the state, compact; `scratch` at least n floats."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -40,7 +70,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, a
         v = alpha[k] * q[k]
         qlow[i] = v
         qn += v * q[k]
-    m = low_cols.size
+    _dots(low, qlow, n, zero, scratch)
     h = hi_cols.size
     best = -1
     second = -1
@@ -50,15 +80,12 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, a
         if not alive[j]:
             kernel[j] = 0.0
             continue
-        s = zero
-        for i in range(m):
-            s += low[j, i] * qlow[i]
-        d = lown[j] - 2.0 * s + qn
+        d = lown[j] - 2.0 * scratch[j] + qn
         if d < 0.0:  # rounding
             d = 0.0
         for i in range(h):
             k = hi_cols[i]
-            e = state[j, k] - q[k]
+            e = hi[j, i] - q[k]
             d += alpha[k] * e * e
         t = d * c_in + c_rec - c_rec * kernel[j]
         kernel[j] = np.exp(-t)
@@ -74,8 +101,9 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, a
 
 
 @njit(cache=True)
-def refresh(state, slots, alpha, low_cols, sqnorm, mirror, low, lown):
-    """Cached norms of the given slots (and, with `mirror`, their float32 low columns)."""
+def refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi):
+    """Cached norms of the given slots (and, with `mirror`, their float32 low columns and a compact
+    float64 copy of their high columns)."""
     width = state.shape[1]
     for i in range(slots.size):
         j = slots[i]
@@ -90,11 +118,13 @@ def refresh(state, slots, alpha, low_cols, sqnorm, mirror, low, lown):
                 low[j, c] = v
                 s += alpha[low_cols[c]] * v * v
             lown[j] = s
+            for c in range(hi_cols.size):
+                hi[j, c] = state[j, hi_cols[c]]
 
 
 @njit(cache=True)
-def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, lam, alpha, low_cols, sqnorm,
-          mirror, low, lown):
+def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, lam, alpha, low_cols, hi_cols,
+          sqnorm, mirror, low, lown, hi):
     """Eq. 9 (w, c += rate * r * ([x ; C] - [w ; c])) and Eq. 10 habituation; slots[0] is the winner."""
     width = state.shape[1]
     for i in range(slots.size):
@@ -105,7 +135,7 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
             state[j, k] += rate * (q[k] - state[j, k])
         tau = tau_b if i == 0 else tau_n
         regularity[j] = r + tau * (lam * (1.0 - r) - 1.0)
-    refresh(state, slots, alpha, low_cols, sqnorm, mirror, low, lown)
+    refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi)
 
 
 @njit(cache=True)

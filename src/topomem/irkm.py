@@ -113,9 +113,11 @@ class IRKM:
         self._hi_cols = np.array([k for k in range(width) if k not in set(low)], dtype=np.int64)
         self.low_ = np.zeros((cap, len(low) if self._mirror else 0), dtype=np.float32)
         self.lown_ = np.zeros(cap)
+        self.hi_ = np.zeros((cap, self._hi_cols.size))
         self._q = np.zeros(width)  # [x ; C(t)] of the last compiled step
         self._qlow = np.zeros(len(low), dtype=np.float32 if self._mirror else np.float64)
         self._zero = np.float32(0.0) if self._mirror else 0.0
+        self._scratch = np.zeros(cap)  # per-slot dot products of the compiled pass
 
     # ----------------------------------------------------------------- views
     @property
@@ -186,6 +188,8 @@ class IRKM:
         self.labels_ = grow(self.labels_, 0.0)
         self.low_ = grow(self.low_, 0.0)
         self.lown_ = grow(self.lown_, 0.0)
+        self.hi_ = grow(self.hi_, 0.0)
+        self._scratch = np.zeros(new)
 
     def ensure_label_columns(self, n: int) -> None:
         cols = self.labels_.shape[1]
@@ -201,8 +205,8 @@ class IRKM:
     def _refresh_norm(self, slots) -> None:
         if self._compiled:
             slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
-            _kernels.refresh(self.state_, slots, self._norm_weights, self._low_cols, self.sqnorm_, self._mirror,
-                             self.low_, self.lown_)
+            _kernels.refresh(self.state_, slots, self._norm_weights, self._low_cols, self._hi_cols, self.sqnorm_,
+                             self._mirror, self.low_, self.lown_, self.hi_)
             return
         rows = self.state_[slots]
         self.sqnorm_[slots] = (rows * rows) @ self._norm_weights
@@ -315,8 +319,8 @@ class IRKM:
             low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
             best, second, _ = _kernels.scan(
                 x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
-                self._hi_cols, self.state_, low, lown, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
-                self._zero, self._c_input, self._c_recursion)
+                self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
+                self._zero, self._c_input, self._c_recursion, self._scratch)
             context = self._q[self.dim :]
         else:
             context = self.global_context()
@@ -387,7 +391,7 @@ class IRKM:
             # step() has just written [x ; C(t)] into self._q
             _kernels.adapt(self.state_, self.regularity_, slots, self._q, p.gamma_b, p.gamma_n,
                            float(self.rate_factor(best, label)), p.tau_b, p.tau_n, p.lam, self._norm_weights,
-                           self._low_cols, self.sqnorm_, self._mirror, self.low_, self.lown_)
+                           self._low_cols, self._hi_cols, self.sqnorm_, self._mirror, self.low_, self.lown_, self.hi_)
             return
         r = self.regularity_[slots]
         rates = np.full(slots.size, p.gamma_n)
