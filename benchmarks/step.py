@@ -11,6 +11,8 @@ sweep that never revisits; the timed frames then revisit the sweep (so the node 
 its size). The floor is the fastest single squared-distance pass of one query against the same node
 array that this machine does: |w|^2 - 2 W x + |x|^2 with cached norms, in float64 and float32, with
 one BLAS thread and with all of them; the best median of the four is the floor.
+Rows also carry this thread's CPU time per observe (cpu_*_us): on a shared machine the wall-clock
+p99 is mostly other processes' preemptions, the CPU time is the work the memory did.
 """
 
 from __future__ import annotations
@@ -62,12 +64,16 @@ def build(target_nodes: int, replay: str, proj: np.ndarray, labelled: bool):
     return mem, path[:i]
 
 
-def timeit(fn, n):
+def timeit(fn, n, cpu=None):
+    """Wall microseconds per call; with `cpu` (an array of n), also this thread's CPU microseconds."""
     ts = np.empty(n)
     for k in range(n):
+        c0 = time.thread_time_ns() if cpu is not None else 0
         t0 = time.perf_counter_ns()
         fn(k)
         ts[k] = time.perf_counter_ns() - t0
+        if cpu is not None:
+            cpu[k] = (time.thread_time_ns() - c0) / 1e3
     return ts / 1e3
 
 
@@ -100,7 +106,8 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     labels = [room(p) if labelled else None for p in revisit]
     # whole mini-batches, so that every frame's share of replay is in the mean
     n = n_frames - n_frames % mem.params.batch_size
-    ts = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), n)
+    cpu = np.empty(n)
+    ts = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), n, cpu)
     W = ep.weights_[: ep.high_]
     xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])]
     floor, how, floor1 = floor_us(W, xs, 1000)
@@ -108,7 +115,8 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
         "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
         "busy": busy, "engine": ep.engine, "frames": n, "median_us": round(float(np.median(ts)), 1),
         "p99_us": round(float(np.percentile(ts, 99)), 1), "mean_us": round(float(ts.mean()), 1),
-        "max_us": round(float(ts.max()), 1), "floor_us": round(floor, 1), "floor": how,
+        "max_us": round(float(ts.max()), 1), "cpu_median_us": round(float(np.median(cpu)), 1),
+        "cpu_p99_us": round(float(np.percentile(cpu, 99)), 1), "cpu_mean_us": round(float(cpu.mean()), 1), "floor_us": round(floor, 1), "floor": how,
         "floor_1thread_us": round(floor1, 1),
     }
 
@@ -124,7 +132,7 @@ def main() -> None:
     rows = []
     if not a.json:
         print(f"{'nodes':>6} {'regions':>7} {'replay':>7} {'busy':>5} {'median us':>10} {'p99 us':>9} {'mean us':>8} "
-              f"{'floor us':>9} {'ratio':>6} {'1-thread floor':>14}  floor")
+              f"{'cpu med':>8} {'cpu p99':>8} {'floor us':>9} {'ratio':>6} {'1-thread floor':>14}  floor")
     for busy in ((False, True) if a.busy else (False,)):
         hog = None
         if busy:  # one competing CPU-bound process for the whole of these cases
@@ -139,7 +147,8 @@ def main() -> None:
                     else:
                         reg = f"{r['regions']}" + ("" if labelled else "*")
                         print(f"{r['nodes']:>6} {reg:>7} {replay:>7} {str(busy):>5} {r['median_us']:>10.0f} "
-                              f"{r['p99_us']:>9.0f} {r['mean_us']:>8.0f} {r['floor_us']:>9.0f} "
+                              f"{r['p99_us']:>9.0f} {r['mean_us']:>8.0f} {r['cpu_median_us']:>8.0f} {r['cpu_p99_us']:>8.0f} "
+                              f"{r['floor_us']:>9.0f} "
                               f"{r['median_us'] / r['floor_us']:>6.2f} {r['floor_1thread_us']:>14.0f}  {r['floor']}", flush=True)
         finally:
             if hog is not None:

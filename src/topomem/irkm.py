@@ -25,12 +25,20 @@ from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
 
-try:
-    from . import _kernels
-except ImportError:  # numba missing or broken: the reference engine still works
-    _kernels = None
-
 ENGINES = ("numba32", "numba", "numpy")
+_kernels = None  # the compiled kernels, imported with numba when a compiled layer is first built
+
+
+def _load_kernels() -> bool:
+    """Import the compiled kernels (numba) once; False if numba is missing or broken."""
+    global _kernels
+    if _kernels is None:
+        try:
+            from . import _kernels as k
+        except ImportError:  # the reference engine still works
+            return False
+        _kernels = k
+    return True
 
 
 def default_engine() -> str:
@@ -40,7 +48,7 @@ def default_engine() -> str:
         if name not in ENGINES:
             raise ValueError(f"TOPOMEM_ENGINE must be one of {ENGINES}, got {name!r}")
         return name
-    return "numba32" if _kernels is not None else "numpy"
+    return "numba32" if _load_kernels() else "numpy"
 
 
 @dataclass
@@ -70,7 +78,7 @@ class IRKM:
         engine = default_engine() if engine is None else engine
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-        if engine != "numpy" and _kernels is None:
+        if engine != "numpy" and not _load_kernels():
             raise ValueError(f"engine {engine!r} needs numba, which does not import here; use 'numpy'")
         self.engine = engine
         self.threads = 1  # BLAS threads of the NumPy engine (the compiled ones call no BLAS)
@@ -346,7 +354,7 @@ class IRKM:
         )
         if inserted:
             w = 0.5 * (x + self.state_[best, : self.dim])
-            c = 0.5 * (context + self.state_[best, self.dim :])  # before _new_node may grow the arrays
+            c = 0.5 * (context + self.state_[best, self.dim :])
             winner = self._new_node(w, c, activity)
             self.connect(winner, best)
             self.connect(winner, second)
@@ -440,7 +448,8 @@ class IRKM:
         r = self.regularity_[live]
         threshold = r.mean() + r.std()
         candidates = live[r > threshold]
-        doomed = [int(s) for s in candidates if not self.edges_[int(s)]]
+        edges = self.edges_
+        doomed = [s for s in candidates.tolist() if not edges[s]]
         return [self.remove(s) for s in doomed]
 
     def remove(self, slot: int) -> int:
