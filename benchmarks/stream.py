@@ -62,6 +62,9 @@ def main() -> None:
     rows = []
     for name, (kw, engine) in SCHEDULES.items():
         os.environ["TOPOMEM_ENGINE"] = engine  # read when the layers are built, at the first frame
+        warm = Memory()  # load the compiled kernels outside the timed loop
+        for f, p, z in zip(feats[:30], poses, labels):
+            warm.observe(f, p[:2], label=z)
         mem = Memory(MemoryParams(**kw))
         ts = np.empty(len(feats))
         cpu0 = time.process_time()

@@ -9,9 +9,9 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
+from . import threads
 from .episodic import EpisodicLayer
 from .labels import LabelSet
-from . import threads
 from .params import MemoryParams
 from .semantic import SemanticLayer
 
