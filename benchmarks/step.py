@@ -1,9 +1,11 @@
 """Microseconds per Memory.observe against maps of about 500-4000 episodic nodes.
 
-Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N]
+Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N] [--localizer]
   --quick  the 2,000-place cases only (under a minute)
   --busy   repeat every case beside one competing CPU-bound process; those rows carry "busy": true
   --json   one JSON row per case on stdout instead of the table
+  --localizer  instead: what the localizer adds to Memory.localize per frame (odometry input
+               against recorded pose, the same frames and map; rows carry "case": "localizer")
 
 Features: 256 values + 2 position values; frames labelled by 4 m x 2 m rooms (and once unlabelled,
 where the SMN grows as large as the EPMN, as SPEC 3 says it must). Maps are built by a lawnmower
@@ -121,14 +123,49 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     }
 
 
+def run_localizer_case(target: int, n_frames: int, seed: int = 0) -> dict:
+    """Memory.localize along the sweep, once from the recorded pose and once as odometry (the
+    particle belief on top): the difference is the localizer's cost per frame."""
+    rng = np.random.default_rng(seed)
+    proj = rng.normal(0, 1.5, (D, 2))
+    mem, path = build(target, "off", proj, True)
+    start = int(rng.integers(0, max(1, len(path) - n_frames)))
+    run = path[start:start + n_frames]
+    d = np.diff(run, axis=0, prepend=run[:1] - (run[1:2] - run[:1]))
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    frames = [features_at(p, proj) for p in run]
+    n = len(run)
+    mem.reset_context()
+    plain = timeit(lambda k: mem.localize(frames[k], run[k], heading[k]), n)
+    mem.reset_context()
+    tracked = timeit(lambda k: mem.localize(frames[k], run[k], heading[k], odometry=True), n)
+    return {
+        "case": "localizer", "nodes": mem.episodic.n_nodes, "frames": n,
+        "particles": mem.params.localizer.n_particles,
+        "pose_median_us": round(float(np.median(plain)), 1), "pose_p99_us": round(float(np.percentile(plain, 99)), 1),
+        "odometry_median_us": round(float(np.median(tracked)), 1),
+        "odometry_p99_us": round(float(np.percentile(tracked, 99)), 1),
+        "localizer_median_us": round(float(np.median(tracked) - np.median(plain)), 1),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the 2,000-place cases only")
     ap.add_argument("--busy", action="store_true", help="repeat the cases beside one CPU-bound process")
     ap.add_argument("--json", action="store_true", help="one JSON row per case")
     ap.add_argument("--frames", type=int, default=2000, help="timed frames per case")
+    ap.add_argument("--localizer", action="store_true", help="time what the localizer adds per frame")
     a = ap.parse_args()
     sizes = (2000,) if a.quick else SIZES
+    if a.localizer:
+        for target in sizes:
+            r = run_localizer_case(target, min(a.frames, 1500))
+            print(json.dumps(r) if a.json else
+                  f"{r['nodes']:>6} places: localize {r['pose_median_us']:.0f} us (p99 {r['pose_p99_us']:.0f}), "
+                  f"with the localizer {r['odometry_median_us']:.0f} us (p99 {r['odometry_p99_us']:.0f}): "
+                  f"+{r['localizer_median_us']:.0f} us per frame", flush=True)
+        return
     rows = []
     if not a.json:
         print(f"{'nodes':>6} {'regions':>7} {'replay':>7} {'busy':>5} {'median us':>10} {'p99 us':>9} {'mean us':>8} "
