@@ -37,6 +37,7 @@ class EpisodicLayer(IRKM):
         # frame count at which it was made (the localizer does not take the newest as evidence)
         self.view_ = np.zeros((self.state_.shape[0], 2))
         self.born_ = np.zeros(self.state_.shape[0], dtype=np.int64)
+        self.born_m_ = np.zeros(self.state_.shape[0])  # the odometer (m) when the place was made
         # The last frame at the current place: x, y, heading (rad), time (s), odometer (m).
         self.anchor_: np.ndarray | None = None
         self.odometer_m_ = 0.0
@@ -78,6 +79,7 @@ class EpisodicLayer(IRKM):
         if inserted:
             self.view_[slot] = u
             self.born_[slot] = frame
+            self.born_m_[slot] = self.odometer_m_
         else:
             self.view_[slot] += self.params.gamma_b * (u - self.view_[slot])
 
@@ -90,7 +92,9 @@ class EpisodicLayer(IRKM):
             view[:cap] = self.view_
             born = np.zeros(new, dtype=np.int64)
             born[:cap] = self.born_
-            self.view_, self.born_ = view, born
+            born_m = np.zeros(new)
+            born_m[:cap] = self.born_m_
+            self.view_, self.born_, self.born_m_ = view, born, born_m
 
     # ------------------------------------------------------------ procedural links
     def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float
@@ -150,6 +154,7 @@ class EpisodicLayer(IRKM):
     def on_remove(self, slot: int) -> None:
         self.view_[slot] = 0.0
         self.born_[slot] = 0
+        self.born_m_[slot] = 0.0
         for n in self.links_from_.pop(slot, set()):
             self.links_.pop((slot, n), None)
             self.links_to_[n].discard(slot)
@@ -188,6 +193,7 @@ class EpisodicLayer(IRKM):
         )
         arrays["view"] = self.view_[: self.high_].copy()
         arrays["born"] = self.born_[: self.high_].copy()
+        arrays["born_m"] = self.born_m_[: self.high_].copy()
         meta.update(n_features=self.n_features, position_scale_m=self.position_scale_m)
         return arrays, meta
 
@@ -205,6 +211,10 @@ class EpisodicLayer(IRKM):
                 raise ValueError("episodic view/born arrays do not match the layer's size")
             self.view_[:n] = arrays["view"]
             self.born_[:n] = arrays["born"]
+            if "born_m" in arrays:
+                if arrays["born_m"].shape != (n,):
+                    raise ValueError("episodic born_m array does not match the layer's size")
+                self.born_m_[:n] = arrays["born_m"]
         motion = arrays["motion"]
         self.odometer_m_ = float(motion[0])
         self.anchor_ = None if np.isnan(motion[1]) else motion[1:6].copy()

@@ -138,7 +138,7 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
         expect["motion"] = ((10,), np.float64)
     optional = {"pending": ((n,), np.int64)}  # absent from maps saved before confirmation
     if name == "episodic":  # absent from maps saved before the localizer
-        optional.update({"view": ((n, 2), np.float64), "born": ((n,), np.int64)})
+        optional.update({"view": ((n, 2), np.float64), "born": ((n,), np.int64), "born_m": ((n,), np.float64)})
     expect.update({k: v for k, v in optional.items() if k in arr})
     missing = sorted(set(expect) - set(arr))
     if missing:
@@ -152,7 +152,7 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
             _fail(f"{name}/{key} has shape {a.shape} {a.dtype}, expected {tuple('N' if s is None else s for s in shape)} {np.dtype(dtype)}")
     if n < 0:
         _fail(f"{name} layer has a negative node count")
-    for key in ("state", "kernel", "regularity", "labels") + (("view",) if "view" in arr else ()):
+    for key in ("state", "kernel", "regularity", "labels") + tuple(k for k in ("view", "born_m") if k in arr):
         if not np.all(np.isfinite(arr[key])):
             _fail(f"{name}/{key} holds NaN or inf")
     if np.any((arr["kernel"] < 0) | (arr["kernel"] > 1)) or np.any((arr["regularity"] < 0) | (arr["regularity"] > 1)):

@@ -221,7 +221,8 @@ class Memory:
     def _dead_reckon(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """Mapping from odometry: the map-frame pose is the last one moved by the odometry
         increment, and snaps to an old place when `closure_frames` frames in a row recognize old
-        places near it (cosine >= closure_cos, within search_m, spaced as the odometry moved).
+        places near it (cosine >= closure_cos, within search_m, each the same place as the last,
+        joined to it or its temporal successor, spaced as the odometry moved).
         The snap makes the next link contradict the stored positions, which closes the loop in
         the pose graph (`_close_loops`). The particle belief is not used here: while the map is
         being made, the places around the robot are its own odometry, and aliased views elsewhere
@@ -240,7 +241,7 @@ class Memory:
         self.last_odometry_ = odo
         ep = self.episodic
         match = -1
-        if ep is not None and ep.n_nodes:
+        if ep is not None and ep.n_nodes and lp.loop_closure:
             cos = ep.appearance(f)
             cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
             d2 = ((ep.positions(slice(0, ep.high_)) - self.map_pose_[:2]) ** 2).sum(1)
@@ -254,11 +255,20 @@ class Memory:
             xy = ep.positions(match)
             consistent = False
             if self.streak_last_ is not None:
-                _, last_xy = self.streak_last_
-                consistent = abs(math.dist(xy, last_xy) - math.hypot(*inc[:2])) <= lp.closure_spacing_m
+                last, last_xy = self.streak_last_
+                # a revisit follows the places in the order the map knows: the same place, one it
+                # is joined to, or its temporal successor; aliased views elsewhere seldom do
+                follows = (match == last or match in ep.edges_.get(last, ()) or match in ep.next_.get(last, ())
+                           or last in ep.next_.get(match, ()))
+                consistent = follows and abs(math.dist(xy, last_xy) - math.hypot(*inc[:2])) <= lp.closure_spacing_m
             self.streak_ = self.streak_ + 1 if consistent else 1
             self.streak_last_ = (match, xy.copy())
-            if self.streak_ >= lp.closure_frames:
+            # how far odometry can have drifted from this place since it was made bounds the jump
+            driven = ep.odometer_m_ - ep.born_m_[match]
+            plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + lp.closure_rate * driven
+            if self.streak_ >= lp.closure_frames and not plausible:
+                self.streak_, self.streak_last_ = 0, None
+            elif self.streak_ >= lp.closure_frames:
                 # heading drifts too: take the place's viewing direction where it has a clear one
                 v = ep.view_[match]
                 h = math.atan2(v[1], v[0]) if v @ v > 0.5 else self.map_pose_[2]
