@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from . import irkm as _irkm
+from . import threads
 from .geometry import wrap_angle
 from .irkm import IRKM
 from .params import LayerParams
@@ -57,16 +59,29 @@ class EpisodicLayer(IRKM):
 
     def appearance(self, features: np.ndarray) -> np.ndarray:
         """Cosine between unit-norm `features` and each slot's stored features, slots [0, high_)
-        (-inf for free slots). One product over the map; the norms come from the cached squared
-        norms when the layer carries no context."""
+        (-inf for free slots). One product over the map: on the compiled engine's float32 copy of
+        the feature columns when it keeps one, else over whole contiguous rows (a product over the
+        strided feature columns alone would copy the map first)."""
         n, nf = self.high_, self.n_features
-        feats = self.state_[:n, :nf]
-        dots = feats @ features
-        if self.context_dims == 0:
-            pos = self.state_[:n, nf : self.dim]
-            sq = self.sqnorm_[:n] / self.params.alpha1 - (pos * pos).sum(1)
+        dots = np.empty(n)
+        if self._mirror and self.low_.shape[1] == nf and self.context_dims == 0:
+            # the compiled pass over the float32 feature copy: no BLAS, no thread fights
+            _irkm._kernels._dots(self.low_, features.astype(np.float32), n, np.float32(0.0), dots)
+            sq = self.lown_[:n] / self.params.alpha1
         else:
-            sq = np.einsum("ij,ij->i", feats, feats)
+            q = np.zeros(self.state_.shape[1])
+            q[:nf] = features
+            if self._compiled:
+                _irkm._kernels._dots(self.state_, q, n, 0.0, dots)
+            else:
+                with threads.limit(self.threads):
+                    dots = self.state_[:n] @ q
+            if self.context_dims == 0:
+                pos = self.state_[:n, nf : self.dim]
+                sq = self.sqnorm_[:n] / self.params.alpha1 - (pos * pos).sum(1)
+            else:
+                feats = self.state_[:n, :nf]
+                sq = np.einsum("ij,ij->i", feats, feats)
         with np.errstate(invalid="ignore", divide="ignore"):
             cos = dots / np.sqrt(np.maximum(sq, 1e-12))
         cos[~self.alive_[:n]] = -np.inf
