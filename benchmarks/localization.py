@@ -1,6 +1,7 @@
 """The localization targets, measured: docs/results.md's localization tables.
 
     python benchmarks/localization.py [--runs freiburg/seq1_cloudy1,...] [--json out.json] [--skip-office]
+    python benchmarks/localization.py --markdown out.json   (write its tables into docs/results.md)
 
 Per shared COLD run: a map from the recorded pose (the paper protocol), then the same run
 (sensor seed 1) localized against it from drifting odometry (noise 1 and 3, known start), at night
@@ -128,6 +129,74 @@ def run_office(out: dict, laps: int = 10) -> None:
     print("office", json.dumps(row), flush=True)
 
 
+LOC_BEGIN, LOC_END = "<!-- localization:begin -->", "<!-- localization:end -->"
+
+
+def pct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:.1f}"
+
+
+def markdown(out: dict) -> str:
+    """The localization section of docs/results.md from this script's JSON."""
+    L = [LOC_BEGIN, "## Localization under odometry drift (`python benchmarks/localization.py`)", "",
+         "Map of each run from the recorded pose (paper protocol); the same run with sensor seed 1 localized",
+         "against it from drifting odometry (`topomem eval RUN --map MAP --odometry-noise L`), scored against",
+         "ground truth. Unknown start: 20 seeded starts at random frames, 100 frames each, odometry moved by a",
+         "random rigid transform (`--start unknown`); relocalized = within 0.5 m for 20 frames in a row from",
+         "frame 30 at the latest. Targets: >= 95 % within 0.25 m and median <= 0.1 m (noise 1 and 3),",
+         ">= 95 % of starts relocalized, >= 90 % within 0.25 m at night and in sun.", "",
+         "| run | places | noise 1: within 0.25 m % | median m | raw odometry median m | noise 3: within 0.25 m % | median m | night % | sunny % | unknown start: relocalized within 30 frames | false localized % (noise 1) | ms/frame |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    cold = {k: v for k, v in out.items() if "noise1" in v}
+    for k, v in cold.items():
+        n1, n3 = v["noise1"], v["noise3"]
+        L.append(f"| {k} | {v['places']} | {pct(n1['accuracy_0.25m'])} | {n1['median_error_m']:.3f} | "
+                 f"{n1['odometry_median_error_m']:.2f} | {pct(n3['accuracy_0.25m'])} | {n3['median_error_m']:.3f} | "
+                 f"{pct(v['night']['accuracy_0.25m'])} | {pct(v['sunny']['accuracy_0.25m'])} | "
+                 f"{100 * v['unknown_start']['relocalized_within_30']:.0f} % | {pct(n1['false_localized_share'])} | "
+                 f"{n1['ms_per_frame_median']:.2f} |")
+    cross = {k: v for k, v in out.items() if " on " in k}
+    if cross:
+        L += ["", "Cross-run, noise 1, unknown start (target: >= 90 % of on-map frames within 0.5 m):", "",
+              "| run on map | on-map frames within 0.5 m % | all frames within 0.5 m % | median m | relocalized after frames | label accuracy % |",
+              "|---|---|---|---|---|---|"]
+        for k, v in cross.items():
+            L.append(f"| {k} | {pct(v['accuracy_0.5m_on_map'])} | {pct(v['accuracy_0.5m'])} | {v['median_error_m']:.2f} | "
+                     f"{v['relocalized_after_frames']} | {pct(v['label_accuracy'])} |")
+    L += ["", "## Mapping from drifting odometry (noise 1)", "",
+          "`topomem map RUN --odometry-noise 1`: the memory learns at its own map-frame estimate (dead reckoning",
+          "with loop closure, docs/localization.md). accuracy 0.25 m: each frame's winning place's ground-truth",
+          "position (the mean true position of the frames it won) within 0.25 m of the frame's true pose. Targets:",
+          ">= 95 % and map ATE <= 0.2 m (COLD); office: places after lap 10 <= 1.15 x after lap 2, ATE <= 0.15 m.", "",
+          "| run | places (recorded pose) | places (noise 1) | loop closures | accuracy 0.25 m % | map ATE m |",
+          "|---|---|---|---|---|---|"]
+    for k, v in cold.items():
+        m = v["mapping_noise1"]
+        L.append(f"| {k} | {v['places']} | {m['places']} | {m['closures']} | {pct(m['accuracy_0.25m'])} | "
+                 f"{m['map_ate_m']:.2f} |")
+    for k, v in out.items():
+        if k.startswith("sim:office"):
+            L += ["", f"`{k}` (noise 1, {v['frames']} frames, {v['frames_per_lap']} a lap): places after each lap "
+                  f"{v['places_after_lap']}; lap 10 / lap 2 = {v['ratio_last_to_lap2']:.3f}; map ATE {v['map_ate_m']:.3f} m; "
+                  f"{v['closures']} loop closures; accuracy 0.25 m {pct(v['accuracy_0.25m'])} %; "
+                  f"learning pass {v['seconds']:.0f} s."]
+    L.append(LOC_END)
+    return "\n".join(L)
+
+
+def write_results(out: dict, path: Path = Path("docs/results.md")) -> None:
+    text = path.read_text() if path.is_file() else "# Results\n"
+    sec = markdown(out)
+    if LOC_BEGIN in text and LOC_END in text:
+        text = text[: text.index(LOC_BEGIN)] + sec + text[text.index(LOC_END) + len(LOC_END):]
+    elif "## Reading" in text:
+        i = text.index("## Reading")
+        text = text[:i] + sec + "\n\n" + text[i:]
+    else:
+        text = text.rstrip() + "\n\n" + sec + "\n"
+    path.write_text(text)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", default=",".join(RUNS))
@@ -135,7 +204,11 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-office", action="store_true")
     ap.add_argument("--skip-cold", action="store_true")
     ap.add_argument("--laps", type=int, default=10)
+    ap.add_argument("--markdown", default=None, help="write the tables of this JSON into docs/results.md")
     a = ap.parse_args(argv)
+    if a.markdown:
+        write_results(json.loads(Path(a.markdown).read_text()))
+        return 0
     out: dict = {}
     maps = {}
     if not a.skip_cold:

@@ -172,9 +172,16 @@ def main() -> None:
         L += [row_eval(n, mp, m) for k, (n, mp, m) in evals.items() if k.startswith("cross:")]
     L += ["", "## Laser logs (CARMEN; laser features; corrected pose as position; no labels)", "", HEAD]
     L += [row(log, done[f"log:{log}"]) for log in LOGS]
+    # the localization tables come from benchmarks/localization.py; keep them
+    old = Path("docs/results.md").read_text() if Path("docs/results.md").is_file() else ""
+    if LOC_BEGIN in old and LOC_END in old:
+        L += ["", old[old.index(LOC_BEGIN): old.index(LOC_END) + len(LOC_END)]]
     L += ["", "## Reading", ""] + reading(data, a.quick)
     Path("docs/results.md").write_text("\n".join(L) + "\n")
     print("\n".join(L))
+
+
+LOC_BEGIN, LOC_END = "<!-- localization:begin -->", "<!-- localization:end -->"
 
 
 if __name__ == "__main__":
