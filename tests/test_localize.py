@@ -225,3 +225,19 @@ def test_odometry_input_needs_a_heading_and_relocalize_checks_its_pose():
         mem.observe(np.ones(4), (0.0, 0.0), odometry=True)
     with pytest.raises(ValueError, match="pose"):
         mem.relocalize((1.0, float("nan"), 0.0))
+
+
+def test_loop_closure_figure_draws_both_maps(tmp_path):
+    from topomem.plots import figure_loop_closure
+
+    truth = loop(n=120, radius=3.0, laps=1.3)
+    odo = drifting_odometry(truth)
+    p = MemoryParams()
+    maps = []
+    for name, closure in (("without", False), ("with", True)):
+        q = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, loop_closure=closure))
+        mem, _ = map_after(truth, odo, q)
+        ids = [int(i) for i in mem.episodic.ids_[mem.episodic.live_slots()]]
+        maps.append((name, mem, {i: mem.episodic.positions(mem.episodic.slot(i)) for i in ids}))
+    out = figure_loop_closure(maps, None, tmp_path / "lc.png")
+    assert out.is_file() and out.stat().st_size > 5000

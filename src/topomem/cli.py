@@ -336,6 +336,9 @@ def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
         c.print(f"EPMN: {mem.episodic.n_nodes} places, {mem.episodic.n_edges} edges, "
                 f"{len(mem.episodic.links_)} driven links, {mem.episodic.n_features} features")
         c.print(f"SMN: {mem.semantic.n_nodes} regions, {mem.semantic.n_edges} edges")
+        if mem.graph_.factors_:
+            c.print(f"pose graph: {len(mem.graph_.initial_)} places, {len(mem.graph_.factors_)} factors, "
+                    f"{mem.n_closures_} loop closures")
     c.print_json(json.dumps(mem.params.to_dict()))
 
 

@@ -162,6 +162,29 @@ def figure_localization(mem: Memory, rows: list[dict], world: World | None, out_
     return Path(out_file)
 
 
+def figure_loop_closure(maps: list[tuple[str, Memory, dict]], world: World | None, out_file: str | Path,
+                        title: str = "") -> Path:
+    """Maps learned from the same drifting run side by side (e.g. without and with loop closure):
+    each place drawn at its stored position, coloured by its distance from its ground-truth
+    position (`truth`: place id -> true (x, y), the mean true position of the frames it won)."""
+    fig, axes = plt.subplots(1, len(maps), figsize=(7.5 * len(maps), 6.5), squeeze=False)
+    for ax, (name, mem, truth) in zip(axes[0], maps):
+        _draw_world(ax, world)
+        g = mem.to_networkx()
+        ids, pts = _node_xy(g, _identity)
+        err = np.array([np.hypot(*(pts[k] - truth[i])) if i in truth else np.nan for k, i in enumerate(ids)])
+        sc = ax.scatter(pts[:, 0], pts[:, 1], s=5, c=np.nan_to_num(err, nan=0.0), cmap="viridis", vmin=0.0,
+                        vmax=max(1.0, float(np.nanpercentile(err, 95))) if np.isfinite(err).any() else 1.0)
+        ax.set(title=f"{name}: {len(ids)} places, median error {np.nanmedian(err):.2f} m", xlabel="x (m)",
+               ylabel="y (m)", aspect="equal")
+        fig.colorbar(sc, ax=ax, label="place error against truth (m)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_file, dpi=110)
+    plt.close(fig)
+    return Path(out_file)
+
+
 def figure_camera_strip(images: list[np.ndarray], out_file: str | Path, titles=None) -> Path:
     """A strip of camera frames along a route."""
     fig, axes = plt.subplots(1, len(images), figsize=(2.2 * len(images), 2.0))
