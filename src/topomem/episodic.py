@@ -114,9 +114,10 @@ class EpisodicLayer(IRKM):
     # ------------------------------------------------------------ procedural links
     def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float
                       ) -> tuple[bool, np.ndarray] | None:
-        """Accumulate the action of a transition prev -> winner, measured from the last frame at prev.
-        Returns (whether the link is new, the motion (dx, dy, dtheta) in the frame of the last pose
-        at prev) for a transition, None otherwise."""
+        """Accumulate the action of a transition prev -> winner, measured from the frame that
+        entered prev (the first frame at prev since the robot came there) to this frame, the first
+        at winner. Returns (whether the link is new, the motion (dx, dy, dtheta) in the frame of
+        the pose entering prev) for a transition, None otherwise."""
         pose = np.array([x, y, heading, time])
         if self.last_pose_ is not None:
             self.odometer_m_ += math.hypot(x - self.last_pose_[0], y - self.last_pose_[1])
@@ -139,7 +140,11 @@ class EpisodicLayer(IRKM):
             stats += (1.0, time - a[3], here[4] - a[4], rel[0], rel[1], math.sin(turn), math.cos(turn))
             self.anchor_ = here
             return new, rel
-        self.anchor_ = here
+        # the anchor is the frame that entered the current place: a link then holds the whole
+        # motion from entering m to entering n, and the links along a route compose to its drive
+        # (anchored at the last frame at m, a link missed the motion inside m: docs/navigation.md)
+        if self.anchor_ is None or prev != winner:
+            self.anchor_ = here
         return None
 
     def break_motion(self) -> None:
@@ -149,7 +154,7 @@ class EpisodicLayer(IRKM):
 
     def link_action(self, m: int, n: int) -> dict[str, float] | None:
         """Mean action of link m -> n (slots): turn (rad), distance (m), duration (s), speed (m/s),
-        dx, dy (m, in the robot frame at m), count; None if the robot never went m -> n."""
+        dx, dy (m, in the robot frame on entering m), count; None if the robot never went m -> n."""
         stats = self.links_.get((m, n))
         if stats is None:
             return None
