@@ -1,4 +1,4 @@
-"""The `topomem` command line: demo, map, eval, info, plot."""
+"""The `topomem` command line: demo, map, eval, info, plot, navigate."""
 
 from __future__ import annotations
 
@@ -355,6 +355,93 @@ def plot(map_file: Path = typer.Argument(..., help="a map.db"),
     except OSError as e:
         _fail(f"cannot write to --out {out}: {e.strerror or e}")
     stdout.print("wrote " + ", ".join(str(f) for f in files))
+
+
+def _navigation_start(mem: Memory, text: Optional[str]):
+    """--from: X,Y (the place nearest it) or node:N; without it, the place the memory last
+    recognized, or the place nearest its last known pose when that place is gone."""
+    from .nav import parse_goal
+
+    if text is None:
+        last = mem.last_place()
+        if last is not None:
+            return last
+        pose = mem.map_pose_[:2] if mem.last_odometry_ is not None else mem.last_position_
+        if pose is None:
+            _fail("this map records no last pose: give --from X,Y")
+        return (float(pose[0]), float(pose[1]))
+    try:
+        start = parse_goal(text)
+    except ValueError as e:
+        _fail(f"bad --from {text!r}: {e}")
+    if start["kind"] == "label":
+        _fail(f"bad --from {text!r}: give a position X,Y in metres or node:N")
+    return start["place"] if start["kind"] == "place" else tuple(start["position"])
+
+
+@app.command()
+def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
+             to: str = typer.Option(..., "--to", help="goal: a LABEL (label:NAME if it looks like the others), "
+                                    "X,Y in metres (the place nearest it) or node:N (a place id)"),
+             from_: Optional[str] = typer.Option(None, "--from", help="start: X,Y (the place nearest it) or node:N; "
+                                                 "default: the place the map last recognized"),
+             as_json: bool = typer.Option(False, "--json", help="print the plan as JSON on stdout"),
+             out: Optional[str] = typer.Option(None, help="folder for route.png, the plan over the map"),
+             undriven_penalty: float = typer.Option(1.5, help="cost per metre of a GWR edge the robot never drove, "
+                                                    "relative to a driven metre (>= 1; inf leaves them out)"),
+             by: str = typer.Option("region", help="the places of a label: region (their SMN region's label) "
+                                    "or place (their own)")) -> None:
+    """Plan a route on a saved map to a label, a position or a place. Exit 1 when there is no route."""
+    from .nav import plan as make_plan
+
+    if out is not None and not out.strip():
+        _fail("--out is empty: give an output folder")
+    try:
+        from .nav import parse_goal
+
+        goal = parse_goal(to)
+    except ValueError as e:
+        _fail(f"bad --to {to!r}: {e}")
+    if by not in ("region", "place"):
+        _fail(f"--by must be region or place, got {by!r}")
+    if math.isnan(undriven_penalty) or undriven_penalty < 1.0:
+        _fail(f"--undriven-penalty must be a number >= 1 (inf leaves undriven edges out), got {undriven_penalty}")
+    mem = _load_map(map_file)
+    start = _navigation_start(mem, from_)
+    try:
+        result = make_plan(mem, goal, start=start, undriven_penalty=undriven_penalty, by=by)
+    except ValueError as e:
+        _fail(str(e))
+    d = result.to_dict()
+    if as_json:
+        stdout.print_json(json.dumps(d))
+    elif result.ok:
+        undriven = sum(1 for a in result.actions if not a["driven"])
+        stdout.print(f"route from place {result.start} to place {result.goal_place} "
+                     f"(region {result.reached_label or 'unlabelled'}): {len(result.path)} places, "
+                     f"{result.length_m:.2f} m, {len(result.actions) - undriven} steps on driven links, "
+                     f"{undriven} never driven")
+        for a in result.actions:
+            if a["driven"]:
+                how = (f"driven{' (reverse)' if a['reversed'] else ''}: ahead {a['dx_m']:+.2f} m, "
+                       f"left {a['dy_m']:+.2f} m, turn {math.degrees(a['turn_rad']):+.0f} deg")
+            else:
+                how = f"never driven: face {math.degrees(a['bearing_rad']):+.0f} deg (map), straight"
+            stdout.print(f"  {a['from']} -> {a['to']}  {a['distance_m']:.2f} m  {how}")
+    if out is not None:
+        from .plots import figure_route
+
+        try:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            figure_route(mem, result, Path(out) / "route.png", title=str(map_file))
+        except OSError as e:
+            _fail(f"cannot write to --out {out}: {e.strerror or e}")
+        if not as_json:
+            stdout.print(f"wrote {Path(out) / 'route.png'}")
+    if not result.ok:
+        if not as_json:
+            console.print(f"[red]no route:[/red] {result.reason}", soft_wrap=True, highlight=False)
+        raise typer.Exit(code=1)
 
 
 def main() -> None:  # pragma: no cover

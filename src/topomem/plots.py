@@ -174,3 +174,59 @@ def figure_camera_strip(images: list[np.ndarray], out_file: str | Path, titles=N
     fig.savefig(out_file, dpi=110)
     plt.close(fig)
     return Path(out_file)
+
+
+def plot_route(ax, mem: Memory, plan, world: World | None = None, to_world=_identity) -> None:
+    """A plan (`topomem.nav.Plan`) over the EPMN: driven steps solid, never-driven steps dashed,
+    the start and the goal place marked, and the places of a label goal ringed."""
+    from matplotlib.collections import LineCollection
+
+    plot_episodic(ax, mem, world, to_world)
+    if plan.goal.get("kind") == "label":
+        mine = mem.places_of(plan.goal["label"])
+        if mine.size:
+            pts = to_world(mem.place_positions(mine))
+            ax.scatter(pts[:, 0], pts[:, 1], s=30, facecolors="none", edgecolors="tab:purple", lw=0.8,
+                       label=f"places of {plan.goal['label']!r}", zorder=3)
+    if plan.path:
+        xy = to_world(mem.place_positions(plan.path))
+        segs = list(zip(xy[:-1], xy[1:]))
+        driven = np.array([a["driven"] for a in plan.actions], bool)
+        if driven.any():
+            ax.add_collection(LineCollection([s for s, d in zip(segs, driven) if d], colors="tab:blue",
+                                             linewidths=2.0, label="route (driven links)", zorder=4))
+        if (~driven).any():
+            ax.add_collection(LineCollection([s for s, d in zip(segs, driven) if not d], colors="tab:red",
+                                             linewidths=2.0, linestyles="--", label="route (never driven)",
+                                             zorder=4))
+        ax.plot(*xy[0], "o", color="tab:green", ms=8, label=f"start (place {plan.path[0]})", zorder=5)
+        ax.plot(*xy[-1], "*", color="tab:red", ms=13, label=f"goal (place {plan.path[-1]})", zorder=5)
+    if plan.goal.get("kind") == "position":
+        ax.plot(*to_world(np.array([plan.goal["position"]]))[0], "x", color="k", ms=8, label="asked position",
+                zorder=5)
+    what = {"label": lambda g: f"label {g['label']!r}", "position": lambda g: f"position {tuple(g['position'])}",
+            "place": lambda g: f"place {g['place']}"}[plan.goal["kind"]](plan.goal)
+    if plan.ok:
+        ax.set_title(f"route to {what}: {len(plan.path)} places, {plan.length_m:.2f} m")
+    else:
+        ax.set_title(f"no route to {what}", fontsize=9)
+    ax.legend(fontsize=6, loc="best")
+
+
+def figure_route(mem: Memory, plan, out_file: str | Path, world: World | None = None, title: str = "",
+                 to_world=None) -> Path:
+    """Write the plan over the map (`plot_route`) to out_file (a PNG)."""
+    to_world = to_world or _identity
+    fig, ax = plt.subplots(figsize=(8, 7))
+    plot_route(ax, mem, plan, world, to_world)
+    pts = to_world(mem.place_positions())
+    if len(pts):
+        lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_file, dpi=110)
+    plt.close(fig)
+    return Path(out_file)
