@@ -158,7 +158,7 @@ def test_label_goal_takes_the_nearest_place_of_the_label(loop_map):
     assert p.length_m == pytest.approx(min(lengths))
 
 
-def test_position_goal_and_text_goals(loop_map):
+def test_position_goal_and_text_goals(loop_map, tmp_path):
     mem = loop_map
     p = plan(mem, (2.0, 3.1), start=mem.nearest_place(0, 0))
     assert p.ok and p.goal_place == mem.nearest_place(2.0, 3.1)
@@ -167,6 +167,12 @@ def test_position_goal_and_text_goals(loop_map):
     assert plan(mem, f"node:{p.goal_place}", start=mem.nearest_place(0, 0)).path == p.path
     assert parse_goal("label:1,2") == {"kind": "label", "label": "1,2"}
     assert parse_goal(" -1.5 , 2e0 ") == {"kind": "position", "position": [-1.5, 2.0]}
+    # from an estimate: the place it names (on a copy: localizing moves the recurrent state)
+    mem.save(tmp_path / "copy.db")
+    copy = Memory.load(tmp_path / "copy.db")
+    est = copy.localize(features(np.array([2.0, 0.0])), (2.0, 0.0), heading=0.0)
+    assert np.linalg.norm(est.position - [2.0, 0.0]) < 0.2
+    assert plan(copy, "office", start=est).path[0] == est.episodic_node
     # start at the goal: a route of one place and no actions
     same = plan(mem, p.goal_place, start=p.goal_place)
     assert same.ok and same.path == [p.goal_place] and same.actions == [] and same.length_m == 0.0
@@ -279,9 +285,11 @@ def test_navigate_cli_json_figure_and_errors(loop_map, tmp_path):
     r = runner.invoke(app, ["navigate", db, "--to", "node:%d" % loop_map.nearest_place(4, 0), "--json"])
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["path"][0] == loop_map.last_place()
-    # the route as text
-    r = runner.invoke(app, ["navigate", db, "--to", "4,0", "--from", "0,0"])
-    assert r.exit_code == 0 and "route from place" in r.stdout and "driven" in r.stdout
+    # the route as text, from a place id
+    start = loop_map.nearest_place(0, 0)
+    r = runner.invoke(app, ["navigate", db, "--to", "4,0", "--from", f"node:{start}"])
+    assert r.exit_code == 0 and f"route from place {start} " in r.stdout and "driven" in r.stdout
+    assert len([ln for ln in r.stdout.splitlines() if "->" in ln]) == len(plan(loop_map, (4.0, 0.0), start=start).actions)
     # no route: an answer on stdout with --json, exit 1
     r = runner.invoke(app, ["navigate", db, "--to", "kitchen", "--json"])
     assert r.exit_code == 1
