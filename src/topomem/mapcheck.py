@@ -124,6 +124,15 @@ def check_meta(meta: dict) -> MemoryParams:
     return params
 
 
+def _check_shapes(arr: dict[str, np.ndarray], expect: dict, prefix: str) -> None:
+    """Each expected array's dtype and shape (None: any length on that axis)."""
+    for key, (shape, dtype) in expect.items():
+        a = arr[key]
+        if a.dtype != dtype or a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            _fail(f"{prefix}{key} has shape {a.shape} {a.dtype}, expected "
+                  f"{tuple('N' if s is None else s for s in shape)} {np.dtype(dtype)}")
+
+
 def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: int) -> None:
     """Shapes, dtypes and index ranges of one layer's arrays."""
     n = lm["high"]
@@ -146,10 +155,7 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
     extra = sorted(set(arr) - set(expect))
     if extra:
         _fail(f"{name} layer has unknown arrays {extra}")
-    for key, (shape, dtype) in expect.items():
-        a = arr[key]
-        if a.dtype != dtype or a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-            _fail(f"{name}/{key} has shape {a.shape} {a.dtype}, expected {tuple('N' if s is None else s for s in shape)} {np.dtype(dtype)}")
+    _check_shapes(arr, expect, f"{name}/")
     if n < 0:
         _fail(f"{name} layer has a negative node count")
     for key in ("state", "kernel", "regularity", "labels") + tuple(k for k in ("view", "born_m") if k in arr):
@@ -209,11 +215,9 @@ def check_localizer(arr: dict[str, np.ndarray], n_particles: int) -> None:
     missing = sorted(set(expect) - set(arr))
     if missing:
         _fail(f"it lacks localizer arrays {missing}")
-    for key, (shape, dtype) in expect.items():
-        a = arr[key]
-        if a.dtype != dtype or a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-            _fail(f"{key} has shape {a.shape} {a.dtype}, expected {tuple('N' if s is None else s for s in shape)} {np.dtype(dtype)}")
-        if not np.all(np.isfinite(a)):
+    _check_shapes(arr, expect, "")
+    for key in expect:
+        if not np.all(np.isfinite(arr[key])):
             _fail(f"{key} holds NaN or inf")
     w = arr["localizer/weights"]
     if np.any(w < 0) or not abs(float(w.sum()) - 1.0) < 1e-6:
