@@ -186,7 +186,7 @@ class Memory:
         if odometry:
             if heading is None:
                 raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
-            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]), learning=False)
+            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]))
         else:
             pose, conf, ok = np.array([p[0], p[1], 0.0 if heading is None else float(heading)]), 1.0, True
         ep, sm = self.episodic, self.semantic
@@ -284,7 +284,7 @@ class Memory:
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 
-    def _track(self, f: np.ndarray, odo: np.ndarray, learning: bool) -> tuple[np.ndarray, float, bool]:
+    def _track(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """One frame of the belief: predict by the odometry increment, correct by appearance."""
         loc = self.localizer_
         if self.last_odometry_ is None:
@@ -296,7 +296,7 @@ class Memory:
         else:
             loc.predict(relative_pose(self.last_odometry_, odo))
         self.last_odometry_ = odo
-        loc.correct(self._candidates(f, learning, None if loc.lost_ else loc.pose_))
+        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_))
         return loc.estimate()
 
     def _close_loops(self, f: np.ndarray, prev: int, winner: int, inserted: bool, pose: np.ndarray,
@@ -349,35 +349,27 @@ class Memory:
             v = ep.view_[slots]
             ep.view_[slots] = np.column_stack((c * v[:, 0] - s_ * v[:, 1], s_ * v[:, 0] + c * v[:, 1]))
 
-    def _candidates(self, f: np.ndarray, learning: bool, near: np.ndarray | None) -> Candidates | None:
+    def _candidates(self, f: np.ndarray, near: np.ndarray | None) -> Candidates | None:
         """The places that look most like this frame, and the places nearest the last estimate
         `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
-        even when aliased places elsewhere look better). While learning, the places made in the
-        last `young_frames` frames are left out: they were placed by this very odometry, so they
-        are no evidence against its drift."""
+        even when aliased places elsewhere look better)."""
         ep = self.episodic
         if ep is None or ep.n_nodes == 0:
             return None
         lp = self.params.localizer
         cos = ep.appearance(f)
-        d2 = None if near is None else ((ep.positions(slice(0, ep.high_)) - near[:2]) ** 2).sum(1)
-        if learning:
-            cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
-            if d2 is not None:  # mapping knows where it is up to the drift: close loops near it only
-                cos[d2 > lp.search_m**2] = -np.inf
         k = min(lp.candidates, cos.size)
         top = np.argpartition(-cos, k - 1)[:k]
-        if d2 is not None and lp.local_candidates:
+        if near is not None and lp.local_candidates:
+            d2 = ((ep.positions(slice(0, ep.high_)) - near[:2]) ** 2).sum(1)
             d2[~np.isfinite(cos)] = np.inf
             m = min(lp.local_candidates, d2.size)
-            local = np.argpartition(d2, m - 1)[:m]
-            top = np.union1d(top, local)
+            top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
         top = top[np.isfinite(cos[top])]
         if top.size == 0:
             return None
         # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
-        kappa = lp.learning_kappa if learning else lp.appearance_kappa
-        return Candidates(ep.positions(top), ep.view_[top], np.exp(kappa * (cos[top] - 1.0)))
+        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
 
     def _frame_time(self, time) -> float:
         if time is not None:

@@ -109,7 +109,6 @@ class LocalizerParams:
     candidates: int = 16  # places offered per frame: the best by appearance
     local_candidates: int = 8  # and the places nearest the last estimate
     appearance_kappa: float = 10.0  # appearance likelihood exp(kappa (cos - 1)) against a map
-    learning_kappa: float = 40.0  # and while mapping, where only a near-identical view may close a loop
     place_sigma_m: float = 0.3  # how far from a place a hypothesis may be and still see it
     heading_kappa: float = 2.0  # how much a place's viewing direction must agree
     floor: float = 0.3  # likelihood of a hypothesis near no candidate place
