@@ -10,8 +10,8 @@ import pytest
 from topomem import Memory, MemoryParams
 from topomem.datasets.sources import Source
 from topomem.frame import Frame
-from topomem.geometry import align_rigid, relative_pose, rigid_transform, wrap_angle
-from topomem.metrics import Featurizer, inference_pass, learn_pass, map_ate, node_truth, relocalized_after
+from topomem.geometry import Rigid2D, align_rigid, relative_pose, wrap_angle
+from topomem.metrics import Featurizer, inference_pass, learn_pass, map_ate, relocalized_after
 
 
 def corridor_features(x, y, distinct=False):
@@ -57,7 +57,7 @@ def test_aliased_corridors_are_resolved_by_the_sequence():
     # a kidnapped robot drives corridor B from x = 1: the first metres look like A as much as B
     b = poses[na:]
     run = b[(b[:, 0] >= 1.0)]
-    odo = rigid_transform(run, 40.0, -25.0, 2.0)  # a frame unrelated to the map
+    odo = Rigid2D(2.0, 40.0, -25.0).poses(run)  # a frame unrelated to the map
     mem.reset_context()
     mem.relocalize(None)
     ests = [mem.localize(corridor_features(x, y, distinct=x > 8), o[:2], o[2], odometry=True)
@@ -93,7 +93,8 @@ def test_kidnapped_robot_relocalizes_and_says_so_while_lost():
     for trial in range(3):
         start = int(rng.integers(0, 160))
         run = loop(laps=0.5, phase=start / 160)
-        odo = rigid_transform(run, *rng.uniform(-30, 30, 2), rng.uniform(-3, 3))
+        tx, ty = rng.uniform(-30, 30, 2)
+        odo = Rigid2D(rng.uniform(-3, 3), tx, ty).poses(run)
         mem.reset_context()
         mem.relocalize(None)
         err, loc = [], []
@@ -189,15 +190,13 @@ def test_scoring_helpers():
     truth = loop(n=80)
     mem = learned(truth, [loop_features(p) for p in truth])
     ep = mem.episodic
-    lp = type("P", (), {})()
     ids = [int(ep.ids_[s]) for s in ep.live_slots()]
     true = {i: ep.positions(ep.slot(i)) for i in ids}
     assert map_ate(mem, true) == pytest.approx(0.0, abs=1e-9)
-    moved = rigid_transform(np.column_stack([np.array(list(true.values())), np.zeros(len(ids))]), 3.0, -2.0, 0.7)
-    assert map_ate(mem, {i: moved[k, :2] for k, i in enumerate(ids)}) == pytest.approx(0.0, abs=1e-9)
+    moved = Rigid2D(0.7, 3.0, -2.0).points(np.array(list(true.values())))
+    assert map_ate(mem, {i: moved[k] for k, i in enumerate(ids)}) == pytest.approx(0.0, abs=1e-9)
     bent = {i: v * np.array([1.2, 1.0]) for i, v in true.items()}
     assert map_ate(mem, bent) > 0.1
-    del lp
 
 
 def test_localizer_state_round_trips_through_the_map_file(tmp_path):

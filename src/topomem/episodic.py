@@ -13,7 +13,7 @@ import numpy as np
 
 from . import irkm as _irkm
 from . import threads
-from .geometry import wrap_angle
+from .geometry import relative_pose
 from .irkm import IRKM
 from .params import LayerParams
 
@@ -112,12 +112,10 @@ class EpisodicLayer(IRKM):
             self.view_, self.born_, self.born_m_ = view, born, born_m
 
     # ------------------------------------------------------------ procedural links
-    def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float
-                      ) -> tuple[bool, np.ndarray] | None:
+    def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float) -> None:
         """Accumulate the action of a transition prev -> winner, measured from the frame that
         entered prev (the first frame at prev since the robot came there) to this frame, the first
-        at winner. Returns (whether the link is new, the motion (dx, dy, dtheta) in the frame of
-        the pose entering prev) for a transition, None otherwise."""
+        at winner."""
         pose = np.array([x, y, heading, time])
         if self.last_pose_ is not None:
             self.odometer_m_ += math.hypot(x - self.last_pose_[0], y - self.last_pose_[1])
@@ -125,27 +123,23 @@ class EpisodicLayer(IRKM):
         here = np.array([x, y, heading, time, self.odometer_m_])
         if prev >= 0 and prev != winner and self.anchor_ is not None:
             a = self.anchor_
-            c, s = math.cos(a[2]), math.sin(a[2])
-            ddx, ddy = x - a[0], y - a[1]
-            turn = wrap_angle(heading - a[2])
+            rel = relative_pose(a, (x, y, heading))
             key = (prev, winner)
             stats = self.links_.get(key)
-            new = stats is None
-            if new:
+            if stats is None:
                 stats = np.zeros(len(LINK_FIELDS))
                 self.links_[key] = stats
                 self.links_from_.setdefault(prev, set()).add(winner)
                 self.links_to_.setdefault(winner, set()).add(prev)
-            rel = np.array([c * ddx + s * ddy, -s * ddx + c * ddy, turn])
+            turn = rel[2]
             stats += (1.0, time - a[3], here[4] - a[4], rel[0], rel[1], math.sin(turn), math.cos(turn))
             self.anchor_ = here
-            return new, rel
+            return
         # the anchor is the frame that entered the current place: a link then holds the whole
         # motion from entering m to entering n, and the links along a route compose to its drive
         # (anchored at the last frame at m, a link missed the motion inside m: docs/navigation.md)
         if self.anchor_ is None or prev != winner:
             self.anchor_ = here
-        return None
 
     def break_motion(self) -> None:
         """Forget the anchor so that the next transition is not taken as a drivable action."""

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +24,13 @@ def relative_pose(a, b) -> np.ndarray:
     return np.array([c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(float(b[2] - a[2]))])
 
 
+def compose(pose, rel) -> np.ndarray:
+    """Pose (x, y, heading) moved by the motion rel (dx, dy in its own frame, dtheta)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * rel[0] - s * rel[1], pose[1] + s * rel[0] + c * rel[1],
+                     wrap_angle(float(pose[2] + rel[2]))])
+
+
 def compose_increment(poses: np.ndarray, dx, dy, dth) -> None:
     """Move poses (N x 3, in place) by increments (dx, dy in each pose's own frame, dtheta);
     each increment may be a scalar or one value per pose."""
@@ -30,14 +40,37 @@ def compose_increment(poses: np.ndarray, dx, dy, dth) -> None:
     poses[:, 2] = wrap_angle(poses[:, 2] + dth)
 
 
-def rigid_transform(poses: np.ndarray, tx: float, ty: float, theta: float) -> np.ndarray:
-    """Poses (N x 3) moved by the rigid transform p' = R(theta) p + t, heading' = heading + theta."""
-    c, s = math.cos(theta), math.sin(theta)
-    out = np.empty_like(np.asarray(poses, dtype=float))
-    out[:, 0] = c * poses[:, 0] - s * poses[:, 1] + tx
-    out[:, 1] = s * poses[:, 0] + c * poses[:, 1] + ty
-    out[:, 2] = wrap_angle(poses[:, 2] + theta)
-    return out
+@dataclass(frozen=True)
+class Rigid2D:
+    """p' = R(theta) p + (tx, ty), heading' = heading + theta."""
+
+    theta: float = 0.0
+    tx: float = 0.0
+    ty: float = 0.0
+
+    @classmethod
+    def from_align_json(cls, path: str | Path) -> "Rigid2D":
+        try:
+            a = json.loads(Path(path).read_text())
+            out = cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: expected {{\"theta_rad\": r, \"tx\": m, \"ty\": m}} ({type(e).__name__}: {e})") from None
+        if not all(math.isfinite(v) for v in (out.theta, out.tx, out.ty)) or max(abs(out.tx), abs(out.ty)) > 1e5:
+            raise ValueError(f"{path}: theta_rad, tx and ty must be finite (|t| <= 1e5 m)")
+        return out
+
+    def points(self, xy: np.ndarray) -> np.ndarray:
+        """Transform points (..., 2)."""
+        xy = np.asarray(xy, float)
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return np.stack((c * xy[..., 0] - s * xy[..., 1] + self.tx, s * xy[..., 0] + c * xy[..., 1] + self.ty), -1)
+
+    def poses(self, poses: np.ndarray) -> np.ndarray:
+        """Transform poses (N x 3)."""
+        out = np.empty_like(np.asarray(poses, float))
+        out[:, :2] = self.points(poses[:, :2])
+        out[:, 2] = wrap_angle(poses[:, 2] + self.theta)
+        return out
 
 
 def align_rigid(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ import numpy as np
 from .checks import check_position, check_time_order, is_complex, unit_norm
 from . import threads
 from .episodic import EpisodicLayer
-from .geometry import relative_pose, wrap_angle
+from .geometry import compose, relative_pose
 from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .params import MemoryParams
@@ -240,10 +240,7 @@ class Memory:
             self.streak_, self.streak_last_ = 0, None
         else:
             inc = relative_pose(self.last_odometry_, odo)
-            c, s_ = math.cos(self.map_pose_[2]), math.sin(self.map_pose_[2])
-            self.map_pose_ = np.array([self.map_pose_[0] + c * inc[0] - s_ * inc[1],
-                                       self.map_pose_[1] + s_ * inc[0] + c * inc[1],
-                                       wrap_angle(float(self.map_pose_[2] + inc[2]))])
+            self.map_pose_ = compose(self.map_pose_, inc)
             self.since_match_m_ += math.hypot(inc[0], inc[1])
         self.last_odometry_ = odo
         ep = self.episodic

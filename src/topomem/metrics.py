@@ -15,7 +15,7 @@ import numpy as np
 from .datasets.sources import Source
 from .features import RandomCNN, laser_features
 from .frame import Frame
-from .geometry import align_rigid, rigid_transform
+from .geometry import Rigid2D, align_rigid
 from .memory import Memory
 
 THRESHOLDS_M = (0.1, 0.25, 0.5)
@@ -81,12 +81,12 @@ def _inputs(frame: Frame, use_odometry: bool):
     return p[:2], float(p[2])
 
 
-def unknown_start_transform(seed: int) -> tuple[float, float, float]:
-    """The seeded rigid transform (tx, ty m, theta rad) that `--start unknown` applies to a run's
-    odometry, so that its frame has nothing to do with the map's: only the images can place it."""
+def unknown_start_transform(seed: int) -> Rigid2D:
+    """The seeded rigid transform that `--start unknown` applies to a run's odometry, so that its
+    frame has nothing to do with the map's: only the images can place it."""
     rng = np.random.Generator(np.random.PCG64([int(seed), 0x5A27]))
     tx, ty = rng.uniform(-100.0, 100.0, 2)
-    return float(tx), float(ty), float(rng.uniform(-np.pi, np.pi))
+    return Rigid2D(float(rng.uniform(-np.pi, np.pi)), float(tx), float(ty))
 
 
 def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry: bool = False,
@@ -167,7 +167,7 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
         t_sense = (time.perf_counter() - t0) / len(chunk)
         odo_in = np.array([f.odometry for f in chunk]) if use_odometry else None
         if move is not None:
-            odo_in = rigid_transform(odo_in, *move)
+            odo_in = move.poses(odo_in)
         for k, (fr, fv) in enumerate(zip(chunk, feats)):
             t1 = time.perf_counter()
             if use_odometry:

@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from .geometry import compose
+
 FACTOR_FIELDS = ("a", "b", "dx", "dy", "dtheta", "distance")
 
 
@@ -90,10 +92,8 @@ class PlaceGraph:
     @staticmethod
     def residual(pose_a, xy_b, rel) -> float:
         """How far place b lies from where place a and the driven motion put it (metres)."""
-        c, s = math.cos(pose_a[2]), math.sin(pose_a[2])
-        px = pose_a[0] + c * rel[0] - s * rel[1]
-        py = pose_a[1] + s * rel[0] + c * rel[1]
-        return math.hypot(px - xy_b[0], py - xy_b[1])
+        p = compose(pose_a, rel)
+        return math.hypot(p[0] - xy_b[0], p[1] - xy_b[1])
 
     # ------------------------------------------------------------ solving
     def update(self, solve: bool) -> dict[int, np.ndarray]:

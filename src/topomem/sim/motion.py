@@ -5,17 +5,17 @@ Every generator returns (times s, poses N x 3 (x m, y m, heading rad)) at a fixe
 
 from __future__ import annotations
 
-import json
 import math
 import re
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from ..checks import check_pose_line
+from ..geometry import Rigid2D  # noqa: F401 (re-exported: the readers use it from here)
 from .world import World
 
 _PLACE = re.compile(r"t(?P<t>[-\d.]+)_x(?P<x>[-\d.e]+)_y(?P<y>[-\d.e]+)_a(?P<a>[-\d.e]+)\.\w+$")
@@ -46,39 +46,6 @@ def read_places_lst(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]
     if not times:
         raise ValueError(f"{path} holds no frames")
     return np.array(times), np.array(poses), labels, names
-
-
-@dataclass(frozen=True)
-class Rigid2D:
-    """p' = R(theta) p + (tx, ty), heading' = heading + theta."""
-
-    theta: float = 0.0
-    tx: float = 0.0
-    ty: float = 0.0
-
-    @classmethod
-    def from_align_json(cls, path: str | Path) -> "Rigid2D":
-        try:
-            a = json.loads(Path(path).read_text())
-            out = cls(float(a["theta_rad"]), float(a["tx"]), float(a["ty"]))
-        except (ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"{path}: expected {{\"theta_rad\": r, \"tx\": m, \"ty\": m}} ({type(e).__name__}: {e})") from None
-        if not all(math.isfinite(v) for v in (out.theta, out.tx, out.ty)) or max(abs(out.tx), abs(out.ty)) > 1e5:
-            raise ValueError(f"{path}: theta_rad, tx and ty must be finite (|t| <= 1e5 m)")
-        return out
-
-    def points(self, xy: np.ndarray) -> np.ndarray:
-        """Transform points (..., 2)."""
-        xy = np.asarray(xy, float)
-        c, s = math.cos(self.theta), math.sin(self.theta)
-        return np.stack((c * xy[..., 0] - s * xy[..., 1] + self.tx, s * xy[..., 0] + c * xy[..., 1] + self.ty), -1)
-
-    def poses(self, poses: np.ndarray) -> np.ndarray:
-        """Transform poses (N x 3)."""
-        out = np.empty_like(np.asarray(poses, float))
-        out[:, :2] = self.points(poses[:, :2])
-        out[:, 2] = (poses[:, 2] + self.theta + math.pi) % (2 * math.pi) - math.pi
-        return out
 
 
 def apply_alignment(poses: np.ndarray, align_path: str | Path) -> np.ndarray:
