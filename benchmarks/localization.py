@@ -41,7 +41,7 @@ def records(spec: str, condition: str, seed: int, featurizer: Featurizer) -> lis
     frames = list(src.frames())
     feats = featurizer.batch(frames)
     for fr, fv in zip(frames, feats):
-        out.append(dataclasses.replace(fr, image=None, laser=None, features=fv))
+        out.append(dataclasses.replace(fr, image=None, features=fv))  # the laser stays: scan odometry
     return out
 
 

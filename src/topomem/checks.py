@@ -65,3 +65,22 @@ def check_pose_line(where: str, x: float, y: float, heading: float, time: float 
         raise ValueError(f"{where}: position ({x:g}, {y:g}) lies more than {MAX_POSITION_M:g} m from the origin")
     if abs(heading) > MAX_HEADING_RAD:
         raise ValueError(f"{where}: heading {heading:g} rad is not an angle")
+
+
+MAX_BEAMS = 100_000
+
+
+def check_laser(laser) -> np.ndarray | None:
+    """A scan's ranges as a 1-D float array (None stays None). NaN, inf, zero and negative
+    ranges are kept: they read as no return."""
+    if laser is None:
+        return None
+    if is_complex(laser) or (isinstance(laser, (list, tuple)) and any(is_complex(v) for v in laser)):
+        raise ValueError("laser ranges must be real numbers, got complex values")
+    try:
+        r = np.asarray(laser, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"laser must be a 1-D array of ranges in metres, got {type(laser).__name__}") from None
+    if r.ndim != 1 or not 3 <= r.size <= MAX_BEAMS:
+        raise ValueError(f"laser must be a 1-D array of 3 to {MAX_BEAMS} ranges, got shape {r.shape}")
+    return r

@@ -9,7 +9,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from .checks import check_position, check_time_order, is_complex, unit_norm
+from .checks import check_laser, check_position, check_time_order, is_complex, unit_norm
 from . import threads
 from .episodic import EpisodicLayer
 from .geometry import compose, relative_pose
@@ -17,6 +17,7 @@ from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .params import MemoryParams
 from .posegraph import PlaceGraph
+from .scanmatch import scan_odometry
 from .semantic import SemanticLayer
 
 
@@ -74,6 +75,8 @@ class Memory:
         self.last_odometry_: np.ndarray | None = None  # the previous frame's odometry pose
         self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
         self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
+        # the wheel odometry corrected by laser scan matching, where frames bring scans
+        self.scan_ = scan_odometry(params.localizer)
         self.n_closures_ = 0
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
         # recognized an old place (slot and position of the last), metres since the last match
@@ -128,19 +131,26 @@ class Memory:
         self.episodic.threads = self.semantic.threads = threads.resolve(p.threads)
 
     # ------------------------------------------------------------ frames
-    def observe(self, features, position, heading=None, label=None, time=None, odometry: bool = False) -> Estimate:
+    def observe(self, features, position, heading=None, label=None, time=None, odometry: bool = False,
+                laser=None) -> Estimate:
         """Learn one frame: features (any length, scaled to unit norm), position (x, y) metres,
         heading radians, label a place name, time seconds. Returns the estimate for this frame.
 
         With `odometry=True` the position and heading are the robot's odometry, which may drift
         and may live in any frame: only its increment since the last frame is used. The memory
         then learns at its own map-frame estimate (the localizer's), closes loops where the images
-        recognize a known place, and corrects the places since the last confident match."""
+        recognize a known place, and corrects the places since the last confident match.
+        `laser` (the frame's scan ranges, metres, beams evenly spaced over
+        `LocalizerParams.laser_fov_deg`) first corrects the odometry by scan matching
+        (topomem.scanmatch); it is not used without `odometry=True`."""
         f, p = self._check_frame(features, position, heading, time)
         if odometry and heading is None:
             raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
         LabelSet.check(label)
         check_time_order(self.last_time_, time)
+        scan = check_laser(laser)
+        if odometry:
+            p, heading = self._scan_corrected(p, heading, scan)
         if self.episodic is None:
             self._build(f.size)
         ep, sm = self.episodic, self.semantic
@@ -176,16 +186,19 @@ class Memory:
             self.prune()
         return est
 
-    def localize(self, features, position, heading=None, odometry: bool = False) -> Estimate:
+    def localize(self, features, position, heading=None, odometry: bool = False, laser=None) -> Estimate:
         """The estimate for a frame without learning; the recurrent context keeps running.
-        With `odometry=True` the position and heading are odometry (see `observe`): the localizer
-        tracks the robot on the map from the odometry increments and the images."""
+        With `odometry=True` the position and heading are odometry (see `observe`, also for
+        `laser`): the localizer tracks the robot on the map from the odometry increments and the
+        images."""
         if self.episodic is None or self.episodic.n_nodes == 0:
             raise ValueError("this memory is empty: observe frames before localizing")
         f, p = self._check_frame(features, position, heading, None)
+        scan = check_laser(laser)
         if odometry:
             if heading is None:
                 raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
+            p, heading = self._scan_corrected(p, heading, scan)
             pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]))
         else:
             pose, conf, ok = np.array([p[0], p[1], 0.0 if heading is None else float(heading)]), 1.0, True
@@ -207,6 +220,8 @@ class Memory:
         self.last_odometry_ = None
         self.last_vouched_ = None
         self.start_ = "odometry"
+        if self.scan_ is not None:
+            self.scan_.reset()
 
     def relocalize(self, pose=None) -> None:
         """Restart the belief over the robot's pose. With `pose` (x, y, heading in the map frame)
@@ -221,10 +236,20 @@ class Memory:
             self.start_ = "unknown"
         self.last_odometry_ = None
         self.last_vouched_ = None
+        if self.scan_ is not None:
+            self.scan_.reset()
         if self.episodic is not None:
             self.episodic.break_motion()
 
     # ------------------------------------------------------------ the localizer
+    def _scan_corrected(self, p: np.ndarray, heading: float, scan) -> tuple[np.ndarray, float]:
+        """The odometry pose corrected by scan matching (the wheels alone without scans, or with
+        `LocalizerParams.scan_odometry` off)."""
+        if self.scan_ is None:
+            return p, heading
+        q = self.scan_.update((p[0], p[1], float(heading)), scan)
+        return q[:2], float(q[2])
+
     def _dead_reckon(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """Mapping from odometry: the map-frame pose is the last one moved by the odometry
         increment, and snaps to an old place when `closure_frames` frames in a row recognize old

@@ -104,11 +104,13 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
             t2 = time.perf_counter()
-            est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry)
+            est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry,
+                              laser=fr.laser if use_odometry else None)
             t3 = time.perf_counter()
             out.memory_ms.append(1e3 * (t3 - t2))
             out.ms_per_frame.append(1e3 * (t3 - t1 + t_sense))
-            out.records.append(dataclasses.replace(fr, image=None, laser=None, features=fv))
+            out.records.append(dataclasses.replace(fr, image=None, laser=fr.laser if use_odometry else None,
+                                                   features=fv))
             out.winners.append(est.episodic_node)
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
             x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])
@@ -174,7 +176,7 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
                 pos, heading = odo_in[k, :2], float(odo_in[k, 2])
             else:
                 pos, heading = _inputs(fr, False)
-            est = mem.localize(fv, pos, heading, odometry=use_odometry)
+            est = mem.localize(fv, pos, heading, odometry=use_odometry, laser=fr.laser if use_odometry else None)
             eslot = ep.slot(est.episodic_node)
             sslot = sm.slot(est.semantic_node)
             x = ep.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])

@@ -149,6 +149,11 @@ class LocalizerParams:
     link_sigma_per_m: float = 0.05  # ... plus this per metre driven
     link_sigma_rad: float = 0.03
     link_sigma_rad_per_m: float = 0.03
+    scan_odometry: bool = True  # correct the wheel odometry by laser scan matching where frames have scans
+    laser_fov_deg: float = 180.0  # the scan's field of view (beams evenly spaced from -fov/2)
+    laser_max_range_m: float = 10.0  # returns at or beyond this are no returns
+    scan_keyframe_m: float = 0.4  # scan matching: the keyframe moves on after this distance ...
+    scan_keyframe_rad: float = 0.2  # ... or this turn
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -162,6 +167,11 @@ class LocalizerParams:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
+        if not 0 < self.laser_fov_deg <= 360:
+            raise ValueError(f"LocalizerParams.laser_fov_deg must be in (0, 360], got {self.laser_fov_deg!r}")
+        for name in ("laser_max_range_m", "scan_keyframe_m", "scan_keyframe_rad"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")

@@ -1,0 +1,284 @@
+"""Laser odometry: wheel odometry corrected by matching each laser scan against a keyframe scan.
+
+Wheel odometry drifts mostly in heading (a small bias per metre turns into metres of error over a
+run); consecutive laser scans of a static building pin the heading and the sideways motion. Each
+frame's scan is matched against the scan of the last keyframe (point-to-line ICP, Gauss-Newton),
+starting from, and weighted towards, what the wheels say the robot moved since then; the keyframe
+moves on after `keyframe_m` metres or `keyframe_rad` of turn. Matching against a keyframe rather
+than the previous scan means that the small error of one match is not summed at every frame.
+
+The result is another odometry: poses in the odometry's own frame that drift far less (on the
+shared COLD runs at noise level 1, a median error of 0.06-0.23 m over a whole run against 2.2-6.3 m
+for the wheels; docs/localization.md). It never reads ground truth and knows nothing of the map:
+the memory takes it where it would take the wheel odometry (`Memory.observe(..., odometry=True)`).
+
+Where a scan is missing, too short, or matches too few points, the wheel increment is used for that
+frame and the next scan starts a new keyframe.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .geometry import compose, relative_pose
+
+
+@njit(cache=True)
+def _scan_points(ranges, angles, max_range, px, py, ok):
+    """Beam b's point in the sensor frame, and whether it is a real return."""
+    n = 0
+    for b in range(ranges.shape[0]):
+        r = ranges[b]
+        good = r > 0.05 and r < max_range and math.isfinite(r)
+        ok[b] = good
+        if good:
+            px[b] = r * math.cos(angles[b])
+            py[b] = r * math.sin(angles[b])
+            n += 1
+        else:
+            px[b] = 0.0
+            py[b] = 0.0
+    return n
+
+
+@njit(cache=True)
+def _normals(px, py, ok, nx, ny, nok, max_gap):
+    """A keyframe point's normal from its two neighbouring beams, where both return close by."""
+    m = px.shape[0]
+    for b in range(m):
+        nok[b] = False
+        nx[b] = 0.0
+        ny[b] = 0.0
+        if b == 0 or b == m - 1 or not (ok[b] and ok[b - 1] and ok[b + 1]):
+            continue
+        dx = px[b + 1] - px[b - 1]
+        dy = py[b + 1] - py[b - 1]
+        d = math.sqrt(dx * dx + dy * dy)
+        if d > 1e-6 and d < max_gap:
+            nx[b] = -dy / d
+            ny[b] = dx / d
+            nok[b] = True
+
+
+@njit(cache=True)
+def _match(kx, ky, knx, kny, knok, cx, cy, cok, angle0, dangle, guess, prior_w, iters, window,
+           max_dist, huber_m, sigma_m, out):
+    """Point-to-line ICP of the current scan (cx, cy) onto the keyframe's (kx, ky, normals).
+
+    Finds the motion x = (dx, dy, dtheta) of the current sensor pose in the keyframe's frame that
+    minimizes sum_i huber(n_j . (R(x) p_i + t(x) - q_j)) / sigma^2 + (x - guess)' W (x - guess),
+    where q_j is the nearest keyframe point among the beams within `window` of p_i's bearing. Writes
+    x to out and returns the number of matched points of the last iteration."""
+    m = kx.shape[0]
+    x0 = guess[0]
+    x1 = guess[1]
+    x2 = guess[2]
+    used = 0
+    inv_s2 = 1.0 / (sigma_m * sigma_m)
+    max_d2 = max_dist * max_dist
+    for _ in range(iters):
+        c = math.cos(x2)
+        s = math.sin(x2)
+        h00 = prior_w[0]
+        h11 = prior_w[1]
+        h22 = prior_w[2]
+        h01 = 0.0
+        h02 = 0.0
+        h12 = 0.0
+        g0 = prior_w[0] * (x0 - guess[0])
+        g1 = prior_w[1] * (x1 - guess[1])
+        g2 = prior_w[2] * (x2 - guess[2])
+        used = 0
+        for i in range(cx.shape[0]):
+            if not cok[i]:
+                continue
+            wx = c * cx[i] - s * cy[i] + x0
+            wy = s * cx[i] + c * cy[i] + x1
+            b0 = int(round((math.atan2(wy, wx) - angle0) / dangle))
+            best = -1
+            best_d2 = max_d2
+            for b in range(max(b0 - window, 0), min(b0 + window + 1, m)):
+                if not knok[b]:
+                    continue
+                ex = wx - kx[b]
+                ey = wy - ky[b]
+                d2 = ex * ex + ey * ey
+                if d2 < best_d2:
+                    best_d2 = d2
+                    best = b
+            if best < 0:
+                continue
+            n0 = knx[best]
+            n1 = kny[best]
+            r = n0 * (wx - kx[best]) + n1 * (wy - ky[best])
+            # d(R p)/d theta, projected on the normal
+            j2 = n0 * (-s * cx[i] - c * cy[i]) + n1 * (c * cx[i] - s * cy[i])
+            w = inv_s2
+            ar = abs(r)
+            if ar > huber_m:
+                w = w * huber_m / ar
+            h00 += w * n0 * n0
+            h01 += w * n0 * n1
+            h02 += w * n0 * j2
+            h11 += w * n1 * n1
+            h12 += w * n1 * j2
+            h22 += w * j2 * j2
+            g0 += w * n0 * r
+            g1 += w * n1 * r
+            g2 += w * j2 * r
+            used += 1
+        # solve the 3 x 3 system H d = -g (H is symmetric positive definite: the prior makes it so)
+        a = np.empty((3, 3))
+        a[0, 0] = h00
+        a[0, 1] = h01
+        a[0, 2] = h02
+        a[1, 0] = h01
+        a[1, 1] = h11
+        a[1, 2] = h12
+        a[2, 0] = h02
+        a[2, 1] = h12
+        a[2, 2] = h22
+        g = np.empty(3)
+        g[0] = -g0
+        g[1] = -g1
+        g[2] = -g2
+        d = np.linalg.solve(a, g)
+        x0 += d[0]
+        x1 += d[1]
+        x2 += d[2]
+        if abs(d[0]) < 1e-6 and abs(d[1]) < 1e-6 and abs(d[2]) < 1e-6:
+            break
+    out[0] = x0
+    out[1] = x1
+    out[2] = x2
+    return used
+
+
+class ScanOdometry:
+    """Wheel odometry corrected by laser scan matching against keyframes (see the module doc).
+
+    Parameters
+    ----------
+    fov_deg : the scan's field of view; its beams are evenly spaced from -fov/2, as every
+        reader here yields them (the simulator, CARMEN's FLASER, ROS LaserScan resampled).
+    max_range_m : returns at or beyond this are no returns.
+    keyframe_m, keyframe_rad : how far the robot moves or turns before the keyframe moves on.
+    prior_sigma : (m, m, rad) how far the match may pull away from the wheels' increment since the
+        keyframe; the scan wins where it sees structure, the wheels where it sees none (a long
+        bare corridor leaves the motion along it to the wheels).
+    min_points : fewer matched points than this and the frame keeps the wheel increment.
+
+    Attributes
+    ----------
+    pose_ : the corrected odometry pose of the last frame (None before the first).
+    matched_ : matched points of the last frame's scan (0 where the wheels were used).
+    fallbacks_ : frames that kept the wheel increment because their scan could not be matched.
+    """
+
+    def __init__(self, fov_deg: float = 180.0, max_range_m: float = 10.0, keyframe_m: float = 0.4,
+                 keyframe_rad: float = 0.2, prior_sigma=(0.05, 0.05, 0.02), min_points: int = 40,
+                 iterations: int = 8, window: int = 4, max_match_m: float = 0.25):
+        if not (0 < fov_deg <= 360):
+            raise ValueError(f"fov_deg must be in (0, 360], got {fov_deg!r}")
+        if not (max_range_m > 0):
+            raise ValueError(f"max_range_m must be > 0, got {max_range_m!r}")
+        if not (keyframe_m > 0 and keyframe_rad > 0):
+            raise ValueError("keyframe_m and keyframe_rad must be > 0")
+        prior_sigma = tuple(float(v) for v in prior_sigma)
+        if len(prior_sigma) != 3 or not all(v > 0 for v in prior_sigma):
+            raise ValueError(f"prior_sigma must be three positive numbers (m, m, rad), got {prior_sigma!r}")
+        self.fov_deg = float(fov_deg)
+        self.max_range_m = float(max_range_m)
+        self.keyframe_m = float(keyframe_m)
+        self.keyframe_rad = float(keyframe_rad)
+        self.prior_sigma = prior_sigma
+        self.min_points = int(min_points)
+        self.iterations = int(iterations)
+        self.window = int(window)
+        self.max_match_m = float(max_match_m)
+        self._prior_w = 1.0 / np.square(np.asarray(prior_sigma))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the keyframe and the last pose: the next frame starts afresh where its odometry is."""
+        self.pose_: np.ndarray | None = None
+        self.matched_ = 0
+        self.fallbacks_ = 0
+        self._last_odo = None
+        self._kf = None  # (corrected pose, arrays of the keyframe scan)
+        self._n_beams = -1
+
+    def _angles(self, n: int) -> np.ndarray:
+        fov = math.radians(self.fov_deg)
+        return -fov / 2 + fov * np.arange(n) / n
+
+    def _keyframe(self, ranges: np.ndarray, pose: np.ndarray) -> bool:
+        n = ranges.shape[0]
+        if n != self._n_beams:
+            self._n_beams = n
+            self._ang = self._angles(n)
+            self._cx, self._cy, self._cok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
+        kx, ky, kok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
+        got = _scan_points(ranges, self._ang, self.max_range_m, kx, ky, kok)
+        if got < self.min_points:
+            self._kf = None
+            return False
+        knx, kny, knok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
+        _normals(kx, ky, kok, knx, kny, knok, 0.4)
+        self._kf = (pose.copy(), kx, ky, knx, kny, knok)
+        return True
+
+    def update(self, odometry, ranges) -> np.ndarray:
+        """The corrected odometry pose for this frame, from its wheel odometry pose and laser
+        ranges (None: no scan this frame)."""
+        odo = np.asarray(odometry, dtype=float)
+        if odo.shape != (3,) or not np.all(np.isfinite(odo)):
+            raise ValueError(f"odometry must be a finite (x, y, heading), got {odometry!r}")
+        scan = None if ranges is None else np.ascontiguousarray(ranges, dtype=float).ravel()
+        if self.pose_ is None:
+            self.pose_ = odo.copy()
+            self._last_odo = odo
+            self.matched_ = 0
+            if scan is not None and scan.size >= 3:
+                self._keyframe(scan, self.pose_)
+            return self.pose_.copy()
+        wheel = relative_pose(self._last_odo, odo)
+        self._last_odo = odo
+        predicted = compose(self.pose_, wheel)
+        if scan is None or scan.size < 3 or self._kf is None or scan.shape[0] != self._n_beams:
+            self.pose_ = predicted
+            self.fallbacks_ += 1
+            self.matched_ = 0
+            if scan is not None and scan.size >= 3:
+                self._keyframe(scan, self.pose_)
+            return self.pose_.copy()
+        kf_pose, kx, ky, knx, kny, knok = self._kf
+        guess = relative_pose(kf_pose, predicted)
+        _scan_points(scan, self._ang, self.max_range_m, self._cx, self._cy, self._cok)
+        inc = np.empty(3)
+        dang = math.radians(self.fov_deg) / scan.shape[0]
+        used = _match(kx, ky, knx, kny, knok, self._cx, self._cy, self._cok, float(self._ang[0]), dang,
+                      guess, self._prior_w, self.iterations, self.window, self.max_match_m, 0.03, 0.01, inc)
+        if used < self.min_points or not np.all(np.isfinite(inc)):
+            self.pose_ = predicted
+            self.fallbacks_ += 1
+            self.matched_ = 0
+            self._keyframe(scan, self.pose_)
+            return self.pose_.copy()
+        self.pose_ = compose(kf_pose, inc)
+        self.matched_ = int(used)
+        if math.hypot(inc[0], inc[1]) > self.keyframe_m or abs(inc[2]) > self.keyframe_rad \
+                or used < 1.5 * self.min_points:
+            self._keyframe(scan, self.pose_)
+        return self.pose_.copy()
+
+
+def scan_odometry(params) -> ScanOdometry | None:
+    """The scan matcher that `LocalizerParams` asks for, or None where it turns scan odometry off."""
+    if not params.scan_odometry:
+        return None
+    return ScanOdometry(fov_deg=params.laser_fov_deg, max_range_m=params.laser_max_range_m,
+                        keyframe_m=params.scan_keyframe_m, keyframe_rad=params.scan_keyframe_rad)
