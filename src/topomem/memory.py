@@ -12,7 +12,7 @@ import numpy as np
 from .checks import check_laser, check_position, check_time_order, is_complex, unit_norm
 from . import threads
 from .episodic import EpisodicLayer
-from .geometry import compose, relative_pose
+from .geometry import compose, relative_pose, wrap_angle
 from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .params import MemoryParams
@@ -85,7 +85,7 @@ class Memory:
         self.streak_last_: tuple[int, np.ndarray] | None = None
         self.since_match_m_ = 0.0
         # the last place of the pose graph the robot entered, and the odometry when it did
-        self.last_vouched_: tuple[int, np.ndarray] | None = None
+        self.last_vouched_: tuple[int, np.ndarray, float] | None = None  # (id, odometry, heading offset) at entry
 
     # ------------------------------------------------------------ input checks
     @property
@@ -293,14 +293,21 @@ class Memory:
             self.streak_ = self.streak_ + 1 if consistent else 1
             self.streak_last_ = (match, xy.copy())
             # how far odometry can have drifted from this place since it was made bounds the jump
+            # (scan-matched odometry drifts far less than the wheels)
             driven = ep.odometer_m_ - ep.born_m_[match]
-            plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + lp.closure_rate * driven
+            scanned = self.scan_ is not None and self.scan_.matched_ > 0
+            rate = lp.closure_rate_scan if scanned else lp.closure_rate
+            plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + rate * driven
             if self.streak_ >= lp.closure_frames and not plausible:
                 self.streak_, self.streak_last_ = 0, None
             elif self.streak_ >= lp.closure_frames:
-                # heading drifts too: take the place's viewing direction where it has a clear one
+                # heading drifts too: take the place's viewing direction where it has a clear one;
+                # scan-matched headings hardly drift, so there only a view near them (one much further
+                # round is a place seen from elsewhere, its view a mean of directions)
                 v = ep.view_[match]
-                h = math.atan2(v[1], v[0]) if v @ v > 0.5 else self.map_pose_[2]
+                h = self.map_pose_[2]
+                if v @ v > 0.5 and (not scanned or abs(wrap_angle(math.atan2(v[1], v[0]) - h)) <= lp.closure_heading_scan_rad):
+                    h = math.atan2(v[1], v[0])
                 self.map_pose_ = np.array([xy[0], xy[1], h])
                 self.since_match_m_ = 0.0
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
@@ -347,17 +354,24 @@ class Memory:
         if not g.initial_:
             g.add_place(wid, (*ep.positions(winner), pose[2]))
         elif last is not None and last[0] != wid and (last[0], wid) not in g.pairs_:
-            lid, lodo = last
+            lid, lodo, turned = last
             if wid not in g:
                 g.add_place(wid, (*ep.positions(winner), pose[2]))
-            rel = relative_pose(lodo, odo)
-            g.add_link(lid, wid, rel, math.hypot(rel[0], rel[1]))
+            # A place's variable keeps the heading of the robot when it joined the graph; the robot
+            # may enter it later facing elsewhere. The factor is the robot's motion between the two
+            # entries, turned into the places' own frames by the robot's heading at each entry.
+            drive = relative_pose(lodo, odo)
+            into = wrap_angle(float(pose[2]) - g.heading(wid))
+            c, s_ = math.cos(turned), math.sin(turned)
+            rel = np.array([c * drive[0] - s_ * drive[1], s_ * drive[0] + c * drive[1],
+                            wrap_angle(turned + float(drive[2]) - into)])
+            g.add_link(lid, wid, rel, math.hypot(drive[0], drive[1]))
             old = not inserted and ep.born_[winner] <= self.n_frames_ - lp.young_frames
             if old and lid in ep.id_to_slot_:
-                a = (*ep.positions(ep.slot(lid)), g.initial_[lid][2])
+                a = (*ep.positions(ep.slot(lid)), g.heading(lid))
                 closure = g.residual(a, ep.positions(winner), rel) > lp.closure_m
         if wid in g:
-            self.last_vouched_ = (wid, odo.copy())
+            self.last_vouched_ = (wid, odo.copy(), wrap_angle(float(pose[2]) - g.heading(wid)))
         moved = g.update(solve=closure)
         if closure:
             self.n_closures_ += 1

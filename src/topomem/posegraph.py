@@ -58,6 +58,10 @@ class PlaceGraph:
     def __contains__(self, place: int) -> bool:
         return place in self.initial_
 
+    def heading(self, place: int) -> float:
+        """The place variable's heading in the last solution read (its initial one before any)."""
+        return float(self.solved_[place][2])
+
     def add_place(self, place: int, pose) -> None:
         """A new variable at `pose`; the first place of the graph is held by a prior."""
         gtsam = self._gtsam()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import sqlite3
 import stat
@@ -71,7 +72,7 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
                        else [memory.streak_last_[0], memory.streak_last_[1].tolist()],
                        "since_match_m": memory.since_match_m_,
                        "last_vouched": None if memory.last_vouched_ is None
-                       else [memory.last_vouched_[0], memory.last_vouched_[1].tolist()]}
+                       else [memory.last_vouched_[0], memory.last_vouched_[1].tolist(), memory.last_vouched_[2]]}
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.episodic is not None:
@@ -383,7 +384,11 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             mem.streak_last_ = None if sl is None else (int(sl[0]), np.array(sl[1], dtype=float).reshape(2))
             mem.since_match_m_ = float(mp["since_match_m"])
             lv = mp["last_vouched"]
-            mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3))
+            # (maps from before the entry heading was kept: the robot entered facing the place's way)
+            mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3),
+                                                         float(lv[2]) if len(lv) > 2 else 0.0)
+            if mem.last_vouched_ is not None and not math.isfinite(mem.last_vouched_[2]):
+                raise ValueError("the heading of the last vouched place is not finite")
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"its localizer state is damaged: {e}") from None
     layers = meta["layers"]
