@@ -240,3 +240,33 @@ def test_loop_closure_figure_draws_both_maps(tmp_path):
         maps.append((name, mem, {i: mem.episodic.positions(mem.episodic.slot(i)) for i in ids}))
     out = figure_loop_closure(maps, None, tmp_path / "lc.png")
     assert out.is_file() and out.stat().st_size > 5000
+
+
+def test_places_entered_facing_the_other_way_keep_the_graph_consistent():
+    """Out along a corridor, back the other way through the same places, and out again: the pose
+    graph's factors for the way back relate places whose variables face the other way. Were the
+    robot's motion not turned into the places' frames, those factors would be pi off and the
+    closure on the third pass would throw the places metres away."""
+    out = path([(0, 0), (12, 0)])
+    back = path([(12, 0), (0, 0)])
+    truth = np.vstack([out, back, out, back, out])
+    odo = drifting_odometry(truth, rad_per_m=0.004)
+
+    def feats(p):
+        k = np.arange(1, 9)
+        facing = 1.0 if math.cos(p[2]) > 0 else -1.0  # the view ahead: east and west look different
+        return np.concatenate([np.sin(k * p[0] / 2.0), np.cos(k * p[0] / 2.0), facing * np.cos(k * p[0] / 3.0)])
+
+    mem = Memory(MemoryParams(), seed=0)
+    winners = []
+    for i, (p, o) in enumerate(zip(truth, odo)):
+        winners.append(mem.observe(feats(p), o[:2], heading=o[2], time=0.2 * i, odometry=True).episodic_node)
+    assert mem.n_closures_ >= 1
+    ep = mem.episodic
+    ids = np.array(winners)
+    keep = [i for i in np.unique(ids) if i in ep.id_to_slot_]
+    true = np.array([truth[ids == i, :2].mean(0) for i in keep])
+    stored = ep.positions([ep.slot(i) for i in keep])
+    # every place stays near the corridor it was made in
+    assert np.abs(stored[:, 1]).max() < 1.0, np.abs(stored[:, 1]).max()
+    assert np.hypot(*(stored - true).T).max() < 1.0

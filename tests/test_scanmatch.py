@@ -106,3 +106,23 @@ def test_bad_input_is_named():
     assert scan_odometry(MemoryParams().localizer) is not None
     off = MemoryParams.from_dict({"localizer": {"scan_odometry": False}})
     assert scan_odometry(off.localizer) is None
+
+
+def test_the_memory_maps_at_the_scan_corrected_pose(office_drive):
+    from topomem import Memory
+    poses, wheels, scans = office_drive
+    feats = [np.r_[np.cos(np.arange(8) * p[0] / 3), np.sin(np.arange(8) * p[1] / 3)] for p in poses]
+    err = {}
+    for name, laser in (("wheels", [None] * len(poses)), ("scan", scans)):
+        mem = Memory(seed=0)
+        e = [mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s).pose
+             for i, (f, o, s) in enumerate(zip(feats, wheels, laser))]
+        err[name] = errors(np.array(e), poses)[-1]
+    assert err["scan"] < 0.25 * err["wheels"], err
+    # a scan that is not a 1-D array of ranges is refused, and nothing is learned from the frame
+    n = mem.n_frames_
+    with pytest.raises(ValueError, match="laser"):
+        mem.observe(feats[0], wheels[-1, :2], heading=wheels[-1, 2], odometry=True, laser=np.ones((2, 90)))
+    with pytest.raises(ValueError, match="laser"):
+        mem.observe(feats[0], wheels[-1, :2], heading=wheels[-1, 2], odometry=True, laser="far")
+    assert mem.n_frames_ == n

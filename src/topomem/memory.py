@@ -301,12 +301,13 @@ class Memory:
             if self.streak_ >= lp.closure_frames and not plausible:
                 self.streak_, self.streak_last_ = 0, None
             elif self.streak_ >= lp.closure_frames:
-                # heading drifts too: take the place's viewing direction where it has a clear one;
-                # scan-matched headings hardly drift, so there only a view near them (one much further
-                # round is a place seen from elsewhere, its view a mean of directions)
+                # wheel headings drift too: take the place's viewing direction where it has a clear
+                # one. A scan-matched heading is better than any place's view (a running mean of the
+                # directions it was seen from): measured on the office, 5 laps, taking the view made
+                # lap 5 / lap 2 = 1.108 places and map ATE 0.18 m, keeping the heading 1.018 and 0.11 m
                 v = ep.view_[match]
                 h = self.map_pose_[2]
-                if v @ v > 0.5 and (not scanned or abs(wrap_angle(math.atan2(v[1], v[0]) - h)) <= lp.closure_heading_scan_rad):
+                if not scanned and v @ v > 0.5:
                     h = math.atan2(v[1], v[0])
                 self.map_pose_ = np.array([xy[0], xy[1], h])
                 self.since_match_m_ = 0.0

@@ -143,7 +143,6 @@ class LocalizerParams:
     closure_base_m: float = 0.5  # and a loop closes only by a jump of at most this ...
     closure_rate: float = 0.15  # ... plus this share of the distance driven since the place was made
     closure_rate_scan: float = 0.02  # (the share where the odometry is scan-matched)
-    closure_heading_scan_rad: float = 0.5  # (and there the heading takes the place's view only this near)
     loop_closure: bool = True  # mapping from odometry: optimize the places' pose graph at loop closures
     closure_m: float = 0.3  # a new link that contradicts the stored positions by more closes a loop
     closure_iterations: int = 2  # iSAM2 updates at a closure
