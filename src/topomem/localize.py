@@ -100,14 +100,16 @@ class Localizer:
         self.particles_[:, 2] = self.rng_.uniform(-math.pi, math.pi, n)
 
     # ------------------------------------------------------------ the filter
-    def predict(self, delta) -> None:
-        """Move every hypothesis by the odometry increment (dx, dy in the robot frame, dtheta)."""
+    def predict(self, delta, scanned: bool = False) -> None:
+        """Move every hypothesis by the odometry increment (dx, dy in the robot frame, dtheta);
+        `scanned`: the increment is scan-matched, and its noise `scan_motion_scale` times the wheels'."""
         pr = self.params
         dx, dy, dth = float(delta[0]), float(delta[1]), float(delta[2])
         n = pr.n_particles
         dist = math.hypot(dx, dy)
-        s_t = pr.trans_noise * dist + pr.trans_floor_m
-        s_r = pr.rot_noise * abs(dth) + pr.rot_per_m * dist + pr.rot_floor_rad
+        k = pr.scan_motion_scale if scanned else 1.0
+        s_t = k * pr.trans_noise * dist + pr.trans_floor_m
+        s_r = k * (pr.rot_noise * abs(dth) + pr.rot_per_m * dist) + pr.rot_floor_rad
         noise = self.rng_.standard_normal((n, 3))
         compose_increment(self.particles_, dx + s_t * noise[:, 0], dy + s_t * noise[:, 1], dth + s_r * noise[:, 2])
         self.frames_ += 1

@@ -324,7 +324,7 @@ class Memory:
             else:
                 loc.start_at(odo if isinstance(self.start_, str) else self.start_)
         else:
-            loc.predict(relative_pose(self.last_odometry_, odo))
+            loc.predict(relative_pose(self.last_odometry_, odo), self.scan_ is not None and self.scan_.matched_ > 0)
         self.last_odometry_ = odo
         loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_))
         return loc.estimate()
