@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from topomem.features import RandomCNN, laser_features
-from topomem.sim import Camera, Laser, Odometry, Planner, build_office, cast_rays, tour, wall_follow, wander
+from topomem.sim import Camera, Laser, Odometry, GridPlanner, build_office, cast_rays, tour, wall_follow, wander
 from topomem.sim.motion import apply_alignment, read_places_lst
 from topomem.sim.world import World, load_ros_map
 
@@ -54,7 +54,7 @@ def test_office_is_connected_and_labelled():
     labels = {r.label for r in w.rooms}
     assert {"corridor", "kitchen", "printer-area", "meeting-room"} <= labels
     assert sum(l.startswith("office") for l in labels) >= 4
-    p = Planner(w)
+    p = GridPlanner(w)
     reach = p.reachable(p.room_goal(w.rooms[0].outline))
     for r in w.rooms:
         g = p.room_goal(r.outline)
@@ -82,7 +82,7 @@ def test_images_differ_between_rooms_more_than_along_a_corridor():
     along = [np.array([x, cy, 0.0]) for x in np.linspace(10.0, 11.0, 6)]
     f_along = cnn(np.stack([cam.render(w, p) for p in along]))
     d_along = np.linalg.norm(f_along[1:] - f_along[0], axis=1).mean()
-    p = Planner(w)
+    p = GridPlanner(w)
     rooms = [np.array([*p.room_goal(r.outline), 0.5]) for r in w.rooms if r.label != "corridor"]
     f_rooms = cnn(np.stack([cam.render(w, q) for q in rooms]))
     d_rooms = np.linalg.norm(f_rooms[:, None] - f_rooms[None], axis=2)[np.triu_indices(len(rooms), 1)].mean()

@@ -82,3 +82,19 @@ def align_rigid(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
     r = vt.T @ np.diag([1.0, d]) @ u.T
     return r, mb - r @ ma
+
+
+def unicycle_step(pose, v: float, w: float, dt: float, substeps: int = 1) -> np.ndarray:
+    """The pose (x, y, heading) after driving at v m/s and turning at w rad/s for dt seconds:
+    `substeps` Euler steps, each turning first and then moving along the new heading; the heading
+    comes back wrapped. With v = 0 the robot turns on the spot in one step."""
+    x, y, h = float(pose[0]), float(pose[1]), float(pose[2])
+    if v == 0:
+        h = h + w * dt
+    else:
+        ds, dh = v * dt / substeps, w * dt / substeps
+        for _ in range(substeps):
+            h += dh
+            x += ds * math.cos(h)
+            y += ds * math.sin(h)
+    return np.array([x, y, wrap_angle(h)])

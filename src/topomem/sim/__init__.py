@@ -1,9 +1,10 @@
 """Simulated worlds, motion and sensors."""
 
-from .motion import Planner, apply_alignment, read_places_lst, tour, wall_follow, wander
+from .motion import GridPlanner, apply_alignment, read_places_lst, tour, wall_follow, wander
 from .office import build_office
+from .robot import Robot
 from .sensors import CONDITIONS, Camera, Laser, Odometry, cast_rays
 from .world import Room, World, load_ros_map
 
 __all__ = ["World", "Room", "load_ros_map", "build_office", "Camera", "Laser", "Odometry", "cast_rays",
-           "CONDITIONS", "Planner", "tour", "wall_follow", "wander", "read_places_lst", "apply_alignment"]
+           "CONDITIONS", "GridPlanner", "Robot", "tour", "wall_follow", "wander", "read_places_lst", "apply_alignment"]

@@ -44,10 +44,14 @@ class World:
     def __post_init__(self):
         self.occupied = np.ascontiguousarray(self.occupied, dtype=bool)
         self.origin = np.asarray(self.origin, float)[:2]
-        # metres to the nearest occupied cell, for sphere-traced rays and clearance
-        self.clearance = (distance_transform_edt(~self.occupied) * self.resolution).astype(np.float32)
         self._room_raster = None
         self._room_step = 0.1
+        self.version = 0  # counts changes to the grid: caches built on it compare this
+        self._update_clearance()
+
+    def _update_clearance(self) -> None:
+        # metres to the nearest occupied cell, for sphere-traced rays and clearance
+        self.clearance = (distance_transform_edt(~self.occupied) * self.resolution).astype(np.float32)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -76,6 +80,57 @@ class World:
     def clearance_at(self, xy) -> np.ndarray:
         r, c, inside = self.cells(xy)
         return np.where(inside, self.clearance[r, c], 0.0)
+
+    # ---------------------------------------------------------------- changes
+    def copy(self) -> "World":
+        """An independent copy (its grid can change without touching this one)."""
+        rooms = [Room(r.label, r.name, r.outline.copy()) for r in self.rooms]
+        return World(self.occupied.copy(), self.resolution, self.origin.copy(), rooms, name=self.name)
+
+    def set_occupied(self, mask: np.ndarray, occupied: bool = True) -> int:
+        """Mark the cells of a boolean grid mask occupied (or free); the distance field is
+        recomputed and `version` counts the change, so planners and sensors see the new world.
+        Returns the number of cells that changed."""
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != self.occupied.shape:
+            raise ValueError(f"a cell mask has the grid's shape {self.occupied.shape}, got {mask.shape}")
+        changed = int(np.count_nonzero(self.occupied[mask] != occupied))
+        if changed:
+            self.occupied[mask] = occupied
+            self._update_clearance()
+            self.version += 1
+        return changed
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """x (W,) and y (H,) of the cell centres in metres, rows top (largest y) first."""
+        h, w = self.occupied.shape
+        xs = self.origin[0] + (np.arange(w) + 0.5) * self.resolution
+        ys = self.origin[1] + (h - 1 - np.arange(h) + 0.5) * self.resolution
+        return xs, ys
+
+    def block(self, outline, occupied: bool = True) -> int:
+        """Close a region (a door shut, an obstacle put down): every cell whose centre lies in
+        the polygon `outline` (K x 2 metres; a rectangle may be given as (x0, y0, x1, y1)) becomes
+        occupied; `occupied=False` clears it again. Returns the number of cells changed."""
+        pts = np.asarray(outline, dtype=np.float64)
+        if pts.shape == (4,):
+            x0, y0, x1, y1 = pts
+            if not (x1 > x0 and y1 > y0):
+                raise ValueError(f"a rectangle is (x0, y0, x1, y1) with x1 > x0 and y1 > y0, got {tuple(pts)}")
+            pts = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
+            raise ValueError(f"an outline is K >= 3 finite (x, y) vertices or a rectangle (x0, y0, x1, y1), "
+                             f"got shape {pts.shape}")
+        xs, ys = self.cell_centres()
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        cols = np.flatnonzero((xs >= lo[0] - self.resolution) & (xs <= hi[0] + self.resolution))
+        rows = np.flatnonzero((ys >= lo[1] - self.resolution) & (ys <= hi[1] + self.resolution))
+        mask = np.zeros(self.occupied.shape, bool)
+        if cols.size and rows.size:
+            gx, gy = np.meshgrid(xs[cols], ys[rows])
+            inside = Polygon(pts).contains_points(np.column_stack((gx.ravel(), gy.ravel())))
+            mask[np.ix_(rows, cols)] = inside.reshape(gx.shape)
+        return self.set_occupied(mask, occupied)
 
     # ---------------------------------------------------------------- rooms
     def _build_room_raster(self) -> None:
