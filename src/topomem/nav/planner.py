@@ -121,12 +121,13 @@ def _label_text(label) -> str:
     return label.strip()
 
 
-def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY) -> nx.Graph:
+def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, avoid=()) -> nx.Graph:
     """The memory's places as an undirected networkx Graph keyed by place id. Nodes carry x, y
     (m). Edges carry straight_m (between the stored positions), driven (the robot drove it one
     way or both), length_m (mean odometer distance of the drives, else straight_m) and cost
     (length_m if driven, else straight_m * undriven_penalty). With an infinite penalty the
-    undriven edges are left out."""
+    undriven edges are left out. `avoid`: pairs of place ids (either order) whose edge is left
+    out, e.g. a way the robot found blocked."""
     _check_penalty(undriven_penalty)
     g = nx.Graph()
     ids = mem.place_ids()
@@ -153,6 +154,9 @@ def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY) -> nx.G
             g.add_edge(a, b, straight_m=s, driven=True, length_m=length, cost=length)
         elif math.isfinite(undriven_penalty):
             g.add_edge(a, b, straight_m=s, driven=False, length_m=s, cost=s * undriven_penalty)
+    for a, b in avoid:
+        if g.has_edge(int(a), int(b)):
+            g.remove_edge(int(a), int(b))
     return g
 
 
@@ -192,7 +196,8 @@ def _start_place(mem, start) -> tuple[int | None, str | None]:
     return mem.nearest_place(float(xy[0]), float(xy[1])), None
 
 
-def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, by: str = "region") -> Plan:
+def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, by: str = "region",
+         avoid=(), graph: nx.Graph | None = None) -> Plan:
     """The cheapest route on `mem` from `start` to the goal `to`.
 
     to: a label (the nearest by route of the places that carry it, see `Memory.places_of` and
@@ -209,6 +214,9 @@ def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY
     (driven False, reversed False): turn to bearing_rad, drive distance_m straight; its duration,
     speed, dx, dy and turn are None and count 0.
 
+    avoid: edges (pairs of place ids) to leave out (see `place_graph`); graph: a `place_graph`
+    of this memory built already (then `undriven_penalty` and `avoid` are its own).
+
     An unknown label, a place id not in the map, a goal in another part of the map or an empty map
     give ok=False with a reason; a malformed goal, start or penalty raises ValueError."""
     goal = _as_goal(to)
@@ -223,7 +231,7 @@ def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY
     targets, why = _targets(mem, goal, by)
     if not targets:
         return Plan(False, goal, start=s, reason=why)
-    g = place_graph(mem, undriven_penalty)
+    g = place_graph(mem, undriven_penalty, avoid) if graph is None else graph
     try:
         cost, route = nx.multi_source_dijkstra(g, set(targets), target=s, weight="cost")
     except nx.NetworkXNoPath:

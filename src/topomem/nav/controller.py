@@ -1,0 +1,339 @@
+"""Closed-loop navigation on the memory: drive to a goal, relocalizing every frame.
+
+`Controller(memory, goal)` is called with each frame the robot senses and answers a velocity
+command (v, w). Each frame it
+
+1. relocalizes: `Memory.localize(features, odometry, odometry=True)` (the particle localizer on
+   the learned map) gives the pose estimate and the region label (the semantic winner);
+2. reads the region's `Behaviour` (`nav.behaviours`): speed, lookahead, berth, wall following;
+3. follows the plan (`nav.plan`): the plan's places, in order, are where the playback of its
+   links' actions lands; the controller steers at the point `lookahead_m` further along that
+   polyline from where the estimate projects on it (pure pursuit in the map frame), so every
+   frame's relocalization corrects the playback;
+4. checks the way with the laser: the free distance of a tube as wide as the body and the berth
+   along candidate headings; it takes the free heading nearest the wanted one and slows for what
+   is ahead; in corridors it keeps to the middle between the side walls;
+5. replans when it is lost and finds itself again, when the estimate strays more than
+   `off_route_m` from the route, or when the way is blocked (no progress along the route for
+   `stuck_s`): the plan's edges near what the laser sees ahead are then left out;
+6. stops inside the goal: within `goal_radius_m` of the goal place, chosen among the places of
+   the goal label as the nearest by route of those at least `goal_depth_m` from any place of
+   another label (deep in the room, not at its door).
+
+It reads only what a robot has: the frame's odometry, laser and camera, and the memory. The
+frame's true pose and label are never read (a test hands it frames whose pose is NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import wrap_angle
+from .behaviours import Behaviour, BehaviourTable
+from .planner import DEFAULT_UNDRIVEN_PENALTY, Plan, _as_goal, place_graph, plan
+
+N_HEADINGS = 37  # candidate headings over the laser's front half, 5 degrees apart
+
+
+@dataclass
+class Step:
+    """What the controller did on one frame (its log)."""
+
+    estimate: np.ndarray  # (x, y, heading) map frame
+    label: str | None
+    behaviour: str
+    v: float
+    w: float
+    localized: bool
+    event: str | None = None  # "plan", "replan: ...", "arrived", "failed: ..."
+
+
+@dataclass
+class Status:
+    arrived: bool = False
+    failed: str | None = None
+    replans: int = 0
+    reasons: list[str] = field(default_factory=list)
+
+
+class Controller:
+    """Drive a robot to `goal` (a label, a place id, (x, y), or text as `nav.parse_goal`) on a
+    learned `memory`. Call `start()` once the robot stands at its start (the memory's recurrent
+    context restarts and the localizer takes the first odometry pose as the map pose: a known
+    start), then `controller(frame) -> (v, w)` on every frame until `done`.
+
+    featurizer: frame -> features as the map was learned (`metrics.Featurizer` with the map's
+    seed). behaviours: a `BehaviourTable` (default: corridors fast with wall following, rooms
+    slow with obstacle avoidance). radius_m: the body. rate_hz: the frame rate (for the turn
+    rate). laser_angles: beam angles relative to the heading (rad); laser_max_m: the range."""
+
+    def __init__(self, memory, goal, featurizer, behaviours: BehaviourTable | None = None, radius_m: float = 0.1,
+                 rate_hz: float = 5.0, laser_angles: np.ndarray | None = None, laser_max_m: float = 10.0,
+                 off_route_m: float = 1.0, stuck_s: float = 6.0, goal_radius_m: float = 0.35,
+                 goal_depth_m: float = 0.8, max_turn_rps: float = 1.2,
+                 undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20):
+        self.memory = memory
+        self.goal = _as_goal(goal)
+        self.featurizer = featurizer
+        self.behaviours = behaviours or BehaviourTable()
+        self.radius_m = radius_m
+        self.rate_hz = rate_hz
+        if laser_angles is None:
+            from ..sim.sensors import Laser
+
+            laser_angles = Laser().angles
+        self.laser_angles = np.asarray(laser_angles, float)
+        self.laser_max_m = laser_max_m
+        self.off_route_m = off_route_m
+        self.stuck_s = stuck_s
+        self.goal_radius_m = goal_radius_m
+        self.goal_depth_m = goal_depth_m
+        self.max_turn_rps = max_turn_rps
+        self.undriven_penalty = undriven_penalty
+        self.max_replans = max_replans
+        # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
+        self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
+        self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
+        self._left = self.laser_angles > math.radians(55)
+        self._right = self.laser_angles < -math.radians(55)
+
+    # ---------------------------------------------------------------- state
+    def start(self) -> None:
+        """Restart for a new drive: fresh recurrent context, the localizer starts at the first
+        odometry pose, no plan yet."""
+        self.memory.reset_context()
+        self.status_ = Status()
+        self.plan_: Plan | None = None
+        self.plans_: list[np.ndarray] = []  # every route driven at, as polylines (map frame)
+        self.route_ = np.zeros((0, 2))
+        self.arc_ = np.zeros(1)
+        self.progress_m_ = 0.0
+        self.best_remaining_m_ = math.inf
+        self.frames_since_progress_ = 0
+        self.lost_frames_ = 0
+        self.avoid_: set[tuple[int, int]] = set()
+        self.goal_xy_: np.ndarray | None = None
+        self.log_: list[Step] = []
+        self.estimate_ = None
+
+    @property
+    def done(self) -> bool:
+        return self.status_.arrived or self.status_.failed is not None
+
+    # ---------------------------------------------------------------- planning
+    def _goal_place(self, graph, start: int) -> int | None:
+        """The goal place: for a label, the nearest by route of the places deep in its region."""
+        mem, goal = self.memory, self.goal
+        if goal["kind"] != "label":
+            return None  # plan() resolves places and positions itself
+        ids = mem.place_ids()
+        mine = mem.places_of(goal["label"])
+        if mine.size == 0:
+            return None
+        xy = mem.place_positions()
+        rows = np.searchsorted(ids, mine)
+        others = np.setdiff1d(np.arange(ids.size), rows)
+        if others.size:
+            from scipy.spatial import cKDTree
+
+            depth = cKDTree(xy[others]).query(xy[rows])[0]
+        else:
+            depth = np.full(rows.size, math.inf)
+        import networkx as nx
+
+        dist = nx.single_source_dijkstra_path_length(graph, start, weight="cost")
+        reach = np.array([dist.get(int(p), math.inf) for p in mine])
+        if not np.isfinite(reach).any():
+            return None
+        deep = depth >= min(self.goal_depth_m, float(np.max(depth[np.isfinite(reach)])))
+        cand = np.flatnonzero(deep & np.isfinite(reach))
+        return int(mine[cand[np.argmin(reach[cand])]])
+
+    def _replan(self, pose: np.ndarray, why: str) -> bool:
+        mem = self.memory
+        graph = place_graph(mem, self.undriven_penalty, self.avoid_)
+        result = None
+        # from the nearest places (the nearest may sit at a way now left out)
+        ids = mem.place_ids()
+        d = np.linalg.norm(mem.place_positions() - pose[:2], axis=1)
+        for s in ids[np.argsort(d, kind="stable")[:6]].tolist():
+            if s not in graph:
+                continue
+            target = self._goal_place(graph, s)
+            result = plan(mem, target if target is not None else self.goal, start=s, graph=graph)
+            if result.ok:
+                break
+        if (result is None or not result.ok) and self.avoid_:
+            self.avoid_.clear()  # what blocked may have been a mistake: try every way again
+            return self._replan(pose, why + " (forgetting the blocked ways)")
+        if result is None or not result.ok:
+            self.status_.failed = f"no route: {result.reason if result else 'no place near the estimate'}"
+            return False
+        if self.plan_ is not None:
+            self.status_.replans += 1
+            self.status_.reasons.append(why)
+        self.plan_ = result
+        route = np.vstack((pose[:2], mem.place_positions(result.path)))
+        self.route_ = route
+        self.arc_ = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))))
+        self.progress_m_ = 0.0
+        self.best_remaining_m_ = math.inf
+        self.frames_since_progress_ = 0
+        self.goal_xy_ = route[-1]
+        self.plans_.append(route.copy())
+        return True
+
+    def _project(self, xy: np.ndarray) -> tuple[float, float]:
+        """(arc length of the nearest route point in a window ahead of the progress, distance)."""
+        a, b = self.route_[:-1], self.route_[1:]
+        s0 = self.arc_[:-1]
+        win = np.flatnonzero((self.arc_[1:] >= self.progress_m_ - 0.5) & (s0 <= self.progress_m_ + 3.0))
+        if win.size == 0:
+            win = np.arange(len(a))
+        a, b, s0 = a[win], b[win], s0[win]
+        d = b - a
+        L2 = np.maximum((d * d).sum(1), 1e-12)
+        t = np.clip(((xy - a) * d).sum(1) / L2, 0.0, 1.0)
+        p = a + t[:, None] * d
+        dist = np.linalg.norm(p - xy, axis=1)
+        k = int(np.argmin(dist))
+        return float(s0[k] + t[k] * math.sqrt(L2[k])), float(dist[k])
+
+    def _point_at(self, s: float) -> np.ndarray:
+        s = min(max(s, 0.0), self.arc_[-1])
+        k = int(np.clip(np.searchsorted(self.arc_, s) - 1, 0, len(self.route_) - 2))
+        seg = self.arc_[k + 1] - self.arc_[k]
+        t = 0.0 if seg <= 0 else (s - self.arc_[k]) / seg
+        return self.route_[k] + t * (self.route_[k + 1] - self.route_[k])
+
+    # ---------------------------------------------------------------- the laser
+    def _free(self, scan: np.ndarray, half_width: float, phi: np.ndarray) -> np.ndarray:
+        """Free distance (m) along each relative heading phi of a tube of that half width."""
+        valid = scan < self.laser_max_m - 0.05
+        px, py = scan[valid] * self._cos_b[valid], scan[valid] * self._sin_b[valid]
+        c, s = np.cos(phi), np.sin(phi)
+        along = px[:, None] * c[None, :] + py[:, None] * s[None, :]
+        lat = np.abs(-px[:, None] * s[None, :] + py[:, None] * c[None, :])
+        hit = (lat < half_width) & (along > 0)
+        return np.where(hit, along, self.laser_max_m).min(axis=0) if px.size else np.full(phi.shape, self.laser_max_m)
+
+    def _blocked_edges(self, pose: np.ndarray, scan: np.ndarray) -> set[tuple[int, int]]:
+        """The plan's edges (and any map edge) passing near what the laser sees ahead (1.5 m,
+        +-60 degrees), in the map frame through the estimate."""
+        near = (scan < 1.5) & (np.abs(self.laser_angles) < math.radians(60))
+        if not near.any():
+            return set()
+        ang = pose[2] + self.laser_angles[near]
+        pts = pose[:2] + scan[near, None] * np.column_stack((np.cos(ang), np.sin(ang)))
+        mem = self.memory
+        edges = mem.edges()
+        links = mem.links()
+        pairs = np.unique(np.concatenate((edges, np.sort(links, axis=1))) if links.size else edges, axis=0)
+        if pairs.size == 0:
+            return set()
+        ids = mem.place_ids()
+        xy = mem.place_positions()
+        a, b = xy[np.searchsorted(ids, pairs[:, 0])], xy[np.searchsorted(ids, pairs[:, 1])]
+        # only edges near the robot can be the blocked way
+        close = np.minimum(np.linalg.norm(a - pose[:2], axis=1), np.linalg.norm(b - pose[:2], axis=1)) < 3.0
+        pairs, a, b = pairs[close], a[close], b[close]
+        d = b - a
+        L2 = np.maximum((d * d).sum(1), 1e-12)
+        t = np.clip(((pts[:, None, :] - a[None]) * d[None]).sum(2) / L2[None], 0.0, 1.0)
+        q = a[None] + t[..., None] * d[None]
+        dist = np.linalg.norm(q - pts[:, None, :], axis=2).min(axis=0)
+        return {(int(x), int(y)) for x, y in pairs[dist < self.radius_m + 0.2]}
+
+    # ---------------------------------------------------------------- one frame
+    def __call__(self, frame) -> tuple[float, float]:
+        """The command (v m/s, w rad/s) for this frame. Reads frame.odometry, frame.laser and the
+        features of frame.image/laser; nothing else of it."""
+        if self.done:
+            return 0.0, 0.0
+        mem = self.memory
+        f = self.featurizer.batch([frame])[0]
+        odo = frame.odometry
+        est = mem.localize(f, odo[:2], float(odo[2]), odometry=True)
+        self.estimate_ = est
+        pose = np.asarray(est.pose, float)
+        beh = self.behaviours(est.label)
+        event = None
+        if self.plan_ is None:
+            if not self._replan(pose, "start"):
+                return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
+            event = "plan"
+        # lost and found again: the route may be far behind
+        if not est.localized:
+            self.lost_frames_ += 1
+        else:
+            if self.lost_frames_ >= 5:
+                self._replan(pose, "relocalized after being lost")
+                event = "replan: lost"
+            self.lost_frames_ = 0
+        if self.goal_xy_ is not None and np.linalg.norm(pose[:2] - self.goal_xy_) < self.goal_radius_m:
+            self.status_.arrived = True
+            return self._log(pose, est, beh, 0.0, 0.0, "arrived")
+        s, off = self._project(pose[:2])
+        if off > self.off_route_m and est.localized:
+            self._replan(pose, f"off route by {off:.2f} m")
+            event = "replan: off route"
+            s, off = self._project(pose[:2])
+        self.progress_m_ = max(self.progress_m_, s)
+        remaining = self.arc_[-1] - self.progress_m_ + off
+        if remaining < self.best_remaining_m_ - 0.1:
+            self.best_remaining_m_ = remaining
+            self.frames_since_progress_ = 0
+        else:
+            self.frames_since_progress_ += 1
+        scan = np.asarray(frame.laser, float)
+        if self.frames_since_progress_ > self.stuck_s * self.rate_hz:
+            self.avoid_ |= self._blocked_edges(pose, scan)
+            if self.status_.replans >= self.max_replans:
+                self.status_.failed = f"blocked: no progress after {self.max_replans} replans"
+                return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
+            if not self._replan(pose, "blocked: no progress along the route"):
+                return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
+            event = "replan: blocked"
+            s, off = self._project(pose[:2])
+        target = self._point_at(s + beh.lookahead_m)
+        to_goal = float(np.linalg.norm(self.goal_xy_ - pose[:2]))
+        want = wrap_angle(math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2])
+        half = self.radius_m + beh.clearance_m
+        if beh.wall_following and abs(want) < 0.6:
+            left = scan[self._left].min() if self._left.any() else self.laser_max_m
+            right = scan[self._right].min() if self._right.any() else self.laser_max_m
+            if left < 1.5 and right < 1.5:  # between two walls: keep to the middle
+                want += float(np.clip(0.4 * (left - right), -0.25, 0.25))
+        v, w = self._command(scan, want, half, beh, to_goal, est.localized)
+        return self._log(pose, est, beh, v, w, event)
+
+    def _command(self, scan, want: float, half: float, beh: Behaviour, to_goal: float, localized: bool):
+        dt = 1.0 / self.rate_hz
+        if abs(want) > math.pi / 2:  # the way lies behind: turn on the spot
+            return 0.0, math.copysign(self.max_turn_rps, want)
+        free = self._free(scan, half, self._phi)
+        need = min(0.8, to_goal + 0.1)
+        at_want = float(self._free(scan, half, np.array([want]))[0])
+        heading = want
+        if at_want < need:
+            ok = free >= need
+            if not ok.any():
+                ok = free >= free.max() - 1e-9
+            cand = np.flatnonzero(ok)
+            heading = float(self._phi[cand[np.argmin(np.abs(self._phi[cand] - want))]])
+        w = float(np.clip(heading / dt, -self.max_turn_rps, self.max_turn_rps))
+        v = beh.speed_mps * max(0.0, math.cos(heading)) ** 2 if abs(heading) < 1.2 else 0.0
+        if not localized:
+            v *= 0.5
+        v = min(v, max(0.05, to_goal / 1.0))
+        # the motion goes along the heading after this step's turn: that way must be free
+        ahead = float(self._free(scan, self.radius_m + 0.05, np.array([w * dt]))[0])
+        v = min(v, max(0.0, (ahead - self.radius_m - 0.05) / (2 * dt)))
+        return v, w
+
+    def _log(self, pose, est, beh, v, w, event):
+        self.log_.append(Step(pose.copy(), est.label, beh.name, float(v), float(w), bool(est.localized), event))
+        return float(v), float(w)
