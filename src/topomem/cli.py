@@ -1,4 +1,4 @@
-"""The `topomem` command line: demo, map, eval, info, plot, navigate."""
+"""The `topomem` command line: demo, map, eval, info, plot, navigate, navigate-bench."""
 
 from __future__ import annotations
 
@@ -445,6 +445,69 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
         if not as_json:
             console.print(f"[red]no route:[/red] {result.reason}", soft_wrap=True, highlight=False)
         raise typer.Exit(code=1)
+
+
+# ----------------------------------------------------------------- navigate-bench (issue 10)
+MAX_TASKS = 10_000
+
+
+@app.command("navigate-bench")
+def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K] or a COLD folder with map/ and align.json"),
+                       tasks: int = typer.Option(..., "--tasks", help="number of seeded (start, goal label) tasks"),
+                       seed: int = typer.Option(0, help="seed of the tasks and of the sensors' noise"),
+                       odometry_noise: float = typer.Option(0.0, help="wheel-odometry drift level while driving (0..100)"),
+                       behaviours: Optional[Path] = typer.Option(None, help="JSON or YAML table: region label -> behaviour"),
+                       radius: float = typer.Option(0.1, help="the robot's radius, m: closer to a wall is a collision"),
+                       as_json: bool = typer.Option(False, "--json", help="print the result as JSON on stdout"),
+                       out: Optional[str] = typer.Option(None, help="folder for routes.png (planned and driven routes)")) -> None:
+    """Learn WORLD from its exploration run, then drive N seeded tasks closed loop: success_rate,
+    length_ratio, collisions, replans, ms_per_step."""
+    from .nav.behaviours import BehaviourTable
+    from .nav.bench import learn_world, navigate_bench
+
+    if not 1 <= tasks <= MAX_TASKS:
+        _fail(f"--tasks must be 1..{MAX_TASKS}, got {tasks}")
+    _check_common(seed, odometry_noise, "auto")
+    if not (math.isfinite(radius) and 0.0 < radius <= 1.0):
+        _fail(f"--radius must be a number of metres in (0, 1], got {radius}")
+    if out is not None and not out.strip():
+        _fail("--out is empty: give an output folder")
+    table = None
+    if behaviours is not None:
+        try:
+            table = BehaviourTable.load(behaviours)
+        except (FileNotFoundError, ValueError) as e:
+            _fail(str(e))
+    try:
+        with Progress(console=console, transient=True) as bar:
+            t = bar.add_task(f"learning {world}", total=None)
+            learned = learn_world(world)
+            bar.update(t, visible=False)
+            t = bar.add_task(f"driving {tasks} tasks", total=tasks)
+            result, outcomes, learned = navigate_bench(world, tasks, seed=seed, odometry_noise=odometry_noise,
+                                                       radius_m=radius, behaviours=table, world=learned,
+                                                       progress=lambda k: bar.advance(t, k))
+    except (FileNotFoundError, ValueError) as e:
+        _fail(str(e))
+    if out is not None:
+        from .nav.figures import figure_navigation
+
+        try:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            figure_navigation(learned, outcomes, Path(out) / "routes.png", table,
+                              title=f"{learned.name}: {tasks} tasks, odometry noise {odometry_noise:g}")
+        except OSError as e:
+            _fail(f"cannot write to --out {out}: {e.strerror or e}")
+    if as_json:
+        stdout.print_json(json.dumps(result))
+        return
+    lr = result["length_ratio"]
+    stdout.print(f"{result['world']}: {result['tasks']} tasks, odometry noise {odometry_noise:g}: "
+                 f"success {100 * result['success_rate']:.1f} %, length ratio "
+                 f"{'n/a' if lr is None else f'{lr:.3f}'}, {result['collisions']} collisions, "
+                 f"{result['replans']} replans, {result['ms_per_step']:.2f} ms per step (controller)")
+    for f in result["failures"]:
+        stdout.print(f"  task {f['task']} (goal {f['goal']}): {f['reason']}")
 
 
 def main() -> None:  # pragma: no cover

@@ -112,6 +112,7 @@ class Outcome:
     routes: list = field(default_factory=list)  # the planned routes (map frame)
     behaviours: list = field(default_factory=list)  # per step
     reason: str | None = None
+    replan_reasons: list = field(default_factory=list)
 
 
 def make_tasks(w: LearnedWorld, n: int, seed: int, radius_m: float) -> list[Task]:
@@ -217,7 +218,8 @@ def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int
     if ctl.status_.arrived and not success:
         reason = f"stopped in {w.true_label(end[:2])!r}, not {task.goal!r}"
     return Outcome(task, success, ctl.status_.arrived, step, robot.distance_m_, shortest, robot.collisions_,
-                   ctl.status_.replans, c_ms, s_ms, truth, ctl.plans_, [s.behaviour for s in ctl.log_], reason)
+                   ctl.status_.replans, c_ms, s_ms, truth, ctl.plans_, [s.behaviour for s in ctl.log_], reason,
+                   list(ctl.status_.reasons))
 
 
 def summarize(outcomes: list[Outcome]) -> dict:

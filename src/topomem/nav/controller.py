@@ -13,7 +13,7 @@ command (v, w). Each frame it
 4. checks the way with the laser: the free distance of a tube as wide as the body and the berth
    along candidate headings; it takes the free heading nearest the wanted one and slows for what
    is ahead; in corridors it keeps to the middle between the side walls;
-5. replans when it is lost and finds itself again, when the estimate strays more than
+5. replans when it was lost (`lost_frames_replan` frames not localized) and finds itself again, when the estimate strays more than
    `off_route_m` from the route, or when the way is blocked (no progress along the route for
    `stuck_s`): the plan's edges near what the laser sees ahead are then left out;
 6. stops inside the goal: within `goal_radius_m` of the goal place, chosen among the places of
@@ -74,7 +74,8 @@ class Controller:
                  rate_hz: float = 5.0, laser_angles: np.ndarray | None = None, laser_max_m: float = 10.0,
                  off_route_m: float = 1.0, stuck_s: float = 6.0, goal_radius_m: float = 0.35,
                  goal_depth_m: float = 0.8, max_turn_rps: float = 1.2,
-                 undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20):
+                 undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
+                 lost_frames_replan: int = 10):
         self.memory = memory
         self.goal = _as_goal(goal)
         self.featurizer = featurizer
@@ -94,6 +95,7 @@ class Controller:
         self.max_turn_rps = max_turn_rps
         self.undriven_penalty = undriven_penalty
         self.max_replans = max_replans
+        self.lost_frames_replan = lost_frames_replan
         # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
         self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
         self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
@@ -114,6 +116,7 @@ class Controller:
         self.best_remaining_m_ = math.inf
         self.frames_since_progress_ = 0
         self.lost_frames_ = 0
+        self.was_localized_ = False
         self.avoid_: set[tuple[int, int]] = set()
         self.goal_xy_: np.ndarray | None = None
         self.log_: list[Step] = []
@@ -267,9 +270,10 @@ class Controller:
             event = "plan"
         # lost and found again: the route may be far behind
         if not est.localized:
-            self.lost_frames_ += 1
+            self.lost_frames_ += 1 if self.was_localized_ else 0
         else:
-            if self.lost_frames_ >= 5:
+            self.was_localized_ = True
+            if self.lost_frames_ >= self.lost_frames_replan:
                 self._replan(pose, "relocalized after being lost")
                 event = "replan: lost"
             self.lost_frames_ = 0

@@ -1,0 +1,260 @@
+"""Closed-loop navigation: the simulated robot, the world changing under it, region behaviours,
+the controller replanning round a blocked corridor, `topomem navigate-bench`."""
+
+import copy
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from topomem import Memory
+from topomem.cli import app
+from topomem.geometry import wrap_angle
+from topomem.metrics import Featurizer, learn_pass
+from topomem.datasets.sources import Source
+from topomem.nav.behaviours import CAREFUL, CORRIDOR, BehaviourTable
+from topomem.nav.bench import LearnedWorld, Task, run_task
+from topomem.nav.controller import Controller
+from topomem.sim import GridPlanner, Laser, Odometry, Robot, build_office, tour
+from topomem.sim.motion import WallFollower, drive_path, guarded, wall_follow
+from topomem.sim.stream import simulate
+from topomem.sim.world import Room, World
+
+runner = CliRunner()
+RES = 0.05
+
+
+def rect(x0, y0, x1, y1):
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def ring_world() -> World:
+    """A ring of 1.6 m corridors round a 8 m x 4 m block: the hall along the bottom, the lab
+    along the top, a corridor on each side. Two ways from the hall to the lab."""
+    w, h = 11.2, 7.2
+    occ = np.zeros((int(round(h / RES)), int(round(w / RES))), bool)
+    occ[:2, :] = occ[-2:, :] = True
+    occ[:, :2] = occ[:, -2:] = True
+    world = World(occ, RES, np.zeros(2), [
+        Room("hall", "hall", rect(0, 0, w, 1.6)), Room("lab", "lab", rect(0, 5.6, w, h)),
+        Room("corridor", "corridor-west", rect(0, 1.6, 1.6, 5.6)),
+        Room("corridor", "corridor-east", rect(9.6, 1.6, w, 5.6))], name="ring")
+    world.block(rect(1.6, 1.6, 9.6, 5.6))  # the block in the middle
+    return world
+
+
+@pytest.fixture(scope="module")
+def ring():
+    """The ring, learned from one drive round it anticlockwise (the recorded pose)."""
+    world = ring_world()
+    loop = np.array([(0.8, 0.8), (10.4, 0.8), (10.4, 6.4), (0.8, 6.4), (0.8, 0.8), (4.0, 0.8)])
+    corners = [np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / 0.1))) for a, b in zip(loop[:-1], loop[1:])]
+    poses = drive_path(world, np.vstack(corners), start_heading=0.0)
+    times = np.arange(len(poses)) / 5.0
+    source = Source("ring", "sim", len(poses), lambda: simulate(world, times, poses, None), world)
+    mem = Memory(seed=0)
+    fz = Featurizer("auto", seed=0)
+    learned = learn_pass(mem, source, fz)
+    return LearnedWorld("ring", mem, world, fz, poses, [r.label for r in learned.records])
+
+
+# ------------------------------------------------------------------ the robot
+def test_robot_frames_are_the_simulators_along_the_same_poses():
+    """Wall following, closed loop on a sensing Robot, gives the poses of `wall_follow` and the
+    frames `simulate` renders along them."""
+    w = build_office(0)
+    start = np.array([6.0, 7.5, 0.0])
+    times, poses = wall_follow(w, start, 40)
+    robot = Robot(w, start, seed=3, radius_m=0.0)
+    policy = WallFollower(w)
+    frames = [robot.frame()]
+    for _ in range(39):
+        v, turn = policy(robot.pose_, 0.2)
+        frames.append(robot.step(guarded(w, robot.pose_, v, turn, 0.2, 0.15), turn, 0.2))
+    ref = list(simulate(w, times, poses, None, seed=3))
+    assert len(frames) == len(ref) == 40
+    for f, g in zip(frames, ref):
+        assert f.index == g.index and f.label == g.label
+        assert np.array_equal(f.pose, g.pose)
+        # noise 0: the true pose (Odometry.run leaves headings unwrapped)
+        assert f.odometry[:2] == pytest.approx(g.odometry[:2], abs=1e-9)
+        assert wrap_angle(float(f.odometry[2] - g.odometry[2])) == pytest.approx(0.0, abs=1e-9)
+        assert f.time == pytest.approx(g.time) and f.speed_mps == pytest.approx(g.speed_mps, abs=1e-9)
+        assert f.turn_rad == pytest.approx(g.turn_rad, abs=1e-12)
+        assert np.array_equal(f.image, g.image) and np.array_equal(f.laser, g.laser)
+
+
+def test_robot_stops_at_a_wall_counts_the_contact_and_drifts_with_noisy_odometry():
+    w = ring_world()
+    robot = Robot(w, (0.8, 0.8, math.pi), camera=None, laser=None, radius_m=0.2)
+    for _ in range(40):  # 8 m/s-seconds towards the west wall, 0.7 m away
+        robot.step(0.5, 0.0, 0.2)
+    assert robot.collisions_ > 0
+    assert w.clearance_at(robot.pose_[:2]) >= 0.2
+    assert robot.pose_[0] == pytest.approx(0.3, abs=0.11)  # stopped at its radius from the wall
+    assert robot.distance_m_ == pytest.approx(0.8 - robot.pose_[0], abs=1e-9)
+    # turning on the spot is never a collision
+    n = robot.collisions_
+    robot.step(0.0, 1.0, 0.2)
+    assert robot.collisions_ == n
+    # noisy odometry: seeded per frame, drifts from the truth, the same for the same seed
+    runs = []
+    for seed in (1, 1, 2):
+        r = Robot(w, (0.8, 0.8, 0.0), camera=None, laser=None, odometry=Odometry.level(1.0), seed=seed)
+        for _ in range(100):
+            r.step(0.4, 0.05, 0.2)
+        runs.append(r.odometry_.copy())
+        truth = r.pose_
+    assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0], runs[2])
+    assert 0.0 < np.linalg.norm(runs[0][:2] - truth[:2]) < 2.0
+    with pytest.raises(ValueError, match="dt"):
+        robot.step(0.1, 0.0, 0.0)
+    with pytest.raises(ValueError, match="pose"):
+        Robot(w, (0.0, 1.0))
+
+
+def test_blocking_a_region_changes_rays_clearance_and_grid_plans():
+    w = ring_world()
+    gp = GridPlanner(w, clearance_m=0.3)
+    a, b = (0.8, 3.0), (0.8, 4.5)
+    short = gp.path(a, b)
+    assert len(short) < 25  # straight up the west corridor
+    laser = Laser(noise_m=0.0)
+    before = laser.scan(w, np.array([0.8, 2.0, math.pi / 2]))[90]
+    assert w.block((0.0, 3.4, 1.6, 3.8)) > 0  # shut the west corridor
+    after = laser.scan(w, np.array([0.8, 2.0, math.pi / 2]))[90]
+    assert before > 3.0 and after == pytest.approx(1.4, abs=0.06)
+    assert w.clearance_at((0.8, 3.6)) == 0.0
+    long = gp.path(a, b)  # the planner sees the change: round the ring
+    assert len(long) > 150 and long[:, 0].max() > 9.6
+    assert w.block((0.0, 3.4, 1.6, 3.8), occupied=False) > 0  # opened again
+    assert len(gp.path(a, b)) == len(short)
+    with pytest.raises(ValueError, match="rectangle"):
+        w.block((1.0, 1.0, 0.0, 2.0))
+    with pytest.raises(ValueError, match="outline"):
+        w.block([[0, 0], [1, 1]])
+
+
+# ------------------------------------------------------------------ behaviours
+def test_behaviour_table_defaults_and_a_users_file(tmp_path):
+    t = BehaviourTable()
+    assert t("corridor") == CORRIDOR and t("CR-A") == CORRIDOR and t("corridor-main") == CORRIDOR
+    assert t("office-3") == CAREFUL and t("2PO1-A") == CAREFUL and t(None) == CAREFUL
+    assert t("DW-1").name == "doorway"
+    spec = {"behaviours": {"sprint": {"speed_mps": 0.8, "lookahead_m": 1.5, "clearance_m": 0.1,
+                                      "wall_following": True}},
+            "regions": {"lab": "sprint", "*": "obstacle-avoidance"}}
+    (tmp_path / "b.json").write_text(json.dumps(spec))
+    (tmp_path / "b.yaml").write_text("behaviours:\n  sprint: {speed_mps: 0.8, lookahead_m: 1.5, clearance_m: 0.1, "
+                                     "wall_following: true}\nregions:\n  lab: sprint\n  '*': obstacle-avoidance\n")
+    for f in ("b.json", "b.yaml"):
+        u = BehaviourTable.load(tmp_path / f)
+        assert u("lab").speed_mps == 0.8 and u("corridor") == CAREFUL
+        assert BehaviourTable.from_dict(u.to_dict())("lab") == u("lab")
+    bad = [({"regions": {"lab": "sprint"}}, "does not define"),
+           ({"regions": {"lab": "obstacle-avoidance"}}, "default"),
+           ({"behaviours": {"x": {"speed_mps": 0, "lookahead_m": 1, "clearance_m": 0.1, "wall_following": True}},
+             "regions": {"*": "x"}}, "speed_mps"),
+           ({"behaviours": {"x": {"speed_mps": 0.3, "lookahead_m": 1, "clearance_m": 0.1}}, "regions": {"*": "x"}},
+            "lacks wall_following"),
+           ({"behaviours": {"x": {"speed_mps": 0.3, "lookahead_m": 1, "clearance_m": 0.1, "wall_following": "yes",
+                                  }}, "regions": {"*": "x"}}, "true or false"),
+           ({"regions": {"*": "obstacle-avoidance"}, "extra": 1}, "unknown key"),
+           ([1, 2], "mapping")]
+    for data, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            BehaviourTable.from_dict(data)
+    (tmp_path / "broken.yaml").write_text("regions: [unclosed")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        BehaviourTable.load(tmp_path / "broken.yaml")
+    with pytest.raises(FileNotFoundError):
+        BehaviourTable.load(tmp_path / "missing.json")
+
+
+def test_behaviours_switch_at_region_boundaries(ring):
+    """Hall -> lab by the west corridor: fast wall following in the corridor, slow obstacle
+    avoidance in the hall and the lab, switching where the robot crosses between them."""
+    o = run_task(ring, Task(np.array([3.5, 0.8, math.pi]), "lab"), seed=1)
+    assert o.success and o.collisions == 0
+    t = o.truth[: len(o.behaviours)]
+    true = [ring.world.label_at(p[:2]) for p in t]
+    inside = np.array([ring.world.clearance_at(p[:2]) > 0 for p in t])
+    beh = np.array(o.behaviours)
+    corridor = np.array([lab == "corridor" for lab in true]) & (t[:, 1] > 2.4) & (t[:, 1] < 4.8) & inside
+    rooms = np.array([lab in ("hall", "lab") for lab in true]) & ((t[:, 1] < 1.0) | (t[:, 1] > 6.2)) & inside
+    assert corridor.sum() > 10 and rooms.sum() > 10
+    assert np.mean(beh[corridor] == CORRIDOR.name) > 0.9
+    assert np.mean(beh[rooms] == CAREFUL.name) > 0.9
+    # the switches happen near the boundaries (y = 1.6 and 5.6), not in the middle of a region
+    switch = np.flatnonzero(beh[1:] != beh[:-1]) + 1
+    assert len(switch) >= 2
+    assert all(min(abs(t[k, 1] - 1.6), abs(t[k, 1] - 5.6)) < 0.8 for k in switch)
+    # and the controller honours them: its speed never exceeds the region's behaviour's
+    speed = {CORRIDOR.name: CORRIDOR.speed_mps, CAREFUL.name: CAREFUL.speed_mps, "doorway": 0.2}
+    driven = np.linalg.norm(np.diff(o.truth[:, :2], axis=0), axis=1) * 5.0  # step k: after frame k
+    assert np.all(driven <= np.array([speed[b] for b in beh[: len(driven)]]) + 1e-6)
+    assert driven[corridor[: len(driven)]].max() > CAREFUL.speed_mps + 0.1
+
+
+# ------------------------------------------------------------------ the controller
+def test_blocked_corridor_mid_task_replans_and_arrives(ring):
+    """Hall -> lab: the way by the west corridor is shorter; it is shut while the robot drives
+    it. The robot must find the way blocked, replan round the east side and still arrive."""
+    world = ring.world
+    shut = (0.0, 3.4, 1.6, 3.8)
+
+    def close_door(robot, step):
+        if step == 15:
+            world.block(shut)
+
+    try:
+        free = run_task(ring, Task(np.array([3.5, 0.8, math.pi]), "lab"), seed=2)
+        assert free.success and free.truth[:, 0].max() < 5.0  # the short way: west
+        o = run_task(ring, Task(np.array([3.5, 0.8, math.pi]), "lab"), seed=2, change=close_door)
+    finally:
+        world.block(shut, occupied=False)
+    assert o.success, o.reason
+    assert o.collisions == 0
+    assert o.replans >= 1 and any("blocked" in r for r in o.replan_reasons)
+    assert o.truth[:, 0].max() > 9.6  # it went round by the east corridor
+    assert len(o.routes) >= 2 and o.routes[-1][:, 0].max() > 9.0
+
+
+def test_controller_never_reads_the_frames_truth(ring):
+    """The same drive from frames whose true pose and label are hidden (NaN, None) or present:
+    identical commands."""
+    def drive(hide):
+        robot = Robot(ring.world, (3.5, 0.8, 0.0), seed=4)
+        ctl = Controller(copy.deepcopy(ring.memory), "lab", ring.featurizer)  # the same localizer state
+        ctl.start()
+        frame, out = robot.frame(), []
+        for _ in range(30):
+            f = dataclasses.replace(frame, pose=np.full(3, np.nan), label=None) if hide else frame
+            v, w = ctl(f)
+            out.append((v, w))
+            frame = robot.step(v, w, 0.2)
+        return np.array(out)
+
+    a, b = drive(True), drive(False)
+    assert np.all(np.isfinite(a)) and np.array_equal(a, b)
+
+
+def test_unknown_goal_label_fails_cleanly(ring):
+    o = run_task(ring, Task(np.array([3.5, 0.8, 0.0]), "kitchen"), seed=1, max_steps=20)
+    assert not o.success and o.steps == 0 and "unknown label" in o.reason
+
+
+# ------------------------------------------------------------------ the command
+def test_navigate_bench_cli_errors(tmp_path):
+    r = runner.invoke(app, ["navigate-bench", "sim:office", "--tasks", "0"])
+    assert r.exit_code == 2 and "--tasks" in r.output
+    r = runner.invoke(app, ["navigate-bench", "sim:office", "--tasks", "2", "--odometry-noise", "-1"])
+    assert r.exit_code == 2 and "--odometry-noise" in r.output
+    r = runner.invoke(app, ["navigate-bench", str(tmp_path / "nowhere"), "--tasks", "1"])
+    assert r.exit_code == 2 and "nowhere" in r.output
+    (tmp_path / "t.json").write_text(json.dumps({"regions": {"lab": "obstacle-avoidance"}}))
+    r = runner.invoke(app, ["navigate-bench", "sim:office", "--tasks", "1", "--behaviours", str(tmp_path / "t.json")])
+    assert r.exit_code == 2 and "default" in r.output
