@@ -73,9 +73,9 @@ class Controller:
     def __init__(self, memory, goal, featurizer, behaviours: BehaviourTable | None = None, radius_m: float = 0.1,
                  rate_hz: float = 5.0, laser_angles: np.ndarray | None = None, laser_max_m: float = 10.0,
                  off_route_m: float = 1.0, stuck_s: float = 6.0, goal_radius_m: float = 0.35,
-                 goal_depth_m: float = 0.8, max_turn_rps: float = 1.2,
+                 goal_depth_m: float = 1.2, max_turn_rps: float = 1.2,
                  undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
-                 lost_frames_replan: int = 10):
+                 lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8):
         self.memory = memory
         self.goal = _as_goal(goal)
         self.featurizer = featurizer
@@ -96,6 +96,8 @@ class Controller:
         self.undriven_penalty = undriven_penalty
         self.max_replans = max_replans
         self.lost_frames_replan = lost_frames_replan
+        self.block_tol_m = block_tol_m
+        self.block_points = block_points
         # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
         self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
         self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
@@ -116,6 +118,7 @@ class Controller:
         self.best_remaining_m_ = math.inf
         self.frames_since_progress_ = 0
         self.lost_frames_ = 0
+        self.blocked_frames_ = 0
         self.was_localized_ = False
         self.avoid_: set[tuple[int, int]] = set()
         self.goal_xy_: np.ndarray | None = None
@@ -223,32 +226,49 @@ class Controller:
         hit = (lat < half_width) & (along > 0)
         return np.where(hit, along, self.laser_max_m).min(axis=0) if px.size else np.full(phi.shape, self.laser_max_m)
 
-    def _blocked_edges(self, pose: np.ndarray, scan: np.ndarray) -> set[tuple[int, int]]:
-        """The plan's edges (and any map edge) passing near what the laser sees ahead (1.5 m,
-        +-60 degrees), in the map frame through the estimate."""
-        near = (scan < 1.5) & (np.abs(self.laser_angles) < math.radians(60))
-        if not near.any():
-            return set()
+    def _points(self, pose: np.ndarray, scan: np.ndarray, max_m: float) -> np.ndarray:
+        """The laser's returns nearer than max_m, in the map frame through the estimate (P x 2)."""
+        near = scan < min(max_m, self.laser_max_m - 0.05)
         ang = pose[2] + self.laser_angles[near]
-        pts = pose[:2] + scan[near, None] * np.column_stack((np.cos(ang), np.sin(ang)))
+        return pose[:2] + scan[near, None] * np.column_stack((np.cos(ang), np.sin(ang)))
+
+    def _route_blockers(self, pose: np.ndarray, scan: np.ndarray, tol_m: float) -> np.ndarray:
+        """The laser returns (map frame, within 2.5 m) that shut the route ahead (its next 2.5 m
+        from the progress): within tol_m of it on both sides, at least 3 a side, as a wall
+        across the way has; a wall the route passes close to lies on one side only."""
+        pts = self._points(pose, scan, 2.5)
+        s0, s1 = self.arc_[:-1], self.arc_[1:]
+        ahead = np.flatnonzero((s1 >= self.progress_m_) & (s0 <= self.progress_m_ + 2.5))
+        if pts.size == 0 or ahead.size == 0:
+            return np.zeros((0, 2))
+        a, b = self.route_[ahead], self.route_[ahead + 1]
+        dist = _segment_distance(pts, a, b)
+        k = dist.argmin(axis=1)
+        near = dist[np.arange(len(pts)), k] < tol_m
+        d = b[k] - a[k]
+        side = np.sign(d[:, 0] * (pts[:, 1] - a[k, 1]) - d[:, 1] * (pts[:, 0] - a[k, 0]))
+        if np.count_nonzero(near & (side > 0)) < 3 or np.count_nonzero(near & (side < 0)) < 3:
+            return np.zeros((0, 2))
+        return pts[near]
+
+    def _edges_near(self, pts: np.ndarray, pose: np.ndarray) -> set[tuple[int, int]]:
+        """The map's edges (GWR edges and driven links) passing within the body and 0.15 m of
+        any of the points: the ways through what the laser saw."""
+        if pts.size == 0:
+            return set()
         mem = self.memory
-        edges = mem.edges()
-        links = mem.links()
+        edges, links = mem.edges(), mem.links()
         pairs = np.unique(np.concatenate((edges, np.sort(links, axis=1))) if links.size else edges, axis=0)
         if pairs.size == 0:
             return set()
-        ids = mem.place_ids()
-        xy = mem.place_positions()
+        ids, xy = mem.place_ids(), mem.place_positions()
         a, b = xy[np.searchsorted(ids, pairs[:, 0])], xy[np.searchsorted(ids, pairs[:, 1])]
-        # only edges near the robot can be the blocked way
-        close = np.minimum(np.linalg.norm(a - pose[:2], axis=1), np.linalg.norm(b - pose[:2], axis=1)) < 3.0
+        close = np.minimum(np.linalg.norm(a - pose[:2], axis=1), np.linalg.norm(b - pose[:2], axis=1)) < 4.0
         pairs, a, b = pairs[close], a[close], b[close]
-        d = b - a
-        L2 = np.maximum((d * d).sum(1), 1e-12)
-        t = np.clip(((pts[:, None, :] - a[None]) * d[None]).sum(2) / L2[None], 0.0, 1.0)
-        q = a[None] + t[..., None] * d[None]
-        dist = np.linalg.norm(q - pts[:, None, :], axis=2).min(axis=0)
-        return {(int(x), int(y)) for x, y in pairs[dist < self.radius_m + 0.2]}
+        if pairs.size == 0:
+            return set()
+        dist = _segment_distance(pts, a, b).min(axis=0)
+        return {(int(x), int(y)) for x, y in pairs[dist < self.radius_m + 0.15]}
 
     # ---------------------------------------------------------------- one frame
     def __call__(self, frame) -> tuple[float, float]:
@@ -293,8 +313,22 @@ class Controller:
         else:
             self.frames_since_progress_ += 1
         scan = np.asarray(frame.laser, float)
-        if self.frames_since_progress_ > self.stuck_s * self.rate_hz:
-            self.avoid_ |= self._blocked_edges(pose, scan)
+        # the laser sees the way ahead shut (many returns on the route itself, several frames)
+        blockers = self._route_blockers(pose, scan, self.block_tol_m) if est.localized else np.zeros((0, 2))
+        self.blocked_frames_ = self.blocked_frames_ + 1 if len(blockers) >= self.block_points else 0
+        if self.blocked_frames_ >= 3:
+            self.blocked_frames_ = 0
+            self.avoid_ |= self._edges_near(blockers, pose)
+            if self.status_.replans >= self.max_replans:
+                self.status_.failed = f"blocked: still after {self.max_replans} replans"
+                return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
+            if not self._replan(pose, "blocked: the laser sees the route ahead shut"):
+                return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
+            event = "replan: blocked"
+            s, off = self._project(pose[:2])
+        elif self.frames_since_progress_ > self.stuck_s * self.rate_hz:
+            # no progress for long: leave out the ways near what stands around the route ahead
+            self.avoid_ |= self._edges_near(self._route_blockers(pose, scan, 0.35), pose)
             if self.status_.replans >= self.max_replans:
                 self.status_.failed = f"blocked: no progress after {self.max_replans} replans"
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
@@ -341,3 +375,12 @@ class Controller:
     def _log(self, pose, est, beh, v, w, event):
         self.log_.append(Step(pose.copy(), est.label, beh.name, float(v), float(w), bool(est.localized), event))
         return float(v), float(w)
+
+
+def _segment_distance(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance (P x S) from each point to each segment a -> b."""
+    d = b - a
+    L2 = np.maximum((d * d).sum(1), 1e-12)
+    t = np.clip(((pts[:, None, :] - a[None]) * d[None]).sum(2) / L2[None], 0.0, 1.0)
+    q = a[None] + t[..., None] * d[None]
+    return np.linalg.norm(q - pts[:, None, :], axis=2)
