@@ -176,7 +176,10 @@ def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int
              keep_images: bool = False) -> Outcome:
     """Drive one task closed loop. `change(robot, step)` may alter the world while the robot
     runs (e.g. block a corridor at some step). The controller sees frames without their true
-    pose and label."""
+    pose and label. It drives on a copy of the memory (localizing moves its recurrent context
+    and the localizer's random state), so a task's result does not depend on the tasks before."""
+    import copy
+
     from ..sim.robot import Robot
     from ..sim.sensors import Laser, Odometry
 
@@ -184,7 +187,7 @@ def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int
     odo = Odometry.level(odometry_noise) if odometry_noise else Odometry()
     laser = Laser()
     robot = Robot(world, task.start, laser=laser, odometry=odo, seed=seed, radius_m=radius_m)
-    ctl = Controller(w.memory, {"kind": "label", "label": task.goal}, w.featurizer, behaviours=behaviours,
+    ctl = Controller(copy.deepcopy(w.memory), {"kind": "label", "label": task.goal}, w.featurizer, behaviours=behaviours,
                      radius_m=radius_m, rate_hz=RATE_HZ, laser_angles=laser.angles, laser_max_m=laser.max_range_m)
     ctl.start()
     if max_steps is None:

@@ -75,7 +75,8 @@ class Controller:
                  off_route_m: float = 1.0, stuck_s: float = 6.0, goal_radius_m: float = 0.35,
                  goal_depth_m: float = 1.2, max_turn_rps: float = 1.2,
                  undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
-                 lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8):
+                 lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8,
+                 cooldown_s: float = 10.0):
         self.memory = memory
         self.goal = _as_goal(goal)
         self.featurizer = featurizer
@@ -98,6 +99,7 @@ class Controller:
         self.lost_frames_replan = lost_frames_replan
         self.block_tol_m = block_tol_m
         self.block_points = block_points
+        self.cooldown_s = cooldown_s
         # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
         self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
         self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
@@ -119,6 +121,9 @@ class Controller:
         self.frames_since_progress_ = 0
         self.lost_frames_ = 0
         self.blocked_frames_ = 0
+        self.blocked_replans_ = 0
+        self.block_cooldown_ = 0
+        self.last_free_m_ = math.inf
         self.was_localized_ = False
         self.avoid_: set[tuple[int, int]] = set()
         self.goal_xy_: np.ndarray | None = None
@@ -131,17 +136,22 @@ class Controller:
 
     # ---------------------------------------------------------------- planning
     def _goal_place(self, graph, start: int) -> int | None:
-        """The goal place: for a label, the nearest by route of the places deep in its region."""
+        """The goal place: for a label, the nearest by route of the places deep in its region
+        (places whose own label and whose region both carry it, when there are such; depth is
+        the distance to the nearest place whose own label is another)."""
         mem, goal = self.memory, self.goal
         if goal["kind"] != "label":
             return None  # plan() resolves places and positions itself
         ids = mem.place_ids()
-        mine = mem.places_of(goal["label"])
+        region = mem.places_of(goal["label"])
+        own = mem.places_of(goal["label"], by="place")
+        both = np.intersect1d(region, own)
+        mine = both if both.size else region
         if mine.size == 0:
             return None
         xy = mem.place_positions()
         rows = np.searchsorted(ids, mine)
-        others = np.setdiff1d(np.arange(ids.size), rows)
+        others = np.setdiff1d(np.arange(ids.size), np.searchsorted(ids, np.union1d(own, mine)))
         if others.size:
             from scipy.spatial import cKDTree
 
@@ -173,7 +183,10 @@ class Controller:
             if result.ok:
                 break
         if (result is None or not result.ok) and self.avoid_:
-            self.avoid_.clear()  # what blocked may have been a mistake: try every way again
+            # what blocked may have been a mistake: try every way again, and trust the laser's
+            # block test again only after a while
+            self.avoid_.clear()
+            self.block_cooldown_ = int(self.cooldown_s * self.rate_hz)
             return self._replan(pose, why + " (forgetting the blocked ways)")
         if result is None or not result.ok:
             self.status_.failed = f"no route: {result.reason if result else 'no place near the estimate'}"
@@ -314,13 +327,17 @@ class Controller:
             self.frames_since_progress_ += 1
         scan = np.asarray(frame.laser, float)
         # the laser sees the way ahead shut (many returns on the route itself, several frames)
-        blockers = self._route_blockers(pose, scan, self.block_tol_m) if est.localized else np.zeros((0, 2))
+        self.block_cooldown_ = max(0, self.block_cooldown_ - 1)
+        # only when the way to the lookahead point is obstructed within 1 m (the robot is held up)
+        test = est.localized and self.block_cooldown_ == 0 and self.last_free_m_ < 1.0
+        blockers = self._route_blockers(pose, scan, self.block_tol_m) if test else np.zeros((0, 2))
         self.blocked_frames_ = self.blocked_frames_ + 1 if len(blockers) >= self.block_points else 0
         if self.blocked_frames_ >= 3:
             self.blocked_frames_ = 0
             self.avoid_ |= self._edges_near(blockers, pose)
-            if self.status_.replans >= self.max_replans:
-                self.status_.failed = f"blocked: still after {self.max_replans} replans"
+            self.blocked_replans_ += 1
+            if self.blocked_replans_ > self.max_replans:
+                self.status_.failed = f"blocked: still after {self.max_replans} replans for a blocked way"
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
             if not self._replan(pose, "blocked: the laser sees the route ahead shut"):
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
@@ -329,8 +346,9 @@ class Controller:
         elif self.frames_since_progress_ > self.stuck_s * self.rate_hz:
             # no progress for long: leave out the ways near what stands around the route ahead
             self.avoid_ |= self._edges_near(self._route_blockers(pose, scan, 0.35), pose)
-            if self.status_.replans >= self.max_replans:
-                self.status_.failed = f"blocked: no progress after {self.max_replans} replans"
+            self.blocked_replans_ += 1
+            if self.blocked_replans_ > self.max_replans:
+                self.status_.failed = f"blocked: no progress after {self.max_replans} replans for a blocked way"
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
             if not self._replan(pose, "blocked: no progress along the route"):
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
@@ -351,10 +369,12 @@ class Controller:
     def _command(self, scan, want: float, half: float, beh: Behaviour, to_goal: float, localized: bool):
         dt = 1.0 / self.rate_hz
         if abs(want) > math.pi / 2:  # the way lies behind: turn on the spot
+            self.last_free_m_ = math.inf
             return 0.0, math.copysign(self.max_turn_rps, want)
         free = self._free(scan, half, self._phi)
         need = min(0.8, to_goal + 0.1)
         at_want = float(self._free(scan, half, np.array([want]))[0])
+        self.last_free_m_ = at_want
         heading = want
         if at_want < need:
             ok = free >= need
