@@ -147,6 +147,25 @@ def test_shortest_way_round_the_loop_both_directions(loop_map):
     assert all(s["dx_m"] < 0 for s in back.actions)
 
 
+def test_avoided_edges_send_the_route_the_long_way(loop_map):
+    """A way found blocked (`avoid`): leaving one edge of the short side out sends the route
+    round the other three sides, and never through that edge."""
+    mem = loop_map
+    a, b = mem.nearest_place(0, 0), mem.nearest_place(4, 0)
+    short = plan(mem, b, start=a)
+    cut = (short.path[len(short.path) // 2], short.path[len(short.path) // 2 + 1])
+    g = place_graph(mem, avoid=[cut[::-1]])  # either order
+    assert not g.has_edge(*cut) and g.number_of_edges() == place_graph(mem).number_of_edges() - 1
+    # every edge of the short side is left out: the long way round (about 10 m)
+    side = list(zip(short.path[:-1], short.path[1:]))
+    near = [(x, y) for x, y in place_graph(mem).edges() if np.abs(mem.place_positions([x, y])[:, 1]).max() < 0.3
+            and 0.3 < mem.place_position(x)[0] < 3.7]
+    long = plan(mem, b, start=a, avoid=side + near)
+    assert long.ok and 9.0 < long.length_m < 11.5
+    assert np.any(mem.place_positions(long.path)[:, 1] > 2.5)  # by the far side
+    assert not ({tuple(sorted(e)) for e in zip(long.path[:-1], long.path[1:])} & {tuple(sorted(e)) for e in side + near})
+
+
 def test_label_goal_takes_the_nearest_place_of_the_label(loop_map):
     mem = loop_map
     p = plan(mem, "office", start=(0.0, 0.0))
