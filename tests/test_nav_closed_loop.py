@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from topomem import Memory
@@ -44,6 +46,9 @@ def ring_world() -> World:
         Room("corridor", "corridor-east", rect(9.6, 1.6, w, 5.6))], name="ring")
     world.block(rect(1.6, 1.6, 9.6, 5.6))  # the block in the middle
     return world
+
+
+RING = ring_world()
 
 
 @pytest.fixture(scope="module")
@@ -258,3 +263,41 @@ def test_navigate_bench_cli_errors(tmp_path):
     (tmp_path / "t.json").write_text(json.dumps({"regions": {"lab": "obstacle-avoidance"}}))
     r = runner.invoke(app, ["navigate-bench", "sim:office", "--tasks", "1", "--behaviours", str(tmp_path / "t.json")])
     assert r.exit_code == 2 and "default" in r.output
+
+
+def test_navigate_bench_cli_json_keys_and_figure(ring, tmp_path, monkeypatch):
+    """The command on the ring (learned once by the fixture): the issue's JSON keys, a figure,
+    and the same result for the same seed."""
+    import topomem.nav.bench as bench
+
+    monkeypatch.setattr(bench, "learn_world", lambda spec, **kw: ring)
+    runs = [runner.invoke(app, ["navigate-bench", "sim:office", "--tasks", "2", "--seed", "3", "--json",
+                                "--out", str(tmp_path / "out")]) for _ in range(2)]
+    for r in runs:
+        assert r.exit_code == 0, r.output
+    d = json.loads(runs[0].output)
+    assert {"success_rate", "length_ratio", "collisions", "replans", "ms_per_step"} <= set(d)
+    assert d["tasks"] == 2 and 0.0 <= d["success_rate"] <= 1.0 and d["collisions"] == 0
+    e = json.loads(runs[1].output)
+    for k in ("success_rate", "length_ratio", "collisions", "replans", "steps"):
+        assert d[k] == e[k]  # deterministic for a seed (timings aside)
+    assert (tmp_path / "out" / "routes.png").stat().st_size > 10_000
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(-0.3, 1.0), st.floats(-2.0, 2.0)), min_size=1, max_size=60),
+       st.floats(0.05, 0.3))
+def test_no_command_stream_drives_the_robot_into_a_wall(commands, radius):
+    """Whatever it is told, the robot's body never overlaps an occupied cell; every refused move
+    is a counted collision and leaves the position where it was."""
+    w = RING
+    robot = Robot(w, (0.8, 0.8, 0.3), camera=None, laser=None, radius_m=radius)
+    for v, turn in commands:
+        before = robot.pose_.copy()
+        n = robot.collisions_
+        robot.move(v, turn, 0.2)
+        assert w.clearance_at(robot.pose_[:2]) >= radius
+        if robot.collisions_ > n:
+            assert np.array_equal(robot.pose_[:2], before[:2])
+        else:
+            assert np.hypot(*(robot.pose_[:2] - before[:2])) == pytest.approx(abs(v) * 0.2, abs=1e-9)

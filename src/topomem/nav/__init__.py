@@ -1,5 +1,9 @@
-"""Navigation on the learned map: plans over the memory's places (docs/navigation.md)."""
+"""Navigation on the learned map: plans over the memory's places, region behaviours and the
+closed-loop controller (docs/navigation.md)."""
 
+from .behaviours import Behaviour, BehaviourTable
+from .controller import Controller
 from .planner import DEFAULT_UNDRIVEN_PENALTY, Plan, parse_goal, place_graph, plan, playback
 
-__all__ = ["Plan", "plan", "parse_goal", "place_graph", "playback", "DEFAULT_UNDRIVEN_PENALTY"]
+__all__ = ["Plan", "plan", "parse_goal", "place_graph", "playback", "DEFAULT_UNDRIVEN_PENALTY",
+           "Behaviour", "BehaviourTable", "Controller"]
