@@ -292,7 +292,7 @@ class Controller:
         mem = self.memory
         f = self.featurizer.batch([frame])[0]
         odo = frame.odometry
-        est = mem.localize(f, odo[:2], float(odo[2]), odometry=True)
+        est = mem.localize(f, odo[:2], float(odo[2]), odometry=True, laser=frame.laser)  # scan odometry
         self.estimate_ = est
         pose = np.asarray(est.pose, float)
         beh = self.behaviours(est.label)
