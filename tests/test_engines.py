@@ -19,6 +19,8 @@ from topomem import Memory, MemoryParams
 from topomem.irkm import IRKM, default_engine
 from topomem.params import LayerParams
 
+from test_memory import assert_same_map
+
 
 @contextmanager
 def engine(name):
@@ -124,3 +126,191 @@ def test_engine_choice_is_checked(monkeypatch):
     assert default_engine() == "numba32"
     with pytest.raises(ValueError, match="engine"):
         IRKM(LayerParams(), 3, 0, engine="cuda")
+
+
+# ------------------------------------------------------------------ the position bound
+# numba32 skips the blocks of four slots whose box of positions puts every node's energy at or
+# above _kernels.BOUND_T, where exp(-T) is exactly 0.0: with and without it, everything must be
+# the same bit for bit.
+
+@contextmanager
+def bound(on):
+    old = IRKM.position_bound
+    IRKM.position_bound = on
+    try:
+        yield
+    finally:
+        IRKM.position_bound = old
+
+
+def wide_stream(seed, n, dim, labelled, step_m):
+    """A walk of `step_m` per frame (far beyond the bound's 8.6 m radius within a few hundred
+    frames), features a smooth function of the walk."""
+    rng = np.random.default_rng(seed)
+    walk = np.cumsum(rng.normal(0, step_m, (n, 2)), axis=0)
+    proj = rng.normal(0, 0.5, (dim, 2))
+    feats = np.cos(walk @ proj.T + np.arange(dim))
+    labels = [str(int(p[0] // 5)) if rng.random() < labelled else None for p in walk]
+    return feats, walk, labels
+
+
+def run_events(frames, params, seed, moves):
+    """Observe the frames; at given frames move some places (as loop closure does) or remove one,
+    so that the boxes must follow insertion, adaptation, moves and removal."""
+    with engine("numba32"):
+        mem = Memory(params, seed=seed)
+        ests = []
+        for k, (f, p, z) in enumerate(zip(*frames)):
+            ests.append(mem.observe(f, p, label=z))
+            if k in moves and mem.episodic.n_nodes > 4:
+                ep = mem.episodic
+                live = ep.live_slots()
+                kind, amount = moves[k]
+                if kind == "move":
+                    pick = live[:: max(1, live.size // 5)]
+                    ep.move_places(pick, ep.positions(pick) + amount)
+                else:
+                    ep.remove(int(live[int(amount) % live.size]))
+        loc = [mem.localize(f, p) for f, p in zip(frames[0][::5], frames[1][::5])]
+    return mem, ests, loc
+
+
+def assert_identical(a, b):
+    (ma, ea, la), (mb, eb, lb) = a, b
+    for x, y in zip(ea + la, eb + lb):
+        assert (x.episodic_node, x.semantic_node, x.label, x.inserted) == (y.episodic_node, y.semantic_node, y.label, y.inserted)
+        assert x.activity == y.activity and x.semantic_activity == y.semantic_activity
+        assert np.array_equal(x.position, y.position)
+    assert_same_map(ma, mb)
+    for la_, lb_ in ((ma.episodic, mb.episodic), (ma.semantic, mb.semantic)):
+        n = la_.high_
+        assert np.array_equal(la_.kernel_[:n], lb_.kernel_[:n]) and np.array_equal(la_.sqnorm_[:n], lb_.sqnorm_[:n])
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    n=st.integers(3, 220),
+    dim=st.integers(1, 24),
+    labelled=st.floats(0, 1),
+    step_m=st.sampled_from([0.05, 0.5, 3.0]),
+    scale=st.sampled_from([0.05, 0.15, 0.5]),
+    context=st.sampled_from(["none", "features", "all"]),
+    replay=st.sampled_from(["recent", "off"]),
+    events=st.dictionaries(st.integers(0, 220), st.tuples(st.sampled_from(["move", "remove"]),
+                                                          st.floats(-30, 30)), max_size=6),
+)
+def test_position_bound_is_bit_exact(seed, n, dim, labelled, step_m, scale, context, replay, events):
+    layer = LayerParams(context=context, rho_r=0.3, tau_b=0.9, sigma2=5.0)
+    params = MemoryParams(episodic=layer, semantic=layer, replay=replay, batch_size=7, position_scale_m=scale)
+    frames = wide_stream(seed, n, dim, labelled, step_m)
+    with bound(False):
+        plain = run_events(frames, params, seed, events)
+    with bound(True):
+        bounded = run_events(frames, params, seed, events)
+    assert_identical(plain, bounded)
+    bounded[0].check_consistency()
+    assert plain[0].episodic.scan_rows_ == plain[0].episodic.scan_slots_
+
+
+def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
+    """On a long corridor most places lie beyond the bound and are not computed; a frame far from
+    every place (a jump of 100 m) makes the pass compute them all, and decides as without it."""
+    frames = wide_stream(3, 600, 16, 1.0, 0.0)
+    walk = np.column_stack((np.arange(600) * 0.1, np.zeros(600)))  # 60 m straight
+    frames = (frames[0], walk, frames[2])
+    far = (np.concatenate((frames[0], frames[0][:1])), np.vstack((walk, [[160.0, 0.0]])), frames[2] + [None])
+    with bound(False):
+        plain = run_events(far, MemoryParams(), 0, {})
+    with bound(True):
+        bounded = run_events(far, MemoryParams(), 0, {})
+    assert_identical(plain, bounded)
+    ep = bounded[0].episodic
+    assert ep.scan_rows_ < 0.5 * ep.scan_slots_  # most of the corridor is beyond 8.6 m
+    # the jump: nothing within the bound, so every block was computed and the winner is the
+    # place nearest the jump, as without the bound
+    assert bounded[1][600].episodic_node == plain[1][600].episodic_node
+
+
+def test_bounded_scan_matches_the_full_pass_on_random_layers():
+    """The kernel itself, on layers with dead slots, sizes not a multiple of four, K(t-1) mixed
+    0 and not, queries near nodes and far from all of them."""
+    from topomem import irkm
+
+    k_ = irkm._kernels
+    rng = np.random.default_rng(11)
+    skipped = 0
+    for trial in range(30):
+        nf = int(rng.integers(1, 40))
+        ctx = int(rng.choice([0, nf, nf + 2]))
+        net = random_layer(rng, int(rng.integers(3, 300)), nf, "numba32", ctx)
+        for s in rng.choice(net.live_slots(), size=3, replace=False):
+            net.remove(int(s))
+        net.kernel_[: net.high_] *= rng.random(net.high_) < 0.5
+        p = net.params
+        for k in range(20):
+            x = net.weights_[int(rng.choice(net.live_slots()))] + rng.normal(0, 0.3, net.dim)
+            if k % 5 == 0:
+                x[nf:] += 1000.0  # far from every node: the fallback
+            prev = int(rng.choice(net.live_slots())) if ctx else -1
+            out = []
+            for on in (False, True):
+                kern = net.kernel_.copy()
+                r = k_.scan(x, prev, p.beta, net.dim, net.context_dims, net._norm_weights, net._low_cols, net._hi_cols,
+                            net.state_, net.low_, net.lown_, net.hi_, net.alive_, kern, net.high_, net._q, net._qlow,
+                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, on, net._tarr, net._skip)
+                out.append((r, kern))
+            (r0, k0), (r1, k1) = out
+            assert r0[:3] == r1[:3]
+            assert np.array_equal(k0, k1)
+            skipped += r1[3] < r0[3]
+    assert skipped > 100  # positions up to 30 m apart: the bound prunes most queries
+
+
+def test_stale_box_is_caught():
+    """A planted bug: a place moved without its box following. The bounded pass then skips it
+    where it now lies and picks another place, which the comparison with the full pass shows (so
+    the tests above would catch a move that skipped refresh)."""
+    from topomem import irkm
+
+    rng = np.random.default_rng(5)
+    net = random_layer(rng, 200, 8, "numba32", 0)
+    j = int(net.live_slots()[10])
+    mates = net.hi_[4 * (j // 4): 4 * (j // 4) + 4]
+    # a node further than 10 m (in l_p units) from j's block mates; j moves onto its position
+    far = [int(s) for s in net.live_slots() if s // 4 != j // 4
+           and np.min(np.linalg.norm(mates - net.hi_[s], axis=1)) > 10.0 / 0.15]
+    k = far[0]
+    target = net.weights_[j].copy()
+    target[8:] = net.weights_[k, 8:]
+    net.state_[j, : net.dim] = target
+    irkm._kernels.refresh(net.state_, np.array([j]), net._norm_weights, net._low_cols, net._hi_cols, net.sqnorm_,
+                          True, net.low_, net.lown_, net.hi_, net.alive_, np.zeros_like(net.box_))  # box not kept
+    kernel = net.kernel_.copy()
+    stale = net.step(target, learn=False)
+    net._refresh_norm(j)  # the box follows now
+    net.kernel_[:] = kernel
+    fresh = net.step(target, learn=False)
+    assert fresh.best == j and stale.best != j
+
+
+@pytest.mark.needs_data
+def test_position_bound_is_bit_exact_on_a_real_run():
+    """Saarbrücken seq1 (COLD), its first 400 frames through the simulated camera and the CNN, learned
+    with the default parameters with and without the bound: the same maps bit for bit."""
+    from itertools import islice
+
+    from conftest import DATA
+    from topomem.datasets import open_source
+    from topomem.metrics import Featurizer
+
+    src = open_source(str(DATA / "cold" / "saarbruecken" / "seq1_cloudy1"))
+    frames = list(islice(src.frames(), 400))
+    feats = Featurizer("auto", seed=0).batch(frames)
+    data = (list(feats), [fr.pose[:2] for fr in frames], [fr.label for fr in frames])
+    with bound(False):
+        plain = run_events(data, MemoryParams(), 0, {})
+    with bound(True):
+        bounded = run_events(data, MemoryParams(), 0, {})
+    assert_identical(plain, bounded)
+    assert bounded[0].episodic.n_nodes > 100

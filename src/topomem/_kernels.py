@@ -21,42 +21,130 @@ from numba import njit
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
 _FASTMATH = {"reassoc", "contract"}
 
+# exp(-T) is exactly 0.0 in float64 for T > 745.14; the margin covers the rounding of the bound
+BOUND_T = 746.0
+
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _dots(low, qlow, n, zero, out):
-    """out[j] = low[j] . qlow for j < n, four rows at a time (each query load serves four rows)."""
-    m = low.shape[1]
-    j = 0
-    while j + 4 <= n:
-        s0 = zero
-        s1 = zero
-        s2 = zero
-        s3 = zero
-        for i in range(m):
-            v = qlow[i]
-            s0 += low[j, i] * v
-            s1 += low[j + 1, i] * v
-            s2 += low[j + 2, i] * v
-            s3 += low[j + 3, i] * v
+def _dot4(low, qlow, j, zero):
+    """low[j + r] . qlow for r < 4 in one pass (each query load serves four rows)."""
+    s0 = zero
+    s1 = zero
+    s2 = zero
+    s3 = zero
+    for i in range(low.shape[1]):
+        v = qlow[i]
+        s0 += low[j, i] * v
+        s1 += low[j + 1, i] * v
+        s2 += low[j + 2, i] * v
+        s3 += low[j + 3, i] * v
+    return s0, s1, s2, s3
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _dot1(low, qlow, j, zero):
+    s = zero
+    for i in range(low.shape[1]):
+        s += low[j, i] * qlow[i]
+    return s
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _dot_block(low, qlow, b, n, zero, out):
+    """out[j] = low[j] . qlow for the rows of block b (rows 4b..4b+3 below n). A block of four whole
+    rows takes the four-row pass, the tail rows of [0, n) one at a time, so that a row's sum is
+    the same whether its block is computed alone or in the pass over all of them (`_dots`)."""
+    j = 4 * b
+    if j + 4 <= n:
+        s0, s1, s2, s3 = _dot4(low, qlow, j, zero)
         out[j] = s0
         out[j + 1] = s1
         out[j + 2] = s2
         out[j + 3] = s3
-        j += 4
-    while j < n:
-        s = zero
-        for i in range(m):
-            s += low[j, i] * qlow[i]
-        out[j] = s
-        j += 1
+    else:
+        while j < n:
+            out[j] = _dot1(low, qlow, j, zero)
+            j += 1
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _dots(low, qlow, n, zero, out):
+    """out[j] = low[j] . qlow for j < n, block by block."""
+    for b in range((n + 3) // 4):
+        _dot_block(low, qlow, b, n, zero, out)
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _energy(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel):
+    """T_j from the row's low-column dot product and its high columns summed as differences."""
+    d = lown[j] - 2.0 * dot + qn
+    if d < 0.0:  # rounding
+        d = 0.0
+    for i in range(hi_cols.size):
+        k = hi_cols[i]
+        e = hi[j, i] - q[k]
+        d += alpha[k] * e * e
+    return d * c_in + c_rec - c_rec * kernel[j]
+
+
+@njit(cache=True)
+def _block_bound(box, b, q, hi_cols, alpha, c_in):
+    """A lower bound on T_j over the nodes of block b from its box of high columns alone: the
+    low-column distance and the recursion term are >= 0. inf for a block with no node."""
+    h = hi_cols.size
+    s = 0.0
+    for i in range(h):
+        lo = box[b, i]
+        up = box[b, h + i]
+        if lo > up:
+            return np.inf
+        k = hi_cols[i]
+        v = q[k]
+        g = 0.0
+        if v < lo:
+            g = lo - v
+        elif v > up:
+            g = v - up
+        s += alpha[k] * g * g
+    return s * c_in
+
+
+@njit(cache=True)
+def _select(n, alive, tarr, skip, use_skip):
+    """Winner and second by T over rows [0, n) in ascending order (strict <: the lowest slot on
+    ties), rows of skipped blocks left out when `use_skip`."""
+    best = -1
+    second = -1
+    t_best = np.inf
+    t_second = np.inf
+    for j in range(n):
+        if not alive[j] or (use_skip and skip[j >> 2]):
+            continue
+        t = tarr[j]
+        if t < t_best:
+            second = best
+            t_second = t_best
+            best = j
+            t_best = t
+        elif t < t_second:
+            second = j
+            t_second = t
+    return best, second, t_best, t_second
 
 
 @njit(cache=True, fastmath=_FASTMATH)
 def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, n, q, qlow,
-         zero, c_in, c_rec, scratch):
+         zero, c_in, c_rec, scratch, box, bound, tarr, skip):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`.
-    Returns (best, second, T_best); second is -1 when fewer than two slots are alive.
-    `hi` holds the high columns of the state, compact; `scratch` at least n floats."""
+    Returns (best, second, T_best, rows computed); second is -1 when fewer than two slots are
+    alive. `hi` holds the high columns of the state, compact; `scratch` and `tarr` at least n
+    floats, `skip` at least n / 4 flags.
+
+    With `bound`, a block of four slots whose box of high columns (`box`, see `box_block`) puts
+    every node's T at or above BOUND_T is not computed: exp(-T) is exactly 0.0 there whatever
+    K(t-1) was, so its K(t) is written as 0.0 and it cannot be winner or second unless fewer than
+    two computed nodes lie below the bound (then every block is computed). Bit for bit the same
+    as the pass without it."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -70,40 +158,93 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         v = alpha[k] * q[k]
         qlow[i] = v
         qn += v * q[k]
-    _dots(low, qlow, n, zero, scratch)
-    h = hi_cols.size
-    best = -1
-    second = -1
-    t_best = np.inf
-    t_second = np.inf
-    for j in range(n):
-        if not alive[j]:
-            kernel[j] = 0.0
+    if not bound:
+        _dots(low, qlow, n, zero, scratch)
+        best = -1
+        second = -1
+        t_best = np.inf
+        t_second = np.inf
+        for j in range(n):
+            if not alive[j]:
+                kernel[j] = 0.0
+                continue
+            t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+            kernel[j] = np.exp(-t)
+            if t < t_best:
+                second = best
+                t_second = t_best
+                best = j
+                t_best = t
+            elif t < t_second:
+                second = j
+                t_second = t
+        return best, second, t_best, n
+    nb = (n + 3) // 4
+    min_skip = np.inf
+    rows = 0
+    for b in range(nb):
+        lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
+        skip[b] = lb >= BOUND_T
+        if skip[b]:
+            if lb < min_skip:
+                min_skip = lb
             continue
-        d = lown[j] - 2.0 * scratch[j] + qn
-        if d < 0.0:  # rounding
-            d = 0.0
-        for i in range(h):
-            k = hi_cols[i]
-            e = hi[j, i] - q[k]
-            d += alpha[k] * e * e
-        t = d * c_in + c_rec - c_rec * kernel[j]
-        kernel[j] = np.exp(-t)
-        if t < t_best:
-            second = best
-            t_second = t_best
-            best = j
-            t_best = t
-        elif t < t_second:
-            second = j
-            t_second = t
-    return best, second, t_best
+        _dot_block(low, qlow, b, n, zero, scratch)
+        for j in range(4 * b, min(4 * b + 4, n)):
+            if alive[j]:
+                tarr[j] = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+        rows += min(4 * b + 4, n) - 4 * b
+    best, second, t_best, t_second = _select(n, alive, tarr, skip, True)
+    if min_skip < np.inf and (second < 0 or t_second >= min_skip):
+        # the nodes below the bound do not settle the best two: compute the rest too
+        for b in range(nb):
+            if skip[b]:
+                _dot_block(low, qlow, b, n, zero, scratch)
+                for j in range(4 * b, min(4 * b + 4, n)):
+                    if alive[j]:
+                        tarr[j] = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+                rows += min(4 * b + 4, n) - 4 * b
+                skip[b] = False
+        best, second, t_best, t_second = _select(n, alive, tarr, skip, False)
+    for j in range(n):
+        if skip[j >> 2] or not alive[j]:
+            kernel[j] = 0.0
+        else:
+            t = tarr[j]
+            kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
+    return best, second, t_best, rows
 
 
 @njit(cache=True)
-def refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi):
-    """Cached norms of the given slots (and, with `mirror`, their float32 low columns and a compact
-    float64 copy of their high columns)."""
+def boxes(hi, alive, n, box):
+    """`box_block` for every block of slots [0, n), live slots only."""
+    for b in range((n + 3) // 4):
+        box_block(hi, alive, b, -1, box)
+
+
+@njit(cache=True)
+def box_block(hi, alive, b, extra, box):
+    """Box (per high column: min in box[b, :h], max in box[b, h:]) of the live slots of block b
+    (slots 4b..4b+3), and of slot `extra` (>= 0) whether live or not (a node being made).
+    An empty block gets min > max."""
+    h = hi.shape[1]
+    for i in range(h):
+        box[b, i] = np.inf
+        box[b, h + i] = -np.inf
+    for j in range(4 * b, min(4 * b + 4, alive.size)):
+        if alive[j] or j == extra:
+            for i in range(h):
+                v = hi[j, i]
+                if v < box[b, i]:
+                    box[b, i] = v
+                if v > box[b, h + i]:
+                    box[b, h + i] = v
+
+
+@njit(cache=True)
+def refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi, alive, box):
+    """Cached norms of the given slots (and, with `mirror`, their float32 low columns, a compact
+    float64 copy of their high columns and the boxes of their blocks)."""
     width = state.shape[1]
     for i in range(slots.size):
         j = slots[i]
@@ -120,11 +261,13 @@ def refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, h
             lown[j] = s
             for c in range(hi_cols.size):
                 hi[j, c] = state[j, hi_cols[c]]
+            if hi_cols.size:
+                box_block(hi, alive, j >> 2, j, box)
 
 
 @njit(cache=True)
 def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, lam, alpha, low_cols, hi_cols,
-          sqnorm, mirror, low, lown, hi):
+          sqnorm, mirror, low, lown, hi, alive, box):
     """Eq. 9 (w, c += rate * r * ([x ; C] - [w ; c])) and Eq. 10 habituation; slots[0] is the winner."""
     width = state.shape[1]
     for i in range(slots.size):
@@ -135,7 +278,7 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
             state[j, k] += rate * (q[k] - state[j, k])
         tau = tau_b if i == 0 else tau_n
         regularity[j] = r + tau * (lam * (1.0 - r) - 1.0)
-    refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi)
+    refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi, alive, box)
 
 
 @njit(cache=True)

@@ -62,6 +62,13 @@ class StepResult:
     inserted: bool
 
 
+def _empty_boxes(blocks: int, h: int) -> np.ndarray:
+    box = np.empty((blocks, 2 * h))
+    box[:, :h] = np.inf
+    box[:, h:] = -np.inf
+    return box
+
+
 class IRKM:
     """A growing recursive-kernel network over inputs of dimension `dim`.
 
@@ -69,6 +76,10 @@ class IRKM:
     leading input dimensions (and their context copies) are bounded in magnitude, as unit-norm
     features are: the numba32 engine keeps them in float32; the rest stay in float64.
     """
+
+    # numba32: skip the blocks of slots that the position bound proves have K = 0 (bit-exact;
+    # False computes every slot, for the tests that compare the two)
+    position_bound = True
 
     def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,
                  low_dims: int = 0, engine: str | None = None):
@@ -130,6 +141,15 @@ class IRKM:
         self._qlow = np.zeros(len(low), dtype=np.float32 if self._mirror else np.float64)
         self._zero = np.float32(0.0) if self._mirror else 0.0
         self._scratch = np.zeros(cap)  # per-slot dot products of the compiled pass
+        # the position bound (numba32, whose high columns are the positions): per block of four
+        # slots the box of their high columns, min then max (empty: min > max); the pass skips a
+        # block whose box puts every node where exp(-T) is exactly 0 (_kernels.scan)
+        self._bound = self._mirror and self._hi_cols.size > 0 and self.position_bound
+        self.box_ = _empty_boxes(cap // 4, self._hi_cols.size)
+        self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
+        self._skip = np.zeros(cap // 4, dtype=bool)
+        self.scan_rows_ = 0  # slots the compiled passes computed, and slots they covered (diagnostics)
+        self.scan_slots_ = 0
 
     # ----------------------------------------------------------------- views
     @property
@@ -203,6 +223,11 @@ class IRKM:
         self.lown_ = grow(self.lown_, 0.0)
         self.hi_ = grow(self.hi_, 0.0)
         self._scratch = np.zeros(new)
+        box = _empty_boxes(new // 4, self._hi_cols.size)
+        box[: self.box_.shape[0]] = self.box_
+        self.box_ = box
+        self._tarr = np.zeros(new)
+        self._skip = np.zeros(new // 4, dtype=bool)
 
     def ensure_label_columns(self, n: int) -> None:
         cols = self.labels_.shape[1]
@@ -225,7 +250,7 @@ class IRKM:
         if self._compiled:
             slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
             _kernels.refresh(self.state_, slots, self._norm_weights, self._low_cols, self._hi_cols, self.sqnorm_,
-                             self._mirror, self.low_, self.lown_, self.hi_)
+                             self._mirror, self.low_, self.lown_, self.hi_, self.alive_, self.box_)
             return
         self.sqnorm_[slots] = self._sqnorms(self.state_[slots])
 
@@ -351,10 +376,13 @@ class IRKM:
         if self._compiled:
             p = self.params
             low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
-            best, second, _ = _kernels.scan(
+            best, second, _, rows = _kernels.scan(
                 x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
                 self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
-                self._zero, self._c_input, self._c_recursion, self._scratch)
+                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, self._bound, self._tarr,
+                self._skip)
+            self.scan_rows_ += rows
+            self.scan_slots_ += self.high_
             context = self._q[self.dim :]
         else:
             context = self.global_context()
@@ -440,7 +468,8 @@ class IRKM:
             # step() has just written [x ; C(t)] into self._q
             _kernels.adapt(self.state_, self.regularity_, slots, self._q, p.gamma_b, p.gamma_n,
                            float(self.rate_factor(best, label)), p.tau_b, p.tau_n, p.lam, self._norm_weights,
-                           self._low_cols, self._hi_cols, self.sqnorm_, self._mirror, self.low_, self.lown_, self.hi_)
+                           self._low_cols, self._hi_cols, self.sqnorm_, self._mirror, self.low_, self.lown_, self.hi_,
+                           self.alive_, self.box_)
             return
         r = self.regularity_[slots]
         rates = np.full(slots.size, p.gamma_n)
@@ -519,6 +548,8 @@ class IRKM:
         self.state_[slot] = 0.0
         self.sqnorm_[slot] = np.inf
         self.regularity_[slot] = 1.0
+        if self._bound:
+            _kernels.box_block(self.hi_, self.alive_, slot >> 2, -1, self.box_)
         heapq.heappush(self.free_, slot)
         if self.prev_winner_ == slot:
             self.prev_winner_ = -1
@@ -593,6 +624,8 @@ class IRKM:
         self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
         self._refresh_norm(np.arange(n))
         self.sqnorm_[:n][~self.alive_[:n]] = np.inf
+        if self._bound:  # the boxes of the live slots only
+            _kernels.boxes(self.hi_, self.alive_, n, self.box_)
         live = self.live_slots()
         self.id_to_slot_ = {int(self.ids_[s]): int(s) for s in live}
         self.edges_ = {int(s): {} for s in live}
