@@ -258,7 +258,7 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
                 kern = net.kernel_.copy()
                 r = k_.scan(x, prev, p.beta, net.dim, net.context_dims, net._norm_weights, net._low_cols, net._hi_cols,
                             net.state_, net.low_, net.lown_, net.hi_, net.alive_, kern, net.high_, net._q, net._qlow,
-                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, on, net._tarr, net._skip)
+                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, 746.0 if on else 0.0, net._tarr, net._skip, 0, 100.0)
                 out.append((r, kern))
             (r0, k0), (r1, k1) = out
             assert r0[:3] == r1[:3]
@@ -314,3 +314,25 @@ def test_position_bound_is_bit_exact_on_a_real_run():
         bounded = run_events(data, MemoryParams(), 0, {})
     assert_identical(plain, bounded)
     assert bounded[0].episodic.n_nodes > 100
+
+
+def test_replay_bound_is_exact_and_a_looser_live_bound_is_caught(monkeypatch):
+    """Replayed inputs skip nodes from T >= 100 on (their K, < 4e-44, is discarded after the
+    sequence): the maps equal those without any bound, to the last bit of every K. A planted
+    looser bound for live frames (T >= 50: K up to 2e-22 written as 0 and kept) is caught."""
+    from topomem import irkm
+
+    frames = wide_stream(8, 400, 16, 1.0, 0.3)
+    params = MemoryParams(position_scale_m=0.05)
+    with bound(False):
+        plain = run_events(frames, params, 0, {})
+    with bound(True):
+        bounded = run_events(frames, params, 0, {})
+    assert_identical(plain, bounded)
+    ep = bounded[0].episodic
+    assert ep.scan_rows_ < 0.6 * ep.scan_slots_
+    monkeypatch.setattr(irkm._kernels, "BOUND_T", 50.0)
+    with bound(True):
+        loose = run_events(frames, params, 0, {})
+    with pytest.raises(AssertionError):
+        assert_identical(plain, loose)

@@ -23,6 +23,11 @@ _FASTMATH = {"reassoc", "contract"}
 
 # exp(-T) is exactly 0.0 in float64 for T > 745.14; the margin covers the rounding of the bound
 BOUND_T = 746.0
+# A replayed input's K is thrown away when the replay ends (Memory restores the live K), and within
+# its sequence a K below exp(-100) < 4e-44 changes no later energy: in T = d c_in + c_rec - c_rec K
+# the last term is then under a 1e-27 share of an ulp of c_rec, in any order of the sums. Replay
+# may therefore skip nodes from T >= 100 on, writing K = 0 for them.
+REPLAY_BOUND_T = 100.0
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -134,17 +139,21 @@ def _select(n, alive, tarr, skip, use_skip):
 
 @njit(cache=True, fastmath=_FASTMATH)
 def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, n, q, qlow,
-         zero, c_in, c_rec, scratch, box, bound, tarr, skip):
+         zero, c_in, c_rec, scratch, box, bound_t, tarr, skip, n_discard, discard_t):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`.
     Returns (best, second, T_best, rows computed); second is -1 when fewer than two slots are
     alive. `hi` holds the high columns of the state, compact; `scratch` and `tarr` at least n
     floats, `skip` at least n / 4 flags.
 
-    With `bound`, a block of four slots whose box of high columns (`box`, see `box_block`) puts
-    every node's T at or above BOUND_T is not computed: exp(-T) is exactly 0.0 there whatever
-    K(t-1) was, so its K(t) is written as 0.0 and it cannot be winner or second unless fewer than
-    two computed nodes lie below the bound (then every block is computed). Bit for bit the same
-    as the pass without it."""
+    With `bound_t` > 0 (BOUND_T), a block of four slots whose box of high columns (`box`, see `box_block`)
+    puts every node's T at or above `bound_t` is not computed: its K(t) is written as 0.0, and it
+    cannot be winner or second unless fewer than two computed nodes lie below the bound (then
+    every block is computed). With BOUND_T, exp(-T) is exactly 0.0 there whatever K(t-1) was:
+    bit for bit the pass without the bound. With REPLAY_BOUND_T (a replayed input, whose K is
+    discarded after its sequence) the K written differ from exp(-T) by less than 4e-44 and no
+    decision or later energy of the sequence differs; `discard_t` (REPLAY_BOUND_T) applies to the
+    blocks below slot `n_discard` (whose K the caller discards), `bound_t` to the others.
+    `bound_t` <= 0: every slot, as before the bound."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -158,7 +167,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         v = alpha[k] * q[k]
         qlow[i] = v
         qn += v * q[k]
-    if not bound:
+    if bound_t <= 0.0:
         _dots(low, qlow, n, zero, scratch)
         best = -1
         second = -1
@@ -184,7 +193,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     rows = 0
     for b in range(nb):
         lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
-        skip[b] = lb >= BOUND_T
+        skip[b] = lb >= (discard_t if 4 * b + 4 <= n_discard else bound_t)
         if skip[b]:
             if lb < min_skip:
                 min_skip = lb

@@ -148,6 +148,7 @@ class IRKM:
         self.box_ = _empty_boxes(cap // 4, self._hi_cols.size)
         self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
         self._skip = np.zeros(cap // 4, dtype=bool)
+        self._discard_below = 0  # this step's K below this slot is discarded after its replay (step_checked)
         self.scan_rows_ = 0  # slots the compiled passes computed, and slots they covered (diagnostics)
         self.scan_slots_ = 0
 
@@ -363,6 +364,17 @@ class IRKM:
         """One input through the layer. `label` is a column index of V or -1 for none.
         `temporal=False` marks a replayed input: no temporal count, and it confirms no node."""
         self.check_input(x, label)
+        return self.step_checked(x, label, learn, insert, temporal)  # K is kept: no replay bound
+
+    def step_checked(self, x: np.ndarray, label: int = -1, learn: bool = True, insert: bool = True,
+                     temporal: bool = True, discard_below: int = 0) -> StepResult:
+        """`step` for an input already known to be valid: a finite float vector of length `dim`
+        that the memory made itself (a checked frame's encoding, a node's own weight; a view of
+        another layer's state is fine, it is read before anything is written) and a V column.
+        `discard_below`: the caller discards the K this step writes into slots below it once the
+        replay sequence ends (restoring the live K, as `Memory` does), so the compiled pass may
+        use the replay bound (`_kernels.REPLAY_BOUND_T`) there; 0: every K is kept."""
+        self._discard_below = discard_below
         if not self._compiled:
             with threads.limit(self.threads):
                 return self._step(x, label, learn, insert, temporal)
@@ -376,11 +388,12 @@ class IRKM:
         if self._compiled:
             p = self.params
             low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
+            bound_t = _kernels.BOUND_T if self._bound else 0.0
             best, second, _, rows = _kernels.scan(
                 x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
                 self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
-                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, self._bound, self._tarr,
-                self._skip)
+                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, bound_t, self._tarr,
+                self._skip, self._discard_below, _kernels.REPLAY_BOUND_T)
             self.scan_rows_ += rows
             self.scan_slots_ += self.high_
             context = self._q[self.dim :]

@@ -156,13 +156,13 @@ class Memory:
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
-        res = ep.step(ep.encode(f, pose[:2]), z)
+        res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, pose and z are checked above
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
             self._close_loops(f, prev, res.winner, res.inserted, pose, np.array([p[0], p[1], h]))
-        sres = sm.step(ep.weights_[res.winner].copy(), z)
+        sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
@@ -456,6 +456,9 @@ class Memory:
         # the live recurrent state; replay may add regions, so restore into the prefix only
         saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
+        dim, insert = ep.dim, self.params.replay_semantic_insertion
+        # the K restored below need not be exact during replay: the replay bound applies to them
+        ep_high, sm_high = ep.high_, sm.high_
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             ep.reset_context()
@@ -464,8 +467,9 @@ class Memory:
                 if u is None:
                     continue
                 z = ep.label_of(u)
-                res = ep.step(ep.weights_[u].copy(), z, insert=False, temporal=False)
-                sm.step(ep.weights_[res.winner].copy(), z, insert=self.params.replay_semantic_insertion, temporal=False)
+                # the inputs are node weights, read before the step writes anything
+                res = ep.step_checked(ep.state_[u, :dim], z, insert=False, temporal=False, discard_below=ep_high)
+                sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False, discard_below=sm_high)
                 fed += 1
         for layer, kernel, prev in saved:
             layer.kernel_[: kernel.size] = kernel

@@ -1,0 +1,61 @@
+"""How much the position bound of the compiled pass prunes on real runs (issue 9).
+
+Run: python benchmarks/bound.py [--data ../shared/data] [--runs ...] [--json]
+
+Each run is learned once with the default parameters (engine numba32, the bound on), as
+`topomem map` learns it (simulated camera and CNN features, recorded poses). Reported per layer:
+the share of slot computations the passes did (`scan_rows_ / scan_slots_`, over the live frames
+and every replayed input), the places/regions at the end and the extent of the path. A share of
+1.0 means nothing was pruned. The bound's radius: a node is skipped only where its position term
+alone makes T >= 746, i.e. further than l_p * sqrt(746 * 2 sigma_i^2 / alpha1) from the input
+(8.6 m under the defaults: l_p 0.15 m, sigma_i^2 1.1, alpha1 0.5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from topomem import Memory, MemoryParams
+from topomem.datasets import open_source
+from topomem.metrics import Featurizer, learn_pass
+
+RUNS = ("cold/freiburg/seq1_cloudy1,cold/freiburg/seq2_cloudy1,cold/freiburg/seq3_cloudy1,"
+        "cold/saarbruecken/seq1_cloudy1,cold/saarbruecken/seq2_cloudy1,sim:office")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+    ap.add_argument("--runs", default=RUNS)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    p = MemoryParams()
+    radius = p.position_scale_m * math.sqrt(746.0 * 2 * p.episodic.sigma_i2 / p.episodic.alpha1)
+    if not a.json:
+        print(f"bound radius under the defaults: {radius:.2f} m")
+    for run in a.runs.split(","):
+        spec = run if run.startswith("sim:") else str(Path(a.data) / run)
+        src = open_source(spec)
+        mem = Memory(p, seed=0)
+        t0 = time.perf_counter()
+        learned = learn_pass(mem, src, Featurizer("auto", seed=0))
+        xy = np.array([r.pose[:2] for r in learned.records])
+        ep, sm = mem.episodic, mem.semantic
+        row = {"run": run, "frames": len(xy), "extent_m": [round(float(v), 1) for v in xy.max(0) - xy.min(0)],
+               "places": ep.n_nodes, "regions": sm.n_nodes, "bound_radius_m": round(radius, 2),
+               "epmn_computed": round(ep.scan_rows_ / ep.scan_slots_, 3),
+               "smn_computed": round(sm.scan_rows_ / sm.scan_slots_, 3), "seconds": round(time.perf_counter() - t0, 1)}
+        print(json.dumps(row) if a.json else
+              f"{run}: {row['frames']} frames, extent {row['extent_m'][0]} x {row['extent_m'][1]} m, "
+              f"{row['places']} places, {row['regions']} regions; computed: EPMN {row['epmn_computed']:.1%}, "
+              f"SMN {row['smn_computed']:.1%} of the slots", flush=True)
+
+
+if __name__ == "__main__":
+    main()
