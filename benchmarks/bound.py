@@ -4,11 +4,12 @@ Run: python benchmarks/bound.py [--data ../shared/data] [--runs ...] [--json]
 
 Each run is learned once with the default parameters (engine numba32, the bound on), as
 `topomem map` learns it (simulated camera and CNN features, recorded poses). Reported per layer:
-the share of slot computations the passes did (`scan_rows_ / scan_slots_`, over the live frames
-and every replayed input), the places/regions at the end and the extent of the path. A share of
-1.0 means nothing was pruned. The bound's radius: a node is skipped only where its position term
-alone makes T >= 746, i.e. further than l_p * sqrt(746 * 2 sigma_i^2 / alpha1) from the input
-(8.6 m under the defaults: l_p 0.15 m, sigma_i^2 1.1, alpha1 0.5).
+the share of slot computations the passes did (`scan_rows_ / scan_slots_`), over the live frames
+and over the replayed inputs apart, the places/regions at the end and the extent of the path.
+A share of 1.0 means nothing was pruned. The radius: a node is skipped only where its position
+term alone makes T >= 746 (live) or T >= 100 (replayed), i.e. further than
+l_p * sqrt(T * 2 sigma_i^2 / alpha1) from the input: 8.6 m and 3.1 m under the defaults
+(l_p 0.15 m, sigma_i^2 1.1, alpha1 0.5).
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ def main() -> None:
     a = ap.parse_args()
     p = MemoryParams()
     radius = p.position_scale_m * math.sqrt(746.0 * 2 * p.episodic.sigma_i2 / p.episodic.alpha1)
+    replay_radius = p.position_scale_m * math.sqrt(100.0 * 2 * p.episodic.sigma_i2 / p.episodic.alpha1)
     if not a.json:
-        print(f"bound radius under the defaults: {radius:.2f} m")
+        print(f"bound radius under the defaults: {radius:.2f} m live, {replay_radius:.2f} m replayed")
     for run in a.runs.split(","):
         spec = run if run.startswith("sim:") else str(Path(a.data) / run)
         src = open_source(spec)
@@ -48,13 +50,17 @@ def main() -> None:
         xy = np.array([r.pose[:2] for r in learned.records])
         ep, sm = mem.episodic, mem.semantic
         row = {"run": run, "frames": len(xy), "extent_m": [round(float(v), 1) for v in xy.max(0) - xy.min(0)],
-               "places": ep.n_nodes, "regions": sm.n_nodes, "bound_radius_m": round(radius, 2),
-               "epmn_computed": round(ep.scan_rows_ / ep.scan_slots_, 3),
-               "smn_computed": round(sm.scan_rows_ / sm.scan_slots_, 3), "seconds": round(time.perf_counter() - t0, 1)}
+               "places": ep.n_nodes, "regions": sm.n_nodes, "bound_radius_m": round(radius, 2), "replay_radius_m": round(replay_radius, 2),
+               "seconds": round(time.perf_counter() - t0, 1)}
+        for name, layer in (("epmn", ep), ("smn", sm)):
+            share = layer.scan_rows_ / np.maximum(layer.scan_slots_, 1)
+            row[f"{name}_computed_live"] = round(float(share[0]), 3)
+            row[f"{name}_computed_replay"] = round(float(share[1]), 3)
         print(json.dumps(row) if a.json else
               f"{run}: {row['frames']} frames, extent {row['extent_m'][0]} x {row['extent_m'][1]} m, "
-              f"{row['places']} places, {row['regions']} regions; computed: EPMN {row['epmn_computed']:.1%}, "
-              f"SMN {row['smn_computed']:.1%} of the slots", flush=True)
+              f"{row['places']} places, {row['regions']} regions; slots computed, live frames: "
+              f"EPMN {row['epmn_computed_live']:.1%}, SMN {row['smn_computed_live']:.1%}; replayed inputs: "
+              f"EPMN {row['epmn_computed_replay']:.1%}, SMN {row['smn_computed_replay']:.1%}", flush=True)
 
 
 if __name__ == "__main__":

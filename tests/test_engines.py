@@ -210,7 +210,7 @@ def test_position_bound_is_bit_exact(seed, n, dim, labelled, step_m, scale, cont
         bounded = run_events(frames, params, seed, events)
     assert_identical(plain, bounded)
     bounded[0].check_consistency()
-    assert plain[0].episodic.scan_rows_ == plain[0].episodic.scan_slots_
+    assert np.array_equal(plain[0].episodic.scan_rows_, plain[0].episodic.scan_slots_)
 
 
 def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
@@ -226,7 +226,7 @@ def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
         bounded = run_events(far, MemoryParams(), 0, {})
     assert_identical(plain, bounded)
     ep = bounded[0].episodic
-    assert ep.scan_rows_ < 0.5 * ep.scan_slots_  # most of the corridor is beyond 8.6 m
+    assert ep.scan_rows_.sum() < 0.5 * ep.scan_slots_.sum()  # most of the corridor is beyond 8.6 m
     # the jump: nothing within the bound, so every block was computed and the winner is the
     # place nearest the jump, as without the bound
     assert bounded[1][600].episodic_node == plain[1][600].episodic_node
@@ -330,7 +330,7 @@ def test_replay_bound_is_exact_and_a_looser_live_bound_is_caught(monkeypatch):
         bounded = run_events(frames, params, 0, {})
     assert_identical(plain, bounded)
     ep = bounded[0].episodic
-    assert ep.scan_rows_ < 0.6 * ep.scan_slots_
+    assert ep.scan_rows_.sum() < 0.6 * ep.scan_slots_.sum()
     monkeypatch.setattr(irkm._kernels, "BOUND_T", 50.0)
     with bound(True):
         loose = run_events(frames, params, 0, {})

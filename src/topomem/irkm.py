@@ -149,8 +149,10 @@ class IRKM:
         self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
         self._skip = np.zeros(cap // 4, dtype=bool)
         self._discard_below = 0  # this step's K below this slot is discarded after its replay (step_checked)
-        self.scan_rows_ = 0  # slots the compiled passes computed, and slots they covered (diagnostics)
-        self.scan_slots_ = 0
+        # slots the compiled passes computed and slots they covered, for live inputs [0] and
+        # replayed ones [1] (diagnostics, not saved)
+        self.scan_rows_ = np.zeros(2, dtype=np.int64)
+        self.scan_slots_ = np.zeros(2, dtype=np.int64)
 
     # ----------------------------------------------------------------- views
     @property
@@ -394,8 +396,9 @@ class IRKM:
                 self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
                 self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, bound_t, self._tarr,
                 self._skip, self._discard_below, _kernels.REPLAY_BOUND_T)
-            self.scan_rows_ += rows
-            self.scan_slots_ += self.high_
+            replayed = 1 if self._discard_below > 0 else 0
+            self.scan_rows_[replayed] += rows
+            self.scan_slots_[replayed] += self.high_
             context = self._q[self.dim :]
         else:
             context = self.global_context()
