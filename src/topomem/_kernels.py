@@ -191,6 +191,10 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     nb = (n + 3) // 4
     min_skip = np.inf
     rows = 0
+    best = -1
+    second = -1
+    t_best = np.inf
+    t_second = np.inf
     for b in range(nb):
         lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
         skip[b] = lb >= (discard_t if 4 * b + 4 <= n_discard else bound_t)
@@ -199,11 +203,20 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 min_skip = lb
             continue
         _dot_block(low, qlow, b, n, zero, scratch)
-        for j in range(4 * b, min(4 * b + 4, n)):
+        end = min(4 * b + 4, n)
+        rows += end - 4 * b
+        for j in range(4 * b, end):  # ascending, as the pass over all slots
             if alive[j]:
-                tarr[j] = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
-        rows += min(4 * b + 4, n) - 4 * b
-    best, second, t_best, t_second = _select(n, alive, tarr, skip, True)
+                t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+                tarr[j] = t
+                if t < t_best:
+                    second = best
+                    t_second = t_best
+                    best = j
+                    t_best = t
+                elif t < t_second:
+                    second = j
+                    t_second = t
     if min_skip < np.inf and (second < 0 or t_second >= min_skip):
         # the nodes below the bound do not settle the best two: compute the rest too
         for b in range(nb):
@@ -215,12 +228,18 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 rows += min(4 * b + 4, n) - 4 * b
                 skip[b] = False
         best, second, t_best, t_second = _select(n, alive, tarr, skip, False)
-    for j in range(n):
-        if skip[j >> 2] or not alive[j]:
-            kernel[j] = 0.0
-        else:
-            t = tarr[j]
-            kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
+    for b in range(nb):
+        end = min(4 * b + 4, n)
+        if skip[b]:
+            for j in range(4 * b, end):
+                kernel[j] = 0.0
+            continue
+        for j in range(4 * b, end):
+            if alive[j]:
+                t = tarr[j]
+                kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
+            else:
+                kernel[j] = 0.0
     return best, second, t_best, rows
 
 
