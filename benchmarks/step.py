@@ -109,7 +109,10 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     # whole mini-batches, so that every frame's share of replay is in the mean
     n = n_frames - n_frames % mem.params.batch_size
     cpu = np.empty(n)
+    rows0, slots0 = ep.scan_rows_.copy(), ep.scan_slots_.copy()
     ts = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), n, cpu)
+    # share of the EPMN slots the timed frames' passes computed (the position bound skips the rest)
+    computed = (ep.scan_rows_ - rows0) / np.maximum(ep.scan_slots_ - slots0, 1)
     W = ep.weights_[: ep.high_]
     xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])]
     floor, how, floor1 = floor_us(W, xs, 1000)
@@ -120,6 +123,7 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
         "max_us": round(float(ts.max()), 1), "cpu_median_us": round(float(np.median(cpu)), 1),
         "cpu_p99_us": round(float(np.percentile(cpu, 99)), 1), "cpu_mean_us": round(float(cpu.mean()), 1), "floor_us": round(floor, 1), "floor": how,
         "floor_1thread_us": round(floor1, 1),
+        "epmn_computed_live": round(float(computed[0]), 3), "epmn_computed_replay": round(float(computed[1]), 3),
     }
 
 

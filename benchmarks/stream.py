@@ -77,10 +77,16 @@ def main() -> None:
         flush = (time.perf_counter_ns() - t0) / 1e6
         cpu = (time.process_time() - cpu0) * 1e3 / len(feats)
         ms = ts / 1e6
-        rows.append({"schedule": name, "frames": len(feats), "places": mem.episodic.n_nodes,
-                     "regions": mem.semantic.n_nodes, "cpu_ms": round(cpu, 3), "mean_ms": round(float(ms.mean()), 3),
+        ep, sm = mem.episodic, mem.semantic
+        shares = {}  # share of the slots the compiled passes computed (the position bound skips the rest)
+        for layer_name, layer in (("epmn", ep), ("smn", sm)):
+            share = layer.scan_rows_ / np.maximum(layer.scan_slots_, 1)
+            shares[f"{layer_name}_computed_live"] = round(float(share[0]), 3) if layer._compiled else None
+            shares[f"{layer_name}_computed_replay"] = round(float(share[1]), 3) if layer._compiled else None
+        rows.append({"schedule": name, "frames": len(feats), "places": ep.n_nodes,
+                     "regions": sm.n_nodes, "cpu_ms": round(cpu, 3), "mean_ms": round(float(ms.mean()), 3),
                      "median_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3),
-                     "max_ms": round(float(ms.max()), 3), "flush_ms": round(flush, 2)})
+                     "max_ms": round(float(ms.max()), 3), "flush_ms": round(flush, 2), **shares})
     off, off_cpu = rows[-1]["mean_ms"], rows[-1]["cpu_ms"]
     for r in rows:
         r["mean_vs_off"] = round(r["mean_ms"] / off, 2)
@@ -88,7 +94,9 @@ def main() -> None:
         print(json.dumps(r) if a.json else
               f"{r['schedule']:>24}: {r['frames']} frames, {r['places']} places, {r['regions']} regions; per frame "
               f"CPU {r['cpu_ms']:.3f} ms ({r['cpu_vs_off']:.2f}x off), wall mean {r['mean_ms']:.3f} ms ({r['mean_vs_off']:.2f}x off), median {r['median_ms']:.3f}, "
-              f"p99 {r['p99_ms']:.3f}, max {r['max_ms']:.1f}; final replay {r['flush_ms']:.1f} ms")
+              f"p99 {r['p99_ms']:.3f}, max {r['max_ms']:.1f}; final replay {r['flush_ms']:.1f} ms"
+              + (f"; slots computed: EPMN {r['epmn_computed_live']:.0%} live, {r['epmn_computed_replay']:.0%} replayed"
+                 if r["epmn_computed_live"] is not None else ""))
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ class Memory:
             raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
         if self.n_features is not None and f.size != self.n_features:
             raise ValueError(f"features have length {f.size}, this memory was built on length {self.n_features}")
-        if not np.all(np.isfinite(f)):
+        if not np.isfinite(f).all():
             raise ValueError("features contain NaN or inf")
         if is_complex(position) or (isinstance(position, (list, tuple)) and any(is_complex(v) for v in position)):
             raise ValueError("position must be real numbers (x, y) in metres, got complex values")
@@ -110,7 +110,7 @@ class Memory:
             raise ValueError(f"position must be two numbers (x, y) in metres, got {position!r}") from None
         if p.shape != (2,):
             raise ValueError(f"position must be two numbers (x, y) in metres, got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ValueError("position contains NaN or inf")
         check_position(p)
         for name, v in (("heading", heading), ("time", time)):
@@ -395,7 +395,7 @@ class Memory:
             episodic_node=int(ep.ids_[e]),
             semantic_node=int(sm.ids_[s]),
             label=self.labels_.name(sm.label_of(s)),
-            position=ep.positions(e).copy(),
+            position=ep.positions(e),  # a new array already
             activity=ea,
             semantic_activity=sa,
             inserted=inserted,
