@@ -4,7 +4,9 @@ Tolerances: the numba engine (float64 throughout) must make the same decisions a
 every frame (winner, second, insertion, edges, labels) and keep every learned array within 1e-9
 relative (the sums run in another order than BLAS's). The numba32 engine reads the feature columns
 in float32: its energies must agree with the reference within 1e-5 absolute, and where the best two
-nodes are further apart than that, it must pick the same winner.
+nodes are further apart than that, it must pick the same winner. Its position bound (nodes whose
+K is provably 0 are not computed) must change nothing: with and without it, every decision and
+every learned array is the same bit for bit.
 """
 
 import os
@@ -116,6 +118,10 @@ def test_float32_engine_energies_within_tolerance(context_dims):
             assert r_32.best == r_ref.best
             decided += 1
     assert decided > 150
+    # with the position bound at work: nodes up to 60 m apart (in random order, so a block of four
+    # slots spans much of the square and a quarter of the blocks lies beyond 8.6 m)
+    # (with position context the boxes span the contexts' positions too, and little is skipped)
+    assert f32._bound and f32.scan_rows_[0] < (0.8 if context_dims == 0 else 1.0) * f32.scan_slots_[0]
 
 
 def test_engine_choice_is_checked(monkeypatch):
