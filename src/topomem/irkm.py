@@ -51,7 +51,7 @@ def default_engine() -> str:
     return "numba32" if _load_kernels() else "numpy"
 
 
-@dataclass
+@dataclass(slots=True)
 class StepResult:
     """What one step of a layer decided. Slots are internal; ids are public."""
 
@@ -288,11 +288,17 @@ class IRKM:
         self.edges_[a].pop(b, None)
         self.edges_[b].pop(a, None)
 
-    def _age_edges(self, slot: int) -> None:
-        row = self.edges_[slot]
-        for n in row:
-            row[n] += 1
-            self.edges_[n][slot] = row[n]
+    def _age_edges(self, slot: int) -> bool:
+        """Age the node's edges by one; True if one is now older than a_max."""
+        row, edges = self.edges_[slot], self.edges_
+        oldest = 0
+        for n, age in row.items():
+            age += 1
+            row[n] = age
+            edges[n][slot] = age
+            if age > oldest:
+                oldest = age
+        return oldest > self.params.a_max
 
     def _drop_old_edges(self, slot: int) -> None:
         amax = self.params.a_max
@@ -416,7 +422,7 @@ class IRKM:
         self.n_seen_ += 1
         if temporal:
             self._judge_glitch(best, second)
-        self._age_edges(best)
+        stale = self._age_edges(best)
         inserted = (
             insert
             and second >= 0
@@ -442,7 +448,8 @@ class IRKM:
             self._adapt(best, x, context, label)
             if label >= 0:
                 self._count_label(best, label)
-        self._drop_old_edges(best)
+        if stale:  # (connect() above only ever makes an edge younger)
+            self._drop_old_edges(best)
         if temporal:
             self._count_transition(self.prev_winner_, winner)
         self.prev_winner_ = winner
@@ -476,10 +483,7 @@ class IRKM:
     def _adapt(self, best: int, x: np.ndarray, context: np.ndarray, label: int) -> None:
         """Eq. 9 increments for the winner and its neighbours, then Eq. 10 habituation."""
         p = self.params
-        row = self.edges_[best]
-        slots = np.empty(len(row) + 1, np.int64)
-        slots[0] = best
-        slots[1:] = np.fromiter(row, dtype=np.int64, count=len(row))
+        slots = np.array([best, *self.edges_[best]], dtype=np.int64)
         if self._compiled:
             # step() has just written [x ; C(t)] into self._q
             _kernels.adapt(self.state_, self.regularity_, slots, self._q, p.gamma_b, p.gamma_n,
