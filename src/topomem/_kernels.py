@@ -206,9 +206,13 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         end = min(4 * b + 4, n)
         rows += end - 4 * b
         for j in range(4 * b, end):  # ascending, as the pass over all slots
-            if alive[j]:
+            if not alive[j]:
+                kernel[j] = 0.0
+            else:
                 t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
                 tarr[j] = t
+                # K(t-1) of this row is read above and of no other row: written now
+                kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
                 if t < t_best:
                     second = best
                     t_second = t_best
@@ -224,21 +228,17 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 _dot_block(low, qlow, b, n, zero, scratch)
                 for j in range(4 * b, min(4 * b + 4, n)):
                     if alive[j]:
-                        tarr[j] = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+                        t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+                        tarr[j] = t
+                        kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
+                    else:
+                        kernel[j] = 0.0
                 rows += min(4 * b + 4, n) - 4 * b
                 skip[b] = False
         best, second, t_best, t_second = _select(n, alive, tarr, skip, False)
     for b in range(nb):
-        end = min(4 * b + 4, n)
         if skip[b]:
-            for j in range(4 * b, end):
-                kernel[j] = 0.0
-            continue
-        for j in range(4 * b, end):
-            if alive[j]:
-                t = tarr[j]
-                kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
-            else:
+            for j in range(4 * b, min(4 * b + 4, n)):
                 kernel[j] = 0.0
     return best, second, t_best, rows
 

@@ -9,7 +9,9 @@ Two engines run the step. "numba" and "numba32" (the default when numba imports)
 kernels of `_kernels.py`: one fused pass for distances, kernel recursion, winner and second, and one
 call for the update; "numba32" reads the feature columns from a float32 copy. "numpy" is the
 reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
-Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable.
+Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. numba32 also skips
+the blocks of slots whose positions put them where K is provably 0 (the position bound,
+`_kernels.scan`; bit for bit the pass over all slots, docs/benchmarks.md).
 """
 
 from __future__ import annotations
