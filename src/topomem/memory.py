@@ -156,7 +156,7 @@ class Memory:
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
-        res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, pose and z are checked above
+        res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, z and the position are checked above
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
