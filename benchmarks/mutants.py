@@ -37,7 +37,7 @@ MUTANTS = {
         "irkm.py", "return beta * self.state_[b, : self.context_dims] + (1.0 - beta) * self.state_[b, self.dim :]",
         "return (1.0 - beta) * self.state_[b, : self.context_dims] + beta * self.state_[b, self.dim :]"),
     "SMN fed the input, not the EPMN winner's weight": (
-        "memory.py", "sres = sm.step(ep.weights_[res.winner].copy(), z)", "sres = sm.step(ep.encode(f, p), z)"),
+        "memory.py", "sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)", "sres = sm.step_checked(ep.encode(f, p), z)"),
     "turn sign of recorded actions flipped": (
         "episodic.py", "turn = wrap_angle(heading - a[2])", "turn = wrap_angle(a[2] - heading)"),
     "insertion allowed at activity == rho_a": (
