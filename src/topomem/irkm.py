@@ -9,7 +9,9 @@ Two engines run the step. "numba" and "numba32" (the default when numba imports)
 kernels of `_kernels.py`: one fused pass for distances, kernel recursion, winner and second, and one
 call for the update; "numba32" reads the feature columns from a float32 copy. "numpy" is the
 reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
-Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable.
+Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. numba32 also skips
+the blocks of slots whose positions put them where K is provably 0 (the position bound,
+`_kernels.scan`; bit for bit the pass over all slots, docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def default_engine() -> str:
     return "numba32" if _load_kernels() else "numpy"
 
 
-@dataclass
+@dataclass(slots=True)
 class StepResult:
     """What one step of a layer decided. Slots are internal; ids are public."""
 
@@ -62,6 +64,13 @@ class StepResult:
     inserted: bool
 
 
+def _empty_boxes(blocks: int, h: int) -> np.ndarray:
+    box = np.empty((blocks, 2 * h))
+    box[:, :h] = np.inf
+    box[:, h:] = -np.inf
+    return box
+
+
 class IRKM:
     """A growing recursive-kernel network over inputs of dimension `dim`.
 
@@ -69,6 +78,10 @@ class IRKM:
     leading input dimensions (and their context copies) are bounded in magnitude, as unit-norm
     features are: the numba32 engine keeps them in float32; the rest stay in float64.
     """
+
+    # numba32: skip the blocks of slots that the position bound proves have K = 0 (bit-exact;
+    # False computes every slot, for the tests that compare the two)
+    position_bound = True
 
     def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,
                  low_dims: int = 0, engine: str | None = None):
@@ -130,6 +143,18 @@ class IRKM:
         self._qlow = np.zeros(len(low), dtype=np.float32 if self._mirror else np.float64)
         self._zero = np.float32(0.0) if self._mirror else 0.0
         self._scratch = np.zeros(cap)  # per-slot dot products of the compiled pass
+        # the position bound (numba32, whose high columns are the positions): per block of four
+        # slots the box of their high columns, min then max (empty: min > max); the pass skips a
+        # block whose box puts every node where exp(-T) is exactly 0 (_kernels.scan)
+        self._bound = self._mirror and self._hi_cols.size > 0 and self.position_bound
+        self.box_ = _empty_boxes(cap // 4, self._hi_cols.size)
+        self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
+        self._skip = np.zeros(cap // 4, dtype=bool)
+        self._discard_below = 0  # this step's K below this slot is discarded after its replay (step_checked)
+        # slots the compiled passes computed and slots they covered, for live inputs [0] and
+        # replayed ones [1] (diagnostics, not saved)
+        self.scan_rows_ = np.zeros(2, dtype=np.int64)
+        self.scan_slots_ = np.zeros(2, dtype=np.int64)
 
     # ----------------------------------------------------------------- views
     @property
@@ -203,6 +228,11 @@ class IRKM:
         self.lown_ = grow(self.lown_, 0.0)
         self.hi_ = grow(self.hi_, 0.0)
         self._scratch = np.zeros(new)
+        box = _empty_boxes(new // 4, self._hi_cols.size)
+        box[: self.box_.shape[0]] = self.box_
+        self.box_ = box
+        self._tarr = np.zeros(new)
+        self._skip = np.zeros(new // 4, dtype=bool)
 
     def ensure_label_columns(self, n: int) -> None:
         cols = self.labels_.shape[1]
@@ -225,7 +255,7 @@ class IRKM:
         if self._compiled:
             slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
             _kernels.refresh(self.state_, slots, self._norm_weights, self._low_cols, self._hi_cols, self.sqnorm_,
-                             self._mirror, self.low_, self.lown_, self.hi_)
+                             self._mirror, self.low_, self.lown_, self.hi_, self.alive_, self.box_)
             return
         self.sqnorm_[slots] = self._sqnorms(self.state_[slots])
 
@@ -260,11 +290,17 @@ class IRKM:
         self.edges_[a].pop(b, None)
         self.edges_[b].pop(a, None)
 
-    def _age_edges(self, slot: int) -> None:
-        row = self.edges_[slot]
-        for n in row:
-            row[n] += 1
-            self.edges_[n][slot] = row[n]
+    def _age_edges(self, slot: int) -> bool:
+        """Age the node's edges by one; True if one is now older than a_max."""
+        row, edges = self.edges_[slot], self.edges_
+        oldest = 0
+        for n, age in row.items():
+            age += 1
+            row[n] = age
+            edges[n][slot] = age
+            if age > oldest:
+                oldest = age
+        return oldest > self.params.a_max
 
     def _drop_old_edges(self, slot: int) -> None:
         amax = self.params.a_max
@@ -338,6 +374,17 @@ class IRKM:
         """One input through the layer. `label` is a column index of V or -1 for none.
         `temporal=False` marks a replayed input: no temporal count, and it confirms no node."""
         self.check_input(x, label)
+        return self.step_checked(x, label, learn, insert, temporal)  # K is kept: no replay bound
+
+    def step_checked(self, x: np.ndarray, label: int = -1, learn: bool = True, insert: bool = True,
+                     temporal: bool = True, discard_below: int = 0) -> StepResult:
+        """`step` for an input already known to be valid: a finite float vector of length `dim`
+        that the memory made itself (a checked frame's encoding, a node's own weight; a view of
+        another layer's state is fine, it is read before anything is written) and a V column.
+        `discard_below`: the caller discards the K this step writes into slots below it once the
+        replay sequence ends (restoring the live K, as `Memory` does), so the compiled pass may
+        use the replay bound (`_kernels.REPLAY_BOUND_T`) there; 0: every K is kept."""
+        self._discard_below = discard_below
         if not self._compiled:
             with threads.limit(self.threads):
                 return self._step(x, label, learn, insert, temporal)
@@ -351,10 +398,15 @@ class IRKM:
         if self._compiled:
             p = self.params
             low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
-            best, second, _ = _kernels.scan(
+            bound_t = _kernels.BOUND_T if self._bound else 0.0
+            best, second, _, rows = _kernels.scan(
                 x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
                 self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
-                self._zero, self._c_input, self._c_recursion, self._scratch)
+                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, bound_t, self._tarr,
+                self._skip, self._discard_below, _kernels.REPLAY_BOUND_T)
+            replayed = 1 if self._discard_below > 0 else 0
+            self.scan_rows_[replayed] += rows
+            self.scan_slots_[replayed] += self.high_
             context = self._q[self.dim :]
         else:
             context = self.global_context()
@@ -372,7 +424,7 @@ class IRKM:
         self.n_seen_ += 1
         if temporal:
             self._judge_glitch(best, second)
-        self._age_edges(best)
+        stale = self._age_edges(best)
         inserted = (
             insert
             and second >= 0
@@ -398,7 +450,8 @@ class IRKM:
             self._adapt(best, x, context, label)
             if label >= 0:
                 self._count_label(best, label)
-        self._drop_old_edges(best)
+        if stale:  # (connect() above only ever makes an edge younger)
+            self._drop_old_edges(best)
         if temporal:
             self._count_transition(self.prev_winner_, winner)
         self.prev_winner_ = winner
@@ -432,15 +485,13 @@ class IRKM:
     def _adapt(self, best: int, x: np.ndarray, context: np.ndarray, label: int) -> None:
         """Eq. 9 increments for the winner and its neighbours, then Eq. 10 habituation."""
         p = self.params
-        row = self.edges_[best]
-        slots = np.empty(len(row) + 1, np.int64)
-        slots[0] = best
-        slots[1:] = np.fromiter(row, dtype=np.int64, count=len(row))
+        slots = np.array([best, *self.edges_[best]], dtype=np.int64)
         if self._compiled:
             # step() has just written [x ; C(t)] into self._q
             _kernels.adapt(self.state_, self.regularity_, slots, self._q, p.gamma_b, p.gamma_n,
                            float(self.rate_factor(best, label)), p.tau_b, p.tau_n, p.lam, self._norm_weights,
-                           self._low_cols, self._hi_cols, self.sqnorm_, self._mirror, self.low_, self.lown_, self.hi_)
+                           self._low_cols, self._hi_cols, self.sqnorm_, self._mirror, self.low_, self.lown_, self.hi_,
+                           self.alive_, self.box_)
             return
         r = self.regularity_[slots]
         rates = np.full(slots.size, p.gamma_n)
@@ -519,6 +570,8 @@ class IRKM:
         self.state_[slot] = 0.0
         self.sqnorm_[slot] = np.inf
         self.regularity_[slot] = 1.0
+        if self._bound:
+            _kernels.box_block(self.hi_, self.alive_, slot >> 2, -1, self.box_)
         heapq.heappush(self.free_, slot)
         if self.prev_winner_ == slot:
             self.prev_winner_ = -1
@@ -593,6 +646,8 @@ class IRKM:
         self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
         self._refresh_norm(np.arange(n))
         self.sqnorm_[:n][~self.alive_[:n]] = np.inf
+        if self._bound:  # the boxes of the live slots only
+            _kernels.boxes(self.hi_, self.alive_, n, self.box_)
         live = self.live_slots()
         self.id_to_slot_ = {int(self.ids_[s]): int(s) for s in live}
         self.edges_ = {int(s): {} for s in live}

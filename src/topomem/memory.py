@@ -103,7 +103,7 @@ class Memory:
             raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
         if self.n_features is not None and f.size != self.n_features:
             raise ValueError(f"features have length {f.size}, this memory was built on length {self.n_features}")
-        if not np.all(np.isfinite(f)):
+        if not np.isfinite(f).all():
             raise ValueError("features contain NaN or inf")
         if is_complex(position) or (isinstance(position, (list, tuple)) and any(is_complex(v) for v in position)):
             raise ValueError("position must be real numbers (x, y) in metres, got complex values")
@@ -113,7 +113,7 @@ class Memory:
             raise ValueError(f"position must be two numbers (x, y) in metres, got {position!r}") from None
         if p.shape != (2,):
             raise ValueError(f"position must be two numbers (x, y) in metres, got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ValueError("position contains NaN or inf")
         check_position(p)
         for name, v in (("heading", heading), ("time", time)):
@@ -166,13 +166,13 @@ class Memory:
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
-        res = ep.step(ep.encode(f, pose[:2]), z)
+        res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, z and the position are checked above
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
             self._close_loops(f, prev, res.winner, res.inserted, pose, np.array([p[0], p[1], h]))
-        sres = sm.step(ep.weights_[res.winner].copy(), z)
+        sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
@@ -435,7 +435,7 @@ class Memory:
             episodic_node=int(ep.ids_[e]),
             semantic_node=int(sm.ids_[s]),
             label=self.labels_.name(sm.label_of(s)),
-            position=ep.positions(e).copy(),
+            position=ep.positions(e),  # a new array already
             activity=ea,
             semantic_activity=sa,
             inserted=inserted,
@@ -496,6 +496,9 @@ class Memory:
         # the live recurrent state; replay may add regions, so restore into the prefix only
         saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
+        dim, insert = ep.dim, self.params.replay_semantic_insertion
+        # the K restored below need not be exact during replay: the replay bound applies to them
+        ep_high, sm_high = ep.high_, sm.high_
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             ep.reset_context()
@@ -504,8 +507,9 @@ class Memory:
                 if u is None:
                     continue
                 z = ep.label_of(u)
-                res = ep.step(ep.weights_[u].copy(), z, insert=False, temporal=False)
-                sm.step(ep.weights_[res.winner].copy(), z, insert=self.params.replay_semantic_insertion, temporal=False)
+                # the inputs are node weights, read before the step writes anything
+                res = ep.step_checked(ep.state_[u, :dim], z, insert=False, temporal=False, discard_below=ep_high)
+                sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False, discard_below=sm_high)
                 fed += 1
         for layer, kernel, prev in saved:
             layer.kernel_[: kernel.size] = kernel
