@@ -70,17 +70,22 @@ def check_pose_line(where: str, x: float, y: float, heading: float, time: float 
 MAX_BEAMS = 100_000
 
 
+def real_array(value, what: str, shape_text: str) -> np.ndarray:
+    """`value` as a float64 array; a ValueError naming `what` for complex or non-numeric input."""
+    if is_complex(value) or (isinstance(value, (list, tuple)) and any(is_complex(v) for v in value)):
+        raise ValueError(f"{what} must be real numbers, got complex values")
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be {shape_text}, got {type(value).__name__}") from None
+
+
 def check_laser(laser) -> np.ndarray | None:
     """A scan's ranges as a 1-D float array (None stays None). NaN, inf, zero and negative
     ranges are kept: they read as no return."""
     if laser is None:
         return None
-    if is_complex(laser) or (isinstance(laser, (list, tuple)) and any(is_complex(v) for v in laser)):
-        raise ValueError("laser ranges must be real numbers, got complex values")
-    try:
-        r = np.asarray(laser, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"laser must be a 1-D array of ranges in metres, got {type(laser).__name__}") from None
+    r = real_array(laser, "laser", "a 1-D array of ranges in metres")
     if r.ndim != 1 or not 3 <= r.size <= MAX_BEAMS:
         raise ValueError(f"laser must be a 1-D array of 3 to {MAX_BEAMS} ranges, got shape {r.shape}")
     return r

@@ -9,7 +9,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from .checks import check_laser, check_position, check_time_order, is_complex, unit_norm
+from .checks import check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
 from . import threads
 from .episodic import EpisodicLayer
 from .geometry import compose, relative_pose, wrap_angle
@@ -93,12 +93,7 @@ class Memory:
         return None if self.episodic is None else self.episodic.n_features
 
     def _check_frame(self, features, position, heading, time):
-        if is_complex(features) or (isinstance(features, (list, tuple)) and any(is_complex(v) for v in features)):
-            raise ValueError("features must be real numbers, got complex values")
-        try:
-            f = np.asarray(features, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"features must be a 1-D array of numbers, got {type(features).__name__}") from None
+        f = real_array(features, "features", "a 1-D array of numbers")
         if f.ndim != 1 or f.size == 0:
             raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
         if self.n_features is not None and f.size != self.n_features:
