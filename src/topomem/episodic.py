@@ -40,6 +40,9 @@ class EpisodicLayer(IRKM):
         self.view_ = np.zeros((self.state_.shape[0], 2))
         self.born_ = np.zeros(self.state_.shape[0], dtype=np.int64)
         self.born_m_ = np.zeros(self.state_.shape[0])  # the odometer (m) when the place was made
+        # forgetting (MemoryParams.forget): passages in a row on which the place was expected and
+        # did not win (see `Memory._forget_step`)
+        self.misses_ = np.zeros(self.state_.shape[0], dtype=np.int64)
         # The last frame at the current place: x, y, heading (rad), time (s), odometer (m).
         self.anchor_: np.ndarray | None = None
         self.odometer_m_ = 0.0
@@ -109,7 +112,9 @@ class EpisodicLayer(IRKM):
             born[:cap] = self.born_
             born_m = np.zeros(new)
             born_m[:cap] = self.born_m_
-            self.view_, self.born_, self.born_m_ = view, born, born_m
+            misses = np.zeros(new, dtype=np.int64)
+            misses[:cap] = self.misses_
+            self.view_, self.born_, self.born_m_, self.misses_ = view, born, born_m, misses
 
     # ------------------------------------------------------------ procedural links
     def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float) -> None:
@@ -169,12 +174,31 @@ class EpisodicLayer(IRKM):
         self.view_[slot] = 0.0
         self.born_[slot] = 0
         self.born_m_[slot] = 0.0
+        self.misses_[slot] = 0
         for n in self.links_from_.pop(slot, set()):
             self.links_.pop((slot, n), None)
             self.links_to_[n].discard(slot)
         for m in self.links_to_.pop(slot, set()):
             self.links_.pop((m, slot), None)
             self.links_from_[m].discard(slot)
+
+    # ------------------------------------------------------------ forgetting
+    def nearest_slot(self, xy, radius_m: float) -> int:
+        """The live slot whose stored position is nearest `xy` (metres), -1 when none lies within
+        `radius_m`. One vectorised pass over the map."""
+        n = self.high_
+        if n == 0:
+            return -1
+        d2 = ((self.positions(slice(0, n)) - np.asarray(xy, float)[:2]) ** 2).sum(1)
+        d2[~self.alive_[:n]] = np.inf
+        j = int(np.argmin(d2))
+        return j if d2[j] <= radius_m * radius_m else -1
+
+    def segment_pairs(self) -> np.ndarray:
+        """Every pair of slots joined by a GWR edge or a driven link, once (a < b), as P x 2."""
+        pairs = {(a, b) for a, row in self.edges_.items() for b in row if a < b}
+        pairs |= {(min(m, n), max(m, n)) for m, n in self.links_ if m != n}
+        return np.array(sorted(pairs), dtype=np.int64).reshape(-1, 2)
 
     # ------------------------------------------------------------ replay
     def replay_sequence(self, start: int, depth: int) -> list[int]:
@@ -208,6 +232,8 @@ class EpisodicLayer(IRKM):
         arrays["view"] = self.view_[: self.high_].copy()
         arrays["born"] = self.born_[: self.high_].copy()
         arrays["born_m"] = self.born_m_[: self.high_].copy()
+        if self.misses_[: self.high_].any():  # maps that never forgot keep the layout they had
+            arrays["misses"] = self.misses_[: self.high_].copy()
         meta.update(n_features=self.n_features, position_scale_m=self.position_scale_m)
         return arrays, meta
 
@@ -229,6 +255,11 @@ class EpisodicLayer(IRKM):
                 if arrays["born_m"].shape != (n,):
                     raise ValueError("episodic born_m array does not match the layer's size")
                 self.born_m_[:n] = arrays["born_m"]
+        self.misses_[:n] = 0
+        if "misses" in arrays:
+            if arrays["misses"].shape != (n,):
+                raise ValueError("episodic misses array does not match the layer's size")
+            self.misses_[:n] = arrays["misses"]
         motion = arrays["motion"]
         self.odometer_m_ = float(motion[0])
         self.anchor_ = None if np.isnan(motion[1]) else motion[1:6].copy()

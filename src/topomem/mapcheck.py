@@ -94,6 +94,8 @@ def check_meta(meta: dict) -> MemoryParams:
         _fail(f"meta 'last_position' must be two finite numbers, got {lp!r}")
     if not all(_is_int(s) and s >= 0 for s in meta["recent"]):
         _fail("meta 'recent' must hold slot numbers >= 0")
+    if "forget" in meta:
+        _check_forget(meta["forget"])
     layers = meta["layers"]
     if layers and set(layers) != {"episodic", "semantic"}:
         _fail(f"meta 'layers' must name episodic and semantic, got {sorted(layers)}")
@@ -124,6 +126,26 @@ def check_meta(meta: dict) -> MemoryParams:
     return params
 
 
+def _check_forget(fg: Any) -> None:
+    """The forgetting state: blocked place-id pairs (a < b), the expected place, counters, pose."""
+    keys = {"blocked", "expected", "expected_won", "forgotten", "pose"}
+    if not isinstance(fg, dict) or set(fg) != keys:
+        _fail(f"meta 'forget' must be an object with keys {sorted(keys)}")
+    b = fg["blocked"]
+    if not isinstance(b, list) or not all(isinstance(p, list) and len(p) == 2 and all(_is_int(v) and 0 <= v < MAX_ID for v in p)
+                                          and p[0] < p[1] for p in b):
+        _fail("meta 'forget' blocked must be a list of place id pairs [a, b] with a < b")
+    if not _is_int(fg["expected"]) or not -1 <= fg["expected"] < MAX_ID:
+        _fail("meta 'forget' expected must be a place id or -1")
+    if not isinstance(fg["expected_won"], bool):
+        _fail("meta 'forget' expected_won must be true or false")
+    if not _is_int(fg["forgotten"]) or fg["forgotten"] < 0:
+        _fail("meta 'forget' forgotten must be an integer >= 0")
+    pose = fg["pose"]
+    if pose is not None and not (isinstance(pose, list) and len(pose) == 3 and all(_is_num(v) for v in pose)):
+        _fail("meta 'forget' pose must be three finite numbers or null")
+
+
 def _check_shapes(arr: dict[str, np.ndarray], expect: dict, prefix: str) -> None:
     """Each expected array's dtype and shape (None: any length on that axis)."""
     for key, (shape, dtype) in expect.items():
@@ -147,7 +169,8 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
         expect["motion"] = ((10,), np.float64)
     optional = {"pending": ((n,), np.int64)}  # absent from maps saved before confirmation
     if name == "episodic":  # absent from maps saved before the localizer
-        optional.update({"view": ((n, 2), np.float64), "born": ((n,), np.int64), "born_m": ((n,), np.float64)})
+        optional.update({"view": ((n, 2), np.float64), "born": ((n,), np.int64), "born_m": ((n,), np.float64),
+                         "misses": ((n,), np.int64)})
     expect.update({k: v for k, v in optional.items() if k in arr})
     missing = sorted(set(expect) - set(arr))
     if missing:
@@ -198,6 +221,8 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
         pend = arr["pending"]
         if np.any(pend < -2) or np.any(pend >= n) or np.any(pend[~alive] != -1) or not np.all(alive[pend[pend >= 0]]):
             _fail(f"{name}/pending holds values outside [-2, N) or refers to removed nodes")
+    if "misses" in arr and (np.any(arr["misses"] < 0) or np.any(arr["misses"][~alive] != 0)):
+        _fail(f"{name}/misses must be >= 0, and 0 on removed nodes")
     pw = lm["prev_winner"]
     if pw != -1 and not (0 <= pw < n and alive[pw]):
         _fail(f"{name} prev_winner {pw} is not a node")

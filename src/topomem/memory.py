@@ -43,6 +43,23 @@ class Estimate:
     localized: bool  # the memory knows where the robot is; False while it is lost
 
 
+def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """For segments a[i]-b[i] (N x 2 each): does each cross the segment p-q? (Proper or touching
+    crossings; collinear overlaps count as crossing.)"""
+    def orient(o, x, y):
+        return (x[..., 0] - o[..., 0]) * (y[..., 1] - o[..., 1]) - (x[..., 1] - o[..., 1]) * (y[..., 0] - o[..., 0])
+
+    p_, q_ = np.broadcast_to(p, a.shape), np.broadcast_to(q, a.shape)
+    d1, d2 = orient(p_, q_, a), orient(p_, q_, b)
+    d3, d4 = orient(a, b, p_), orient(a, b, q_)
+    proper = (d1 * d2 <= 0) & (d3 * d4 <= 0)
+    # collinear pairs pass the sign test everywhere: require their bounding boxes to overlap
+    col = (d1 == 0) & (d2 == 0)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    box = np.all((np.maximum(lo, np.minimum(p, q)) <= np.minimum(hi, np.maximum(p, q))), axis=1)
+    return proper & (~col | box)
+
+
 class Memory:
     """Lifelong topological memory of places (EPMN) and labelled regions (SMN).
 
@@ -83,6 +100,15 @@ class Memory:
         self.since_match_m_ = 0.0
         # the last place of the pose graph the robot entered, and the odometry when it did
         self.last_vouched_: tuple[int, np.ndarray] | None = None
+        # forgetting (params.forget, docs/lifelong.md): links found blocked (place id pairs a < b),
+        # the place expected on the current passage and whether it won, the last pose estimate,
+        # places removed so far, and removed places the pose graph still holds
+        self.blocked_: set[tuple[int, int]] = set()
+        self.expected_ = -1
+        self.expected_won_ = False
+        self.forget_pose_: np.ndarray | None = None
+        self.n_forgotten_ = 0
+        self.graph_dead_ = 0
 
     # ------------------------------------------------------------ input checks
     @property
@@ -167,6 +193,8 @@ class Memory:
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok)
+        if self.params.forget.enabled or self.blocked_:
+            self._forget_step(prev, res.winner, pose, conf, ok)
         if self.pending_:
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
@@ -479,6 +507,113 @@ class Memory:
         e = self.episodic.prune() if self.params.episodic.prune else []
         s = self.semantic.prune() if self.params.semantic.prune else []
         return e, s
+
+    # ------------------------------------------------------------ forgetting
+    def _forget_step(self, prev: int, winner: int, pose: np.ndarray, conf: float, ok: bool) -> None:
+        """After each learned frame (params.forget): a transition the robot drove clears the
+        block of its pair; the place expected on this frame (the nearest to the confident pose,
+        within radius_m) is judged when its passage ends: a passage it never won is a miss, and
+        `misses` misses in a row remove it. O(places) vectorised work, no loop over places."""
+        ep, fp = self.episodic, self.params.forget
+        ids = ep.ids_
+        wid = int(ids[winner])
+        if prev >= 0 and prev != winner and ep.alive_[prev] and self.blocked_:
+            pid = int(ids[prev])
+            self.blocked_.discard((min(pid, wid), max(pid, wid)))
+        if not fp.enabled:
+            return
+        self.forget_pose_ = np.asarray(pose, float).copy()
+        ep.misses_[winner] = 0
+        j = ep.nearest_slot(pose[:2], fp.radius_m) if ok and conf >= fp.confidence else -1
+        jid = int(ids[j]) if j >= 0 else -1
+        doomed = []
+        if jid != self.expected_:
+            old = ep.id_to_slot_.get(self.expected_)
+            if old is not None and not self.expected_won_ and old != winner:
+                ep.misses_[old] += 1
+                if ep.misses_[old] >= fp.misses:
+                    doomed.append(old)
+            self.expected_, self.expected_won_ = jid, False
+        if j == winner:
+            self.expected_won_ = True
+        if doomed:
+            self.forget_places(doomed)
+        if self.graph_dead_ > max(16, len(self.graph_.initial_) // 4):
+            self._compact_graph()
+
+    def forget_places(self, place_slots) -> list[int]:
+        """Remove places (EPMN slots) and every reference to them: layer arrays and indexes,
+        driven links, blocked pairs, the replay queue (by id, skipped when fed), this mini-batch's
+        winners, the loop-closure streak, the expected place. The pose graph drops their
+        variables in batches (`_compact_graph`). Returns the removed ids."""
+        ep = self.episodic
+        removed = []
+        for s in sorted({int(s) for s in place_slots}):
+            if not ep.alive_[s]:
+                continue
+            pid = int(ep.ids_[s])
+            self.blocked_ = {p for p in self.blocked_ if pid not in p}
+            self.recent_ = [u for u in self.recent_ if u != s]
+            if self.streak_last_ is not None and self.streak_last_[0] == s:
+                self.streak_, self.streak_last_ = 0, None
+            if self.expected_ == pid:
+                self.expected_, self.expected_won_ = -1, False
+            if pid in self.graph_:
+                self.graph_dead_ += 1
+            removed.append(ep.remove(s))
+        self.n_forgotten_ += len(removed)
+        return removed
+
+    def _compact_graph(self) -> None:
+        """Drop the removed places' variables from the pose graph (one batch rebuild)."""
+        ep = self.episodic
+        dead = [i for i in self.graph_.initial_ if i not in ep.id_to_slot_]
+        self.graph_.forget(dead)
+        self.graph_dead_ = 0
+        if self.last_vouched_ is not None and self.last_vouched_[0] not in self.graph_:
+            self.last_vouched_ = None
+
+    def blocked_ahead(self, range_m: float | None = None) -> dict:
+        """The robot met a wall `range_m` straight ahead (a bumper or the laser's range; default
+        params.forget.range_m) where the map may have a way. Every GWR edge and driven link whose
+        straight line crosses the way ahead up to wall_band_m into the wall is marked blocked; the
+        places that stand where nothing can stand now (from wall_band_m before the wall's face to
+        wall_band_m into it, within contact_width_m to either side of the heading) are removed.
+        Places beyond the wall are left alone. Uses the pose estimate of the last observed frame.
+        Returns {"blocked": place id pairs [a, b] still in the map, "removed": place ids}."""
+        fp = self.params.forget
+        r = fp.range_m if range_m is None else range_m
+        if isinstance(r, bool) or not isinstance(r, (int, float, np.number)) or not math.isfinite(r) or r <= 0:
+            raise ValueError(f"range_m must be a finite number > 0 metres, got {range_m!r}")
+        ep = self.episodic
+        pose = self.forget_pose_ if self.forget_pose_ is not None else (
+            None if self.last_position_ is None else np.array([*self.last_position_, self.last_heading_]))
+        if ep is None or ep.n_nodes == 0 or pose is None:
+            raise ValueError("this memory has no pose to be blocked at: observe frames first")
+        p, u = pose[:2], np.array([math.cos(pose[2]), math.sin(pose[2])])
+        q = p + (r + fp.wall_band_m) * u
+        pairs = ep.segment_pairs()
+        hit = np.zeros(len(pairs), dtype=bool)
+        if len(pairs):
+            hit = _segments_cross(ep.positions(pairs[:, 0]), ep.positions(pairs[:, 1]), p, q)
+        ids = ep.ids_
+        new = {(int(min(ids[m], ids[n])), int(max(ids[m], ids[n]))) for m, n in pairs[hit].tolist()}
+        self.blocked_ |= new
+        live = ep.live_slots()
+        rel = ep.positions(live) - p
+        along = rel @ u
+        side = np.abs(rel @ np.array([-u[1], u[0]]))
+        inside = (np.abs(along - r) <= fp.wall_band_m) & (side <= fp.contact_width_m)
+        doomed = [int(s) for s in live[inside] if s != ep.prev_winner_]
+        removed = self.forget_places(doomed)
+        gone = set(removed)
+        return {"blocked": sorted([list(pr) for pr in new if not (set(pr) & gone)]), "removed": sorted(removed)}
+
+    def blocked_links(self) -> np.ndarray:
+        """Pairs of place ids (a < b, rows sorted) whose way the robot found blocked by a wall
+        (`blocked_ahead`); a drive between them clears the block. A planner must not use them."""
+        arr = np.array(sorted(self.blocked_), dtype=np.int64).reshape(-1, 2)
+        return arr
 
     # ------------------------------------------------------------ queries
     def label_names(self) -> list[str]:

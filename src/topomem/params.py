@@ -170,6 +170,42 @@ class LocalizerParams:
                 raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
 
 
+@dataclass(frozen=True)
+class ForgetParams:
+    """Forgetting places that no longer exist (docs/lifelong.md). Off by default, so that a single
+    pass learns exactly as before; `topomem lifelong` turns it on.
+
+    A place is *expected* on a frame when it is the place nearest the robot's confident pose and
+    lies within `radius_m` of it. A passage is a run of frames on which the same place is expected;
+    a passage that ends without that place winning a frame is a miss, a win clears the misses,
+    and a place with `misses` misses in a row is removed. Places the robot never comes near are
+    never expected, so a region not visited lately is never forgotten. When the robot meets a wall
+    `range_m` ahead where the map may have a way (`Memory.blocked_ahead`), every edge and driven
+    link whose straight line crosses the way up to the wall (and `wall_band_m` into it) is marked
+    blocked, and the places standing where nothing can stand now (from `wall_band_m` before the
+    wall's face to `wall_band_m` into it, within `contact_width_m` to either side) are removed.
+    Places beyond the wall are left alone: the robot cannot see them.."""
+
+    enabled: bool = False
+    radius_m: float = 0.3
+    misses: int = 3
+    confidence: float = 0.5  # the pose estimate's confidence needed to expect anything
+    range_m: float = 0.35  # the wall's distance when the caller does not measure it
+    wall_band_m: float = 0.15
+    contact_width_m: float = 0.35
+
+    def validate(self) -> None:
+        _check_types(self, "ForgetParams")
+        for name in ("radius_m", "range_m", "wall_band_m", "contact_width_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {v!r}")
+        if self.misses < 1:
+            raise ValueError(f"ForgetParams.misses must be an integer >= 1, got {self.misses!r}")
+        if not (math.isfinite(self.confidence) and 0 <= self.confidence <= 1):
+            raise ValueError(f"ForgetParams.confidence must lie in [0, 1], got {self.confidence!r}")
+
+
 # Measured defaults (docs/model-choices.md). Table 2 needs 4 wins before a node may spawn another,
 # too slow for 0.1 m at 5 cm per frame; sigma2 = 1.4 makes even a perfect map insert forever once
 # frames lie further apart than about l_p, because the recursion remembers the previous mismatch.
@@ -197,6 +233,7 @@ class MemoryParams:
     replay_budget: int = 0
     # BLAS threads the memory may use outside its compiled step; 0: TOPOMEM_THREADS, else 1
     threads: int = 0
+    forget: ForgetParams = field(default_factory=ForgetParams)
 
     @classmethod
     def paper(cls) -> "MemoryParams":
@@ -217,6 +254,9 @@ class MemoryParams:
         self.episodic.validate()
         self.semantic.validate()
         self.localizer.validate()
+        if not isinstance(self.forget, ForgetParams):
+            raise ValueError(f"MemoryParams.forget must be a ForgetParams, got {type(self.forget).__name__}")
+        self.forget.validate()
         if not (math.isfinite(self.position_scale_m) and self.position_scale_m > 0):
             raise ValueError(f"MemoryParams.position_scale_m must be > 0 metres, got {self.position_scale_m!r}")
         if not isinstance(self.batch_size, int) or self.batch_size < 1:
@@ -269,4 +309,12 @@ class MemoryParams:
             if bad:
                 raise ValueError(f"unknown localizer parameter(s): {sorted(bad)}")
             d["localizer"] = LocalizerParams(**sub)
+        if "forget" in d:
+            if not isinstance(d["forget"], dict):
+                raise ValueError(f"forget parameters must be a mapping, got {type(d['forget']).__name__}")
+            sub = dict(d["forget"])
+            bad = set(sub) - {f.name for f in dataclasses.fields(ForgetParams)}
+            if bad:
+                raise ValueError(f"unknown forget parameter(s): {sorted(bad)}")
+            d["forget"] = ForgetParams(**sub)
         return cls(**d)

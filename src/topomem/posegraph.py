@@ -27,7 +27,7 @@ FACTOR_FIELDS = ("a", "b", "dx", "dy", "dtheta", "distance")
 class PlaceGraph:
     """A pose graph over place ids. `add_place`, `add_link`, then `closures()` tells what moved.
 
-    factors_ : (F, 6) rows of FACTOR_FIELDS (a = -1: the prior of place b)
+    factors_ : (F, 6) rows of FACTOR_FIELDS (a = -1: the prior of place b; a = -2: a weak prior)
     initial_ : place id -> (x, y, heading) at insertion
     solved_ : place id -> (x, y, heading) of the last solution read (what deltas are taken against)
     """
@@ -141,6 +141,33 @@ class PlaceGraph:
         for _ in range(iterations - 1):
             self._isam.update()
 
+    # ------------------------------------------------------------ forgetting
+    def forget(self, places) -> None:
+        """Drop the variables of removed places and every factor that names one; each remaining
+        place that loses a factor is held instead by a weak prior (row a = -2: a link's base
+        noise) at its last solution, so that no part of the graph is left without an anchor.
+        Rebuilds the graph in one batch."""
+        gone = {int(i) for i in places} & set(self.initial_)
+        if not gone:
+            return
+        keep, lost = [], set()
+        for row in self.factors_:
+            a, b = int(row[0]), int(row[1])
+            if b in gone or (a >= 0 and a in gone):
+                if a >= 0:
+                    lost |= {a, b}
+                continue
+            keep.append(row)
+        for i in sorted(lost - gone):
+            x, y, h = self.solved_[i]
+            keep.append((-2.0, float(i), float(x), float(y), float(h), 0.0))
+        ids = sorted(set(self.initial_) - gone)
+        self.set_state({
+            "factors": np.array(keep, dtype=np.float64).reshape(-1, len(FACTOR_FIELDS)),
+            "initial": np.array([[i, *self.initial_[i]] for i in ids], dtype=np.float64).reshape(-1, 4),
+            "solved": np.array([[i, *self.solved_[i]] for i in ids], dtype=np.float64).reshape(-1, 4),
+        })
+
     # ------------------------------------------------------------ persistence
     def get_state(self) -> dict[str, np.ndarray]:
         ids = sorted(self.initial_)
@@ -169,8 +196,8 @@ class PlaceGraph:
                 self.initial_[int(i)] = (x, y, h)
         for row in factors.tolist():
             a, b, dx, dy, dth, dist = row
-            if a < 0:
-                graph.add(gtsam.PriorFactorPose2(int(b), gtsam.Pose2(dx, dy, dth), self._noise(0.0, prior=True)))
+            if a < 0:  # -1: the first place's prior; -2: a weak prior left by forgetting
+                graph.add(gtsam.PriorFactorPose2(int(b), gtsam.Pose2(dx, dy, dth), self._noise(0.0, prior=a > -1.5)))
             else:
                 if int(a) not in self.initial_ or int(b) not in self.initial_:
                     raise ValueError(f"pose graph factor {int(a)}->{int(b)} names an unknown place")

@@ -72,6 +72,11 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
                        "since_match_m": memory.since_match_m_,
                        "last_vouched": None if memory.last_vouched_ is None
                        else [memory.last_vouched_[0], memory.last_vouched_[1].tolist()]}
+    if memory.params.forget.enabled or memory.blocked_ or memory.n_forgotten_:
+        # absent from maps that never forgot: their files stay as they were
+        meta["forget"] = {"blocked": [list(p) for p in sorted(memory.blocked_)], "expected": memory.expected_,
+                          "expected_won": memory.expected_won_, "forgotten": memory.n_forgotten_,
+                          "pose": None if memory.forget_pose_ is None else memory.forget_pose_.tolist()}
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.episodic is not None:
@@ -81,6 +86,12 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
             for k, v in arr.items():
                 arrays[f"{name}/{k}"] = v
     return meta, arrays
+
+
+def state_bytes(memory) -> int:
+    """The size of what a map file stores of `memory`: its arrays' bytes plus its meta as JSON."""
+    meta, arrays = _collect(memory)
+    return int(sum(a.nbytes for a in arrays.values()) + len(json.dumps(meta)))
 
 
 def _umask() -> int:
@@ -386,6 +397,13 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3))
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"its localizer state is damaged: {e}") from None
+    fg = meta.get("forget")
+    if fg is not None:
+        mem.blocked_ = {(int(a), int(b)) for a, b in fg["blocked"]}
+        mem.expected_ = int(fg["expected"])
+        mem.expected_won_ = bool(fg["expected_won"])
+        mem.n_forgotten_ = int(fg["forgotten"])
+        mem.forget_pose_ = None if fg["pose"] is None else np.array(fg["pose"], dtype=float).reshape(3)
     layers = meta["layers"]
     if layers:
         mem._build(int(layers["episodic"]["n_features"]))
@@ -393,6 +411,10 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             layer.set_state(split[name], layers[name])
         if any(s >= mem.episodic.high_ for s in mem.recent_):
             raise ValueError("meta 'recent' names a slot beyond the map")
-    elif mem.recent_:
-        raise ValueError("an empty map has recent winners")
+        ep = mem.episodic
+        if any(a not in ep.id_to_slot_ or b not in ep.id_to_slot_ for a, b in mem.blocked_):
+            raise ValueError("meta 'forget' blocks a link of a place that does not exist")
+        mem.graph_dead_ = sum(1 for i in mem.graph_.initial_ if i not in ep.id_to_slot_)
+    elif mem.recent_ or mem.blocked_:
+        raise ValueError("an empty map has recent winners or blocked links")
     return mem

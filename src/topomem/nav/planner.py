@@ -126,7 +126,7 @@ def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY) -> nx.G
     (m). Edges carry straight_m (between the stored positions), driven (the robot drove it one
     way or both), length_m (mean odometer distance of the drives, else straight_m) and cost
     (length_m if driven, else straight_m * undriven_penalty). With an infinite penalty the
-    undriven edges are left out."""
+    undriven edges are left out. Pairs the robot found blocked (`Memory.blocked_links`) are left out."""
     _check_penalty(undriven_penalty)
     g = nx.Graph()
     ids = mem.place_ids()
@@ -141,6 +141,9 @@ def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY) -> nx.G
         return g
     pairs = np.unique(pairs, axis=0)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    blocked = mem.blocked_links()  # ways the robot found closed by a wall
+    if blocked.size:
+        pairs = pairs[~(pairs[:, None, :] == blocked[None, :, :]).all(-1).any(1)]
     rows = np.searchsorted(ids, pairs)
     straight = np.linalg.norm(xy[rows[:, 0]] - xy[rows[:, 1]], axis=1)
     driven: dict[tuple[int, int], list[float]] = {}

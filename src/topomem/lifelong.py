@@ -1,0 +1,504 @@
+"""Lifelong: the robot tours a world lap after lap, learning all the while, and scores itself after
+each lap (issue 11, docs/lifelong.md).
+
+The world is the built-in office (`sim:office`, `sim:office:seed=3`) or a COLD folder's occupancy
+map along its recorded trajectory (a return drive closes each lap). The light cycles through the
+conditions, one a lap; the odometry runs on across laps, so its drift accumulates. With
+`change_at=K` the world is swapped after lap K for a variant (`topomem.sim.changes`): a doorway
+walled up, a new one, a room put to a new use. On lap K + 1 the robot still drives its old route,
+meets the new wall (its bumper tells the memory: `Memory.blocked_ahead`), and replans; later laps
+follow the new layout.
+
+Ground truth (true poses, room labels, the change) is used only to score: the memory sees the
+features, the odometry (or the recorded pose when the noise is 0), the frame's label and the
+bumper. Per frame results go to `frames.csv` as they are made; per lap a row goes to `laps.csv`;
+what is kept in memory per frame is one lap's timing array, dropped when the lap ends.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .geometry import compose, relative_pose
+from .memory import Memory
+from .params import ForgetParams, MemoryParams
+from .sim.changes import Change, distance_to_segment, grid_change, office_change
+from .sim.motion import Planner, drive_path
+from .sim.sensors import CONDITIONS, Camera, Odometry, cast_rays, frame_rng
+from .sim.world import World
+
+LAP_COLUMNS = ["lap", "condition", "episodic_nodes", "semantic_nodes", "episodic_edges", "semantic_edges",
+               "memory_bytes", "accuracy_0.1m", "accuracy_0.25m", "label_accuracy", "ms_per_frame_median",
+               "ms_per_frame_p99"]
+FRAME_COLUMNS = ["lap", "frame", "time", "true_x", "true_y", "true_heading", "label", "episodic_node",
+                 "predicted_label", "node_x", "node_y", "est_x", "est_y", "position_error_m", "pose_error_m",
+                 "ms", "bump"]
+STALE_M = 0.25  # a place within this distance of the walled-up doorway is a place of the closed passage
+BLOCKED_CLEARANCE_M = 0.2  # an old path this near a wall of the changed world goes through it
+STOP_CLEARANCE_M = 0.3  # where the robot stops, meeting the wall
+RATE_HZ = 5.0
+MAX_LAPS = 10_000
+
+
+def lifelong_params(base: MemoryParams | None = None) -> MemoryParams:
+    """The memory of the lifelong experiment: the given (default) parameters with forgetting on."""
+    base = MemoryParams() if base is None else base
+    return dataclasses.replace(base, forget=dataclasses.replace(base.forget, enabled=True))
+
+
+def cheap_features(poses: np.ndarray, condition: str, seed: int = 0, dim: int = 64) -> np.ndarray:
+    """A cheap deterministic stand-in for the camera (benchmarks, tests): seeded random Fourier
+    features of the position (scale about 1 m) and heading, plus a fixed offset per light
+    condition. N x dim, unit rows."""
+    rng = np.random.Generator(np.random.PCG64([int(seed), 0xC0FFEE]))
+    w = rng.normal(0.0, 1.0, (3, dim))
+    b = rng.uniform(0.0, 2 * np.pi, dim)
+    light = {c: rng.normal(0.0, 0.3 / math.sqrt(dim), dim) for c in CONDITIONS}
+    p = np.asarray(poses, float).reshape(-1, 3)
+    q = np.column_stack((p[:, 0], p[:, 1], 0.5 * np.sin(p[:, 2]))) @ w + b
+    f = np.cos(q) + light[condition]
+    f = np.column_stack((f, 0.5 * np.cos(p[:, 2]), 0.5 * np.sin(p[:, 2])))
+    return f / np.linalg.norm(f, axis=1, keepdims=True)
+
+
+# ------------------------------------------------------------------ worlds and laps
+@dataclass
+class _Place:
+    """A world and how a lap goes through it: a list of goals (office) or a recorded path (COLD)."""
+
+    world: World
+    planner: Planner
+    goals: list[np.ndarray] | None = None
+    recorded: np.ndarray | None = None  # N x 3 world-frame poses of the recorded run
+    recorded_labels: list[str] | None = None
+
+
+def _open_world(spec: str):
+    """(world, change function, recorded poses, recorded labels) of a WORLD argument."""
+    if spec.startswith("sim:"):
+        parts = spec.split(":")
+        if len(parts) < 2 or parts[1] != "office":
+            raise ValueError(f"unknown simulated world {spec!r}: the built-in one is sim:office[:seed=N]")
+        seed = 0
+        for p in parts[2:]:
+            k, _, v = p.partition("=")
+            if k != "seed" or not v.isdigit():
+                raise ValueError(f"bad option {p!r} of {spec}: lifelong takes only seed=N (the laps are --laps)")
+            seed = int(v)
+        from .sim.office import build_office
+
+        return build_office(seed), office_change, None, None
+    path = Path(spec)
+    if not path.is_dir() or not (path / "places.lst").is_file():
+        raise FileNotFoundError(f"WORLD {spec} is neither sim:office nor a COLD folder with places.lst")
+    for need in ("map/map.yaml", "map/labels.json", "align.json"):
+        if not (path / need).is_file():
+            raise FileNotFoundError(f"COLD folder {path} has no {need}: lifelong drives its map")
+    from .geometry import Rigid2D
+    from .sim.motion import read_places_lst
+    from .sim.world import load_ros_map
+
+    world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
+    _, raw, labels, _ = read_places_lst(path / "places.lst")
+    poses = Rigid2D.from_align_json(path / "align.json").poses(raw)
+    return world, grid_change, poses, labels
+
+
+def _blocked_at(world: World, path: np.ndarray) -> int:
+    """Index of the first waypoint of `path` that lies in a wall's reach in `world`, -1 if none."""
+    bad = np.flatnonzero(world.clearance_at(path) < BLOCKED_CLEARANCE_M)
+    return int(bad[0]) if bad.size else -1
+
+
+class Lifelong:
+    """The lifelong experiment. Parameters in __init__; `run(out)` runs (or continues) the laps.
+
+    world: "sim:office[:seed=N]" or a COLD folder; laps >= 1; conditions: the light, one a lap,
+    cycling; odometry_noise: the wheel-odometry level (0: the memory gets the recorded pose);
+    change_at: the lap after which the world changes (None: never); seed: sensors, odometry and
+    memory; features: "camera" (rendered images through the random CNN) or "cheap"
+    (`cheap_features`); params: the memory's (forgetting is turned on, see `lifelong_params`).
+
+    Learned state: memory_ (the Memory), lap_ (laps done), frames_ (frames done), pose_ and
+    odometry_ (the true and odometry pose at the end of the last lap), rows_ (the laps.csv rows),
+    change_rows_ (per lap after a change: new-room frames and hits, stale places).
+    """
+
+    def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
+                 odometry_noise: float = 0.0, change_at: int | None = None, seed: int = 0,
+                 features: str = "camera", params: MemoryParams | None = None):
+        if isinstance(laps, bool) or not isinstance(laps, int) or not 1 <= laps <= MAX_LAPS:
+            raise ValueError(f"laps must be an integer in [1, {MAX_LAPS}], got {laps!r}")
+        conditions = tuple(conditions)
+        if not conditions or any(c not in CONDITIONS for c in conditions):
+            raise ValueError(f"conditions must be a non-empty list of {', '.join(CONDITIONS)}, got {list(conditions)}")
+        if not (isinstance(odometry_noise, (int, float)) and math.isfinite(odometry_noise) and 0 <= odometry_noise <= 100):
+            raise ValueError(f"odometry_noise must be a number in [0, 100], got {odometry_noise!r}")
+        if change_at is not None and (isinstance(change_at, bool) or not isinstance(change_at, int)
+                                      or not 1 <= change_at < laps):
+            raise ValueError(f"change_at must be a lap in [1, laps - 1] = [1, {laps - 1}], got {change_at!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        if features not in ("camera", "cheap"):
+            raise ValueError(f"features must be camera or cheap, got {features!r}")
+        self.world = world
+        self.laps = laps
+        self.conditions = conditions
+        self.odometry_noise = float(odometry_noise)
+        self.change_at = change_at
+        self.seed = seed
+        self.features = features
+        self.params = lifelong_params(params)
+        self.memory_: Memory | None = None
+        self.lap_ = 0
+        self.frames_ = 0
+        self.pose_: np.ndarray | None = None
+        self.odometry_: np.ndarray | None = None
+        self.rows_: list[dict] = []
+        self.change_rows_: list[dict] = []
+        self._setup()
+
+    # -------------------------------------------------------------- set-up
+    def _setup(self) -> None:
+        world, change_fn, recorded, labels = _open_world(self.world)
+        self._before = self._place(world, recorded, labels)
+        self._after: _Place | None = None
+        self.change_: Change | None = None
+        if self.change_at is not None:
+            changed, self.change_ = change_fn(world) if recorded is None else change_fn(world, recorded)
+            self._after = self._place(changed, recorded, labels, goals=self._before.goals)
+        if self.features == "camera":
+            from .features import RandomCNN
+
+            self._camera = Camera()
+            self._cnn = RandomCNN(dim=256, seed=self.seed)
+
+    def _place(self, world: World, recorded, labels, goals=None) -> _Place:
+        planner = Planner(world)
+        if recorded is not None:
+            return _Place(world, planner, recorded=recorded, recorded_labels=labels)
+        if goals is None:
+            goals = [planner.room_goal(r.outline) for r in world.rooms]
+            goals = [goals[i] for i in sorted(range(len(goals)), key=lambda i: (goals[i][0], goals[i][1]))]
+        return _Place(world, planner, goals=goals)
+
+    def params_dict(self) -> dict:
+        return {"world": self.world, "laps": self.laps, "conditions": list(self.conditions),
+                "odometry_noise": self.odometry_noise, "change_at": self.change_at, "seed": self.seed,
+                "features": self.features}
+
+    # -------------------------------------------------------------- one lap's path
+    def _drive(self, place: _Place, start: np.ndarray, goal: np.ndarray, old: _Place | None,
+               pieces: list, bumps: list) -> np.ndarray:
+        """Drive from `start` to `goal` in place.world; with `old`, first along the path planned on
+        the old layout, up to where it meets the new wall (a bump), then replanned."""
+        pose = start
+        if old is not None:
+            path = old.planner.path(pose[:2], goal)
+            k = _blocked_at(place.world, path)
+            if k >= 0:
+                stop = np.flatnonzero(place.world.clearance_at(path[: k + 1]) >= STOP_CLEARANCE_M)
+                if stop.size and stop[-1] > 0:
+                    piece = drive_path(place.world, np.vstack((pose[:2], path[1 : stop[-1] + 1])), start_heading=pose[2],
+                                       rate_hz=RATE_HZ)
+                    # face the way it meant to go, as it stops at the wall
+                    ahead = path[min(k + 2, len(path) - 1)] - piece[-1, :2]
+                    face = piece[-1].copy()
+                    face[2] = math.atan2(ahead[1], ahead[0])
+                    piece = np.vstack((piece, face))
+                    pieces.append(piece[1:])
+                    bumps.append(sum(len(p) for p in pieces) - 1)
+                    pose = piece[-1]
+        path = place.planner.path(pose[:2], goal)
+        piece = drive_path(place.world, np.vstack((pose[:2], path[1:])), start_heading=pose[2], rate_hz=RATE_HZ)
+        pieces.append(piece[1:])
+        return piece[-1]
+
+    def _lap_path(self, lap: int) -> tuple[np.ndarray, list[str | None], list[int], _Place]:
+        """True poses, labels and bump frames (indices into the lap) of lap `lap` (1-based)."""
+        changed = self.change_at is not None and lap > self.change_at
+        place = self._after if changed else self._before
+        old = self._before if (changed and lap == self.change_at + 1) else None
+        pieces: list[np.ndarray] = []
+        bumps: list[int] = []
+        if place.recorded is not None:
+            rec = place.recorded
+            labels: list[str | None] = []
+            pose = self.pose_
+            if pose is not None:
+                # the drive from where the last lap ended back to the recorded start
+                self._drive(place, pose, rec[0, :2], old, pieces, bumps)
+                labels += [place.world.label_at(p[:2]) for piece in pieces for p in piece]
+            k = _blocked_at(place.world, rec[:, :2]) if changed else -1
+            if k < 0:
+                pieces.append(rec)
+                labels += list(place.recorded_labels)
+            else:
+                # the recorded run goes through the closed doorway: it is driven up to there,
+                # the robot meets the wall, and drives the rest planned from there
+                stop = np.flatnonzero(place.world.clearance_at(rec[: k + 1, :2]) >= STOP_CLEARANCE_M)
+                cut = int(stop[-1]) + 1 if stop.size else 1
+                pieces.append(rec[:cut])
+                labels += list(place.recorded_labels[:cut])
+                n = sum(len(p) for p in pieces)
+                bumps.append(n - 1)
+                after = [p for p in range(cut, len(rec)) if place.world.clearance_at(rec[p, :2]) >= STOP_CLEARANCE_M
+                         and place.planner.reachable(rec[cut - 1, :2])[place.planner.nearest_cell(rec[p, :2])]]
+                if after:
+                    self._drive(place, rec[cut - 1], rec[after[0], :2], None, pieces, bumps)
+                    n2 = sum(len(p) for p in pieces)
+                    labels += [place.world.label_at(p[:2]) for p in np.vstack(pieces)[n:n2]]
+                    pieces.append(rec[after[0]:])
+                    labels += list(place.recorded_labels[after[0]:])
+            poses = np.vstack(pieces)
+            return poses, labels, bumps, place
+        goals = place.goals
+        pose = self.pose_ if self.pose_ is not None else np.array([goals[0][0], goals[0][1], 0.0])
+        if self.pose_ is None:
+            pieces.append(pose[None, :])
+        for g in goals[1:] + goals[:1]:
+            pose = self._drive(place, pose, g, old, pieces, bumps)
+        poses = np.vstack(pieces)
+        labels = [place.world.label_at(p[:2]) for p in poses]
+        return poses, labels, bumps, place
+
+    def _odometry(self, lap: int, poses: np.ndarray) -> np.ndarray:
+        """The odometry of a lap, continuing from where the last lap's ended."""
+        if self.odometry_noise == 0:
+            return poses.copy()
+        odo = Odometry.level(self.odometry_noise)
+        rng = np.random.Generator(np.random.PCG64([self.seed, 7, lap]))
+        if self.pose_ is None:
+            return odo.run(poses, rng)
+        run = odo.run(np.vstack((self.pose_, poses)), rng)
+        return np.array([compose(self.odometry_, relative_pose(run[0], q)) for q in run[1:]])
+
+    def _features(self, place: _Place, poses: np.ndarray, condition: str) -> np.ndarray:
+        if self.features == "cheap":
+            return cheap_features(poses, condition, self.seed)
+        out = np.empty((len(poses), self._cnn.dim))
+        for k in range(0, len(poses), 32):
+            imgs = [self._camera.render(place.world, poses[i], condition, frame_rng(self.seed, self.frames_ + i, "camera"))
+                    for i in range(k, min(k + 32, len(poses)))]
+            out[k : k + len(imgs)] = self._cnn(np.stack(imgs))
+        return out
+
+    # -------------------------------------------------------------- running
+    def run(self, out: str | Path | None = None, on_lap: Callable[[dict], None] | None = None,
+            on_frame: Callable[[int], None] | None = None, stop_after: int | None = None) -> dict:
+        """Run the laps not yet done (all of them on a fresh run). With `out`, frames.csv and
+        laps.csv are appended to as frames and laps end, and map.db + lifelong.json are saved
+        after every lap (`Lifelong.load(out)` continues from there). `on_lap(row)` after each
+        lap, `on_frame(frames done)` after each frame, `stop_after` laps at most this call.
+        Returns {"laps": rows, "change": ...}."""
+        out = None if out is None else Path(out)
+        if self.memory_ is None:
+            self.memory_ = Memory(self.params, seed=self.seed)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            self._rewrite_laps(out)
+        done = 0
+        while self.lap_ < self.laps and (stop_after is None or done < stop_after):
+            self._run_lap(out, on_frame)
+            done += 1
+            if out is not None:
+                self.save(out)
+            if on_lap:
+                on_lap(self.rows_[-1])
+        return self.result()
+
+    def _run_lap(self, out: Path | None, on_frame) -> None:
+        lap = self.lap_ + 1
+        condition = self.conditions[(lap - 1) % len(self.conditions)]
+        poses, labels, bumps, place = self._lap_path(lap)
+        odo = self._odometry(lap, poses)
+        feats = self._features(place, poses, condition)
+        mem = self.memory_
+        use_odo = self.odometry_noise > 0
+        n = len(poses)
+        ms = np.empty(n)
+        hit01 = hit025 = lab_n = lab_ok = 0
+        new_n = new_ok = 0
+        new_label = self.change_.new_label if (self.change_ is not None and lap > self.change_at) else None
+        bump_set = set(bumps)
+        fh = open(out / "frames.csv", "a", newline="") if out is not None else None
+        try:
+            w = csv.writer(fh) if fh is not None else None
+            if fh is not None and fh.tell() == 0:
+                w.writerow(FRAME_COLUMNS)
+            for i in range(n):
+                src = odo[i] if use_odo else poses[i]
+                t0 = time.perf_counter()
+                est = mem.observe(feats[i], src[:2], heading=float(src[2]), label=labels[i],
+                                  time=(self.frames_ + i) / RATE_HZ, odometry=use_odo)
+                if i in bump_set:  # the laser's beam straight ahead measures the wall met
+                    mem.blocked_ahead(float(cast_rays(place.world, poses[i, :2], np.array([poses[i, 2]]), 2.0)[0]))
+                ms[i] = 1e3 * (time.perf_counter() - t0)
+                # scoring (ground truth from here on)
+                err = math.hypot(est.position[0] - poses[i, 0], est.position[1] - poses[i, 1])
+                perr = math.hypot(est.pose[0] - poses[i, 0], est.pose[1] - poses[i, 1])
+                hit01 += err <= 0.1
+                hit025 += err <= 0.25
+                if labels[i] is not None:
+                    lab_n += 1
+                    lab_ok += est.label == labels[i]
+                    if labels[i] == new_label:
+                        new_n += 1
+                        new_ok += est.label == new_label
+                if w is not None:
+                    w.writerow([lap, self.frames_ + i, f"{(self.frames_ + i) / RATE_HZ:.1f}", f"{poses[i, 0]:.4f}",
+                                f"{poses[i, 1]:.4f}", f"{poses[i, 2]:.4f}", labels[i] or "", est.episodic_node,
+                                est.label or "", f"{est.position[0]:.4f}", f"{est.position[1]:.4f}",
+                                f"{est.pose[0]:.4f}", f"{est.pose[1]:.4f}", f"{err:.4f}", f"{perr:.4f}",
+                                f"{ms[i]:.3f}", int(i in bump_set)])
+                if on_frame:
+                    on_frame(self.frames_ + i + 1)
+        finally:
+            if fh is not None:
+                fh.close()
+        from .store import state_bytes
+
+        ep, sm = mem.episodic, mem.semantic
+        row = {"lap": lap, "condition": condition, "episodic_nodes": ep.n_nodes, "semantic_nodes": sm.n_nodes,
+               "episodic_edges": ep.n_edges, "semantic_edges": sm.n_edges, "memory_bytes": state_bytes(mem),
+               "accuracy_0.1m": hit01 / n, "accuracy_0.25m": hit025 / n,
+               "label_accuracy": lab_ok / lab_n if lab_n else None,
+               "ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))}
+        if self.change_ is not None and lap > self.change_at:
+            xy = mem.place_positions()
+            stale = int(np.sum(distance_to_segment(xy, self.change_.closed) <= STALE_M)) if len(xy) else 0
+            self.change_rows_.append({"lap": lap, "new_room_frames": new_n,
+                                      "new_room_label_accuracy": new_ok / new_n if new_n else None,
+                                      "stale_places": stale, "blocked_links": int(len(mem.blocked_links())),
+                                      "bumps": len(bumps), "places_forgotten": mem.n_forgotten_})
+        self.pose_ = poses[-1].copy()
+        self.odometry_ = odo[-1].copy()
+        self.frames_ += n
+        self.lap_ = lap
+        self.rows_.append(row)
+        if out is not None:
+            new = not (out / "laps.csv").exists()
+            with open(out / "laps.csv", "a", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=LAP_COLUMNS)
+                if new:
+                    w.writeheader()
+                w.writerow(row)
+
+    def _rewrite_laps(self, out: Path) -> None:
+        """laps.csv as the saved state knows it (a lap cut short by an interrupt is dropped),
+        and frames.csv cut back to the frames of those laps."""
+        with open(out / "laps.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=LAP_COLUMNS)
+            w.writeheader()
+            w.writerows(self.rows_)
+        frames = out / "frames.csv"
+        if frames.exists() and self.lap_ == 0:
+            frames.unlink()
+        elif frames.exists():
+            keep = out / "frames.csv.tmp"
+            with open(frames, newline="") as src, open(keep, "w", newline="") as dst:
+                r, w = csv.reader(src), csv.writer(dst)
+                w.writerow(next(r, FRAME_COLUMNS))
+                for rec in r:
+                    if len(rec) == len(FRAME_COLUMNS) and rec[0].isdigit() and int(rec[0]) <= self.lap_:
+                        w.writerow(rec)
+            keep.replace(frames)
+
+    # -------------------------------------------------------------- results
+    def change_summary(self) -> dict | None:
+        """new_room_label_accuracy (last lap), laps_to_learn_new_room (laps after the change until
+        the new room's frames are >= 90 % labelled right; None if never), stale_places_left (places
+        of the closed passage at the last lap), laps_to_forget (laps until none is left)."""
+        if self.change_ is None:
+            return None
+        rows = self.change_rows_
+        learn = next((r["lap"] - self.change_at for r in rows
+                      if r["new_room_label_accuracy"] is not None and r["new_room_label_accuracy"] >= 0.9), None)
+        forget = next((r["lap"] - self.change_at for r in rows if r["stale_places"] == 0), None)
+        last = rows[-1] if rows else None
+        return {"new_room_label_accuracy": None if last is None else last["new_room_label_accuracy"],
+                "laps_to_learn_new_room": learn,
+                "stale_places_left": None if last is None else last["stale_places"],
+                "laps_to_forget": forget,
+                "change_at": self.change_at, **self.change_.to_dict(), "laps": rows}
+
+    def result(self) -> dict:
+        return {"laps": list(self.rows_), "change": self.change_summary()}
+
+    # -------------------------------------------------------------- save and load
+    def save(self, out: str | Path) -> None:
+        """map.db (the memory) and lifelong.json (this run's parameters and state) into `out`."""
+        out = Path(out)
+        self.memory_.save(out / "map.db")
+        state = {"params": self.params_dict(), "memory_params": self.params.to_dict(), "lap": self.lap_,
+                 "frames": self.frames_, "pose": self.pose_.tolist(), "odometry": self.odometry_.tolist(),
+                 "rows": self.rows_, "change_rows": self.change_rows_}
+        tmp = out / "lifelong.json.tmp"
+        tmp.write_text(json.dumps(state, indent=1))
+        tmp.replace(out / "lifelong.json")
+
+    @classmethod
+    def load(cls, out: str | Path) -> "Lifelong":
+        """The run saved in `out`, ready to continue with `run(out)`."""
+        out = Path(out)
+        f = out / "lifelong.json"
+        if not f.is_file():
+            raise FileNotFoundError(f"{out} holds no lifelong.json: not a lifelong run's folder")
+        try:
+            state = json.loads(f.read_text())
+            p = state["params"]
+            run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
+                      p["features"], MemoryParams.from_dict(state["memory_params"]))
+            run.lap_, run.frames_ = int(state["lap"]), int(state["frames"])
+            run.pose_ = np.array(state["pose"], dtype=float).reshape(3)
+            run.odometry_ = np.array(state["odometry"], dtype=float).reshape(3)
+            run.rows_, run.change_rows_ = list(state["rows"]), list(state["change_rows"])
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{f} is damaged: {e}") from None
+        run.memory_ = Memory.load(out / "map.db")
+        return run
+
+    def extend(self, laps: int) -> None:
+        """Run to `laps` laps in all (more than planned at construction)."""
+        if isinstance(laps, bool) or not isinstance(laps, int) or not self.lap_ <= laps <= MAX_LAPS:
+            raise ValueError(f"laps must be an integer in [{self.lap_}, {MAX_LAPS}], got {laps!r}")
+        self.laps = laps
+
+
+def figure_laps(rows: list[dict], path: Path, title: str = "") -> Path:
+    """Places, accuracy and time per frame against the lap."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lap = [r["lap"] for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    ax[0].plot(lap, [r["episodic_nodes"] for r in rows], "o-", label="places (EPMN)")
+    ax[0].plot(lap, [r["semantic_nodes"] for r in rows], "s-", label="regions (SMN)")
+    ax[0].set_ylabel("nodes")
+    for key in ("accuracy_0.1m", "accuracy_0.25m", "label_accuracy"):
+        ax[1].plot(lap, [np.nan if r[key] is None else r[key] for r in rows], "o-", label=key)
+    ax[1].set_ylim(0, 1.02)
+    ax[2].plot(lap, [r["ms_per_frame_median"] for r in rows], "o-", label="median")
+    ax[2].plot(lap, [r["ms_per_frame_p99"] for r in rows], "s-", label="p99")
+    ax[2].set_ylabel("ms per frame (memory)")
+    for a in ax:
+        a.set_xlabel("lap")
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
