@@ -1,4 +1,4 @@
-"""The `topomem` command line: demo, map, eval, info, plot, navigate."""
+"""The `topomem` command line: demo, map, eval, info, plot, navigate, lifelong."""
 
 from __future__ import annotations
 
@@ -445,6 +445,72 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
         if not as_json:
             console.print(f"[red]no route:[/red] {result.reason}", soft_wrap=True, highlight=False)
         raise typer.Exit(code=1)
+
+
+
+# ------------------------------------------------------------------ lifelong (issue 11)
+@app.command()
+def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a COLD folder (its map along its trajectory)"),
+             laps: int = typer.Option(..., help="laps to tour"),
+             conditions: str = typer.Option("cloudy,sunny,night", help="the light, one a lap, cycling (comma-separated)"),
+             odometry_noise: float = typer.Option(0.0, help="wheel-odometry drift level (0: the recorded pose)"),
+             change_at: Optional[int] = typer.Option(None, help="after this lap a doorway closes and a new room opens"),
+             seed: int = typer.Option(0, help="seed of the sensors, the odometry and the memory"),
+             out: str = typer.Option(..., help="output folder: laps.csv, frames.csv, map.db, lifelong.json, figures/"),
+             features: str = typer.Option("camera", help="camera (rendered images, random CNN) or cheap (a stand-in)"),
+             resume: bool = typer.Option(False, "--resume", help="continue the run saved in --out from its last lap"),
+             as_json: bool = typer.Option(False, "--json", help='print {"laps": [...], "change": {...}} on stdout'),
+             force: bool = FORCE) -> None:
+    """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
+    from .lifelong import Lifelong, figure_laps
+
+    conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
+    for c in conds:
+        _check_condition(c)
+    _check_common(seed, odometry_noise, "auto")
+    if resume:
+        if not (Path(out) / "lifelong.json").is_file():
+            _fail(f"--resume: {out} holds no lifelong.json to continue")
+        try:
+            run = Lifelong.load(out)
+            run.extend(laps)
+        except (FileNotFoundError, ValueError) as e:
+            _fail(str(e))
+        path = _prepare_out(out, force=True)
+    else:
+        try:
+            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features)
+        except (FileNotFoundError, ValueError) as e:
+            _fail(str(e))
+        path = _prepare_out(out, force)
+        for name in ("laps.csv", "frames.csv", "lifelong.json"):
+            (path / name).unlink(missing_ok=True)
+
+    def show(row: dict) -> None:
+        lab = "n/a" if row["label_accuracy"] is None else f"{100 * row['label_accuracy']:.1f} %"
+        console.print(f"lap {row['lap']} ({row['condition']}): {row['episodic_nodes']} places, {row['semantic_nodes']} "
+                      f"regions, {100 * row['accuracy_0.1m']:.1f} % within 0.1 m, labels {lab}, "
+                      f"{row['ms_per_frame_median']:.2f} ms/frame median", highlight=False)
+
+    try:
+        result = run.run(path, on_lap=show)
+        (path / "result.json").write_text(json.dumps(result, indent=1))
+        figure_laps(result["laps"], path / "figures" / "lifelong.png", title=f"{world}: {run.lap_} laps")
+    except OSError as e:
+        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+    except ValueError as e:
+        _fail(str(e))
+    _finish_out(path)
+    if as_json:
+        stdout.print_json(json.dumps(result))
+    else:
+        ch = result["change"]
+        if ch is not None:
+            stdout.print(f"change after lap {ch['change_at']}: new room labelled right on "
+                         f"{ch['new_room_label_accuracy']} of its frames at the last lap; learned in "
+                         f"{ch['laps_to_learn_new_room']} laps; {ch['stale_places_left']} stale places left; "
+                         f"forgotten in {ch['laps_to_forget']} laps")
+        stdout.print(f"wrote {out}/laps.csv, frames.csv, result.json, map.db, figures/lifelong.png")
 
 
 def main() -> None:  # pragma: no cover

@@ -130,7 +130,8 @@ class Lifelong:
 
     Learned state: memory_ (the Memory), lap_ (laps done), frames_ (frames done), pose_ and
     odometry_ (the true and odometry pose at the end of the last lap), rows_ (the laps.csv rows),
-    change_rows_ (per lap after a change: new-room frames and hits, stale places).
+    change_rows_ (per lap after a change: new-room frames and hits, stale places), truth_ (for
+    scoring only: per live place, the true positions of the frames it won, summed).
     """
 
     def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
@@ -165,6 +166,7 @@ class Lifelong:
         self.odometry_: np.ndarray | None = None
         self.rows_: list[dict] = []
         self.change_rows_: list[dict] = []
+        self.truth_: dict[int, list] = {}  # scoring only: place id -> sum of true x, y of its frames, count
         self._setup()
 
     # -------------------------------------------------------------- set-up
@@ -343,8 +345,17 @@ class Lifelong:
                 if i in bump_set:  # the laser's beam straight ahead measures the wall met
                     mem.blocked_ahead(float(cast_rays(place.world, poses[i, :2], np.array([poses[i, 2]]), 2.0)[0]))
                 ms[i] = 1e3 * (time.perf_counter() - t0)
-                # scoring (ground truth from here on)
-                err = math.hypot(est.position[0] - poses[i, 0], est.position[1] - poses[i, 1])
+                # scoring (ground truth from here on): the place recognized against where the frames
+                # it won before truly were (a place seen for the first time is no recognition)
+                seen = self.truth_.get(est.episodic_node)
+                if seen is None:
+                    err = math.inf
+                    seen = self.truth_[est.episodic_node] = [0.0, 0.0, 0]
+                else:
+                    err = math.hypot(seen[0] / seen[2] - poses[i, 0], seen[1] / seen[2] - poses[i, 1])
+                seen[0] += poses[i, 0]
+                seen[1] += poses[i, 1]
+                seen[2] += 1
                 perr = math.hypot(est.pose[0] - poses[i, 0], est.pose[1] - poses[i, 1])
                 hit01 += err <= 0.1
                 hit025 += err <= 0.25
@@ -380,6 +391,8 @@ class Lifelong:
                                       "new_room_label_accuracy": new_ok / new_n if new_n else None,
                                       "stale_places": stale, "blocked_links": int(len(mem.blocked_links())),
                                       "bumps": len(bumps), "places_forgotten": mem.n_forgotten_})
+        live = set(mem.place_ids().tolist())
+        self.truth_ = {k: v for k, v in self.truth_.items() if k in live}  # bounded by the map
         self.pose_ = poses[-1].copy()
         self.odometry_ = odo[-1].copy()
         self.frames_ += n
@@ -441,7 +454,8 @@ class Lifelong:
         self.memory_.save(out / "map.db")
         state = {"params": self.params_dict(), "memory_params": self.params.to_dict(), "lap": self.lap_,
                  "frames": self.frames_, "pose": self.pose_.tolist(), "odometry": self.odometry_.tolist(),
-                 "rows": self.rows_, "change_rows": self.change_rows_}
+                 "rows": self.rows_, "change_rows": self.change_rows_,
+                 "truth": [[k, *v] for k, v in sorted(self.truth_.items())]}
         tmp = out / "lifelong.json.tmp"
         tmp.write_text(json.dumps(state, indent=1))
         tmp.replace(out / "lifelong.json")
@@ -462,6 +476,7 @@ class Lifelong:
             run.pose_ = np.array(state["pose"], dtype=float).reshape(3)
             run.odometry_ = np.array(state["odometry"], dtype=float).reshape(3)
             run.rows_, run.change_rows_ = list(state["rows"]), list(state["change_rows"])
+            run.truth_ = {int(k): [float(x), float(y), int(c)] for k, x, y, c in state["truth"]}
         except (ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{f} is damaged: {e}") from None
         run.memory_ = Memory.load(out / "map.db")

@@ -506,6 +506,7 @@ class Memory:
             return [], []
         e = self.episodic.prune() if self.params.episodic.prune else []
         s = self.semantic.prune() if self.params.semantic.prune else []
+        self.graph_dead_ += sum(1 for i in e if i in self.graph_)  # dropped in batches (_compact_graph)
         return e, s
 
     # ------------------------------------------------------------ forgetting
@@ -576,7 +577,7 @@ class Memory:
     def blocked_ahead(self, range_m: float | None = None) -> dict:
         """The robot met a wall `range_m` straight ahead (a bumper or the laser's range; default
         params.forget.range_m) where the map may have a way. Every GWR edge and driven link whose
-        straight line crosses the way ahead up to wall_band_m into the wall is marked blocked; the
+        straight line crosses the wall's face (contact_width_m to either side) is marked blocked; the
         places that stand where nothing can stand now (from wall_band_m before the wall's face to
         wall_band_m into it, within contact_width_m to either side of the heading) are removed.
         Places beyond the wall are left alone. Uses the pose estimate of the last observed frame.
@@ -591,18 +592,20 @@ class Memory:
         if ep is None or ep.n_nodes == 0 or pose is None:
             raise ValueError("this memory has no pose to be blocked at: observe frames first")
         p, u = pose[:2], np.array([math.cos(pose[2]), math.sin(pose[2])])
-        q = p + (r + fp.wall_band_m) * u
+        across = np.array([-u[1], u[0]])
+        # the wall's face, as wide as the band the robot checks to either side
+        w0, w1 = p + r * u - fp.contact_width_m * across, p + r * u + fp.contact_width_m * across
         pairs = ep.segment_pairs()
         hit = np.zeros(len(pairs), dtype=bool)
         if len(pairs):
-            hit = _segments_cross(ep.positions(pairs[:, 0]), ep.positions(pairs[:, 1]), p, q)
+            hit = _segments_cross(ep.positions(pairs[:, 0]), ep.positions(pairs[:, 1]), w0, w1)
         ids = ep.ids_
         new = {(int(min(ids[m], ids[n])), int(max(ids[m], ids[n]))) for m, n in pairs[hit].tolist()}
         self.blocked_ |= new
         live = ep.live_slots()
         rel = ep.positions(live) - p
         along = rel @ u
-        side = np.abs(rel @ np.array([-u[1], u[0]]))
+        side = np.abs(rel @ across)
         inside = (np.abs(along - r) <= fp.wall_band_m) & (side <= fp.contact_width_m)
         doomed = [int(s) for s in live[inside] if s != ep.prev_winner_]
         removed = self.forget_places(doomed)

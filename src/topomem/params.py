@@ -181,7 +181,7 @@ class ForgetParams:
     and a place with `misses` misses in a row is removed. Places the robot never comes near are
     never expected, so a region not visited lately is never forgotten. When the robot meets a wall
     `range_m` ahead where the map may have a way (`Memory.blocked_ahead`), every edge and driven
-    link whose straight line crosses the way up to the wall (and `wall_band_m` into it) is marked
+    link whose straight line crosses the wall's face (`contact_width_m` to either side) is marked
     blocked, and the places standing where nothing can stand now (from `wall_band_m` before the
     wall's face to `wall_band_m` into it, within `contact_width_m` to either side) are removed.
     Places beyond the wall are left alone: the robot cannot see them.."""
