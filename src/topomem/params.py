@@ -192,7 +192,7 @@ class ForgetParams:
     confidence: float = 0.5  # the pose estimate's confidence needed to expect anything
     range_m: float = 0.35  # the wall's distance when the caller does not measure it
     wall_band_m: float = 0.15
-    contact_width_m: float = 0.35
+    contact_width_m: float = 0.6  # a laser sees the wall ahead over about +-60 degrees
 
     def validate(self) -> None:
         _check_types(self, "ForgetParams")
