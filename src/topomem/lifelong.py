@@ -249,19 +249,27 @@ class Lifelong:
                 # the robot meets the wall, and drives the rest planned from there
                 stop = np.flatnonzero(place.world.clearance_at(rec[: k + 1, :2]) >= STOP_CLEARANCE_M)
                 cut = int(stop[-1]) + 1 if stop.size else 1
-                pieces.append(rec[:cut])
-                labels += list(place.recorded_labels[:cut])
+                # it faces the way the recorded run went on, and meets the wall
+                ahead = rec[min(k + 2, len(rec) - 1), :2] - rec[cut - 1, :2]
+                face = rec[cut - 1].copy()
+                face[2] = math.atan2(ahead[1], ahead[0])
+                pieces.append(np.vstack((rec[:cut], face)))
+                labels += list(place.recorded_labels[:cut]) + [place.recorded_labels[cut - 1]]
                 n = sum(len(p) for p in pieces)
                 bumps.append(n - 1)
                 after = [p for p in range(cut, len(rec)) if place.world.clearance_at(rec[p, :2]) >= STOP_CLEARANCE_M
                          and place.planner.reachable(rec[cut - 1, :2])[place.planner.nearest_cell(rec[p, :2])]]
                 if after:
-                    self._drive(place, rec[cut - 1], rec[after[0], :2], None, pieces, bumps)
+                    self._drive(place, face, rec[after[0], :2], None, pieces, bumps)
                     n2 = sum(len(p) for p in pieces)
                     labels += [place.world.label_at(p[:2]) for p in np.vstack(pieces)[n:n2]]
                     pieces.append(rec[after[0]:])
                     labels += list(place.recorded_labels[after[0]:])
             poses = np.vstack(pieces)
+            if changed:  # the recorded labels know the room by its old use
+                room = next(i for i, r in enumerate(place.world.rooms) if r.label == self.change_.new_label)
+                inside = place.world.room_index(poses[:, :2]) == room
+                labels = [self.change_.new_label if hit else lab for hit, lab in zip(inside.tolist(), labels)]
             return poses, labels, bumps, place
         goals = place.goals
         pose = self.pose_ if self.pose_ is not None else np.array([goals[0][0], goals[0][1], 0.0])
