@@ -113,9 +113,11 @@ def _open_world(spec: str):
     return world, grid_change, poses, labels
 
 
-def _blocked_at(world: World, path: np.ndarray) -> int:
-    """Index of the first waypoint of `path` that lies in a wall's reach in `world`, -1 if none."""
-    bad = np.flatnonzero(world.clearance_at(path) < BLOCKED_CLEARANCE_M)
+def _blocked_at(world: World, path: np.ndarray, before: World) -> int:
+    """Index of the first point of `path` that lies in reach of a wall of `world` that `before`
+    did not have (a recorded path may pass near old walls), -1 if none."""
+    near = world.clearance_at(path) < BLOCKED_CLEARANCE_M
+    bad = np.flatnonzero(near & (before.clearance_at(path) >= BLOCKED_CLEARANCE_M))
     return int(bad[0]) if bad.size else -1
 
 
@@ -178,6 +180,12 @@ class Lifelong:
         if self.change_at is not None:
             changed, self.change_ = change_fn(world) if recorded is None else change_fn(world, recorded)
             self._after = self._place(changed, recorded, labels, goals=self._before.goals)
+            if recorded is not None:
+                # the room's own name in the recorded labels: the commonest among its frames
+                room = next(i for i, r in enumerate(changed.rooms) if r.label == self.change_.new_label)
+                inside = changed.room_index(recorded[:, :2]) == room
+                names = [lab for lab, hit in zip(labels, inside.tolist()) if hit]
+                self._recorded_old = max(sorted(set(names)), key=names.count)
         if self.features == "camera":
             from .features import RandomCNN
 
@@ -206,7 +214,7 @@ class Lifelong:
         pose = start
         if old is not None:
             path = old.planner.path(pose[:2], goal)
-            k = _blocked_at(place.world, path)
+            k = _blocked_at(place.world, path, old.world)
             if k >= 0:
                 stop = np.flatnonzero(place.world.clearance_at(path[: k + 1]) >= STOP_CLEARANCE_M)
                 if stop.size and stop[-1] > 0:
@@ -239,8 +247,9 @@ class Lifelong:
             if pose is not None:
                 # the drive from where the last lap ended back to the recorded start
                 self._drive(place, pose, rec[0, :2], old, pieces, bumps)
-                labels += [place.world.label_at(p[:2]) for piece in pieces for p in piece]
-            k = _blocked_at(place.world, rec[:, :2]) if changed else -1
+                # off the recorded run no label is known (the map's polygons name rooms otherwise)
+                labels += [None] * sum(len(piece) for piece in pieces)
+            k = _blocked_at(place.world, rec[:, :2], self._before.world) if changed else -1
             if k < 0:
                 pieces.append(rec)
                 labels += list(place.recorded_labels)
@@ -261,15 +270,12 @@ class Lifelong:
                          and place.planner.reachable(rec[cut - 1, :2])[place.planner.nearest_cell(rec[p, :2])]]
                 if after:
                     self._drive(place, face, rec[after[0], :2], None, pieces, bumps)
-                    n2 = sum(len(p) for p in pieces)
-                    labels += [place.world.label_at(p[:2]) for p in np.vstack(pieces)[n:n2]]
+                    labels += [None] * (sum(len(p) for p in pieces) - n)
                     pieces.append(rec[after[0]:])
                     labels += list(place.recorded_labels[after[0]:])
             poses = np.vstack(pieces)
             if changed:  # the recorded labels know the room by its old use
-                room = next(i for i, r in enumerate(place.world.rooms) if r.label == self.change_.new_label)
-                inside = place.world.room_index(poses[:, :2]) == room
-                labels = [self.change_.new_label if hit else lab for hit, lab in zip(inside.tolist(), labels)]
+                labels = [self.change_.new_label if lab == self._recorded_old else lab for lab in labels]
             return poses, labels, bumps, place
         goals = place.goals
         pose = self.pose_ if self.pose_ is not None else np.array([goals[0][0], goals[0][1], 0.0])

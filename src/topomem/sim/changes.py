@@ -150,22 +150,23 @@ def office_change(world: World) -> tuple[World, Change]:
 
 def grid_change(world: World, path_xy: np.ndarray) -> tuple[World, Change]:
     """A recorded map after a change (a COLD lab): the doorway room (label DW) that the path
-    crosses most often is walled up across its middle, and the labelled room the path spends
-    most frames in becomes a `new-room`. The robot's route then has to go around, or stop."""
+    crosses most often is walled up (a 2 m wall across the path's way through it, at the middle of
+    its visits), and the labelled room the path spends most frames in becomes a `new-room`. The
+    robot's route then has to go around, or stop."""
     idx = world.room_index(np.asarray(path_xy, float)[:, :2])
     counts = np.bincount(idx[idx >= 0], minlength=len(world.rooms))
     dw = [i for i, r in enumerate(world.rooms) if r.label == "DW" and counts[i] > 0]
     if not dw:
         raise ValueError(f"{world.name}: the path crosses no doorway (DW) room to close")
-    door = world.rooms[max(dw, key=lambda i: (counts[i], -i))]
-    # wall it up across its shorter extent, through its centre
-    pts = door.outline
-    lo, hi = pts.min(0), pts.max(0)
-    c = (lo + hi) / 2
-    if hi[0] - lo[0] < hi[1] - lo[1]:  # narrow in x: the passage runs along y, wall across x
-        closed = (float(lo[0] - 0.3), float(c[1]), float(hi[0] + 0.3), float(c[1]))
-    else:
-        closed = (float(c[0]), float(lo[1] - 0.3), float(c[0]), float(hi[1] + 0.3))
+    d = max(dw, key=lambda i: (counts[i], -i))
+    # wall it up across the way the path goes through it, through the middle of its visits
+    pts = np.asarray(path_xy, float)[idx == d, :2]
+    c = pts.mean(0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    along = vt[0] if len(pts) > 1 else np.array([1.0, 0.0])
+    across = np.array([-along[1], along[0]])
+    closed = (*(c - 1.0 * across), *(c + 1.0 * across))
+    closed = tuple(float(v) for v in closed)
     new = close_doorway(world, closed)
     rooms = [i for i, r in enumerate(world.rooms) if r.label not in ("DW", "CR") and counts[i] > 0]
     if not rooms:
