@@ -191,7 +191,7 @@ class ForgetParams:
     misses: int = 3
     confidence: float = 0.5  # the pose estimate's confidence needed to expect anything
     range_m: float = 0.35  # the wall's distance when the caller does not measure it
-    wall_band_m: float = 0.15
+    wall_band_m: float = 0.2  # about the robot's radius: no place stands nearer a wall than this
     contact_width_m: float = 0.6  # a laser sees the wall ahead over about +-60 degrees
 
     def validate(self) -> None:
