@@ -128,7 +128,8 @@ class Lifelong:
     cycling; odometry_noise: the wheel-odometry level (0: the memory gets the recorded pose);
     change_at: the lap after which the world changes (None: never); seed: sensors, odometry and
     memory; features: "camera" (rendered images through the random CNN) or "cheap"
-    (`cheap_features`); params: the memory's (forgetting is turned on, see `lifelong_params`).
+    (`cheap_features`); params: the memory's; forget: turn its forgetting on (`lifelong_params`;
+    False runs the same experiment with the given parameters as they are, for comparison).
 
     Learned state: memory_ (the Memory), lap_ (laps done), frames_ (frames done), pose_ and
     odometry_ (the true and odometry pose at the end of the last lap), rows_ (the laps.csv rows),
@@ -138,7 +139,7 @@ class Lifelong:
 
     def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
                  odometry_noise: float = 0.0, change_at: int | None = None, seed: int = 0,
-                 features: str = "camera", params: MemoryParams | None = None):
+                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True):
         if isinstance(laps, bool) or not isinstance(laps, int) or not 1 <= laps <= MAX_LAPS:
             raise ValueError(f"laps must be an integer in [1, {MAX_LAPS}], got {laps!r}")
         conditions = tuple(conditions)
@@ -160,7 +161,11 @@ class Lifelong:
         self.change_at = change_at
         self.seed = seed
         self.features = features
-        self.params = lifelong_params(params)
+        if not isinstance(forget, bool):
+            raise ValueError(f"forget must be true or false, got {forget!r}")
+        self.forget = forget
+        base = MemoryParams() if params is None else params
+        self.params = lifelong_params(base) if forget else base
         self.memory_: Memory | None = None
         self.lap_ = 0
         self.frames_ = 0
@@ -204,7 +209,7 @@ class Lifelong:
     def params_dict(self) -> dict:
         return {"world": self.world, "laps": self.laps, "conditions": list(self.conditions),
                 "odometry_noise": self.odometry_noise, "change_at": self.change_at, "seed": self.seed,
-                "features": self.features}
+                "features": self.features, "forget": self.forget}
 
     # -------------------------------------------------------------- one lap's path
     def _drive(self, place: _Place, start: np.ndarray, goal: np.ndarray, old: _Place | None,
@@ -485,7 +490,7 @@ class Lifelong:
             state = json.loads(f.read_text())
             p = state["params"]
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
-                      p["features"], MemoryParams.from_dict(state["memory_params"]))
+                      p["features"], MemoryParams.from_dict(state["memory_params"]), p.get("forget", True))
             run.lap_, run.frames_ = int(state["lap"]), int(state["frames"])
             run.pose_ = np.array(state["pose"], dtype=float).reshape(3)
             run.odometry_ = np.array(state["odometry"], dtype=float).reshape(3)

@@ -837,3 +837,5 @@ class Memory:
         if self.episodic is not None:
             self.episodic.check_consistency()
             self.semantic.check_consistency()
+            live = self.episodic.id_to_slot_
+            assert all(a in live and b in live and a < b for a, b in self.blocked_), "blocked pair of a removed place"
