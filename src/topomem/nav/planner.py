@@ -127,7 +127,8 @@ def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, avoid=(
     way or both), length_m (mean odometer distance of the drives, else straight_m) and cost
     (length_m if driven, else straight_m * undriven_penalty). With an infinite penalty the
     undriven edges are left out. `avoid`: pairs of place ids (either order) whose edge is left
-    out, e.g. a way the robot found blocked."""
+    out, e.g. a way the robot found blocked. Pairs the robot found blocked
+    (`Memory.blocked_links`) are left out too."""
     _check_penalty(undriven_penalty)
     g = nx.Graph()
     ids = mem.place_ids()
@@ -142,6 +143,9 @@ def place_graph(mem, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, avoid=(
         return g
     pairs = np.unique(pairs, axis=0)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    blocked = mem.blocked_links()  # ways the robot found closed by a wall
+    if blocked.size:
+        pairs = pairs[~(pairs[:, None, :] == blocked[None, :, :]).all(-1).any(1)]
     rows = np.searchsorted(ids, pairs)
     straight = np.linalg.norm(xy[rows[:, 0]] - xy[rows[:, 1]], axis=1)
     driven: dict[tuple[int, int], list[float]] = {}
