@@ -124,7 +124,7 @@ def test_cli_lifelong_bad_world(tmp_path):
 
 
 def test_changes_return_new_worlds_and_keep_rooms_reachable():
-    from topomem.sim import Planner
+    from topomem.sim import GridPlanner
 
     w = build_office(0)
     occ = w.occupied.copy()
@@ -134,7 +134,7 @@ def test_changes_return_new_worlds_and_keep_rooms_reachable():
     assert [r.label for r in w.rooms].count(ch.new_label) == 0
     doors = doorways(new, room)
     assert len(doors) == 1 and abs(np.mean(doors[0][::2]) - np.mean(ch.opened[::2])) < 0.2
-    p = Planner(new)
+    p = GridPlanner(new)
     corridor = np.array([12.0, 7.5])
     p.path(corridor, p.room_goal(room.outline))  # reachable through the new doorway
     # closing and reopening the same doorway gives the old grid back where the wall stood

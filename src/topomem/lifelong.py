@@ -32,7 +32,7 @@ from .geometry import compose, relative_pose
 from .memory import Memory
 from .params import ForgetParams, MemoryParams
 from .sim.changes import Change, distance_to_segment, grid_change, office_change
-from .sim.motion import Planner, drive_path
+from .sim.motion import GridPlanner, drive_path
 from .sim.sensors import CONDITIONS, Camera, Odometry, cast_rays, frame_rng
 from .sim.world import World
 
@@ -76,7 +76,7 @@ class _Place:
     """A world and how a lap goes through it: a list of goals (office) or a recorded path (COLD)."""
 
     world: World
-    planner: Planner
+    planner: GridPlanner
     goals: list[np.ndarray] | None = None
     recorded: np.ndarray | None = None  # N x 3 world-frame poses of the recorded run
     recorded_labels: list[str] | None = None
@@ -198,7 +198,7 @@ class Lifelong:
             self._cnn = RandomCNN(dim=256, seed=self.seed)
 
     def _place(self, world: World, recorded, labels, goals=None) -> _Place:
-        planner = Planner(world)
+        planner = GridPlanner(world)
         if recorded is not None:
             return _Place(world, planner, recorded=recorded, recorded_labels=labels)
         if goals is None:
