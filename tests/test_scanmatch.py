@@ -126,3 +126,27 @@ def test_the_memory_maps_at_the_scan_corrected_pose(office_drive):
     with pytest.raises(ValueError, match="laser"):
         mem.observe(feats[0], wheels[-1, :2], heading=wheels[-1, 2], odometry=True, laser="far")
     assert mem.n_frames_ == n
+
+
+def test_a_saved_map_continues_the_scan_odometry_exactly(office_drive, tmp_path):
+    from topomem import Memory
+    poses, wheels, scans = office_drive
+    feats = [np.r_[np.cos(np.arange(8) * p[0] / 3), np.sin(np.arange(8) * p[1] / 3)] for p in poses[:240]]
+
+    def feed(mem, lo, hi):
+        return [mem.observe(feats[i], wheels[i, :2], heading=wheels[i, 2], time=0.2 * i, odometry=True,
+                            laser=scans[i]).pose for i in range(lo, hi)]
+
+    whole = Memory(seed=0)
+    a = feed(whole, 0, 240)
+    first = Memory(seed=0)
+    feed(first, 0, 120)
+    first.save(tmp_path / "half.db")
+    again = Memory.load(tmp_path / "half.db")
+    b = feed(again, 120, 240)
+    np.testing.assert_array_equal(np.array(a[120:]), np.array(b))
+    # a damaged keyframe is refused with a clear error
+    state = again.scan_.get_state()
+    state["keyframe_pose"] = [0.0, float("nan"), 0.0]
+    with pytest.raises(ValueError, match="keyframe_pose"):
+        again.scan_.set_state(state)

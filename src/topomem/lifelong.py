@@ -33,8 +33,10 @@ from .memory import Memory
 from .params import ForgetParams, MemoryParams
 from .sim.changes import Change, distance_to_segment, grid_change, office_change
 from .sim.motion import GridPlanner, drive_path
-from .sim.sensors import CONDITIONS, Camera, Odometry, cast_rays, frame_rng
+from .sim.sensors import CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
 from .sim.world import World
+
+LASER = Laser()  # the simulator's scanner
 
 LAP_COLUMNS = ["lap", "condition", "episodic_nodes", "semantic_nodes", "episodic_edges", "semantic_edges",
                "memory_bytes", "accuracy_0.1m", "accuracy_0.25m", "label_accuracy", "ms_per_frame_median",
@@ -358,9 +360,11 @@ class Lifelong:
                 w.writerow(FRAME_COLUMNS)
             for i in range(n):
                 src = odo[i] if use_odo else poses[i]
+                # the laser corrects drifting odometry (scan odometry); the recorded pose needs none
+                scan = LASER.scan(place.world, poses[i], frame_rng(self.seed, self.frames_ + i, "laser")) if use_odo else None
                 t0 = time.perf_counter()
                 est = mem.observe(feats[i], src[:2], heading=float(src[2]), label=labels[i],
-                                  time=(self.frames_ + i) / RATE_HZ, odometry=use_odo)
+                                  time=(self.frames_ + i) / RATE_HZ, odometry=use_odo, laser=scan)
                 if i in bump_set:  # the laser's beam straight ahead measures the wall met
                     mem.blocked_ahead(float(cast_rays(place.world, poses[i, :2], np.array([poses[i, 2]]), 2.0)[0]))
                 ms[i] = 1e3 * (time.perf_counter() - t0)

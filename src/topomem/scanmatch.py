@@ -209,7 +209,44 @@ class ScanOdometry:
         self.fallbacks_ = 0
         self._last_odo = None
         self._kf = None  # (corrected pose, arrays of the keyframe scan)
+        self._kf_ranges = None
         self._n_beams = -1
+
+    def get_state(self) -> dict:
+        """What the next frame depends on, as plain numbers (for a map file)."""
+        kf = self._kf
+        return {"pose": None if self.pose_ is None else self.pose_.tolist(),
+                "last_odometry": None if self._last_odo is None else np.asarray(self._last_odo).tolist(),
+                "keyframe_pose": None if kf is None else kf[0].tolist(),
+                "keyframe_ranges": None if kf is None else self._kf_ranges.tolist(),
+                "matched": self.matched_, "fallbacks": self.fallbacks_}
+
+    def set_state(self, state: dict) -> None:
+        """Restore `get_state()`; a ValueError names what is wrong (nothing changes then)."""
+        def pose(v, name):
+            if v is None:
+                return None
+            a = np.array(v, dtype=float)
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"scan odometry {name} must be three finite numbers")
+            return a
+        try:
+            p, last, kp = pose(state["pose"], "pose"), pose(state["last_odometry"], "last_odometry"), \
+                pose(state["keyframe_pose"], "keyframe_pose")
+            kr = state["keyframe_ranges"]
+            if kr is not None:
+                kr = np.array(kr, dtype=float)
+                if kr.ndim != 1 or not 3 <= kr.size <= 100_000:
+                    raise ValueError("scan odometry keyframe_ranges must be a list of 3 to 100000 ranges")
+            matched, fallbacks = int(state["matched"]), int(state["fallbacks"])
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"scan odometry state is damaged: {e}") from None
+        if (kp is None) != (kr is None) or (p is None) != (last is None) or matched < 0 or fallbacks < 0:
+            raise ValueError("scan odometry state is inconsistent")
+        self.reset()
+        self.pose_, self._last_odo, self.matched_, self.fallbacks_ = p, last, matched, fallbacks
+        if kr is not None:
+            self._keyframe(kr, kp)
 
     def _angles(self, n: int) -> np.ndarray:
         fov = math.radians(self.fov_deg)
@@ -229,6 +266,7 @@ class ScanOdometry:
         knx, kny, knok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
         _normals(kx, ky, kok, knx, kny, knok, 0.4)
         self._kf = (pose.copy(), kx, ky, knx, kny, knok)
+        self._kf_ranges = ranges.copy()
         return True
 
     def update(self, odometry, ranges) -> np.ndarray:

@@ -73,6 +73,8 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
                        "since_match_m": memory.since_match_m_,
                        "last_vouched": None if memory.last_vouched_ is None
                        else [memory.last_vouched_[0], memory.last_vouched_[1].tolist(), memory.last_vouched_[2]]}
+    if memory.scan_ is not None and memory.scan_.pose_ is not None:
+        meta["scan"] = memory.scan_.get_state()  # the scan odometry's keyframe: a run continues exactly
     if memory.params.forget.enabled or memory.blocked_ or memory.n_forgotten_:
         # absent from maps that never forgot: their files stay as they were
         meta["forget"] = {"blocked": [list(p) for p in sorted(memory.blocked_)], "expected": memory.expected_,
@@ -400,6 +402,10 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
                                                          float(lv[2]) if len(lv) > 2 else 0.0)
             if mem.last_vouched_ is not None and not math.isfinite(mem.last_vouched_[2]):
                 raise ValueError("the heading of the last vouched place is not finite")
+            if "scan" in meta and mem.scan_ is not None:
+                if not isinstance(meta["scan"], dict):
+                    raise ValueError("the scan odometry state is not a mapping")
+                mem.scan_.set_state(meta["scan"])
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"its localizer state is damaged: {e}") from None
     fg = meta.get("forget")
