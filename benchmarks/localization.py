@@ -167,7 +167,7 @@ def markdown(out: dict) -> str:
           "with loop closure, docs/localization.md). accuracy 0.25 m: each frame's winning place's ground-truth",
           "position (the mean true position of the frames it won) within 0.25 m of the frame's true pose. Targets:",
           ">= 95 % and map ATE <= 0.2 m (COLD); office: places after lap 10 <= 1.15 x after lap 2, ATE <= 0.15 m.", "",
-          "| run | places (recorded pose) | places (noise 1) | loop closures | accuracy 0.25 m % | map ATE m |",
+          "| run | places (recorded pose) | places (noise 1) | pose-graph re-solves | accuracy 0.25 m % | map ATE m |",
           "|---|---|---|---|---|---|"]
     for k, v in cold.items():
         m = v["mapping_noise1"]
@@ -177,7 +177,7 @@ def markdown(out: dict) -> str:
         if k.startswith("sim:office"):
             L += ["", f"`{k}` (noise 1, {v['frames']} frames, {v['frames_per_lap']} a lap): places after each lap "
                   f"{v['places_after_lap']}; lap 10 / lap 2 = {v['ratio_last_to_lap2']:.3f}; map ATE {v['map_ate_m']:.3f} m; "
-                  f"{v['closures']} loop closures; accuracy 0.25 m {pct(v['accuracy_0.25m'])} %; "
+                  f"{v['closures']} pose-graph re-solves; accuracy 0.25 m {pct(v['accuracy_0.25m'])} %; "
                   f"learning pass {v['seconds']:.0f} s."]
     L.append(LOC_END)
     return "\n".join(L)
