@@ -4,8 +4,9 @@
 
 docs/figures/localization_freiburg_seq1.png: Freiburg seq1 (sensor seed 1) localized against its map
 from odometry noise 1: estimate, raw odometry and truth over the map.
-docs/figures/loop_closure_office.png: the built-in office, two laps mapped from odometry noise 1,
-without and with loop closure (places coloured by their error against ground truth).
+docs/figures/loop_closure_office.png: the built-in office, two laps mapped from odometry noise 1:
+the wheels alone, the wheels with loop closure, and scan odometry with loop closure (the default);
+places coloured by their error against ground truth.
 """
 
 from __future__ import annotations
@@ -34,9 +35,10 @@ def main() -> None:
                         title="Freiburg seq1 on its map, odometry noise 1", to_world=src.to_world)
     office = open_source("sim:office:laps=2", seed=0, odometry_noise=1)
     maps = []
-    for name, closure in (("without loop closure", False), ("with loop closure", True)):
+    for name, scan, closure in (("wheels alone", False, False), ("wheels, loop closure", False, True),
+                                ("scan odometry, loop closure (default)", True, True)):
         p = MemoryParams()
-        p = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, loop_closure=closure))
+        p = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, loop_closure=closure, scan_odometry=scan))
         m = Memory(p, seed=0)
         learned = learn_pass(m, office, fz, use_odometry=True)
         maps.append((name, m, node_truth(learned)))
