@@ -150,3 +150,46 @@ def test_a_saved_map_continues_the_scan_odometry_exactly(office_drive, tmp_path)
     state["keyframe_pose"] = [0.0, float("nan"), 0.0]
     with pytest.raises(ValueError, match="keyframe_pose"):
         again.scan_.set_state(state)
+
+
+@pytest.fixture(scope="module")
+def office_two_laps():
+    world = build_office(0)
+    _, poses = tour(world, laps=2, seed=0)
+    wheels = Odometry.level(2.0).run(poses, np.random.Generator(np.random.PCG64([3, 7])))
+    laser = Laser()
+    scans = np.array([laser.scan(world, p, frame_rng(3, i, "laser")) for i, p in enumerate(poses)])
+    return poses, wheels, scans, len(poses) // 2
+
+
+def test_back_on_old_ground_the_banked_keyframes_take_out_the_drift(office_two_laps):
+    poses, wheels, scans, lap = office_two_laps
+    plain, _ = corrected(wheels, scans, revisit=False)
+    est, so = corrected(wheels, scans)
+    e_plain, e_rev = errors(plain, poses), errors(est, poses)
+    np.testing.assert_array_equal(est[:200], plain[:200])  # nothing to revisit yet: the same odometry
+    assert so.revisits_ > 50
+    # the second lap is anchored to the first: its error does not grow past the first lap's
+    assert e_rev[lap:].max() <= e_rev[:lap].max() + 0.05
+    assert e_rev[lap:].max() < e_plain[lap:].max()
+    # the bank holds the ground covered, not the frames: a second lap adds few keyframes
+    banked_lap1 = int((so._bank_frames <= lap).sum())
+    assert len(so._bank_frames) < 1.2 * banked_lap1
+
+
+def test_the_bank_survives_a_state_round_trip(office_two_laps):
+    poses, wheels, scans, lap = office_two_laps
+    k = lap + 300
+    a = ScanOdometry()
+    for o, s in zip(wheels[:k], scans[:k]):
+        a.update(o, s)
+    b = ScanOdometry()
+    b.set_state(a.get_state())
+    rest_a = [a.update(o, s) for o, s in zip(wheels[k:k + 300], scans[k:k + 300])]
+    rest_b = [b.update(o, s) for o, s in zip(wheels[k:k + 300], scans[k:k + 300])]
+    np.testing.assert_array_equal(np.array(rest_a), np.array(rest_b))
+    assert a.revisits_ == b.revisits_ > 0
+    bad = a.get_state()
+    bad["bank_frames"] = bad["bank_frames"][:-1]
+    with pytest.raises(ValueError, match="bank"):
+        ScanOdometry().set_state(bad)

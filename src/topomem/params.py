@@ -155,6 +155,7 @@ class LocalizerParams:
     laser_max_range_m: float = 10.0  # returns at or beyond this are no returns
     scan_keyframe_m: float = 0.4  # scan matching: the keyframe moves on after this distance ...
     scan_keyframe_rad: float = 0.2  # ... or this turn
+    scan_revisit: bool = True  # back on ground covered long ago, match the keyframe banked there (takes out the drift)
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
     def validate(self) -> None:

@@ -180,7 +180,8 @@ class ScanOdometry:
 
     def __init__(self, fov_deg: float = 180.0, max_range_m: float = 10.0, keyframe_m: float = 0.4,
                  keyframe_rad: float = 0.2, prior_sigma=(0.05, 0.05, 0.02), min_points: int = 40,
-                 iterations: int = 8, window: int = 4, max_match_m: float = 0.25):
+                 iterations: int = 8, window: int = 4, max_match_m: float = 0.25, revisit: bool = True,
+                 revisit_frames: int = 150, revisit_m: float = 0.6, revisit_points: int = 100):
         if not (0 < fov_deg <= 360):
             raise ValueError(f"fov_deg must be in (0, 360], got {fov_deg!r}")
         if not (max_range_m > 0):
@@ -199,7 +200,12 @@ class ScanOdometry:
         self.iterations = int(iterations)
         self.window = int(window)
         self.max_match_m = float(max_match_m)
+        self.revisit = bool(revisit)
+        self.revisit_frames = int(revisit_frames)
+        self.revisit_m = float(revisit_m)
+        self.revisit_points = int(revisit_points)
         self._prior_w = 1.0 / np.square(np.asarray(prior_sigma))
+        self._revisit_w = 1.0 / np.square(np.array([0.3, 0.3, 0.1]))
         self.reset()
 
     def reset(self) -> None:
@@ -211,6 +217,13 @@ class ScanOdometry:
         self._kf = None  # (corrected pose, arrays of the keyframe scan)
         self._kf_ranges = None
         self._n_beams = -1
+        self.frames_ = 0
+        self.revisits_ = 0
+        # the keyframe bank (revisit): one keyframe per 0.3 m of ground covered, kept for good
+        self._bank_poses = np.empty((0, 3))
+        self._bank_frames = np.empty(0, dtype=np.int64)
+        self._bank_ranges: list[np.ndarray] = []
+        self._bank_kf: list[tuple] = []
 
     def get_state(self) -> dict:
         """What the next frame depends on, as plain numbers (for a map file)."""
@@ -219,7 +232,9 @@ class ScanOdometry:
                 "last_odometry": None if self._last_odo is None else np.asarray(self._last_odo).tolist(),
                 "keyframe_pose": None if kf is None else kf[0].tolist(),
                 "keyframe_ranges": None if kf is None else self._kf_ranges.tolist(),
-                "matched": self.matched_, "fallbacks": self.fallbacks_}
+                "matched": self.matched_, "fallbacks": self.fallbacks_, "frames": self.frames_,
+                "revisits": self.revisits_, "bank_poses": self._bank_poses.tolist(),
+                "bank_frames": self._bank_frames.tolist(), "bank_ranges": [r.tolist() for r in self._bank_ranges]}
 
     def set_state(self, state: dict) -> None:
         """Restore `get_state()`; a ValueError names what is wrong (nothing changes then)."""
@@ -239,12 +254,22 @@ class ScanOdometry:
                 if kr.ndim != 1 or not 3 <= kr.size <= 100_000:
                     raise ValueError("scan odometry keyframe_ranges must be a list of 3 to 100000 ranges")
             matched, fallbacks = int(state["matched"]), int(state["fallbacks"])
+            frames, revisits = int(state.get("frames", 0)), int(state.get("revisits", 0))
+            bp = np.array(state.get("bank_poses", []), dtype=float).reshape(-1, 3)
+            bf = np.array(state.get("bank_frames", []), dtype=np.int64).reshape(-1)
+            br = [np.array(r, dtype=float).reshape(-1) for r in state.get("bank_ranges", [])]
         except (KeyError, TypeError) as e:
             raise ValueError(f"scan odometry state is damaged: {e}") from None
-        if (kp is None) != (kr is None) or (p is None) != (last is None) or matched < 0 or fallbacks < 0:
+        if (kp is None) != (kr is None) or (p is None) != (last is None) or min(matched, fallbacks, frames, revisits) < 0:
             raise ValueError("scan odometry state is inconsistent")
+        if not (len(bp) == len(bf) == len(br)) or not np.all(np.isfinite(bp)) or any(r.size < 3 for r in br):
+            raise ValueError("scan odometry bank is inconsistent (poses, frames and scans must match)")
         self.reset()
         self.pose_, self._last_odo, self.matched_, self.fallbacks_ = p, last, matched, fallbacks
+        self.frames_, self.revisits_ = frames, revisits
+        for pose_b, frame_b, ranges_b in zip(bp, bf, br):
+            if self._keyframe(ranges_b, pose_b):
+                self._bank_add(int(frame_b))
         if kr is not None:
             self._keyframe(kr, kp)
 
@@ -269,19 +294,67 @@ class ScanOdometry:
         self._kf_ranges = ranges.copy()
         return True
 
+    def _bank_add(self, frame: int) -> None:
+        """Keep the current keyframe in the bank (it was just made)."""
+        self._bank_poses = np.vstack((self._bank_poses, self._kf[0]))
+        self._bank_frames = np.append(self._bank_frames, frame)
+        self._bank_ranges.append(self._kf_ranges)
+        self._bank_kf.append(self._kf)
+
+    def _near_bank(self, pose: np.ndarray, radius: float, older_than: int | None):
+        """Index of the bank keyframe nearest `pose` (metres plus half the heading difference in
+        rad) within `radius`, made before frame `older_than` (None: any); -1 if none."""
+        if not len(self._bank_frames):
+            return -1
+        d = np.hypot(self._bank_poses[:, 0] - pose[0], self._bank_poses[:, 1] - pose[1])
+        dh = np.abs((self._bank_poses[:, 2] - pose[2] + math.pi) % (2 * math.pi) - math.pi)
+        score = d + 0.5 * dh
+        score[(d > radius) | (dh > 0.5)] = np.inf
+        if older_than is not None:
+            score[self._bank_frames > older_than] = np.inf
+        j = int(np.argmin(score))
+        return j if np.isfinite(score[j]) else -1
+
+    def _next_keyframe(self, scan: np.ndarray) -> None:
+        """The keyframe moves on: back to a banked keyframe of ground covered long ago if the
+        scan matches it (the drift since then is taken out), else to this scan, banked if no
+        banked keyframe lies within 0.3 m."""
+        if self.revisit:
+            j = self._near_bank(self.pose_, self.revisit_m, self.frames_ - self.revisit_frames)
+            if j >= 0:
+                kf = self._bank_kf[j]
+                inc = np.empty(3)
+                used = _match(kf[1], kf[2], kf[3], kf[4], kf[5], self._cx, self._cy, self._cok,
+                              float(self._ang[0]), math.radians(self.fov_deg) / scan.shape[0],
+                              relative_pose(kf[0], self.pose_), self._revisit_w, self.iterations, self.window,
+                              self.max_match_m, 0.03, 0.01, inc)
+                q = compose(kf[0], inc)
+                if used >= self.revisit_points and np.all(np.isfinite(q)) and \
+                        math.hypot(q[0] - self.pose_[0], q[1] - self.pose_[1]) < self.revisit_m:
+                    self.pose_ = q
+                    self._kf, self._kf_ranges = kf, self._bank_ranges[j]
+                    self.revisits_ += 1
+                    return
+        self._new_keyframe(scan)
+
+    def _new_keyframe(self, scan: np.ndarray) -> None:
+        if self._keyframe(scan, self.pose_) and self.revisit and self._near_bank(self.pose_, 0.3, None) < 0:
+            self._bank_add(self.frames_)
+
     def update(self, odometry, ranges) -> np.ndarray:
         """The corrected odometry pose for this frame, from its wheel odometry pose and laser
         ranges (None: no scan this frame)."""
         odo = np.asarray(odometry, dtype=float)
         if odo.shape != (3,) or not np.all(np.isfinite(odo)):
             raise ValueError(f"odometry must be a finite (x, y, heading), got {odometry!r}")
+        self.frames_ += 1
         scan = None if ranges is None else np.ascontiguousarray(ranges, dtype=float).ravel()
         if self.pose_ is None:
             self.pose_ = odo.copy()
             self._last_odo = odo
             self.matched_ = 0
             if scan is not None and scan.size >= 3:
-                self._keyframe(scan, self.pose_)
+                self._new_keyframe(scan)
             return self.pose_.copy()
         wheel = relative_pose(self._last_odo, odo)
         self._last_odo = odo
@@ -291,7 +364,7 @@ class ScanOdometry:
             self.fallbacks_ += 1
             self.matched_ = 0
             if scan is not None and scan.size >= 3:
-                self._keyframe(scan, self.pose_)
+                self._new_keyframe(scan)
             return self.pose_.copy()
         kf_pose, kx, ky, knx, kny, knok = self._kf
         guess = relative_pose(kf_pose, predicted)
@@ -304,13 +377,13 @@ class ScanOdometry:
             self.pose_ = predicted
             self.fallbacks_ += 1
             self.matched_ = 0
-            self._keyframe(scan, self.pose_)
+            self._new_keyframe(scan)
             return self.pose_.copy()
         self.pose_ = compose(kf_pose, inc)
         self.matched_ = int(used)
         if math.hypot(inc[0], inc[1]) > self.keyframe_m or abs(inc[2]) > self.keyframe_rad \
                 or used < 1.5 * self.min_points:
-            self._keyframe(scan, self.pose_)
+            self._next_keyframe(scan)
         return self.pose_.copy()
 
 
@@ -319,4 +392,5 @@ def scan_odometry(params) -> ScanOdometry | None:
     if not params.scan_odometry:
         return None
     return ScanOdometry(fov_deg=params.laser_fov_deg, max_range_m=params.laser_max_range_m,
-                        keyframe_m=params.scan_keyframe_m, keyframe_rad=params.scan_keyframe_rad)
+                        keyframe_m=params.scan_keyframe_m, keyframe_rad=params.scan_keyframe_rad,
+                        revisit=params.scan_revisit)
