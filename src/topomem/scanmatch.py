@@ -181,7 +181,8 @@ class ScanOdometry:
     def __init__(self, fov_deg: float = 180.0, max_range_m: float = 10.0, keyframe_m: float = 0.4,
                  keyframe_rad: float = 0.2, prior_sigma=(0.05, 0.05, 0.02), min_points: int = 40,
                  iterations: int = 8, window: int = 4, max_match_m: float = 0.25, revisit: bool = True,
-                 revisit_frames: int = 150, revisit_m: float = 0.6, revisit_points: int = 100):
+                 revisit_frames: int = 150, revisit_m: float = 0.6, revisit_points: int = 100,
+                 revisit_shift_m: float = 0.25):
         if not (0 < fov_deg <= 360):
             raise ValueError(f"fov_deg must be in (0, 360], got {fov_deg!r}")
         if not (max_range_m > 0):
@@ -204,6 +205,7 @@ class ScanOdometry:
         self.revisit_frames = int(revisit_frames)
         self.revisit_m = float(revisit_m)
         self.revisit_points = int(revisit_points)
+        self.revisit_shift_m = float(revisit_shift_m)
         self._prior_w = 1.0 / np.square(np.asarray(prior_sigma))
         self._revisit_w = 1.0 / np.square(np.array([0.3, 0.3, 0.1]))
         self.reset()
@@ -329,8 +331,11 @@ class ScanOdometry:
                               relative_pose(kf[0], self.pose_), self._revisit_w, self.iterations, self.window,
                               self.max_match_m, 0.03, 0.01, inc)
                 q = compose(kf[0], inc)
+                # a drift since then, not a jump: a match that moves the robot further is more
+                # likely a slide along a corridor than the truth
                 if used >= self.revisit_points and np.all(np.isfinite(q)) and \
-                        math.hypot(q[0] - self.pose_[0], q[1] - self.pose_[1]) < self.revisit_m:
+                        math.hypot(q[0] - self.pose_[0], q[1] - self.pose_[1]) <= self.revisit_shift_m and \
+                        abs(math.remainder(q[2] - self.pose_[2], 2 * math.pi)) <= 0.1:
                     self.pose_ = q
                     self._kf, self._kf_ranges = kf, self._bank_ranges[j]
                     self.revisits_ += 1
