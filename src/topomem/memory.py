@@ -318,7 +318,7 @@ class Memory:
             # how far odometry can have drifted from this place since it was made bounds the jump
             # (scan-matched odometry drifts far less than the wheels)
             driven = ep.odometer_m_ - ep.born_m_[match]
-            scanned = self.scan_ is not None and self.scan_.matched_ > 0
+            scanned = self.scan_ is not None and self.scan_.scanned
             rate = lp.closure_rate_scan if scanned else lp.closure_rate
             plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + rate * driven
             if self.streak_ >= lp.closure_frames and not plausible:
@@ -347,7 +347,7 @@ class Memory:
             else:
                 loc.start_at(odo if isinstance(self.start_, str) else self.start_)
         else:
-            loc.predict(relative_pose(self.last_odometry_, odo), self.scan_ is not None and self.scan_.matched_ > 0)
+            loc.predict(relative_pose(self.last_odometry_, odo), self.scan_ is not None and self.scan_.scanned)
         self.last_odometry_ = odo
         loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_))
         return loc.estimate()
@@ -385,10 +385,8 @@ class Memory:
             # may enter it later facing elsewhere. The factor is the robot's motion between the two
             # entries, turned into the places' own frames by the robot's heading at each entry.
             drive = relative_pose(lodo, odo)
-            into = wrap_angle(float(pose[2]) - g.heading(wid))
-            c, s_ = math.cos(turned), math.sin(turned)
-            rel = np.array([c * drive[0] - s_ * drive[1], s_ * drive[0] + c * drive[1],
-                            wrap_angle(turned + float(drive[2]) - into)])
+            rel = compose((0.0, 0.0, turned), drive)  # from place a's frame ...
+            rel[2] = wrap_angle(float(rel[2]) - (float(pose[2]) - g.heading(wid)))  # ... to place b's
             g.add_link(lid, wid, rel, math.hypot(drive[0], drive[1]))
             old = not inserted and ep.born_[winner] <= self.n_frames_ - lp.young_frames
             if old and lid in ep.id_to_slot_:

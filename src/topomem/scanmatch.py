@@ -19,11 +19,12 @@ frame and the next scan starts a new keyframe.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from .geometry import compose, relative_pose
+from .geometry import compose, relative_pose, wrap_angle
 
 
 @njit(cache=True)
@@ -157,6 +158,18 @@ def _match(kx, ky, knx, kny, knok, cx, cy, cok, angle0, dangle, guess, prior_w, 
     return used
 
 
+class _Keyframe(NamedTuple):
+    """A keyframe: its corrected pose, its ranges, and its points and normals in its own frame."""
+
+    pose: np.ndarray
+    ranges: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+    ok: np.ndarray
+
+
 class ScanOdometry:
     """Wheel odometry corrected by laser scan matching against keyframes (see the module doc).
 
@@ -176,7 +189,13 @@ class ScanOdometry:
     pose_ : the corrected odometry pose of the last frame (None before the first).
     matched_ : matched points of the last frame's scan (0 where the wheels were used).
     fallbacks_ : frames that kept the wheel increment because their scan could not be matched.
+    revisits_ : keyframe changes that went back to a banked keyframe.
     """
+
+    @property
+    def scanned(self) -> bool:
+        """Whether the last frame's increment was scan-matched (not the wheels')."""
+        return self.matched_ > 0
 
     def __init__(self, fov_deg: float = 180.0, max_range_m: float = 10.0, keyframe_m: float = 0.4,
                  keyframe_rad: float = 0.2, prior_sigma=(0.05, 0.05, 0.02), min_points: int = 40,
@@ -216,27 +235,25 @@ class ScanOdometry:
         self.matched_ = 0
         self.fallbacks_ = 0
         self._last_odo = None
-        self._kf = None  # (corrected pose, arrays of the keyframe scan)
-        self._kf_ranges = None
+        self._kf: _Keyframe | None = None
         self._n_beams = -1
         self.frames_ = 0
         self.revisits_ = 0
         # the keyframe bank (revisit): one keyframe per 0.3 m of ground covered, kept for good
         self._bank_poses = np.empty((0, 3))
         self._bank_frames = np.empty(0, dtype=np.int64)
-        self._bank_ranges: list[np.ndarray] = []
-        self._bank_kf: list[tuple] = []
+        self._bank: list[_Keyframe] = []
 
     def get_state(self) -> dict:
         """What the next frame depends on, as plain numbers (for a map file)."""
         kf = self._kf
         return {"pose": None if self.pose_ is None else self.pose_.tolist(),
                 "last_odometry": None if self._last_odo is None else np.asarray(self._last_odo).tolist(),
-                "keyframe_pose": None if kf is None else kf[0].tolist(),
-                "keyframe_ranges": None if kf is None else self._kf_ranges.tolist(),
+                "keyframe_pose": None if kf is None else kf.pose.tolist(),
+                "keyframe_ranges": None if kf is None else kf.ranges.tolist(),
                 "matched": self.matched_, "fallbacks": self.fallbacks_, "frames": self.frames_,
                 "revisits": self.revisits_, "bank_poses": self._bank_poses.tolist(),
-                "bank_frames": self._bank_frames.tolist(), "bank_ranges": [r.tolist() for r in self._bank_ranges]}
+                "bank_frames": self._bank_frames.tolist(), "bank_ranges": [k.ranges.tolist() for k in self._bank]}
 
     def set_state(self, state: dict) -> None:
         """Restore `get_state()`; a ValueError names what is wrong (nothing changes then)."""
@@ -285,6 +302,8 @@ class ScanOdometry:
             self._n_beams = n
             self._ang = self._angles(n)
             self._cx, self._cy, self._cok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
+            # banked scans of another beam count cannot be matched against these
+            self._bank_poses, self._bank_frames, self._bank = np.empty((0, 3)), np.empty(0, dtype=np.int64), []
         kx, ky, kok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
         got = _scan_points(ranges, self._ang, self.max_range_m, kx, ky, kok)
         if got < self.min_points:
@@ -292,16 +311,23 @@ class ScanOdometry:
             return False
         knx, kny, knok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
         _normals(kx, ky, kok, knx, kny, knok, 0.4)
-        self._kf = (pose.copy(), kx, ky, knx, kny, knok)
-        self._kf_ranges = ranges.copy()
+        self._kf = _Keyframe(pose.copy(), ranges.copy(), kx, ky, knx, kny, knok)
         return True
 
     def _bank_add(self, frame: int) -> None:
         """Keep the current keyframe in the bank (it was just made)."""
-        self._bank_poses = np.vstack((self._bank_poses, self._kf[0]))
+        self._bank_poses = np.vstack((self._bank_poses, self._kf.pose))
         self._bank_frames = np.append(self._bank_frames, frame)
-        self._bank_ranges.append(self._kf_ranges)
-        self._bank_kf.append(self._kf)
+        self._bank.append(self._kf)
+
+    def _match(self, kf: _Keyframe, guess: np.ndarray, prior_w: np.ndarray) -> tuple[int, np.ndarray]:
+        """Match the current scan's points (already in _cx, _cy, _cok) against keyframe `kf`:
+        (matched points, the current pose in the keyframe's frame)."""
+        inc = np.empty(3)
+        used = _match(kf.x, kf.y, kf.nx, kf.ny, kf.ok, self._cx, self._cy, self._cok, float(self._ang[0]),
+                      math.radians(self.fov_deg) / self._n_beams, guess, prior_w, self.iterations, self.window,
+                      self.max_match_m, 0.03, 0.01, inc)
+        return used, inc
 
     def _near_bank(self, pose: np.ndarray, radius: float, older_than: int | None):
         """Index of the bank keyframe nearest `pose` (metres plus half the heading difference in
@@ -309,7 +335,7 @@ class ScanOdometry:
         if not len(self._bank_frames):
             return -1
         d = np.hypot(self._bank_poses[:, 0] - pose[0], self._bank_poses[:, 1] - pose[1])
-        dh = np.abs((self._bank_poses[:, 2] - pose[2] + math.pi) % (2 * math.pi) - math.pi)
+        dh = np.abs(wrap_angle(self._bank_poses[:, 2] - pose[2]))
         score = d + 0.5 * dh
         score[(d > radius) | (dh > 0.5)] = np.inf
         if older_than is not None:
@@ -324,20 +350,16 @@ class ScanOdometry:
         if self.revisit:
             j = self._near_bank(self.pose_, self.revisit_m, self.frames_ - self.revisit_frames)
             if j >= 0:
-                kf = self._bank_kf[j]
-                inc = np.empty(3)
-                used = _match(kf[1], kf[2], kf[3], kf[4], kf[5], self._cx, self._cy, self._cok,
-                              float(self._ang[0]), math.radians(self.fov_deg) / scan.shape[0],
-                              relative_pose(kf[0], self.pose_), self._revisit_w, self.iterations, self.window,
-                              self.max_match_m, 0.03, 0.01, inc)
-                q = compose(kf[0], inc)
+                kf = self._bank[j]
+                used, inc = self._match(kf, relative_pose(kf.pose, self.pose_), self._revisit_w)
+                q = compose(kf.pose, inc)
                 # a drift since then, not a jump: a match that moves the robot further is more
                 # likely a slide along a corridor than the truth
                 if used >= self.revisit_points and np.all(np.isfinite(q)) and \
                         math.hypot(q[0] - self.pose_[0], q[1] - self.pose_[1]) <= self.revisit_shift_m and \
-                        abs(math.remainder(q[2] - self.pose_[2], 2 * math.pi)) <= 0.1:
+                        abs(wrap_angle(float(q[2] - self.pose_[2]))) <= 0.1:
                     self.pose_ = q
-                    self._kf, self._kf_ranges = kf, self._bank_ranges[j]
+                    self._kf = kf
                     self.revisits_ += 1
                     return
         self._new_keyframe(scan)
@@ -371,20 +393,15 @@ class ScanOdometry:
             if scan is not None and scan.size >= 3:
                 self._new_keyframe(scan)
             return self.pose_.copy()
-        kf_pose, kx, ky, knx, kny, knok = self._kf
-        guess = relative_pose(kf_pose, predicted)
         _scan_points(scan, self._ang, self.max_range_m, self._cx, self._cy, self._cok)
-        inc = np.empty(3)
-        dang = math.radians(self.fov_deg) / scan.shape[0]
-        used = _match(kx, ky, knx, kny, knok, self._cx, self._cy, self._cok, float(self._ang[0]), dang,
-                      guess, self._prior_w, self.iterations, self.window, self.max_match_m, 0.03, 0.01, inc)
+        used, inc = self._match(self._kf, relative_pose(self._kf.pose, predicted), self._prior_w)
         if used < self.min_points or not np.all(np.isfinite(inc)):
             self.pose_ = predicted
             self.fallbacks_ += 1
             self.matched_ = 0
             self._new_keyframe(scan)
             return self.pose_.copy()
-        self.pose_ = compose(kf_pose, inc)
+        self.pose_ = compose(self._kf.pose, inc)
         self.matched_ = int(used)
         if math.hypot(inc[0], inc[1]) > self.keyframe_m or abs(inc[2]) > self.keyframe_rad \
                 or used < 1.5 * self.min_points:
