@@ -193,3 +193,15 @@ def test_the_bank_survives_a_state_round_trip(office_two_laps):
     bad["bank_frames"] = bad["bank_frames"][:-1]
     with pytest.raises(ValueError, match="bank"):
         ScanOdometry().set_state(bad)
+
+
+def test_a_scanner_with_another_beam_count_starts_a_new_bank(office_drive):
+    poses, wheels, scans = office_drive
+    so = ScanOdometry()
+    for o, s in zip(wheels[:200], scans[:200]):
+        so.update(o, s)
+    assert len(so._bank) > 0
+    for o, s in zip(wheels[200:260], scans[200:260, ::2]):  # every other beam: 90 over the same field
+        p = so.update(o, s)
+    assert np.all(np.isfinite(p))
+    assert all(k.ranges.size == 90 for k in so._bank)
