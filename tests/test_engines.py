@@ -21,7 +21,7 @@ from topomem import Memory, MemoryParams
 from topomem.irkm import IRKM, default_engine
 from topomem.params import LayerParams
 
-from test_memory import assert_same_map
+from test_memory import assert_same_map, snapshot
 
 
 @contextmanager
@@ -264,7 +264,7 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
                 kern = net.kernel_.copy()
                 r = k_.scan(x, prev, p.beta, net.dim, net.context_dims, net._norm_weights, net._low_cols, net._hi_cols,
                             net.state_, net.low_, net.lown_, net.hi_, net.alive_, kern, net.high_, net._q, net._qlow,
-                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, 746.0 if on else 0.0, net._tarr, net._skip, 0, 100.0)
+                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, k_.BOUND_T, on, net._tarr, net._skip)
                 out.append((r, kern))
             (r0, k0), (r1, k1) = out
             assert r0[:3] == r1[:3]
@@ -322,23 +322,41 @@ def test_position_bound_is_bit_exact_on_a_real_run():
     assert bounded[0].episodic.n_nodes > 100
 
 
-def test_replay_bound_is_exact_and_a_looser_live_bound_is_caught(monkeypatch):
-    """Replayed inputs skip nodes from T >= 100 on (their K, < 4e-44, is discarded after the
-    sequence): the maps equal those without any bound, to the last bit of every K. A planted
-    looser bound for live frames (T >= 50: K up to 2e-22 written as 0 and kept) is caught."""
+def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_caught(monkeypatch):
+    """The compiled pass writes K = 0 from T >= BOUND_T (40) on. Against the pass that keeps every
+    K = exp(-T) (a threshold of 746, where exp(-T) is exactly 0.0 in float64), every estimate,
+    activity, weight and saved array is the same bit for bit; only those K differ, by less than
+    exp(-40). A planted threshold of 20 (K up to 2e-9 dropped) changes the activities: caught."""
     from topomem import irkm
 
     frames = wide_stream(8, 400, 16, 1.0, 0.3)
-    params = MemoryParams(position_scale_m=0.05)
+    params = MemoryParams(position_scale_m=0.05, replay="recent", batch_size=7)
+    monkeypatch.setattr(irkm._kernels, "BOUND_T", 746.0)
     with bound(False):
-        plain = run_events(frames, params, 0, {})
+        exact = run_events(frames, params, 0, {})
+    monkeypatch.setattr(irkm._kernels, "BOUND_T", 40.0)
     with bound(True):
         bounded = run_events(frames, params, 0, {})
-    assert_identical(plain, bounded)
-    ep = bounded[0].episodic
+    (me, ee, le), (mb, eb, lb) = exact, bounded
+    for x, y in zip(ee + le, eb + lb):
+        assert (x.episodic_node, x.semantic_node, x.inserted) == (y.episodic_node, y.semantic_node, y.inserted)
+        assert x.activity == y.activity and x.semantic_activity == y.semantic_activity
+    se, sb = snapshot(me), snapshot(mb)
+    assert se.keys() == sb.keys()
+    for k in se:
+        if not k.endswith("/kernel"):
+            assert np.array_equal(se[k], sb[k]), k
+    dropped = 0
+    for a, b in ((me.episodic, mb.episodic), (me.semantic, mb.semantic)):
+        n = a.high_
+        assert np.array_equal(a.state_[:n], b.state_[:n]) and np.array_equal(a.regularity_[:n], b.regularity_[:n])
+        diff = np.abs(a.kernel_[:n] - b.kernel_[:n])
+        assert diff.max() < np.exp(-40.0)
+        dropped += int(np.count_nonzero(diff))
+    assert dropped > 0  # the threshold did write some K as 0
+    ep = mb.episodic
     assert ep.scan_rows_.sum() < 0.6 * ep.scan_slots_.sum()
-    monkeypatch.setattr(irkm._kernels, "BOUND_T", 50.0)
+    monkeypatch.setattr(irkm._kernels, "BOUND_T", 20.0)
     with bound(True):
         loose = run_events(frames, params, 0, {})
-    with pytest.raises(AssertionError):
-        assert_identical(plain, loose)
+    assert any(x.activity != y.activity for x, y in zip(ee + le, loose[1] + loose[2]))

@@ -21,13 +21,13 @@ from numba import njit
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
 _FASTMATH = {"reassoc", "contract"}
 
-# exp(-T) is exactly 0.0 in float64 for T > 745.14; the margin covers the rounding of the bound
-BOUND_T = 746.0
-# A replayed input's K is thrown away when the replay ends (Memory restores the live K), and within
-# its sequence a K below exp(-100) < 4e-44 changes no later energy: in T = d c_in + c_rec - c_rec K
-# the last term is then under a 1e-27 share of an ulp of c_rec, in any order of the sums. Replay
-# may therefore skip nodes from T >= 100 on, writing K = 0 for them.
-REPLAY_BOUND_T = 100.0
+# A K below 2^-57 changes no later energy: in T = d c_in + c_rec - c_rec K the last term is under
+# a quarter of an ulp of c_rec <= the sum, in any order of the sums (fastmath may reassociate), so it
+# rounds away. exp(-40) < 4.3e-18 < 2^-57: the pass writes K = 0 for every node with T >= 40, and
+# skips the blocks of four slots that the position bound puts there. Every energy, decision and
+# weight is then bit for bit the pass that writes exp(-T) everywhere; only those stored K differ, by
+# less than 4.3e-18 (the NumPy reference writes exp(-T)).
+BOUND_T = 40.0
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -139,21 +139,17 @@ def _select(n, alive, tarr, skip, use_skip):
 
 @njit(cache=True, fastmath=_FASTMATH)
 def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, n, q, qlow,
-         zero, c_in, c_rec, scratch, box, bound_t, tarr, skip, n_discard, discard_t):
-    """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`.
-    Returns (best, second, T_best, rows computed); second is -1 when fewer than two slots are
-    alive. `hi` holds the high columns of the state, compact; `scratch` and `tarr` at least n
-    floats, `skip` at least n / 4 flags.
+         zero, c_in, c_rec, scratch, box, zero_t, use_bound, tarr, skip):
+    """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`, K(t) = 0.0
+    where T >= `zero_t` (BOUND_T: no later energy can tell) except for the winner, whose K is its
+    activity. Returns (best, second, T_best, rows
+    computed); second is -1 when fewer than two slots are alive. `hi` holds the high columns of
+    the state, compact; `scratch` and `tarr` at least n floats, `skip` at least n / 4 flags.
 
-    With `bound_t` > 0 (BOUND_T), a block of four slots whose box of high columns (`box`, see `box_block`)
-    puts every node's T at or above `bound_t` is not computed: its K(t) is written as 0.0, and it
-    cannot be winner or second unless fewer than two computed nodes lie below the bound (then
-    every block is computed). With BOUND_T, exp(-T) is exactly 0.0 there whatever K(t-1) was:
-    bit for bit the pass without the bound. With REPLAY_BOUND_T (a replayed input, whose K is
-    discarded after its sequence) the K written differ from exp(-T) by less than 4e-44 and no
-    decision or later energy of the sequence differs; `discard_t` (REPLAY_BOUND_T) applies to the
-    blocks below slot `n_discard` (whose K the caller discards), `bound_t` to the others.
-    `bound_t` <= 0: every slot, as before the bound."""
+    With `use_bound`, a block of four slots whose box of high columns (`box`, see `box_block`)
+    puts every node's T at or above `zero_t` is not computed: its K(t) is written as 0.0, as the
+    full pass would, and it cannot be winner or second unless fewer than two computed nodes lie
+    below the bound (then every block is computed): bit for bit the pass without the bound."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -167,7 +163,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         v = alpha[k] * q[k]
         qlow[i] = v
         qn += v * q[k]
-    if bound_t <= 0.0:
+    if not use_bound:
         _dots(low, qlow, n, zero, scratch)
         best = -1
         second = -1
@@ -178,7 +174,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 kernel[j] = 0.0
                 continue
             t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
-            kernel[j] = np.exp(-t)
+            kernel[j] = np.exp(-t) if t < zero_t else 0.0
             if t < t_best:
                 second = best
                 t_second = t_best
@@ -187,6 +183,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             elif t < t_second:
                 second = j
                 t_second = t
+        if best >= 0:  # the winner's K is its activity: exact, however small
+            kernel[best] = np.exp(-t_best)
         return best, second, t_best, n
     nb = (n + 3) // 4
     min_skip = np.inf
@@ -197,7 +195,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     t_second = np.inf
     for b in range(nb):
         lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
-        skip[b] = lb >= (discard_t if 4 * b + 4 <= n_discard else bound_t)
+        skip[b] = lb >= zero_t
         if skip[b]:
             if lb < min_skip:
                 min_skip = lb
@@ -212,7 +210,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
                 tarr[j] = t
                 # K(t-1) of this row is read above and of no other row: written now
-                kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
+                kernel[j] = np.exp(-t) if t < zero_t else 0.0
                 if t < t_best:
                     second = best
                     t_second = t_best
@@ -230,7 +228,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                     if alive[j]:
                         t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
                         tarr[j] = t
-                        kernel[j] = np.exp(-t) if t < BOUND_T else 0.0
+                        kernel[j] = np.exp(-t) if t < zero_t else 0.0
                     else:
                         kernel[j] = 0.0
                 rows += min(4 * b + 4, n) - 4 * b
@@ -240,6 +238,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         if skip[b]:
             for j in range(4 * b, min(4 * b + 4, n)):
                 kernel[j] = 0.0
+    if best >= 0:
+        kernel[best] = np.exp(-t_best)
     return best, second, t_best, rows
 
 

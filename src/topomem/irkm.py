@@ -9,8 +9,9 @@ Two engines run the step. "numba" and "numba32" (the default when numba imports)
 kernels of `_kernels.py`: one fused pass for distances, kernel recursion, winner and second, and one
 call for the update; "numba32" reads the feature columns from a float32 copy. "numpy" is the
 reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
-Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. numba32 also skips
-the blocks of slots whose positions put them where K is provably 0 (the position bound,
+Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. The compiled
+engines write K = 0 where T >= 40 (K < 2^-57 changes no later energy, `_kernels.BOUND_T`), and
+numba32 skips the blocks of slots whose positions put them there (the position bound,
 `_kernels.scan`; bit for bit the pass over all slots, docs/benchmarks.md).
 """
 
@@ -145,12 +146,11 @@ class IRKM:
         self._scratch = np.zeros(cap)  # per-slot dot products of the compiled pass
         # the position bound (numba32, whose high columns are the positions): per block of four
         # slots the box of their high columns, min then max (empty: min > max); the pass skips a
-        # block whose box puts every node where exp(-T) is exactly 0 (_kernels.scan)
+        # block whose box puts every node where K is written 0 (T >= _kernels.BOUND_T)
         self._bound = self._mirror and self._hi_cols.size > 0 and self.position_bound
         self.box_ = _empty_boxes(cap // 4, self._hi_cols.size)
         self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
         self._skip = np.zeros(cap // 4, dtype=bool)
-        self._discard_below = 0  # this step's K below this slot is discarded after its replay (step_checked)
         # slots the compiled passes computed and slots they covered, for live inputs [0] and
         # replayed ones [1] (diagnostics, not saved)
         self.scan_rows_ = np.zeros(2, dtype=np.int64)
@@ -374,17 +374,13 @@ class IRKM:
         """One input through the layer. `label` is a column index of V or -1 for none.
         `temporal=False` marks a replayed input: no temporal count, and it confirms no node."""
         self.check_input(x, label)
-        return self.step_checked(x, label, learn, insert, temporal)  # K is kept: no replay bound
+        return self.step_checked(x, label, learn, insert, temporal)
 
     def step_checked(self, x: np.ndarray, label: int = -1, learn: bool = True, insert: bool = True,
-                     temporal: bool = True, discard_below: int = 0) -> StepResult:
+                     temporal: bool = True) -> StepResult:
         """`step` for an input already known to be valid: a finite float vector of length `dim`
         that the memory made itself (a checked frame's encoding, a node's own weight; a view of
-        another layer's state is fine, it is read before anything is written) and a V column.
-        `discard_below`: the caller discards the K this step writes into slots below it once the
-        replay sequence ends (restoring the live K, as `Memory` does), so the compiled pass may
-        use the replay bound (`_kernels.REPLAY_BOUND_T`) there; 0: every K is kept."""
-        self._discard_below = discard_below
+        another layer's state is fine, it is read before anything is written) and a V column."""
         if not self._compiled:
             with threads.limit(self.threads):
                 return self._step(x, label, learn, insert, temporal)
@@ -398,13 +394,12 @@ class IRKM:
         if self._compiled:
             p = self.params
             low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
-            bound_t = _kernels.BOUND_T if self._bound else 0.0
             best, second, _, rows = _kernels.scan(
                 x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
                 self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
-                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, bound_t, self._tarr,
-                self._skip, self._discard_below, _kernels.REPLAY_BOUND_T)
-            replayed = 1 if self._discard_below > 0 else 0
+                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, _kernels.BOUND_T, self._bound,
+                self._tarr, self._skip)
+            replayed = 0 if temporal else 1
             self.scan_rows_[replayed] += rows
             self.scan_slots_[replayed] += self.high_
             context = self._q[self.dim :]

@@ -518,8 +518,6 @@ class Memory:
         saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
         dim, insert = ep.dim, self.params.replay_semantic_insertion
-        # the K restored below need not be exact during replay: the replay bound applies to them
-        ep_high, sm_high = ep.high_, sm.high_
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             ep.reset_context()
@@ -529,8 +527,8 @@ class Memory:
                     continue
                 z = ep.label_of(u)
                 # the inputs are node weights, read before the step writes anything
-                res = ep.step_checked(ep.state_[u, :dim], z, insert=False, temporal=False, discard_below=ep_high)
-                sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False, discard_below=sm_high)
+                res = ep.step_checked(ep.state_[u, :dim], z, insert=False, temporal=False)
+                sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False)
                 fed += 1
         for layer, kernel, prev in saved:
             layer.kernel_[: kernel.size] = kernel
