@@ -137,3 +137,57 @@ def test_reference_engine_runs_blas_within_the_limit(monkeypatch, n):
         f, p, h, z = loop_frame(i)
         mem.observe(f, p, label=z)
     assert seen and set(seen) == {n}
+
+
+# ------------------------------------------------------------------ the frame check's fast path
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    scale=st.sampled_from([1e-200, 1e-151, 1e-140, 1e-3, 1.0, 1e140, 1e151, 1e200]),
+    bad=st.sampled_from([None, "nan", "inf", "far", "int-heading", "np-heading"]),
+)
+def test_fast_frame_check_gives_what_the_full_checks_give(seed, scale, bad):
+    """Memory takes the common frame (float64 arrays, features neither huge nor tiny) through a
+    shorter check. With it and with every frame sent through the full checks, a stream gives the
+    same estimates and the same map bit for bit, and bad frames the same errors."""
+    rng = np.random.default_rng(seed)
+
+    def stream(mem):
+        out = []
+        for i in range(60):
+            f, p, h, z = loop_frame(i, 300)
+            f = np.asarray(f, dtype=np.float64) * scale * (1 + rng.random())
+            p = np.asarray(p, dtype=np.float64)
+            if i == 40 and bad == "nan":
+                f[3] = np.nan
+            elif i == 40 and bad == "inf":
+                p = np.array([np.inf, 0.0])
+            elif i == 40 and bad == "far":
+                p = np.array([2e5, 0.0])
+            elif bad == "int-heading":
+                h = int(h)
+            elif bad == "np-heading":
+                h = np.float32(h)
+            try:
+                out.append(mem.observe(f, p, heading=h, label=z, time=0.2 * i))
+            except ValueError as e:
+                out.append(str(e))
+        return out
+
+    seed_rng = rng.bit_generator.state
+    fast = Memory(MemoryParams(batch_size=7), seed=1)
+    a = stream(fast)
+    rng.bit_generator.state = seed_rng
+    full = Memory(MemoryParams(batch_size=7), seed=1)
+    full._fast_frame = lambda features, position: None
+    b = stream(full)
+    for x, y in zip(a, b):
+        if isinstance(x, str):
+            assert x == y
+        else:
+            assert (x.episodic_node, x.semantic_node, x.label, x.activity) == (y.episodic_node, y.semantic_node, y.label, y.activity)
+    assert_same_map(fast, full)
+    assert (bad in ("nan", "inf", "far")) == any(isinstance(x, str) for x in a)

@@ -9,7 +9,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from .checks import check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
+from .checks import MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
 from . import threads
 from .episodic import EpisodicLayer
 from .geometry import compose, relative_pose, wrap_angle
@@ -119,6 +119,13 @@ class Memory:
         return None if self.episodic is None else self.episodic.n_features
 
     def _check_frame(self, features, position, heading, time):
+        fast = self._fast_frame(features, position)
+        if fast is not None:
+            for name, v in (("heading", heading), ("time", time)):
+                if v is not None and (not isinstance(v, float) or not math.isfinite(v)):
+                    break
+            else:
+                return fast
         f = real_array(features, "features", "a 1-D array of numbers")
         if f.ndim != 1 or f.size == 0:
             raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
@@ -142,6 +149,22 @@ class Memory:
                                   or not math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
         return unit_norm(f), p
+
+    def _fast_frame(self, features, position):
+        """The common frame (float64 arrays of the right shapes, finite, features neither huge nor
+        tiny) checked and scaled in a few operations: (unit features, position), exactly what the
+        full checks return, or None for anything else (the full checks then decide)."""
+        if (type(features) is not np.ndarray or features.dtype != np.float64 or features.ndim != 1
+                or type(position) is not np.ndarray or position.dtype != np.float64 or position.shape != (2,)
+                or features.size != self.n_features):
+            return None
+        peak = float(np.abs(features).max())  # NaN when any value is NaN
+        if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
+            return None
+        x, y = float(position[0]), float(position[1])
+        if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M):  # False for NaN
+            return None
+        return features / math.sqrt(float(features.dot(features))), position
 
     def _build(self, n_features: int) -> None:
         p = self.params
