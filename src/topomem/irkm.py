@@ -153,10 +153,20 @@ class IRKM:
         self._skip = np.zeros(cap // 4, dtype=bool)
         # slots the compiled passes computed and slots they covered, for live inputs [0] and
         # replayed ones [1] (diagnostics, not saved)
-        self.scan_rows_ = np.zeros(2, dtype=np.int64)
-        self.scan_slots_ = np.zeros(2, dtype=np.int64)
+        self._scan_counts = [0, 0, 0, 0]  # rows live, rows replayed, slots live, slots replayed
 
     # ----------------------------------------------------------------- views
+    @property
+    def scan_rows_(self) -> np.ndarray:
+        """Slots the compiled passes computed, for live inputs [0] and replayed ones [1]."""
+        return np.array(self._scan_counts[:2], dtype=np.int64)
+
+    @property
+    def scan_slots_(self) -> np.ndarray:
+        """Slots the compiled passes covered (computed or skipped by the position bound), live [0]
+        and replayed [1]."""
+        return np.array(self._scan_counts[2:], dtype=np.int64)
+
     @property
     def weights_(self) -> np.ndarray:
         return self.state_[:, : self.dim]
@@ -400,8 +410,9 @@ class IRKM:
                 self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, _kernels.BOUND_T, self._bound,
                 self._tarr, self._skip)
             replayed = 0 if temporal else 1
-            self.scan_rows_[replayed] += rows
-            self.scan_slots_[replayed] += self.high_
+            counts = self._scan_counts
+            counts[replayed] += rows
+            counts[2 + replayed] += self.high_
             context = self._q[self.dim :]
         else:
             context = self.global_context()
