@@ -93,13 +93,16 @@ class EpisodicLayer(IRKM):
     def see(self, slot: int, heading: float, frame: int, inserted: bool) -> None:
         """Record that `slot` won a frame seen at `heading` (rad): a running mean of the viewing
         direction (rate gamma_b; a new place takes the frame's), and its birth frame."""
-        u = np.array([math.cos(heading), math.sin(heading)])
+        c, s = math.cos(heading), math.sin(heading)
+        view = self.view_
         if inserted:
-            self.view_[slot] = u
+            view[slot, 0], view[slot, 1] = c, s
             self.born_[slot] = frame
             self.born_m_[slot] = self.odometer_m_
-        else:
-            self.view_[slot] += self.params.gamma_b * (u - self.view_[slot])
+        else:  # the same IEEE operations as on the 2-vector, element by element
+            g = self.params.gamma_b
+            vx, vy = float(view[slot, 0]), float(view[slot, 1])
+            view[slot, 0], view[slot, 1] = vx + g * (c - vx), vy + g * (s - vy)
 
     def _ensure_capacity(self, n: int) -> None:
         cap = self.state_.shape[0]
