@@ -318,3 +318,31 @@ def test_save_refuses_fifos_and_devices(tmp_path):
     with pytest.raises(MapFileError, match="not a regular file"):
         Memory.load(fifo)
     assert [p.name for p in tmp_path.iterdir()] == ["pipe.db"]
+
+
+def test_a_memory_with_a_pose_graph_copies_and_pickles_as_it_saves(tmp_path):
+    """A memory learned from drifting odometry holds an iSAM2 pose graph, which neither copies nor
+    pickles; copy.deepcopy and pickle (the navigation benchmark copies its memory per task) rebuild
+    it from its factors as loading a map file does, and then continue exactly as the loaded copy."""
+    import copy
+    import pickle
+
+    from topomem import MemoryParams
+    from test_memory import loop_frame
+
+    def frames(lo, hi):
+        for i in range(lo, hi):
+            f, p, h, z = loop_frame(i, 300)
+            yield f, np.asarray(p) + 0.001 * i, h + 0.0005 * i, z, 0.2 * i  # drifting odometry
+
+    mem = Memory(MemoryParams(batch_size=7), seed=1)
+    for f, p, h, z, t in frames(0, 330):
+        mem.observe(f, p, heading=h, label=z, time=t, odometry=True)
+    assert len(mem.graph_.factors_) > 10
+    mem.save(tmp_path / "m.db")
+    copies = [copy.deepcopy(mem), pickle.loads(pickle.dumps(mem)), Memory.load(tmp_path / "m.db")]
+    runs = []
+    for m in copies:
+        runs.append([(e.episodic_node, e.semantic_node, e.pose.tolist())
+                     for e in (m.observe(f, p, heading=h, label=z, time=t, odometry=True) for f, p, h, z, t in frames(330, 600))])
+    assert runs[0] == runs[1] == runs[2]

@@ -173,6 +173,19 @@ class PlaceGraph:
         })
 
     # ------------------------------------------------------------ persistence
+    def __getstate__(self) -> dict:
+        """Copying and pickling take the factors and solutions; the iSAM2 object (which neither
+        copies nor pickles) is rebuilt from them in one batch, as loading a map file does."""
+        state = {k: v for k, v in self.__dict__.items() if k not in ("_isam", "_pending")}
+        state["_arrays"] = self.get_state()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        arrays = state.pop("_arrays")
+        self.__dict__.update(state)
+        self.set_state(arrays)
+
     def get_state(self) -> dict[str, np.ndarray]:
         ids = sorted(self.initial_)
         return {
