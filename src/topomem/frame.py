@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry import wrap_angle
+
 
 @dataclass
 class Frame:
@@ -28,5 +30,5 @@ def action_at(times: np.ndarray, poses: np.ndarray, i: int) -> tuple[float, floa
     if i == 0:
         return 0.0, 0.0
     dt = max(float(times[i] - times[i - 1]), 1e-6)
-    turn = float((poses[i, 2] - poses[i - 1, 2] + np.pi) % (2 * np.pi) - np.pi)
+    turn = float(wrap_angle(float(poses[i, 2] - poses[i - 1, 2])))
     return turn, float(np.hypot(*(poses[i, :2] - poses[i - 1, :2])) / dt)

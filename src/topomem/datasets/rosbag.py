@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..frame import Frame, action_at
+from ..geometry import wrap_angle
 from ..sim.sensors import Camera
 
 ODOMETRY = ("nav_msgs/msg/Odometry",)
@@ -125,7 +126,7 @@ def open_rosbag(path: Path, odom_topic: str | None = None, image_topic: str | No
     ot, op = ot[order], op[order]
     yaw = np.unwrap(op[:, 2])
     poses = np.column_stack([np.interp(main_t, ot, op[:, 0]), np.interp(main_t, ot, op[:, 1]),
-                             (np.interp(main_t, ot, yaw) + math.pi) % (2 * math.pi) - math.pi])
+                             wrap_angle(np.interp(main_t, ot, yaw))])
     scan_arr = np.array(scans) if scans else None
     st = np.array(scan_t)
     lt = np.array(lab_t)

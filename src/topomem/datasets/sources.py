@@ -21,6 +21,7 @@ import numpy as np
 
 from ..checks import check_pose_line
 from ..frame import Frame, action_at
+from ..geometry import wrap_angle
 from ..sim import Camera, Odometry, build_office, tour
 from ..sim.motion import Rigid2D, read_places_lst
 from ..sim.stream import simulate
@@ -214,7 +215,7 @@ def read_carmen(path: str | Path) -> dict[str, np.ndarray]:
         o = o[np.argsort(o[:, 0], kind="stable")]
         heading = np.unwrap(o[:, 3])
         odo = np.column_stack([np.interp(t, o[:, 0], o[:, 1]), np.interp(t, o[:, 0], o[:, 2]),
-                               (np.interp(t, o[:, 0], heading) + math.pi) % (2 * math.pi) - math.pi])
+                               wrap_angle(np.interp(t, o[:, 0], heading))])
     else:
         odo = poses.copy()
     # Logger clocks jitter (intel: 4 scans stamped up to 0.9 s before the previous one); a frame

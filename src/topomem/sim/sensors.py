@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import wrap_angle
 from .world import World
 
 CONDITIONS = ("cloudy", "sunny", "night")
@@ -201,7 +202,7 @@ class Odometry:
         h0 = poses[:-1, 2]
         fwd = d[:, 0] * np.cos(h0) + d[:, 1] * np.sin(h0)
         side = -d[:, 0] * np.sin(h0) + d[:, 1] * np.cos(h0)
-        dth = (np.diff(poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi
+        dth = wrap_angle(np.diff(poses[:, 2]))
         n = len(fwd)
         dist = np.hypot(fwd, side)
         fwd_n = fwd * (1 + self.trans_noise * rng.standard_normal(n))
