@@ -7,9 +7,9 @@ Each run is learned once with the default parameters (engine numba32, the bound 
 the share of slot computations the passes did (`scan_rows_ / scan_slots_`), over the live frames
 and over the replayed inputs apart, the places/regions at the end and the extent of the path.
 A share of 1.0 means nothing was pruned. The radius: a node is skipped only where its position
-term alone makes T >= 746 (live) or T >= 100 (replayed), i.e. further than
-l_p * sqrt(T * 2 sigma_i^2 / alpha1) from the input: 8.6 m and 3.1 m under the defaults
-(l_p 0.15 m, sigma_i^2 1.1, alpha1 0.5).
+term alone makes T >= _kernels.BOUND_T (40, live and replayed alike), i.e. further than
+l_p * sqrt(T * 2 sigma_i^2 / alpha1) from the input: 2.0 m under the defaults (l_p 0.15 m,
+sigma_i^2 1.1, alpha1 0.5).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from topomem import Memory, MemoryParams
+from topomem._kernels import BOUND_T
 from topomem.datasets import open_source
 from topomem.metrics import Featurizer, learn_pass
 
@@ -37,8 +38,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     p = MemoryParams()
-    radius = p.position_scale_m * math.sqrt(746.0 * 2 * p.episodic.sigma_i2 / p.episodic.alpha1)
-    replay_radius = p.position_scale_m * math.sqrt(100.0 * 2 * p.episodic.sigma_i2 / p.episodic.alpha1)
+    radius = p.position_scale_m * math.sqrt(BOUND_T * 2 * p.episodic.sigma_i2 / p.episodic.alpha1)
+    replay_radius = radius  # one threshold for both since session 4
     if not a.json:
         print(f"bound radius under the defaults: {radius:.2f} m live, {replay_radius:.2f} m replayed")
     for run in a.runs.split(","):
