@@ -1,7 +1,7 @@
 """The compiled per-frame step of a layer (numba, no Python objects inside the loops).
 
 `scan` is one pass over the slots that builds the query [x ; C(t)], computes every node's energy
-T_j = d_j / (2 sigma_i^2) + (1 - K_j(t-1)) / sigma^2, writes K_j(t) = exp(-T_j) back, and keeps
+T_j = d_j / (2 sigma_i^2) + (1 - K_j(t-1)) / sigma^2, writes K_j(t) = exp(-T_j) back (0 where T_j >= BOUND_T), and keeps
 the winner and the second on the way: no temporaries, no BLAS, one thread. `adapt` is Eq. 9 and
 Eq. 10 for the winner and its neighbours, with their cached norms. `irkm.IRKM` keeps the NumPy
 code of the same equations as the reference that the tests compare these against.
@@ -142,8 +142,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
          zero, c_in, c_rec, scratch, box, zero_t, use_bound, tarr, skip):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`, K(t) = 0.0
     where T >= `zero_t` (BOUND_T: no later energy can tell) except for the winner, whose K is its
-    activity. Returns (best, second, T_best, rows
-    computed); second is -1 when fewer than two slots are alive. `hi` holds the high columns of
+    activity. Returns (best, second, T_best, rows computed); second is -1 when fewer than two
+    slots are alive. `hi` holds the high columns of
     the state, compact; `scratch` and `tarr` at least n floats, `skip` at least n / 4 flags.
 
     With `use_bound`, a block of four slots whose box of high columns (`box`, see `box_block`)
