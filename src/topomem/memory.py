@@ -101,6 +101,7 @@ class Memory:
         self.streak_ = 0
         self.streak_last_: tuple[int, np.ndarray] | None = None
         self.since_match_m_ = 0.0
+        self.pinned_ = -1  # id of the place the last snap pinned the pose to
         # the last place of the pose graph the robot entered, and the odometry when it did
         self.last_vouched_: tuple[int, np.ndarray, float] | None = None  # (id, odometry, heading offset) at entry
         # forgetting (params.forget, docs/lifelong.md): links found blocked (place id pairs a < b),
@@ -323,7 +324,11 @@ class Memory:
             plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + rate * driven
             if self.streak_ >= lp.closure_frames and not plausible:
                 self.streak_, self.streak_last_ = 0, None
-            elif self.streak_ >= lp.closure_frames:
+            elif self.streak_ >= lp.closure_frames and not (int(ep.ids_[match]) == self.pinned_
+                                                             and self.since_match_m_ < lp.repin_m):
+                # (a place the pose was pinned to on this passage already leaves it to the odometry:
+                # re-pinning on every frame the robot still recognizes it would hold the pose there
+                # while the robot drives on)
                 # wheel headings drift too: take the place's viewing direction where it has a clear
                 # one. A scan-matched heading is better than any place's view (a running mean of the
                 # directions it was seen from): measured on the office, 5 laps, taking the view made
@@ -334,6 +339,7 @@ class Memory:
                     h = math.atan2(v[1], v[0])
                 self.map_pose_ = np.array([xy[0], xy[1], h])
                 self.since_match_m_ = 0.0
+                self.pinned_ = int(ep.ids_[match])
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 

@@ -143,6 +143,10 @@ class LocalizerParams:
     closure_base_m: float = 0.5  # and a loop closes only by a jump of at most this ...
     closure_rate: float = 0.15  # ... plus this share of the distance driven since the place was made
     closure_rate_scan: float = 0.02  # (the share where the odometry is scan-matched)
+    # a place pins the pose once per passage: the same place pins it again only after the robot has
+    # driven this far since (0: every frame of the streak pins it, dragging the pose while it moves;
+    # measured: docs/lifelong.md)
+    repin_m: float = 1.0
     loop_closure: bool = True  # mapping from odometry: optimize the places' pose graph at loop closures
     closure_m: float = 0.3  # a new link that contradicts the stored positions by more closes a loop
     closure_iterations: int = 2  # iSAM2 updates at a closure

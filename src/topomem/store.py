@@ -70,7 +70,7 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     meta["mapping"] = {"pose": memory.map_pose_.tolist(), "streak": memory.streak_,
                        "streak_last": None if memory.streak_last_ is None
                        else [memory.streak_last_[0], memory.streak_last_[1].tolist()],
-                       "since_match_m": memory.since_match_m_,
+                       "since_match_m": memory.since_match_m_, "pinned": memory.pinned_,
                        "last_vouched": None if memory.last_vouched_ is None
                        else [memory.last_vouched_[0], memory.last_vouched_[1].tolist(), memory.last_vouched_[2]]}
     if memory.scan_ is not None and memory.scan_.pose_ is not None:
@@ -396,6 +396,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             sl = mp["streak_last"]
             mem.streak_last_ = None if sl is None else (int(sl[0]), np.array(sl[1], dtype=float).reshape(2))
             mem.since_match_m_ = float(mp["since_match_m"])
+            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)
             lv = mp["last_vouched"]
             # (maps from before the entry heading was kept: the robot entered facing the place's way)
             mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3),
