@@ -112,10 +112,11 @@ def run_office(out: dict, laps: int = 10) -> None:
     mem = Memory(MemoryParams(), seed=0)
     src = open_source(f"sim:office:laps={laps}", seed=0, odometry_noise=1)
     t = time.perf_counter()
-    learned = learn_pass(mem, src, fz, use_odometry=True)
+    places = []  # places after each frame
+    learned = learn_pass(mem, src, fz, use_odometry=True, growth=lambda i, e, s: places.append(e))
     secs = time.perf_counter() - t
     one = open_source("sim:office:laps=1", seed=0).n_frames
-    counts = np.array(learned.nodes_over_time)
+    counts = np.array(places)[:, None]
     truth = node_truth(learned)
     metrics, _ = inference_pass(mem, src, learned, fz, use_odometry=True, truth=truth)
     row = {"frames": len(counts), "frames_per_lap": one,

@@ -185,14 +185,14 @@ def dataclasses_replace(frame, i):
 
 
 def test_node_truth_is_the_mean_true_position_of_won_frames():
-    from topomem.frame import Frame
     from topomem.metrics import Pass, node_truth
 
     poses = [(0, 0), (2, 0), (5, 5), (1, 1)]
-    learned = Pass(winners=[7, 7, 3, 7],
-                   records=[Frame(i, 0.0, np.array([x, y, 0.0]), np.zeros(3)) for i, (x, y) in enumerate(poses)])
+    learned = Pass()
+    for place, xy in zip([7, 7, 3, 7], poses):
+        learned.won(place, np.array(xy, float))
     truth = node_truth(learned)
-    assert set(truth) == {3, 7}
+    assert list(truth) == [3, 7]
     assert truth[7] == pytest.approx([1.0, 1 / 3]) and truth[3] == pytest.approx([5.0, 5.0])
 
 

@@ -141,7 +141,8 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known") -> dict:
     from .datasets import open_source
-    from .metrics import Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth, timing
+    from .metrics import (Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth, read_columns,
+                          timing)
     from .plots import figure_localization, figure_run
 
     try:
@@ -156,17 +157,29 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     use_odo = odometry_noise > 0 or start == "unknown"
     out.mkdir(parents=True, exist_ok=True)
     learned = None
+    # streaming: growth.csv and frames.csv get their rows as the frames are made
+    growth_fh = open(out / "growth.csv", "w", newline="") if learning else None
     try:
         with Progress(console=console, transient=True) as bar:
             if learning:
+                grow = csv.writer(growth_fh)
+                grow.writerow(["frame", "episodic_nodes", "semantic_nodes"])
                 task = bar.add_task(f"learning {source.name}", total=source.n_frames)
-                learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k))
+                learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k),
+                                     growth=lambda i, e, s: grow.writerow((i, e, s)))
+                growth_fh.close()
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
-            metrics, rows = inference_pass(mem, source, learned, featurizer, use_odo,
-                                           truth, progress=lambda k: bar.advance(task, k), start=start, seed=seed)
+            metrics, _ = inference_pass(mem, source, learned, featurizer, use_odo, truth,
+                                        progress=lambda k: bar.advance(task, k), start=start, seed=seed,
+                                        rows_csv=out / "frames.csv")
     except ValueError as e:
         _fail(str(e))
+    finally:
+        if growth_fh is not None:
+            growth_fh.close()
+        if learned is not None:
+            learned.records.close()
     result = {
         "source": source.name,
         "kind": source.kind,
@@ -188,27 +201,20 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         result["epmn"]["map_ate_m"] = map_ate(mem, truth)
     if learning:
         mem.save(out / "map.db")
-        with open(out / "growth.csv", "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["frame", "episodic_nodes", "semantic_nodes"])
-            w.writerows((i, e, s) for i, (e, s) in enumerate(learned.nodes_over_time))
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
-    with open(out / "frames.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
-        w.writeheader()
-        w.writerows(rows)
-    path = np.array([[r["true_x"], r["true_y"]] for r in rows])
+    cols = read_columns(out / "frames.csv", ("true_x", "true_y", "est_x", "est_y", "odom_x", "odom_y", "localized"))
+    path = np.column_stack((cols["true_x"], cols["true_y"]))
     if learned and learned.snapshots:
         from .plots import figure_camera_strip
 
         (out / "figures").mkdir(parents=True, exist_ok=True)
         figure_camera_strip([s[1] for s in learned.snapshots], out / "figures" / "camera_strip.png",
                             [f"frame {s[0]}: {s[2]}" for s in learned.snapshots])
-    figure_run(mem, path, source.world, learned.nodes_over_time if learned else [],
-               learned.tqe_over_time if learned else [], out / "figures", title=source.name,
+    figure_run(mem, path, source.world, learned.nodes_over_time if learned else None,
+               learned.tqe_over_time if learned else None, out / "figures", title=source.name,
                to_world=source.to_world)
     if use_odo:
-        figure_localization(mem, rows, source.world, out / "figures" / "localization.png",
+        figure_localization(mem, cols, source.world, out / "figures" / "localization.png",
                             title=f"{source.name}: odometry noise {odometry_noise}, start {start}",
                             to_world=source.to_world)
     return result
@@ -354,7 +360,7 @@ def plot(map_file: Path = typer.Argument(..., help="a map.db"),
     g = mem.to_networkx()
     path = np.array([[d["x"], d["y"]] for _, d in g.nodes(data=True)])
     try:
-        files = figure_run(mem, path, None, [], [], Path(out), title=str(map_file))
+        files = figure_run(mem, path, None, None, None, Path(out), title=str(map_file))
     except OSError as e:
         _fail(f"cannot write to --out {out}: {e.strerror or e}")
     stdout.print("wrote " + ", ".join(str(f) for f in files))

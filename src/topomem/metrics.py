@@ -6,9 +6,16 @@ runs the sequence again through the frozen map from a fresh recurrent start and 
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import math
+import os
+import pickle
+import struct
+import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -51,27 +58,142 @@ class Featurizer:
         return np.concatenate(parts, axis=1)
 
 
+class FrameSpool:
+    """The learning pass's frame records (features, poses, label, scan; no image) on disk, not in
+    memory: appended as they are made, read back in order as often as asked (the inference pass
+    reuses them so that the sensors are not simulated twice). A temporary file, gone when the
+    spool is closed or collected."""
+
+    _HEAD = struct.Struct("<Q")
+
+    def __init__(self):
+        self._fh = tempfile.TemporaryFile()
+        self._end = 0
+        self._n = 0
+
+    def append(self, frame: Frame) -> None:
+        data = pickle.dumps(frame, protocol=pickle.HIGHEST_PROTOCOL)
+        self._fh.write(self._HEAD.pack(len(data)) + data)
+        self._end += self._HEAD.size + len(data)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self):
+        self._fh.flush()
+        fd, at, end = self._fh.fileno(), 0, self._end
+        while at < end:  # positioned reads: appending meanwhile does not disturb them
+            (n,) = self._HEAD.unpack(os.pread(fd, self._HEAD.size, at))
+            yield pickle.loads(os.pread(fd, n, at + self._HEAD.size))
+            at += self._HEAD.size + n
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class Thinned:
+    """A per-frame series kept for a figure in bounded memory: block means, at most `cap` of them;
+    when full, neighbouring blocks merge (mean of pairs) and the block length doubles."""
+
+    def __init__(self, cap: int = 4096):
+        self.cap = int(cap)
+        self.block = 1
+        self.values: list = []  # block means (tuples of floats)
+        self._sum: np.ndarray | None = None
+        self._k = 0
+
+    def add(self, *v: float) -> None:
+        x = np.asarray(v, dtype=float)
+        self._sum = x if self._sum is None else self._sum + x
+        self._k += 1
+        if self._k == self.block:
+            self.values.append(tuple((self._sum / self._k).tolist()))
+            self._sum, self._k = None, 0
+            if len(self.values) >= self.cap:
+                v2 = self.values
+                self.values = [tuple((np.add(v2[i], v2[i + 1]) / 2).tolist()) for i in range(0, len(v2) - 1, 2)]
+                self.block *= 2
+
+    def series(self) -> tuple[np.ndarray, np.ndarray]:
+        """(frame index at each block's centre, block means as an array)."""
+        vals = list(self.values)
+        idx = self.block * np.arange(len(vals)) + (self.block - 1) / 2
+        if self._k:  # the block being filled
+            vals.append(tuple((self._sum / self._k).tolist()))
+            idx = np.append(idx, self.block * len(self.values) + (self._k - 1) / 2)
+        return idx, np.array(vals, dtype=float)
+
+
+class TimeStats:
+    """Milliseconds per frame in bounded memory: exact count, sum and mean; median and p99 from
+    a histogram of 1,000 log-spaced bins from 1 us to 100 s (within 1.2 % of the exact ones)."""
+
+    EDGES = np.geomspace(1e-3, 1e5, 1001)
+
+    def __init__(self):
+        self.counts = np.zeros(self.EDGES.size + 1, dtype=np.int64)
+        self.n = 0
+        self.total = 0.0
+
+    def add(self, ms: float) -> None:
+        self.counts[int(np.searchsorted(self.EDGES, ms))] += 1
+        self.n += 1
+        self.total += ms
+
+    def quantile(self, q: float) -> float:
+        """The q-quantile, as the geometric centre of the bin that holds it."""
+        if self.n == 0:
+            return math.nan
+        k = int(np.searchsorted(np.cumsum(self.counts), math.floor(q * (self.n - 1)) + 1))  # 1-based rank
+        e = self.EDGES
+        lo, hi = e[max(k - 1, 0)], e[min(k, e.size - 1)]
+        return float(math.sqrt(lo * hi))
+
+    @property
+    def mean(self) -> float:
+        return self.total / self.n if self.n else math.nan
+
+
 @dataclass
 class Pass:
-    """Per-frame records of one pass over a source."""
+    """What a learning pass keeps: bounded summaries, not per-frame lists (docs/lifelong.md,
+    streaming). The frames themselves are in `records`, a spool on disk."""
 
-    winners: list[int] = field(default_factory=list)  # EPMN winner id per frame
-    ms_per_frame: list[float] = field(default_factory=list)
-    nodes_over_time: list[tuple[int, int]] = field(default_factory=list)  # (episodic, semantic)
-    tqe_over_time: list[float] = field(default_factory=list)
-    snapshots: list[tuple[int, np.ndarray, str | None]] = field(default_factory=list)  # camera strip
-    records: list[Frame] = field(default_factory=list)  # the frames with features, without sensor data
-    memory_ms: list[float] = field(default_factory=list)  # Memory.observe alone, per frame
+    n_frames: int = 0
+    ms_per_frame: TimeStats = field(default_factory=TimeStats)  # sensors, features and the memory
+    memory_ms: TimeStats = field(default_factory=TimeStats)  # Memory.observe alone
+    nodes_over_time: Thinned = field(default_factory=Thinned)  # (episodic, semantic), for figures
+    tqe_over_time: Thinned = field(default_factory=Thinned)
+    snapshots: list[tuple[int, np.ndarray, str | None]] = field(default_factory=list)  # camera strip, <= 8
+    records: FrameSpool = field(default_factory=FrameSpool)  # the frames with features, without images
+    # scoring only: per place won, the running sums of the true x, y of the frames it won, and their count
+    place_truth: dict[int, list] = field(default_factory=dict)
     memory_flush_ms: float = 0.0  # the replay still owed when the input stopped, and the last pruning
+
+    def won(self, place: int, true_xy) -> None:
+        """Frame won by `place`, truly at `true_xy` (scoring only)."""
+        s = self.place_truth.get(place)
+        if s is None:
+            s = self.place_truth[place] = [0.0, 0.0, 0]
+        s[0] += float(true_xy[0])
+        s[1] += float(true_xy[1])
+        s[2] += 1
 
 
 def _chunks(it, n):
     buf = []
-    for x in it:
-        buf.append(x)
-        if len(buf) == n:
+    try:
+        for x in it:
+            buf.append(x)
+            if len(buf) == n:
+                yield buf
+                buf = []
+    except Exception:
+        # the source failed: the frames it gave are still fed (and streamed out), then the error
+        if buf:
             yield buf
-            buf = []
+        raise
     if buf:
         yield buf
 
@@ -90,8 +212,10 @@ def unknown_start_transform(seed: int) -> Rigid2D:
 
 
 def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry: bool = False,
-               progress=None) -> Pass:
-    """Feed every frame once (learning). Time per frame includes sensors and features."""
+               progress=None, growth=None) -> Pass:
+    """Feed every frame once (learning). Time per frame includes sensors and features.
+    `growth(frame, episodic_nodes, semantic_nodes)` is called after every frame (the CLI streams
+    it to growth.csv); nothing per frame is kept in memory (`Pass`)."""
     out = Pass()
     every = max(1, source.n_frames // 8)
     t0 = time.perf_counter()
@@ -107,14 +231,18 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry,
                               laser=fr.laser if use_odometry else None)
             t3 = time.perf_counter()
-            out.memory_ms.append(1e3 * (t3 - t2))
-            out.ms_per_frame.append(1e3 * (t3 - t1 + t_sense))
+            out.memory_ms.add(1e3 * (t3 - t2))
+            out.ms_per_frame.add(1e3 * (t3 - t1 + t_sense))
             out.records.append(dataclasses.replace(fr, image=None, laser=fr.laser if use_odometry else None,
                                                    features=fv))
-            out.winners.append(est.episodic_node)
-            out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
+            out.won(est.episodic_node, fr.pose[:2])
+            ne, ns = mem.episodic.n_nodes, mem.semantic.n_nodes
+            out.nodes_over_time.add(ne, ns)
+            if growth is not None:
+                growth(out.n_frames, ne, ns)
+            out.n_frames += 1
             x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])
-            out.tqe_over_time.append(float(np.linalg.norm(x - mem.episodic.weights_[mem.episodic.slot(est.episodic_node)])))
+            out.tqe_over_time.add(float(np.linalg.norm(x - mem.episodic.weights_[mem.episodic.slot(est.episodic_node)])))
         if progress:
             progress(len(chunk))
         t0 = time.perf_counter()
@@ -126,21 +254,20 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
 
 
 def node_truth(learned: Pass) -> dict[int, np.ndarray]:
-    """Each EPMN node's ground-truth position: mean true position of the frames it won (scoring only)."""
-    ids = np.array(learned.winners)
-    true = np.array([r.pose[:2] for r in learned.records])
-    order = np.unique(ids)
-    idx = np.searchsorted(order, ids)
-    sums = np.zeros((order.size, 2))
-    np.add.at(sums, idx, true)
-    counts = np.bincount(idx, minlength=order.size)
-    return {int(n): sums[i] / counts[i] for i, n in enumerate(order)}
+    """Each EPMN node's ground-truth position: mean true position of the frames it won (scoring
+    only), keyed by node id in ascending order."""
+    return {n: np.array(learned.place_truth[n][:2]) / learned.place_truth[n][2] for n in sorted(learned.place_truth)}
 
 
 def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
                    use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
-                   progress=None, start: str = "known", seed: int = 0) -> tuple[dict, list[dict]]:
+                   progress=None, start: str = "known", seed: int = 0,
+                   rows_csv: str | Path | None = None) -> tuple[dict, list[dict] | None]:
     """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
+
+    With `rows_csv` the rows are streamed to that CSV file as they are made (a header, then one
+    line per frame; everything before an interrupt is on disk) and not kept: rows is None then,
+    and the metrics are computed from the file's columns at the end.
 
     With `learned` (the learning pass over the same source) its frames and features are reused, so
     the sensors are not simulated twice; without it the source is read and featurized again.
@@ -160,9 +287,42 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
         use_odometry = True
         mem.relocalize(None)
     ep, sm = mem.episodic, mem.semantic
-    rows = []
+    rows: list[dict] | None = [] if rows_csv is None else None
+    fh = writer = None
+    if rows_csv is not None:
+        fh = open(rows_csv, "w", newline="")
     frames_iter = iter(learned.records) if learned is not None else source.frames()
-    ms = []
+    ms = TimeStats()
+    try:
+        _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms,
+                      lambda row: _write_row(fh, row))
+    finally:
+        if fh is not None:
+            fh.close()
+    if truth is not None:
+        nodes = np.array(list(truth.values()))
+    else:
+        nodes = ep.positions(ep.live_slots())
+    cols = _columns(rows) if rows is not None else read_columns(rows_csv, _METRIC_COLUMNS)
+    metrics = summarize(mem, cols, nodes)
+    metrics["localization"] = localization_metrics(cols, nodes)
+    metrics["localization"]["start"] = start
+    metrics["timing"] = timing(ms)
+    return metrics, rows
+
+
+def _write_row(fh, row: dict) -> None:
+    """One row to the frames CSV (its header first, from the first row's keys), flushed."""
+    if fh is None:
+        return
+    if fh.tell() == 0:
+        csv.writer(fh).writerow(list(row.keys()))
+    csv.DictWriter(fh, fieldnames=list(row.keys())).writerow(row)
+    fh.flush()
+
+
+def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit) -> None:
+    ep, sm = mem.episodic, mem.semantic
     t0 = time.perf_counter()
     for chunk in _chunks(frames_iter, 32):
         feats = featurizer.batch(chunk)  # the learning pass's records carry their features
@@ -183,7 +343,7 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
             w = ep.weights_[eslot]
             node_pos = est.position if truth is None else truth.get(est.episodic_node, est.position)
             ref = fr.pose[:2] if (truth is not None or use_odometry) else pos
-            rows.append({
+            row = {
                 "index": fr.index, "time": fr.time,
                 "true_x": fr.pose[0], "true_y": fr.pose[1], "true_heading": fr.pose[2],
                 "odom_x": fr.odometry[0], "odom_y": fr.odometry[1], "odom_heading": fr.odometry[2],
@@ -196,20 +356,54 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
                 "tqe_semantic": float(np.linalg.norm(w - sm.weights_[sslot])),
                 "est_x": float(est.pose[0]), "est_y": float(est.pose[1]), "est_heading": float(est.pose[2]),
                 "confidence": est.confidence, "localized": est.localized,
-            })
-            ms.append(1e3 * (time.perf_counter() - t1 + t_sense))
+            }
+            if rows is not None:
+                rows.append(row)
+            emit(row)
+            ms.add(1e3 * (time.perf_counter() - t1 + t_sense))
         if progress:
             progress(len(chunk))
         t0 = time.perf_counter()
-    if truth is not None:
-        nodes = np.array(list(truth.values()))
-    else:
-        nodes = ep.positions(ep.live_slots())
-    metrics = summarize(mem, rows, nodes)
-    metrics["localization"] = localization_metrics(rows, nodes)
-    metrics["localization"]["start"] = start
-    metrics["timing"] = timing(ms)
-    return metrics, rows
+
+
+# the columns of the per-frame rows that the metrics read
+_METRIC_COLUMNS = ("true_x", "true_y", "odom_x", "odom_y", "est_x", "est_y", "ref_x", "ref_y", "position_error_m",
+                   "tqe_episodic", "tqe_semantic", "label", "predicted_label", "localized")
+
+
+def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
+    """Per-frame rows as columns (labels as strings, '' for none; the rest as numbers)."""
+    out = {}
+    for k in _METRIC_COLUMNS:
+        if k in ("label", "predicted_label"):
+            out[k] = np.array(["" if r[k] is None else r[k] for r in rows], dtype=object)
+        elif k == "localized":
+            out[k] = np.array([bool(r[k]) for r in rows], dtype=bool)
+        else:
+            out[k] = np.array([r[k] for r in rows], dtype=float)
+    return out
+
+
+def read_columns(path: str | Path, names=_METRIC_COLUMNS) -> dict[str, np.ndarray]:
+    """Columns of a frames CSV written by `inference_pass(rows_csv=...)` (the numbers as written:
+    Python's float repr reads back exactly)."""
+    with open(path, newline="") as fh:
+        r = csv.reader(fh)
+        head = next(r)
+        at = {k: head.index(k) for k in names}
+        vals: dict[str, list] = {k: [] for k in names}
+        for rec in r:
+            for k, i in at.items():
+                vals[k].append(rec[i])
+    out = {}
+    for k, v in vals.items():
+        if k in ("label", "predicted_label"):
+            out[k] = np.array(v, dtype=object)
+        elif k == "localized":
+            out[k] = np.array([x == "True" for x in v], dtype=bool)
+        else:
+            out[k] = np.array(v, dtype=float)
+    return out
 
 
 RELOCALIZED_M = 0.5  # a relocalized estimate stays within this distance ...
@@ -228,21 +422,23 @@ def relocalized_after(err: np.ndarray) -> int | None:
     return int(hit[0]) if hit.size else None
 
 
-def localization_metrics(rows: list[dict], node_positions: np.ndarray | None = None) -> dict:
-    """The estimate against ground truth (scoring only), and the raw odometry for comparison."""
-    est = np.array([[r["est_x"], r["est_y"]] for r in rows])
-    true = np.array([[r["true_x"], r["true_y"]] for r in rows])
-    odo = np.array([[r["odom_x"], r["odom_y"]] for r in rows])
+def localization_metrics(cols: dict[str, np.ndarray], node_positions: np.ndarray | None = None) -> dict:
+    """The estimate against ground truth (scoring only), and the raw odometry for comparison.
+    `cols`: the per-frame rows as columns (`read_columns`)."""
+    est = np.column_stack((cols["est_x"], cols["est_y"]))
+    true = np.column_stack((cols["true_x"], cols["true_y"]))
+    odo = np.column_stack((cols["odom_x"], cols["odom_y"]))
     err = np.linalg.norm(est - true, axis=1)
+    localized = np.asarray(cols["localized"], dtype=bool)
     out = {
         "accuracy_0.25m": float(np.mean(err <= 0.25)),
         "accuracy_0.5m": float(np.mean(err <= 0.5)),
         "median_error_m": float(np.median(err)),
         "odometry_median_error_m": float(np.median(np.linalg.norm(odo - true, axis=1))),
         "relocalized_after_frames": relocalized_after(err),
-        "localized_share": float(np.mean([bool(r["localized"]) for r in rows])),
+        "localized_share": float(np.mean(localized)),
         # reported localized but more than 0.5 m off: what a lost robot must never be
-        "false_localized_share": float(np.mean([bool(r["localized"]) and e > RELOCALIZED_M for r, e in zip(rows, err)])),
+        "false_localized_share": float(np.mean(localized & (err > RELOCALIZED_M))),
     }
     if node_positions is not None and len(node_positions):
         on_map = _nearest_distance(true, node_positions) <= COVERED_M
@@ -263,17 +459,16 @@ def map_ate(mem: Memory, truth: dict[int, np.ndarray]) -> float | None:
     return float(np.sqrt(np.mean(np.sum((stored @ r.T + t - ref) ** 2, axis=1))))
 
 
-def timing(ms_per_frame: list[float]) -> dict:
-    ms = np.asarray(ms_per_frame, float)
-    return {"ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))}
+def timing(ms: TimeStats) -> dict:
+    return {"ms_per_frame_median": ms.quantile(0.5), "ms_per_frame_p99": ms.quantile(0.99)}
 
 
 def memory_timing(learned: Pass) -> dict:
     """The memory's share of a learning pass: Memory.observe alone, and the final replay."""
-    ms = np.asarray(learned.memory_ms, float)
-    return {"memory_ms_per_frame_median": float(np.median(ms)), "memory_ms_per_frame_p99": float(np.percentile(ms, 99)),
-            "memory_ms_per_frame_mean": float(ms.mean()), "memory_s_total": float(ms.sum() + learned.memory_flush_ms) / 1e3,
-            "learning_s_total": float(np.sum(learned.ms_per_frame) + learned.memory_flush_ms) / 1e3}
+    ms = learned.memory_ms
+    return {"memory_ms_per_frame_median": ms.quantile(0.5), "memory_ms_per_frame_p99": ms.quantile(0.99),
+            "memory_ms_per_frame_mean": ms.mean, "memory_s_total": (ms.total + learned.memory_flush_ms) / 1e3,
+            "learning_s_total": (learned.ms_per_frame.total + learned.memory_flush_ms) / 1e3}
 
 
 def _nearest_distance(points: np.ndarray, nodes: np.ndarray, chunk: int = 1024) -> np.ndarray:
@@ -287,22 +482,23 @@ def _nearest_distance(points: np.ndarray, nodes: np.ndarray, chunk: int = 1024) 
 COVERED_M = 0.5  # a frame is on the map when some place lies within this distance
 
 
-def summarize(mem: Memory, rows: list[dict], node_positions: np.ndarray | None = None) -> dict:
-    """Metrics over per-frame rows. With the map's node positions, also the share of frames that
-    lie on the map (a place within COVERED_M) and the accuracy among those: what matters when
-    another run, which may go where the map never went, is localized against it."""
-    err = np.array([r["position_error_m"] for r in rows])
-    labelled = [r for r in rows if r["label"] is not None]
+def summarize(mem: Memory, cols: dict[str, np.ndarray], node_positions: np.ndarray | None = None) -> dict:
+    """Metrics over the per-frame rows, as columns (`read_columns`). With the map's node
+    positions, also the share of frames that lie on the map (a place within COVERED_M) and the
+    accuracy among those: what matters when another run, which may go where the map never went,
+    is localized against it."""
+    err = np.asarray(cols["position_error_m"], dtype=float)
+    labelled = cols["label"] != ""
     epmn = {
         "nodes": mem.episodic.n_nodes,
         "edges": mem.episodic.n_edges,
-        "tqe": float(np.mean([r["tqe_episodic"] for r in rows])),
+        "tqe": float(np.mean(cols["tqe_episodic"])),
         "position_error_m": float(err.mean()),
     }
     for t in THRESHOLDS_M:
         epmn[f"accuracy_{t}m"] = float(np.mean(err <= t))
     if node_positions is not None and len(node_positions):
-        refs = np.array([[r["ref_x"], r["ref_y"]] for r in rows])
+        refs = np.column_stack((cols["ref_x"], cols["ref_y"]))
         nearest = _nearest_distance(refs, node_positions)
         on_map = nearest <= COVERED_M
         epmn["on_map_share"] = float(on_map.mean())
@@ -312,7 +508,8 @@ def summarize(mem: Memory, rows: list[dict], node_positions: np.ndarray | None =
     smn = {
         "nodes": mem.semantic.n_nodes,
         "edges": mem.semantic.n_edges,
-        "tqe": float(np.mean([r["tqe_semantic"] for r in rows])),
-        "label_accuracy": float(np.mean([r["predicted_label"] == r["label"] for r in labelled])) if labelled else None,
+        "tqe": float(np.mean(cols["tqe_semantic"])),
+        "label_accuracy": float(np.mean(cols["predicted_label"][labelled] == cols["label"][labelled]))
+        if labelled.any() else None,
     }
-    return {"frames": len(rows), "epmn": epmn, "smn": smn}
+    return {"frames": int(err.size), "epmn": epmn, "smn": smn}

@@ -111,16 +111,18 @@ def figure_run(mem: Memory, path: np.ndarray, world: World | None, nodes_over_ti
     files = [out / "map.png"]
     fig.savefig(files[0], dpi=110)
     plt.close(fig)
-    if nodes_over_time:
-        counts = np.array(nodes_over_time)
+    if nodes_over_time is not None and len(nodes_over_time.values):
+        # (metrics.Thinned: block means of at most a few thousand blocks)
+        frame, counts = nodes_over_time.series()
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4))
-        a1.plot(counts[:, 0], label="EPMN places")
-        a1.plot(counts[:, 1], label="SMN regions")
+        a1.plot(frame, counts[:, 0], label="EPMN places")
+        a1.plot(frame, counts[:, 1], label="SMN regions")
         a1.set(xlabel="frame", ylabel="nodes", title="map size")
         a1.legend()
-        tqe = np.asarray(tqe_over_time)
+        at, tqe = tqe_over_time.series()
+        tqe = tqe[:, 0]
         k = max(1, len(tqe) // 100)
-        a2.plot(np.convolve(tqe, np.ones(k) / k, mode="same"))
+        a2.plot(at, np.convolve(tqe, np.ones(k) / k, mode="same"))
         a2.set(xlabel="frame", ylabel="TQE (input space)", title="EPMN quantization error (running mean)")
         fig.tight_layout()
         files.append(out / "growth.png")
@@ -133,9 +135,12 @@ def figure_localization(mem: Memory, rows: list[dict], world: World | None, out_
                         title: str = "", to_world=None) -> Path:
     """The localizer's estimate, the raw odometry and the truth over the map, and the error over time."""
     to_world = to_world or _identity
-    true = to_world(np.array([[r["true_x"], r["true_y"]] for r in rows]))
-    est = to_world(np.array([[r["est_x"], r["est_y"]] for r in rows]))
-    odo = to_world(np.array([[r["odom_x"], r["odom_y"]] for r in rows]))
+    if not isinstance(rows, dict):  # per-frame rows, or already columns (metrics.read_columns)
+        rows = {k: np.array([r[k] for r in rows]) for k in ("true_x", "true_y", "est_x", "est_y", "odom_x",
+                                                             "odom_y", "localized")}
+    true = to_world(np.column_stack((rows["true_x"], rows["true_y"])))
+    est = to_world(np.column_stack((rows["est_x"], rows["est_y"])))
+    odo = to_world(np.column_stack((rows["odom_x"], rows["odom_y"])))
     fig, (ax, a2) = plt.subplots(1, 2, figsize=(15, 6.5), gridspec_kw={"width_ratios": [1.6, 1]})
     _draw_world(ax, world)
     _, places = _node_xy(mem.to_networkx(), to_world)
@@ -143,7 +148,7 @@ def figure_localization(mem: Memory, rows: list[dict], world: World | None, out_
         ax.scatter(places[:, 0], places[:, 1], s=5, c="0.6", label="places")
     ax.plot(odo[:, 0], odo[:, 1], "-", c="tab:red", lw=1, alpha=0.8, label="raw odometry")
     ax.plot(true[:, 0], true[:, 1], "-", c="k", lw=1.5, label="truth")
-    lost = np.array([not r["localized"] for r in rows])
+    lost = ~np.asarray(rows["localized"], dtype=bool)
     ax.scatter(est[~lost, 0], est[~lost, 1], s=4, c="tab:blue", label="estimate (localized)")
     ax.scatter(est[lost, 0], est[lost, 1], s=4, c="tab:orange", label="estimate (lost)")
     lo = np.minimum(true.min(0), est.min(0)) - 1.0
