@@ -34,7 +34,11 @@ class Estimate:
 
     episodic_node: int  # id of the EPMN winner (a place)
     semantic_node: int  # id of the SMN winner (a region)
-    label: str | None  # the region's label, None if it has none yet
+    # what room the robot is in: the winning place's own label (the commonest label of the frames
+    # it won, V's argmax), or its region's where the place has none (its frames were unlabelled);
+    # None when neither has one. Measured better than the region's alone (docs/lifelong.md): a
+    # region straddles room borders, a place far less
+    label: str | None
     position: np.ndarray  # the place's stored (x, y), metres
     activity: float  # EPMN winner's activity a_b in (0, 1]
     semantic_activity: float
@@ -42,6 +46,7 @@ class Estimate:
     pose: np.ndarray  # the robot's (x, y, heading) in the map frame: the input pose, or the localizer's
     confidence: float  # share of the belief near `pose` (1 when the input is the recorded pose)
     localized: bool  # the memory knows where the robot is; False while it is lost
+    region_label: str | None = None  # the SMN winner's label (SPEC 5's SMN accuracy; region behaviours)
 
 
 def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -455,13 +460,16 @@ class Memory:
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool) -> Estimate:
         ep, sm = self.episodic, self.semantic
+        region = self.labels_.name(sm.label_of(s))
+        own = ep.label_of(e)
         return Estimate(
             pose=pose,
             confidence=float(confidence),
             localized=bool(localized),
             episodic_node=int(ep.ids_[e]),
             semantic_node=int(sm.ids_[s]),
-            label=self.labels_.name(sm.label_of(s)),
+            label=region if own < 0 else self.labels_.name(own),
+            region_label=region,
             position=ep.positions(e),  # a new array already
             activity=ea,
             semantic_activity=sa,

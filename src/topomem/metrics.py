@@ -348,7 +348,7 @@ def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progr
                 "true_x": fr.pose[0], "true_y": fr.pose[1], "true_heading": fr.pose[2],
                 "odom_x": fr.odometry[0], "odom_y": fr.odometry[1], "odom_heading": fr.odometry[2],
                 "label": fr.label, "episodic_node": est.episodic_node, "semantic_node": est.semantic_node,
-                "predicted_label": est.label,
+                "predicted_label": est.region_label,  # the SMN winner's (SPEC 5)
                 "node_x": float(node_pos[0]), "node_y": float(node_pos[1]),
                 "ref_x": float(ref[0]), "ref_y": float(ref[1]),
                 "position_error_m": float(np.linalg.norm(np.asarray(node_pos) - ref)),
@@ -356,6 +356,8 @@ def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progr
                 "tqe_semantic": float(np.linalg.norm(w - sm.weights_[sslot])),
                 "est_x": float(est.pose[0]), "est_y": float(est.pose[1]), "est_heading": float(est.pose[2]),
                 "confidence": est.confidence, "localized": est.localized,
+                # what room: the winning place's own label, its region's where it has none
+                "estimated_label": est.label,
             }
             if rows is not None:
                 rows.append(row)
@@ -368,14 +370,14 @@ def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progr
 
 # the columns of the per-frame rows that the metrics read
 _METRIC_COLUMNS = ("true_x", "true_y", "odom_x", "odom_y", "est_x", "est_y", "ref_x", "ref_y", "position_error_m",
-                   "tqe_episodic", "tqe_semantic", "label", "predicted_label", "localized")
+                   "tqe_episodic", "tqe_semantic", "label", "predicted_label", "estimated_label", "localized")
 
 
 def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
     """Per-frame rows as columns (labels as strings, '' for none; the rest as numbers)."""
     out = {}
     for k in _METRIC_COLUMNS:
-        if k in ("label", "predicted_label"):
+        if k in ("label", "predicted_label", "estimated_label"):
             out[k] = np.array(["" if r[k] is None else r[k] for r in rows], dtype=object)
         elif k == "localized":
             out[k] = np.array([bool(r[k]) for r in rows], dtype=bool)
@@ -397,7 +399,7 @@ def read_columns(path: str | Path, names=_METRIC_COLUMNS) -> dict[str, np.ndarra
                 vals[k].append(rec[i])
     out = {}
     for k, v in vals.items():
-        if k in ("label", "predicted_label"):
+        if k in ("label", "predicted_label", "estimated_label"):
             out[k] = np.array(v, dtype=object)
         elif k == "localized":
             out[k] = np.array([x == "True" for x in v], dtype=bool)
@@ -497,6 +499,9 @@ def summarize(mem: Memory, cols: dict[str, np.ndarray], node_positions: np.ndarr
     }
     for t in THRESHOLDS_M:
         epmn[f"accuracy_{t}m"] = float(np.mean(err <= t))
+    # the estimate's label (Estimate.label: the winning place's own, its region's where it has none)
+    epmn["label_accuracy"] = float(np.mean(cols["estimated_label"][labelled] == cols["label"][labelled])) \
+        if labelled.any() else None
     if node_positions is not None and len(node_positions):
         refs = np.column_stack((cols["ref_x"], cols["ref_y"]))
         nearest = _nearest_distance(refs, node_positions)

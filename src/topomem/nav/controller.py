@@ -295,7 +295,7 @@ class Controller:
         est = mem.localize(f, odo[:2], float(odo[2]), odometry=True, laser=frame.laser)  # scan odometry
         self.estimate_ = est
         pose = np.asarray(est.pose, float)
-        beh = self.behaviours(est.label)
+        beh = self.behaviours(est.region_label)  # region behaviours: the semantic winner
         event = None
         if self.plan_ is None:
             if not self._replan(pose, "start"):
@@ -393,7 +393,7 @@ class Controller:
         return v, w
 
     def _log(self, pose, est, beh, v, w, event):
-        self.log_.append(Step(pose.copy(), est.label, beh.name, float(v), float(w), bool(est.localized), event))
+        self.log_.append(Step(pose.copy(), est.region_label, beh.name, float(v), float(w), bool(est.localized), event))
         return float(v), float(w)
 
 

@@ -1,0 +1,56 @@
+"""What room the robot is in: `Estimate.label` is the winning place's own label (its region's
+where the place has none); `Estimate.region_label` the semantic winner's (docs/lifelong.md)."""
+
+import numpy as np
+
+from topomem import Memory
+
+_W = np.random.Generator(np.random.PCG64(11)).normal(0.0, 1.5, (2, 24))
+
+
+def view(x, y):
+    return np.cos(np.array([x, y]) @ _W)
+
+
+def corridor_with_rooms(laps=3):
+    """Laps along y = 0 from x = 0 to 12: a door line every 3 m, the rooms named a, b, c, d."""
+    xs = np.arange(0.0, 12.0, 0.06)
+    labels = [("a", "b", "c", "d")[min(int(x // 3), 3)] for x in xs]
+    return [(x, lab) for _ in range(laps) for x, lab in zip(xs, labels)]
+
+
+def test_place_label_answers_what_room_and_region_label_stays_the_smn():
+    mem = Memory(seed=0)
+    frames = corridor_with_rooms()
+    for i, (x, lab) in enumerate(frames):
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=lab, time=0.2 * i)
+    mem.reset_context()
+    ok_place = ok_region = 0
+    differ = 0
+    for x, lab in frames[: len(frames) // 3]:
+        est = mem.localize(view(x, 0.0), (x, 0.0), heading=0.0)
+        assert est.label == mem.place_label(est.episodic_node)
+        assert est.region_label == mem.region_label(est.episodic_node)
+        ok_place += est.label == lab
+        ok_region += est.region_label == lab
+        differ += est.label != est.region_label
+    n = len(frames) // 3
+    assert differ > 0  # regions straddle the door lines somewhere
+    assert ok_place > ok_region and ok_place / n >= 0.95, (ok_place / n, ok_region / n)
+
+
+def test_a_place_without_labelled_frames_takes_its_regions_label():
+    mem = Memory(seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    for i, x in enumerate(xs):
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="kitchen" if x < 1.5 else "hall", time=0.2 * i)
+    mem.reset_context()
+    est = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    assert est.label == "hall"
+    # the same place, as if none of the frames it won had been labelled (no label counts)
+    mem.episodic.labels_[mem.episodic.slot(est.episodic_node)] = 0.0
+    assert mem.place_label(est.episodic_node) is None
+    mem.reset_context()
+    again = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    assert again.episodic_node == est.episodic_node
+    assert again.label == again.region_label == mem.region_label(est.episodic_node) is not None
