@@ -542,8 +542,12 @@ class Memory:
                 if u is None:
                     continue
                 z = ep.label_of(u)
-                # the inputs are node weights, read before the step writes anything
-                res = ep.step_checked(ep.state_[u, :dim], z, insert=False, temporal=False, discard_below=ep_high)
+                # the inputs are node weights, read before the step writes anything. The node's own
+                # label goes to the SMN (SPEC 2: "through it, to the SMN with each node's winning
+                # label"), not back into the node's counts: that would only repeat its argmax, several
+                # times a frame, until no labelled frame could change it (a room put to a new use kept
+                # its old name for good: docs/lifelong.md)
+                res = ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False, discard_below=ep_high)
                 sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False, discard_below=sm_high)
                 fed += 1
         for layer, kernel, prev in saved:

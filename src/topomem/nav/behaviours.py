@@ -1,6 +1,6 @@
 """Region behaviours: how the controller drives in each kind of region.
 
-A `BehaviourTable` maps a region label (the semantic winner, `Estimate.label`, read each frame)
+A `BehaviourTable` maps a region label (the semantic winner, `Estimate.region_label`, read each frame)
 to a `Behaviour`: in corridors fast, looking far ahead and keeping to the middle between the side
 walls the laser sees (wall following on both sides); in offices and other rooms slow, looking
 close and keeping a wider berth from obstacles (obstacle avoidance). Labels are matched by
