@@ -54,3 +54,25 @@ def test_a_place_without_labelled_frames_takes_its_regions_label():
     again = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
     assert again.episodic_node == est.episodic_node
     assert again.label == again.region_label == mem.region_label(est.episodic_node) is not None
+
+
+def test_a_room_put_to_a_new_use_is_relearned_by_its_places():
+    """The same look under a new name: the labelled frames outvote the old ones (Eq. 19-21), as
+    long as replay does not keep voting for a place's old argmax (it feeds that to the SMN only)."""
+    mem = Memory(seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    t = 0.0
+    last = []
+    for lap in range(6):
+        name = "printer" if lap < 2 else "kitchen"
+        last = []
+        for x in xs:
+            last.append(mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=name, time=t))
+            t += 0.2
+    # two laps as the printer room, four as the kitchen: the places now say kitchen
+    assert np.mean([e.label == "kitchen" for e in last]) >= 0.95
+    counts = mem.episodic.labels_[mem.episodic.live_slots()]
+    k, p = mem.labels_.index("kitchen"), mem.labels_.index("printer")
+    # the counts are the frames' votes: no place holds more printer votes than two laps gave it
+    assert counts[:, p].max() <= 2 * len(xs)
+    assert np.all(counts[:, k] >= counts[:, p])
