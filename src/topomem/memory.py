@@ -462,6 +462,13 @@ class Memory:
         ep, sm = self.episodic, self.semantic
         region = self.labels_.name(sm.label_of(s))
         own = ep.label_of(e)
+        if own >= 0:
+            # the place's own label where its frames agree on it; where they are split (a door line
+            # through it, a room renamed since) the region decides
+            row = ep.labels_[e]
+            second = float(np.partition(row, -2)[-2]) if row.size > 1 else 0.0
+            if row[own] - second < self.params.label_margin * row[own]:
+                own = -1
         return Estimate(
             pose=pose,
             confidence=float(confidence),

@@ -251,6 +251,10 @@ class MemoryParams:
     # BLAS threads the memory may use outside its compiled step; 0: TOPOMEM_THREADS, else 1
     threads: int = 0
     forget: ForgetParams = field(default_factory=ForgetParams)
+    # Estimate.label is the winning place's own label when its count leads the next label's by at
+    # least this share of it, else the region's (docs/lifelong.md; 0: the place's whenever it has one, 1: only
+    # where its frames were unanimous)
+    label_margin: float = 0.8
 
     @classmethod
     def paper(cls) -> "MemoryParams":
@@ -294,6 +298,8 @@ class MemoryParams:
             raise ValueError(f"MemoryParams.replay_budget must be an integer >= -1, got {self.replay_budget!r}")
         if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 0:
             raise ValueError(f"MemoryParams.threads must be an integer >= 0 (0: TOPOMEM_THREADS, else 1), got {self.threads!r}")
+        if not (math.isfinite(self.label_margin) and 0 <= self.label_margin <= 1):
+            raise ValueError(f"MemoryParams.label_margin must lie in [0, 1], got {self.label_margin!r}")
         if not (math.isfinite(self.frame_interval_s) and self.frame_interval_s > 0):
             raise ValueError(f"MemoryParams.frame_interval_s must be > 0 seconds, got {self.frame_interval_s!r}")
 
