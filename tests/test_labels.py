@@ -1,5 +1,6 @@
-"""What room the robot is in: `Estimate.label` is the winning place's own label (its region's
-where the place has none); `Estimate.region_label` the semantic winner's (docs/lifelong.md)."""
+"""What room the robot is in: `Estimate.label` is the winning place's own label where its frames
+agree on it (its region's where they are split or unlabelled); `Estimate.region_label` the
+semantic winner's (docs/lifelong.md)."""
 
 import numpy as np
 
@@ -29,7 +30,9 @@ def test_place_label_answers_what_room_and_region_label_stays_the_smn():
     differ = 0
     for x, lab in frames[: len(frames) // 3]:
         est = mem.localize(view(x, 0.0), (x, 0.0), heading=0.0)
-        assert est.label == mem.place_label(est.episodic_node)
+        row = np.sort(mem.episodic.labels_[mem.episodic.slot(est.episodic_node)])[::-1]
+        agreed = row[0] - row[1] >= mem.params.label_margin * row[0]
+        assert est.label == (mem.place_label(est.episodic_node) if agreed else mem.region_label(est.episodic_node))
         assert est.region_label == mem.region_label(est.episodic_node)
         ok_place += est.label == lab
         ok_region += est.region_label == lab
@@ -70,9 +73,30 @@ def test_a_room_put_to_a_new_use_is_relearned_by_its_places():
             last.append(mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=name, time=t))
             t += 0.2
     # two laps as the printer room, four as the kitchen: the places now say kitchen
-    assert np.mean([e.label == "kitchen" for e in last]) >= 0.95
+    assert np.mean([mem.place_label(e.episodic_node) == "kitchen" for e in last]) >= 0.95
+    assert np.mean([e.label == "kitchen" for e in last]) >= 0.8
     counts = mem.episodic.labels_[mem.episodic.live_slots()]
     k, p = mem.labels_.index("kitchen"), mem.labels_.index("printer")
     # the counts are the frames' votes: no place holds more printer votes than two laps gave it
     assert counts[:, p].max() <= 2 * len(xs)
     assert np.all(counts[:, k] >= counts[:, p])
+
+
+def test_a_place_split_between_two_names_defers_to_its_region():
+    mem = Memory(seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    for i, x in enumerate(xs):
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="kitchen" if x < 1.5 else "hall", time=0.2 * i)
+    mem.reset_context()
+    est = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    ep = mem.episodic
+    slot = ep.slot(est.episodic_node)
+    k, h = mem.labels_.index("kitchen"), mem.labels_.index("hall")
+    for counts, expect in (((0.0, 9.0), "hall"), ((1.0, 9.0), "hall"), ((9.0, 0.5), "kitchen"),
+                           ((5.0, 6.0), None), ((6.0, 5.0), None)):
+        ep.labels_[slot, [k, h]] = counts
+        mem.reset_context()
+        e = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+        assert e.episodic_node == est.episodic_node
+        # a clear majority names the room; a split place (lead < 80 %) takes its region's label
+        assert e.label == (expect if expect is not None else e.region_label), (counts, e.label, e.region_label)
