@@ -34,10 +34,10 @@ class Estimate:
 
     episodic_node: int  # id of the EPMN winner (a place)
     semantic_node: int  # id of the SMN winner (a region)
-    # what room the robot is in: the winning place's own label (the commonest label of the frames
-    # it won, V's argmax), or its region's where the place has none (its frames were unlabelled);
-    # None when neither has one. Measured better than the region's alone (docs/lifelong.md): a
-    # region straddles room borders, a place far less
+    # what room the robot is in: the winning place's own label (V's argmax: the commonest label of
+    # the frames it won) where those frames agree on it (MemoryParams.label_margin), else its
+    # region's (a place with split or no label counts); None when neither has one. Measured better
+    # than the region's alone (docs/lifelong.md): a region straddles room borders, a place far less
     label: str | None
     position: np.ndarray  # the place's stored (x, y), metres
     activity: float  # EPMN winner's activity a_b in (0, 1]
