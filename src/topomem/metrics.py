@@ -286,11 +286,9 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     if move is not None:
         use_odometry = True
         mem.relocalize(None)
-    ep, sm = mem.episodic, mem.semantic
+    ep = mem.episodic
     rows: list[dict] | None = [] if rows_csv is None else None
-    fh = writer = None
-    if rows_csv is not None:
-        fh = open(rows_csv, "w", newline="")
+    fh = open(rows_csv, "w", newline="") if rows_csv is not None else None
     frames_iter = iter(learned.records) if learned is not None else source.frames()
     ms = TimeStats()
     try:
@@ -322,6 +320,8 @@ def _write_row(fh, row: dict) -> None:
 
 
 def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit) -> None:
+    """The frozen map's estimate of every frame, as a row: kept in `rows` (None: not kept) and
+    handed to `emit`; `ms` gets each frame's time."""
     ep, sm = mem.episodic, mem.semantic
     t0 = time.perf_counter()
     for chunk in _chunks(frames_iter, 32):
