@@ -187,7 +187,12 @@ def test_empty_or_corrupt_std_cam_images(tmp_path, content, needle):
     (seq / "places.lst").write_text("\n".join(f"{n} CR-A" for n in names) + "\n")
     r = runner.invoke(app, ["map", str(seq), "--out", str(tmp_path / "o")])
     assert_one_line_error(r, needle, names[5], "places.lst:6")
-    assert not (tmp_path / "o").exists()  # it failed before writing anything: nothing is left
+    # growth.csv streams: the five frames before the bad image were learned and written, and the
+    # folder says it is not a complete result; no map, no metrics
+    out = tmp_path / "o"
+    assert (out / "INCOMPLETE").exists() and not (out / "map.db").exists() and not (out / "metrics.json").exists()
+    lines = (out / "growth.csv").read_text().splitlines()
+    assert lines[0] == "frame,episodic_nodes,semantic_nodes" and [ln.split(",")[0] for ln in lines[1:]] == list("01234")
 
 
 def test_a_run_that_fails_before_writing_leaves_no_folder(tmp_path):

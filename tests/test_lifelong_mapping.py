@@ -54,3 +54,32 @@ def test_pinning_on_every_frame_holds_the_pose_at_the_place():
     pose to the place, so the pose stays there while the robot drives 0.6 m on."""
     ests, xs = drive_past_a_place_that_keeps_looking_the_same(repin_m=0.0)
     assert xs[-1] - ests[-1].pose[0] > 0.4, ests[-1].pose
+
+
+def test_the_pin_survives_save_and_load(tmp_path):
+    """A map saved just after the pin continues exactly as the run that was not interrupted."""
+    p = MemoryParams()
+    frames = [(x, min(x, 3.0)) for x in np.arange(2.9, 3.6001, 0.05)]
+
+    def mapped():
+        mem = Memory(p, seed=0)
+        t = 0.0
+        for x in np.arange(0.0, 6.0, 0.05):
+            mem.observe(view(x), (x, 0.0), heading=0.0, time=t)
+            t += 0.2
+        mem.reset_context()
+        return mem, t
+
+    a, t = mapped()
+    out_a = []
+    for k, (x, v) in enumerate(frames):
+        out_a.append(a.observe(view(v), (x, 0.0), heading=0.0, time=t + 0.2 * k, odometry=True).pose)
+    b, t = mapped()
+    out_b = []
+    for k, (x, v) in enumerate(frames):
+        if k == 5:
+            assert b.pinned_ >= 0  # pinned by now
+            b.save(tmp_path / "m.db")
+            b = Memory.load(tmp_path / "m.db")
+        out_b.append(b.observe(view(v), (x, 0.0), heading=0.0, time=t + 0.2 * k, odometry=True).pose)
+    assert np.array_equal(np.array(out_a), np.array(out_b))

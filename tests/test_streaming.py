@@ -94,3 +94,15 @@ def test_spool_reads_while_it_grows():
     assert first.index == 0 and [f.index for f in it] == [1, 2]  # a read sees the spool as it began
     assert len(s) == 4 and [f.index for f in s] == [0, 1, 2, 3]
     s.close()
+
+
+def test_streamed_rows_are_the_bytes_the_kept_rows_make(tmp_path):
+    mem = Memory()
+    learned = learn_pass(mem, ring(200), Featurizer())
+    _, rows = inference_pass(mem, ring(200), learned, Featurizer())
+    inference_pass(mem, ring(200), learned, Featurizer(), rows_csv=tmp_path / "streamed.csv")
+    with open(tmp_path / "kept.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+    assert (tmp_path / "streamed.csv").read_bytes() == (tmp_path / "kept.csv").read_bytes()

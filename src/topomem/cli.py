@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -141,8 +140,8 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known") -> dict:
     from .datasets import open_source
-    from .metrics import (Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth, read_columns,
-                          timing)
+    from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
+                          read_columns, timing)
     from .plots import figure_localization, figure_run
 
     try:
@@ -158,16 +157,14 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     out.mkdir(parents=True, exist_ok=True)
     learned = None
     # streaming: growth.csv and frames.csv get their rows as the frames are made
-    growth_fh = open(out / "growth.csv", "w", newline="") if learning else None
+    growth = CsvStream(out / "growth.csv", ["frame", "episodic_nodes", "semantic_nodes"]) if learning else None
     try:
         with Progress(console=console, transient=True) as bar:
             if learning:
-                grow = csv.writer(growth_fh)
-                grow.writerow(["frame", "episodic_nodes", "semantic_nodes"])
                 task = bar.add_task(f"learning {source.name}", total=source.n_frames)
                 learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k),
-                                     growth=lambda i, e, s: grow.writerow((i, e, s)))
-                growth_fh.close()
+                                     growth=lambda i, e, s: growth.write((i, e, s)))
+                growth.close()
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
             metrics, _ = inference_pass(mem, source, learned, featurizer, use_odo, truth,
@@ -176,8 +173,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     except ValueError as e:
         _fail(str(e))
     finally:
-        if growth_fh is not None:
-            growth_fh.close()
+        if growth is not None:
+            growth.close()
         if learned is not None:
             learned.records.close()
     result = {

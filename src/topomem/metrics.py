@@ -288,20 +288,23 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
         mem.relocalize(None)
     ep = mem.episodic
     rows: list[dict] | None = [] if rows_csv is None else None
-    fh = open(rows_csv, "w", newline="") if rows_csv is not None else None
+    stream = CsvStream(rows_csv) if rows_csv is not None else None
     frames_iter = iter(learned.records) if learned is not None else source.frames()
     ms = TimeStats()
     try:
         _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms,
-                      lambda row: _write_row(fh, row))
+                      stream.write if stream is not None else (lambda row: None))
     finally:
-        if fh is not None:
-            fh.close()
+        if stream is not None:
+            stream.close()
     if truth is not None:
         nodes = np.array(list(truth.values()))
     else:
         nodes = ep.positions(ep.live_slots())
-    cols = _columns(rows) if rows is not None else read_columns(rows_csv, _METRIC_COLUMNS)
+    if rows is not None or stream.rows == 0:
+        cols = _columns(rows or [])
+    else:
+        cols = read_columns(rows_csv, _METRIC_COLUMNS)
     metrics = summarize(mem, cols, nodes)
     metrics["localization"] = localization_metrics(cols, nodes)
     metrics["localization"]["start"] = start
@@ -309,14 +312,30 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     return metrics, rows
 
 
-def _write_row(fh, row: dict) -> None:
-    """One row to the frames CSV (its header first, from the first row's keys), flushed."""
-    if fh is None:
-        return
-    if fh.tell() == 0:
-        csv.writer(fh).writerow(list(row.keys()))
-    csv.DictWriter(fh, fieldnames=list(row.keys())).writerow(row)
-    fh.flush()
+class CsvStream:
+    """A CSV file that gets its rows as they are made, each flushed; opened on the first row, so
+    that a run that fails before its first frame leaves no file. `header`: the column names
+    (default: the first row's keys, for rows given as dicts)."""
+
+    def __init__(self, path: str | Path, header: list[str] | None = None):
+        self.path = Path(path)
+        self.header = header
+        self.rows = 0
+        self._fh = None
+        self._w = None
+
+    def write(self, row) -> None:
+        if self._fh is None:
+            self._fh = open(self.path, "w", newline="")
+            self._w = csv.writer(self._fh)
+            self._w.writerow(self.header if self.header is not None else list(row.keys()))
+        self._w.writerow(list(row.values()) if isinstance(row, dict) else row)
+        self._fh.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
 
 
 def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit) -> None:
