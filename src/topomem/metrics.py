@@ -392,12 +392,17 @@ _METRIC_COLUMNS = ("true_x", "true_y", "odom_x", "odom_y", "est_x", "est_y", "re
                    "tqe_episodic", "tqe_semantic", "label", "predicted_label", "estimated_label", "localized")
 
 
+_LABEL_COLUMNS = ("label", "predicted_label", "estimated_label")
+
+
 def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
-    """Per-frame rows as columns (labels as strings, '' for none; the rest as numbers)."""
+    """Per-frame rows as columns: numbers as float64, `localized` as bool, the labels as int codes
+    (the same label the same code in every label column, -1 for none)."""
+    codes: dict[str, int] = {}
     out = {}
     for k in _METRIC_COLUMNS:
-        if k in ("label", "predicted_label", "estimated_label"):
-            out[k] = np.array(["" if r[k] is None else r[k] for r in rows], dtype=object)
+        if k in _LABEL_COLUMNS:
+            out[k] = np.array([-1 if r[k] is None else codes.setdefault(r[k], len(codes)) for r in rows], dtype=np.int32)
         elif k == "localized":
             out[k] = np.array([bool(r[k]) for r in rows], dtype=bool)
         else:
@@ -406,24 +411,32 @@ def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
 
 
 def read_columns(path: str | Path, names=_METRIC_COLUMNS) -> dict[str, np.ndarray]:
-    """Columns of a frames CSV written by `inference_pass(rows_csv=...)` (the numbers as written:
-    Python's float repr reads back exactly)."""
+    """Columns of a frames CSV written by `inference_pass(rows_csv=...)`, as `_columns` makes them
+    (the numbers as written: Python's float repr reads back exactly). Read a line at a time into
+    compact arrays: about 8 bytes a frame per number column, 4 per label column."""
+    from array import array
+
+    codes: dict[str, int] = {}
     with open(path, newline="") as fh:
         r = csv.reader(fh)
         head = next(r)
-        at = {k: head.index(k) for k in names}
-        vals: dict[str, list] = {k: [] for k in names}
+        at = [(k, head.index(k)) for k in names]
+        vals = {k: array("i") if k in _LABEL_COLUMNS else array("b") if k == "localized" else array("d")
+                for k in names}
         for rec in r:
-            for k, i in at.items():
-                vals[k].append(rec[i])
+            for k, i in at:
+                v = rec[i]
+                if k in _LABEL_COLUMNS:
+                    vals[k].append(-1 if v == "" else codes.setdefault(v, len(codes)))
+                elif k == "localized":
+                    vals[k].append(v == "True")
+                else:
+                    vals[k].append(float(v))
     out = {}
     for k, v in vals.items():
-        if k in ("label", "predicted_label", "estimated_label"):
-            out[k] = np.array(v, dtype=object)
-        elif k == "localized":
-            out[k] = np.array([x == "True" for x in v], dtype=bool)
-        else:
-            out[k] = np.array(v, dtype=float)
+        dtype = np.int32 if k in _LABEL_COLUMNS else bool if k == "localized" else float
+        out[k] = np.frombuffer(v, dtype=np.int8 if k == "localized" else dtype).astype(dtype) if len(v) else \
+            np.zeros(0, dtype=dtype)
     return out
 
 
@@ -509,7 +522,7 @@ def summarize(mem: Memory, cols: dict[str, np.ndarray], node_positions: np.ndarr
     accuracy among those: what matters when another run, which may go where the map never went,
     is localized against it."""
     err = np.asarray(cols["position_error_m"], dtype=float)
-    labelled = cols["label"] != ""
+    labelled = cols["label"] >= 0
     epmn = {
         "nodes": mem.episodic.n_nodes,
         "edges": mem.episodic.n_edges,
