@@ -34,7 +34,11 @@ class Estimate:
 
     episodic_node: int  # id of the EPMN winner (a place)
     semantic_node: int  # id of the SMN winner (a region)
-    label: str | None  # the region's label, None if it has none yet
+    # what room the robot is in: the winning place's own label (V's argmax: the commonest label of
+    # the frames it won) where those frames agree on it (MemoryParams.label_margin), else its
+    # region's (a place with split or no label counts); None when neither has one. Measured better
+    # than the region's alone (docs/lifelong.md): a region straddles room borders, a place far less
+    label: str | None
     position: np.ndarray  # the place's stored (x, y), metres
     activity: float  # EPMN winner's activity a_b in (0, 1]
     semantic_activity: float
@@ -42,6 +46,7 @@ class Estimate:
     pose: np.ndarray  # the robot's (x, y, heading) in the map frame: the input pose, or the localizer's
     confidence: float  # share of the belief near `pose` (1 when the input is the recorded pose)
     localized: bool  # the memory knows where the robot is; False while it is lost
+    region_label: str | None = None  # the SMN winner's label (SPEC 5's SMN accuracy; region behaviours)
 
 
 def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -101,6 +106,7 @@ class Memory:
         self.streak_ = 0
         self.streak_last_: tuple[int, np.ndarray] | None = None
         self.since_match_m_ = 0.0
+        self.pinned_ = -1  # id of the place the last snap pinned the pose to
         # the last place of the pose graph the robot entered, and the odometry when it did
         self.last_vouched_: tuple[int, np.ndarray, float] | None = None  # (id, odometry, heading offset) at entry
         # forgetting (params.forget, docs/lifelong.md): links found blocked (place id pairs a < b),
@@ -346,7 +352,11 @@ class Memory:
             plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + rate * driven
             if self.streak_ >= lp.closure_frames and not plausible:
                 self.streak_, self.streak_last_ = 0, None
-            elif self.streak_ >= lp.closure_frames:
+            elif self.streak_ >= lp.closure_frames and not (int(ep.ids_[match]) == self.pinned_
+                                                             and self.since_match_m_ < lp.repin_m):
+                # (a place the pose was pinned to on this passage already leaves it to the odometry:
+                # re-pinning on every frame the robot still recognizes it would hold the pose there
+                # while the robot drives on)
                 # wheel headings drift too: take the place's viewing direction where it has a clear
                 # one. A scan-matched heading is better than any place's view (a running mean of the
                 # directions it was seen from): measured on the office, 5 laps, taking the view made
@@ -357,6 +367,7 @@ class Memory:
                     h = math.atan2(v[1], v[0])
                 self.map_pose_ = np.array([xy[0], xy[1], h])
                 self.since_match_m_ = 0.0
+                self.pinned_ = int(ep.ids_[match])
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 
@@ -472,13 +483,23 @@ class Memory:
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool) -> Estimate:
         ep, sm = self.episodic, self.semantic
+        region = self.labels_.name(sm.label_of(s))
+        own = ep.label_of(e)
+        if own >= 0:
+            # the place's own label where its frames agree on it; where they are split (a door line
+            # through it, a room renamed since) the region decides
+            row = ep.labels_[e]
+            second = float(np.partition(row, -2)[-2]) if row.size > 1 else 0.0
+            if row[own] - second < self.params.label_margin * row[own]:
+                own = -1
         return Estimate(
             pose=pose,
             confidence=float(confidence),
             localized=bool(localized),
             episodic_node=int(ep.ids_[e]),
             semantic_node=int(sm.ids_[s]),
-            label=self.labels_.name(sm.label_of(s)),
+            label=region if own < 0 else self.labels_.name(own),
+            region_label=region,
             position=ep.positions(e),  # a new array already
             activity=ea,
             semantic_activity=sa,
@@ -549,8 +570,12 @@ class Memory:
                 if u is None:
                     continue
                 z = ep.label_of(u)
-                # the inputs are node weights, read before the step writes anything
-                res = ep.step_checked(ep.state_[u, :dim], z, insert=False, temporal=False)
+                # the inputs are node weights, read before the step writes anything. The node's own
+                # label goes to the SMN (SPEC 2: "through it, to the SMN with each node's winning
+                # label"), not back into the node's counts: that would only repeat its argmax, several
+                # times a frame, until no labelled frame could change it (a room put to a new use kept
+                # its old name for good: docs/lifelong.md)
+                res = ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False)
                 sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False)
                 fed += 1
         for layer, kernel, prev in saved:

@@ -143,6 +143,10 @@ class LocalizerParams:
     closure_base_m: float = 0.5  # and a loop closes only by a jump of at most this ...
     closure_rate: float = 0.15  # ... plus this share of the distance driven since the place was made
     closure_rate_scan: float = 0.02  # (the share where the odometry is scan-matched)
+    # a place pins the pose once per passage: the same place pins it again only after the robot has
+    # driven this far since (0: every frame of the streak pins it, dragging the pose while it moves;
+    # measured: docs/lifelong.md)
+    repin_m: float = 1.0
     loop_closure: bool = True  # mapping from odometry: optimize the places' pose graph at loop closures
     closure_m: float = 0.3  # a new link that contradicts the stored positions by more closes a loop
     closure_iterations: int = 2  # iSAM2 updates at a closure
@@ -247,6 +251,10 @@ class MemoryParams:
     # BLAS threads the memory may use outside its compiled step; 0: TOPOMEM_THREADS, else 1
     threads: int = 0
     forget: ForgetParams = field(default_factory=ForgetParams)
+    # Estimate.label is the winning place's own label when its count leads the next label's by at
+    # least this share of it, else the region's (docs/lifelong.md; 0: the place's whenever it has one, 1: only
+    # where its frames were unanimous)
+    label_margin: float = 0.8
 
     @classmethod
     def paper(cls) -> "MemoryParams":
@@ -290,6 +298,8 @@ class MemoryParams:
             raise ValueError(f"MemoryParams.replay_budget must be an integer >= -1, got {self.replay_budget!r}")
         if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 0:
             raise ValueError(f"MemoryParams.threads must be an integer >= 0 (0: TOPOMEM_THREADS, else 1), got {self.threads!r}")
+        if not (math.isfinite(self.label_margin) and 0 <= self.label_margin <= 1):
+            raise ValueError(f"MemoryParams.label_margin must lie in [0, 1], got {self.label_margin!r}")
         if not (math.isfinite(self.frame_interval_s) and self.frame_interval_s > 0):
             raise ValueError(f"MemoryParams.frame_interval_s must be > 0 seconds, got {self.frame_interval_s!r}")
 

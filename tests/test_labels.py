@@ -1,0 +1,102 @@
+"""What room the robot is in: `Estimate.label` is the winning place's own label where its frames
+agree on it (its region's where they are split or unlabelled); `Estimate.region_label` the
+semantic winner's (docs/lifelong.md)."""
+
+import numpy as np
+
+from topomem import Memory
+
+_W = np.random.Generator(np.random.PCG64(11)).normal(0.0, 1.5, (2, 24))
+
+
+def view(x, y):
+    return np.cos(np.array([x, y]) @ _W)
+
+
+def corridor_with_rooms(laps=3):
+    """Laps along y = 0 from x = 0 to 12: a door line every 3 m, the rooms named a, b, c, d."""
+    xs = np.arange(0.0, 12.0, 0.06)
+    labels = [("a", "b", "c", "d")[min(int(x // 3), 3)] for x in xs]
+    return [(x, lab) for _ in range(laps) for x, lab in zip(xs, labels)]
+
+
+def test_place_label_answers_what_room_and_region_label_stays_the_smn():
+    mem = Memory(seed=0)
+    frames = corridor_with_rooms()
+    for i, (x, lab) in enumerate(frames):
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=lab, time=0.2 * i)
+    mem.reset_context()
+    ok_place = ok_region = 0
+    differ = 0
+    for x, lab in frames[: len(frames) // 3]:
+        est = mem.localize(view(x, 0.0), (x, 0.0), heading=0.0)
+        row = np.sort(mem.episodic.labels_[mem.episodic.slot(est.episodic_node)])[::-1]
+        agreed = row[0] - row[1] >= mem.params.label_margin * row[0]
+        assert est.label == (mem.place_label(est.episodic_node) if agreed else mem.region_label(est.episodic_node))
+        assert est.region_label == mem.region_label(est.episodic_node)
+        ok_place += est.label == lab
+        ok_region += est.region_label == lab
+        differ += est.label != est.region_label
+    n = len(frames) // 3
+    assert differ > 0  # regions straddle the door lines somewhere
+    assert ok_place > ok_region and ok_place / n >= 0.95, (ok_place / n, ok_region / n)
+
+
+def test_a_place_without_labelled_frames_takes_its_regions_label():
+    mem = Memory(seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    for i, x in enumerate(xs):
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="kitchen" if x < 1.5 else "hall", time=0.2 * i)
+    mem.reset_context()
+    est = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    assert est.label == "hall"
+    # the same place, as if none of the frames it won had been labelled (no label counts)
+    mem.episodic.labels_[mem.episodic.slot(est.episodic_node)] = 0.0
+    assert mem.place_label(est.episodic_node) is None
+    mem.reset_context()
+    again = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    assert again.episodic_node == est.episodic_node
+    assert again.label == again.region_label == mem.region_label(est.episodic_node) is not None
+
+
+def test_a_room_put_to_a_new_use_is_relearned_by_its_places():
+    """The same look under a new name: the labelled frames outvote the old ones (Eq. 19-21), as
+    long as replay does not keep voting for a place's old argmax (it feeds that to the SMN only)."""
+    mem = Memory(seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    t = 0.0
+    last = []
+    for lap in range(6):
+        name = "printer" if lap < 2 else "kitchen"
+        last = []
+        for x in xs:
+            last.append(mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=name, time=t))
+            t += 0.2
+    # two laps as the printer room, four as the kitchen: the places now say kitchen
+    assert np.mean([mem.place_label(e.episodic_node) == "kitchen" for e in last]) >= 0.95
+    assert np.mean([e.label == "kitchen" for e in last]) >= 0.8
+    counts = mem.episodic.labels_[mem.episodic.live_slots()]
+    k, p = mem.labels_.index("kitchen"), mem.labels_.index("printer")
+    # the counts are the frames' votes: no place holds more printer votes than two laps gave it
+    assert counts[:, p].max() <= 2 * len(xs)
+    assert np.all(counts[:, k] >= counts[:, p])
+
+
+def test_a_place_split_between_two_names_defers_to_its_region():
+    mem = Memory(seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    for i, x in enumerate(xs):
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="kitchen" if x < 1.5 else "hall", time=0.2 * i)
+    mem.reset_context()
+    est = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    ep = mem.episodic
+    slot = ep.slot(est.episodic_node)
+    k, h = mem.labels_.index("kitchen"), mem.labels_.index("hall")
+    for counts, expect in (((0.0, 9.0), "hall"), ((1.0, 9.0), "hall"), ((9.0, 0.5), "kitchen"),
+                           ((5.0, 6.0), None), ((6.0, 5.0), None)):
+        ep.labels_[slot, [k, h]] = counts
+        mem.reset_context()
+        e = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+        assert e.episodic_node == est.episodic_node
+        # a clear majority names the room; a split place (lead < 80 %) takes its region's label
+        assert e.label == (expect if expect is not None else e.region_label), (counts, e.label, e.region_label)
