@@ -41,6 +41,8 @@ def with_localizer(mem: Memory, **changes) -> Memory:
     for a, b in ((mem.episodic, other.episodic), (mem.semantic, other.semantic)):
         arr, meta = a.get_state()
         b.set_state(arr, meta)
+    if mem.field_ is not None and other.field_ is not None:
+        other.field_.set_state(mem.field_.get_state())
     return other
 
 

@@ -50,7 +50,8 @@ class Localizer:
     particles_ : (P, 3) float64, x m, y m, heading rad
     weights_ : (P,) float64, normalized
     w_slow_, w_fast_ : long- and short-term mean likelihood (augmented MCL)
-    frames_ : frames since the belief was (re)started
+    frames_ : corrections applied since the one at the belief's (re)start (each after enough motion)
+    moved_ : distance (m) and turn (rad) driven since the last correction
     """
 
     def __init__(self, params, seed: int = 0):
@@ -62,10 +63,12 @@ class Localizer:
         self.w_slow_ = 0.0
         self.w_fast_ = 0.0
         self.frames_ = 0
+        self.moved_ = np.zeros(2)  # distance, turn since the last correction
         self.lost_ = True  # no start pose yet
         self.pose_ = np.zeros(3)  # the last estimate
         self.support_ = 1.0  # running appearance support of the estimate
         self.cand_: Candidates | None = None  # the last frame's candidates (not saved: one frame)
+        self.fit_: np.ndarray | None = None  # the last frame's laser fit per hypothesis (not saved)
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -78,6 +81,7 @@ class Localizer:
         self.weights_.fill(1.0 / n)
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = self.params.settle_frames  # a known start counts as settled
+        self.moved_ = np.full(2, np.inf)  # the first frame is evidence
         self.support_ = 1.0
         self.lost_ = False
         self.pose_ = np.asarray(pose, dtype=np.float64).copy()
@@ -90,6 +94,7 @@ class Localizer:
         self.weights_.fill(1.0 / n)
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = 0
+        self.moved_ = np.full(2, np.inf)
         self.lost_ = True
         self.support_ = 0.0
         if len(places_xy) == 0:
@@ -112,14 +117,25 @@ class Localizer:
         s_r = k * (pr.rot_noise * abs(dth) + pr.rot_per_m * dist) + pr.rot_floor_rad
         noise = self.rng_.standard_normal((n, 3))
         compose_increment(self.particles_, dx + s_t * noise[:, 0], dy + s_t * noise[:, 1], dth + s_r * noise[:, 2])
-        self.frames_ += 1
+        self.moved_ += (dist, abs(dth))
 
-    def correct(self, cand: Candidates | None) -> None:
-        """Weigh the hypotheses by the appearance of the places near them, resample, inject."""
+    def correct(self, cand: Candidates | None, scan: np.ndarray | None = None, field=None) -> None:
+        """Weigh the hypotheses by the appearance of the places near them and, with `scan` (the
+        frame's laser returns, (B, 2) in the robot frame) and `field` (the map's `HitGrid`), by how
+        near the map's obstacles each hypothesis puts those returns; resample, inject."""
         pr = self.params
         self.cand_ = cand
+        self.fit_ = None
         if cand is None or len(cand.score) == 0:
             return
+        # A robot that has not moved sees the same view again: evidence already applied, not new
+        # evidence (AMCL's update_min_d / update_min_a). Applying it every frame would let a
+        # stationary robot converge on whichever aliased place looks best.
+        if self.moved_[0] < pr.update_min_m and self.moved_[1] < pr.update_min_rad:
+            return
+        if np.isfinite(self.moved_[0]):  # not the first frame since the start
+            self.frames_ += 1
+        self.moved_[:] = 0.0
         pts = self.particles_
         d2 = ((pts[:, None, :2] - cand.xy[None, :, :]) ** 2).sum(-1)  # (P, K)
         u = np.stack((np.cos(pts[:, 2]), np.sin(pts[:, 2])), 1)
@@ -128,6 +144,8 @@ class Localizer:
         facing = u @ hv.T - np.linalg.norm(hv, axis=1)[None, :]  # <= 0
         k = np.exp(-d2 * (0.5 / pr.place_sigma_m**2) + pr.heading_kappa * facing) * cand.score[None, :]
         like = pr.floor + k.max(axis=1)
+        if scan is not None and field is not None and pr.field_weight > 0:
+            like *= self._laser_likelihood(scan, field)
         mean_like = float(self.weights_ @ like)
         if self.w_slow_ == 0.0:
             self.w_slow_ = self.w_fast_ = mean_like
@@ -146,6 +164,20 @@ class Localizer:
         m = int(round(min(share, pr.inject_max) * pr.n_particles))
         if m:
             self._inject(cand, m)
+
+    def _laser_likelihood(self, scan: np.ndarray, field) -> np.ndarray:
+        """exp(-field_weight * mean over the beams of d^2 / (2 field_sigma_m^2)), d the distance
+        from a hypothesis's end point to the nearest hit of the map (capped): the beams of one scan
+        are far from independent, so their mean, not their sum, times a weight of a few beams."""
+        pr = self.params
+        pts = self.particles_
+        c, s = np.cos(pts[:, 2:3]), np.sin(pts[:, 2:3])
+        xy = np.stack((pts[:, 0:1] + c * scan[None, :, 0] - s * scan[None, :, 1],
+                       pts[:, 1:2] + s * scan[None, :, 0] + c * scan[None, :, 1]), axis=-1)  # (P, B, 2)
+        d = field.distance(xy)
+        msd = (d * d).mean(axis=1)
+        self.fit_ = msd  # kept for the estimate's support
+        return np.exp(-pr.field_weight * msd * (0.5 / pr.field_sigma_m**2))
 
     def _resample(self) -> None:
         """Systematic resampling: one uniform draw, P evenly spaced pointers."""
@@ -220,6 +252,7 @@ class Localizer:
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
         arrays = {"particles": self.particles_.copy(), "weights": self.weights_.copy(), "pose": self.pose_.copy()}
         meta = {"w_slow": self.w_slow_, "w_fast": self.w_fast_, "frames": self.frames_, "lost": self.lost_,
+                "moved": [float(v) if math.isfinite(v) else None for v in self.moved_],
                 "support": self.support_,
                 "rng": self.rng_.bit_generator.state}
         return arrays, meta
@@ -234,4 +267,6 @@ class Localizer:
         self.w_slow_, self.w_fast_ = float(meta["w_slow"]), float(meta["w_fast"])
         self.frames_, self.lost_ = int(meta["frames"]), bool(meta["lost"])
         self.support_ = float(meta["support"])
+        moved = meta.get("moved")  # absent from maps saved before the motion gate: the next frame corrects
+        self.moved_ = np.array([np.inf if v is None else float(v) for v in moved]) if moved else np.full(2, np.inf)
         self.rng_.bit_generator.state = meta["rng"]

@@ -15,6 +15,7 @@ from .episodic import EpisodicLayer
 from .geometry import compose, relative_pose, wrap_angle
 from .labels import LabelSet
 from .localize import Candidates, Localizer
+from .scanfield import HitGrid, scan_points
 from .params import MemoryParams
 from .posegraph import PlaceGraph
 from .scanmatch import scan_odometry
@@ -94,6 +95,9 @@ class Memory:
         self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
         # the wheel odometry corrected by laser scan matching, where frames bring scans
         self.scan_ = scan_odometry(params.localizer)
+        # the laser's hits at the poses the memory learned its frames at: the localizer's field
+        lp = params.localizer
+        self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
         self.n_closures_ = 0
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
         # recognized an old place (slot and position of the last), metres since the last match
@@ -163,7 +167,9 @@ class Memory:
         recognize a known place, and corrects the places since the last confident match.
         `laser` (the frame's scan ranges, metres, beams evenly spaced over
         `LocalizerParams.laser_fov_deg`) first corrects the odometry by scan matching
-        (topomem.scanmatch); it is not used without `odometry=True`."""
+        (topomem.scanmatch) with `odometry=True`; with or without it, its returns join the map's
+        grid of laser hits at the pose the frame is learned at (topomem.scanfield), which the
+        localizer weighs its hypotheses by."""
         f, p = self._check_frame(features, position, heading, time)
         if odometry and heading is None:
             raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
@@ -189,6 +195,9 @@ class Memory:
         prev = ep.prev_winner_
         res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, z and the position are checked above
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
+        if scan is not None and self.field_ is not None:
+            lp = self.params.localizer
+            self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
@@ -222,7 +231,7 @@ class Memory:
             if heading is None:
                 raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
             p, heading = self._scan_corrected(p, heading, scan)
-            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]))
+            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]), scan)
         else:
             pose, conf, ok = np.array([p[0], p[1], 0.0 if heading is None else float(heading)]), 1.0, True
         ep, sm = self.episodic, self.semantic
@@ -337,8 +346,9 @@ class Memory:
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 
-    def _track(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
-        """One frame of the belief: predict by the odometry increment, correct by appearance."""
+    def _track(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
+        """One frame of the belief: predict by the odometry increment, correct by appearance (and
+        by the laser's fit to the map's hits where the frame has a scan and the map has hits)."""
         loc = self.localizer_
         if self.last_odometry_ is None:
             if isinstance(self.start_, str) and self.start_ == "unknown":
@@ -349,8 +359,18 @@ class Memory:
         else:
             loc.predict(relative_pose(self.last_odometry_, odo), self.scan_ is not None and self.scan_.scanned)
         self.last_odometry_ = odo
-        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_))
+        pts = field = None
+        if scan is not None and self.field_ is not None and self.field_.ready:
+            lp = self.params.localizer
+            pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.field_beams)
+            field = self.field_
+        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_), pts, field)
         return loc.estimate()
+
+    def _beam_angles(self, n: int) -> np.ndarray:
+        """The bearings of a scan's n beams, evenly spaced over `laser_fov_deg` from -fov/2."""
+        fov = math.radians(self.params.localizer.laser_fov_deg)
+        return -fov / 2 + fov * np.arange(n) / n
 
     def _close_loops(self, f: np.ndarray, prev: int, winner: int, inserted: bool, pose: np.ndarray,
                      odo: np.ndarray) -> None:

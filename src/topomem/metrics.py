@@ -104,13 +104,13 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
             t2 = time.perf_counter()
+            # the laser always goes in: it corrects odometry, and its hits are the localizer's field
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry,
-                              laser=fr.laser if use_odometry else None)
+                              laser=fr.laser)
             t3 = time.perf_counter()
             out.memory_ms.append(1e3 * (t3 - t2))
             out.ms_per_frame.append(1e3 * (t3 - t1 + t_sense))
-            out.records.append(dataclasses.replace(fr, image=None, laser=fr.laser if use_odometry else None,
-                                                   features=fv))
+            out.records.append(dataclasses.replace(fr, image=None, features=fv))
             out.winners.append(est.episodic_node)
             out.nodes_over_time.append((mem.episodic.n_nodes, mem.semantic.n_nodes))
             x = mem.episodic.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])

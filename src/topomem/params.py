@@ -131,7 +131,9 @@ class LocalizerParams:
     start_sigma_rad: float = 0.02
     cluster_m: float = 0.5  # the estimate is the mean of the strongest cluster of this radius
     confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
-    settle_frames: int = 5  # an unknown start is not localized before this many frames
+    update_min_m: float = 0.0  # correct by appearance only after driving this far ...
+    update_min_rad: float = 0.0  # ... or turning this much since the last correction (a still robot adds no evidence)
+    settle_frames: int = 5  # an unknown start is not localized before this many corrections
     support_min: float = 0.3  # nor while the places near the estimate look less like the images than
     support_rate: float = 0.2  # the best place anywhere (running mean of the ratio of their scores)
     young_frames: int = 30  # mapping: places younger than this are not evidence (they are the odometry)
@@ -156,6 +158,12 @@ class LocalizerParams:
     scan_keyframe_m: float = 0.4  # scan matching: the keyframe moves on after this distance ...
     scan_keyframe_rad: float = 0.2  # ... or this turn
     scan_revisit: bool = True  # back on ground covered long ago, match the keyframe banked there (takes out the drift)
+    laser_field: bool = True  # the memory keeps the laser's hits as a grid; the belief weighs hypotheses by it
+    field_res_m: float = 0.05  # the grid's cells
+    field_max_m: float = 0.5  # an end point this far or farther from every hit counts as this far
+    field_sigma_m: float = 0.1  # how near a hit an end point must fall to agree with the map
+    field_weight: float = 3.0  # the scan's weight in the belief, in independent beams (0: the camera alone)
+    field_beams: int = 24  # beams of the scan used per frame
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
     def validate(self) -> None:
@@ -165,7 +173,7 @@ class LocalizerParams:
                 if not isinstance(v, bool):
                     raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
             elif isinstance(d, int):
-                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations") else 0
+                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
@@ -175,7 +183,8 @@ class LocalizerParams:
         for name in ("laser_max_range_m", "scan_keyframe_m", "scan_keyframe_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad"):
+        for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad", "field_res_m",
+                     "field_max_m", "field_sigma_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):

@@ -82,6 +82,8 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
                           "pose": None if memory.forget_pose_ is None else memory.forget_pose_.tolist()}
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
+    if memory.field_ is not None and memory.field_.ready:  # absent from maps learned without a laser
+        arrays["localizer/hits"] = memory.field_.get_state()
     if memory.episodic is not None:
         for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
             arr, lmeta = layer.get_state()
@@ -389,6 +391,8 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             mem.localizer_.set_state({k[len("localizer/"):]: v for k, v in loc.items() if k.startswith("localizer/")},
                                      meta["localizer"])
             mem.graph_.set_state({k[len("graph/"):]: v for k, v in loc.items() if k.startswith("graph/")})
+            if "localizer/hits" in loc and mem.field_ is not None:
+                mem.field_.set_state(loc["localizer/hits"])
             mem.n_closures_ = int(meta["closures"])
             mp = meta["mapping"]
             mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)

@@ -1,0 +1,117 @@
+"""What the laser has hit, kept by the memory as a grid: the map's own obstacles, for the localizer.
+
+While the memory learns, every frame that carries a scan adds its returns (beam end points, in the
+map frame at the pose the memory learned the frame at) to a set of occupied cells. Against a map,
+the localizer asks how far each of a hypothesis's beam end points would fall from the nearest
+occupied cell (the likelihood field of Thrun, Burgard and Fox, Probabilistic Robotics 6.4, as
+AMCL's `likelihood_field` model): a hypothesis facing the wrong way down an aliased corridor, or
+a metre along it, puts its returns into free space, while the camera's features may look alike.
+
+The distance field is computed from the cells when it is first needed after new hits (one exact
+Euclidean distance transform over the cells' bounding box) and kept until the next hits. Nothing
+here reads ground truth: the hits are placed at the memory's own pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+
+class HitGrid:
+    """Occupied cells of `res_m` metres hit by the laser, and the distance field over them.
+
+    Learned state: `cells_` (N, 2) int64, the unique occupied cells (x, y indices of cells of
+    `res_m`, the map frame's origin at cell (0, 0))."""
+
+    def __init__(self, res_m: float = 0.05, max_m: float = 0.5):
+        self.res_m = float(res_m)
+        self.max_m = float(max_m)  # distances are capped here (and the field reaches this far out)
+        self.cells_ = np.zeros((0, 2), dtype=np.int64)
+        self._pending: list[np.ndarray] = []
+        self._field: np.ndarray | None = None  # (W, H) float32 distances, metres, capped at max_m
+        self._lo = np.zeros(2, dtype=np.int64)  # the field's cell (0, 0)
+
+    def __len__(self) -> int:
+        self._merge()
+        return int(self.cells_.shape[0])
+
+    # ------------------------------------------------------------ learning
+    def add(self, pose, ranges: np.ndarray, angles: np.ndarray, max_range_m: float) -> None:
+        """Add a scan's returns (beams at `angles` relative to the heading; readings at or beyond
+        `max_range_m` hit nothing) seen from `pose` (x, y, heading) in the map frame."""
+        r = np.asarray(ranges, dtype=np.float64)
+        ok = np.isfinite(r) & (r > 0) & (r < max_range_m)
+        if not ok.any():
+            return
+        a = float(pose[2]) + angles[ok]
+        xy = np.column_stack((pose[0] + r[ok] * np.cos(a), pose[1] + r[ok] * np.sin(a)))
+        self._pending.append(np.unique(np.floor(xy / self.res_m).astype(np.int64), axis=0))
+        if len(self._pending) >= 256:
+            self._merge()
+
+    def _merge(self) -> None:
+        if self._pending:
+            self.cells_ = np.unique(np.concatenate([self.cells_, *self._pending]), axis=0)
+            self._pending = []
+            self._field = None
+
+    # ------------------------------------------------------------ the field
+    def _build(self) -> None:
+        self._merge()
+        if self.cells_.shape[0] == 0:
+            return
+        margin = int(math.ceil(self.max_m / self.res_m)) + 1
+        lo = self.cells_.min(axis=0) - margin
+        shape = self.cells_.max(axis=0) - lo + margin + 1
+        free = np.ones(tuple(int(s) for s in shape), dtype=bool)
+        c = self.cells_ - lo
+        free[c[:, 0], c[:, 1]] = False
+        self._field = np.minimum(distance_transform_edt(free) * self.res_m, self.max_m).astype(np.float32)
+        self._lo = lo
+
+    @property
+    def ready(self) -> bool:
+        """True when the grid holds any hit."""
+        return bool(self.cells_.shape[0]) or bool(self._pending)
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance (m, capped at `max_m`) from each point (..., 2) in the map frame to the nearest
+        occupied cell; points beyond the field's extent are `max_m` away."""
+        if self._field is None or self._pending:
+            self._build()
+        f = self._field
+        if f is None:
+            return np.full(xy.shape[:-1], self.max_m)
+        ij = np.floor(xy / self.res_m).astype(np.int64) - self._lo
+        inside = (ij[..., 0] >= 0) & (ij[..., 0] < f.shape[0]) & (ij[..., 1] >= 0) & (ij[..., 1] < f.shape[1])
+        out = np.full(xy.shape[:-1], self.max_m, dtype=np.float64)
+        out[inside] = f[ij[..., 0][inside], ij[..., 1][inside]]
+        return out
+
+    # ------------------------------------------------------------ persistence
+    def get_state(self) -> np.ndarray:
+        self._merge()
+        return self.cells_.copy()
+
+    def set_state(self, cells: np.ndarray) -> None:
+        c = np.asarray(cells)
+        if c.ndim != 2 or c.shape[1] != 2 or not np.issubdtype(c.dtype, np.integer):
+            raise ValueError("laser hits must be an (N, 2) integer array of cells")
+        self.cells_ = np.unique(c.astype(np.int64), axis=0)
+        self._pending = []
+        self._field = None
+
+
+def scan_points(ranges: np.ndarray, angles: np.ndarray, max_range_m: float, beams: int) -> np.ndarray | None:
+    """About `beams` of the scan's returns (every k-th beam), as end points (B, 2) in the robot
+    frame; None when none returns."""
+    r = np.asarray(ranges, dtype=np.float64)
+    step = max(1, r.size // max(1, beams))
+    r, a = r[::step], angles[::step]
+    ok = np.isfinite(r) & (r > 0) & (r < max_range_m)
+    if not ok.any():
+        return None
+    return np.column_stack((r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])))
