@@ -163,20 +163,20 @@ class Localizer:
             share = max(share, pr.inject_lost)
         m = int(round(min(share, pr.inject_max) * pr.n_particles))
         if m:
-            self._inject(cand, m)
+            if scan is not None and field is not None and pr.field_weight > 0:
+                self._inject_by_laser(cand, m, scan, field)
+            else:
+                self._inject(cand, m)
 
-    def _laser_likelihood(self, scan: np.ndarray, field) -> np.ndarray:
-        """exp(-field_weight * mean over the beams of d^2 / (2 field_sigma_m^2)), d the distance
-        from a hypothesis's end point to the nearest hit of the map (capped): the beams of one scan
-        are far from independent, so their mean, not their sum, times a weight of a few beams."""
+    def _laser_likelihood(self, scan: np.ndarray, field, poses: np.ndarray | None = None) -> np.ndarray:
+        """exp(-field_weight * m / (2 field_sigma_m^2)), m the mean over the beams of the squared
+        distance from a hypothesis's end point to the nearest hit of the map (each capped): the
+        beams of one scan are far from independent, so their mean, not their sum, times a weight of
+        a few beams. Over the particles, or over `poses`."""
         pr = self.params
-        pts = self.particles_
-        c, s = np.cos(pts[:, 2:3]), np.sin(pts[:, 2:3])
-        xy = np.stack((pts[:, 0:1] + c * scan[None, :, 0] - s * scan[None, :, 1],
-                       pts[:, 1:2] + s * scan[None, :, 0] + c * scan[None, :, 1]), axis=-1)  # (P, B, 2)
-        d = field.distance(xy)
-        msd = (d * d).mean(axis=1)
-        self.fit_ = msd  # kept for the estimate's support
+        msd = field.fit(self.particles_ if poses is None else poses, scan)
+        if poses is None:
+            self.fit_ = msd  # kept for the estimate's support
         return np.exp(-pr.field_weight * msd * (0.5 / pr.field_sigma_m**2))
 
     def _resample(self) -> None:
@@ -203,6 +203,29 @@ class Localizer:
         self.particles_[slots, 2] = wrap_angle(heading)
         # an injected hypothesis starts below the mean weight, far below it while the belief
         # tracks the robot: only a sequence of frames can make it win
+        iw = pr.inject_weight if self.lost_ else pr.inject_weight_tracking
+        self.weights_[slots] = iw / pr.n_particles
+        self.weights_ /= self.weights_.sum()
+
+    def _inject_by_laser(self, cand: Candidates, m: int, scan: np.ndarray, field) -> None:
+        """Replace the m weakest hypotheses by poses drawn from the sensors themselves (the dual
+        proposal of Mixture MCL): at every candidate place, `field_headings` headings (a grid
+        turned by a random offset each frame) at a jittered position, each as likely as the place
+        looks times the agreement of the heading with the place's view times the laser's fit there.
+        The camera says where, the laser says which way and exactly where."""
+        pr = self.params
+        k, h = len(cand.score), pr.field_headings
+        th = (self.rng_.uniform(0.0, 2 * math.pi / h) + 2 * math.pi * np.arange(h) / h)[None, :].repeat(k, 0)
+        xy = cand.xy[:, None, :] + pr.inject_sigma_m * self.rng_.standard_normal((k, h, 2))
+        poses = np.concatenate((xy, th[..., None]), axis=2).reshape(-1, 3)
+        hv = cand.heading
+        facing = (np.cos(th) * hv[:, 0:1] + np.sin(th) * hv[:, 1:2]) - np.linalg.norm(hv, axis=1)[:, None]
+        prior = (cand.score[:, None] * np.exp(pr.heading_kappa * facing)).reshape(-1)
+        like = prior * self._laser_likelihood(scan, field, poses)
+        pick = self.rng_.choice(like.size, size=m, p=like / like.sum())
+        slots = np.argpartition(self.weights_, m - 1)[:m] if m < pr.n_particles else np.arange(m)
+        self.particles_[slots, :2] = poses[pick, :2] + pr.field_jitter_m * self.rng_.standard_normal((m, 2))
+        self.particles_[slots, 2] = wrap_angle(poses[pick, 2] + pr.field_jitter_rad * self.rng_.standard_normal(m))
         iw = pr.inject_weight if self.lost_ else pr.inject_weight_tracking
         self.weights_[slots] = iw / pr.n_particles
         self.weights_ /= self.weights_.sum()

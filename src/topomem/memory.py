@@ -364,7 +364,8 @@ class Memory:
             lp = self.params.localizer
             pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.field_beams)
             field = self.field_
-        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_), pts, field)
+        extra = self.params.localizer.lost_candidates if (loc.lost_ and pts is not None) else 0
+        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_, extra), pts, field)
         return loc.estimate()
 
     def _beam_angles(self, n: int) -> np.ndarray:
@@ -427,10 +428,12 @@ class Memory:
             v = ep.view_[slots]
             ep.view_[slots] = np.column_stack((c * v[:, 0] - s_ * v[:, 1], s_ * v[:, 0] + c * v[:, 1]))
 
-    def _candidates(self, f: np.ndarray, near: np.ndarray | None) -> Candidates | None:
+    def _candidates(self, f: np.ndarray, near: np.ndarray | None, extra: int = 0) -> Candidates | None:
         """The places that look most like this frame, and the places nearest the last estimate
         `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
-        even when aliased places elsewhere look better)."""
+        even when aliased places elsewhere look better), and `extra` places drawn at random (a lost
+        robot with a laser: the laser can tell a place that looks only fair, and the camera alone
+        would never propose it)."""
         ep = self.episodic
         if ep is None or ep.n_nodes == 0:
             return None
@@ -443,6 +446,9 @@ class Memory:
             d2[~np.isfinite(cos)] = np.inf
             m = min(lp.local_candidates, d2.size)
             top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
+        if extra:
+            live = np.flatnonzero(np.isfinite(cos))
+            top = np.union1d(top, self.localizer_.rng_.choice(live, size=min(extra, live.size), replace=False))
         top = top[np.isfinite(cos[top])]
         if top.size == 0:
             return None

@@ -164,6 +164,10 @@ class LocalizerParams:
     field_sigma_m: float = 0.1  # how near a hit an end point must fall to agree with the map
     field_weight: float = 3.0  # the scan's weight in the belief, in independent beams (0: the camera alone)
     field_beams: int = 24  # beams of the scan used per frame
+    field_headings: int = 72  # injection: headings tried at each candidate place, weighed by the laser's fit
+    field_jitter_m: float = 0.03  # and the spread of the injected hypotheses around the poses drawn
+    field_jitter_rad: float = 0.02
+    lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
     def validate(self) -> None:
@@ -173,7 +177,7 @@ class LocalizerParams:
                 if not isinstance(v, bool):
                     raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
             elif isinstance(d, int):
-                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams") else 0
+                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:

@@ -17,7 +17,30 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from scipy.ndimage import distance_transform_edt
+
+
+@njit(cache=True)
+def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, out):
+    """out[i] = mean over the end points pts (B, 2, robot frame) of the squared distance from
+    pts seen from poses[i] to the nearest hit (field: distances, cell (0, 0) at cell (lo0, lo1))."""
+    w, h = field.shape
+    nb = pts.shape[0]
+    for i in range(poses.shape[0]):
+        c = np.cos(poses[i, 2])
+        s = np.sin(poses[i, 2])
+        acc = 0.0
+        for b in range(nb):
+            x = poses[i, 0] + c * pts[b, 0] - s * pts[b, 1]
+            y = poses[i, 1] + s * pts[b, 0] + c * pts[b, 1]
+            ix = int(np.floor(x * inv_res)) - lo0
+            iy = int(np.floor(y * inv_res)) - lo1
+            d = max_m
+            if 0 <= ix < w and 0 <= iy < h:
+                d = field[ix, iy]
+            acc += d * d
+        out[i] = acc / nb
 
 
 class HitGrid:
@@ -89,6 +112,19 @@ class HitGrid:
         inside = (ij[..., 0] >= 0) & (ij[..., 0] < f.shape[0]) & (ij[..., 1] >= 0) & (ij[..., 1] < f.shape[1])
         out = np.full(xy.shape[:-1], self.max_m, dtype=np.float64)
         out[inside] = f[ij[..., 0][inside], ij[..., 1][inside]]
+        return out
+
+    def fit(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """For each pose (N, 3) in the map frame, the mean squared distance (m^2, each distance
+        capped at `max_m`) from the scan's end points `pts` (B, 2, robot frame) to the nearest hit."""
+        if self._field is None or self._pending:
+            self._build()
+        out = np.empty(poses.shape[0])
+        if self._field is None:
+            out.fill(self.max_m**2)
+            return out
+        _fit(self._field, int(self._lo[0]), int(self._lo[1]), 1.0 / self.res_m, self.max_m,
+             np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(pts, dtype=np.float64), out)
         return out
 
     # ------------------------------------------------------------ persistence
