@@ -5,7 +5,9 @@ Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N] [--local
   --busy   repeat every case beside one competing CPU-bound process; those rows carry "busy": true
   --json   one JSON row per case on stdout instead of the table
   --localizer  instead: what the localizer adds to Memory.localize per frame (odometry input
-               against recorded pose, the same frames and map; rows carry "case": "localizer")
+               against recorded pose, the same frames and map; rows carry "case": "localizer"),
+               without and with a laser scan per frame (a walled hall with pillars around the sweep:
+               the map's laser hits weigh the belief; rows carry "laser": true)
 
 Features: 256 values + 2 position values; frames labelled by 4 m x 2 m rooms (and once unlabelled,
 where the SMN grows as large as the EPMN, as SPEC 3 says it must). Maps are built by a lawnmower
@@ -56,14 +58,46 @@ def room(p) -> str:
     return f"room-{int(p[0] // 4)}-{int(p[1] // 2)}"
 
 
-def build(target_nodes: int, replay: str, proj: np.ndarray, labelled: bool):
+def hall(path: np.ndarray):
+    """A walled hall 1 m around the sweep with 0.3 m pillars every 2.5 m, for the laser."""
+    from topomem.sim import World
+    res = 0.05
+    lo = path.min(0) - 1.0
+    hi = path.max(0) + 1.0
+    w, h = (np.ceil((hi - lo) / res).astype(int) + 1)
+    occ = np.zeros((h, w), dtype=bool)
+    occ[[0, -1], :] = True
+    occ[:, [0, -1]] = True
+    for px in np.arange(lo[0] + 2.0, hi[0] - 1.0, 2.5):
+        for py in np.arange(lo[1] + 1.75, hi[1] - 1.0, 2.5):
+            i, j = int((py - lo[1]) / res), int((px - lo[0]) / res)
+            occ[i - 3:i + 3, j - 3:j + 3] = True
+    return World(occ, res, lo)
+
+
+def build(target_nodes: int, replay: str, proj: np.ndarray, labelled: bool, world=None, path=None):
+    """A map of target_nodes places along the sweep; with `world`, the frames carry laser scans."""
     mem = Memory(MemoryParams(replay=replay))
-    path = sweep(target_nodes * 4)
+    path = sweep(target_nodes * 4) if path is None else path
+    laser = scans(world, path) if world is not None else None
     i = 0
     while mem.n_frames_ == 0 or mem.episodic.n_nodes < target_nodes:
-        mem.observe(features_at(path[i], proj), path[i], label=room(path[i]) if labelled else None)
+        mem.observe(features_at(path[i], proj), path[i], heading=_headings(path)[i] if world is not None else None,
+                    label=room(path[i]) if labelled else None, laser=None if laser is None else laser(i))
         i += 1
     return mem, path[:i]
+
+
+def _headings(path: np.ndarray) -> np.ndarray:
+    d = np.diff(path, axis=0, prepend=path[:1] - (path[1:2] - path[:1]))
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def scans(world, path: np.ndarray):
+    """Frame i's laser scan along the sweep (the simulator's scanner), computed when asked."""
+    from topomem.sim import Laser
+    las, hd = Laser(), _headings(path)
+    return lambda i: las.scan(world, np.array([path[i, 0], path[i, 1], hd[i]]), np.random.default_rng(i))
 
 
 def timeit(fn, n, cpu=None):
@@ -127,24 +161,28 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     }
 
 
-def run_localizer_case(target: int, n_frames: int, seed: int = 0) -> dict:
+def run_localizer_case(target: int, n_frames: int, seed: int = 0, laser: bool = False) -> dict:
     """Memory.localize along the sweep, once from the recorded pose and once as odometry (the
-    particle belief on top): the difference is the localizer's cost per frame."""
+    particle belief on top): the difference is the localizer's cost per frame. With `laser`, the
+    map learned the hall's scans and the tracked frames bring theirs."""
     rng = np.random.default_rng(seed)
     proj = rng.normal(0, 1.5, (D, 2))
-    mem, path = build(target, "off", proj, True)
+    path = sweep(target * 4)
+    world = hall(path) if laser else None
+    mem, path = build(target, "off", proj, True, world, path)
     start = int(rng.integers(0, max(1, len(path) - n_frames)))
     run = path[start:start + n_frames]
-    d = np.diff(run, axis=0, prepend=run[:1] - (run[1:2] - run[:1]))
-    heading = np.arctan2(d[:, 1], d[:, 0])
+    heading = _headings(path)[start:start + n_frames]
     frames = [features_at(p, proj) for p in run]
+    scan = scans(world, path) if laser else None
+    lasers = [scan(start + k) for k in range(len(run))] if laser else [None] * len(run)
     n = len(run)
     mem.reset_context()
     plain = timeit(lambda k: mem.localize(frames[k], run[k], heading[k]), n)
     mem.reset_context()
-    tracked = timeit(lambda k: mem.localize(frames[k], run[k], heading[k], odometry=True), n)
+    tracked = timeit(lambda k: mem.localize(frames[k], run[k], heading[k], odometry=True, laser=lasers[k]), n)
     return {
-        "case": "localizer", "nodes": mem.episodic.n_nodes, "frames": n,
+        "case": "localizer", "laser": laser, "nodes": mem.episodic.n_nodes, "frames": n,
         "particles": mem.params.localizer.n_particles,
         "pose_median_us": round(float(np.median(plain)), 1), "pose_p99_us": round(float(np.percentile(plain, 99)), 1),
         "odometry_median_us": round(float(np.median(tracked)), 1),
@@ -164,11 +202,12 @@ def main() -> None:
     sizes = (2000,) if a.quick else SIZES
     if a.localizer:
         for target in sizes:
-            r = run_localizer_case(target, min(a.frames, 1500))
-            print(json.dumps(r) if a.json else
-                  f"{r['nodes']:>6} places: localize {r['pose_median_us']:.0f} us (p99 {r['pose_p99_us']:.0f}), "
-                  f"with the localizer {r['odometry_median_us']:.0f} us (p99 {r['odometry_p99_us']:.0f}): "
-                  f"+{r['localizer_median_us']:.0f} us per frame", flush=True)
+            for laser in (False, True):
+                r = run_localizer_case(target, min(a.frames, 1500), laser=laser)
+                print(json.dumps(r) if a.json else
+                      f"{r['nodes']:>6} places{' + laser' if laser else ''}: localize {r['pose_median_us']:.0f} us "
+                      f"(p99 {r['pose_p99_us']:.0f}), with the localizer {r['odometry_median_us']:.0f} us "
+                      f"(p99 {r['odometry_p99_us']:.0f}): +{r['localizer_median_us']:.0f} us per frame", flush=True)
         return
     rows = []
     if not a.json:

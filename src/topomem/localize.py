@@ -68,7 +68,9 @@ class Localizer:
         self.pose_ = np.zeros(3)  # the last estimate
         self.support_ = 1.0  # running appearance support of the estimate
         self.cand_: Candidates | None = None  # the last frame's candidates (not saved: one frame)
-        self.fit_: np.ndarray | None = None  # the last frame's laser fit per hypothesis (not saved)
+        self.laser_ = None  # the last frame's scan end points and the map's field (not saved: one frame)
+        self.fit_est_ = math.nan  # the laser's fit at the last estimate: RMS distance of its end points to the hits (nan: no scan)
+        self.fit_run_ = math.nan  # its running mean (nan: no scan yet)
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -81,6 +83,7 @@ class Localizer:
         self.weights_.fill(1.0 / n)
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = self.params.settle_frames  # a known start counts as settled
+        self.fit_run_ = math.nan
         self.moved_ = np.full(2, np.inf)  # the first frame is evidence
         self.support_ = 1.0
         self.lost_ = False
@@ -95,6 +98,7 @@ class Localizer:
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = 0
         self.moved_ = np.full(2, np.inf)
+        self.fit_run_ = math.nan
         self.lost_ = True
         self.support_ = 0.0
         if len(places_xy) == 0:
@@ -125,7 +129,7 @@ class Localizer:
         near the map's obstacles each hypothesis puts those returns; resample, inject."""
         pr = self.params
         self.cand_ = cand
-        self.fit_ = None
+        self.laser_ = (scan, field) if scan is not None and field is not None and pr.field_weight > 0 else None
         if cand is None or len(cand.score) == 0:
             return
         # A robot that has not moved sees the same view again: evidence already applied, not new
@@ -169,15 +173,12 @@ class Localizer:
                 self._inject(cand, m)
 
     def _laser_likelihood(self, scan: np.ndarray, field, poses: np.ndarray | None = None) -> np.ndarray:
-        """exp(-field_weight * m / (2 field_sigma_m^2)), m the mean over the beams of the squared
-        distance from a hypothesis's end point to the nearest hit of the map (each capped): the
-        beams of one scan are far from independent, so their mean, not their sum, times a weight of
-        a few beams. Over the particles, or over `poses`."""
+        """exp(field_weight * the mean over the beams of log p(beam)), p the likelihood field's
+        (HitGrid.fit): the beams of one scan are far from independent, so their mean, not their
+        sum, times a weight of a few beams. Over the particles, or over `poses`."""
         pr = self.params
-        msd = field.fit(self.particles_ if poses is None else poses, scan)
-        if poses is None:
-            self.fit_ = msd  # kept for the estimate's support
-        return np.exp(-pr.field_weight * msd * (0.5 / pr.field_sigma_m**2))
+        ll, _ = field.fit(self.particles_ if poses is None else poses, scan, pr.field_sigma_m, pr.field_rand)
+        return np.exp(pr.field_weight * ll)
 
     def _resample(self) -> None:
         """Systematic resampling: one uniform draw, P evenly spaced pointers."""
@@ -211,17 +212,21 @@ class Localizer:
         """Replace the m weakest hypotheses by poses drawn from the sensors themselves (the dual
         proposal of Mixture MCL): at every candidate place, `field_headings` headings (a grid
         turned by a random offset each frame) at a jittered position, each as likely as the place
-        looks times the agreement of the heading with the place's view times the laser's fit there.
+        looks times the agreement of the heading with the place's view times the laser's fit there
+        (while the belief tracks, `field_tracking_poses` of them drawn at random).
         The camera says where, the laser says which way and exactly where."""
         pr = self.params
         k, h = len(cand.score), pr.field_headings
-        th = (self.rng_.uniform(0.0, 2 * math.pi / h) + 2 * math.pi * np.arange(h) / h)[None, :].repeat(k, 0)
-        xy = cand.xy[:, None, :] + pr.inject_sigma_m * self.rng_.standard_normal((k, h, 2))
-        poses = np.concatenate((xy, th[..., None]), axis=2).reshape(-1, 3)
-        hv = cand.heading
-        facing = (np.cos(th) * hv[:, 0:1] + np.sin(th) * hv[:, 1:2]) - np.linalg.norm(hv, axis=1)[:, None]
-        prior = (cand.score[:, None] * np.exp(pr.heading_kappa * facing)).reshape(-1)
-        like = prior * self._laser_likelihood(scan, field, poses)
+        # the whole grid while lost; while tracking (a few hypotheses a frame, kept for a recovery)
+        # a random share of it
+        idx = np.arange(k * h) if self.lost_ else self.rng_.integers(0, k * h, min(k * h, pr.field_tracking_poses))
+        place, j = idx // h, idx % h
+        th = self.rng_.uniform(0.0, 2 * math.pi / h) + (2 * math.pi / h) * j
+        xy = cand.xy[place] + pr.inject_sigma_m * self.rng_.standard_normal((idx.size, 2))
+        poses = np.column_stack((xy, th))
+        hv = cand.heading[place]
+        facing = np.cos(th) * hv[:, 0] + np.sin(th) * hv[:, 1] - np.linalg.norm(hv, axis=1)
+        like = cand.score[place] * np.exp(pr.heading_kappa * facing) * self._laser_likelihood(scan, field, poses)
         pick = self.rng_.choice(like.size, size=m, p=like / like.sum())
         slots = np.argpartition(self.weights_, m - 1)[:m] if m < pr.n_particles else np.arange(m)
         self.particles_[slots, :2] = poses[pick, :2] + pr.field_jitter_m * self.rng_.standard_normal((m, 2))
@@ -263,11 +268,24 @@ class Localizer:
             # relative to the best-looking place anywhere: light and season dim every score alike
             support = float(cand.score[near].max() / cand.score.max()) if near.any() else 0.0
         self.support_ += pr.support_rate * (support - self.support_)
+        # does the laser, seen from the estimate, fall on the map's hits? (RMS distance, running
+        # mean): the camera may be fooled by an aliased corridor, the walls seldom are
+        self.fit_est_ = math.nan
+        if self.laser_ is not None:
+            scan, field = self.laser_
+            self.fit_est_ = math.sqrt(float(field.fit(np.array([[xy[0], xy[1], heading]]), scan, pr.field_sigma_m,
+                                                      pr.field_rand)[1][0]))
+            self.fit_run_ = (self.fit_est_ if not math.isfinite(self.fit_run_)
+                             else self.fit_run_ + pr.support_rate * (self.fit_est_ - self.fit_run_))
+        fits = not (self.laser_ is not None and self.fit_run_ > pr.field_fit_m)
         localized = (confidence >= pr.confident and self.frames_ >= pr.settle_frames
-                     and self.support_ >= pr.support_min)
+                     and self.support_ >= pr.support_min and fits)
         if localized:
-            # only a kidnapped start is lost: a belief that spreads while it tracks stays cautious
             self.lost_ = False
+        elif self.laser_ is not None and self.fit_run_ > pr.field_lost_m:
+            # the walls are not where the belief says: it has lost the robot (a kidnapped robot,
+            # or a wrong lock), so the next frames redraw hypotheses as after an unknown start
+            self.lost_ = True
         self.pose_ = np.array([xy[0], xy[1], heading])
         return self.pose_.copy(), confidence, bool(localized)
 
@@ -276,7 +294,7 @@ class Localizer:
         arrays = {"particles": self.particles_.copy(), "weights": self.weights_.copy(), "pose": self.pose_.copy()}
         meta = {"w_slow": self.w_slow_, "w_fast": self.w_fast_, "frames": self.frames_, "lost": self.lost_,
                 "moved": [float(v) if math.isfinite(v) else None for v in self.moved_],
-                "support": self.support_,
+                "support": self.support_, "fit": self.fit_run_ if math.isfinite(self.fit_run_) else None,
                 "rng": self.rng_.bit_generator.state}
         return arrays, meta
 
@@ -290,6 +308,7 @@ class Localizer:
         self.w_slow_, self.w_fast_ = float(meta["w_slow"]), float(meta["w_fast"])
         self.frames_, self.lost_ = int(meta["frames"]), bool(meta["lost"])
         self.support_ = float(meta["support"])
+        self.fit_run_ = math.nan if meta.get("fit") is None else float(meta["fit"])
         moved = meta.get("moved")  # absent from maps saved before the motion gate: the next frame corrects
         self.moved_ = np.array([np.inf if v is None else float(v) for v in moved]) if moved else np.full(2, np.inf)
         self.rng_.bit_generator.state = meta["rng"]

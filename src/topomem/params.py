@@ -161,12 +161,16 @@ class LocalizerParams:
     laser_field: bool = True  # the memory keeps the laser's hits as a grid; the belief weighs hypotheses by it
     field_res_m: float = 0.05  # the grid's cells
     field_max_m: float = 0.5  # an end point this far or farther from every hit counts as this far
-    field_sigma_m: float = 0.1  # how near a hit an end point must fall to agree with the map
+    field_sigma_m: float = 0.05  # how near a hit an end point must fall to agree with the map
+    field_rand: float = 0.0  # share of a beam's likelihood that does not depend on the map (what it never saw)
     field_weight: float = 3.0  # the scan's weight in the belief, in independent beams (0: the camera alone)
     field_beams: int = 24  # beams of the scan used per frame
     field_headings: int = 72  # injection: headings tried at each candidate place, weighed by the laser's fit
+    field_tracking_poses: int = 64  # (of which this many, drawn at random, while the belief tracks)
     field_jitter_m: float = 0.03  # and the spread of the injected hypotheses around the poses drawn
     field_jitter_rad: float = 0.02
+    field_fit_m: float = 0.04  # localized only while the scan's end points fall this near the map's hits (RMS, running mean)
+    field_lost_m: float = 0.16  # and lost again (hypotheses redrawn as after an unknown start) beyond this
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
@@ -177,7 +181,7 @@ class LocalizerParams:
                 if not isinstance(v, bool):
                     raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
             elif isinstance(d, int):
-                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings") else 0
+                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings", "field_tracking_poses") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
@@ -191,7 +195,8 @@ class LocalizerParams:
                      "field_max_m", "field_sigma_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident"):
+        for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
+                     "field_rand"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
 

@@ -22,15 +22,17 @@ from scipy.ndimage import distance_transform_edt
 
 
 @njit(cache=True)
-def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, out):
-    """out[i] = mean over the end points pts (B, 2, robot frame) of the squared distance from
-    pts seen from poses[i] to the nearest hit (field: distances, cell (0, 0) at cell (lo0, lo1))."""
+def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, inv2s2, rand, ll, msd):
+    """For each pose: ll[i] = mean over the end points pts (B, 2, robot frame) of
+    log((1 - rand) exp(-d^2 inv2s2) + rand), d the distance from the point seen from poses[i] to
+    the nearest hit (field: distances, cell (0, 0) at cell (lo0, lo1)); msd[i] = the mean of d^2."""
     w, h = field.shape
     nb = pts.shape[0]
     for i in range(poses.shape[0]):
         c = np.cos(poses[i, 2])
         s = np.sin(poses[i, 2])
         acc = 0.0
+        sq = 0.0
         for b in range(nb):
             x = poses[i, 0] + c * pts[b, 0] - s * pts[b, 1]
             y = poses[i, 1] + s * pts[b, 0] + c * pts[b, 1]
@@ -39,8 +41,13 @@ def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, out):
             d = max_m
             if 0 <= ix < w and 0 <= iy < h:
                 d = field[ix, iy]
-            acc += d * d
-        out[i] = acc / nb
+            if rand > 0.0:
+                acc += np.log((1.0 - rand) * np.exp(-d * d * inv2s2) + rand)
+            else:
+                acc -= d * d * inv2s2
+            sq += d * d
+        ll[i] = acc / nb
+        msd[i] = sq / nb
 
 
 class HitGrid:
@@ -114,18 +121,25 @@ class HitGrid:
         out[inside] = f[ij[..., 0][inside], ij[..., 1][inside]]
         return out
 
-    def fit(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """For each pose (N, 3) in the map frame, the mean squared distance (m^2, each distance
-        capped at `max_m`) from the scan's end points `pts` (B, 2, robot frame) to the nearest hit."""
+    def fit(self, poses: np.ndarray, pts: np.ndarray, sigma_m: float, rand: float) -> tuple[np.ndarray, np.ndarray]:
+        """For each pose (N, 3) in the map frame, with the scan's end points `pts` (B, 2, robot
+        frame): the mean over the points of the log of the likelihood field's
+        (1 - rand) N(d; sigma_m) + rand (unnormalized: 0 when every point falls on a hit; the
+        `rand` share is the beam that sees what the map never did, as AMCL's z_rand; with rand 0,
+        -d^2 / (2 sigma_m^2)), and the mean squared distance d^2 (m^2; each d capped at `max_m`)."""
         if self._field is None or self._pending:
             self._build()
-        out = np.empty(poses.shape[0])
+        n = poses.shape[0]
+        ll, msd = np.empty(n), np.empty(n)
         if self._field is None:
-            out.fill(self.max_m**2)
-            return out
+            msd.fill(self.max_m**2)
+            ll.fill(math.log(rand + (1 - rand) * math.exp(-0.5 * self.max_m**2 / sigma_m**2)) if rand > 0
+                    else -0.5 * self.max_m**2 / sigma_m**2)
+            return ll, msd
         _fit(self._field, int(self._lo[0]), int(self._lo[1]), 1.0 / self.res_m, self.max_m,
-             np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(pts, dtype=np.float64), out)
-        return out
+             np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(pts, dtype=np.float64),
+             0.5 / sigma_m**2, float(rand), ll, msd)
+        return ll, msd
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> np.ndarray:
