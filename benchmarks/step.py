@@ -70,7 +70,7 @@ def hall(path: np.ndarray):
     occ[:, [0, -1]] = True
     for px in np.arange(lo[0] + 2.0, hi[0] - 1.0, 2.5):
         for py in np.arange(lo[1] + 1.75, hi[1] - 1.0, 2.5):
-            i, j = int((py - lo[1]) / res), int((px - lo[0]) / res)
+            i, j = h - 1 - int((py - lo[1]) / res), int((px - lo[0]) / res)  # row 0 is the top
             occ[i - 3:i + 3, j - 3:j + 3] = True
     return World(occ, res, lo)
 

@@ -270,3 +270,192 @@ def test_places_entered_facing_the_other_way_keep_the_graph_consistent():
     # every place stays near the corridor it was made in
     assert np.abs(stored[:, 1]).max() < 1.0, np.abs(stored[:, 1]).max()
     assert np.hypot(*(stored - true).T).max() < 1.0
+
+
+# ---------------------------------------------------------------- the laser's hits as evidence
+
+def walled(free, blocks=(), res=0.05, extent=(-2.0, 12.0, -2.0, 8.0)):
+    """A world of rock with `free` rectangles (x0, x1, y0, y1) carved out and `blocks` put back."""
+    from topomem.sim import World
+    x0, x1, y0, y1 = extent
+    w, h = int(round((x1 - x0) / res)), int(round((y1 - y0) / res))
+    xs = x0 + (np.arange(w) + 0.5) * res
+    ys = y0 + (h - 1 - np.arange(h) + 0.5) * res  # row 0 is the top
+    X, Y = np.meshgrid(xs, ys)
+    occ = np.ones((h, w), dtype=bool)
+    for a, b, c, d in free:
+        occ[(X >= a) & (X < b) & (Y >= c) & (Y < d)] = False
+    for a, b, c, d in blocks:
+        occ[(X >= a) & (X < b) & (Y >= c) & (Y < d)] = True
+    return World(occ, res, (x0, y0))
+
+
+def twin_corridors():
+    """Corridors A (y = 0) and B (y = 6) that the camera cannot tell apart anywhere; a 0.3 m pier
+    every metre on A's south wall and on B's north wall. (Scan odometry needs walls that are not
+    all parallel to the motion: in a bare corridor it slips along it.)"""
+    piers = ([(x, x + 0.3, -1.0, -0.7) for x in np.arange(1.0, 10.0, 1.0)]
+             + [(x, x + 0.3, 6.7, 7.0) for x in np.arange(1.0, 10.0, 1.0)])
+    return walled([(-1.0, 11.0, -1.0, 1.0), (-1.0, 11.0, 5.0, 7.0)], piers)
+
+
+def scans_along(world, poses, seed=0):
+    from topomem.sim import Laser
+    las = Laser()
+    return [las.scan(world, p, np.random.default_rng([seed, i])) for i, p in enumerate(poses)]
+
+
+def learned_view(x, y):
+    """What the map learned: A as the robot sees it now, B under another light (a little less like
+    today's view than A is: the camera prefers the wrong corridor, as it can on a real run)."""
+    f = corridor_features(x, y)
+    if y > 3:
+        f[16:] = 0.4 * np.cos(np.arange(8) + 2.0 * x)
+    return f
+
+
+def twin_map():
+    """Both corridors driven east and learned from the recorded pose, with their scans."""
+    world = twin_corridors()
+    a, b = path([(0, 0), (10, 0)]), path([(0, 6), (10, 6)])
+    poses = np.vstack([a, b])
+    mem = Memory(seed=0)
+    for i, (p, s) in enumerate(zip(poses, scans_along(world, poses))):
+        mem.observe(learned_view(p[0], p[1]), p[:2], heading=p[2], time=0.2 * i, laser=s)
+    return mem, world
+
+
+def test_hit_grid_distances_and_state():
+    from topomem.scanfield import HitGrid
+    g = HitGrid(0.05, 0.5)
+    assert not g.ready
+    angles = np.array([-0.5, 0.0, 0.5])
+    g.add((1.0, 2.0, 0.0), np.array([2.0, 3.0, 10.0]), angles, 10.0)  # the third beam hit nothing
+    assert len(g) == 2
+    hit = np.array([1.0 + 3.0, 2.0])
+    d = g.distance(np.array([hit, hit + (0.0, 0.3), hit + (0.0, 5.0)]))
+    assert d[0] <= 0.05 and d[1] == pytest.approx(0.3, abs=0.06) and d[2] == 0.5
+    # a pose that puts the returns on the hits fits; one turned away does not
+    pts = np.array([[2.0 * math.cos(-0.5), 2.0 * math.sin(-0.5)], [3.0, 0.0]])
+    ll, msd = g.fit(np.array([[1.0, 2.0, 0.0], [1.0, 2.0, 0.3]]), pts, 0.05, 0.0)
+    assert msd[0] < 0.05**2 and msd[1] > 0.2**2 and ll[0] > ll[1]
+    back = HitGrid(0.05, 0.5)
+    back.set_state(g.get_state())
+    assert np.array_equal(back.distance(np.array([hit])), g.distance(np.array([hit])))
+    with pytest.raises(ValueError, match="integer"):
+        back.set_state(np.zeros((3, 2)))
+
+
+def kidnapped_in_b(mem, world, laser=True, seed=0):
+    """A kidnapped robot drives corridor B east from x = 1 (odometry in an unrelated frame)."""
+    b = path([(1.0, 6.0), (9.5, 6.0)])
+    scans = scans_along(world, b, seed=7)
+    odo = Rigid2D(2.0, 40.0, -25.0).poses(b)
+    mem.reset_context()
+    mem.relocalize(None)
+    ests = [mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s if laser else None)
+            for p, o, s in zip(b, odo, scans)]
+    err = np.array([math.hypot(e.pose[0] - p[0], e.pose[1] - p[1]) for e, p in zip(ests, b)])
+    return ests, err
+
+
+def test_the_laser_tells_corridors_apart_that_the_camera_cannot():
+    mem, world = twin_map()
+    assert len(mem.field_) > 0  # the map kept what the laser hit
+    ests, err = kidnapped_in_b(mem, world, laser=True)
+    r = relocalized_after(err)
+    assert r is not None and r <= 30, r
+    assert np.median(err[r:]) < 0.1
+    assert all(e <= 0.5 for e, est in zip(err, ests) if est.localized), "reported localized means right"
+    # the camera alone prefers corridor A all along: the belief settles there, 6 m off
+    ests, err = kidnapped_in_b(mem, world, laser=False)
+    assert np.median(err) > 5.0
+
+
+def test_a_robot_carried_off_is_lost_and_found_again_by_the_laser():
+    mem, world = twin_map()
+    # tracked in A from a known start, then carried to B at the same x while the odometry
+    # (continuous) says it drove on: the camera sees no change
+    a = path([(0.5, 0.0), (4.0, 0.0)])
+    b = path([(4.0, 6.0), (9.5, 6.0)])
+    truth = np.vstack([a, b])
+    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
+    scans = scans_along(world, truth, seed=3)
+    mem.reset_context()
+    mem.relocalize(truth[0])
+    ests = [mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+            for p, o, s in zip(truth, odo, scans)]
+    err = np.array([math.hypot(e.pose[0] - p[0], e.pose[1] - p[1]) for e, p in zip(ests, truth)])
+    na = len(a)
+    assert np.all(err[:na] < 0.2) and all(e.localized for e in ests[5:na])
+    after = relocalized_after(err[na:])
+    assert after is not None and after <= 40, after
+    assert np.median(err[na + after:]) < 0.1
+    # it stops saying it is localized within a few frames of being carried off
+    wrong = [k for k, (e, est) in enumerate(zip(err[na:], ests[na:])) if est.localized and e > 0.5]
+    assert len(wrong) <= 5 and all(k < 8 for k in wrong), wrong
+
+
+def test_a_still_robot_adds_no_evidence_with_the_motion_gate():
+    """A robot standing in corridor B where A's place looks a little better: frame after frame the
+    same view would pile onto A; with update_min_m / update_min_rad it counts once."""
+    poses, feats, na = two_corridors()
+    base = MemoryParams()
+    gated = dataclasses.replace(base, localizer=dataclasses.replace(base.localizer, update_min_m=0.02,
+                                                                     update_min_rad=0.02))
+    out = {}
+    for name, params in (("every frame", base), ("gated", gated)):
+        mem = learned(poses, feats, params)
+        rng = np.random.default_rng(1)
+        mem.reset_context()
+        mem.relocalize(None)
+        f = corridor_features(3.0, 0.0)  # what A's place at x = 3 saw: B's own place looks a bit less like it
+        o = np.array([20.0, -5.0, 1.0])
+        ests = []
+        for i in range(40):
+            jitter = rng.normal(0.0, 0.001, 3)  # a still robot's odometry barely moves
+            ests.append(mem.localize(f + rng.normal(0, 0.01, f.size), (o + jitter)[:2], float(o[2] + jitter[2]),
+                                     odometry=True))
+        out[name] = ests
+    # every frame's evidence applied: the belief piles onto one corridor ...
+    assert max(e.confidence for e in out["every frame"]) > 0.6
+    # ... the gated belief stays as unsure as one view makes it, and never says it is localized
+    assert max(e.confidence for e in out["gated"]) < 0.6
+    assert not any(e.localized for e in out["gated"])
+
+
+def test_no_estimate_reads_ground_truth_with_a_laser():
+    """As above, with scans: the map's hits and the laser's weight on the belief come from the
+    scans (taken where the robot truly was, as a sensor's are), never from the frames' poses."""
+    world = twin_corridors()
+    truth = np.vstack([path([(0, 0), (10, 0)]), path([(0, 6), (10, 6)])])
+    odo = drifting_odometry(truth, rad_per_m=0.02)
+    feats = np.array([learned_view(p[0], p[1]) for p in truth])
+    scans = scans_along(world, truth)
+    noise = truth + np.random.default_rng(0).normal(0, 5.0, truth.shape)
+    results = []
+    for poses in (truth, noise):
+        frames = [dataclasses.replace(f, laser=s) for f, s in zip(frames_of(poses, odo, feats), scans)]
+        mem = Memory(seed=0)
+        src = source_of(frames)
+        lp = learn_pass(mem, src, Featurizer(), use_odometry=True)
+        assert len(mem.field_) > 0
+        _, rows = inference_pass(mem, src, lp, Featurizer(), use_odometry=True, start="unknown", seed=3)
+        results.append((mem.episodic.positions(mem.episodic.live_slots()), mem.field_.get_state(),
+                        np.array([[r["est_x"], r["est_y"], r["est_heading"]] for r in rows])))
+    for a, b, what in zip(results[0], results[1], ("the map", "the laser hits", "the estimate")):
+        assert np.array_equal(a, b), f"{what} changed with the ground truth"
+
+
+def test_laser_hits_round_trip_through_the_map_file(tmp_path):
+    mem, world = twin_map()
+    mem.save(tmp_path / "m.db")
+    back = Memory.load(tmp_path / "m.db")
+    assert np.array_equal(back.field_.get_state(), mem.field_.get_state())
+    a, err_a = kidnapped_in_b(mem, world)
+    b, err_b = kidnapped_in_b(back, world)
+    assert np.array_equal(err_a, err_b)
+    # a map learned without a laser writes no hits and reads back without any
+    plain = learned(*two_corridors()[:2])
+    plain.save(tmp_path / "p.db")
+    assert not Memory.load(tmp_path / "p.db").field_.ready
