@@ -50,23 +50,32 @@ def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, inv2s2, rand, ll, msd):
         msd[i] = sq / nb
 
 
+_OFF = 1 << 30  # cell indices are offset by this into a key's two 32-bit halves (keys stay positive)
+
+
 class HitGrid:
     """Occupied cells of `res_m` metres hit by the laser, and the distance field over them.
 
-    Learned state: `cells_` (N, 2) int64, the unique occupied cells (x, y indices of cells of
-    `res_m`, the map frame's origin at cell (0, 0))."""
+    Learned state: the unique occupied cells (x, y indices of cells of `res_m`, the map frame's
+    origin at cell (0, 0)), kept as sorted int64 keys (x + 2^30) * 2^32 + (y + 2^30); `cells()`
+    gives them as (N, 2)."""
 
     def __init__(self, res_m: float = 0.05, max_m: float = 0.5):
         self.res_m = float(res_m)
         self.max_m = float(max_m)  # distances are capped here (and the field reaches this far out)
-        self.cells_ = np.zeros((0, 2), dtype=np.int64)
+        self.keys_ = np.zeros(0, dtype=np.int64)
         self._pending: list[np.ndarray] = []
         self._field: np.ndarray | None = None  # (W, H) float32 distances, metres, capped at max_m
         self._lo = np.zeros(2, dtype=np.int64)  # the field's cell (0, 0)
 
     def __len__(self) -> int:
         self._merge()
-        return int(self.cells_.shape[0])
+        return int(self.keys_.size)
+
+    def cells(self) -> np.ndarray:
+        """The occupied cells, (N, 2) int64."""
+        self._merge()
+        return np.column_stack(((self.keys_ >> 32) - _OFF, (self.keys_ & 0xFFFFFFFF) - _OFF))
 
     # ------------------------------------------------------------ learning
     def add(self, pose, ranges: np.ndarray, angles: np.ndarray, max_range_m: float) -> None:
@@ -77,27 +86,28 @@ class HitGrid:
         if not ok.any():
             return
         a = float(pose[2]) + angles[ok]
-        xy = np.column_stack((pose[0] + r[ok] * np.cos(a), pose[1] + r[ok] * np.sin(a)))
-        self._pending.append(np.unique(np.floor(xy / self.res_m).astype(np.int64), axis=0))
+        ix = np.floor((pose[0] + r[ok] * np.cos(a)) / self.res_m).astype(np.int64)
+        iy = np.floor((pose[1] + r[ok] * np.sin(a)) / self.res_m).astype(np.int64)
+        self._pending.append(((ix + _OFF) << 32) | (iy + _OFF))
         if len(self._pending) >= 256:
             self._merge()
 
     def _merge(self) -> None:
         if self._pending:
-            self.cells_ = np.unique(np.concatenate([self.cells_, *self._pending]), axis=0)
+            self.keys_ = np.unique(np.concatenate([self.keys_, *self._pending]))
             self._pending = []
             self._field = None
 
     # ------------------------------------------------------------ the field
     def _build(self) -> None:
-        self._merge()
-        if self.cells_.shape[0] == 0:
+        cells = self.cells()
+        if cells.shape[0] == 0:
             return
         margin = int(math.ceil(self.max_m / self.res_m)) + 1
-        lo = self.cells_.min(axis=0) - margin
-        shape = self.cells_.max(axis=0) - lo + margin + 1
+        lo = cells.min(axis=0) - margin
+        shape = cells.max(axis=0) - lo + margin + 1
         free = np.ones(tuple(int(s) for s in shape), dtype=bool)
-        c = self.cells_ - lo
+        c = cells - lo
         free[c[:, 0], c[:, 1]] = False
         self._field = np.minimum(distance_transform_edt(free) * self.res_m, self.max_m).astype(np.float32)
         self._lo = lo
@@ -105,7 +115,7 @@ class HitGrid:
     @property
     def ready(self) -> bool:
         """True when the grid holds any hit."""
-        return bool(self.cells_.shape[0]) or bool(self._pending)
+        return bool(self.keys_.size) or bool(self._pending)
 
     def distance(self, xy: np.ndarray) -> np.ndarray:
         """Distance (m, capped at `max_m`) from each point (..., 2) in the map frame to the nearest
@@ -143,14 +153,17 @@ class HitGrid:
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> np.ndarray:
-        self._merge()
-        return self.cells_.copy()
+        """The occupied cells, (N, 2) int32 (what a map file stores)."""
+        return self.cells().astype(np.int32)
 
     def set_state(self, cells: np.ndarray) -> None:
         c = np.asarray(cells)
         if c.ndim != 2 or c.shape[1] != 2 or not np.issubdtype(c.dtype, np.integer):
             raise ValueError("laser hits must be an (N, 2) integer array of cells")
-        self.cells_ = np.unique(c.astype(np.int64), axis=0)
+        c = c.astype(np.int64)
+        if c.size and (np.abs(c).max() >= _OFF):
+            raise ValueError("laser hit cells lie out of range")
+        self.keys_ = np.unique(((c[:, 0] + _OFF) << 32) | (c[:, 1] + _OFF))
         self._pending = []
         self._field = None
 
