@@ -153,8 +153,8 @@ class HitGrid:
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> np.ndarray:
-        """The occupied cells, (N, 2) int32 (what a map file stores)."""
-        return self.cells().astype(np.int32)
+        """The occupied cells, (N, 2) int64 (what a map file stores)."""
+        return self.cells()
 
     def set_state(self, cells: np.ndarray) -> None:
         c = np.asarray(cells)
