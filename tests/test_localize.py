@@ -343,7 +343,14 @@ def test_hit_grid_distances_and_state():
     back.set_state(g.get_state())
     assert np.array_equal(back.distance(np.array([hit])), g.distance(np.array([hit])))
     with pytest.raises(ValueError, match="integer"):
-        back.set_state(np.zeros((3, 2)))
+        back.set_state(np.zeros((3, 3)))
+    # the cells first hit before a frame: a later scan adds its own, an earlier cell keeps its frame
+    g.add((1.0, 2.0, 0.0), np.array([2.0, 3.0, 6.0]), angles, 10.0, frame=5)
+    assert len(g) == 3 and len(g.cells(before=5)) == 2 and len(g.cells(before=6)) == 3
+    far = np.array([[[1.0 + 6.0 * math.cos(0.5), 2.0 + 6.0 * math.sin(0.5)]]])
+    assert g.distance(far[0])[0] <= 0.05
+    assert g.fit(np.array([[1.0, 2.0, 0.0]]), np.array([[6.0 * math.cos(0.5), 6.0 * math.sin(0.5)]]), 0.05, 0.0,
+                 before=5)[1][0] > 0.2**2
 
 
 def kidnapped_in_b(mem, world, laser=True, seed=0):

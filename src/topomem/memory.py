@@ -62,6 +62,15 @@ def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) 
     return proper & (~col | box)
 
 
+def _correction_grid(step_m: float = 0.04, reach_m: float = 0.2, step_rad: float = 0.02,
+                     reach_rad: float = 0.08) -> np.ndarray:
+    """The small pose corrections (dx, dy, dtheta) a scan is matched over, (N, 3)."""
+    xy = np.arange(-reach_m, reach_m + 1e-9, step_m)
+    th = np.arange(-reach_rad, reach_rad + 1e-9, step_rad)
+    X, Y, T = np.meshgrid(xy, xy, th, indexing="ij")
+    return np.column_stack((X.ravel(), Y.ravel(), T.ravel()))
+
+
 class Memory:
     """Lifelong topological memory of places (EPMN) and labelled regions (SMN).
 
@@ -99,6 +108,7 @@ class Memory:
         lp = params.localizer
         self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
         self.n_closures_ = 0
+        self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
         # recognized an old place (slot and position of the last), metres since the last match
         self.map_pose_ = np.zeros(3)
@@ -189,7 +199,7 @@ class Memory:
         t = self._frame_time(time)
         h = self._frame_heading(p, heading)
         if odometry:
-            pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]))
+            pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]), scan)
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
@@ -197,7 +207,7 @@ class Memory:
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         if scan is not None and self.field_ is not None:
             lp = self.params.localizer
-            self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m)
+            self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
@@ -282,7 +292,7 @@ class Memory:
         q = self.scan_.update((p[0], p[1], float(heading)), scan)
         return q[:2], float(q[2])
 
-    def _dead_reckon(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    def _dead_reckon(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """Mapping from odometry: the map-frame pose is the last one moved by the odometry
         increment, and snaps to an old place when `closure_frames` frames in a row recognize old
         places near it (cosine >= closure_cos, within search_m, each the same place as the last,
@@ -300,6 +310,8 @@ class Memory:
             self.map_pose_ = compose(self.map_pose_, inc)
             self.since_match_m_ += math.hypot(inc[0], inc[1])
         self.last_odometry_ = odo
+        if scan is not None:
+            self._match_old_hits(scan)
         ep = self.episodic
         match = -1
         if ep is not None and ep.n_nodes and lp.loop_closure:
@@ -345,6 +357,38 @@ class Memory:
                 self.since_match_m_ = 0.0
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
+
+    def _match_old_hits(self, scan: np.ndarray) -> None:
+        """Mapping: where the scan sees ground that frames long ago hit (the laser's hits more than
+        `map_match_age` frames old), correct the dead-reckoned pose by matching the scan against
+        them. A corridor revisited the other way shares no view with its first pass, but its walls
+        are the same walls. The correction is the mean of a posterior over a grid of small
+        corrections: the scan's fit to the old hits (the likelihood field, weight
+        `map_match_weight`) times a Gaussian prior around no correction, so a direction the walls
+        leave free (along a corridor) stays where the odometry put it."""
+        lp, g = self.params.localizer, self.field_
+        before = self.n_frames_ - lp.map_match_age
+        if g is None or not lp.map_match or before <= 0 or not g.ready:
+            return
+        pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.map_match_beams)
+        if pts is None or pts.shape[0] < lp.map_match_beams // 2:
+            return
+        grid = _correction_grid()
+        base = self.map_pose_
+        poses = np.column_stack((base[0] + grid[:, 0], base[1] + grid[:, 1], base[2] + grid[:, 2]))
+        ll, _ = g.fit(poses, pts, lp.field_sigma_m, lp.map_match_rand, before)
+        # the share of the scan that old hits explain at all: new ground is no evidence
+        best = int(np.argmax(ll))
+        near = g.distance_share(poses[best], pts, 2.0 * lp.field_sigma_m, before)
+        if near < lp.map_match_overlap:
+            return
+        logp = (lp.map_match_weight * ll - 0.5 * (grid[:, 0] ** 2 + grid[:, 1] ** 2) / lp.map_match_prior_m**2
+                - 0.5 * grid[:, 2] ** 2 / lp.map_match_prior_rad**2)
+        w = np.exp(logp - logp.max())
+        w /= w.sum()
+        d = w @ grid
+        self.map_pose_ = np.array([base[0] + d[0], base[1] + d[1], wrap_angle(float(base[2] + d[2]))])
+        self.n_hit_matches_ += 1
 
     def _track(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """One frame of the belief: predict by the odometry increment, correct by appearance (and

@@ -171,6 +171,14 @@ class LocalizerParams:
     field_jitter_rad: float = 0.02
     field_fit_m: float = 0.04  # localized only while the scan's end points fall this near the map's hits (RMS, running mean)
     field_lost_m: float = 0.16  # and lost again (hypotheses redrawn as after an unknown start) beyond this
+    map_match: bool = True  # mapping: correct the pose by matching the scan against old laser hits
+    map_match_age: int = 150  # hits at least this many frames old (the current stretch is the odometry itself)
+    map_match_beams: int = 45  # beams used
+    map_match_weight: float = 10.0  # the scan's weight against the prior, in independent beams
+    map_match_rand: float = 0.2  # a beam that sees what the old hits never did (robust)
+    map_match_prior_m: float = 0.1  # prior on the correction: no correction, give or take this
+    map_match_prior_rad: float = 0.03
+    map_match_overlap: float = 0.5  # and only where this share of the scan falls on old hits
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
@@ -181,7 +189,8 @@ class LocalizerParams:
                 if not isinstance(v, bool):
                     raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
             elif isinstance(d, int):
-                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings", "field_tracking_poses") else 0
+                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings", "field_tracking_poses",
+                                         "map_match_beams") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
@@ -192,11 +201,11 @@ class LocalizerParams:
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad", "field_res_m",
-                     "field_max_m", "field_sigma_m"):
+                     "field_max_m", "field_sigma_m", "map_match_prior_m", "map_match_prior_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
-                     "field_rand"):
+                     "field_rand", "map_match_rand", "map_match_overlap"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
 

@@ -22,11 +22,11 @@ from scipy.ndimage import distance_transform_edt
 
 
 @njit(cache=True)
-def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, inv2s2, rand, ll, msd):
-    """For each pose: ll[i] = mean over the end points pts (B, 2, robot frame) of
-    log((1 - rand) exp(-d^2 inv2s2) + rand), d the distance from the point seen from poses[i] to
-    the nearest hit (field: distances, cell (0, 0) at cell (lo0, lo1)); msd[i] = the mean of d^2."""
-    w, h = field.shape
+def _fit(dist, tab, out_tab, lo0, lo1, inv_res, max_m, poses, pts, ll, msd):
+    """For each pose: ll[i] = mean over the end points pts (B, 2, robot frame) of tab at the
+    point seen from poses[i] (out_tab beyond the field), msd[i] = the mean of dist^2 there
+    (max_m beyond). dist and tab share their cells, cell (0, 0) at cell (lo0, lo1)."""
+    w, h = dist.shape
     nb = pts.shape[0]
     for i in range(poses.shape[0]):
         c = np.cos(poses[i, 2])
@@ -38,49 +38,82 @@ def _fit(field, lo0, lo1, inv_res, max_m, poses, pts, inv2s2, rand, ll, msd):
             y = poses[i, 1] + s * pts[b, 0] + c * pts[b, 1]
             ix = int(np.floor(x * inv_res)) - lo0
             iy = int(np.floor(y * inv_res)) - lo1
-            d = max_m
             if 0 <= ix < w and 0 <= iy < h:
-                d = field[ix, iy]
-            if rand > 0.0:
-                acc += np.log((1.0 - rand) * np.exp(-d * d * inv2s2) + rand)
+                d = dist[ix, iy]
+                acc += tab[ix, iy]
             else:
-                acc -= d * d * inv2s2
+                d = max_m
+                acc += out_tab
             sq += d * d
         ll[i] = acc / nb
         msd[i] = sq / nb
 
 
+def _log_like(d, sigma_m: float, rand: float):
+    """A beam's log likelihood at distance d from the nearest hit: log((1 - rand) N + rand),
+    N = exp(-d^2 / (2 sigma_m^2)); with rand 0, -d^2 / (2 sigma_m^2)."""
+    q = -0.5 * np.square(d) / sigma_m**2
+    return q if rand <= 0 else np.log((1.0 - rand) * np.exp(q) + rand)
+
+
 _OFF = 1 << 30  # cell indices are offset by this into a key's two 32-bit halves (keys stay positive)
+
+
+class _Field:
+    """Distances (m, capped) from every cell of a box to the nearest of some cells."""
+
+    def __init__(self, cells: np.ndarray, res_m: float, max_m: float):
+        margin = int(math.ceil(max_m / res_m)) + 1
+        self.lo = cells.min(axis=0) - margin
+        shape = cells.max(axis=0) - self.lo + margin + 1
+        free = np.ones(tuple(int(s) for s in shape), dtype=bool)
+        c = cells - self.lo
+        free[c[:, 0], c[:, 1]] = False
+        self.d = np.minimum(distance_transform_edt(free) * res_m, max_m).astype(np.float32)
+        self.max_m = max_m
+        self._tabs: dict[tuple[float, float], tuple[np.ndarray, float]] = {}
+
+    def table(self, sigma_m: float, rand: float) -> tuple[np.ndarray, float]:
+        """Each cell's beam log likelihood (`_log_like`), and the value beyond the box."""
+        key = (float(sigma_m), float(rand))
+        if key not in self._tabs:
+            self._tabs[key] = (_log_like(self.d, sigma_m, rand).astype(np.float32),
+                               float(_log_like(self.max_m, sigma_m, rand)))
+        return self._tabs[key]
 
 
 class HitGrid:
     """Occupied cells of `res_m` metres hit by the laser, and the distance field over them.
 
     Learned state: the unique occupied cells (x, y indices of cells of `res_m`, the map frame's
-    origin at cell (0, 0)), kept as sorted int64 keys (x + 2^30) * 2^32 + (y + 2^30); `cells()`
-    gives them as (N, 2)."""
+    origin at cell (0, 0)), kept as sorted int64 keys (x + 2^30) * 2^32 + (y + 2^30), and the
+    frame at which each cell was first hit; `cells()` gives them as (N, 2)."""
 
-    def __init__(self, res_m: float = 0.05, max_m: float = 0.5):
+    def __init__(self, res_m: float = 0.05, max_m: float = 0.5, refresh_frames: int = 50):
         self.res_m = float(res_m)
         self.max_m = float(max_m)  # distances are capped here (and the field reaches this far out)
+        self.refresh_frames = int(refresh_frames)  # how stale the field of old hits may grow
         self.keys_ = np.zeros(0, dtype=np.int64)
-        self._pending: list[np.ndarray] = []
-        self._field: np.ndarray | None = None  # (W, H) float32 distances, metres, capped at max_m
-        self._lo = np.zeros(2, dtype=np.int64)  # the field's cell (0, 0)
+        self.first_ = np.zeros(0, dtype=np.int64)  # frame of each cell's first hit
+        self._pending: list[tuple[np.ndarray, int]] = []
+        self._all: _Field | None = None  # the field over every hit
+        self._old: tuple[int, _Field | None] | None = None  # (cut-off frame, the field over hits before it)
 
     def __len__(self) -> int:
         self._merge()
         return int(self.keys_.size)
 
-    def cells(self) -> np.ndarray:
-        """The occupied cells, (N, 2) int64."""
+    def cells(self, before: int | None = None) -> np.ndarray:
+        """The occupied cells, (N, 2) int64 (first hit before frame `before`, if given)."""
         self._merge()
-        return np.column_stack(((self.keys_ >> 32) - _OFF, (self.keys_ & 0xFFFFFFFF) - _OFF))
+        k = self.keys_ if before is None else self.keys_[self.first_ < before]
+        return np.column_stack(((k >> 32) - _OFF, (k & 0xFFFFFFFF) - _OFF))
 
     # ------------------------------------------------------------ learning
-    def add(self, pose, ranges: np.ndarray, angles: np.ndarray, max_range_m: float) -> None:
+    def add(self, pose, ranges: np.ndarray, angles: np.ndarray, max_range_m: float, frame: int = 0) -> None:
         """Add a scan's returns (beams at `angles` relative to the heading; readings at or beyond
-        `max_range_m` hit nothing) seen from `pose` (x, y, heading) in the map frame."""
+        `max_range_m` hit nothing) seen from `pose` (x, y, heading) in the map frame at `frame`
+        (non-decreasing from call to call)."""
         r = np.asarray(ranges, dtype=np.float64)
         ok = np.isfinite(r) & (r > 0) & (r < max_range_m)
         if not ok.any():
@@ -88,29 +121,31 @@ class HitGrid:
         a = float(pose[2]) + angles[ok]
         ix = np.floor((pose[0] + r[ok] * np.cos(a)) / self.res_m).astype(np.int64)
         iy = np.floor((pose[1] + r[ok] * np.sin(a)) / self.res_m).astype(np.int64)
-        self._pending.append(((ix + _OFF) << 32) | (iy + _OFF))
+        self._pending.append((((ix + _OFF) << 32) | (iy + _OFF), int(frame)))
         if len(self._pending) >= 256:
             self._merge()
 
     def _merge(self) -> None:
         if self._pending:
-            self.keys_ = np.unique(np.concatenate([self.keys_, *self._pending]))
+            keys = np.concatenate([self.keys_] + [k for k, _ in self._pending])
+            first = np.concatenate([self.first_] + [np.full(k.size, f, dtype=np.int64) for k, f in self._pending])
+            # a cell keeps the frame of its first hit: the stored cells come first, then by time
+            self.keys_, at = np.unique(keys, return_index=True)
+            self.first_ = first[at]
             self._pending = []
-            self._field = None
+            self._all = None
 
     # ------------------------------------------------------------ the field
-    def _build(self) -> None:
-        cells = self.cells()
-        if cells.shape[0] == 0:
-            return
-        margin = int(math.ceil(self.max_m / self.res_m)) + 1
-        lo = cells.min(axis=0) - margin
-        shape = cells.max(axis=0) - lo + margin + 1
-        free = np.ones(tuple(int(s) for s in shape), dtype=bool)
-        c = cells - lo
-        free[c[:, 0], c[:, 1]] = False
-        self._field = np.minimum(distance_transform_edt(free) * self.res_m, self.max_m).astype(np.float32)
-        self._lo = lo
+    def _field(self, before: int | None) -> _Field | None:
+        self._merge()
+        if before is None:
+            if self._all is None and self.keys_.size:
+                self._all = _Field(self.cells(), self.res_m, self.max_m)
+            return self._all
+        if self._old is None or not (before - self.refresh_frames <= self._old[0] <= before):
+            cells = self.cells(before)
+            self._old = (before, _Field(cells, self.res_m, self.max_m) if cells.shape[0] else None)
+        return self._old[1]
 
     @property
     def ready(self) -> bool:
@@ -120,52 +155,71 @@ class HitGrid:
     def distance(self, xy: np.ndarray) -> np.ndarray:
         """Distance (m, capped at `max_m`) from each point (..., 2) in the map frame to the nearest
         occupied cell; points beyond the field's extent are `max_m` away."""
-        if self._field is None or self._pending:
-            self._build()
-        f = self._field
+        f = self._field(None)
         if f is None:
             return np.full(xy.shape[:-1], self.max_m)
-        ij = np.floor(xy / self.res_m).astype(np.int64) - self._lo
-        inside = (ij[..., 0] >= 0) & (ij[..., 0] < f.shape[0]) & (ij[..., 1] >= 0) & (ij[..., 1] < f.shape[1])
+        ij = np.floor(xy / self.res_m).astype(np.int64) - f.lo
+        inside = (ij[..., 0] >= 0) & (ij[..., 0] < f.d.shape[0]) & (ij[..., 1] >= 0) & (ij[..., 1] < f.d.shape[1])
         out = np.full(xy.shape[:-1], self.max_m, dtype=np.float64)
-        out[inside] = f[ij[..., 0][inside], ij[..., 1][inside]]
+        out[inside] = f.d[ij[..., 0][inside], ij[..., 1][inside]]
         return out
 
-    def fit(self, poses: np.ndarray, pts: np.ndarray, sigma_m: float, rand: float) -> tuple[np.ndarray, np.ndarray]:
+    def fit(self, poses: np.ndarray, pts: np.ndarray, sigma_m: float, rand: float,
+            before: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """For each pose (N, 3) in the map frame, with the scan's end points `pts` (B, 2, robot
         frame): the mean over the points of the log of the likelihood field's
         (1 - rand) N(d; sigma_m) + rand (unnormalized: 0 when every point falls on a hit; the
         `rand` share is the beam that sees what the map never did, as AMCL's z_rand; with rand 0,
-        -d^2 / (2 sigma_m^2)), and the mean squared distance d^2 (m^2; each d capped at `max_m`)."""
-        if self._field is None or self._pending:
-            self._build()
+        -d^2 / (2 sigma_m^2)), and the mean squared distance d^2 (m^2; each d capped at `max_m`).
+        With `before`, against the cells first hit before that frame only (the field of them is
+        rebuilt when it is more than `refresh_frames` behind)."""
+        f = self._field(before)
         n = poses.shape[0]
         ll, msd = np.empty(n), np.empty(n)
-        if self._field is None:
+        if f is None:
             msd.fill(self.max_m**2)
-            ll.fill(math.log(rand + (1 - rand) * math.exp(-0.5 * self.max_m**2 / sigma_m**2)) if rand > 0
-                    else -0.5 * self.max_m**2 / sigma_m**2)
+            ll.fill(float(_log_like(self.max_m, sigma_m, rand)))
             return ll, msd
-        _fit(self._field, int(self._lo[0]), int(self._lo[1]), 1.0 / self.res_m, self.max_m,
-             np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(pts, dtype=np.float64),
-             0.5 / sigma_m**2, float(rand), ll, msd)
+        tab, out_tab = f.table(sigma_m, rand)
+        _fit(f.d, tab, out_tab, int(f.lo[0]), int(f.lo[1]), 1.0 / self.res_m, self.max_m,
+             np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(pts, dtype=np.float64), ll, msd)
         return ll, msd
+
+    def distance_share(self, pose, pts: np.ndarray, within_m: float, before: int | None = None) -> float:
+        """The share of the scan's end points `pts` (robot frame) that, seen from `pose`, fall
+        within `within_m` of a hit (first hit before frame `before`, if given)."""
+        f = self._field(before)
+        if f is None or pts.shape[0] == 0:
+            return 0.0
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        xy = np.column_stack((pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]))
+        ij = np.floor(xy / self.res_m).astype(np.int64) - f.lo
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < f.d.shape[0]) & (ij[:, 1] >= 0) & (ij[:, 1] < f.d.shape[1])
+        d = np.full(len(xy), self.max_m)
+        d[inside] = f.d[ij[inside, 0], ij[inside, 1]]
+        return float(np.mean(d <= within_m))
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> np.ndarray:
-        """The occupied cells, (N, 2) int64 (what a map file stores)."""
-        return self.cells()
+        """The occupied cells and the frame of each one's first hit, (N, 3) int64 (what a map
+        file stores)."""
+        self._merge()
+        return np.column_stack((self.cells(), self.first_))
 
     def set_state(self, cells: np.ndarray) -> None:
         c = np.asarray(cells)
-        if c.ndim != 2 or c.shape[1] != 2 or not np.issubdtype(c.dtype, np.integer):
-            raise ValueError("laser hits must be an (N, 2) integer array of cells")
+        if c.ndim != 2 or c.shape[1] != 3 or not np.issubdtype(c.dtype, np.integer):
+            raise ValueError("laser hits must be an (N, 3) integer array: cell x, cell y, first frame")
         c = c.astype(np.int64)
-        if c.size and (np.abs(c).max() >= _OFF):
+        if c.size and (np.abs(c[:, :2]).max() >= _OFF or c[:, 2].min() < 0):
             raise ValueError("laser hit cells lie out of range")
-        self.keys_ = np.unique(((c[:, 0] + _OFF) << 32) | (c[:, 1] + _OFF))
+        keys = ((c[:, 0] + _OFF) << 32) | (c[:, 1] + _OFF)
+        order = np.lexsort((c[:, 2], keys))  # by key, the earliest first
+        self.keys_, at = np.unique(keys[order], return_index=True)
+        self.first_ = c[order[at], 2]
         self._pending = []
-        self._field = None
+        self._all = None
+        self._old = None
 
 
 def scan_points(ranges: np.ndarray, angles: np.ndarray, max_range_m: float, beams: int) -> np.ndarray | None:
