@@ -387,6 +387,9 @@ class Memory:
         w = np.exp(logp - logp.max())
         w /= w.sum()
         d = w @ grid
+        # one frame moves the pose a little at most: drift is slow, a wrong match must not throw it
+        d[:2] *= min(1.0, lp.map_match_step_m / max(math.hypot(d[0], d[1]), 1e-12))
+        d[2] = max(-lp.map_match_step_rad, min(lp.map_match_step_rad, d[2]))
         self.map_pose_ = np.array([base[0] + d[0], base[1] + d[1], wrap_angle(float(base[2] + d[2]))])
         self.n_hit_matches_ += 1
 

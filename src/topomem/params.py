@@ -174,11 +174,13 @@ class LocalizerParams:
     map_match: bool = True  # mapping: correct the pose by matching the scan against old laser hits
     map_match_age: int = 150  # hits at least this many frames old (the current stretch is the odometry itself)
     map_match_beams: int = 45  # beams used
-    map_match_weight: float = 10.0  # the scan's weight against the prior, in independent beams
+    map_match_weight: float = 5.0  # the scan's weight against the prior, in independent beams
     map_match_rand: float = 0.2  # a beam that sees what the old hits never did (robust)
     map_match_prior_m: float = 0.1  # prior on the correction: no correction, give or take this
     map_match_prior_rad: float = 0.03
     map_match_overlap: float = 0.5  # and only where this share of the scan falls on old hits
+    map_match_step_m: float = 0.02  # at most this correction a frame ...
+    map_match_step_rad: float = 0.005  # ... and this turn
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
@@ -201,7 +203,8 @@ class LocalizerParams:
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad", "field_res_m",
-                     "field_max_m", "field_sigma_m", "map_match_prior_m", "map_match_prior_rad"):
+                     "field_max_m", "field_sigma_m", "map_match_prior_m", "map_match_prior_rad",
+                     "map_match_step_m", "map_match_step_rad"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
