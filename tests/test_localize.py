@@ -466,3 +466,39 @@ def test_laser_hits_round_trip_through_the_map_file(tmp_path):
     plain = learned(*two_corridors()[:2])
     plain.save(tmp_path / "p.db")
     assert not Memory.load(tmp_path / "p.db").field_.ready
+
+
+def facing_west(x):
+    """The corridor's views facing the other way: nothing like those facing east."""
+    k = np.arange(1, 9)
+    return np.concatenate([np.zeros(8), np.cos(0.9 * x * k / 4 + k), np.sin(0.7 * x * k / 4)])
+
+
+def test_mapping_corrects_drift_by_old_hits_on_a_corridor_driven_back():
+    """Driven east and back west on wheel odometry that turns too much: the way back sees none of
+    the views of the way out (the camera faces the other way), but the same walls. Matching the
+    scan against the hits of long ago keeps the pose, and the places learned there, near the truth."""
+    piers = ([(x, x + 0.25, -1.0, -0.75) for x in (0.7, 1.9, 2.6, 4.1, 5.5, 6.2, 7.8, 9.0)]
+             + [(x, x + 0.25, 0.75, 1.0) for x in (1.2, 3.0, 3.7, 4.8, 6.9, 8.3, 9.6)])
+    world = walled([(-1.0, 11.0, -1.0, 1.0)], piers)
+    truth = np.vstack([path([(0, 0), (10, 0)]), path([(10, 0.05), (0, 0.05)])])
+    odo = drifting_odometry(truth, rad_per_m=0.02)
+    scans = scans_along(world, truth)
+    back = truth[:, 2] > 1.0
+    feats = [facing_west(p[0]) if b else corridor_features(p[0], 0.0) for p, b in zip(truth, back)]
+    err = {}
+    for match in (False, True):
+        p = MemoryParams()
+        p = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, scan_odometry=False, map_match=match))
+        mem = Memory(p, seed=0)
+        est = np.array([mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s).pose
+                        for i, (f, o, s) in enumerate(zip(feats, odo, scans))])
+        assert mem.n_closures_ == 0  # no view was recognized: only the walls can correct it
+        # the way back once the hits there are old enough (map_match_age frames)
+        late = back & (truth[:, 0] < 6.0)
+        err[match] = np.hypot(*(est[late, :2] - truth[late, :2]).T)
+        if match:
+            assert mem.n_hit_matches_ > 0
+    assert np.median(err[False]) > 0.5  # the wheels alone are far off
+    assert np.median(err[True]) < 0.5 * np.median(err[False]), (np.median(err[True]), np.median(err[False]))
+    assert np.max(err[True]) < 0.4 and np.max(err[True][-20:]) < 0.2  # the last metre as near as the way out was
