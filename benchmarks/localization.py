@@ -68,15 +68,18 @@ def localize(mem: Memory, recs: list, start: str = "known", seed: int = 1) -> di
 def trials(mem: Memory, recs: list, n: int = 20, frames: int = 100, seed: int = 0) -> dict:
     """n seeded unknown starts at random frames: relocalized within 30 frames in how many."""
     rng = np.random.default_rng(seed)
-    after = []
+    after, false = [], []
     for k in range(n):
         first = int(rng.integers(0, max(1, len(recs) - frames)))
         part = [dataclasses.replace(r, index=i) for i, r in enumerate(recs[first:first + frames])]
         metrics, rows = inference_pass(mem, as_source(part, "slice"), None, Featurizer(), use_odometry=True,
                                        start="unknown", seed=1000 + k)
         after.append(metrics["localization"]["relocalized_after_frames"])
+        false.append(metrics["localization"]["false_localized_share"])
+    # relocalized_after_frames counts the frames before the first of 20 within 0.5 m: <= 30
     ok = [a is not None and a <= 30 for a in after]
-    return {"starts": n, "relocalized_within_30": float(np.mean(ok)), "after": after}
+    return {"starts": n, "relocalized_within_30": float(np.mean(ok)), "after": after,
+            "false_localized_share": float(np.mean(false))}
 
 
 def run_cold(spec: str, out: dict) -> Memory:
@@ -100,6 +103,7 @@ def run_cold(spec: str, out: dict) -> Memory:
     metrics, _ = inference_pass(m2, src1, l2, fz, use_odometry=True, truth=truth)
     row["mapping_noise1"] = {"places": m2.episodic.n_nodes, "accuracy_0.25m": metrics["epmn"]["accuracy_0.25m"],
                              "map_ate_m": map_ate(m2, truth), "closures": m2.n_closures_,
+                             "hit_matches": m2.n_hit_matches_,
                              "localization": metrics["localization"]}
     out[spec] = row
     print(spec, json.dumps(row), flush=True)
@@ -120,7 +124,7 @@ def run_office(out: dict, laps: int = 10) -> None:
     metrics, _ = inference_pass(mem, src, learned, fz, use_odometry=True, truth=truth)
     row = {"frames": len(counts), "frames_per_lap": one,
            "places_after_lap": [int(counts[min(len(counts), one * k) - 1, 0]) for k in range(1, laps + 1)],
-           "map_ate_m": map_ate(mem, truth), "closures": mem.n_closures_,
+           "map_ate_m": map_ate(mem, truth), "closures": mem.n_closures_, "hit_matches": mem.n_hit_matches_,
            "accuracy_0.25m": metrics["epmn"]["accuracy_0.25m"], "localization": metrics["localization"],
            "seconds": secs}
     row["ratio_last_to_lap2"] = row["places_after_lap"][-1] / row["places_after_lap"][1]
@@ -144,7 +148,7 @@ def markdown(out: dict) -> str:
          "random rigid transform (`--start unknown`); relocalized = within 0.5 m for 20 frames in a row from",
          "frame 30 at the latest. Targets: >= 95 % within 0.25 m and median <= 0.1 m (noise 1 and 3),",
          ">= 95 % of starts relocalized, >= 90 % within 0.25 m at night and in sun.", "",
-         "| run | places | noise 1: within 0.25 m % | median m | raw odometry median m | noise 3: within 0.25 m % | median m | night % | sunny % | unknown start: relocalized within 30 frames | false localized % (noise 1) | ms/frame |",
+         "| run | places | noise 1: within 0.25 m % | median m | raw odometry median m | noise 3: within 0.25 m % | median m | night % | sunny % | unknown start: relocalized within 30 frames | false localized %: noise 1 / unknown starts | ms/frame |",
          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     cold = {k: v for k, v in out.items() if "noise1" in v}
     for k, v in cold.items():
@@ -152,7 +156,8 @@ def markdown(out: dict) -> str:
         L.append(f"| {k} | {v['places']} | {pct(n1['accuracy_0.25m'])} | {n1['median_error_m']:.3f} | "
                  f"{n1['odometry_median_error_m']:.2f} | {pct(n3['accuracy_0.25m'])} | {n3['median_error_m']:.3f} | "
                  f"{pct(v['night']['accuracy_0.25m'])} | {pct(v['sunny']['accuracy_0.25m'])} | "
-                 f"{100 * v['unknown_start']['relocalized_within_30']:.0f} % | {pct(n1['false_localized_share'])} | "
+                 f"{100 * v['unknown_start']['relocalized_within_30']:.0f} % | {pct(n1['false_localized_share'])} / "
+                 f"{pct(v['unknown_start'].get('false_localized_share'))} | "
                  f"{n1['ms_per_frame_median']:.2f} |")
     cross = {k: v for k, v in out.items() if " on " in k}
     if cross:
@@ -167,17 +172,18 @@ def markdown(out: dict) -> str:
           "with loop closure, docs/localization.md). accuracy 0.25 m: each frame's winning place's ground-truth",
           "position (the mean true position of the frames it won) within 0.25 m of the frame's true pose. Targets:",
           ">= 95 % and map ATE <= 0.2 m (COLD); office: places after lap 10 <= 1.15 x after lap 2, ATE <= 0.15 m.", "",
-          "| run | places (recorded pose) | places (noise 1) | pose-graph re-solves | accuracy 0.25 m % | map ATE m |",
-          "|---|---|---|---|---|---|"]
+          "| run | places (recorded pose) | places (noise 1) | pose-graph re-solves | frames matched to old laser hits | accuracy 0.25 m % | map ATE m |",
+          "|---|---|---|---|---|---|---|"]
     for k, v in cold.items():
         m = v["mapping_noise1"]
-        L.append(f"| {k} | {v['places']} | {m['places']} | {m['closures']} | {pct(m['accuracy_0.25m'])} | "
+        L.append(f"| {k} | {v['places']} | {m['places']} | {m['closures']} | {m.get('hit_matches', 'n/a')} | "
+                 f"{pct(m['accuracy_0.25m'])} | "
                  f"{m['map_ate_m']:.2f} |")
     for k, v in out.items():
         if k.startswith("sim:office"):
             L += ["", f"`{k}` (noise 1, {v['frames']} frames, {v['frames_per_lap']} a lap): places after each lap "
                   f"{v['places_after_lap']}; lap 10 / lap 2 = {v['ratio_last_to_lap2']:.3f}; map ATE {v['map_ate_m']:.3f} m; "
-                  f"{v['closures']} pose-graph re-solves; accuracy 0.25 m {pct(v['accuracy_0.25m'])} %; "
+                  f"{v['closures']} pose-graph re-solves; {v.get('hit_matches', 'n/a')} frames matched to old laser hits; accuracy 0.25 m {pct(v['accuracy_0.25m'])} %; "
                   f"learning pass {v['seconds']:.0f} s."]
     L.append(LOC_END)
     return "\n".join(L)

@@ -109,6 +109,8 @@ class Memory:
         self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
         self.n_closures_ = 0
         self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
+        self.odo_fix_: np.ndarray | None = None  # their correction of the odometry: fixed = fix o odometry
+        self.raw_odometry_: np.ndarray | None = None  # the last frame's odometry before the fix
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
         # recognized an old place (slot and position of the last), metres since the last match
         self.map_pose_ = np.zeros(3)
@@ -188,6 +190,10 @@ class Memory:
         scan = check_laser(laser)
         if odometry:
             p, heading = self._scan_corrected(p, heading, scan)
+            self.raw_odometry_ = np.array([p[0], p[1], float(heading)])
+            if self.odo_fix_ is not None:  # the old laser hits' corrections so far (_match_old_hits)
+                q = compose(self.odo_fix_, (p[0], p[1], float(heading)))
+                p, heading = q[:2], float(q[2])
         if self.episodic is None:
             self._build(f.size)
         ep, sm = self.episodic, self.semantic
@@ -200,6 +206,9 @@ class Memory:
         h = self._frame_heading(p, heading)
         if odometry:
             pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]), scan)
+            # a correction by old laser hits moved the odometry too (so that the pose graph's links,
+            # which are odometry, agree with where the places are learned)
+            p, h = self.last_odometry_[:2].copy(), float(self.last_odometry_[2])
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
@@ -261,6 +270,7 @@ class Memory:
         self.last_time_ = None
         self.last_odometry_ = None
         self.last_vouched_ = None
+        self.odo_fix_ = None  # a new run's odometry: the old corrections do not apply
         self.start_ = "odometry"
         if self.scan_ is not None:
             self.scan_.reset()
@@ -278,6 +288,7 @@ class Memory:
             self.start_ = "unknown"
         self.last_odometry_ = None
         self.last_vouched_ = None
+        self.odo_fix_ = None
         if self.scan_ is not None:
             self.scan_.reset()
         if self.episodic is not None:
@@ -311,7 +322,12 @@ class Memory:
             self.since_match_m_ += math.hypot(inc[0], inc[1])
         self.last_odometry_ = odo
         if scan is not None:
-            self._match_old_hits(scan)
+            c = self._match_old_hits(scan)
+            if c is not None:
+                # the correction, relative to the pose, applies to the map pose and the odometry alike
+                self.map_pose_ = compose(self.map_pose_, c)
+                self.last_odometry_ = compose(odo, c)
+                self.odo_fix_ = compose(self.last_odometry_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
         ep = self.episodic
         match = -1
         if ep is not None and ep.n_nodes and lp.loop_closure:
@@ -358,7 +374,7 @@ class Memory:
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 
-    def _match_old_hits(self, scan: np.ndarray) -> None:
+    def _match_old_hits(self, scan: np.ndarray) -> np.ndarray | None:
         """Mapping: where the scan sees ground that frames long ago hit (the laser's hits more than
         `map_match_age` frames old), correct the dead-reckoned pose by matching the scan against
         them. A corridor revisited the other way shares no view with its first pass, but its walls
@@ -369,10 +385,10 @@ class Memory:
         lp, g = self.params.localizer, self.field_
         before = self.n_frames_ - lp.map_match_age
         if g is None or not lp.map_match or before <= 0 or not g.ready:
-            return
+            return None
         pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.map_match_beams)
         if pts is None or pts.shape[0] < lp.map_match_beams // 2:
-            return
+            return None
         grid = _correction_grid()
         base = self.map_pose_
         poses = np.column_stack((base[0] + grid[:, 0], base[1] + grid[:, 1], base[2] + grid[:, 2]))
@@ -381,7 +397,7 @@ class Memory:
         best = int(np.argmax(ll))
         near = g.distance_share(poses[best], pts, 2.0 * lp.field_sigma_m, before)
         if near < lp.map_match_overlap:
-            return
+            return None
         logp = (lp.map_match_weight * ll - 0.5 * (grid[:, 0] ** 2 + grid[:, 1] ** 2) / lp.map_match_prior_m**2
                 - 0.5 * grid[:, 2] ** 2 / lp.map_match_prior_rad**2)
         w = np.exp(logp - logp.max())
@@ -390,8 +406,10 @@ class Memory:
         # one frame moves the pose a little at most: drift is slow, a wrong match must not throw it
         d[:2] *= min(1.0, lp.map_match_step_m / max(math.hypot(d[0], d[1]), 1e-12))
         d[2] = max(-lp.map_match_step_rad, min(lp.map_match_step_rad, d[2]))
-        self.map_pose_ = np.array([base[0] + d[0], base[1] + d[1], wrap_angle(float(base[2] + d[2]))])
         self.n_hit_matches_ += 1
+        # as a motion in the robot's frame at the pose
+        c, s_ = math.cos(base[2]), math.sin(base[2])
+        return np.array([c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1], d[2]])
 
     def _track(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """One frame of the belief: predict by the odometry increment, correct by appearance (and

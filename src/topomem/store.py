@@ -67,10 +67,13 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     larr, lmeta = memory.localizer_.get_state()
     meta["localizer"] = lmeta
     meta["closures"] = memory.n_closures_
+    if memory.n_hit_matches_:  # absent from maps that never matched old laser hits
+        meta["hit_matches"] = memory.n_hit_matches_
     meta["mapping"] = {"pose": memory.map_pose_.tolist(), "streak": memory.streak_,
                        "streak_last": None if memory.streak_last_ is None
                        else [memory.streak_last_[0], memory.streak_last_[1].tolist()],
                        "since_match_m": memory.since_match_m_,
+                       "odometry_fix": None if memory.odo_fix_ is None else memory.odo_fix_.tolist(),
                        "last_vouched": None if memory.last_vouched_ is None
                        else [memory.last_vouched_[0], memory.last_vouched_[1].tolist(), memory.last_vouched_[2]]}
     if memory.scan_ is not None and memory.scan_.pose_ is not None:
@@ -394,12 +397,17 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             if "localizer/hits" in loc and mem.field_ is not None:
                 mem.field_.set_state(loc["localizer/hits"])
             mem.n_closures_ = int(meta["closures"])
+            mem.n_hit_matches_ = int(meta.get("hit_matches", 0))
             mp = meta["mapping"]
             mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)
             mem.streak_ = int(mp["streak"])
             sl = mp["streak_last"]
             mem.streak_last_ = None if sl is None else (int(sl[0]), np.array(sl[1], dtype=float).reshape(2))
             mem.since_match_m_ = float(mp["since_match_m"])
+            fix = mp.get("odometry_fix")  # absent from maps before old laser hits corrected the odometry
+            mem.odo_fix_ = None if fix is None else np.array(fix, dtype=float).reshape(3)
+            if mem.odo_fix_ is not None and not np.all(np.isfinite(mem.odo_fix_)):
+                raise ValueError("the odometry correction is not finite")
             lv = mp["last_vouched"]
             # (maps from before the entry heading was kept: the robot entered facing the place's way)
             mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3),
