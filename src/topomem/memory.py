@@ -111,6 +111,8 @@ class Memory:
         self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
         self.odo_fix_: np.ndarray | None = None  # their correction of the odometry: fixed = fix o odometry
         self.raw_odometry_: np.ndarray | None = None  # the last frame's odometry before the fix
+        self.scan_revisits_seen_ = 0  # the scan odometry's revisit count, and the frame it last grew
+        self.scan_revisit_frame_ = -(1 << 30)
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
         # recognized an old place (slot and position of the last), metres since the last match
         self.map_pose_ = np.zeros(3)
@@ -274,6 +276,7 @@ class Memory:
         self.start_ = "odometry"
         if self.scan_ is not None:
             self.scan_.reset()
+            self.scan_revisits_seen_ = self.scan_.revisits_
 
     def relocalize(self, pose=None) -> None:
         """Restart the belief over the robot's pose. With `pose` (x, y, heading in the map frame)
@@ -321,23 +324,31 @@ class Memory:
             self.map_pose_ = compose(self.map_pose_, inc)
             self.since_match_m_ += math.hypot(inc[0], inc[1])
         self.last_odometry_ = odo
-        if scan is not None:
-            c = self._match_old_hits(scan)
-            if c is not None:
-                # the correction, relative to the pose, applies to the map pose and the odometry alike
-                self.map_pose_ = compose(self.map_pose_, c)
-                self.last_odometry_ = compose(odo, c)
-                self.odo_fix_ = compose(self.last_odometry_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
         ep = self.episodic
         match = -1
+        best_cos = -np.inf
         if ep is not None and ep.n_nodes and lp.loop_closure:
             cos = ep.appearance(f)
             cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
             d2 = ((ep.positions(slice(0, ep.high_)) - self.map_pose_[:2]) ** 2).sum(1)
             cos[d2 > lp.search_m**2] = -np.inf
             j = int(np.argmax(cos))
+            best_cos = float(cos[j])
             if cos[j] >= lp.closure_cos:
                 match = j
+        if self.scan_ is not None and self.scan_.revisits_ != self.scan_revisits_seen_:
+            self.scan_revisits_seen_, self.scan_revisit_frame_ = self.scan_.revisits_, self.n_frames_
+        # the old hits correct where nothing else can: not where the view recognizes an old place
+        # (a loop closes there) nor where the scan odometry has lately re-anchored on a banked scan
+        # (ground driven the same way: measured on the office, matching there too fought both)
+        recent = self.n_frames_ - self.scan_revisit_frame_ < lp.map_match_age
+        if scan is not None and best_cos < lp.closure_cos and not recent:
+            c = self._match_old_hits(scan)
+            if c is not None:
+                # the correction, relative to the pose, applies to the map pose and the odometry alike
+                self.map_pose_ = compose(self.map_pose_, c)
+                self.last_odometry_ = compose(odo, c)
+                self.odo_fix_ = compose(self.last_odometry_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
         if match < 0:
             self.streak_, self.streak_last_ = 0, None
         else:

@@ -418,6 +418,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
                 if not isinstance(meta["scan"], dict):
                     raise ValueError("the scan odometry state is not a mapping")
                 mem.scan_.set_state(meta["scan"])
+                mem.scan_revisits_seen_ = mem.scan_.revisits_
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"its localizer state is damaged: {e}") from None
     fg = meta.get("forget")
