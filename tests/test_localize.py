@@ -290,12 +290,12 @@ def walled(free, blocks=(), res=0.05, extent=(-2.0, 12.0, -2.0, 8.0)):
     return World(occ, res, (x0, y0))
 
 
-def twin_corridors():
+def twin_corridors(deep=False):
     """Corridors A (y = 0) and B (y = 6) that the camera cannot tell apart anywhere; a 0.3 m pier
     every metre on A's south wall and on B's north wall. (Scan odometry needs walls that are not
     all parallel to the motion: in a bare corridor it slips along it.)"""
     piers = ([(x, x + 0.3, -1.0, -0.7) for x in np.arange(1.0, 10.0, 1.0)]
-             + [(x, x + 0.3, 6.7, 7.0) for x in np.arange(1.0, 10.0, 1.0)])
+             + [(x, x + 0.3, 6.4 if deep else 6.7, 7.0) for x in np.arange(1.0, 10.0, 1.0)])
     return walled([(-1.0, 11.0, -1.0, 1.0), (-1.0, 11.0, 5.0, 7.0)], piers)
 
 
@@ -314,9 +314,9 @@ def learned_view(x, y):
     return f
 
 
-def twin_map():
+def twin_map(deep=False):
     """Both corridors driven east and learned from the recorded pose, with their scans."""
-    world = twin_corridors()
+    world = twin_corridors(deep)
     a, b = path([(0, 0), (10, 0)]), path([(0, 6), (10, 6)])
     poses = np.vstack([a, b])
     mem = Memory(seed=0)
@@ -380,7 +380,10 @@ def test_the_laser_tells_corridors_apart_that_the_camera_cannot():
 
 
 def test_a_robot_carried_off_is_lost_and_found_again_by_the_laser():
-    mem, world = twin_map()
+    # corridor B's piers twice as deep: walls that clearly differ (the belief is lost again only
+    # when the scan misses the map by field_lost_m; a change as small as a door must not do it,
+    # test_nav_closed_loop.py::test_blocked_corridor_mid_task_replans_and_arrives)
+    mem, world = twin_map(deep=True)
     # tracked in A from a known start, then carried to B at the same x while the odometry
     # (continuous) says it drove on: the camera sees no change
     a = path([(0.5, 0.0), (4.0, 0.0)])

@@ -10,13 +10,18 @@ The belief is a set of weighted pose hypotheses (particles) in the map frame. Ea
    appearance score), and a hypothesis is as likely as the appearance of the places around it.
    Aliased places (corridors look alike) simply leave several clusters alive; the odometry between
    frames moves them apart until the sequence decides.
+   With a scan and a map that kept the laser's hits (`topomem.scanfield.HitGrid`), each
+   hypothesis is also weighed by how near the map's hits it puts the scan's returns (a likelihood
+   field): the camera may be fooled by an aliased corridor, the walls seldom are.
 3. A share of the hypotheses is re-drawn at the best-looking places when the evidence says the
    belief has lost the robot (the short-term mean likelihood falls below the long-term one, as in
-   augmented MCL), plus a small constant share: this is what relocalizes a kidnapped robot.
+   augmented MCL), plus a small constant share: this is what relocalizes a kidnapped robot. With
+   a scan, the re-drawn poses are weighed by the laser's fit (headings tried at each place).
 
 `estimate` returns the pose of the strongest cluster and its confidence: the share of belief within
-`cluster_m` of it. The estimate is `localized` only when that share is high and the belief has
-seen enough frames since its start.
+`cluster_m` of it. The estimate is `localized` only when that share is high, the belief has
+seen enough frames since its start, and (with a scan) the scan fits the map's hits there; a belief
+whose scan stops fitting is lost again.
 
 The filter's state is a few explicit arrays (`particles_`, `weights_`, the two likelihood averages
 and its RNG), saved with the map. Nothing here reads ground truth.
@@ -69,7 +74,7 @@ class Localizer:
         self.support_ = 1.0  # running appearance support of the estimate
         self.cand_: Candidates | None = None  # the last frame's candidates (not saved: one frame)
         self.laser_ = None  # the last frame's scan end points and the map's field (not saved: one frame)
-        self.fit_est_ = math.nan  # the laser's fit at the last estimate: RMS distance of its end points to the hits (nan: no scan)
+        self.fit_est_ = math.nan  # the laser's fit at the last estimate: RMS distance of its best end points to the hits (nan: no scan)
         self.fit_run_ = math.nan  # its running mean (nan: no scan yet)
 
     # ------------------------------------------------------------ starting
@@ -273,8 +278,12 @@ class Localizer:
         self.fit_est_ = math.nan
         if self.laser_ is not None:
             scan, field = self.laser_
-            self.fit_est_ = math.sqrt(float(field.fit(np.array([[xy[0], xy[1], heading]]), scan, pr.field_sigma_m,
-                                                      pr.field_rand)[1][0]))
+            c, s_ = math.cos(heading), math.sin(heading)
+            d = field.distance(np.column_stack((xy[0] + c * scan[:, 0] - s_ * scan[:, 1],
+                                                xy[1] + s_ * scan[:, 0] + c * scan[:, 1])))
+            # the best field_fit_share of the beams: a door shut since, or a person, is not the map
+            k = max(1, int(round(pr.field_fit_share * d.size)))
+            self.fit_est_ = math.sqrt(float(np.mean(np.partition(d, k - 1)[:k] ** 2)))
             self.fit_run_ = (self.fit_est_ if not math.isfinite(self.fit_run_)
                              else self.fit_run_ + pr.support_rate * (self.fit_est_ - self.fit_run_))
         fits = not (self.laser_ is not None and self.fit_run_ > pr.field_fit_m)

@@ -162,14 +162,15 @@ class LocalizerParams:
     field_res_m: float = 0.05  # the grid's cells
     field_max_m: float = 0.5  # an end point this far or farther from every hit counts as this far
     field_sigma_m: float = 0.05  # how near a hit an end point must fall to agree with the map
-    field_rand: float = 0.0  # share of a beam's likelihood that does not depend on the map (what it never saw)
-    field_weight: float = 3.0  # the scan's weight in the belief, in independent beams (0: the camera alone)
+    field_rand: float = 0.05  # share of a beam's likelihood that does not depend on the map (what it never saw)
+    field_weight: float = 5.0  # the scan's weight in the belief, in independent beams (0: the camera alone)
     field_beams: int = 24  # beams of the scan used per frame
     field_headings: int = 72  # injection: headings tried at each candidate place, weighed by the laser's fit
     field_tracking_poses: int = 64  # (of which this many, drawn at random, while the belief tracks)
     field_jitter_m: float = 0.03  # and the spread of the injected hypotheses around the poses drawn
     field_jitter_rad: float = 0.02
-    field_fit_m: float = 0.04  # localized only while the scan's end points fall this near the map's hits (RMS, running mean)
+    field_fit_m: float = 0.08  # localized only while the scan's end points fall this near the map's hits (RMS, running mean)
+    field_fit_share: float = 1.0  # (the RMS over the nearest this share of them: what the map never saw is not a misfit)
     field_lost_m: float = 0.16  # and lost again (hypotheses redrawn as after an unknown start) beyond this
     map_match: bool = True  # mapping: correct the pose by matching the scan against old laser hits
     map_match_age: int = 150  # hits at least this many frames old (the current stretch is the odometry itself)
@@ -208,7 +209,7 @@ class LocalizerParams:
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
-                     "field_rand", "map_match_rand", "map_match_overlap"):
+                     "field_rand", "map_match_rand", "map_match_overlap", "field_fit_share"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
 
