@@ -10,13 +10,18 @@ The belief is a set of weighted pose hypotheses (particles) in the map frame. Ea
    appearance score), and a hypothesis is as likely as the appearance of the places around it.
    Aliased places (corridors look alike) simply leave several clusters alive; the odometry between
    frames moves them apart until the sequence decides.
+   With a scan and a map that kept the laser's hits (`topomem.scanfield.HitGrid`), each
+   hypothesis is also weighed by how near the map's hits it puts the scan's returns (a likelihood
+   field): the camera may be fooled by an aliased corridor, the walls seldom are.
 3. A share of the hypotheses is re-drawn at the best-looking places when the evidence says the
    belief has lost the robot (the short-term mean likelihood falls below the long-term one, as in
-   augmented MCL), plus a small constant share: this is what relocalizes a kidnapped robot.
+   augmented MCL), plus a small constant share: this is what relocalizes a kidnapped robot. With
+   a scan, the re-drawn poses are weighed by the laser's fit (headings tried at each place).
 
 `estimate` returns the pose of the strongest cluster and its confidence: the share of belief within
-`cluster_m` of it. The estimate is `localized` only when that share is high and the belief has
-seen enough frames since its start.
+`cluster_m` of it. The estimate is `localized` only when that share is high, the belief has
+seen enough frames since its start, and (with a scan) the scan fits the map's hits there; a belief
+whose scan stops fitting is lost again.
 
 The filter's state is a few explicit arrays (`particles_`, `weights_`, the two likelihood averages
 and its RNG), saved with the map. Nothing here reads ground truth.
@@ -50,7 +55,8 @@ class Localizer:
     particles_ : (P, 3) float64, x m, y m, heading rad
     weights_ : (P,) float64, normalized
     w_slow_, w_fast_ : long- and short-term mean likelihood (augmented MCL)
-    frames_ : frames since the belief was (re)started
+    frames_ : corrections applied since the one at the belief's (re)start (each after enough motion)
+    moved_ : distance (m) and turn (rad) driven since the last correction
     """
 
     def __init__(self, params, seed: int = 0):
@@ -62,10 +68,14 @@ class Localizer:
         self.w_slow_ = 0.0
         self.w_fast_ = 0.0
         self.frames_ = 0
+        self.moved_ = np.zeros(2)  # distance, turn since the last correction
         self.lost_ = True  # no start pose yet
         self.pose_ = np.zeros(3)  # the last estimate
         self.support_ = 1.0  # running appearance support of the estimate
         self.cand_: Candidates | None = None  # the last frame's candidates (not saved: one frame)
+        self.laser_ = None  # the last frame's scan end points and the map's field (not saved: one frame)
+        self.fit_est_ = math.nan  # the laser's fit at the last estimate: RMS distance of its best end points to the hits (nan: no scan)
+        self.fit_run_ = math.nan  # its running mean (nan: no scan yet)
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -78,6 +88,8 @@ class Localizer:
         self.weights_.fill(1.0 / n)
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = self.params.settle_frames  # a known start counts as settled
+        self.fit_run_ = math.nan
+        self.moved_ = np.full(2, np.inf)  # the first frame is evidence
         self.support_ = 1.0
         self.lost_ = False
         self.pose_ = np.asarray(pose, dtype=np.float64).copy()
@@ -90,6 +102,8 @@ class Localizer:
         self.weights_.fill(1.0 / n)
         self.w_slow_ = self.w_fast_ = 0.0
         self.frames_ = 0
+        self.moved_ = np.full(2, np.inf)
+        self.fit_run_ = math.nan
         self.lost_ = True
         self.support_ = 0.0
         if len(places_xy) == 0:
@@ -112,14 +126,25 @@ class Localizer:
         s_r = k * (pr.rot_noise * abs(dth) + pr.rot_per_m * dist) + pr.rot_floor_rad
         noise = self.rng_.standard_normal((n, 3))
         compose_increment(self.particles_, dx + s_t * noise[:, 0], dy + s_t * noise[:, 1], dth + s_r * noise[:, 2])
-        self.frames_ += 1
+        self.moved_ += (dist, abs(dth))
 
-    def correct(self, cand: Candidates | None) -> None:
-        """Weigh the hypotheses by the appearance of the places near them, resample, inject."""
+    def correct(self, cand: Candidates | None, scan: np.ndarray | None = None, field=None) -> None:
+        """Weigh the hypotheses by the appearance of the places near them and, with `scan` (the
+        frame's laser returns, (B, 2) in the robot frame) and `field` (the map's `HitGrid`), by how
+        near the map's obstacles each hypothesis puts those returns; resample, inject."""
         pr = self.params
         self.cand_ = cand
+        self.laser_ = (scan, field) if scan is not None and field is not None and pr.field_weight > 0 else None
         if cand is None or len(cand.score) == 0:
             return
+        # A robot that has not moved sees the same view again: evidence already applied, not new
+        # evidence (AMCL's update_min_d / update_min_a). Applying it every frame would let a
+        # stationary robot converge on whichever aliased place looks best.
+        if self.moved_[0] < pr.update_min_m and self.moved_[1] < pr.update_min_rad:
+            return
+        if np.isfinite(self.moved_[0]):  # not the first frame since the start
+            self.frames_ += 1
+        self.moved_[:] = 0.0
         pts = self.particles_
         d2 = ((pts[:, None, :2] - cand.xy[None, :, :]) ** 2).sum(-1)  # (P, K)
         u = np.stack((np.cos(pts[:, 2]), np.sin(pts[:, 2])), 1)
@@ -128,6 +153,8 @@ class Localizer:
         facing = u @ hv.T - np.linalg.norm(hv, axis=1)[None, :]  # <= 0
         k = np.exp(-d2 * (0.5 / pr.place_sigma_m**2) + pr.heading_kappa * facing) * cand.score[None, :]
         like = pr.floor + k.max(axis=1)
+        if scan is not None and field is not None and pr.field_weight > 0:
+            like *= self._laser_likelihood(scan, field)
         mean_like = float(self.weights_ @ like)
         if self.w_slow_ == 0.0:
             self.w_slow_ = self.w_fast_ = mean_like
@@ -145,7 +172,18 @@ class Localizer:
             share = max(share, pr.inject_lost)
         m = int(round(min(share, pr.inject_max) * pr.n_particles))
         if m:
-            self._inject(cand, m)
+            if scan is not None and field is not None and pr.field_weight > 0:
+                self._inject_by_laser(cand, m, scan, field)
+            else:
+                self._inject(cand, m)
+
+    def _laser_likelihood(self, scan: np.ndarray, field, poses: np.ndarray | None = None) -> np.ndarray:
+        """exp(field_weight * the mean over the beams of log p(beam)), p the likelihood field's
+        (HitGrid.fit): the beams of one scan are far from independent, so their mean, not their
+        sum, times a weight of a few beams. Over the particles, or over `poses`."""
+        pr = self.params
+        ll, _ = field.fit(self.particles_ if poses is None else poses, scan, pr.field_sigma_m, pr.field_rand)
+        return np.exp(pr.field_weight * ll)
 
     def _resample(self) -> None:
         """Systematic resampling: one uniform draw, P evenly spaced pointers."""
@@ -171,6 +209,33 @@ class Localizer:
         self.particles_[slots, 2] = wrap_angle(heading)
         # an injected hypothesis starts below the mean weight, far below it while the belief
         # tracks the robot: only a sequence of frames can make it win
+        iw = pr.inject_weight if self.lost_ else pr.inject_weight_tracking
+        self.weights_[slots] = iw / pr.n_particles
+        self.weights_ /= self.weights_.sum()
+
+    def _inject_by_laser(self, cand: Candidates, m: int, scan: np.ndarray, field) -> None:
+        """Replace the m weakest hypotheses by poses drawn from the sensors themselves (the dual
+        proposal of Mixture MCL): at every candidate place, `field_headings` headings (a grid
+        turned by a random offset each frame) at a jittered position, each as likely as the place
+        looks times the agreement of the heading with the place's view times the laser's fit there
+        (while the belief tracks, `field_tracking_poses` of them drawn at random).
+        The camera says where, the laser says which way and exactly where."""
+        pr = self.params
+        k, h = len(cand.score), pr.field_headings
+        # the whole grid while lost; while tracking (a few hypotheses a frame, kept for a recovery)
+        # a random share of it
+        idx = np.arange(k * h) if self.lost_ else self.rng_.integers(0, k * h, min(k * h, pr.field_tracking_poses))
+        place, j = idx // h, idx % h
+        th = self.rng_.uniform(0.0, 2 * math.pi / h) + (2 * math.pi / h) * j
+        xy = cand.xy[place] + pr.inject_sigma_m * self.rng_.standard_normal((idx.size, 2))
+        poses = np.column_stack((xy, th))
+        hv = cand.heading[place]
+        facing = np.cos(th) * hv[:, 0] + np.sin(th) * hv[:, 1] - np.linalg.norm(hv, axis=1)
+        like = cand.score[place] * np.exp(pr.heading_kappa * facing) * self._laser_likelihood(scan, field, poses)
+        pick = self.rng_.choice(like.size, size=m, p=like / like.sum())
+        slots = np.argpartition(self.weights_, m - 1)[:m] if m < pr.n_particles else np.arange(m)
+        self.particles_[slots, :2] = poses[pick, :2] + pr.field_jitter_m * self.rng_.standard_normal((m, 2))
+        self.particles_[slots, 2] = wrap_angle(poses[pick, 2] + pr.field_jitter_rad * self.rng_.standard_normal(m))
         iw = pr.inject_weight if self.lost_ else pr.inject_weight_tracking
         self.weights_[slots] = iw / pr.n_particles
         self.weights_ /= self.weights_.sum()
@@ -208,11 +273,28 @@ class Localizer:
             # relative to the best-looking place anywhere: light and season dim every score alike
             support = float(cand.score[near].max() / cand.score.max()) if near.any() else 0.0
         self.support_ += pr.support_rate * (support - self.support_)
+        # does the laser, seen from the estimate, fall on the map's hits? (RMS distance, running
+        # mean): the camera may be fooled by an aliased corridor, the walls seldom are
+        self.fit_est_ = math.nan
+        if self.laser_ is not None:
+            scan, field = self.laser_
+            c, s_ = math.cos(heading), math.sin(heading)
+            d = field.distance(np.column_stack((xy[0] + c * scan[:, 0] - s_ * scan[:, 1],
+                                                xy[1] + s_ * scan[:, 0] + c * scan[:, 1])))
+            # the best field_fit_share of the beams: a door shut since, or a person, is not the map
+            k = max(1, int(round(pr.field_fit_share * d.size)))
+            self.fit_est_ = math.sqrt(float(np.mean(np.partition(d, k - 1)[:k] ** 2)))
+            self.fit_run_ = (self.fit_est_ if not math.isfinite(self.fit_run_)
+                             else self.fit_run_ + pr.support_rate * (self.fit_est_ - self.fit_run_))
+        fits = not (self.laser_ is not None and self.fit_run_ > pr.field_fit_m)
         localized = (confidence >= pr.confident and self.frames_ >= pr.settle_frames
-                     and self.support_ >= pr.support_min)
+                     and self.support_ >= pr.support_min and fits)
         if localized:
-            # only a kidnapped start is lost: a belief that spreads while it tracks stays cautious
             self.lost_ = False
+        elif self.laser_ is not None and self.fit_run_ > pr.field_lost_m:
+            # the walls are not where the belief says: it has lost the robot (a kidnapped robot,
+            # or a wrong lock), so the next frames redraw hypotheses as after an unknown start
+            self.lost_ = True
         self.pose_ = np.array([xy[0], xy[1], heading])
         return self.pose_.copy(), confidence, bool(localized)
 
@@ -220,7 +302,8 @@ class Localizer:
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
         arrays = {"particles": self.particles_.copy(), "weights": self.weights_.copy(), "pose": self.pose_.copy()}
         meta = {"w_slow": self.w_slow_, "w_fast": self.w_fast_, "frames": self.frames_, "lost": self.lost_,
-                "support": self.support_,
+                "moved": [float(v) if math.isfinite(v) else None for v in self.moved_],
+                "support": self.support_, "fit": self.fit_run_ if math.isfinite(self.fit_run_) else None,
                 "rng": self.rng_.bit_generator.state}
         return arrays, meta
 
@@ -234,4 +317,7 @@ class Localizer:
         self.w_slow_, self.w_fast_ = float(meta["w_slow"]), float(meta["w_fast"])
         self.frames_, self.lost_ = int(meta["frames"]), bool(meta["lost"])
         self.support_ = float(meta["support"])
+        self.fit_run_ = math.nan if meta.get("fit") is None else float(meta["fit"])
+        moved = meta.get("moved")  # absent from maps saved before the motion gate: the next frame corrects
+        self.moved_ = np.array([np.inf if v is None else float(v) for v in moved]) if moved else np.full(2, np.inf)
         self.rng_.bit_generator.state = meta["rng"]

@@ -15,6 +15,7 @@ from .episodic import EpisodicLayer
 from .geometry import compose, relative_pose, wrap_angle
 from .labels import LabelSet
 from .localize import Candidates, Localizer
+from .scanfield import HitGrid, scan_points
 from .params import MemoryParams
 from .posegraph import PlaceGraph
 from .scanmatch import scan_odometry
@@ -66,6 +67,15 @@ def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) 
     return proper & (~col | box)
 
 
+def _correction_grid(step_m: float = 0.04, reach_m: float = 0.2, step_rad: float = 0.02,
+                     reach_rad: float = 0.08) -> np.ndarray:
+    """The small pose corrections (dx, dy, dtheta) a scan is matched over, (N, 3)."""
+    xy = np.arange(-reach_m, reach_m + 1e-9, step_m)
+    th = np.arange(-reach_rad, reach_rad + 1e-9, step_rad)
+    X, Y, T = np.meshgrid(xy, xy, th, indexing="ij")
+    return np.column_stack((X.ravel(), Y.ravel(), T.ravel()))
+
+
 class Memory:
     """Lifelong topological memory of places (EPMN) and labelled regions (SMN).
 
@@ -99,7 +109,15 @@ class Memory:
         self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
         # the wheel odometry corrected by laser scan matching, where frames bring scans
         self.scan_ = scan_odometry(params.localizer)
+        # the laser's hits at the poses the memory learned its frames at: the localizer's field
+        lp = params.localizer
+        self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
         self.n_closures_ = 0
+        self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
+        self.odo_fix_: np.ndarray | None = None  # their correction of the odometry: fixed = fix o odometry
+        self.raw_odometry_: np.ndarray | None = None  # the last frame's odometry before the fix
+        self.scan_revisits_seen_ = 0  # the scan odometry's revisit count, and the frame it last grew
+        self.scan_revisit_frame_ = -(1 << 30)
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
         # recognized an old place (slot and position of the last), metres since the last match
         self.map_pose_ = np.zeros(3)
@@ -192,7 +210,9 @@ class Memory:
         recognize a known place, and corrects the places since the last confident match.
         `laser` (the frame's scan ranges, metres, beams evenly spaced over
         `LocalizerParams.laser_fov_deg`) first corrects the odometry by scan matching
-        (topomem.scanmatch); it is not used without `odometry=True`."""
+        (topomem.scanmatch) with `odometry=True`; with or without it, its returns join the map's
+        grid of laser hits at the pose the frame is learned at (topomem.scanfield), which the
+        localizer weighs its hypotheses by."""
         f, p = self._check_frame(features, position, heading, time)
         if odometry and heading is None:
             raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
@@ -201,6 +221,10 @@ class Memory:
         scan = check_laser(laser)
         if odometry:
             p, heading = self._scan_corrected(p, heading, scan)
+            self.raw_odometry_ = np.array([p[0], p[1], float(heading)])
+            if self.odo_fix_ is not None:  # the old laser hits' corrections so far (_match_old_hits)
+                q = compose(self.odo_fix_, (p[0], p[1], float(heading)))
+                p, heading = q[:2], float(q[2])
         if self.episodic is None:
             self._build(f.size)
         ep, sm = self.episodic, self.semantic
@@ -212,12 +236,18 @@ class Memory:
         t = self._frame_time(time)
         h = self._frame_heading(p, heading)
         if odometry:
-            pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]))
+            pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]), scan)
+            # a correction by old laser hits moved the odometry too (so that the pose graph's links,
+            # which are odometry, agree with where the places are learned)
+            p, h = self.last_odometry_[:2].copy(), float(self.last_odometry_[2])
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
         res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, z and the position are checked above
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
+        if scan is not None and self.field_ is not None:
+            lp = self.params.localizer
+            self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
         if odometry and self.params.localizer.loop_closure:
@@ -251,7 +281,7 @@ class Memory:
             if heading is None:
                 raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
             p, heading = self._scan_corrected(p, heading, scan)
-            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]))
+            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]), scan)
         else:
             pose, conf, ok = np.array([p[0], p[1], 0.0 if heading is None else float(heading)]), 1.0, True
         ep, sm = self.episodic, self.semantic
@@ -271,9 +301,11 @@ class Memory:
         self.last_time_ = None
         self.last_odometry_ = None
         self.last_vouched_ = None
+        self.odo_fix_ = None  # a new run's odometry: the old corrections do not apply
         self.start_ = "odometry"
         if self.scan_ is not None:
             self.scan_.reset()
+            self.scan_revisits_seen_ = self.scan_.revisits_
 
     def relocalize(self, pose=None) -> None:
         """Restart the belief over the robot's pose. With `pose` (x, y, heading in the map frame)
@@ -288,6 +320,7 @@ class Memory:
             self.start_ = "unknown"
         self.last_odometry_ = None
         self.last_vouched_ = None
+        self.odo_fix_ = None
         if self.scan_ is not None:
             self.scan_.reset()
         if self.episodic is not None:
@@ -302,7 +335,7 @@ class Memory:
         q = self.scan_.update((p[0], p[1], float(heading)), scan)
         return q[:2], float(q[2])
 
-    def _dead_reckon(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    def _dead_reckon(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """Mapping from odometry: the map-frame pose is the last one moved by the odometry
         increment, and snaps to an old place when `closure_frames` frames in a row recognize old
         places near it (cosine >= closure_cos, within search_m, each the same place as the last,
@@ -322,14 +355,29 @@ class Memory:
         self.last_odometry_ = odo
         ep = self.episodic
         match = -1
+        best_cos = -np.inf
         if ep is not None and ep.n_nodes and lp.loop_closure:
             cos = ep.appearance(f)
             cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
             d2 = ((ep.positions(slice(0, ep.high_)) - self.map_pose_[:2]) ** 2).sum(1)
             cos[d2 > lp.search_m**2] = -np.inf
             j = int(np.argmax(cos))
+            best_cos = float(cos[j])
             if cos[j] >= lp.closure_cos:
                 match = j
+        if self.scan_ is not None and self.scan_.revisits_ != self.scan_revisits_seen_:
+            self.scan_revisits_seen_, self.scan_revisit_frame_ = self.scan_.revisits_, self.n_frames_
+        # the old hits correct where nothing else can: not where the view recognizes an old place
+        # (a loop closes there) nor where the scan odometry has lately re-anchored on a banked scan
+        # (ground driven the same way: measured on the office, matching there too fought both)
+        recent = self.n_frames_ - self.scan_revisit_frame_ < lp.map_match_age
+        if scan is not None and best_cos < lp.closure_cos and not recent:
+            c = self._match_old_hits(scan)
+            if c is not None:
+                # the correction, relative to the pose, applies to the map pose and the odometry alike
+                self.map_pose_ = compose(self.map_pose_, c)
+                self.last_odometry_ = compose(odo, c)
+                self.odo_fix_ = compose(self.last_odometry_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
         if match < 0:
             self.streak_, self.streak_last_ = 0, None
         else:
@@ -371,8 +419,46 @@ class Memory:
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 
-    def _track(self, f: np.ndarray, odo: np.ndarray) -> tuple[np.ndarray, float, bool]:
-        """One frame of the belief: predict by the odometry increment, correct by appearance."""
+    def _match_old_hits(self, scan: np.ndarray) -> np.ndarray | None:
+        """Mapping: where the scan sees ground that frames long ago hit (the laser's hits more than
+        `map_match_age` frames old), correct the dead-reckoned pose by matching the scan against
+        them. A corridor revisited the other way shares no view with its first pass, but its walls
+        are the same walls. The correction is the mean of a posterior over a grid of small
+        corrections: the scan's fit to the old hits (the likelihood field, weight
+        `map_match_weight`) times a Gaussian prior around no correction, so a direction the walls
+        leave free (along a corridor) stays where the odometry put it."""
+        lp, g = self.params.localizer, self.field_
+        before = self.n_frames_ - lp.map_match_age
+        if g is None or not lp.map_match or before <= 0 or not g.ready:
+            return None
+        pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.map_match_beams)
+        if pts is None or pts.shape[0] < lp.map_match_beams // 2:
+            return None
+        grid = _correction_grid()
+        base = self.map_pose_
+        poses = np.column_stack((base[0] + grid[:, 0], base[1] + grid[:, 1], base[2] + grid[:, 2]))
+        ll, _ = g.fit(poses, pts, lp.field_sigma_m, lp.map_match_rand, before)
+        # the share of the scan that old hits explain at all: new ground is no evidence
+        best = int(np.argmax(ll))
+        near = g.distance_share(poses[best], pts, 2.0 * lp.field_sigma_m, before)
+        if near < lp.map_match_overlap:
+            return None
+        logp = (lp.map_match_weight * ll - 0.5 * (grid[:, 0] ** 2 + grid[:, 1] ** 2) / lp.map_match_prior_m**2
+                - 0.5 * grid[:, 2] ** 2 / lp.map_match_prior_rad**2)
+        w = np.exp(logp - logp.max())
+        w /= w.sum()
+        d = w @ grid
+        # one frame moves the pose a little at most: drift is slow, a wrong match must not throw it
+        d[:2] *= min(1.0, lp.map_match_step_m / max(math.hypot(d[0], d[1]), 1e-12))
+        d[2] = max(-lp.map_match_step_rad, min(lp.map_match_step_rad, d[2]))
+        self.n_hit_matches_ += 1
+        # as a motion in the robot's frame at the pose
+        c, s_ = math.cos(base[2]), math.sin(base[2])
+        return np.array([c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1], d[2]])
+
+    def _track(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
+        """One frame of the belief: predict by the odometry increment, correct by appearance (and
+        by the laser's fit to the map's hits where the frame has a scan and the map has hits)."""
         loc = self.localizer_
         if self.last_odometry_ is None:
             if isinstance(self.start_, str) and self.start_ == "unknown":
@@ -383,8 +469,19 @@ class Memory:
         else:
             loc.predict(relative_pose(self.last_odometry_, odo), self.scan_ is not None and self.scan_.scanned)
         self.last_odometry_ = odo
-        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_))
+        pts = field = None
+        if scan is not None and self.field_ is not None and self.field_.ready:
+            lp = self.params.localizer
+            pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.field_beams)
+            field = self.field_
+        extra = self.params.localizer.lost_candidates if (loc.lost_ and pts is not None) else 0
+        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_, extra), pts, field)
         return loc.estimate()
+
+    def _beam_angles(self, n: int) -> np.ndarray:
+        """The bearings of a scan's n beams, evenly spaced over `laser_fov_deg` from -fov/2."""
+        fov = math.radians(self.params.localizer.laser_fov_deg)
+        return -fov / 2 + fov * np.arange(n) / n
 
     def _close_loops(self, f: np.ndarray, prev: int, winner: int, inserted: bool, pose: np.ndarray,
                      odo: np.ndarray) -> None:
@@ -441,10 +538,12 @@ class Memory:
             v = ep.view_[slots]
             ep.view_[slots] = np.column_stack((c * v[:, 0] - s_ * v[:, 1], s_ * v[:, 0] + c * v[:, 1]))
 
-    def _candidates(self, f: np.ndarray, near: np.ndarray | None) -> Candidates | None:
+    def _candidates(self, f: np.ndarray, near: np.ndarray | None, extra: int = 0) -> Candidates | None:
         """The places that look most like this frame, and the places nearest the last estimate
         `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
-        even when aliased places elsewhere look better)."""
+        even when aliased places elsewhere look better), and `extra` places drawn at random (a lost
+        robot with a laser: the laser can tell a place that looks only fair, and the camera alone
+        would never propose it)."""
         ep = self.episodic
         if ep is None or ep.n_nodes == 0:
             return None
@@ -457,6 +556,9 @@ class Memory:
             d2[~np.isfinite(cos)] = np.inf
             m = min(lp.local_candidates, d2.size)
             top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
+        if extra:
+            live = np.flatnonzero(np.isfinite(cos))
+            top = np.union1d(top, self.localizer_.rng_.choice(live, size=min(extra, live.size), replace=False))
         top = top[np.isfinite(cos[top])]
         if top.size == 0:
             return None

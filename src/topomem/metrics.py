@@ -228,13 +228,13 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             t1 = time.perf_counter()
             pos, heading = _inputs(fr, use_odometry)
             t2 = time.perf_counter()
+            # the laser always goes in: it corrects odometry, and its hits are the localizer's field
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry,
-                              laser=fr.laser if use_odometry else None)
+                              laser=fr.laser)
             t3 = time.perf_counter()
             out.memory_ms.add(1e3 * (t3 - t2))
             out.ms_per_frame.add(1e3 * (t3 - t1 + t_sense))
-            out.records.append(dataclasses.replace(fr, image=None, laser=fr.laser if use_odometry else None,
-                                                   features=fv))
+            out.records.append(dataclasses.replace(fr, image=None, features=fv))
             out.won(est.episodic_node, fr.pose[:2])
             ne, ns = mem.episodic.n_nodes, mem.semantic.n_nodes
             out.nodes_over_time.add(ne, ns)
