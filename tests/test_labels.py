@@ -42,13 +42,18 @@ def test_place_label_answers_what_room_and_region_label_stays_the_smn():
     assert ok_place > ok_region and ok_place / n >= 0.95, (ok_place / n, ok_region / n)
 
 
-def test_a_place_without_labelled_frames_takes_its_regions_label():
+def kitchen_then_hall():
+    """A 3 m corridor, its first half labelled kitchen and the rest hall; the estimate at 2.5 m."""
     mem = Memory(seed=0)
     xs = np.arange(0.0, 3.0, 0.06)
     for i, x in enumerate(xs):
         mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="kitchen" if x < 1.5 else "hall", time=0.2 * i)
     mem.reset_context()
-    est = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    return mem, mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+
+
+def test_a_place_without_labelled_frames_takes_its_regions_label():
+    mem, est = kitchen_then_hall()
     assert est.label == "hall"
     # the same place, as if none of the frames it won had been labelled (no label counts)
     mem.episodic.labels_[mem.episodic.slot(est.episodic_node)] = 0.0
@@ -83,12 +88,7 @@ def test_a_room_put_to_a_new_use_is_relearned_by_its_places():
 
 
 def test_a_place_split_between_two_names_defers_to_its_region():
-    mem = Memory(seed=0)
-    xs = np.arange(0.0, 3.0, 0.06)
-    for i, x in enumerate(xs):
-        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="kitchen" if x < 1.5 else "hall", time=0.2 * i)
-    mem.reset_context()
-    est = mem.localize(view(2.5, 0.0), (2.5, 0.0), heading=0.0)
+    mem, est = kitchen_then_hall()
     ep = mem.episodic
     slot = ep.slot(est.episodic_node)
     k, h = mem.labels_.index("kitchen"), mem.labels_.index("hall")

@@ -18,6 +18,17 @@ def view(x):
     return np.cos(_W * x + _B)
 
 
+def mapped_corridor(params):
+    """A 6 m corridor mapped with the recorded pose, the context reset; (memory, time after it)."""
+    mem = Memory(params, seed=0)
+    t = 0.0
+    for x in np.arange(0.0, 6.0, 0.05):
+        mem.observe(view(x), (x, 0.0), heading=0.0, time=t)
+        t += 0.2
+    mem.reset_context()
+    return mem, t
+
+
 def drive_past_a_place_that_keeps_looking_the_same(repin_m):
     """A corridor mapped with the recorded pose, then the robot comes back on odometry to the
     place at x = 3 and drives on 0.6 m while every frame still looks like that place (as at the end
@@ -25,12 +36,7 @@ def drive_past_a_place_that_keeps_looking_the_same(repin_m):
     estimates of the last drive and the odometry x of each of its frames."""
     p = MemoryParams()
     p = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, repin_m=repin_m))
-    mem = Memory(p, seed=0)
-    t = 0.0
-    for x in np.arange(0.0, 6.0, 0.05):
-        mem.observe(view(x), (x, 0.0), heading=0.0, time=t)
-        t += 0.2
-    mem.reset_context()
+    mem, t = mapped_corridor(p)
     # on odometry (the map frame's own, no drift): the views of x = 2.9 .. 3.0, then the view of
     # x = 3.0 while the robot drives on to x = 3.6
     xs = np.arange(2.9, 3.6001, 0.05)
@@ -61,20 +67,11 @@ def test_the_pin_survives_save_and_load(tmp_path):
     p = MemoryParams()
     frames = [(x, min(x, 3.0)) for x in np.arange(2.9, 3.6001, 0.05)]
 
-    def mapped():
-        mem = Memory(p, seed=0)
-        t = 0.0
-        for x in np.arange(0.0, 6.0, 0.05):
-            mem.observe(view(x), (x, 0.0), heading=0.0, time=t)
-            t += 0.2
-        mem.reset_context()
-        return mem, t
-
-    a, t = mapped()
+    a, t = mapped_corridor(p)
     out_a = []
     for k, (x, v) in enumerate(frames):
         out_a.append(a.observe(view(v), (x, 0.0), heading=0.0, time=t + 0.2 * k, odometry=True).pose)
-    b, t = mapped()
+    b, t = mapped_corridor(p)
     out_b = []
     for k, (x, v) in enumerate(frames):
         if k == 5:
