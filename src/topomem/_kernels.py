@@ -115,6 +115,16 @@ def _block_bound(box, b, q, hi_cols, alpha, c_in):
 
 
 @njit(cache=True)
+def _rank(j, t, best, second, t_best, t_second):
+    """Row j of energy t into the best two so far (strict <: the lowest slot on ties)."""
+    if t < t_best:
+        return j, best, t, t_best
+    if t < t_second:
+        return best, j, t_best, t
+    return best, second, t_best, t_second
+
+
+@njit(cache=True)
 def _select(n, alive, tarr, skip, use_skip):
     """Winner and second by T over rows [0, n) in ascending order (strict <: the lowest slot on
     ties), rows of skipped blocks left out when `use_skip`."""
@@ -125,16 +135,17 @@ def _select(n, alive, tarr, skip, use_skip):
     for j in range(n):
         if not alive[j] or (use_skip and skip[j >> 2]):
             continue
-        t = tarr[j]
-        if t < t_best:
-            second = best
-            t_second = t_best
-            best = j
-            t_best = t
-        elif t < t_second:
-            second = j
-            t_second = t
+        best, second, t_best, t_second = _rank(j, tarr[j], best, second, t_best, t_second)
     return best, second, t_best, t_second
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t):
+    """T_j (`_energy`), and K_j(t) written over K_j(t-1), which no other row reads: exp(-T_j), or
+    0.0 from `zero_t` on."""
+    t = _energy(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+    kernel[j] = np.exp(-t) if t < zero_t else 0.0
+    return t
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -173,16 +184,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             if not alive[j]:
                 kernel[j] = 0.0
                 continue
-            t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
-            kernel[j] = np.exp(-t) if t < zero_t else 0.0
-            if t < t_best:
-                second = best
-                t_second = t_best
-                best = j
-                t_best = t
-            elif t < t_second:
-                second = j
-                t_second = t
+            t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
+            best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
         if best >= 0:  # the winner's K is its activity: exact, however small
             kernel[best] = np.exp(-t_best)
         return best, second, t_best, n
@@ -207,18 +210,9 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             if not alive[j]:
                 kernel[j] = 0.0
             else:
-                t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
+                t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
                 tarr[j] = t
-                # K(t-1) of this row is read above and of no other row: written now
-                kernel[j] = np.exp(-t) if t < zero_t else 0.0
-                if t < t_best:
-                    second = best
-                    t_second = t_best
-                    best = j
-                    t_best = t
-                elif t < t_second:
-                    second = j
-                    t_second = t
+                best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
     if min_skip < np.inf and (second < 0 or t_second >= min_skip):
         # the nodes below the bound do not settle the best two: compute the rest too
         for b in range(nb):
@@ -226,9 +220,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 _dot_block(low, qlow, b, n, zero, scratch)
                 for j in range(4 * b, min(4 * b + 4, n)):
                     if alive[j]:
-                        t = _energy(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
-                        tarr[j] = t
-                        kernel[j] = np.exp(-t) if t < zero_t else 0.0
+                        tarr[j] = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
                     else:
                         kernel[j] = 0.0
                 rows += min(4 * b + 4, n) - 4 * b
