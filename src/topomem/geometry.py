@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,16 @@ def wrap_angle(a):
     if isinstance(a, (float, int)):
         return (a + math.pi) % (2.0 * math.pi) - math.pi
     return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@lru_cache(maxsize=16)
+def beam_angles(n: int, fov_deg: float) -> np.ndarray:
+    """The bearings (rad) of a scan's n beams, evenly spaced over fov_deg from -fov/2 (read-only,
+    shared between calls)."""
+    fov = math.radians(fov_deg)
+    a = -fov / 2 + fov * np.arange(n) / n
+    a.flags.writeable = False
+    return a
 
 
 def relative_pose(a, b) -> np.ndarray:

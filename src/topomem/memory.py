@@ -12,7 +12,7 @@ import numpy as np
 from .checks import MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
 from . import threads
 from .episodic import EpisodicLayer
-from .geometry import compose, relative_pose, wrap_angle
+from .geometry import beam_angles, compose, relative_pose, wrap_angle
 from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .scanfield import HitGrid, scan_points
@@ -74,6 +74,9 @@ def _correction_grid(step_m: float = 0.04, reach_m: float = 0.2, step_rad: float
     th = np.arange(-reach_rad, reach_rad + 1e-9, step_rad)
     X, Y, T = np.meshgrid(xy, xy, th, indexing="ij")
     return np.column_stack((X.ravel(), Y.ravel(), T.ravel()))
+
+
+_CORRECTIONS = _correction_grid()  # the grid _match_old_hits scores, made once
 
 
 class Memory:
@@ -434,7 +437,7 @@ class Memory:
         pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.map_match_beams)
         if pts is None or pts.shape[0] < lp.map_match_beams // 2:
             return None
-        grid = _correction_grid()
+        grid = _CORRECTIONS
         base = self.map_pose_
         poses = np.column_stack((base[0] + grid[:, 0], base[1] + grid[:, 1], base[2] + grid[:, 2]))
         ll, _ = g.fit(poses, pts, lp.field_sigma_m, lp.map_match_rand, before)
@@ -479,9 +482,8 @@ class Memory:
         return loc.estimate()
 
     def _beam_angles(self, n: int) -> np.ndarray:
-        """The bearings of a scan's n beams, evenly spaced over `laser_fov_deg` from -fov/2."""
-        fov = math.radians(self.params.localizer.laser_fov_deg)
-        return -fov / 2 + fov * np.arange(n) / n
+        """The bearings of a scan's n beams over `laser_fov_deg` (geometry.beam_angles)."""
+        return beam_angles(n, self.params.localizer.laser_fov_deg)
 
     def _close_loops(self, f: np.ndarray, prev: int, winner: int, inserted: bool, pose: np.ndarray,
                      odo: np.ndarray) -> None:

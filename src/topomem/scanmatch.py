@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .geometry import compose, relative_pose, wrap_angle
+from .geometry import beam_angles, compose, relative_pose, wrap_angle
 
 
 @njit(cache=True)
@@ -292,15 +292,11 @@ class ScanOdometry:
         if kr is not None:
             self._keyframe(kr, kp)
 
-    def _angles(self, n: int) -> np.ndarray:
-        fov = math.radians(self.fov_deg)
-        return -fov / 2 + fov * np.arange(n) / n
-
     def _keyframe(self, ranges: np.ndarray, pose: np.ndarray) -> bool:
         n = ranges.shape[0]
         if n != self._n_beams:
             self._n_beams = n
-            self._ang = self._angles(n)
+            self._ang = beam_angles(n, self.fov_deg)
             self._cx, self._cy, self._cok = np.empty(n), np.empty(n), np.empty(n, np.bool_)
             # banked scans of another beam count cannot be matched against these
             self._bank_poses, self._bank_frames, self._bank = np.empty((0, 3)), np.empty(0, dtype=np.int64), []
