@@ -97,18 +97,24 @@ def rectangle(n_side=40, w=4.0, h=2.0):
             yield p, math.atan2(y1 - y0, x1 - x0)
 
 
-def test_wall_met_blocks_the_link_and_the_planner_goes_around(tmp_path):
-    """Two laps of a rectangle; the robot then stands on the bottom side facing east and meets a
-    wall between two places: the link between them is blocked (and stays blocked through a
-    save/load), and a plan between them goes the other way round."""
+def rectangle_and_a_bottom_link(laps: int):
+    """The rectangle learned `laps` times (narrow wall band); (memory, a, b): two neighbouring
+    places on its bottom side between x = 1 and 3 m, a west of b."""
     mem = Memory(forgetting(wall_band_m=0.02))
-    for _ in range(2):
+    for _ in range(laps):
         for p, h in rectangle():
             mem.observe(view(p), p, heading=h)
     ids, xy = mem.place_ids(), mem.place_positions()
     bottom = np.flatnonzero((np.abs(xy[:, 1]) < 0.05) & (xy[:, 0] > 1.0) & (xy[:, 0] < 3.0))
     bottom = bottom[np.argsort(xy[bottom, 0])]
-    a, b = int(ids[bottom[2]]), int(ids[bottom[3]])
+    return mem, int(ids[bottom[2]]), int(ids[bottom[3]])
+
+
+def test_wall_met_blocks_the_link_and_the_planner_goes_around(tmp_path):
+    """Two laps of a rectangle; the robot then stands on the bottom side facing east and meets a
+    wall between two places: the link between them is blocked (and stays blocked through a
+    save/load), and a plan between them goes the other way round."""
+    mem, a, b = rectangle_and_a_bottom_link(laps=2)
     assert b in mem.neighbours(a)
     pa, pb = mem.place_position(a), mem.place_position(b)
     mem.observe(view(pa), pa, heading=0.0)
@@ -147,13 +153,7 @@ def test_wall_removes_the_places_standing_in_it():
 
 
 def test_a_drive_clears_the_block():
-    mem = Memory(forgetting(wall_band_m=0.02))
-    for p, h in rectangle():
-        mem.observe(view(p), p, heading=h)
-    ids, xy = mem.place_ids(), mem.place_positions()
-    bottom = np.flatnonzero((np.abs(xy[:, 1]) < 0.05) & (xy[:, 0] > 1.0) & (xy[:, 0] < 3.0))
-    bottom = bottom[np.argsort(xy[bottom, 0])]
-    a, b = int(ids[bottom[2]]), int(ids[bottom[3]])
+    mem, a, b = rectangle_and_a_bottom_link(laps=1)
     pa, pb = mem.place_position(a), mem.place_position(b)
     mem.observe(view(pa), pa, heading=0.0)
     mem.blocked_ahead(0.5 * (pb[0] - pa[0]))

@@ -332,25 +332,21 @@ class Controller:
         test = est.localized and self.block_cooldown_ == 0 and self.last_free_m_ < 1.0
         blockers = self._route_blockers(pose, scan, self.block_tol_m) if test else np.zeros((0, 2))
         self.blocked_frames_ = self.blocked_frames_ + 1 if len(blockers) >= self.block_points else 0
+        why = None
         if self.blocked_frames_ >= 3:
             self.blocked_frames_ = 0
             self.avoid_ |= self._edges_near(blockers, pose)
-            self.blocked_replans_ += 1
-            if self.blocked_replans_ > self.max_replans:
-                self.status_.failed = f"blocked: still after {self.max_replans} replans for a blocked way"
-                return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
-            if not self._replan(pose, "blocked: the laser sees the route ahead shut"):
-                return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
-            event = "replan: blocked"
-            s, off = self._project(pose[:2])
+            why, still = "the laser sees the route ahead shut", "still"
         elif self.frames_since_progress_ > self.stuck_s * self.rate_hz:
             # no progress for long: leave out the ways near what stands around the route ahead
             self.avoid_ |= self._edges_near(self._route_blockers(pose, scan, 0.35), pose)
+            why, still = "no progress along the route", "no progress"
+        if why is not None:
             self.blocked_replans_ += 1
             if self.blocked_replans_ > self.max_replans:
-                self.status_.failed = f"blocked: no progress after {self.max_replans} replans for a blocked way"
+                self.status_.failed = f"blocked: {still} after {self.max_replans} replans for a blocked way"
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: blocked")
-            if not self._replan(pose, "blocked: no progress along the route"):
+            if not self._replan(pose, "blocked: " + why):
                 return self._log(pose, est, beh, 0.0, 0.0, "failed: " + self.status_.failed)
             event = "replan: blocked"
             s, off = self._project(pose[:2])
