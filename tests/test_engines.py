@@ -360,3 +360,88 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
     with bound(True):
         loose = run_events(frames, params, 0, {})
     assert any(x.activity != y.activity for x, y in zip(ee + le, loose[1] + loose[2]))
+
+
+# ----------------------------------------------------------------- the whole step and replay compiled
+# The compiled engines run a layer's step in one call and a replay's inputs in one call, over the
+# GWR edges held as arrays. The reference loop (`Memory._feed`) and the compiled one must leave the
+# same memory bit for bit, including the region insertions replay makes, inputs of places pruned
+# since they were queued, and edge rows that fill up and must widen halfway through.
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**16), n=st.integers(20, 160), labelled=st.floats(0, 1),
+       depth=st.integers(1, 6), starts=st.integers(1, 40), dead=st.floats(0, 0.3))
+def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, starts, dead):
+    import copy
+
+    import topomem.irkm as irkm_module
+    old, irkm_module._INITIAL_DEGREE = irkm_module._INITIAL_DEGREE, 4  # rows fill and widen often
+    try:
+        _replay_both_ways(seed, n, labelled, depth, starts, dead)
+    finally:
+        irkm_module._INITIAL_DEGREE = old
+
+
+def _replay_both_ways(seed, n, labelled, depth, starts, dead):
+    import copy
+
+    layer = LayerParams(context="features", rho_r=0.3, tau_b=0.9, sigma2=5.0)
+    params = MemoryParams(episodic=layer, semantic=layer, replay="off", batch_size=7)
+    frames = wide_stream(seed, n, 8, labelled, 0.3)
+    with engine("numba32"):
+        mem = Memory(params, seed=seed)
+        for f, p, z in zip(*frames):
+            mem.observe(f, p, label=z)
+    ep = mem.episodic
+    assert ep.nbr_.shape[1] >= 4
+    rng = np.random.default_rng(seed)
+    live = ep.live_slots()
+    seqs = [ep.replay_sequence(int(s), depth) for s in rng.choice(live, size=starts)]
+    seqs = [[None if rng.random() < dead else u for u in seq] for seq in seqs]
+    fed = sum(u is not None for seq in seqs for u in seq)
+    ref, got = copy.deepcopy(mem), copy.deepcopy(mem)
+    ref._feed(seqs)
+    got._feed_compiled(seqs, fed)
+    assert_same_map(ref, got)
+    for a, b in ((ref.episodic, got.episodic), (ref.semantic, got.semantic)):
+        k = a.high_
+        assert np.array_equal(a.kernel_[:k], b.kernel_[:k]) and a.prev_winner_ == b.prev_winner_
+        assert a.n_seen_ == b.n_seen_ and a.free_ == b.free_ and a.id_to_slot_ == b.id_to_slot_
+    got.check_consistency()
+
+
+def test_edge_rows_widen_round_trip_and_refuse_to_overflow():
+    from topomem import _edges
+    net = IRKM(LayerParams(), 3, 0)
+    for k in range(40):
+        net._new_node(np.array([k, 0.0, 1.0]), np.zeros(0), 1.0)
+    hub = 0
+    for k in range(1, 40):  # one node joined to 39: far past the arrays' first width of 8
+        net.connect(hub, k)
+    net.connect(5, 6)
+    assert net.deg_[hub] == 39 and net.nbr_.shape[1] > 39  # a free entry is kept in every row
+    assert set(net.edges_[hub]) == set(range(1, 40)) and net.edges_[6] == {0: 0, 5: 0}
+    assert net.n_edges == 40 and net.has_edge(5, 6) and not net.has_edge(5, 7)
+    for _ in range(3):
+        net._age_edges(hub)
+    assert all(net.edges_[k][hub] == 3 for k in range(1, 40))
+    net.disconnect(hub, 7)
+    net.remove(9)
+    net.check_consistency()
+    arrays, meta = net.get_state()
+    back = IRKM(LayerParams(), 3, 0)
+    back.set_state(arrays, meta)
+    assert back.edges_ == net.edges_ and back.n_edges == 38
+    back.check_consistency()
+    # a map file listing an edge twice, or to a removed node, is refused with its name
+    for bad in (np.vstack([arrays["edges"], arrays["edges"][:1]]), np.vstack([arrays["edges"], [[1, 9, 0]]])):
+        with pytest.raises(ValueError, match="edge"):
+            IRKM(LayerParams(), 3, 0).set_state({**arrays, "edges": bad}, meta)
+    # the arrays never take more entries than a row holds: a full row raises instead of writing
+    # into the next row (the compiled step relies on the free entry the layer keeps)
+    nbr = np.full((3, 1), -1, dtype=np.int64)
+    age = np.zeros((3, 1), dtype=np.int64)
+    deg = np.zeros(3, dtype=np.int64)
+    _edges.connect(nbr, age, deg, 0, 1)
+    with pytest.raises(IndexError):
+        _edges.connect(nbr, age, deg, 0, 2)

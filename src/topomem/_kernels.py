@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import _edges
+
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
 _FASTMATH = {"reassoc", "contract"}
 
@@ -321,3 +323,182 @@ def label_of(labels, slot):
             v = labels[slot, k]
             best = k
     return best
+
+
+
+@njit(cache=True)
+def agreed_label(labels, slot, margin):
+    """`label_of`, or -1 unless the top count leads the next one by at least `margin` of itself
+    (IRKM.agreed_label)."""
+    best = -1
+    top = 0.0
+    for k in range(labels.shape[1]):
+        if labels[slot, k] > top:
+            top = labels[slot, k]
+            best = k
+    if best < 0:
+        return -1
+    first = -np.inf
+    second = -np.inf
+    for k in range(labels.shape[1]):
+        v = labels[slot, k]
+        if v > first:
+            second = first
+            first = v
+        elif v > second:
+            second = v
+    if labels.shape[1] < 2:
+        second = 0.0
+    return best if top - second >= margin * top else -1
+
+# ----------------------------------------------------------------- the whole step of a layer
+# Positions in the float parameter array of `learn_step` (IRKM._step_params writes it).
+(P_BETA, P_C_IN, P_C_REC, P_ZERO_T, P_RHO_A, P_RHO_R, P_GAMMA_B, P_GAMMA_N, P_TAU_B, P_TAU_N, P_LAM, P_PSI,
+ P_PHI_PLUS, P_PHI_MINUS, P_GLITCH, P_A_MAX) = range(16)
+N_PARAMS = 16
+
+
+@njit(cache=True)
+def _judge_glitch(prev, best, second, pending, nbr, deg):
+    """IRKM._judge_glitch: the input after a node inserted for an unlike input settles it."""
+    if prev < 0 or pending[prev] < 0:
+        return
+    anchor = pending[prev]
+    back = best == anchor or _edges.has(nbr, deg, anchor, best)
+    pending[prev] = -2 if back and best != prev and second != prev else -1
+
+
+@njit(cache=True)
+def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, pf, dim, nctx, alpha, low_cols,
+               hi_cols, state, low, lown, hi, alive, kernel, regularity, sqnorm, labels, pending, nbr, age, deg, box,
+               n, q, qlow, zero, scratch, tarr, skip, mirror, use_bound):
+    """One input through a layer, every array operation of `IRKM._step` in one call: the pass
+    (`scan`), then with `learn` the glitch test, edge ageing, the insertion test (with `semantic`,
+    the SMN's label test, Eq. 16's psi when the label is right), the new node at `new_slot` or
+    Eq. 9-10 and the label counts, and the removal of edges older than a_max. The caller keeps the
+    Python-side indexes (ids, free slots, temporal counts) and guarantees a free entry in every
+    edge row and room for `new_slot`.
+
+    Returns (winner, best, second, activity, inserted, rows computed, full); `full` says a row of
+    the edge arrays has no free entry left (the caller widens them)."""
+    best, second, t_best, rows = scan(x, prev, pf[P_BETA], dim, nctx, alpha, low_cols, hi_cols, state, low, lown,
+                                      hi, alive, kernel, n, q, qlow, zero, pf[P_C_IN], pf[P_C_REC], scratch, box,
+                                      pf[P_ZERO_T], use_bound, tarr, skip)
+    activity = kernel[best]
+    if not learn:
+        return best, best, second, activity, False, rows, False
+    if temporal:
+        _judge_glitch(prev, best, second, pending, nbr, deg)
+    a_max = pf[P_A_MAX]
+    stale = _edges.age_row(nbr, age, deg, best, a_max)
+    inserted = insert and second >= 0 and activity < pf[P_RHO_A] and regularity[best] < pf[P_RHO_R]
+    right = semantic and label >= 0 and label_of(labels, best) == label
+    if inserted and semantic and label >= 0:
+        inserted = not right
+    width = state.shape[1]
+    if inserted:
+        w = new_slot
+        for k in range(dim):
+            state[w, k] = 0.5 * (x[k] + state[best, k])
+        for k in range(dim, width):
+            state[w, k] = 0.5 * (q[k] + state[best, k])
+        one = np.empty(1, dtype=np.int64)
+        one[0] = w
+        refresh(state, one, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi, alive, box)
+        kernel[w] = activity
+        regularity[w] = 1.0
+        alive[w] = True
+        for k in range(labels.shape[1]):
+            labels[w, k] = 0.0
+        glitch = temporal and activity < pf[P_GLITCH] and prev >= 0
+        pending[w] = prev if glitch else -1
+        deg[w] = 0
+        _edges.connect(nbr, age, deg, w, best)
+        _edges.connect(nbr, age, deg, w, second)
+        _edges.disconnect(nbr, age, deg, best, second)
+        if label >= 0:
+            labels[w, label] = 1.0
+        winner = w
+    else:
+        winner = best
+        if second >= 0:
+            _edges.connect(nbr, age, deg, best, second)
+        d = deg[best]
+        slots = np.empty(d + 1, dtype=np.int64)
+        slots[0] = best
+        for i in range(d):
+            slots[i + 1] = nbr[best, i]
+        factor = pf[P_PSI] if right else 1.0
+        adapt(state, regularity, slots, q, pf[P_GAMMA_B], pf[P_GAMMA_N], factor, pf[P_TAU_B], pf[P_TAU_N], pf[P_LAM],
+              alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi, alive, box)
+        if label >= 0:
+            count_label(labels, best, label, pf[P_PHI_PLUS], pf[P_PHI_MINUS])
+    if stale:
+        _edges.drop_old(nbr, age, deg, best, a_max)
+    room = nbr.shape[1]
+    full = deg[best] >= room or deg[winner] >= room or (second >= 0 and deg[second] >= room)
+    return winner, best, second, activity, inserted, rows, full
+
+
+@njit(cache=True)
+def _fresh(kernel, alive, n):
+    """A fresh recurrent state's K: 1 on live slots, 0 elsewhere (IRKM.reset_context)."""
+    for j in range(n):
+        kernel[j] = 1.0 if alive[j] else 0.0
+
+
+@njit(cache=True)
+def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
+           e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel,
+           e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip,
+           s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel,
+           s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip,
+           zero, mirror, e_bound, s_bound):
+    """Replayed inputs i, i+1, ... of `inputs` (EPMN slots; -1 for a node pruned since it was
+    queued) through both layers, as `Memory._replay_some` feeds them one by one: where `first[i]`
+    a sequence starts (both contexts reset); each input is the node's weight, learned by the EPMN
+    without insertion, and its winner's weight goes to the SMN with the node's label (insertion
+    as `insert`; a new region takes `new_slots[used]`, the next free slot).
+
+    Stops after the input that leaves an edge row full. Returns (next i, EPMN previous winner,
+    SMN previous winner, EPMN slots in use, SMN slots in use, new regions so far, inputs learned,
+    EPMN rows computed, EPMN slots covered, SMN rows, SMN slots, full)."""
+    learned = 0
+    e_rows = 0
+    e_cover = 0
+    s_rows = 0
+    s_cover = 0
+    full = False
+    while i < inputs.size and not full:
+        if first[i]:
+            _fresh(e_kernel, e_alive, e_n)
+            _fresh(s_kernel, s_alive, s_n)
+            e_prev = -1
+            s_prev = -1
+        u = inputs[i]
+        i += 1
+        if u < 0:
+            continue
+        z = label_of(e_labels, u)
+        w, _, _, _, _, rows, f1 = learn_step(
+            e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_pf, e_dim, e_nctx, e_alpha, e_low_cols,
+            e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr,
+            e_age, e_deg, e_box, e_n, e_q, e_qlow, zero, e_scratch, e_tarr, e_skip, mirror, e_bound)
+        e_prev = w
+        e_rows += rows
+        e_cover += e_n
+        slot = new_slots[used]
+        r, _, _, _, ins, rows, f2 = learn_step(
+            e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_pf, s_dim, s_nctx, s_alpha, s_low_cols,
+            s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr,
+            s_age, s_deg, s_box, s_n, s_q, s_qlow, zero, s_scratch, s_tarr, s_skip, mirror, s_bound)
+        s_rows += rows
+        s_cover += s_n
+        if ins:
+            used += 1
+            if slot >= s_n:
+                s_n = slot + 1
+        s_prev = r
+        learned += 1
+        full = f1 or f2
+    return i, e_prev, s_prev, e_n, s_n, used, learned, e_rows, e_cover, s_rows, s_cover, full

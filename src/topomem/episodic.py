@@ -124,10 +124,14 @@ class EpisodicLayer(IRKM):
         """Accumulate the action of a transition prev -> winner, measured from the frame that
         entered prev (the first frame at prev since the robot came there) to this frame, the first
         at winner."""
-        pose = np.array([x, y, heading, time])
-        if self.last_pose_ is not None:
-            self.odometer_m_ += math.hypot(x - self.last_pose_[0], y - self.last_pose_[1])
-        self.last_pose_ = pose
+        last = self.last_pose_
+        if last is not None:
+            self.odometer_m_ += math.hypot(x - last[0], y - last[1])
+            last[0], last[1], last[2], last[3] = x, y, heading, time
+        else:
+            self.last_pose_ = np.array([x, y, heading, time])
+        if prev == winner and self.anchor_ is not None:
+            return  # still at the same place: the anchor stays
         here = np.array([x, y, heading, time, self.odometer_m_])
         if prev >= 0 and prev != winner and self.anchor_ is not None:
             a = self.anchor_

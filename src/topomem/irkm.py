@@ -3,11 +3,14 @@
 State lives in preallocated arrays indexed by *slot* that grow by doubling. A node keeps its
 public id for life; a pruned node's slot is reused by a later node under a new id, so no id a user
 holds is ever renumbered. Per step the work is one pass over the live slots plus O(degree)
-bookkeeping around the winner.
+bookkeeping around the winner. The edges live in arrays too (`nbr_`, `age_`, `deg_`; `edges_` reads
+them as {slot: {neighbour: age}}).
 
-Two engines run the step. "numba" and "numba32" (the default when numba imports) use the compiled
-kernels of `_kernels.py`: one fused pass for distances, kernel recursion, winner and second, and one
-call for the update; "numba32" reads the feature columns from a float32 copy. "numpy" is the
+Two engines run the step. "numba" and "numba32" (the default when numba imports) run the whole
+step in one compiled call (`_kernels.learn_step`: the fused pass for distances, kernel recursion,
+winner and second, then edges, insertion, Eq. 9-10 and the label counts; the GWR edges are arrays,
+`_edges`), and Python keeps only the ids, the free slots and the temporal counts; "numba32" reads
+the feature columns from a float32 copy. "numpy" is the
 reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
 Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. The compiled
 engines write K = 0 where T >= 40 (K < 2^-57 changes no later energy, `_kernels.BOUND_T`), and
@@ -19,14 +22,16 @@ from __future__ import annotations
 
 import heapq
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import threads
+from . import _edges, threads
 from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
+_INITIAL_DEGREE = 8  # entries per row of the edge arrays; doubles when a row fills
 
 ENGINES = ("numba32", "numba", "numpy")
 _kernels = None  # the compiled kernels, imported with numba when a compiled layer is first built
@@ -63,6 +68,38 @@ class StepResult:
     second: int  # slot of the second best (-1 if the layer has one node)
     activity: float  # a_b = K_b in (0, 1]
     inserted: bool
+
+
+class EdgeView(Mapping):
+    """The layer's edges read as {slot: {neighbour slot: age}} over its edge arrays, live slots
+    only. Read-only: a row is a fresh dict; change edges with `IRKM.connect` / `disconnect`."""
+
+    __slots__ = ("_layer",)
+
+    def __init__(self, layer: "IRKM"):
+        self._layer = layer
+
+    def __getitem__(self, slot) -> dict[int, int]:
+        layer = self._layer
+        a = int(slot)
+        if not (0 <= a < layer.high_ and layer.alive_[a]):
+            raise KeyError(slot)
+        d = int(layer.deg_[a])
+        return dict(zip(layer.nbr_[a, :d].tolist(), layer.age_[a, :d].tolist()))
+
+    def __contains__(self, slot) -> bool:
+        try:
+            a = int(slot)
+        except (TypeError, ValueError):
+            return False
+        layer = self._layer
+        return 0 <= a < layer.high_ and bool(layer.alive_[a])
+
+    def __iter__(self):
+        return iter(self._layer.live_slots().tolist())
+
+    def __len__(self) -> int:
+        return self._layer.n_nodes
 
 
 def _empty_boxes(blocks: int, h: int) -> np.ndarray:
@@ -118,7 +155,11 @@ class IRKM:
         self._norm_weights = np.concatenate((np.full(self.dim, params.alpha1), np.full(self.context_dims, params.alpha2)))
         self._c_input = 1.0 / (2.0 * params.sigma_i2)
         self._c_recursion = 1.0 / params.sigma2
-        self.edges_: dict[int, dict[int, int]] = {}  # slot -> {slot: age}
+        # GWR edges (see _edges): row a lists a's neighbours (nbr_) and the edges' ages (age_)
+        self.nbr_ = np.full((cap, _INITIAL_DEGREE), -1, dtype=np.int64)
+        self.age_ = np.zeros((cap, _INITIAL_DEGREE), dtype=np.int64)
+        self.deg_ = np.zeros(cap, dtype=np.int64)
+        self._edge_view = EdgeView(self)
         self.next_: dict[int, dict[int, float]] = {}  # temporal counts P[m, n], by row
         self.prev_of_: dict[int, set[int]] = {}  # column index of P, for removal
         self.id_to_slot_: dict[int, int] = {}
@@ -154,6 +195,7 @@ class IRKM:
         # slots the compiled passes computed and slots they covered, for live inputs [0] and
         # replayed ones [1] (diagnostics, not saved)
         self._scan_counts = [0, 0, 0, 0]  # rows live, rows replayed, slots live, slots replayed
+        self._pf, self._pf_for = None, None  # the compiled step's float parameters, and for which params
 
     # ----------------------------------------------------------------- views
     @property
@@ -180,8 +222,20 @@ class IRKM:
         return len(self.id_to_slot_)
 
     @property
+    def edges_(self) -> EdgeView:
+        """The edges as {slot: {neighbour slot: age}} (a read-only view of the edge arrays)."""
+        return self._edge_view
+
+    def neighbours(self, slot: int) -> np.ndarray:
+        """Slots joined to `slot` by an edge (a copy, in no particular order)."""
+        return self.nbr_[slot, : self.deg_[slot]].copy()
+
+    def has_edge(self, a: int, b: int) -> bool:
+        return 0 <= a < self.high_ and bool(self.alive_[a]) and _edges.has(self.nbr_, self.deg_, a, b)
+
+    @property
     def n_edges(self) -> int:
-        return sum(len(e) for e in self.edges_.values()) // 2
+        return int(self.deg_[: self.high_].sum()) // 2
 
     @property
     def n_label_columns(self) -> int:
@@ -205,6 +259,18 @@ class IRKM:
         if not row.any():
             return -1
         return int(np.argmax(row))
+
+    def agreed_label(self, slot: int, margin: float) -> int:
+        """`label_of(slot)` where the node's counts agree on it: the top count leads the next by at
+        least `margin` times itself; -1 otherwise (split counts, or none)."""
+        if self._compiled:
+            return _kernels.agreed_label(self.labels_, slot, margin)
+        own = self.label_of(slot)
+        if own < 0:
+            return -1
+        row = self.labels_[slot]
+        second = float(np.partition(row, -2)[-2]) if row.size > 1 else 0.0
+        return own if row[own] - second >= margin * row[own] else -1
 
     def labels_of(self, slots: np.ndarray) -> np.ndarray:
         rows = self.labels_[slots]
@@ -237,12 +303,35 @@ class IRKM:
         self.low_ = grow(self.low_, 0.0)
         self.lown_ = grow(self.lown_, 0.0)
         self.hi_ = grow(self.hi_, 0.0)
+        self.nbr_ = grow(self.nbr_, -1)
+        self.age_ = grow(self.age_, 0)
+        self.deg_ = grow(self.deg_, 0)
         self._scratch = np.zeros(new)
         box = _empty_boxes(new // 4, self._hi_cols.size)
         box[: self.box_.shape[0]] = self.box_
         self.box_ = box
         self._tarr = np.zeros(new)
         self._skip = np.zeros(new // 4, dtype=bool)
+
+    def _ensure_degree(self, n: int) -> None:
+        """Room for n entries in every row of the edge arrays (doubling)."""
+        width = self.nbr_.shape[1]
+        if n <= width:
+            return
+        new = width
+        while new < n:
+            new *= 2
+        nbr = np.full((self.nbr_.shape[0], new), -1, dtype=np.int64)
+        nbr[:, :width] = self.nbr_
+        age = np.zeros((self.age_.shape[0], new), dtype=np.int64)
+        age[:, :width] = self.age_
+        self.nbr_, self.age_ = nbr, age
+
+    def _keep_room(self, *slots: int) -> None:
+        """Keep one free entry in the rows of `slots` (a step adds at most one to a row)."""
+        width = self.nbr_.shape[1]
+        if any(self.deg_[s] >= width for s in slots if s >= 0):
+            self._ensure_degree(width + 1)
 
     def ensure_label_columns(self, n: int) -> None:
         cols = self.labels_.shape[1]
@@ -287,36 +376,27 @@ class IRKM:
         self.pending_[slot] = anchor
         self.id_to_slot_[self.next_id_] = slot
         self.next_id_ += 1
-        self.edges_[slot] = {}
+        self.deg_[slot] = 0
         return slot
 
     # ----------------------------------------------------------------- edges
     def connect(self, a: int, b: int) -> None:
         """Create the edge a-b, or reset its age to 0."""
-        self.edges_[a][b] = 0
-        self.edges_[b][a] = 0
+        if a == b or not (self.alive_[a] and self.alive_[b]):
+            raise ValueError(f"an edge needs two different live slots, got {a} and {b}")
+        self._keep_room(a, b)
+        _edges.connect(self.nbr_, self.age_, self.deg_, a, b)
+        self._keep_room(a, b)  # a compiled step may add one more
 
     def disconnect(self, a: int, b: int) -> None:
-        self.edges_[a].pop(b, None)
-        self.edges_[b].pop(a, None)
+        _edges.disconnect(self.nbr_, self.age_, self.deg_, a, b)
 
     def _age_edges(self, slot: int) -> bool:
         """Age the node's edges by one; True if one is now older than a_max."""
-        row, edges = self.edges_[slot], self.edges_
-        oldest = 0
-        for n, age in row.items():
-            age += 1
-            row[n] = age
-            edges[n][slot] = age
-            if age > oldest:
-                oldest = age
-        return oldest > self.params.a_max
+        return _edges.age_row(self.nbr_, self.age_, self.deg_, slot, self.params.a_max)
 
     def _drop_old_edges(self, slot: int) -> None:
-        amax = self.params.a_max
-        old = [n for n, age in self.edges_[slot].items() if age > amax]
-        for n in old:
-            self.disconnect(slot, n)
+        _edges.drop_old(self.nbr_, self.age_, self.deg_, slot, self.params.a_max)
 
     # ----------------------------------------------------------------- the step
     def global_context(self) -> np.ndarray:
@@ -396,31 +476,36 @@ class IRKM:
                 return self._step(x, label, learn, insert, temporal)
         return self._step(x, label, learn, insert, temporal)
 
+    # the semantic layer's insertion gate and psi (may_insert / rate_factor) in the compiled step
+    _semantic = False
+
+    def _step_params(self) -> np.ndarray:
+        """The float parameters of the compiled step (`_kernels.learn_step`), for these params."""
+        if self._pf_for is not self.params:
+            p, k = self.params, _kernels
+            pf = np.zeros(k.N_PARAMS)
+            pf[k.P_BETA], pf[k.P_C_IN], pf[k.P_C_REC], pf[k.P_ZERO_T] = p.beta, self._c_input, self._c_recursion, k.BOUND_T
+            pf[k.P_RHO_A], pf[k.P_RHO_R], pf[k.P_GAMMA_B], pf[k.P_GAMMA_N] = p.rho_a, p.rho_r, p.gamma_b, p.gamma_n
+            pf[k.P_TAU_B], pf[k.P_TAU_N], pf[k.P_LAM] = p.tau_b, p.tau_n, p.lam
+            pf[k.P_PSI] = getattr(p, "psi", 1.0)
+            pf[k.P_PHI_PLUS], pf[k.P_PHI_MINUS], pf[k.P_GLITCH] = p.phi_plus, p.phi_minus, p.glitch_activity
+            pf[k.P_A_MAX] = p.a_max
+            self._pf, self._pf_for = pf, p
+        return self._pf
+
     def _step(self, x: np.ndarray, label: int, learn: bool, insert: bool, temporal: bool) -> StepResult:
         if learn and self.n_seen_ < 2:
             if insert:
                 return self._seed_node(x, label)
             learn = False  # a layer still seeding its first two nodes learns nothing from replay
         if self._compiled:
-            p = self.params
-            low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
-            best, second, _, rows = _kernels.scan(
-                x, self.prev_winner_, p.beta, self.dim, self.context_dims, self._norm_weights, self._low_cols,
-                self._hi_cols, self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.high_, self._q, self._qlow,
-                self._zero, self._c_input, self._c_recursion, self._scratch, self.box_, _kernels.BOUND_T, self._bound,
-                self._tarr, self._skip)
-            replayed = 0 if temporal else 1
-            counts = self._scan_counts
-            counts[replayed] += rows
-            counts[2 + replayed] += self.high_
-            context = self._q[self.dim :]
-        else:
-            context = self.global_context()
-            t = self.energies(x, context)
-            np.exp(np.negative(t), out=self.kernel_[: self.high_])
-            best = int(np.argmin(t))
-            t[best] = np.inf
-            second = int(np.argmin(t)) if self.n_nodes > 1 else -1
+            return self._compiled_step(x, label, learn, insert, temporal)
+        context = self.global_context()
+        t = self.energies(x, context)
+        np.exp(np.negative(t), out=self.kernel_[: self.high_])
+        best = int(np.argmin(t))
+        t[best] = np.inf
+        second = int(np.argmin(t)) if self.n_nodes > 1 else -1
         activity = float(self.kernel_[best])
         if not learn:
             self.prev_winner_ = best
@@ -463,6 +548,52 @@ class IRKM:
         self.prev_winner_ = winner
         return StepResult(winner, best, second, activity, inserted)
 
+    def _compiled_step(self, x: np.ndarray, label: int, learn: bool, insert: bool, temporal: bool) -> StepResult:
+        """`_step` on the compiled engines: one call of `_kernels.learn_step`, then the Python-side
+        indexes (a new node's id, the free slots, the temporal count)."""
+        free = self.free_
+        new_slot = free[0] if free else self.high_
+        if new_slot >= self.state_.shape[0]:
+            self._ensure_capacity(new_slot + 1)
+        low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
+        prev = self.prev_winner_
+        winner, best, second, activity, inserted, rows, full = _kernels.learn_step(
+            x, label, learn, insert, temporal, self._semantic, new_slot, prev, self._step_params(), self.dim,
+            self.context_dims, self._norm_weights, self._low_cols, self._hi_cols, self.state_, low, lown, self.hi_,
+            self.alive_, self.kernel_, self.regularity_, self.sqnorm_, self.labels_, self.pending_, self.nbr_,
+            self.age_, self.deg_, self.box_, self.high_, self._q, self._qlow, self._zero, self._scratch, self._tarr,
+            self._skip, self._mirror, self._bound)
+        replayed = 0 if temporal else 1
+        counts = self._scan_counts
+        counts[replayed] += rows
+        counts[2 + replayed] += self.high_
+        if not learn:
+            self.prev_winner_ = best
+            return StepResult(best, best, second, activity, False)
+        self.n_seen_ += 1
+        if inserted:
+            self.adopt_new_slot(winner)
+        if full:
+            self._ensure_degree(self.nbr_.shape[1] + 1)
+        if temporal:
+            self._count_transition(prev, winner)
+        self.prev_winner_ = winner
+        return StepResult(winner, best, second, activity, inserted)
+
+    def adopt_new_slot(self, slot: int) -> None:
+        """The indexes for a node a compiled step has just made at `slot` (the smallest free slot,
+        or the next unused one): the free heap or the used range, and a new id."""
+        free = self.free_
+        if free and free[0] == slot:
+            heapq.heappop(free)
+        elif slot == self.high_ and not free:
+            self.high_ += 1
+        else:
+            raise AssertionError(f"slot {slot} is not the next free slot")
+        self.ids_[slot] = self.next_id_
+        self.id_to_slot_[self.next_id_] = slot
+        self.next_id_ += 1
+
     def _judge_glitch(self, best: int, second: int) -> None:
         """The live input after a node inserted for an unlike input: if it is won by the node that
         won before that insertion, or a neighbour of it, while the new node is neither winner nor
@@ -471,7 +602,7 @@ class IRKM:
         if new < 0 or self.pending_[new] < 0:
             return
         anchor = int(self.pending_[new])
-        back = best == anchor or best in self.edges_.get(anchor, ())
+        back = best == anchor or _edges.has(self.nbr_, self.deg_, anchor, best)
         self.pending_[new] = -2 if back and new not in (best, second) else -1
 
     def _seed_node(self, x: np.ndarray, label: int) -> StepResult:
@@ -489,16 +620,12 @@ class IRKM:
         return StepResult(slot, slot, -1, 1.0, True)
 
     def _adapt(self, best: int, x: np.ndarray, context: np.ndarray, label: int) -> None:
-        """Eq. 9 increments for the winner and its neighbours, then Eq. 10 habituation."""
+        """Eq. 9 increments for the winner and its neighbours, then Eq. 10 habituation (the NumPy
+        engine; the compiled ones do it inside `_kernels.learn_step`)."""
         p = self.params
-        slots = np.array([best, *self.edges_[best]], dtype=np.int64)
-        if self._compiled:
-            # step() has just written [x ; C(t)] into self._q
-            _kernels.adapt(self.state_, self.regularity_, slots, self._q, p.gamma_b, p.gamma_n,
-                           float(self.rate_factor(best, label)), p.tau_b, p.tau_n, p.lam, self._norm_weights,
-                           self._low_cols, self._hi_cols, self.sqnorm_, self._mirror, self.low_, self.lown_, self.hi_,
-                           self.alive_, self.box_)
-            return
+        slots = np.empty(self.deg_[best] + 1, dtype=np.int64)
+        slots[0] = best
+        slots[1:] = self.nbr_[best, : self.deg_[best]]
         r = self.regularity_[slots]
         rates = np.full(slots.size, p.gamma_n)
         rates[0] = p.gamma_b
@@ -515,9 +642,6 @@ class IRKM:
     def _count_label(self, slot: int, label: int) -> None:
         """Eq. 19-21: reward the input's label, penalise the others, clamp at 0."""
         p = self.params
-        if self._compiled:
-            _kernels.count_label(self.labels_, slot, label, p.phi_plus, p.phi_minus)
-            return
         row = self.labels_[slot]
         row -= p.phi_minus
         row[label] += p.phi_minus + p.phi_plus
@@ -549,16 +673,15 @@ class IRKM:
             r = self.regularity_[live]
             threshold = r.mean() + r.std()
             candidates = live[r > threshold]
-            doomed = {int(s) for s in candidates if not self.edges_[int(s)]}
+            doomed = {int(s) for s in candidates[self.deg_[candidates] == 0]}
         if self.params.prune_glitches:
             doomed |= set(live[self.pending_[live] == -2].tolist())
         return [self.remove(s) for s in sorted(doomed)]
 
     def remove(self, slot: int) -> int:
         """Remove one node and every reference to it. Returns its id."""
-        for n in list(self.edges_[slot]):
+        for n in self.neighbours(slot).tolist():
             self.disconnect(slot, n)
-        del self.edges_[slot]
         for n in self.next_.pop(slot, {}):
             self.prev_of_[n].discard(slot)
         for m in self.prev_of_.pop(slot, set()):
@@ -592,8 +715,10 @@ class IRKM:
         """Raise AssertionError if any index structure disagrees with the live set."""
         live = set(int(s) for s in self.live_slots())
         assert live == set(self.id_to_slot_.values()), "id map and live set differ"
-        assert set(self.edges_) == live, "edge table rows differ from live set"
+        dead = ~self.alive_[: self.high_]
+        assert not self.deg_[: self.high_][dead].any(), "a dead slot has edges"
         for a, row in self.edges_.items():
+            assert len(row) == self.deg_[a], f"slot {a} lists a neighbour twice"
             for b, age in row.items():
                 assert b in live and b != a, f"dangling or self edge {a}-{b}"
                 assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
@@ -611,7 +736,13 @@ class IRKM:
         """Everything learned and carried, as arrays plus JSON-able scalars."""
         n = self.high_
         # sorted: the saved state does not depend on the order in which dicts were filled
-        edges = sorted((a, b, age) for a, row in self.edges_.items() for b, age in row.items() if a < b)
+        live = self.live_slots()
+        deg = self.deg_[live]
+        rows = np.repeat(live, deg)
+        cols = np.concatenate([self.nbr_[a, :d] for a, d in zip(live.tolist(), deg.tolist())]) if live.size else rows
+        ages = np.concatenate([self.age_[a, :d] for a, d in zip(live.tolist(), deg.tolist())]) if live.size else rows
+        keep = rows < cols
+        edges = sorted(zip(rows[keep].tolist(), cols[keep].tolist(), ages[keep].tolist()))
         temporal = sorted((m, n_, c) for m, row in self.next_.items() for n_, c in row.items())
         arrays = {
             "state": self.state_[:n].copy(),
@@ -656,10 +787,21 @@ class IRKM:
             _kernels.boxes(self.hi_, self.alive_, n, self.box_)
         live = self.live_slots()
         self.id_to_slot_ = {int(self.ids_[s]): int(s) for s in live}
-        self.edges_ = {int(s): {} for s in live}
-        for a, b, age in arrays["edges"].tolist():
-            self.edges_[a][b] = age
-            self.edges_[b][a] = age
+        edges = arrays["edges"]
+        self.nbr_[:] = -1
+        self.age_[:] = 0
+        self.deg_[:] = 0
+        if edges.size:
+            counts = np.bincount(edges[:, :2].ravel(), minlength=n)
+            self._ensure_degree(int(counts.max()) + 1)
+        for a, b, age in edges.tolist():
+            if not (0 <= a < n and 0 <= b < n and a != b and self.alive_[a] and self.alive_[b]):
+                raise ValueError(f"layer edge {a}-{b} does not join two different live nodes")
+            if _edges.has(self.nbr_, self.deg_, a, b):
+                raise ValueError(f"layer edge {a}-{b} is listed twice")
+            _edges.connect(self.nbr_, self.age_, self.deg_, a, b)
+            i, j = _edges.find(self.nbr_, self.deg_, a, b), _edges.find(self.nbr_, self.deg_, b, a)
+            self.age_[a, i] = self.age_[b, j] = age
         self.next_, self.prev_of_ = {}, {}
         for m, n_, c in arrays["temporal"].tolist():
             self.next_.setdefault(int(m), {})[int(n_)] = c

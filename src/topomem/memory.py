@@ -10,6 +10,7 @@ import networkx as nx
 import numpy as np
 
 from .checks import MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
+from . import irkm as _irkm
 from . import threads
 from .episodic import EpisodicLayer
 from .geometry import beam_angles, compose, relative_pose, wrap_angle
@@ -390,7 +391,7 @@ class Memory:
                 last, last_xy = self.streak_last_
                 # a revisit follows the places in the order the map knows: the same place, one it
                 # is joined to, or its temporal successor; aliased views elsewhere seldom do
-                follows = (match == last or match in ep.edges_.get(last, ()) or match in ep.next_.get(last, ())
+                follows = (match == last or ep.has_edge(last, match) or match in ep.next_.get(last, ())
                            or last in ep.next_.get(match, ()))
                 consistent = follows and abs(math.dist(xy, last_xy) - math.hypot(*inc[:2])) <= lp.closure_spacing_m
             self.streak_ = self.streak_ + 1 if consistent else 1
@@ -588,14 +589,9 @@ class Memory:
                   confidence: float, localized: bool) -> Estimate:
         ep, sm = self.episodic, self.semantic
         region = self.labels_.name(sm.label_of(s))
-        own = ep.label_of(e)
-        if own >= 0:
-            # the place's own label where its frames agree on it; where they are split (a door line
-            # through it, a room renamed since) the region decides
-            row = ep.labels_[e]
-            second = float(np.partition(row, -2)[-2]) if row.size > 1 else 0.0
-            if row[own] - second < self.params.label_margin * row[own]:
-                own = -1
+        # the place's own label where its frames agree on it; where they are split (a door line
+        # through it, a room renamed since) the region decides
+        own = ep.agreed_label(e, self.params.label_margin)
         return Estimate(
             pose=pose,
             confidence=float(confidence),
@@ -665,9 +661,26 @@ class Memory:
         # the live recurrent state; replay may add regions, so restore into the prefix only
         saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
-        dim, insert = ep.dim, self.params.replay_semantic_insertion
+        seqs = []
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
+            seqs.append(seq)
+            fed += sum(u is not None for u in seq)
+        if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
+            self._feed_compiled(seqs, fed)
+        else:
+            self._feed(seqs)
+        for layer, kernel, prev in saved:
+            layer.kernel_[: kernel.size] = kernel
+            layer.prev_winner_ = prev
+        return fed
+
+    def _feed(self, seqs: list[list[int | None]]) -> None:
+        """Replay sequences of EPMN slots (None: pruned since queued) through both layers, input
+        by input (the reference; `_feed_compiled` does the same in one compiled call)."""
+        ep, sm = self.episodic, self.semantic
+        dim, insert = ep.dim, self.params.replay_semantic_insertion
+        for seq in seqs:
             ep.reset_context()
             sm.reset_context()
             for u in seq:
@@ -681,11 +694,46 @@ class Memory:
                 # its old name for good: docs/lifelong.md)
                 res = ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False)
                 sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False)
-                fed += 1
-        for layer, kernel, prev in saved:
-            layer.kernel_[: kernel.size] = kernel
-            layer.prev_winner_ = prev
-        return fed
+
+    def _feed_compiled(self, seqs: list[list[int | None]], n_inputs: int) -> None:
+        """`_feed` in calls of `_kernels.replay` (one, unless an edge row fills and the edge
+        arrays must widen first); then the new regions' ids and the layers' counters."""
+        ep, sm = self.episodic, self.semantic
+        k = _irkm._kernels
+        inputs = np.array([-1 if u is None else u for seq in seqs for u in seq], dtype=np.int64)
+        first = np.zeros(inputs.size, dtype=np.bool_)
+        starts = np.cumsum([0] + [len(seq) for seq in seqs[:-1]]) if seqs else []
+        first[starts] = True
+        # the slots new regions take, in the order IRKM._new_node would take them
+        free = sorted(sm.free_)
+        new_slots = np.array((free + list(range(sm.high_, sm.high_ + n_inputs + 1)))[: n_inputs + 1], dtype=np.int64)
+        sm._ensure_capacity(int(new_slots[-1]) + 1)
+        i, used, e_prev, s_prev, s_n = 0, 0, ep.prev_winner_, sm.prev_winner_, sm.high_
+        insert = self.params.replay_semantic_insertion
+        while i < inputs.size:
+            e_low, e_lown = (ep.low_, ep.lown_) if ep._mirror else (ep.state_, ep.sqnorm_)
+            s_low, s_lown = (sm.low_, sm.lown_) if sm._mirror else (sm.state_, sm.sqnorm_)
+            (i, e_prev, s_prev, _, s_n, used, learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
+                inputs, first, i, insert, new_slots, used, e_prev, s_prev, ep.high_, s_n,
+                ep._step_params(), ep.dim, ep.context_dims, ep._norm_weights, ep._low_cols, ep._hi_cols, ep.state_,
+                e_low, e_lown, ep.hi_, ep.alive_, ep.kernel_, ep.regularity_, ep.sqnorm_, ep.labels_, ep.pending_,
+                ep.nbr_, ep.age_, ep.deg_, ep.box_, ep._q, ep._qlow, ep._scratch, ep._tarr, ep._skip,
+                sm._step_params(), sm.dim, sm.context_dims, sm._norm_weights, sm._low_cols, sm._hi_cols, sm.state_,
+                s_low, s_lown, sm.hi_, sm.alive_, sm.kernel_, sm.regularity_, sm.sqnorm_, sm.labels_, sm.pending_,
+                sm.nbr_, sm.age_, sm.deg_, sm.box_, sm._q, sm._qlow, sm._scratch, sm._tarr, sm._skip,
+                ep._zero, ep._mirror, ep._bound, sm._bound)
+            ep.n_seen_ += learned
+            sm.n_seen_ += learned
+            ep._scan_counts[1] += e_rows
+            ep._scan_counts[3] += e_cover
+            sm._scan_counts[1] += s_rows
+            sm._scan_counts[3] += s_cover
+            if full:
+                ep._ensure_degree(ep.nbr_.shape[1] + 1)
+                sm._ensure_degree(sm.nbr_.shape[1] + 1)
+        for slot in new_slots[:used].tolist():
+            sm.adopt_new_slot(slot)
+        ep.prev_winner_, sm.prev_winner_ = e_prev, s_prev
 
     def prune(self) -> tuple[list[int], list[int]]:
         """Eq. 11 in both layers. Returns the removed (episodic ids, semantic ids)."""

@@ -15,6 +15,8 @@ from .irkm import IRKM
 class SemanticLayer(IRKM):
     """Regions over EPMN weights. Inputs are EPMN winner weights; labels are V column indices."""
 
+    _semantic = True  # the compiled step applies may_insert and rate_factor below
+
     def may_insert(self, best: int, label: int) -> bool:
         return label < 0 or self.label_of(best) != label
 
