@@ -325,19 +325,14 @@ def label_of(labels, slot):
     return best
 
 
-
 @njit(cache=True)
 def agreed_label(labels, slot, margin):
     """`label_of`, or -1 unless the top count leads the next one by at least `margin` of itself
     (IRKM.agreed_label)."""
-    best = -1
-    top = 0.0
-    for k in range(labels.shape[1]):
-        if labels[slot, k] > top:
-            top = labels[slot, k]
-            best = k
+    best = label_of(labels, slot)
     if best < 0:
         return -1
+    top = labels[slot, best]
     first = -np.inf
     second = -np.inf
     for k in range(labels.shape[1]):

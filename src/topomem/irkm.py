@@ -102,6 +102,13 @@ class EdgeView(Mapping):
         return self._layer.n_nodes
 
 
+def _doubled(size: int, n: int) -> int:
+    """size doubled until it holds n."""
+    while size < n:
+        size *= 2
+    return size
+
+
 def _empty_boxes(blocks: int, h: int) -> np.ndarray:
     box = np.empty((blocks, 2 * h))
     box[:, :h] = np.inf
@@ -283,9 +290,7 @@ class IRKM:
         cap = self.state_.shape[0]
         if n <= cap:
             return
-        new = cap
-        while new < n:
-            new *= 2
+        new = _doubled(cap, n)
 
         def grow(a: np.ndarray, fill) -> np.ndarray:
             b = np.full((new,) + a.shape[1:], fill, dtype=a.dtype)
@@ -318,9 +323,7 @@ class IRKM:
         width = self.nbr_.shape[1]
         if n <= width:
             return
-        new = width
-        while new < n:
-            new *= 2
+        new = _doubled(width, n)
         nbr = np.full((self.nbr_.shape[0], new), -1, dtype=np.int64)
         nbr[:, :width] = self.nbr_
         age = np.zeros((self.age_.shape[0], new), dtype=np.int64)
@@ -337,9 +340,7 @@ class IRKM:
         cols = self.labels_.shape[1]
         if n <= cols:
             return
-        new = cols
-        while new < n:
-            new *= 2
+        new = _doubled(cols, n)
         grown = np.zeros((self.labels_.shape[0], new))
         grown[:, :cols] = self.labels_
         self.labels_ = grown
