@@ -125,6 +125,29 @@ def test_replay_schedules():
     assert off.replay() == 0
 
 
+def test_drawn_replay_starts_take_their_own_depth():
+    """replay_random_depth sets how far the random extra starts' sequences run (-1: replay_depth,
+    as the last mini-batch's winners'); the winners' sequences keep replay_depth."""
+    frames = [loop_frame(i) for i in range(60)]
+    lengths = {}
+    for drawn_depth in (-1, 0, 1):
+        mem = Memory(MemoryParams(replay="recent", replay_random=5, replay_depth=3, replay_random_depth=drawn_depth,
+                                  batch_size=1000))
+        feed(mem, frames)
+        recent, drawn = mem._replay_starts()
+        assert len(drawn) == 5 and recent
+        mem._queue_replay()
+        seqs = mem.pending_
+        assert len(seqs) == len(recent) + len(drawn)
+        lengths[drawn_depth] = [len(q) for q in seqs[len(recent):]]
+        assert max(len(q) for q in seqs[: len(recent)]) == 4  # the loop's places all have successors
+    # (a place with no successor yet ends its sequence early)
+    assert max(lengths[-1]) == 4 and set(lengths[0]) == {1} and max(lengths[1]) == 2 and min(lengths[1]) >= 1
+    for bad in (-2, 1.0, True, 101):
+        with pytest.raises(ValueError, match="replay_random_depth"):
+            MemoryParams(replay_random_depth=bad).validate()
+
+
 def test_replay_moves_the_map_but_adds_no_node():
     frames = [loop_frame(i) for i in range(30)]
     mem = Memory(MemoryParams(replay="off"))

@@ -609,17 +609,22 @@ class Memory:
     # ------------------------------------------------------------ consolidation
     def replay_starts(self) -> list[int]:
         """EPMN slots whose sequences the next replay feeds, by the configured schedule."""
+        recent, drawn = self._replay_starts()
+        return recent + drawn
+
+    def _replay_starts(self) -> tuple[list[int], list[int]]:
+        """The next replay's start slots: (every node or the last mini-batch's winners, the
+        random extra starts of the recent schedule)."""
         ep = self.episodic
         if ep is None or self.params.replay == "off":
-            return []
+            return [], []
         live = ep.live_slots()
         if self.params.replay == "paper":
-            return [int(s) for s in live]
+            return [int(s) for s in live], []
         starts = list(dict.fromkeys(s for s in self.recent_ if ep.alive_[s]))
         k = min(self.params.replay_random, live.size)
-        if k:
-            starts += [int(s) for s in self.rng_.choice(live, size=k, replace=False)]
-        return starts
+        drawn = [int(s) for s in self.rng_.choice(live, size=k, replace=False)] if k else []
+        return starts, drawn
 
     def replay(self) -> int:
         """Eq. 17-18: feed remembered sequences to both layers (learning on, insertion off): what
@@ -632,13 +637,16 @@ class Memory:
 
     def _queue_replay(self) -> None:
         """Owe the replay of the mini-batch that just ended: its sequences join `pending_`."""
-        ep = self.episodic
-        starts = self.replay_starts()
+        ep, p = self.episodic, self.params
+        recent, drawn = self._replay_starts()
         self.recent_ = []
         if ep.n_nodes < 2:  # one place: nothing to consolidate, and no region to add
             return
         ids = ep.ids_
-        self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, self.params.replay_depth)] for s in starts]
+        depth = p.replay_depth
+        drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
+        self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, depth)] for s in recent]
+        self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, drawn_depth)] for s in drawn]
 
     def _replay_quota(self) -> int | None:
         """Replay inputs for this frame: what is owed spread over the frames left in this mini-batch

@@ -275,6 +275,8 @@ class MemoryParams:
     replay: str = "recent"  # recent: bounded, from the last batch's winners; paper: every node; off
     replay_depth: int = 3  # K: steps after the start node
     replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
+    # steps after each drawn start (-1: replay_depth, as the recent starts); see docs/benchmarks.md
+    replay_random_depth: int = -1
     replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time
     localizer: LocalizerParams = field(default_factory=LocalizerParams)
@@ -322,6 +324,10 @@ class MemoryParams:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {v!r}")
+        if isinstance(self.replay_random_depth, bool) or not isinstance(self.replay_random_depth, int) \
+                or not -1 <= self.replay_random_depth <= MAX_REPLAY_DEPTH:
+            raise ValueError(f"MemoryParams.replay_random_depth must be an integer in [-1, {MAX_REPLAY_DEPTH}] "
+                             f"(-1: replay_depth), got {self.replay_random_depth!r}")
         if self.replay_depth > MAX_REPLAY_DEPTH:
             raise ValueError(f"MemoryParams.replay_depth must be <= {MAX_REPLAY_DEPTH} steps, got {self.replay_depth!r}")
         if self.replay_random > MAX_REPLAY_RANDOM:
