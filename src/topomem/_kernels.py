@@ -349,8 +349,8 @@ def agreed_label(labels, slot, margin):
 # ----------------------------------------------------------------- the whole step of a layer
 # Positions in the float parameter array of `learn_step` (IRKM._step_params writes it).
 (P_BETA, P_C_IN, P_C_REC, P_ZERO_T, P_RHO_A, P_RHO_R, P_GAMMA_B, P_GAMMA_N, P_TAU_B, P_TAU_N, P_LAM, P_PSI,
- P_PHI_PLUS, P_PHI_MINUS, P_GLITCH, P_A_MAX) = range(16)
-N_PARAMS = 16
+ P_PHI_PLUS, P_PHI_MINUS, P_GLITCH, P_A_MAX, P_RHO_LABEL) = range(17)
+N_PARAMS = 17
 
 
 @njit(cache=True)
@@ -369,7 +369,8 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, pf, 
                n, q, qlow, zero, scratch, tarr, skip, mirror, use_bound):
     """One input through a layer, every array operation of `IRKM._step` in one call: the pass
     (`scan`), then with `learn` the glitch test, edge ageing, the insertion test (with `semantic`,
-    the SMN's label test, Eq. 16's psi when the label is right), the new node at `new_slot` or
+    the SMN's label test, Eq. 16's psi when the label is right; with pf[P_RHO_LABEL] > 0 the
+    EPMN's label test), the new node at `new_slot` or
     Eq. 9-10 and the label counts, and the removal of edges older than a_max. The caller keeps the
     Python-side indexes (ids, free slots, temporal counts) and guarantees a free entry in every
     edge row and room for `new_slot`.
@@ -386,10 +387,18 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, pf, 
         _judge_glitch(prev, best, second, pending, nbr, deg)
     a_max = pf[P_A_MAX]
     stale = _edges.age_row(nbr, age, deg, best, a_max)
-    inserted = insert and second >= 0 and activity < pf[P_RHO_A] and regularity[best] < pf[P_RHO_R]
+    gwr = second >= 0 and activity < pf[P_RHO_A] and regularity[best] < pf[P_RHO_R]
     right = semantic and label >= 0 and label_of(labels, best) == label
-    if inserted and semantic and label >= 0:
-        inserted = not right
+    if gwr and semantic and label >= 0:
+        gwr = not right
+    # the episodic layer's label test (LayerParams.rho_label; 0 here for every other layer): a
+    # labelled input whose winner names another label makes a node too
+    rho = pf[P_RHO_LABEL]
+    contradicted = False
+    if second >= 0 and label >= 0 and rho > 0.0 and (activity < rho or rho >= 1.0):
+        own = label_of(labels, best)
+        contradicted = own >= 0 and own != label
+    inserted = insert and (gwr or contradicted)
     width = state.shape[1]
     if inserted:
         w = new_slot

@@ -25,6 +25,8 @@ _COUNT, _DUR, _DIST, _DX, _DY, _SIN, _COS = range(len(LINK_FIELDS))
 class EpisodicLayer(IRKM):
     """Places. Input x = [f ; p / l_p] with f the unit-norm features and p the (x, y) metres."""
 
+    _label_test = True  # the compiled step applies LayerParams.rho_label as label_inserts does
+
     def __init__(self, params: LayerParams, n_features: int, position_scale_m: float, n_labels: int = 0,
                  engine: str | None = None):
         dim = n_features + 2

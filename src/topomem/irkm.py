@@ -479,6 +479,8 @@ class IRKM:
 
     # the semantic layer's insertion gate and psi (may_insert / rate_factor) in the compiled step
     _semantic = False
+    # the episodic layer's label test (label_inserts) in the compiled step
+    _label_test = False
 
     def _step_params(self) -> np.ndarray:
         """The float parameters of the compiled step (`_kernels.learn_step`), for these params."""
@@ -491,6 +493,7 @@ class IRKM:
             pf[k.P_PSI] = getattr(p, "psi", 1.0)
             pf[k.P_PHI_PLUS], pf[k.P_PHI_MINUS], pf[k.P_GLITCH] = p.phi_plus, p.phi_minus, p.glitch_activity
             pf[k.P_A_MAX] = p.a_max
+            pf[k.P_RHO_LABEL] = getattr(p, "rho_label", 0.0) if self._label_test else 0.0
             self._pf, self._pf_for = pf, p
         return self._pf
 
