@@ -320,29 +320,159 @@ def test_save_refuses_fifos_and_devices(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["pipe.db"]
 
 
-def test_a_memory_with_a_pose_graph_copies_and_pickles_as_it_saves(tmp_path):
+def _drifting_frames(lo, hi):
+    from test_memory import loop_frame
+
+    for i in range(lo, hi):
+        f, p, h, z = loop_frame(i, 300)
+        yield f, np.asarray(p) + 0.001 * i, h + 0.0005 * i, z, 0.2 * i  # drifting odometry
+
+
+def _observe(mem, lo, hi):
+    return [(e.episodic_node, e.semantic_node, e.label, e.pose.tolist(), e.position.tolist())
+            for e in (mem.observe(f, p, heading=h, label=z, time=t, odometry=True)
+                      for f, p, h, z, t in _drifting_frames(lo, hi))]
+
+
+@pytest.fixture(scope="module")
+def drifting(tmp_path_factory):
+    """A memory learned from drifting odometry (so with an iSAM2 pose graph that has closed a
+    loop), saved after 330 frames; the memory itself then goes on uninterrupted."""
+    from topomem import MemoryParams
+
+    mem = Memory(MemoryParams(batch_size=7), seed=1)
+    _observe(mem, 0, 330)
+    assert mem.n_closures_ >= 1 and len(mem.graph_.factors_) > 10
+    path = tmp_path_factory.mktemp("drift") / "m.db"
+    mem.save(path)
+    return mem, path
+
+
+def test_a_memory_with_a_pose_graph_copies_and_pickles_as_it_saves(drifting, tmp_path):
     """A memory learned from drifting odometry holds an iSAM2 pose graph, which neither copies nor
-    pickles; copy.deepcopy and pickle (the navigation benchmark copies its memory per task) rebuild
-    it from its factors as loading a map file does, and then continue exactly as the loaded copy."""
+    pickles; copy.deepcopy, pickle and loading the map file replay its update history, so each
+    copy continues bit for bit as the memory never saved does (estimates, places, positions) --
+    through the loop closures that re-solve the graph after the save."""
     import copy
     import pickle
 
+    mem, path = drifting
+    copies = [copy.deepcopy(mem), pickle.loads(pickle.dumps(mem)), Memory.load(path)]
+    closures = mem.n_closures_
+    runs = [_observe(m, 330, 900) for m in [mem] + copies]
+    assert mem.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
+    assert runs[0] == runs[1] == runs[2] == runs[3]
+    for m in copies:
+        assert np.array_equal(m.place_ids(), mem.place_ids())
+        assert np.array_equal(m.place_positions(), mem.place_positions())
+        assert state_of(m) == state_of(mem)
+
+
+def test_the_pose_graph_update_history_is_bounded_and_loads_fast(drifting):
+    _, path = drifting
+    g = Memory.load(path).graph_
+    batches = g.get_state()["batches"]
+    # a row per update that handed iSAM2 something new: never more than the factors and places
+    assert 0 < len(batches) <= len(g.factors_) + len(g.initial_)
+    assert batches[-1, 0] == len(g.factors_)
+    t = time.perf_counter()
+    Memory.load(path)
+    assert time.perf_counter() - t < 5.0
+
+
+def _batches(edit):
+    def apply(a):
+        d, s, b = a["graph/batches"]
+        rows = np.frombuffer(b, dtype="<i8").reshape(s).copy()
+        rows = edit(rows)
+        a["graph/batches"] = (d, list(rows.shape), rows.astype("<i8").tobytes())
+    return apply
+
+
+def _col(k, value, row=-1):
+    def edit(rows):
+        rows[row, k] = value
+        return rows
+    return edit
+
+
+@pytest.mark.parametrize("edit, message", [
+    (_col(0, 10**6), "update history is malformed"),  # more factors than the map holds
+    (_col(1, 10**6), "update history is malformed"),  # more places than the map holds
+    (_col(2, 0), "update history is malformed"),  # no iterations
+    (_col(3, 7), "update history is malformed"),  # estimated neither 0 nor 1
+    (lambda r: r[::-1].copy(), "update history is malformed"),  # counts that shrink
+    (lambda r: np.vstack((r, r[-1:])), "update history is malformed"),  # an update with nothing new
+    (lambda r: r[:, :3].copy(), "graph/batches has shape"),
+    (lambda r: np.zeros((10**5, 4), np.int64) + 1, "more updates than"),
+])
+def test_a_malformed_pose_graph_history_names_the_problem(drifting, tmp_path, edit, message):
+    _, path = drifting
+    bad = tmp_path / "edited.db"
+    bad.write_bytes(path.read_bytes())
+    _resign(bad, None, _batches(edit))
+    with pytest.raises(MapFileError, match=message):
+        Memory.load(bad)
+
+
+def test_a_history_whose_update_names_a_later_place_is_refused(drifting, tmp_path):
+    # the first update hands over one place fewer than its factors name: its factor refers to a
+    # place iSAM2 has not been given yet
+    _, path = drifting
+    bad = tmp_path / "edited.db"
+    bad.write_bytes(path.read_bytes())
+
+    def edit(rows):
+        k = int(np.flatnonzero(rows[:, 1] >= 2)[0])
+        rows[k, 1] -= 1
+        if k > 0 and rows[k, 1] < rows[k - 1, 1]:
+            pytest.skip("no such update in this map")
+        return rows
+    _resign(bad, None, _batches(edit))
+    with pytest.raises(MapFileError, match="unknown place|malformed"):
+        Memory.load(bad)
+
+
+def test_a_map_without_the_history_still_loads_in_one_batch(drifting, tmp_path):
+    # maps written before the history was kept: rebuilt in one batch, as before
+    _, path = drifting
+    old = tmp_path / "old.db"
+    old.write_bytes(path.read_bytes())
+    _resign(old, None, _array_drop("graph/batches"))
+    m, ref = Memory.load(old), Memory.load(path)
+    assert m.graph_.factors_ == ref.graph_.factors_ and m.graph_.initial_ == ref.graph_.initial_
+    assert np.array_equal(m.place_positions(), ref.place_positions())
+    assert m.graph_.get_state()["batches"].tolist() == [[len(m.graph_.factors_), len(m.graph_.initial_), 1, 0]]
+    assert len(ref.graph_.get_state()["batches"]) > 1
+
+
+def test_saved_at_a_lap_and_continued_at_odometry_noise_1_equals_the_uninterrupted_run(tmp_path):
+    """Odometry noise level 1 (the simulator's wheel base) around a loop, six laps: saved after the
+    first lap, before any loop has closed, loaded, and continued; the loop closes after the save
+    (iSAM2 re-solves), and every estimate and the final map equal the run never saved, bit for bit.
+    (Rebuilding the graph in one batch instead left the positions 1e-14..1e-5 m apart.)"""
     from topomem import MemoryParams
+    from topomem.sim.sensors import Odometry
     from test_memory import loop_frame
 
-    def frames(lo, hi):
-        for i in range(lo, hi):
-            f, p, h, z = loop_frame(i, 300)
-            yield f, np.asarray(p) + 0.001 * i, h + 0.0005 * i, z, 0.2 * i  # drifting odometry
+    n, laps = 300, 6
+    true = [loop_frame(i, n) for i in range(n * laps)]
+    odo = Odometry.level(1).run(np.array([[p[0], p[1], h] for _, p, h, _ in true]), np.random.Generator(np.random.PCG64(5)))
+
+    def go(mem, lo, hi):
+        return [(e.episodic_node, e.semantic_node, e.label, e.pose.tolist(), e.position.tolist()) for e in
+                (mem.observe(true[i][0], odo[i, :2], heading=float(odo[i, 2]), label=true[i][3], time=0.2 * i,
+                             odometry=True) for i in range(lo, hi))]
 
     mem = Memory(MemoryParams(batch_size=7), seed=1)
-    for f, p, h, z, t in frames(0, 330):
-        mem.observe(f, p, heading=h, label=z, time=t, odometry=True)
-    assert len(mem.graph_.factors_) > 10
-    mem.save(tmp_path / "m.db")
-    copies = [copy.deepcopy(mem), pickle.loads(pickle.dumps(mem)), Memory.load(tmp_path / "m.db")]
-    runs = []
-    for m in copies:
-        runs.append([(e.episodic_node, e.semantic_node, e.pose.tolist())
-                     for e in (m.observe(f, p, heading=h, label=z, time=t, odometry=True) for f, p, h, z, t in frames(330, 600))])
-    assert runs[0] == runs[1] == runs[2]
+    go(mem, 0, n)
+    closures = mem.n_closures_
+    mem.save(tmp_path / "lap1.db")
+    back = Memory.load(tmp_path / "lap1.db")
+    a, b = go(mem, n, n * laps), go(back, n, n * laps)
+    assert mem.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
+    assert a == b
+    assert mem.episodic.n_nodes == back.episodic.n_nodes and mem.semantic.n_nodes == back.semantic.n_nodes
+    assert np.array_equal(mem.place_ids(), back.place_ids())
+    assert np.array_equal(mem.place_positions(), back.place_positions())
+    assert state_of(mem) == state_of(back)

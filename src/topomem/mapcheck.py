@@ -244,6 +244,11 @@ def check_localizer(arr: dict[str, np.ndarray], n_particles: int) -> None:
     for key in expect:
         if not np.all(np.isfinite(arr[key])):
             _fail(f"{key} holds NaN or inf")
+    if "graph/batches" in arr:  # the iSAM2 update history (absent from maps before it was kept)
+        _check_shapes(arr, {"graph/batches": ((None, 4), np.int64)}, "")
+        b = arr["graph/batches"]
+        if len(b) > len(arr["graph/factors"]) + len(arr["graph/initial"]):
+            _fail("graph/batches has more updates than the pose graph has factors and places")
     w = arr["localizer/weights"]
     if np.any(w < 0) or not abs(float(w.sum()) - 1.0) < 1e-6:
         _fail("localizer/weights must be >= 0 and sum to 1")
