@@ -48,6 +48,18 @@ class EpisodicLayer(IRKM):
         self.odometer_m_ = 0.0
         self.last_pose_: np.ndarray | None = None
 
+    def label_inserts(self, best: int, label: int, activity: float) -> bool:
+        """`LayerParams.rho_label`: a labelled input whose winner names another label makes a place
+        of its own (halfway, as Eq. 8: where a door line runs through the winner, the two places
+        then end near it), when its activity is below rho_label (rho_label 1: whatever it is).
+        Unlike the activity test this one asks no regularity: a place made at a door line is
+        fresh, and it is just those that win the frames of the other side."""
+        rho = self.params.rho_label
+        if label < 0 or rho <= 0 or not (activity < rho or rho >= 1):
+            return False
+        own = self.label_of(best)
+        return own >= 0 and own != label
+
     def encode(self, features: np.ndarray, position: np.ndarray) -> np.ndarray:
         return np.concatenate((features, np.asarray(position, float) / self.position_scale_m))
 

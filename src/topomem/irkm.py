@@ -369,6 +369,10 @@ class IRKM:
         """Extra insertion gate; the semantic layer adds its label test here."""
         return True
 
+    def label_inserts(self, best: int, label: int, activity: float) -> bool:
+        """A second reason to insert, beside low activity; the episodic layer's label test."""
+        return False
+
     def rate_factor(self, best: int, label: int) -> float:
         """Extra factor on the learning rates; the semantic layer's psi (Eq. 16)."""
         return 1.0
@@ -431,12 +435,9 @@ class IRKM:
         if temporal:
             self._judge_glitch(best, second)
         stale = self._age_edges(best)
-        inserted = (
-            insert
-            and second >= 0
-            and activity < p.rho_a
-            and self.regularity_[best] < p.rho_r
-            and self.may_insert(best, label)
+        inserted = insert and second >= 0 and (
+            (activity < p.rho_a and self.regularity_[best] < p.rho_r and self.may_insert(best, label))
+            or self.label_inserts(best, label, activity)  # the episodic layer's LayerParams.rho_label
         )
         if inserted:
             w = 0.5 * (x + self.state_[best, : self.dim])

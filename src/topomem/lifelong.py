@@ -51,10 +51,19 @@ RATE_HZ = 5.0
 MAX_LAPS = 10_000
 
 
+LIFELONG_RHO_LABEL = 1.0  # the EPMN's label test in the lifelong memory (docs/lifelong.md "Labels")
+
+
 def lifelong_params(base: MemoryParams | None = None) -> MemoryParams:
-    """The memory of the lifelong experiment: the given (default) parameters with forgetting on."""
+    """The memory of the lifelong experiment: the given (default) parameters with forgetting on,
+    and the EPMN's label test (`LayerParams.rho_label`) at LIFELONG_RHO_LABEL unless the given
+    parameters set one: a frame whose place names another room makes a place of its own, so
+    places end at door lines and a room put to a new use gets places under its new name."""
     base = MemoryParams() if base is None else base
-    return dataclasses.replace(base, forget=dataclasses.replace(base.forget, enabled=True))
+    ep = base.episodic
+    if ep.rho_label == 0:
+        ep = dataclasses.replace(ep, rho_label=LIFELONG_RHO_LABEL)
+    return dataclasses.replace(base, episodic=ep, forget=dataclasses.replace(base.forget, enabled=True))
 
 
 def cheap_features(poses: np.ndarray, condition: str, seed: int = 0, dim: int = 64) -> np.ndarray:

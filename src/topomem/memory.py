@@ -261,7 +261,10 @@ class Memory:
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok)
         if self.params.forget.enabled or self.blocked_:
-            self._forget_step(prev, res.winner, pose, conf, ok)
+            # a place that this frame's label contradicted, so that a new place was made instead
+            # (LayerParams.rho_label): a contradiction counts as a miss
+            own = ep.label_of(res.best) if res.inserted and z >= 0 and res.best != res.winner else -1
+            self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
         if self.pending_:
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
@@ -697,11 +700,16 @@ class Memory:
         return e, s
 
     # ------------------------------------------------------------ forgetting
-    def _forget_step(self, prev: int, winner: int, pose: np.ndarray, conf: float, ok: bool) -> None:
+    def _forget_step(self, prev: int, winner: int, pose: np.ndarray, conf: float, ok: bool,
+                     contradicted: int = -1) -> None:
         """After each learned frame (params.forget): a transition the robot drove clears the
         block of its pair; the place expected on this frame (the nearest to the confident pose,
         within radius_m) is judged when its passage ends: a passage it never won is a miss, and
-        `misses` misses in a row remove it. O(places) vectorised work, no loop over places."""
+        `misses` misses in a row remove it. A place `contradicted` (it would have won the frame,
+        but the frame's label differs from its own and a new place was made) takes
+        `contradiction_misses` misses: a room put to a new use loses its old places as it is
+        driven through. O(places) vectorised
+        work, no loop over places."""
         ep, fp = self.episodic, self.params.forget
         ids = ep.ids_
         wid = int(ids[winner])
@@ -715,11 +723,15 @@ class Memory:
         j = ep.nearest_slot(pose[:2], fp.radius_m) if ok and conf >= fp.confidence else -1
         jid = int(ids[j]) if j >= 0 else -1
         doomed = []
+        if contradicted >= 0 and contradicted != winner:
+            ep.misses_[contradicted] += fp.contradiction_misses
+            if ep.misses_[contradicted] >= fp.misses:
+                doomed.append(contradicted)
         if jid != self.expected_:
             old = ep.id_to_slot_.get(self.expected_)
             if old is not None and not self.expected_won_ and old != winner:
                 ep.misses_[old] += 1
-                if ep.misses_[old] >= fp.misses:
+                if ep.misses_[old] >= fp.misses and old not in doomed:
                     doomed.append(old)
             self.expected_, self.expected_won_ = jid, False
         if j == winner:

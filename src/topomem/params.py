@@ -66,6 +66,10 @@ class LayerParams:
     psi: float = 0.001  # SMN: extra rate factor when the winner's label is right (Eq. 16)
     phi_plus: float = 1.0  # label count reward (Eq. 19)
     phi_minus: float = 0.1  # label count penalty for the other labels, clamped at 0
+    # EPMN: a labelled input whose winner names another label inserts a node also when its activity
+    # is as high as this (below 1: below it); 0: never, as the SPEC (its label test is the SMN's only).
+    # Places then end at door lines (docs/model-choices.md, docs/lifelong.md "Labels")
+    rho_label: float = 0.0
     r_e: float = 0.001  # Table 2 lists it without a use; kept for the record, unused
     context: str = "features"  # which input dims the Gamma context carries: all, features, none
     prune: bool = True  # Eq. 11 node removal after every mini-batch
@@ -77,7 +81,8 @@ class LayerParams:
     def validate(self) -> None:
         _check_types(self, "LayerParams")
         positive = ("sigma_i2", "sigma2", "lam")
-        unit = ("alpha1", "alpha2", "beta", "rho_a", "gamma_b", "gamma_n", "tau_b", "tau_n", "psi", "glitch_activity")
+        unit = ("alpha1", "alpha2", "beta", "rho_a", "gamma_b", "gamma_n", "tau_b", "tau_n", "psi", "glitch_activity",
+                "rho_label")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -241,6 +246,9 @@ class ForgetParams:
     radius_m: float = 0.3
     misses: int = 3
     confidence: float = 0.5  # the pose estimate's confidence needed to expect anything
+    # misses a place takes when a frame it would have won names another label and a new place is
+    # made instead (the EPMN's label test, LayerParams.rho_label): = misses removes it at once
+    contradiction_misses: int = 3
     range_m: float = 0.35  # the wall's distance when the caller does not measure it
     wall_band_m: float = 0.2  # about the robot's radius: no place stands nearer a wall than this
     contact_width_m: float = 0.6  # a laser sees the wall ahead over about +-60 degrees
@@ -253,6 +261,8 @@ class ForgetParams:
                 raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {v!r}")
         if self.misses < 1:
             raise ValueError(f"ForgetParams.misses must be an integer >= 1, got {self.misses!r}")
+        if self.contradiction_misses < 0:
+            raise ValueError(f"ForgetParams.contradiction_misses must be an integer >= 0, got {self.contradiction_misses!r}")
         if not (math.isfinite(self.confidence) and 0 <= self.confidence <= 1):
             raise ValueError(f"ForgetParams.confidence must lie in [0, 1], got {self.confidence!r}")
 
