@@ -100,3 +100,59 @@ def test_a_place_split_between_two_names_defers_to_its_region():
         assert e.episodic_node == est.episodic_node
         # a clear majority names the room; a split place (lead < 80 %) takes its region's label
         assert e.label == (expect if expect is not None else e.region_label), (counts, e.label, e.region_label)
+
+
+def _label_params(rho_label, forget=False, **kw):
+    import dataclasses
+
+    from topomem import MemoryParams
+    from topomem.params import ForgetParams
+
+    base = MemoryParams()
+    return dataclasses.replace(base, episodic=dataclasses.replace(base.episodic, rho_label=rho_label),
+                               forget=ForgetParams(enabled=forget, **kw))
+
+
+def test_the_epmn_label_test_ends_places_at_door_lines():
+    """LayerParams.rho_label: a labelled frame whose winner names another room makes a place of
+    its own. With it, from the second lap on no place has frames of two rooms and every frame's
+    estimate is its room; without it (the SPEC), places straddle the door lines."""
+    frames = corridor_with_rooms(laps=4)
+    n = len(frames) // 4
+    split, right = {}, {}
+    for rho in (0.0, 1.0):
+        mem = Memory(_label_params(rho), seed=0)
+        ests = [mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=lab, time=0.2 * i)
+                for i, (x, lab) in enumerate(frames)]
+        right[rho] = np.mean([e.label == lab for e, (_, lab) in zip(ests[n:], frames[n:])])
+        rows = mem.episodic.labels_[mem.episodic.live_slots()]
+        split[rho] = int(np.sum((rows > 0).sum(1) > 1))
+        if rho:
+            assert mem.episodic.n_nodes <= 1.1 * n, "the label test must not double the map"
+    assert split[0.0] > 0 and right[0.0] < 1.0
+    assert split[1.0] == 0 and right[1.0] == 1.0, (split, right)
+
+
+def test_a_renamed_room_gets_places_of_its_new_name_and_loses_the_old_ones():
+    """The room keeps its look under a new name. With the label test and forgetting, the first
+    lap under the new name is named right on >= 90 % of its frames, the places of the old name
+    are forgotten as the frames contradict them, and the map keeps its size."""
+    mem = Memory(_label_params(1.0, forget=True), seed=0)
+    xs = np.arange(0.0, 3.0, 0.06)
+    t = 0.0
+    laps = []
+    for lap in range(4):
+        name = "printer" if lap < 2 else "kitchen"
+        laps.append([])
+        for x in xs:
+            laps[-1].append(mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label=name, time=t))
+            t += 0.2
+        if lap == 1:
+            before = mem.episodic.n_nodes
+    first = np.mean([e.label == "kitchen" for e in laps[2]])
+    assert first >= 0.9, first
+    assert all(e.label == "kitchen" for e in laps[3])
+    names = {mem.place_label(int(i)) for i in mem.place_ids()}
+    assert names == {"kitchen"}, names
+    assert mem.episodic.n_nodes <= 1.2 * before and mem.n_forgotten_ >= 0.5 * before
+    mem.check_consistency()

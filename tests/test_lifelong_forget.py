@@ -99,8 +99,8 @@ def rectangle(n_side=40, w=4.0, h=2.0):
 
 def rectangle_and_a_bottom_link(laps: int):
     """The rectangle learned `laps` times (narrow wall band); (memory, a, b): two neighbouring
-    places on its bottom side between x = 1 and 3 m, a west of b."""
-    mem = Memory(forgetting(wall_band_m=0.02))
+    places on its bottom side between x = 1 and 3 m, a west of b (a thin wall: no depth)."""
+    mem = Memory(forgetting(wall_band_m=0.02, wall_depth_m=0.0))
     for _ in range(laps):
         for p, h in rectangle():
             mem.observe(view(p), p, heading=h)
@@ -134,8 +134,11 @@ def test_wall_met_blocks_the_link_and_the_planner_goes_around(tmp_path):
     assert ys.max() > 1.5, "the route did not go round by the top side"
 
 
-def test_wall_removes_the_places_standing_in_it():
-    mem = Memory(forgetting(wall_band_m=0.15))
+@pytest.mark.parametrize("depth", [0.0, 0.3])
+def test_wall_removes_the_places_standing_in_it(depth):
+    """The wall's face 0.6 m ahead: the places from wall_band_m before it to wall_depth_m +
+    wall_band_m beyond it go (in the wall, or too near its far side); none behind or further."""
+    mem = Memory(forgetting(wall_band_m=0.15, wall_depth_m=depth))
     for _ in range(2):
         for p, h in rectangle():
             mem.observe(view(p), p, heading=h)
@@ -144,11 +147,12 @@ def test_wall_removes_the_places_standing_in_it():
     xy = mem.place_positions()
     ids = mem.place_ids()
     res = mem.blocked_ahead(0.6)
-    # every place on the bottom side between 0.45 m and 0.75 m ahead went; none behind or beyond
-    band = ids[(np.abs(xy[:, 1]) < 0.05) & (xy[:, 0] >= 1.46) & (xy[:, 0] <= 1.74)]
+    # every place on the bottom side between 0.45 m and 0.75 m + depth ahead went
+    band = ids[(np.abs(xy[:, 1]) < 0.05) & (xy[:, 0] >= 1.46) & (xy[:, 0] <= 1.74 + depth)]
     assert set(band.tolist()) <= set(res["removed"]) and band.size
-    kept = ids[(xy[:, 0] < 1.4) | (xy[:, 0] > 1.8) | (xy[:, 1] > 0.5)]
+    kept = ids[(xy[:, 0] < 1.4) | (xy[:, 0] > 1.8 + depth) | (xy[:, 1] > 0.5)]
     assert not set(kept.tolist()) & set(res["removed"])
+    assert depth == 0 or np.any((xy[:, 0] > 1.8) & (xy[:, 0] < 1.74 + depth) & np.isin(ids, res["removed"]))
     mem.check_consistency()
 
 
@@ -176,7 +180,8 @@ def test_blocked_ahead_errors():
 
 def test_params_refuse_bad_forget_values():
     for bad in (dict(radius_m=0.0), dict(misses=0), dict(confidence=1.5), dict(wall_band_m=math.inf),
-                dict(enabled="yes")):
+                dict(enabled="yes"), dict(wall_depth_m=-0.1), dict(wall_depth_m=math.nan),
+                dict(contradiction_misses=-1)):
         with pytest.raises(ValueError, match="ForgetParams"):
             MemoryParams(forget=ForgetParams(**bad)).validate()
     with pytest.raises(ValueError, match="unknown forget"):

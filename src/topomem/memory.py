@@ -778,8 +778,9 @@ class Memory:
         params.forget.range_m) where the map may have a way. Every GWR edge and driven link whose
         straight line crosses the wall's face (contact_width_m to either side) is marked blocked; the
         places that stand where nothing can stand now (from wall_band_m before the wall's face to
-        wall_band_m into it, within contact_width_m to either side of the heading) are removed.
-        Places beyond the wall are left alone. Uses the pose estimate of the last observed frame.
+        wall_depth_m + wall_band_m beyond it: in a wall up to wall_depth_m thick, or too near its
+        far side; within contact_width_m to either side of the heading) are removed. Places
+        further beyond are left alone. Uses the pose estimate of the last observed frame.
         Returns {"blocked": place id pairs [a, b] still in the map, "removed": place ids}."""
         fp = self.params.forget
         r = fp.range_m if range_m is None else range_m
@@ -805,7 +806,7 @@ class Memory:
         rel = ep.positions(live) - p
         along = rel @ u
         side = np.abs(rel @ across)
-        inside = (np.abs(along - r) <= fp.wall_band_m) & (side <= fp.contact_width_m)
+        inside = (along >= r - fp.wall_band_m) & (along <= r + fp.wall_depth_m + fp.wall_band_m) & (side <= fp.contact_width_m)
         doomed = [int(s) for s in live[inside] if s != ep.prev_winner_]
         removed = self.forget_places(doomed)
         gone = set(removed)

@@ -239,8 +239,9 @@ class ForgetParams:
     `range_m` ahead where the map may have a way (`Memory.blocked_ahead`), every edge and driven
     link whose straight line crosses the wall's face (`contact_width_m` to either side) is marked
     blocked, and the places standing where nothing can stand now (from `wall_band_m` before the
-    wall's face to `wall_band_m` into it, within `contact_width_m` to either side) are removed.
-    Places beyond the wall are left alone: the robot cannot see them.."""
+    wall's face to `wall_depth_m` + `wall_band_m` beyond it: in the wall, or too near its far
+    side; within `contact_width_m` to either side) are removed. Places further beyond the wall are
+    left alone: the robot cannot see them."""
 
     enabled: bool = False
     radius_m: float = 0.3
@@ -251,6 +252,9 @@ class ForgetParams:
     contradiction_misses: int = 3
     range_m: float = 0.35  # the wall's distance when the caller does not measure it
     wall_band_m: float = 0.2  # about the robot's radius: no place stands nearer a wall than this
+    # walls are taken to be at most this thick (the laser sees only the face): a place up to
+    # wall_depth_m + wall_band_m beyond the face stands in the wall or too near its far side
+    wall_depth_m: float = 0.2
     contact_width_m: float = 0.6  # a laser sees the wall ahead over about +-60 degrees
 
     def validate(self) -> None:
@@ -259,6 +263,8 @@ class ForgetParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {v!r}")
+        if not (math.isfinite(self.wall_depth_m) and self.wall_depth_m >= 0):
+            raise ValueError(f"ForgetParams.wall_depth_m must be a finite number >= 0 metres, got {self.wall_depth_m!r}")
         if self.misses < 1:
             raise ValueError(f"ForgetParams.misses must be an integer >= 1, got {self.misses!r}")
         if self.contradiction_misses < 0:
