@@ -249,8 +249,9 @@ class ForgetParams:
     confidence: float = 0.5  # the pose estimate's confidence needed to expect anything
     # misses a place takes when a frame it would have won names another label and a new place is
     # made instead (the EPMN's label test, LayerParams.rho_label); a win clears them as any miss.
-    # 2 (with misses 3): two contradictions with no win between remove it (docs/lifelong.md)
-    contradiction_misses: int = 2
+    # 3 (= misses): a contradiction removes it at once; 2 grew the unchanged office's map by 8 % from
+    # lap 3 to 11 at noise 1 (docs/lifelong.md)
+    contradiction_misses: int = 3
     range_m: float = 0.35  # the wall's distance when the caller does not measure it
     wall_band_m: float = 0.2  # about the robot's radius: no place stands nearer a wall than this
     # walls are taken to be at most this thick (the laser sees only the face): a place up to
