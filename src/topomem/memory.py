@@ -261,9 +261,10 @@ class Memory:
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok)
         if self.params.forget.enabled or self.blocked_:
-            # a place that this frame's label contradicted, so that a new place was made instead
-            # (LayerParams.rho_label): a contradiction counts as a miss
-            own = ep.label_of(res.best) if res.inserted and z >= 0 and res.best != res.winner else -1
+            # with the EPMN's label test (LayerParams.rho_label): the place this frame's label
+            # contradicted, so that a new place was made instead, takes contradiction_misses misses
+            test = ep.params.rho_label > 0 and res.inserted and z >= 0 and res.best != res.winner
+            own = ep.label_of(res.best) if test else -1
             self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
         if self.pending_:
             self._replay_some(self._replay_quota())
@@ -708,8 +709,7 @@ class Memory:
         `misses` misses in a row remove it. A place `contradicted` (it would have won the frame,
         but the frame's label differs from its own and a new place was made) takes
         `contradiction_misses` misses: a room put to a new use loses its old places as it is
-        driven through. O(places) vectorised
-        work, no loop over places."""
+        driven through. O(places) vectorised work, no loop over places."""
         ep, fp = self.episodic, self.params.forget
         ids = ep.ids_
         wid = int(ids[winner])

@@ -279,11 +279,12 @@ class PlaceGraph:
         if batches.dtype != np.int64 or batches.ndim != 2 or batches.shape[1] != len(BATCH_FIELDS):
             raise ValueError("pose graph update history has the wrong shape or type")
         nf, nv, it, est = batches.T
+        most = max(1000, int(self.params.closure_iterations))
         grew = np.diff(np.concatenate(([0], nf + nv)))
         if np.any(np.diff(nf) < 0) or np.any(np.diff(nv) < 0) or np.any(grew <= 0) or nf[-1] > len(factors) \
-                or nv[-1] > len(init) or np.any(it < 1) or np.any(it > 1000) or np.any((est != 0) & (est != 1)):
+                or nv[-1] > len(init) or np.any(it < 1) or np.any(it > most) or np.any((est != 0) & (est != 1)):
             raise ValueError("pose graph update history is malformed: its counts must grow with every update "
-                             "and stay within the factors and places, 1 <= iterations <= 1000, estimated 0 or 1")
+                             f"and stay within the factors and places, 1 <= iterations <= {most}, estimated 0 or 1")
         if len(np.unique(init[:, 0])) != len(init) or np.any(init[:, 0] < 0) or np.any(init[:, 0] != np.round(init[:, 0])):
             raise ValueError("pose graph places are not distinct non-negative ids")
         rows, places = factors.tolist(), init.tolist()
