@@ -262,7 +262,11 @@ class Memory:
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok)
         if self.params.forget.enabled or self.blocked_:
-            self._forget_step(prev, res.winner, pose, conf, ok)
+            # with the EPMN's label test (LayerParams.rho_label): the place this frame's label
+            # contradicted, so that a new place was made instead, takes contradiction_misses misses
+            test = ep.params.rho_label > 0 and res.inserted and z >= 0 and res.best != res.winner
+            own = ep.label_of(res.best) if test else -1
+            self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
         if self.pending_:
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
@@ -753,11 +757,15 @@ class Memory:
         return e, s
 
     # ------------------------------------------------------------ forgetting
-    def _forget_step(self, prev: int, winner: int, pose: np.ndarray, conf: float, ok: bool) -> None:
+    def _forget_step(self, prev: int, winner: int, pose: np.ndarray, conf: float, ok: bool,
+                     contradicted: int = -1) -> None:
         """After each learned frame (params.forget): a transition the robot drove clears the
         block of its pair; the place expected on this frame (the nearest to the confident pose,
         within radius_m) is judged when its passage ends: a passage it never won is a miss, and
-        `misses` misses in a row remove it. O(places) vectorised work, no loop over places."""
+        `misses` misses in a row remove it. A place `contradicted` (it would have won the frame,
+        but the frame's label differs from its own and a new place was made) takes
+        `contradiction_misses` misses: a room put to a new use loses its old places as it is
+        driven through. O(places) vectorised work, no loop over places."""
         ep, fp = self.episodic, self.params.forget
         ids = ep.ids_
         wid = int(ids[winner])
@@ -771,11 +779,15 @@ class Memory:
         j = ep.nearest_slot(pose[:2], fp.radius_m) if ok and conf >= fp.confidence else -1
         jid = int(ids[j]) if j >= 0 else -1
         doomed = []
+        if contradicted >= 0 and contradicted != winner:
+            ep.misses_[contradicted] += fp.contradiction_misses
+            if ep.misses_[contradicted] >= fp.misses:
+                doomed.append(contradicted)
         if jid != self.expected_:
             old = ep.id_to_slot_.get(self.expected_)
             if old is not None and not self.expected_won_ and old != winner:
                 ep.misses_[old] += 1
-                if ep.misses_[old] >= fp.misses:
+                if ep.misses_[old] >= fp.misses and old not in doomed:
                     doomed.append(old)
             self.expected_, self.expected_won_ = jid, False
         if j == winner:
@@ -822,8 +834,9 @@ class Memory:
         params.forget.range_m) where the map may have a way. Every GWR edge and driven link whose
         straight line crosses the wall's face (contact_width_m to either side) is marked blocked; the
         places that stand where nothing can stand now (from wall_band_m before the wall's face to
-        wall_band_m into it, within contact_width_m to either side of the heading) are removed.
-        Places beyond the wall are left alone. Uses the pose estimate of the last observed frame.
+        wall_depth_m + wall_band_m beyond it: in a wall up to wall_depth_m thick, or too near its
+        far side; within contact_width_m to either side of the heading) are removed. Places
+        further beyond are left alone. Uses the pose estimate of the last observed frame.
         Returns {"blocked": place id pairs [a, b] still in the map, "removed": place ids}."""
         fp = self.params.forget
         r = fp.range_m if range_m is None else range_m
@@ -849,7 +862,7 @@ class Memory:
         rel = ep.positions(live) - p
         along = rel @ u
         side = np.abs(rel @ across)
-        inside = (np.abs(along - r) <= fp.wall_band_m) & (side <= fp.contact_width_m)
+        inside = (along >= r - fp.wall_band_m) & (along <= r + fp.wall_depth_m + fp.wall_band_m) & (side <= fp.contact_width_m)
         doomed = [int(s) for s in live[inside] if s != ep.prev_winner_]
         removed = self.forget_places(doomed)
         gone = set(removed)
