@@ -9,6 +9,7 @@ K is provably 0 are not computed) must change nothing: with and without it, ever
 every learned array is the same bit for bit.
 """
 
+import dataclasses
 import os
 from contextlib import contextmanager
 
@@ -61,10 +62,13 @@ def run(name, params, seed, frames):
     labelled=st.floats(0, 1),
     context=st.sampled_from(["none", "features", "all"]),
     replay=st.sampled_from(["recent", "paper", "off"]),
+    rho_label=st.sampled_from([0.0, 0.5, 1.0]),
 )
-def test_numba_engine_matches_the_reference(seed, n, dim, labelled, context, replay):
+def test_numba_engine_matches_the_reference(seed, n, dim, labelled, context, replay, rho_label):
     layer = LayerParams(context=context, rho_r=0.3, tau_b=0.9, sigma2=5.0)
-    params = MemoryParams(episodic=layer, semantic=layer, replay=replay, batch_size=7)
+    # the EPMN's label test (rho_label) runs inside the compiled step too
+    params = MemoryParams(episodic=dataclasses.replace(layer, rho_label=rho_label), semantic=layer, replay=replay,
+                          batch_size=7)
     frames = stream(seed, n, dim, labelled)
     ref, ref_est, ref_loc = run("numpy", params, seed, frames)
     got, got_est, got_loc = run("numba", params, seed, frames)

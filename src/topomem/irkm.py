@@ -497,7 +497,7 @@ class IRKM:
             pf[k.P_PSI] = getattr(p, "psi", 1.0)
             pf[k.P_PHI_PLUS], pf[k.P_PHI_MINUS], pf[k.P_GLITCH] = p.phi_plus, p.phi_minus, p.glitch_activity
             pf[k.P_A_MAX] = p.a_max
-            pf[k.P_RHO_LABEL] = getattr(p, "rho_label", 0.0) if self._label_test else 0.0
+            pf[k.P_RHO_LABEL] = p.rho_label if self._label_test else 0.0
             self._pf, self._pf_for = pf, p
         return self._pf
 
