@@ -154,3 +154,28 @@ def test_cheap_features_are_deterministic_smooth_and_light_dependent():
     assert np.array_equal(a, cheap_features(poses, "cloudy", seed=1))
     assert a[0] @ a[1] > 0.99 and a[0] @ a[2] < 0.9
     assert a[0] @ cheap_features(poses, "night", seed=1)[0] < a[0] @ a[1]
+
+
+def test_lap_labels_are_scored_on_the_frozen_map_and_the_pass_changes_nothing(uninterrupted):
+    """label_accuracy is what the map, frozen at the lap's end, names for the lap's frames when it
+    is not told their labels (label_accuracy_learning: the estimate of observe, made after the
+    frame's label was counted). The frozen pass leaves every learned and carried array as it was."""
+    import copy
+
+    from topomem.lifelong import _frozen_labels
+    from test_memory import assert_same_map
+
+    _, run, result = uninterrupted
+    for row in result["laps"]:
+        assert 0.5 < row["label_accuracy"] <= 1.0 and 0.5 < row["label_accuracy_learning"] <= 1.0
+    mem = run.memory_
+    before = copy.deepcopy(mem)
+    rng = np.random.default_rng(0)
+    xy = mem.place_positions()[:40]
+    poses = np.column_stack([xy, rng.uniform(-3, 3, len(xy))])
+    feats = rng.normal(size=(len(xy), mem.n_features))
+    named = _frozen_labels(mem, feats, poses)
+    assert len(named) == len(xy) and all(n is None or isinstance(n, str) for n in named)
+    assert_same_map(before, mem)
+    for a, b in ((before.episodic, mem.episodic), (before.semantic, mem.semantic)):
+        assert np.array_equal(a.kernel_[: a.high_], b.kernel_[: b.high_]) and a.prev_winner_ == b.prev_winner_

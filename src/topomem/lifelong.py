@@ -40,7 +40,7 @@ LASER = Laser()  # the simulator's scanner
 
 LAP_COLUMNS = ["lap", "condition", "episodic_nodes", "semantic_nodes", "episodic_edges", "semantic_edges",
                "memory_bytes", "accuracy_0.1m", "accuracy_0.25m", "label_accuracy", "ms_per_frame_median",
-               "ms_per_frame_p99"]
+               "ms_per_frame_p99", "label_accuracy_learning"]
 FRAME_COLUMNS = ["lap", "frame", "time", "true_x", "true_y", "true_heading", "label", "episodic_node",
                  "predicted_label", "node_x", "node_y", "est_x", "est_y", "position_error_m", "pose_error_m",
                  "ms", "bump"]
@@ -130,6 +130,23 @@ def _blocked_at(world: World, path: np.ndarray, before: World) -> int:
     near = world.clearance_at(path) < BLOCKED_CLEARANCE_M
     bad = np.flatnonzero(near & (before.clearance_at(path) >= BLOCKED_CLEARANCE_M))
     return int(bad[0]) if bad.size else -1
+
+
+def _frozen_labels(mem: Memory, feats, poses: np.ndarray) -> list[str | None]:
+    """The room the map, frozen at the end of a lap, names for each of the lap's frames, none of
+    them told its label: the lap run through the map again in inference (SPEC 5: recurrence from a
+    fresh start, no learning) at the poses the memory put the frames at. The live recurrent state
+    is put back afterwards, so that the run continues as if this pass had not happened."""
+    layers = (mem.episodic, mem.semantic)
+    saved = [(layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in layers]
+    for layer in layers:
+        layer.reset_context()
+    try:
+        return [mem.localize(f, p[:2], heading=float(p[2])).label for f, p in zip(feats, poses)]
+    finally:
+        for layer, (kernel, prev) in zip(layers, saved):
+            layer.kernel_[: kernel.size] = kernel
+            layer.prev_winner_ = prev
 
 
 class Lifelong:
@@ -358,6 +375,7 @@ class Lifelong:
         use_odo = self.odometry_noise > 0
         n = len(poses)
         ms = np.empty(n)
+        est_poses = np.empty((n, 3))  # where the memory put each frame, for the frozen-map pass
         hit01 = hit025 = lab_n = lab_ok = 0
         new_n = new_ok = 0
         new_label = self.change_.new_label if (self.change_ is not None and lap > self.change_at) else None
@@ -377,6 +395,7 @@ class Lifelong:
                 if i in bump_set:  # the laser's beam straight ahead measures the wall met
                     mem.blocked_ahead(float(cast_rays(place.world, poses[i, :2], np.array([poses[i, 2]]), 2.0)[0]))
                 ms[i] = 1e3 * (time.perf_counter() - t0)
+                est_poses[i] = est.pose
                 # scoring (ground truth from here on): the place recognized against where the frames
                 # it won before truly were (a place seen for the first time is no recognition)
                 seen = self.truth_.get(est.episodic_node)
@@ -410,17 +429,24 @@ class Lifelong:
                 fh.close()
         from .store import state_bytes
 
+        frozen = _frozen_labels(mem, feats, est_poses)
+        told = [(i, lab) for i, lab in enumerate(labels) if lab is not None]
+        named = sum(frozen[i] == lab for i, lab in told)
         ep, sm = mem.episodic, mem.semantic
         row = {"lap": lap, "condition": condition, "episodic_nodes": ep.n_nodes, "semantic_nodes": sm.n_nodes,
                "episodic_edges": ep.n_edges, "semantic_edges": sm.n_edges, "memory_bytes": state_bytes(mem),
                "accuracy_0.1m": hit01 / n, "accuracy_0.25m": hit025 / n,
-               "label_accuracy": lab_ok / lab_n if lab_n else None,
-               "ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99))}
+               "label_accuracy": named / len(told) if told else None,
+               "ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99)),
+               "label_accuracy_learning": lab_ok / lab_n if lab_n else None}
         if self.change_ is not None and lap > self.change_at:
             xy = mem.place_positions()
             stale = int(np.sum(distance_to_segment(xy, self.change_.closed) <= STALE_M)) if len(xy) else 0
+            new_frames = [i for i, lab in told if lab == new_label]
+            new_named = sum(frozen[i] == new_label for i in new_frames)
             self.change_rows_.append({"lap": lap, "new_room_frames": new_n,
-                                      "new_room_label_accuracy": new_ok / new_n if new_n else None,
+                                      "new_room_label_accuracy": new_named / len(new_frames) if new_frames else None,
+                                      "new_room_label_accuracy_learning": new_ok / new_n if new_n else None,
                                       "stale_places": stale, "blocked_links": int(len(mem.blocked_links())),
                                       "bumps": len(bumps), "places_forgotten": mem.n_forgotten_})
         live = set(mem.place_ids().tolist())
