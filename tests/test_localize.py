@@ -505,3 +505,72 @@ def test_mapping_corrects_drift_by_old_hits_on_a_corridor_driven_back():
     assert np.median(err[False]) > 0.5  # the wheels alone are far off
     assert np.median(err[True]) < 0.5 * np.median(err[False]), (np.median(err[True]), np.median(err[False]))
     assert np.max(err[True]) < 0.4 and np.max(err[True][-20:]) < 0.2  # the last metre as near as the way out was
+
+
+def second_lap_view(x, y):
+    """A view under other light: nothing like the first lap's (no loop closes by the camera)."""
+    k = np.arange(1, 9)
+    return np.concatenate([np.cos(0.8 * x * k / 4 + 0.5 * y + 2 * k), np.zeros(8), np.sin(0.6 * (x + y) * k / 4 + k)])
+
+
+def test_old_hits_match_only_the_walls_seen_facing_the_other_way():
+    """A rectangle driven round and then along its bottom corridor again, the same way, under
+    light that makes no view recognizable. The old hits there were all laid facing east, as the
+    robot faces now: with the gate (`map_match_turn_rad`, a quarter turn by default) they are not
+    matched (ground driven the same way is the scan odometry's revisits'); without it they are."""
+    piers = ([(x, x + 0.25, -1.0, -0.75) for x in (0.7, 1.9, 2.6, 4.1, 5.5, 6.2, 7.8, 9.0)]
+             + [(x, x + 0.25, 0.75, 1.0) for x in (1.2, 3.0, 3.7, 4.8, 6.9, 8.3)])
+    world = walled([(-1.0, 11.0, -1.0, 1.0), (9.0, 11.0, -1.0, 7.0), (-1.0, 11.0, 5.0, 7.0), (-1.0, 1.0, -1.0, 7.0)],
+                   piers)
+    lap = path([(0, 0), (10, 0), (10, 6), (0, 6), (0, 0)])
+    again = path([(0, 0), (10, 0)])
+    truth = np.vstack([lap, again])
+    odo = drifting_odometry(truth, rad_per_m=0.02)
+    scans = scans_along(world, truth)
+    feats = [corridor_features(p[0], p[1]) if i < len(lap) else second_lap_view(p[0], p[1])
+             for i, p in enumerate(truth)]
+    second = np.zeros(len(truth), dtype=bool)
+    second[len(lap):] = True
+    inside = second & (truth[:, 0] > 2.0) & (truth[:, 0] < 9.0)
+    matched = {}
+    for turn in (0.0, None):
+        p = MemoryParams()
+        lp = dataclasses.replace(p.localizer, scan_odometry=False)
+        if turn is not None:
+            lp = dataclasses.replace(lp, map_match_turn_rad=turn)
+        assert lp.map_match  # on by default
+        mem = Memory(dataclasses.replace(p, localizer=lp), seed=0)
+        count = np.zeros(len(truth), dtype=int)
+        for i, (f, o, s) in enumerate(zip(feats, odo, scans)):
+            mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s)
+            count[i] = mem.n_hit_matches_
+        assert mem.n_closures_ == 0
+        matched[turn] = int(np.diff(count, prepend=0)[inside].sum())
+    assert matched[0.0] > 50, matched  # ungated: the same-way pass matches its own old walls
+    assert matched[None] == 0, matched  # gated: it leaves them alone
+
+
+def test_hit_sectors_round_trip_and_old_maps_count_every_heading():
+    from topomem.scanfield import HitGrid
+
+    g = HitGrid()
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    g.add((0.0, 0.0, 0.0), np.full(181, 2.0), ang, 10.0, 0)  # facing east at frame 0
+    g.add((0.0, 0.0, math.pi), np.full(181, 2.0), ang, 10.0, 5)  # facing west at frame 5
+    east, west = g.sector(0.0), g.sector(math.pi)
+    assert g.facing_away(0.0, math.pi / 2) == (2, 3, 4, 5, 6) and west in g.facing_away(0.0, math.pi / 2)
+    assert east not in g.facing_away(0.1, math.pi / 2) and len(g.facing_away(0.0, 0.0)) == 8
+    # the half circle east of the robot was hit facing east only, the west one facing west only
+    e = g.cells(None, (east,))
+    w = g.cells(None, (west,))
+    assert e.shape[0] > 50 and w.shape[0] > 50 and np.all(e[:, 0] >= 0) and np.all(w[:, 0] < 0)
+    assert g.cells(5, (west,)).shape[0] == 0 and g.cells(6, (west,)).shape[0] == w.shape[0]
+    assert g.cells(None, tuple(range(8))).shape == g.cells().shape
+    back = HitGrid()
+    back.set_state(g.get_state(), g.get_sectors())
+    assert np.array_equal(back.get_state(), g.get_state()) and np.array_equal(back.get_sectors(), g.get_sectors())
+    old = HitGrid()
+    old.set_state(g.get_state())  # a map written before the sectors: every heading at the first hit
+    assert old.cells(None, (east,)).shape == g.cells().shape
+    with pytest.raises(ValueError):
+        old.set_state(g.get_state(), g.get_sectors()[:, :3])

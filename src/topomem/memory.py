@@ -119,6 +119,10 @@ class Memory:
         self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
         self.odo_fix_: np.ndarray | None = None  # their correction of the odometry: fixed = fix o odometry
         self.raw_odometry_: np.ndarray | None = None  # the last frame's odometry before the fix
+        # mapping: per banked scan keyframe (by the scan odometry's frame count), the map pose
+        # relative to the odometry when it was made (map pose = T o odometry; `map_match_rebase`)
+        self.bank_frames_: dict[int, np.ndarray] = {}
+        self.new_banked_: list[int] = []
         self.scan_revisits_seen_ = 0  # the scan odometry's revisit count, and the frame it last grew
         self.scan_revisit_frame_ = -(1 << 30)
         # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
@@ -305,6 +309,7 @@ class Memory:
         self.last_odometry_ = None
         self.last_vouched_ = None
         self.odo_fix_ = None  # a new run's odometry: the old corrections do not apply
+        self.bank_frames_ = {}
         self.start_ = "odometry"
         if self.scan_ is not None:
             self.scan_.reset()
@@ -324,6 +329,7 @@ class Memory:
         self.last_odometry_ = None
         self.last_vouched_ = None
         self.odo_fix_ = None
+        self.bank_frames_ = {}
         if self.scan_ is not None:
             self.scan_.reset()
         if self.episodic is not None:
@@ -335,7 +341,10 @@ class Memory:
         `LocalizerParams.scan_odometry` off)."""
         if self.scan_ is None:
             return p, heading
-        q = self.scan_.update((p[0], p[1], float(heading)), scan)
+        so = self.scan_
+        banked = so.bank_frames.size
+        q = so.update((p[0], p[1], float(heading)), scan)
+        self.new_banked_ = so.bank_frames[banked:].tolist()
         return q[:2], float(q[2])
 
     def _dead_reckon(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
@@ -370,10 +379,18 @@ class Memory:
                 match = j
         if self.scan_ is not None and self.scan_.revisits_ != self.scan_revisits_seen_:
             self.scan_revisits_seen_, self.scan_revisit_frame_ = self.scan_.revisits_, self.n_frames_
+            t = self.bank_frames_.get(self.scan_.revisited_) if lp.map_match_rebase else None
+            if t is not None:
+                # back on a keyframe banked long ago: the robot is where it was then, so the map
+                # pose stands to the odometry as it stood then (what the old hits' corrections and
+                # snaps did since was done elsewhere, and the places here were learned then)
+                self.map_pose_ = compose(t, self.raw_odometry_)
         # the old hits correct where nothing else can: not where the view recognizes an old place
         # (a loop closes there) nor where the scan odometry has lately re-anchored on a banked scan
         # (ground driven the same way: measured on the office, matching there too fought both)
         recent = self.n_frames_ - self.scan_revisit_frame_ < lp.map_match_age
+        if lp.map_match_unanchored and self.scan_ is not None and not recent:
+            recent = self.scan_.anchored()
         if scan is not None and best_cos < lp.closure_cos and not recent:
             c = self._match_old_hits(scan)
             if c is not None:
@@ -419,6 +436,10 @@ class Memory:
                 self.map_pose_ = np.array([xy[0], xy[1], h])
                 self.since_match_m_ = 0.0
                 self.pinned_ = int(ep.ids_[match])
+        if lp.map_match_rebase:
+            for frame in self.new_banked_:
+                self.bank_frames_[int(frame)] = compose(self.map_pose_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
+        self.new_banked_ = []
         conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
         return self.map_pose_.copy(), conf, True
 
@@ -439,11 +460,14 @@ class Memory:
             return None
         grid = _CORRECTIONS
         base = self.map_pose_
+        # ground driven the same way is the scan odometry's revisits' (and matching there fought
+        # them); the walls of a corridor driven back are seen from the other side of the robot
+        sectors = g.facing_away(float(base[2]), lp.map_match_turn_rad) if lp.map_match_turn_rad > 0 else None
         poses = np.column_stack((base[0] + grid[:, 0], base[1] + grid[:, 1], base[2] + grid[:, 2]))
-        ll, _ = g.fit(poses, pts, lp.field_sigma_m, lp.map_match_rand, before)
+        ll, _ = g.fit(poses, pts, lp.field_sigma_m, lp.map_match_rand, before, sectors)
         # the share of the scan that old hits explain at all: new ground is no evidence
         best = int(np.argmax(ll))
-        near = g.distance_share(poses[best], pts, 2.0 * lp.field_sigma_m, before)
+        near = g.distance_share(poses[best], pts, 2.0 * lp.field_sigma_m, before, sectors)
         if near < lp.map_match_overlap:
             return None
         logp = (lp.map_match_weight * ll - 0.5 * (grid[:, 0] ** 2 + grid[:, 1] ** 2) / lp.map_match_prior_m**2
@@ -530,6 +554,7 @@ class Memory:
         moved = g.update(solve=closure)
         if closure:
             self.n_closures_ += 1
+            self.bank_frames_ = {}  # the places moved: the map poses kept at the banked keyframes are stale
         live = [(ep.id_to_slot_[i], d) for i, d in moved.items() if i in ep.id_to_slot_]
         if live:
             slots = np.array([s for s, _ in live])

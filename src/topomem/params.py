@@ -179,7 +179,7 @@ class LocalizerParams:
     # mapping: correct the pose by matching the scan against old laser hits. Off by default: on, it
     # brings Freiburg seq3's map ATE from 0.206 to 0.159 m, but over 20 office laps under cycling
     # light the map grows 1.62 x lap 3 against 1.01 x off (docs/localization.md)
-    map_match: bool = False
+    map_match: bool = True
     map_match_age: int = 150  # hits at least this many frames old (the current stretch is the odometry itself)
     map_match_beams: int = 45  # beams used
     map_match_weight: float = 5.0  # the scan's weight against the prior, in independent beams
@@ -189,6 +189,15 @@ class LocalizerParams:
     map_match_overlap: float = 0.5  # and only where this share of the scan falls on old hits
     map_match_step_m: float = 0.02  # at most this correction a frame ...
     map_match_step_rad: float = 0.005  # ... and this turn
+    # and only against hits laid while the robot faced at least this far the other way (rad, 0:
+    # any; headings in 8 sectors of 45 degrees: pi/2 takes the sectors two or more away)
+    map_match_turn_rad: float = 1.5707963267948966
+    # and only where the scan odometry's bank offers no keyframe of this ground driven this way
+    # (there its revisits re-anchor the odometry: matching too fought them)
+    map_match_unanchored: bool = True
+    # a scan-odometry revisit puts the map pose where it stood to the odometry when its keyframe
+    # was banked (the old hits' corrections and snaps made since were made elsewhere)
+    map_match_rebase: bool = True
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 

@@ -57,6 +57,7 @@ def _log_like(d, sigma_m: float, rand: float):
 
 
 _OFF = 1 << 30  # cell indices are offset by this into a key's two 32-bit halves (keys stay positive)
+_NEVER = np.iinfo(np.int64).max  # a heading sector that never hit a cell
 
 
 class _Field:
@@ -86,28 +87,58 @@ class HitGrid:
     """Occupied cells of `res_m` metres hit by the laser, and the distance field over them.
 
     Learned state: the unique occupied cells (x, y indices of cells of `res_m`, the map frame's
-    origin at cell (0, 0)), kept as sorted int64 keys (x + 2^30) * 2^32 + (y + 2^30), and the
-    frame at which each cell was first hit; `cells()` gives them as (N, 2)."""
+    origin at cell (0, 0)), kept as sorted int64 keys (x + 2^30) * 2^32 + (y + 2^30), the
+    frame at which each cell was first hit, and for each of `sectors` equal sectors of the robot's
+    heading the frame at which the cell was first hit by a robot heading in that sector (the
+    largest int64 where none did); `cells()` gives them as (N, 2). The sectors let a scan be
+    matched against the hits laid while the robot faced another way only (`facing_away`)."""
 
-    def __init__(self, res_m: float = 0.05, max_m: float = 0.5, refresh_frames: int = 50):
+    def __init__(self, res_m: float = 0.05, max_m: float = 0.5, refresh_frames: int = 50, sectors: int = 8):
         self.res_m = float(res_m)
         self.max_m = float(max_m)  # distances are capped here (and the field reaches this far out)
         self.refresh_frames = int(refresh_frames)  # how stale the field of old hits may grow
+        self.sectors = int(sectors)
+        if self.sectors < 1:
+            raise ValueError(f"sectors must be >= 1, got {sectors!r}")
         self.keys_ = np.zeros(0, dtype=np.int64)
         self.first_ = np.zeros(0, dtype=np.int64)  # frame of each cell's first hit
-        self._pending: list[tuple[np.ndarray, int]] = []
+        self.sector_first_ = np.zeros((0, self.sectors), dtype=np.int64)  # ... by a robot heading in each sector
+        self._pending: list[tuple[np.ndarray, int, int]] = []
         self._all: _Field | None = None  # the field over every hit
-        self._old: tuple[int, _Field | None] | None = None  # (cut-off frame, the field over hits before it)
+        # (sectors or None) -> (cut-off frame, the field over hits before it, laid from those sectors)
+        self._old: dict[tuple[int, ...] | None, tuple[int, _Field | None]] = {}
 
     def __len__(self) -> int:
         self._merge()
         return int(self.keys_.size)
 
-    def cells(self, before: int | None = None) -> np.ndarray:
-        """The occupied cells, (N, 2) int64 (first hit before frame `before`, if given)."""
+    def cells(self, before: int | None = None, sectors: tuple[int, ...] | None = None) -> np.ndarray:
+        """The occupied cells, (N, 2) int64 (first hit before frame `before`, if given; by a robot
+        heading in one of `sectors`, if given)."""
         self._merge()
-        k = self.keys_ if before is None else self.keys_[self.first_ < before]
+        if sectors is not None:
+            first = self.sector_first_[:, list(sectors)].min(axis=1) if sectors else np.full(self.keys_.size, _NEVER)
+            k = self.keys_[first < (_NEVER if before is None else before)]
+        else:
+            k = self.keys_ if before is None else self.keys_[self.first_ < before]
         return np.column_stack(((k >> 32) - _OFF, (k & 0xFFFFFFFF) - _OFF))
+
+    def sector(self, heading: float) -> int:
+        """The heading sector of a robot heading `heading` (rad)."""
+        return int(math.floor((heading % (2.0 * math.pi)) / (2.0 * math.pi) * self.sectors)) % self.sectors
+
+    def facing_away(self, heading: float, turn_rad: float) -> tuple[int, ...]:
+        """The sectors whose middle lies at least `turn_rad` from the middle of the sector of
+        `heading`: the headings of a robot that faced the other way (turn_rad pi/2: at least a
+        quarter turn away)."""
+        c = self.sector(heading)
+        width = 2.0 * math.pi / self.sectors
+        out = []
+        for b in range(self.sectors):
+            k = min((b - c) % self.sectors, (c - b) % self.sectors)
+            if k * width >= turn_rad - 1e-9:
+                out.append(b)
+        return tuple(out)
 
     # ------------------------------------------------------------ learning
     def add(self, pose, ranges: np.ndarray, angles: np.ndarray, max_range_m: float, frame: int = 0) -> None:
@@ -121,31 +152,42 @@ class HitGrid:
         a = float(pose[2]) + angles[ok]
         ix = np.floor((pose[0] + r[ok] * np.cos(a)) / self.res_m).astype(np.int64)
         iy = np.floor((pose[1] + r[ok] * np.sin(a)) / self.res_m).astype(np.int64)
-        self._pending.append((((ix + _OFF) << 32) | (iy + _OFF), int(frame)))
+        self._pending.append((((ix + _OFF) << 32) | (iy + _OFF), int(frame), self.sector(float(pose[2]))))
         if len(self._pending) >= 256:
             self._merge()
 
     def _merge(self) -> None:
         if self._pending:
-            keys = np.concatenate([self.keys_] + [k for k, _ in self._pending])
-            first = np.concatenate([self.first_] + [np.full(k.size, f, dtype=np.int64) for k, f in self._pending])
+            old_keys, old_sf = self.keys_, self.sector_first_
+            keys = np.concatenate([self.keys_] + [k for k, _, _ in self._pending])
+            first = np.concatenate([self.first_] + [np.full(k.size, f, dtype=np.int64) for k, f, _ in self._pending])
             # a cell keeps the frame of its first hit: the stored cells come first, then by time
             self.keys_, at = np.unique(keys, return_index=True)
             self.first_ = first[at]
+            sf = np.full((self.keys_.size, self.sectors), _NEVER, dtype=np.int64)
+            sf[np.searchsorted(self.keys_, old_keys)] = old_sf
+            for k, f, b in self._pending:  # frames do not decrease: the earliest first
+                i = np.searchsorted(self.keys_, k)
+                sf[i, b] = np.minimum(sf[i, b], f)
+            self.sector_first_ = sf
             self._pending = []
             self._all = None
 
     # ------------------------------------------------------------ the field
-    def _field(self, before: int | None) -> _Field | None:
+    def _field(self, before: int | None, sectors: tuple[int, ...] | None = None) -> _Field | None:
         self._merge()
-        if before is None:
+        if before is None and sectors is None:
             if self._all is None and self.keys_.size:
                 self._all = _Field(self.cells(), self.res_m, self.max_m)
             return self._all
-        if self._old is None or not (before - self.refresh_frames <= self._old[0] <= before):
-            cells = self.cells(before)
-            self._old = (before, _Field(cells, self.res_m, self.max_m) if cells.shape[0] else None)
-        return self._old[1]
+        cut = _NEVER if before is None else before
+        old = self._old.get(sectors)
+        if old is None or not (cut - self.refresh_frames <= old[0] <= cut):
+            cells = self.cells(before, sectors)
+            if sectors is not None and len(self._old) >= 4:  # a few headings' fields are kept
+                self._old.pop(next(k for k in self._old if k is not None), None)
+            old = self._old[sectors] = (cut, _Field(cells, self.res_m, self.max_m) if cells.shape[0] else None)
+        return old[1]
 
     @property
     def ready(self) -> bool:
@@ -165,15 +207,16 @@ class HitGrid:
         return out
 
     def fit(self, poses: np.ndarray, pts: np.ndarray, sigma_m: float, rand: float,
-            before: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+            before: int | None = None, sectors: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """For each pose (N, 3) in the map frame, with the scan's end points `pts` (B, 2, robot
         frame): the mean over the points of the log of the likelihood field's
         (1 - rand) N(d; sigma_m) + rand (unnormalized: 0 when every point falls on a hit; the
         `rand` share is the beam that sees what the map never did, as AMCL's z_rand; with rand 0,
         -d^2 / (2 sigma_m^2)), and the mean squared distance d^2 (m^2; each d capped at `max_m`).
         With `before`, against the cells first hit before that frame only (the field of them is
-        rebuilt when it is more than `refresh_frames` behind)."""
-        f = self._field(before)
+        rebuilt when it is more than `refresh_frames` behind); with `sectors`, against the cells
+        hit (before that frame) by a robot heading in one of those sectors only."""
+        f = self._field(before, sectors)
         n = poses.shape[0]
         ll, msd = np.empty(n), np.empty(n)
         if f is None:
@@ -185,10 +228,12 @@ class HitGrid:
              np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(pts, dtype=np.float64), ll, msd)
         return ll, msd
 
-    def distance_share(self, pose, pts: np.ndarray, within_m: float, before: int | None = None) -> float:
+    def distance_share(self, pose, pts: np.ndarray, within_m: float, before: int | None = None,
+                       sectors: tuple[int, ...] | None = None) -> float:
         """The share of the scan's end points `pts` (robot frame) that, seen from `pose`, fall
-        within `within_m` of a hit (first hit before frame `before`, if given)."""
-        f = self._field(before)
+        within `within_m` of a hit (first hit before frame `before`, if given; from `sectors`,
+        if given)."""
+        f = self._field(before, sectors)
         if f is None or pts.shape[0] == 0:
             return 0.0
         c, s = math.cos(pose[2]), math.sin(pose[2])
@@ -206,7 +251,15 @@ class HitGrid:
         self._merge()
         return np.column_stack((self.cells(), self.first_))
 
-    def set_state(self, cells: np.ndarray) -> None:
+    def get_sectors(self) -> np.ndarray:
+        """Per cell (in the order of `get_state`), the frame of its first hit from each heading
+        sector, (N, sectors) int64 (-1 where none did; what a map file stores beside the cells)."""
+        self._merge()
+        return np.where(self.sector_first_ == _NEVER, -1, self.sector_first_)
+
+    def set_state(self, cells: np.ndarray, sectors: np.ndarray | None = None) -> None:
+        """Restore `get_state()` (and `get_sectors()`; without it, from a map written before the
+        sectors were kept, every cell counts as hit from every heading at its first hit)."""
         c = np.asarray(cells)
         if c.ndim != 2 or c.shape[1] != 3 or not np.issubdtype(c.dtype, np.integer):
             raise ValueError("laser hits must be an (N, 3) integer array: cell x, cell y, first frame")
@@ -214,12 +267,23 @@ class HitGrid:
         if c.size and (np.abs(c[:, :2]).max() >= _OFF or c[:, 2].min() < 0):
             raise ValueError("laser hit cells lie out of range")
         keys = ((c[:, 0] + _OFF) << 32) | (c[:, 1] + _OFF)
+        if sectors is None:
+            sf = np.repeat(c[:, 2:3], self.sectors, axis=1)
+        else:
+            sf = np.asarray(sectors)
+            if sf.shape != (c.shape[0], self.sectors) or not np.issubdtype(sf.dtype, np.integer):
+                raise ValueError(f"laser hit sectors must be an (N, {self.sectors}) integer array beside the N cells")
+            sf = sf.astype(np.int64)
+            if sf.size and sf.min() < -1:
+                raise ValueError("laser hit sector frames lie out of range")
+            sf = np.where(sf < 0, _NEVER, sf)
         order = np.lexsort((c[:, 2], keys))  # by key, the earliest first
         self.keys_, at = np.unique(keys[order], return_index=True)
         self.first_ = c[order[at], 2]
+        self.sector_first_ = sf[order[at]]
         self._pending = []
         self._all = None
-        self._old = None
+        self._old = {}
 
 
 def scan_points(ranges: np.ndarray, angles: np.ndarray, max_range_m: float, beams: int) -> np.ndarray | None:

@@ -239,6 +239,7 @@ class ScanOdometry:
         self._n_beams = -1
         self.frames_ = 0
         self.revisits_ = 0
+        self.revisited_ = -1  # the bank frame of the keyframe the last update went back to (-1: none)
         # the keyframe bank (revisit): one keyframe per 0.3 m of ground covered, kept for good
         self._bank_poses = np.empty((0, 3))
         self._bank_frames = np.empty(0, dtype=np.int64)
@@ -339,6 +340,19 @@ class ScanOdometry:
         j = int(np.argmin(score))
         return j if np.isfinite(score[j]) else -1
 
+    @property
+    def bank_frames(self) -> np.ndarray:
+        """The frame (of this odometry's count) each banked keyframe was made at, in bank order."""
+        return self._bank_frames
+
+    def anchored(self) -> bool:
+        """True when the bank holds a keyframe a revisit could go back to from here (within
+        `revisit_m`, plus half the heading difference, facing within 0.5 rad the way the robot
+        faces now, made at least `revisit_frames` frames ago): ground covered the same way."""
+        if not self.revisit or self.pose_ is None:
+            return False
+        return self._near_bank(self.pose_, self.revisit_m, self.frames_ - self.revisit_frames) >= 0
+
     def _next_keyframe(self, scan: np.ndarray) -> None:
         """The keyframe moves on: back to a banked keyframe of ground covered long ago if the
         scan matches it (the drift since then is taken out), else to this scan, banked if no
@@ -357,6 +371,7 @@ class ScanOdometry:
                     self.pose_ = q
                     self._kf = kf
                     self.revisits_ += 1
+                    self.revisited_ = int(self._bank_frames[j])
                     return
         self._new_keyframe(scan)
 
@@ -371,6 +386,7 @@ class ScanOdometry:
         if odo.shape != (3,) or not np.all(np.isfinite(odo)):
             raise ValueError(f"odometry must be a finite (x, y, heading), got {odometry!r}")
         self.frames_ += 1
+        self.revisited_ = -1
         scan = None if ranges is None else np.ascontiguousarray(ranges, dtype=float).ravel()
         if self.pose_ is None:
             self.pose_ = odo.copy()

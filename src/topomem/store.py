@@ -76,6 +76,8 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
                        "odometry_fix": None if memory.odo_fix_ is None else memory.odo_fix_.tolist(),
                        "last_vouched": None if memory.last_vouched_ is None
                        else [memory.last_vouched_[0], memory.last_vouched_[1].tolist(), memory.last_vouched_[2]]}
+    if memory.bank_frames_:  # absent from maps learned without scan odometry
+        meta["mapping"]["bank_frames"] = [[k, *map(float, v)] for k, v in sorted(memory.bank_frames_.items())]
     if memory.scan_ is not None and memory.scan_.pose_ is not None:
         meta["scan"] = memory.scan_.get_state()  # the scan odometry's keyframe: a run continues exactly
     if memory.params.forget.enabled or memory.blocked_ or memory.n_forgotten_:
@@ -87,6 +89,7 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.field_ is not None and memory.field_.ready:  # absent from maps learned without a laser
         arrays["localizer/hits"] = memory.field_.get_state()
+        arrays["localizer/hit_sectors"] = memory.field_.get_sectors()
     if memory.episodic is not None:
         for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
             arr, lmeta = layer.get_state()
@@ -395,7 +398,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
                                      meta["localizer"])
             mem.graph_.set_state({k[len("graph/"):]: v for k, v in loc.items() if k.startswith("graph/")})
             if "localizer/hits" in loc and mem.field_ is not None:
-                mem.field_.set_state(loc["localizer/hits"])
+                mem.field_.set_state(loc["localizer/hits"], loc.get("localizer/hit_sectors"))
             mem.n_closures_ = int(meta["closures"])
             mem.n_hit_matches_ = int(meta.get("hit_matches", 0))
             mp = meta["mapping"]
@@ -407,6 +410,9 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)
             fix = mp.get("odometry_fix")  # absent from maps before old laser hits corrected the odometry
             mem.odo_fix_ = None if fix is None else np.array(fix, dtype=float).reshape(3)
+            mem.bank_frames_ = {int(r[0]): np.array(r[1:], dtype=float).reshape(3) for r in mp.get("bank_frames", [])}
+            if not all(np.all(np.isfinite(v)) for v in mem.bank_frames_.values()):
+                raise ValueError("mapping bank_frames hold NaN or inf")
             if mem.odo_fix_ is not None and not np.all(np.isfinite(mem.odo_fix_)):
                 raise ValueError("the odometry correction is not finite")
             lv = mp["last_vouched"]
