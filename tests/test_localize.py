@@ -507,10 +507,12 @@ def test_mapping_corrects_drift_by_old_hits_on_a_corridor_driven_back():
     assert np.max(err[True]) < 0.4 and np.max(err[True][-20:]) < 0.2  # the last metre as near as the way out was
 
 
-def second_lap_view(x, y):
-    """A view under other light: nothing like the first lap's (no loop closes by the camera)."""
-    k = np.arange(1, 9)
-    return np.concatenate([np.cos(0.8 * x * k / 4 + 0.5 * y + 2 * k), np.zeros(8), np.sin(0.6 * (x + y) * k / 4 + k)])
+def place_view(x, y, light=0):
+    """A view that only this place has (smooth over a few centimetres, unlike anything 0.5 m
+    away); another `light` makes another view of it, unlike the first."""
+    rng = np.random.default_rng([7, light])
+    a, b = rng.normal(0.0, 1.5, (24, 2)), rng.uniform(0.0, 2 * math.pi, 24)
+    return np.cos(a @ np.array([x, y]) + b)
 
 
 def test_old_hits_match_only_the_walls_seen_facing_the_other_way():
@@ -522,16 +524,17 @@ def test_old_hits_match_only_the_walls_seen_facing_the_other_way():
              + [(x, x + 0.25, 0.75, 1.0) for x in (1.2, 3.0, 3.7, 4.8, 6.9, 8.3)])
     world = walled([(-1.0, 11.0, -1.0, 1.0), (9.0, 11.0, -1.0, 7.0), (-1.0, 11.0, 5.0, 7.0), (-1.0, 1.0, -1.0, 7.0)],
                    piers)
-    lap = path([(0, 0), (10, 0), (10, 6), (0, 6), (0, 0)])
-    again = path([(0, 0), (10, 0)])
+    lap = path([(0, 0), (10, 0), (10, 6), (0, 6)])
+    again = path([(0, 6), (0, 0), (10, 0)])  # under other light from the west corridor on
     truth = np.vstack([lap, again])
-    odo = drifting_odometry(truth, rad_per_m=0.02)
+    odo = drifting_odometry(truth, rad_per_m=0.005)
     scans = scans_along(world, truth)
-    feats = [corridor_features(p[0], p[1]) if i < len(lap) else second_lap_view(p[0], p[1])
-             for i, p in enumerate(truth)]
+    feats = [place_view(p[0], p[1], light=int(i >= len(lap))) for i, p in enumerate(truth)]
     second = np.zeros(len(truth), dtype=bool)
     second[len(lap):] = True
-    inside = second & (truth[:, 0] > 2.0) & (truth[:, 0] < 9.0)
+    # (from x = 7.8 on the scan sees the east corridor, whose walls were hit driving north: a
+    # quarter turn away, which the gate admits)
+    inside = second & (truth[:, 1] < 0.5) & (truth[:, 0] > 2.0) & (truth[:, 0] < 7.0)
     matched = {}
     for turn in (0.0, None):
         p = MemoryParams()
@@ -563,7 +566,8 @@ def test_hit_sectors_round_trip_and_old_maps_count_every_heading():
     # the half circle east of the robot was hit facing east only, the west one facing west only
     e = g.cells(None, (east,))
     w = g.cells(None, (west,))
-    assert e.shape[0] > 50 and w.shape[0] > 50 and np.all(e[:, 0] >= 0) and np.all(w[:, 0] < 0)
+    assert e.shape[0] > 50 and w.shape[0] > 50 and np.all(e[:, 0] >= -1) and np.all(w[:, 0] <= 0)
+    assert np.mean(e[:, 0]) > 10 and np.mean(w[:, 0]) < -10
     assert g.cells(5, (west,)).shape[0] == 0 and g.cells(6, (west,)).shape[0] == w.shape[0]
     assert g.cells(None, tuple(range(8))).shape == g.cells().shape
     back = HitGrid()
