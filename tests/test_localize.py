@@ -578,3 +578,39 @@ def test_hit_sectors_round_trip_and_old_maps_count_every_heading():
     assert old.cells(None, (east,)).shape == g.cells().shape
     with pytest.raises(ValueError):
         old.set_state(g.get_state(), g.get_sectors()[:, :3])
+
+
+def test_a_revisit_puts_the_map_pose_back_where_it_stood_to_the_scan_odometry():
+    """Driven east, back west and east again (each pass under its own light: no view is
+    recognized). Before the last pass a correction made elsewhere shifts the odometry by 0.3 m (as
+    the old hits' matching does: `odo_fix_`). Where the last pass drives ground banked by the
+    first, the scan odometry's revisit puts the map pose where it stood to the scan odometry then
+    (`map_match_rebase`), on the places learned there; without it the shift stays."""
+    piers = ([(x, x + 0.25, -1.0, -0.75) for x in (0.7, 1.9, 2.6, 4.1, 5.5, 6.2, 7.8, 9.0)]
+             + [(x, x + 0.25, 0.75, 1.0) for x in (1.2, 3.0, 3.7, 4.8, 6.9, 8.3, 9.6)])
+    world = walled([(-1.0, 11.0, -1.0, 1.0)], piers)
+    legs = [path([(0, 0), (10, 0)]), path([(10, 0.05), (0, 0.05)]), path([(0, 0), (10, 0)])]
+    truth = np.vstack(legs)
+    odo = drifting_odometry(truth, rad_per_m=0.005)
+    scans = scans_along(world, truth)
+    light = np.repeat([0, 1, 2], [len(leg) for leg in legs])
+    feats = [place_view(p[0], p[1], light=int(k)) for p, k in zip(truth, light)]
+    last = light == 2
+    err = {}
+    for rebase in (False, True):
+        p = MemoryParams()
+        p = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, map_match=False, map_match_rebase=rebase))
+        mem = Memory(p, seed=0)
+        est = []
+        for i, (f, o, s) in enumerate(zip(feats, odo, scans)):
+            if i == int(np.argmax(last)):
+                mem.odo_fix_ = np.array([0.0, 0.3, 0.0])  # a correction made elsewhere
+            est.append(mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s).pose)
+        est = np.array(est)
+        assert mem.n_closures_ == 0 and mem.scan_.revisits_ > 0
+        late = last & (truth[:, 0] > 3.0)
+        err[rebase] = np.median(np.hypot(*(est[late, :2] - truth[late, :2]).T))
+        if rebase:
+            assert len(mem.bank_frames_) > 0
+    assert err[False] > 0.25, err
+    assert err[True] < 0.1, err

@@ -176,9 +176,9 @@ class LocalizerParams:
     field_fit_m: float = 0.08  # localized only while the scan's end points fall this near the map's hits (RMS, running mean)
     field_fit_share: float = 1.0  # (the RMS over the nearest this share of them: what the map never saw is not a misfit)
     field_lost_m: float = 0.16  # and lost again (hypotheses redrawn as after an unknown start) beyond this
-    # mapping: correct the pose by matching the scan against old laser hits. Off by default: on, it
-    # brings Freiburg seq3's map ATE from 0.206 to 0.159 m, but over 20 office laps under cycling
-    # light the map grows 1.62 x lap 3 against 1.01 x off (docs/localization.md)
+    # mapping: correct the pose by matching the scan against old laser hits (a corridor driven back
+    # the other way). Gated by the three settings after map_match_step_rad: Freiburg seq3's map ATE
+    # 0.206 m off, 0.122 m on; the office's 20 lifelong laps stay bounded (docs/localization.md)
     map_match: bool = True
     map_match_age: int = 150  # hits at least this many frames old (the current stretch is the odometry itself)
     map_match_beams: int = 45  # beams used
