@@ -614,3 +614,40 @@ def test_a_revisit_puts_the_map_pose_back_where_it_stood_to_the_scan_odometry():
             assert len(mem.bank_frames_) > 0
     assert err[False] > 0.25, err
     assert err[True] < 0.1, err
+
+
+def test_the_track_holds_the_estimate_until_a_jump_has_held():
+    """`LocalizerParams.track`: the estimate may not leave its odometry track for a pose far away
+    until the belief has been localized there for track_frames frames. A robot carried from A to
+    B (the odometry says it drove on in A): the answer stays on the track, not localized (past the
+    first few frames, while the belief itself is still in A), and
+    moves to B once the belief has held B long enough."""
+    mem, world = twin_map(deep=True)
+    p = mem.params
+    lp = dataclasses.replace(p.localizer, track=True, track_frames=20, track_first_frames=10)
+    mem.params = dataclasses.replace(p, localizer=lp)
+    mem.localizer_.params = lp
+    a = path([(0.5, 0.0), (4.0, 0.0)])
+    b = path([(4.0, 6.0), (9.5, 6.0)])
+    truth = np.vstack([a, b])
+    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
+    scans = scans_along(world, truth, seed=3)
+    mem.reset_context()
+    mem.relocalize(truth[0])
+    ests = [mem.localize(corridor_features(q[0], q[1]), o[:2], o[2], odometry=True, laser=s)
+            for q, o, s in zip(truth, odo, scans)]
+    na = len(a)
+    est = np.array([e.pose for e in ests])
+    assert mem.localizer_.track_ is not None
+    # carried off: the belief finds B, but until it has held there the answer is the track (A)
+    # and never localized
+    jumped = np.flatnonzero(np.abs(est[na:, 1] - 6.0) < 0.5)
+    assert jumped.size and jumped[0] >= 20, jumped[:3]
+    held = slice(na, na + int(jumped[0]))
+    assert np.all(np.abs(est[held, 1]) < 0.5)  # on the odometry's track in A
+    # (the first frames after the carry the belief itself is still in A: the walls tell it soon)
+    said = [k for k, e in enumerate(ests[held]) if e.localized]
+    assert len(said) <= 5 and all(k < 8 for k in said), said
+    # then found in B for the rest of the run
+    err = np.hypot(*(est[na + int(jumped[0]):, :2] - truth[na + int(jumped[0]):, :2]).T)
+    assert np.median(err) < 0.15 and err[-10:].max() < 0.3

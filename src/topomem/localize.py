@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import compose_increment, wrap_angle
+from .geometry import compose, compose_increment, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,11 @@ class Localizer:
         self.laser_ = None  # the last frame's scan end points and the map's field (not saved: one frame)
         self.fit_est_ = math.nan  # the laser's fit at the last estimate: RMS distance of its best end points to the hits (nan: no scan)
         self.fit_run_ = math.nan  # its running mean (nan: no scan yet)
+        # `track`: the last plausible estimate moved by the odometry, and a jump away from it being
+        # tried (pose, frames it has held); not saved (a map's belief restarts from its estimate)
+        self.track_: np.ndarray | None = None
+        self.jump_: np.ndarray | None = None
+        self.jump_frames_ = 0
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -93,6 +98,7 @@ class Localizer:
         self.support_ = 1.0
         self.lost_ = False
         self.pose_ = np.asarray(pose, dtype=np.float64).copy()
+        self.track_, self.jump_, self.jump_frames_ = None, None, 0
 
     def start_unknown(self, places_xy: np.ndarray) -> None:
         """A kidnapped start: hypotheses spread over the whole map (around random places, any
@@ -106,6 +112,7 @@ class Localizer:
         self.fit_run_ = math.nan
         self.lost_ = True
         self.support_ = 0.0
+        self.track_, self.jump_, self.jump_frames_ = None, None, 0
         if len(places_xy) == 0:
             self.particles_[:] = 0.0
             return
@@ -127,6 +134,10 @@ class Localizer:
         noise = self.rng_.standard_normal((n, 3))
         compose_increment(self.particles_, dx + s_t * noise[:, 0], dy + s_t * noise[:, 1], dth + s_r * noise[:, 2])
         self.moved_ += (dist, abs(dth))
+        if self.track_ is not None:
+            self.track_ = compose(self.track_, (dx, dy, dth))
+        if self.jump_ is not None:
+            self.jump_ = compose(self.jump_, (dx, dy, dth))
 
     def correct(self, cand: Candidates | None, scan: np.ndarray | None = None, field=None) -> None:
         """Weigh the hypotheses by the appearance of the places near them and, with `scan` (the
@@ -296,7 +307,39 @@ class Localizer:
             # or a wrong lock), so the next frames redraw hypotheses as after an unknown start
             self.lost_ = True
         self.pose_ = np.array([xy[0], xy[1], heading])
-        return self.pose_.copy(), confidence, bool(localized)
+        out = self.pose_
+        if pr.track:
+            out, localized = self._guard(self.pose_, localized)
+        return out.copy(), confidence, bool(localized)
+
+    def _guard(self, pose: np.ndarray, localized: bool) -> tuple[np.ndarray, bool]:
+        """`track`: the belief may not jump from the track (the last plausible estimate moved by
+        the odometry) by more than track_m (or turn by more than track_rad) until the jump has held
+        for track_frames frames that would count as localized, each near the jump moved by the
+        odometry; meanwhile the track is the answer and the robot is not localized. The first track
+        is made the same way (a lock held for track_first_frames), so a brief wrong lock makes none."""
+        pr = self.params
+
+        def near(a, b):
+            return math.dist(a[:2], b[:2]) <= pr.track_m and abs(wrap_angle(float(a[2] - b[2]))) <= pr.track_rad
+
+        if self.track_ is not None and near(pose, self.track_):
+            self.track_ = pose.copy()
+            self.jump_, self.jump_frames_ = None, 0
+            return pose, localized
+        # only frames that would count as localized there make the jump
+        if self.jump_ is not None and near(pose, self.jump_):
+            self.jump_frames_ += int(localized)
+        else:
+            self.jump_frames_ = int(localized)
+        self.jump_ = pose.copy()
+        if self.jump_frames_ >= (pr.track_frames if self.track_ is not None else pr.track_first_frames):
+            self.track_ = pose.copy()
+            self.jump_, self.jump_frames_ = None, 0
+            return pose, localized
+        if self.track_ is None:  # no track yet: one is made as a jump is, from nothing
+            return pose, localized
+        return self.track_, False
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:

@@ -198,6 +198,11 @@ class LocalizerParams:
     # a scan-odometry revisit puts the map pose where it stood to the odometry when its keyframe
     # was banked (the old hits' corrections and snaps made since were made elsewhere)
     map_match_rebase: bool = True
+    track: bool = False  # the estimate may not jump off its odometry track until the jump has held
+    track_m: float = 1.0  # (a jump: further than this from the track)
+    track_rad: float = 0.6  # (or turned further than this)
+    track_frames: int = 80  # (held: this many localized frames, each near the last moved by the odometry)
+    track_first_frames: int = 30  # (and the first track: a lock held this many)
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
