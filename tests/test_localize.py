@@ -505,3 +505,149 @@ def test_mapping_corrects_drift_by_old_hits_on_a_corridor_driven_back():
     assert np.median(err[False]) > 0.5  # the wheels alone are far off
     assert np.median(err[True]) < 0.5 * np.median(err[False]), (np.median(err[True]), np.median(err[False]))
     assert np.max(err[True]) < 0.4 and np.max(err[True][-20:]) < 0.2  # the last metre as near as the way out was
+
+
+def place_view(x, y, light=0):
+    """A view that only this place has (smooth over a few centimetres, unlike anything 0.5 m
+    away); another `light` makes another view of it, unlike the first."""
+    rng = np.random.default_rng([7, light])
+    a, b = rng.normal(0.0, 1.5, (24, 2)), rng.uniform(0.0, 2 * math.pi, 24)
+    return np.cos(a @ np.array([x, y]) + b)
+
+
+def test_old_hits_match_only_the_walls_seen_facing_the_other_way():
+    """A rectangle driven round and then along its bottom corridor again, the same way, under
+    light that makes no view recognizable. The old hits there were all laid facing east, as the
+    robot faces now: with the gate (`map_match_turn_rad`, a quarter turn by default) they are not
+    matched (ground driven the same way is the scan odometry's revisits'); without it they are."""
+    piers = ([(x, x + 0.25, -1.0, -0.75) for x in (0.7, 1.9, 2.6, 4.1, 5.5, 6.2, 7.8, 9.0)]
+             + [(x, x + 0.25, 0.75, 1.0) for x in (1.2, 3.0, 3.7, 4.8, 6.9, 8.3)])
+    world = walled([(-1.0, 11.0, -1.0, 1.0), (9.0, 11.0, -1.0, 7.0), (-1.0, 11.0, 5.0, 7.0), (-1.0, 1.0, -1.0, 7.0)],
+                   piers)
+    lap = path([(0, 0), (10, 0), (10, 6), (0, 6)])
+    again = path([(0, 6), (0, 0), (10, 0)])  # under other light from the west corridor on
+    truth = np.vstack([lap, again])
+    odo = drifting_odometry(truth, rad_per_m=0.005)
+    scans = scans_along(world, truth)
+    feats = [place_view(p[0], p[1], light=int(i >= len(lap))) for i, p in enumerate(truth)]
+    second = np.zeros(len(truth), dtype=bool)
+    second[len(lap):] = True
+    # (from x = 7.8 on the scan sees the east corridor, whose walls were hit driving north: a
+    # quarter turn away, which the gate admits)
+    inside = second & (truth[:, 1] < 0.5) & (truth[:, 0] > 2.0) & (truth[:, 0] < 7.0)
+    matched = {}
+    for turn in (0.0, None):
+        p = MemoryParams()
+        lp = dataclasses.replace(p.localizer, scan_odometry=False)
+        if turn is not None:
+            lp = dataclasses.replace(lp, map_match_turn_rad=turn)
+        assert lp.map_match  # on by default
+        mem = Memory(dataclasses.replace(p, localizer=lp), seed=0)
+        count = np.zeros(len(truth), dtype=int)
+        for i, (f, o, s) in enumerate(zip(feats, odo, scans)):
+            mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s)
+            count[i] = mem.n_hit_matches_
+        assert mem.n_closures_ == 0
+        matched[turn] = int(np.diff(count, prepend=0)[inside].sum())
+    assert matched[0.0] > 50, matched  # ungated: the same-way pass matches its own old walls
+    assert matched[None] == 0, matched  # gated: it leaves them alone
+
+
+def test_hit_sectors_round_trip_and_old_maps_count_every_heading():
+    from topomem.scanfield import HitGrid
+
+    g = HitGrid()
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    g.add((0.0, 0.0, 0.0), np.full(181, 2.0), ang, 10.0, 0)  # facing east at frame 0
+    g.add((0.0, 0.0, math.pi), np.full(181, 2.0), ang, 10.0, 5)  # facing west at frame 5
+    east, west = g.sector(0.0), g.sector(math.pi)
+    assert g.facing_away(0.0, math.pi / 2) == (2, 3, 4, 5, 6) and west in g.facing_away(0.0, math.pi / 2)
+    assert east not in g.facing_away(0.1, math.pi / 2) and len(g.facing_away(0.0, 0.0)) == 8
+    # the half circle east of the robot was hit facing east only, the west one facing west only
+    e = g.cells(None, (east,))
+    w = g.cells(None, (west,))
+    assert e.shape[0] > 50 and w.shape[0] > 50 and np.all(e[:, 0] >= -1) and np.all(w[:, 0] <= 0)
+    assert np.mean(e[:, 0]) > 10 and np.mean(w[:, 0]) < -10
+    assert g.cells(5, (west,)).shape[0] == 0 and g.cells(6, (west,)).shape[0] == w.shape[0]
+    assert g.cells(None, tuple(range(8))).shape == g.cells().shape
+    back = HitGrid()
+    back.set_state(g.get_state(), g.get_sectors())
+    assert np.array_equal(back.get_state(), g.get_state()) and np.array_equal(back.get_sectors(), g.get_sectors())
+    old = HitGrid()
+    old.set_state(g.get_state())  # a map written before the sectors: every heading at the first hit
+    assert old.cells(None, (east,)).shape == g.cells().shape
+    with pytest.raises(ValueError):
+        old.set_state(g.get_state(), g.get_sectors()[:, :3])
+
+
+def test_a_revisit_puts_the_map_pose_back_where_it_stood_to_the_scan_odometry():
+    """Driven east, back west and east again (each pass under its own light: no view is
+    recognized). Before the last pass a correction made elsewhere shifts the odometry by 0.3 m (as
+    the old hits' matching does: `odo_fix_`). Where the last pass drives ground banked by the
+    first, the scan odometry's revisit puts the map pose where it stood to the scan odometry then
+    (`map_match_rebase`), on the places learned there; without it the shift stays."""
+    piers = ([(x, x + 0.25, -1.0, -0.75) for x in (0.7, 1.9, 2.6, 4.1, 5.5, 6.2, 7.8, 9.0)]
+             + [(x, x + 0.25, 0.75, 1.0) for x in (1.2, 3.0, 3.7, 4.8, 6.9, 8.3, 9.6)])
+    world = walled([(-1.0, 11.0, -1.0, 1.0)], piers)
+    legs = [path([(0, 0), (10, 0)]), path([(10, 0.05), (0, 0.05)]), path([(0, 0), (10, 0)])]
+    truth = np.vstack(legs)
+    odo = drifting_odometry(truth, rad_per_m=0.005)
+    scans = scans_along(world, truth)
+    light = np.repeat([0, 1, 2], [len(leg) for leg in legs])
+    feats = [place_view(p[0], p[1], light=int(k)) for p, k in zip(truth, light)]
+    last = light == 2
+    err = {}
+    for rebase in (False, True):
+        p = MemoryParams()
+        p = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, map_match=False, map_match_rebase=rebase))
+        mem = Memory(p, seed=0)
+        est = []
+        for i, (f, o, s) in enumerate(zip(feats, odo, scans)):
+            if i == int(np.argmax(last)):
+                mem.odo_fix_ = np.array([0.0, 0.3, 0.0])  # a correction made elsewhere
+            est.append(mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s).pose)
+        est = np.array(est)
+        assert mem.n_closures_ == 0 and mem.scan_.revisits_ > 0
+        late = last & (truth[:, 0] > 3.0)
+        err[rebase] = np.median(np.hypot(*(est[late, :2] - truth[late, :2]).T))
+        if rebase:
+            assert len(mem.bank_frames_) > 0
+    assert err[False] > 0.25, err
+    assert err[True] < 0.1, err
+
+
+def test_the_track_holds_the_estimate_until_a_jump_has_held():
+    """`LocalizerParams.track`: the estimate may not leave its odometry track for a pose far away
+    until the belief has been localized there for track_frames frames. A robot carried from A to
+    B (the odometry says it drove on in A): the answer stays on the track, not localized (past the
+    first few frames, while the belief itself is still in A), and
+    moves to B once the belief has held B long enough."""
+    mem, world = twin_map(deep=True)
+    p = mem.params
+    lp = dataclasses.replace(p.localizer, track=True, track_frames=20, track_first_frames=10)
+    mem.params = dataclasses.replace(p, localizer=lp)
+    mem.localizer_.params = lp
+    a = path([(0.5, 0.0), (4.0, 0.0)])
+    b = path([(4.0, 6.0), (9.5, 6.0)])
+    truth = np.vstack([a, b])
+    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
+    scans = scans_along(world, truth, seed=3)
+    mem.reset_context()
+    mem.relocalize(truth[0])
+    ests = [mem.localize(corridor_features(q[0], q[1]), o[:2], o[2], odometry=True, laser=s)
+            for q, o, s in zip(truth, odo, scans)]
+    na = len(a)
+    est = np.array([e.pose for e in ests])
+    assert mem.localizer_.track_ is not None
+    # carried off: the belief finds B, but until it has held there the answer is the track (A)
+    # and never localized
+    jumped = np.flatnonzero(np.abs(est[na:, 1] - 6.0) < 0.5)
+    assert jumped.size and jumped[0] >= 20, jumped[:3]
+    held = slice(na, na + int(jumped[0]))
+    assert np.all(np.abs(est[held, 1]) < 0.5)  # on the odometry's track in A
+    # (the first frames after the carry the belief itself is still in A: the walls tell it soon)
+    said = [k for k, e in enumerate(ests[held]) if e.localized]
+    assert len(said) <= 5 and all(k < 8 for k in said), said
+    # then found in B for the rest of the run
+    err = np.hypot(*(est[na + int(jumped[0]):, :2] - truth[na + int(jumped[0]):, :2]).T)
+    assert np.median(err) < 0.15 and err[-10:].max() < 0.3
