@@ -56,14 +56,18 @@ LIFELONG_RHO_LABEL = 1.0  # the EPMN's label test in the lifelong memory (docs/l
 
 def lifelong_params(base: MemoryParams | None = None) -> MemoryParams:
     """The memory of the lifelong experiment: the given (default) parameters with forgetting on,
-    and the EPMN's label test (`LayerParams.rho_label`) at LIFELONG_RHO_LABEL unless the given
+    the old-hit matching of mapping off, and the EPMN's label test (`LayerParams.rho_label`) at LIFELONG_RHO_LABEL unless the given
     parameters set one: a frame whose place names another room makes a place of its own, so
     places end at door lines and a room put to a new use gets places under its new name."""
     base = MemoryParams() if base is None else base
     ep = base.episodic
     if ep.rho_label == 0:
         ep = dataclasses.replace(ep, rho_label=LIFELONG_RHO_LABEL)
-    return dataclasses.replace(base, episodic=ep, forget=dataclasses.replace(base.forget, enabled=True))
+    # no matching against old laser hits (LocalizerParams.map_match) over many laps: with it and the
+    # label test together the noise-1 office grew again after lap 18 (747 -> 795 places by lap 26,
+    # docs/lifelong.md "Fourth session"); hits laid laps ago are also what a changed building makes stale
+    loc = dataclasses.replace(base.localizer, map_match=False)
+    return dataclasses.replace(base, episodic=ep, localizer=loc, forget=dataclasses.replace(base.forget, enabled=True))
 
 
 def cheap_features(poses: np.ndarray, condition: str, seed: int = 0, dim: int = 64) -> np.ndarray:
