@@ -379,13 +379,10 @@ def test_the_laser_tells_corridors_apart_that_the_camera_cannot():
     assert np.median(err) > 5.0
 
 
-def test_a_robot_carried_off_is_lost_and_found_again_by_the_laser():
-    # corridor B's piers twice as deep: walls that clearly differ (the belief is lost again only
-    # when the scan misses the map by field_lost_m; a change as small as a door must not do it,
-    # test_nav_closed_loop.py::test_blocked_corridor_mid_task_replans_and_arrives)
-    mem, world = twin_map(deep=True)
-    # tracked in A from a known start, then carried to B at the same x while the odometry
-    # (continuous) says it drove on: the camera sees no change
+def carried_off(mem, world):
+    """Tracked in corridor A from a known start, then carried to B at the same x while the
+    odometry (continuous) says it drove on: the camera sees no change. Returns the estimates, the
+    true poses and the number of frames in A."""
     a = path([(0.5, 0.0), (4.0, 0.0)])
     b = path([(4.0, 6.0), (9.5, 6.0)])
     truth = np.vstack([a, b])
@@ -395,8 +392,16 @@ def test_a_robot_carried_off_is_lost_and_found_again_by_the_laser():
     mem.relocalize(truth[0])
     ests = [mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
             for p, o, s in zip(truth, odo, scans)]
+    return ests, truth, len(a)
+
+
+def test_a_robot_carried_off_is_lost_and_found_again_by_the_laser():
+    # corridor B's piers twice as deep: walls that clearly differ (the belief is lost again only
+    # when the scan misses the map by field_lost_m; a change as small as a door must not do it,
+    # test_nav_closed_loop.py::test_blocked_corridor_mid_task_replans_and_arrives)
+    mem, world = twin_map(deep=True)
+    ests, truth, na = carried_off(mem, world)
     err = np.array([math.hypot(e.pose[0] - p[0], e.pose[1] - p[1]) for e, p in zip(ests, truth)])
-    na = len(a)
     assert np.all(err[:na] < 0.2) and all(e.localized for e in ests[5:na])
     after = relocalized_after(err[na:])
     assert after is not None and after <= 40, after
@@ -627,16 +632,7 @@ def test_the_track_holds_the_estimate_until_a_jump_has_held():
     lp = dataclasses.replace(p.localizer, track=True, track_frames=20, track_first_frames=10)
     mem.params = dataclasses.replace(p, localizer=lp)
     mem.localizer_.params = lp
-    a = path([(0.5, 0.0), (4.0, 0.0)])
-    b = path([(4.0, 6.0), (9.5, 6.0)])
-    truth = np.vstack([a, b])
-    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
-    scans = scans_along(world, truth, seed=3)
-    mem.reset_context()
-    mem.relocalize(truth[0])
-    ests = [mem.localize(corridor_features(q[0], q[1]), o[:2], o[2], odometry=True, laser=s)
-            for q, o, s in zip(truth, odo, scans)]
-    na = len(a)
+    ests, truth, na = carried_off(mem, world)
     est = np.array([e.pose for e in ests])
     assert mem.localizer_.track_ is not None
     # carried off: the belief finds B, but until it has held there the answer is the track (A)

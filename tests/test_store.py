@@ -160,6 +160,14 @@ def _nan_state(a):
     a["semantic/state"] = (d, s, st_.tobytes())
 
 
+def _edited(path, tmp_path, edit_meta=None, edit_arrays=None):
+    """A copy of the map file at `path` with its meta and arrays edited and re-signed."""
+    bad = tmp_path / "edited.db"
+    bad.write_bytes(path.read_bytes())
+    _resign(bad, edit_meta, edit_arrays)
+    return bad
+
+
 @pytest.mark.parametrize("edit_meta, edit_arrays, message", [
     (_drop("rng"), None, r"lacks \['rng'\]"),
     (_drop("layers"), None, r"lacks \['layers'\]"),
@@ -184,11 +192,8 @@ def _nan_state(a):
 ])
 def test_hand_edited_maps_name_the_problem(saved, tmp_path, edit_meta, edit_arrays, message):
     _, path = saved
-    bad = tmp_path / "edited.db"
-    bad.write_bytes(path.read_bytes())
-    _resign(bad, edit_meta, edit_arrays)
     with pytest.raises(MapFileError, match=message):
-        Memory.load(bad)
+        Memory.load(_edited(path, tmp_path, edit_meta, edit_arrays))
 
 
 def test_resigned_unchanged_map_still_loads(saved, tmp_path):
@@ -408,11 +413,8 @@ def _col(k, value, row=-1):
 ])
 def test_a_malformed_pose_graph_history_names_the_problem(drifting, tmp_path, edit, message):
     _, path = drifting
-    bad = tmp_path / "edited.db"
-    bad.write_bytes(path.read_bytes())
-    _resign(bad, None, _batches(edit))
     with pytest.raises(MapFileError, match=message):
-        Memory.load(bad)
+        Memory.load(_edited(path, tmp_path, None, _batches(edit)))
 
 
 def test_a_history_whose_update_names_a_later_place_is_refused(drifting, tmp_path):
