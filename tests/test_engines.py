@@ -379,11 +379,14 @@ def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, s
     import copy
 
     import topomem.irkm as irkm_module
+    import topomem.memory as memory_module
     old, irkm_module._INITIAL_DEGREE = irkm_module._INITIAL_DEGREE, 4  # rows fill and widen often
+    slots, memory_module.REPLAY_SLOTS = memory_module.REPLAY_SLOTS, 1  # and the region slots run out
     try:
         _replay_both_ways(seed, n, labelled, depth, starts, dead)
     finally:
         irkm_module._INITIAL_DEGREE = old
+        memory_module.REPLAY_SLOTS = slots
 
 
 def _replay_both_ways(seed, n, labelled, depth, starts, dead):
@@ -402,10 +405,9 @@ def _replay_both_ways(seed, n, labelled, depth, starts, dead):
     live = ep.live_slots()
     seqs = [ep.replay_sequence(int(s), depth) for s in rng.choice(live, size=starts)]
     seqs = [[None if rng.random() < dead else u for u in seq] for seq in seqs]
-    fed = sum(u is not None for seq in seqs for u in seq)
     ref, got = copy.deepcopy(mem), copy.deepcopy(mem)
     ref._feed(seqs)
-    got._feed_compiled(seqs, fed)
+    got._feed_compiled(seqs)
     assert_same_map(ref, got)
     for a, b in ((ref.episodic, got.episodic), (ref.semantic, got.semantic)):
         k = a.high_

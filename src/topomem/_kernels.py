@@ -464,7 +464,8 @@ def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
     without insertion, and its winner's weight goes to the SMN with the node's label (insertion
     as `insert`; a new region takes `new_slots[used]`, the next free slot).
 
-    Stops after the input that leaves an edge row full. Returns (next i, EPMN previous winner,
+    Stops after the input that leaves an edge row full, and before an input when every slot of
+    `new_slots` has been taken (the caller reserves more). Returns (next i, EPMN previous winner,
     SMN previous winner, EPMN slots in use, SMN slots in use, new regions so far, inputs learned,
     EPMN rows computed, EPMN slots covered, SMN rows, SMN slots, full)."""
     learned = 0
@@ -473,7 +474,7 @@ def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
     s_rows = 0
     s_cover = 0
     full = False
-    while i < inputs.size and not full:
+    while i < inputs.size and not full and used < new_slots.size:
         if first[i]:
             _fresh(e_kernel, e_alive, e_n)
             _fresh(s_kernel, s_alive, s_n)

@@ -30,6 +30,9 @@ def _finite_xy(x, y) -> tuple[float, float]:
     return float(x), float(y)
 
 
+# slots reserved for the regions a compiled replay call may add (Memory._feed_compiled)
+REPLAY_SLOTS = 16
+
 @dataclass(frozen=True)
 class Estimate:
     """Where the memory thinks a frame is. Node ids are stable for the life of the node."""
@@ -704,7 +707,7 @@ class Memory:
             seqs.append(seq)
             fed += sum(u is not None for u in seq)
         if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
-            self._feed_compiled(seqs, fed)
+            self._feed_compiled(seqs)
         else:
             self._feed(seqs)
         for layer, kernel, prev in saved:
@@ -732,26 +735,28 @@ class Memory:
                 res = ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False)
                 sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False)
 
-    def _feed_compiled(self, seqs: list[list[int | None]], n_inputs: int) -> None:
-        """`_feed` in calls of `_kernels.replay` (one, unless an edge row fills and the edge
-        arrays must widen first); then the new regions' ids and the layers' counters."""
+    def _feed_compiled(self, seqs: list[list[int | None]]) -> None:
+        """`_feed` in calls of `_kernels.replay`: one, unless an edge row fills (the edge arrays
+        widen) or the slots reserved for new regions run out (more are reserved); after each, the
+        new regions' ids and the layers' counters."""
         ep, sm = self.episodic, self.semantic
         k = _irkm._kernels
         inputs = np.array([-1 if u is None else u for seq in seqs for u in seq], dtype=np.int64)
         first = np.zeros(inputs.size, dtype=np.bool_)
         starts = np.cumsum([0] + [len(seq) for seq in seqs[:-1]]) if seqs else []
         first[starts] = True
-        # the slots new regions take, in the order IRKM._new_node would take them
-        free = sorted(sm.free_)
-        new_slots = np.array((free + list(range(sm.high_, sm.high_ + n_inputs + 1)))[: n_inputs + 1], dtype=np.int64)
-        sm._ensure_capacity(int(new_slots[-1]) + 1)
-        i, used, e_prev, s_prev, s_n = 0, 0, ep.prev_winner_, sm.prev_winner_, sm.high_
+        i, e_prev, s_prev = 0, ep.prev_winner_, sm.prev_winner_
         insert = self.params.replay_semantic_insertion
         while i < inputs.size:
+            # the next slots new regions may take, in the order IRKM._new_node would take them (a
+            # few at a time: replay seldom adds a region, and reserved rows are memory kept)
+            free = sorted(sm.free_)[:REPLAY_SLOTS]
+            new_slots = np.array(free + list(range(sm.high_, sm.high_ + REPLAY_SLOTS - len(free))), dtype=np.int64)
+            sm._ensure_capacity(int(new_slots.max()) + 1)
             e_low, e_lown = (ep.low_, ep.lown_) if ep._mirror else (ep.state_, ep.sqnorm_)
             s_low, s_lown = (sm.low_, sm.lown_) if sm._mirror else (sm.state_, sm.sqnorm_)
-            (i, e_prev, s_prev, _, s_n, used, learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
-                inputs, first, i, insert, new_slots, used, e_prev, s_prev, ep.high_, s_n,
+            (i, e_prev, s_prev, _, _, used, learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
+                inputs, first, i, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_,
                 ep._step_params(), ep.dim, ep.context_dims, ep._norm_weights, ep._low_cols, ep._hi_cols, ep.state_,
                 e_low, e_lown, ep.hi_, ep.alive_, ep.kernel_, ep.regularity_, ep.sqnorm_, ep.labels_, ep.pending_,
                 ep.nbr_, ep.age_, ep.deg_, ep.box_, ep._q, ep._qlow, ep._scratch, ep._tarr, ep._skip,
@@ -765,11 +770,11 @@ class Memory:
             ep._scan_counts[3] += e_cover
             sm._scan_counts[1] += s_rows
             sm._scan_counts[3] += s_cover
+            for slot in new_slots[:used].tolist():
+                sm.adopt_new_slot(slot)
             if full:
                 ep._ensure_degree(ep.nbr_.shape[1] + 1)
                 sm._ensure_degree(sm.nbr_.shape[1] + 1)
-        for slot in new_slots[:used].tolist():
-            sm.adopt_new_slot(slot)
         ep.prev_winner_, sm.prev_winner_ = e_prev, s_prev
 
     def prune(self) -> tuple[list[int], list[int]]:
