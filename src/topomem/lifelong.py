@@ -141,16 +141,8 @@ def _frozen_labels(mem: Memory, feats, poses: np.ndarray) -> list[str | None]:
     them told its label: the lap run through the map again in inference (SPEC 5: recurrence from a
     fresh start, no learning) at the poses the memory put the frames at. The live recurrent state
     is put back afterwards, so that the run continues as if this pass had not happened."""
-    layers = (mem.episodic, mem.semantic)
-    saved = [(layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in layers]
-    for layer in layers:
-        layer.reset_context()
-    try:
+    with mem.recurrence_kept(fresh=True):
         return [mem.localize(f, p[:2], heading=float(p[2])).label for f, p in zip(feats, poses)]
-    finally:
-        for layer, (kernel, prev) in zip(layers, saved):
-            layer.kernel_[: kernel.size] = kernel
-            layer.prev_winner_ = prev
 
 
 class Lifelong:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -698,22 +699,36 @@ class Memory:
         ep, sm = self.episodic, self.semantic
         if not self.pending_:
             return 0
-        # the live recurrent state; replay may add regions, so restore into the prefix only
-        saved = [(layer, layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in (ep, sm)]
         fed = 0
         seqs = []
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             seqs.append(seq)
             fed += sum(u is not None for u in seq)
-        if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
-            self._feed_compiled(seqs)
-        else:
-            self._feed(seqs)
-        for layer, kernel, prev in saved:
-            layer.kernel_[: kernel.size] = kernel
-            layer.prev_winner_ = prev
+        with self.recurrence_kept():
+            if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
+                self._feed_compiled(seqs)
+            else:
+                self._feed(seqs)
         return fed
+
+    @contextmanager
+    def recurrence_kept(self, fresh: bool = False):
+        """Within the block the layers' recurrent state (every K and the last winners) may change;
+        after it the live state is back as it was (replay, or an inference pass over frames
+        already learned). With `fresh`, the block starts from a fresh recurrence (SPEC 5: C = 0,
+        every K = 1). Nodes added inside keep theirs: the state goes back into the old prefix."""
+        layers = [layer for layer in (self.episodic, self.semantic) if layer is not None]
+        saved = [(layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in layers]
+        if fresh:
+            for layer in layers:
+                layer.reset_context()
+        try:
+            yield self
+        finally:
+            for layer, (kernel, prev) in zip(layers, saved):
+                layer.kernel_[: kernel.size] = kernel
+                layer.prev_winner_ = prev
 
     def _feed(self, seqs: list[list[int | None]]) -> None:
         """Replay sequences of EPMN slots (None: pruned since queued) through both layers, input
