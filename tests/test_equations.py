@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from topomem.episodic import EpisodicLayer
 from topomem.irkm import IRKM
@@ -179,6 +181,24 @@ def test_temporal_counts_and_successor():
     assert net.next_[c] == {b: 1.0}
     assert net.successor(a) == b
     assert net.successor(b) == min(a, c)  # tie -> lowest slot
+
+
+@settings(max_examples=60, deadline=None)
+@given(events=st.lists(st.tuples(st.integers(0, 7), st.integers(0, 7), st.booleans()), min_size=1, max_size=80))
+def test_successor_is_the_argmax_of_p_as_counts_grow_and_nodes_go(events):
+    """The successor the layer keeps (Eq. 13) equals the argmax of P's row, lowest slot on ties,
+    after any mix of counted transitions and removals (which take counts away)."""
+    ep = EpisodicLayer(PAPER, n_features=1, position_scale_m=1.0)
+    s = [ep._new_node(np.array([float(i), 0, 0]), np.zeros(3), 1.0) for i in range(8)]
+    for m, n, gone in events:
+        if gone and ep.alive_[s[m]] and ep.n_nodes > 2:
+            ep.remove(s[m])
+        elif ep.alive_[s[m]] and ep.alive_[s[n]]:
+            ep._count_transition(s[m], s[n])
+        for slot in ep.live_slots().tolist():
+            row = ep.next_.get(slot, {})
+            want = min(row, key=lambda k: (-row[k], k)) if row else -1
+            assert ep.successor(slot) == want
 
 
 def test_replay_sequence_follows_argmax_p():

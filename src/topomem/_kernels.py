@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from . import _edges
+from .irkm import BOX_GROUP
 
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
 _FASTMATH = {"reassoc", "contract"}
@@ -30,6 +31,9 @@ _FASTMATH = {"reassoc", "contract"}
 # weight is then bit for bit the pass that writes exp(-T) everywhere; only those stored K differ, by
 # less than 4.3e-18 (the NumPy reference writes exp(-T)).
 BOUND_T = 40.0
+
+# The pass tests the box of a group of GROUP blocks before the blocks' own (irkm.box_rows).
+GROUP = BOX_GROUP
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -192,29 +196,43 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             kernel[best] = np.exp(-t_best)
         return best, second, t_best, n
     nb = (n + 3) // 4
+    nblk = alive.size // 4
+    ng = (nb + GROUP - 1) // GROUP
+    gskip = np.empty(ng, dtype=np.bool_)
     min_skip = np.inf
     rows = 0
     best = -1
     second = -1
     t_best = np.inf
     t_second = np.inf
-    for b in range(nb):
-        lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
-        skip[b] = lb >= zero_t
-        if skip[b]:
+    for g in range(ng):
+        b0 = g * GROUP
+        b1 = min(b0 + GROUP, nb)
+        lb = _block_bound(box, nblk + g, q, hi_cols, alpha, c_in)
+        gskip[g] = lb >= zero_t
+        if gskip[g]:  # every block of the group lies at or beyond the bound (each block's >= the group's)
+            for b in range(b0, b1):
+                skip[b] = True
             if lb < min_skip:
                 min_skip = lb
             continue
-        _dot_block(low, qlow, b, n, zero, scratch)
-        end = min(4 * b + 4, n)
-        rows += end - 4 * b
-        for j in range(4 * b, end):  # ascending, as the pass over all slots
-            if not alive[j]:
-                kernel[j] = 0.0
-            else:
-                t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
-                tarr[j] = t
-                best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
+        for b in range(b0, b1):
+            lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
+            skip[b] = lb >= zero_t
+            if skip[b]:
+                if lb < min_skip:
+                    min_skip = lb
+                continue
+            _dot_block(low, qlow, b, n, zero, scratch)
+            end = min(4 * b + 4, n)
+            rows += end - 4 * b
+            for j in range(4 * b, end):  # ascending, as the pass over all slots
+                if not alive[j]:
+                    kernel[j] = 0.0
+                else:
+                    t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
+                    tarr[j] = t
+                    best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
     if min_skip < np.inf and (second < 0 or t_second >= min_skip):
         # the nodes below the bound do not settle the best two: compute the rest too
         for b in range(nb):
@@ -227,11 +245,18 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                         kernel[j] = 0.0
                 rows += min(4 * b + 4, n) - 4 * b
                 skip[b] = False
+        for g in range(ng):
+            gskip[g] = False
         best, second, t_best, t_second = _select(n, alive, tarr, skip, False)
-    for b in range(nb):
-        if skip[b]:
-            for j in range(4 * b, min(4 * b + 4, n)):
+    for g in range(ng):
+        if gskip[g]:
+            for j in range(4 * GROUP * g, min(4 * GROUP * (g + 1), n)):
                 kernel[j] = 0.0
+            continue
+        for b in range(g * GROUP, min(g * GROUP + GROUP, nb)):
+            if skip[b]:
+                for j in range(4 * b, min(4 * b + 4, n)):
+                    kernel[j] = 0.0
     if best >= 0:
         kernel[best] = np.exp(-t_best)
     return best, second, t_best, rows
@@ -248,7 +273,8 @@ def boxes(hi, alive, n, box):
 def box_block(hi, alive, b, extra, box):
     """Box (per high column: min in box[b, :h], max in box[b, h:]) of the live slots of block b
     (slots 4b..4b+3), and of slot `extra` (>= 0) whether live or not (a node being made).
-    An empty block gets min > max."""
+    An empty block gets min > max. Then the box of its group of `GROUP` blocks (the row
+    `group_row(box, b)`), the union of theirs, which the pass tests before the blocks."""
     h = hi.shape[1]
     for i in range(h):
         box[b, i] = np.inf
@@ -261,6 +287,20 @@ def box_block(hi, alive, b, extra, box):
                     box[b, i] = v
                 if v > box[b, h + i]:
                     box[b, h + i] = v
+    nblk = alive.size // 4
+    g = nblk + (b // GROUP)
+    b0 = (b // GROUP) * GROUP
+    b1 = min(b0 + GROUP, nblk)
+    for i in range(h):
+        lo = np.inf
+        up = -np.inf
+        for c in range(b0, b1):
+            if box[c, i] < lo:
+                lo = box[c, i]
+            if box[c, h + i] > up:
+                up = box[c, h + i]
+        box[g, i] = lo
+        box[g, h + i] = up
 
 
 @njit(cache=True)

@@ -109,8 +109,20 @@ def _doubled(size: int, n: int) -> int:
     return size
 
 
-def _empty_boxes(blocks: int, h: int) -> np.ndarray:
-    box = np.empty((blocks, 2 * h))
+# The compiled pass tests the box of a group of BOX_GROUP blocks of four slots (64 slots) before
+# the blocks' own, so that a group far from the query is skipped in one test. The box array holds
+# a row per block (capacity // 4), then a row per group.
+BOX_GROUP = 16
+
+
+def box_rows(capacity: int) -> int:
+    """Rows of the box array for `capacity` slots: one per block of four, then one per group."""
+    blocks = capacity // 4
+    return blocks + (blocks + BOX_GROUP - 1) // BOX_GROUP
+
+
+def _empty_boxes(capacity: int, h: int) -> np.ndarray:
+    box = np.empty((box_rows(capacity), 2 * h))
     box[:, :h] = np.inf
     box[:, h:] = -np.inf
     return box
@@ -169,6 +181,7 @@ class IRKM:
         self._edge_view = EdgeView(self)
         self.next_: dict[int, dict[int, float]] = {}  # temporal counts P[m, n], by row
         self.prev_of_: dict[int, set[int]] = {}  # column index of P, for removal
+        self.succ_: dict[int, int] = {}  # Eq. 13's argmax of each non-empty row of P, kept as P changes
         self.id_to_slot_: dict[int, int] = {}
         self.free_: list[int] = []  # heap of reusable slots
         self.high_ = 0  # slots [0, high_) have ever been used
@@ -196,7 +209,7 @@ class IRKM:
         # slots the box of their high columns, min then max (empty: min > max); the pass skips a
         # block whose box puts every node where K is written 0 (T >= _kernels.BOUND_T)
         self._bound = self._mirror and self._hi_cols.size > 0 and self.position_bound
-        self.box_ = _empty_boxes(cap // 4, self._hi_cols.size)
+        self.box_ = _empty_boxes(cap, self._hi_cols.size)
         self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
         self._skip = np.zeros(cap // 4, dtype=bool)
         # slots the compiled passes computed and slots they covered, for live inputs [0] and
@@ -312,8 +325,10 @@ class IRKM:
         self.age_ = grow(self.age_, 0)
         self.deg_ = grow(self.deg_, 0)
         self._scratch = np.zeros(new)
-        box = _empty_boxes(new // 4, self._hi_cols.size)
-        box[: self.box_.shape[0]] = self.box_
+        box = _empty_boxes(new, self._hi_cols.size)
+        blocks, groups = cap // 4, box_rows(cap) - cap // 4
+        box[:blocks] = self.box_[:blocks]  # the blocks' rows, then the groups' (numbered as before)
+        box[new // 4 : new // 4 + groups] = self.box_[blocks:]
         self.box_ = box
         self._tarr = np.zeros(new)
         self._skip = np.zeros(new // 4, dtype=bool)
@@ -656,11 +671,21 @@ class IRKM:
         if prev < 0 or prev == cur:
             return
         row = self.next_.setdefault(prev, {})
-        row[cur] = row.get(cur, 0.0) + 1.0
+        v = row.get(cur, 0.0) + 1.0
+        row[cur] = v
         self.prev_of_.setdefault(cur, set()).add(prev)
+        # counts only grow here: the argmax moves to cur once cur's count passes it (or ties it
+        # from a lower slot)
+        s = self.succ_.get(prev, -1)
+        if s < 0 or s == cur or v > row[s] or (v == row[s] and cur < s):
+            self.succ_[prev] = cur
 
     def successor(self, slot: int) -> int:
         """Eq. 13: argmax_n P[slot, n] (the lowest slot on ties), or -1 for an empty row."""
+        return self.succ_.get(slot, -1)
+
+    def _argmax_row(self, slot: int) -> int:
+        """Eq. 13 from the row itself (where a count was taken away)."""
         row = self.next_.get(slot)
         if not row:
             return -1
@@ -674,11 +699,11 @@ class IRKM:
         the robot was (see `_judge_glitch`). Returns the removed ids."""
         live = self.live_slots()
         doomed = set()
-        if live.size >= 3:
+        lone = live[self.deg_[live] == 0]
+        if live.size >= 3 and lone.size:  # (no node without an edge: the statistics decide nothing)
             r = self.regularity_[live]
             threshold = r.mean() + r.std()
-            candidates = live[r > threshold]
-            doomed = {int(s) for s in candidates[self.deg_[candidates] == 0]}
+            doomed = {int(s) for s in lone[self.regularity_[lone] > threshold]}
         if self.params.prune_glitches:
             doomed |= set(live[self.pending_[live] == -2].tolist())
         return [self.remove(s) for s in sorted(doomed)]
@@ -689,10 +714,14 @@ class IRKM:
             self.disconnect(slot, n)
         for n in self.next_.pop(slot, {}):
             self.prev_of_[n].discard(slot)
+        self.succ_.pop(slot, None)
         for m in self.prev_of_.pop(slot, set()):
             self.next_[m].pop(slot, None)
             if not self.next_[m]:
                 del self.next_[m]
+                del self.succ_[m]
+            elif self.succ_[m] == slot:
+                self.succ_[m] = self._argmax_row(m)
         node_id = int(self.ids_[slot])
         del self.id_to_slot_[node_id]
         self.ids_[slot] = -1
@@ -727,6 +756,7 @@ class IRKM:
             for b, age in row.items():
                 assert b in live and b != a, f"dangling or self edge {a}-{b}"
                 assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
+        assert self.succ_ == {m: self._argmax_row(m) for m in self.next_}, "kept successors differ from P's argmax"
         for m, row in self.next_.items():
             assert m in live, f"temporal row of dead slot {m}"
             for n in row:
@@ -735,6 +765,24 @@ class IRKM:
         r = self.regularity_[list(live)]
         lo = 1.0 - 1.0 / self.params.lam
         assert np.all(r <= 1.0 + 1e-12) and np.all(r >= lo - 1e-9), "regularity out of range"
+        if self._bound:
+            self._check_boxes()
+
+    def _check_boxes(self) -> None:
+        """Every block's box holds its live slots' high columns, and every group's box the union
+        of its blocks' (what the bounded pass may skip on)."""
+        h, blocks = self._hi_cols.size, self.state_.shape[0] // 4
+        box = self.box_
+        assert box.shape[0] == box_rows(self.state_.shape[0]), "box array of the wrong size"
+        for b in range((self.high_ + 3) // 4):
+            rows = [j for j in range(4 * b, 4 * b + 4) if j < self.high_ and self.alive_[j]]
+            if rows:
+                assert np.all(box[b, :h] <= self.hi_[rows].min(0)) and np.all(box[b, h:] >= self.hi_[rows].max(0)), \
+                    f"block {b}'s box misses a live slot"
+        for g in range(box.shape[0] - blocks):
+            part = box[g * BOX_GROUP: min((g + 1) * BOX_GROUP, blocks)]
+            assert np.all(box[blocks + g, :h] <= part[:, :h].min(0)) and np.all(box[blocks + g, h:] >= part[:, h:].max(0)), \
+                f"group {g}'s box misses one of its blocks"
 
     # ----------------------------------------------------------------- persistence
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
@@ -811,6 +859,7 @@ class IRKM:
         for m, n_, c in arrays["temporal"].tolist():
             self.next_.setdefault(int(m), {})[int(n_)] = c
             self.prev_of_.setdefault(int(n_), set()).add(int(m))
+        self.succ_ = {m: self._argmax_row(m) for m in self.next_}
         self.free_ = [int(s) for s in arrays["free"]]
         heapq.heapify(self.free_)
         self.next_id_ = int(meta["next_id"])

@@ -704,7 +704,7 @@ class Memory:
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             seqs.append(seq)
-            fed += sum(u is not None for u in seq)
+            fed += len(seq) - seq.count(None)
         with self.recurrence_kept():
             if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
                 self._feed_compiled(seqs)
@@ -756,9 +756,13 @@ class Memory:
         new regions' ids and the layers' counters."""
         ep, sm = self.episodic, self.semantic
         k = _irkm._kernels
-        inputs = np.array([-1 if u is None else u for seq in seqs for u in seq], dtype=np.int64)
+        flat, starts = [], []
+        for seq in seqs:
+            if seq:
+                starts.append(len(flat))
+                flat += [-1 if u is None else u for u in seq]
+        inputs = np.array(flat, dtype=np.int64)
         first = np.zeros(inputs.size, dtype=np.bool_)
-        starts = np.cumsum([0] + [len(seq) for seq in seqs[:-1]]) if seqs else []
         first[starts] = True
         i, e_prev, s_prev = 0, ep.prev_winner_, sm.prev_winner_
         insert = self.params.replay_semantic_insertion
