@@ -2,6 +2,11 @@
 Memory.observe, with the default replay, with replay all at once (topomem 0.1) and with replay off.
 
 Run: python benchmarks/stream.py [--data ../shared/data] [--runs freiburg/seq1_cloudy1,...] [--json]
+     [--schedules "default (spread),off"] [--repeat N]
+  --schedules  only these (names as printed; the last one is the ratios' baseline)
+  --repeat N   run each schedule N times and keep the run of least CPU time (on a noisy machine
+               the minimum is the figure that repeats; two source trees are compared by running
+               this under each one's PYTHONPATH, alternately)
 Features are computed first (simulated camera, random-weight CNN, as `topomem map` does); only
 Memory.observe is timed, plus the replay still owed when the stream stops. On a shared machine the
 wall-clock mean carries other processes' preemptions; the CPU time of this process per frame
@@ -57,25 +62,38 @@ def main() -> None:
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
     ap.add_argument("--runs", default=RUNS)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--schedules", default=",".join(SCHEDULES))
+    ap.add_argument("--repeat", type=int, default=1)
     a = ap.parse_args()
+    chosen = [name.strip() for name in a.schedules.split(",")]
+    unknown = [name for name in chosen if name not in SCHEDULES]
+    if unknown or a.repeat < 1:
+        raise SystemExit(f"unknown schedule(s) {unknown} (choose from {list(SCHEDULES)})" if unknown
+                         else "--repeat must be at least 1")
     feats, poses, labels = load(Path(a.data), a.runs.split(","))
     rows = []
-    for name, (kw, engine) in SCHEDULES.items():
+    for name in chosen:
+        kw, engine = SCHEDULES[name]
         os.environ["TOPOMEM_ENGINE"] = engine  # read when the layers are built, at the first frame
         warm = Memory()  # load the compiled kernels outside the timed loop
         for f, p, z in zip(feats[:30], poses, labels):
             warm.observe(f, p[:2], label=z)
-        mem = Memory(MemoryParams(**kw))
-        ts = np.empty(len(feats))
-        cpu0 = time.process_time()
-        for k, (f, p, z) in enumerate(zip(feats, poses, labels)):
+        best = None
+        for _ in range(a.repeat):
+            mem = Memory(MemoryParams(**kw))
+            ts = np.empty(len(feats))
+            cpu0 = time.process_time()
+            for k, (f, p, z) in enumerate(zip(feats, poses, labels)):
+                t0 = time.perf_counter_ns()
+                mem.observe(f, p[:2], heading=float(p[2]), label=z)
+                ts[k] = time.perf_counter_ns() - t0
             t0 = time.perf_counter_ns()
-            mem.observe(f, p[:2], heading=float(p[2]), label=z)
-            ts[k] = time.perf_counter_ns() - t0
-        t0 = time.perf_counter_ns()
-        mem.replay()
-        flush = (time.perf_counter_ns() - t0) / 1e6
-        cpu = (time.process_time() - cpu0) * 1e3 / len(feats)
+            mem.replay()
+            flush = (time.perf_counter_ns() - t0) / 1e6
+            cpu = (time.process_time() - cpu0) * 1e3 / len(feats)
+            if best is None or cpu < best[0]:
+                best = (cpu, ts, flush, mem)
+        cpu, ts, flush, mem = best
         ms = ts / 1e6
         ep, sm = mem.episodic, mem.semantic
         shares = {}  # share of the slots the compiled passes computed (the position bound skips the rest)
