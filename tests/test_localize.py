@@ -647,3 +647,83 @@ def test_the_track_holds_the_estimate_until_a_jump_has_held():
     # then found in B for the rest of the run
     err = np.hypot(*(est[na + int(jumped[0]):, :2] - truth[na + int(jumped[0]):, :2]).T)
     assert np.median(err) < 0.15 and err[-10:].max() < 0.3
+
+
+def guarded(mem, **over):
+    """The memory's localizer with the track guard and `over` set."""
+    lp = dataclasses.replace(mem.params.localizer, **{"track": True, **over})
+    mem.params = dataclasses.replace(mem.params, localizer=lp)
+    mem.localizer_.params = lp
+    return lp
+
+
+def test_a_carried_off_robot_is_followed_soon_because_its_track_no_longer_fits():
+    """The track guard's early release: carried from A to B (the odometry says it drove on in A),
+    the scans do not fit A's walls at the track (B's piers are deeper), so once the belief has been
+    localized in B for track_contra_frames frames the answer follows it, long before track_frames;
+    with the release off (no fit counts as contradicting) it waits track_frames."""
+    found = {}
+    for name, over in (("release", {}), ("no release", {"track_contra_m": 1.0})):
+        mem, world = twin_map(deep=True)
+        lp = guarded(mem, **over)
+        ests, truth, na = carried_off(mem, world)
+        est = np.array([e.pose for e in ests])
+        assert mem.localizer_.track_ is not None
+        in_b = np.flatnonzero(np.abs(est[na:, 1] - 6.0) < 0.5)
+        assert in_b.size, name
+        found[name] = int(in_b[0])
+        # held on the track in A (never localized there past the first frames) until it follows
+        assert np.all(np.abs(est[na:na + found[name], 1]) < 0.5), name
+        said = [k for k, e in enumerate(ests[na:na + found[name]]) if e.localized]
+        assert len(said) <= 5 and all(k < 8 for k in said), (name, said)
+        # and in B, right, for the rest of the run
+        err = np.hypot(*(est[na + found[name]:, :2] - truth[na + found[name]:, :2]).T)
+        assert np.median(err) < 0.15 and err[-10:].max() < 0.3, name
+    # the belief is localized in B from about the 9th frame: the release counts from there
+    assert lp.track_contra_frames <= found["release"] <= lp.track_contra_frames + 15, found
+    assert found["no release"] >= lp.track_frames, found
+
+
+def same_corridors():
+    """Corridors A (y = 0) and B (y = 6) that neither the camera nor the laser can tell apart:
+    the same piers on both south walls."""
+    piers = [(x, x + 0.3, y - 1.0, y - 0.7) for x in np.arange(1.0, 10.0, 1.0) for y in (0.0, 6.0)]
+    return walled([(-1.0, 11.0, -1.0, 1.0), (-1.0, 11.0, 5.0, 7.0)], piers)
+
+
+def test_a_wrong_lock_whose_track_still_fits_is_held_for_track_frames():
+    """The track guard's long hold: tracked in A, the belief is thrown onto B (as a wrong lock
+    after an injection: every hypothesis moved 6 m), which fits the scans as well as A does. The
+    track in A still fits them too, so nothing contradicts it: the answer stays on the track, right
+    and not localized, until the belief has been localized in B for track_frames frames. Without
+    the guard the answer goes to B at once."""
+    world = same_corridors()
+    a, b = path([(0, 0), (10, 0)]), path([(0, 6), (10, 6)])
+    poses = np.vstack([a, b])
+    run = path([(0.5, 0.0), (9.5, 0.0)])
+    lock = 45  # after the first track is made (track_first_frames)
+    out = {}
+    for name in ("guard", "no guard"):
+        mem = Memory(seed=0)
+        for i, (p, s) in enumerate(zip(poses, scans_along(world, poses))):
+            mem.observe(corridor_features(p[0], p[1]), p[:2], heading=p[2], time=0.2 * i, laser=s)
+        lp = guarded(mem) if name == "guard" else guarded(mem, track=False)
+        mem.reset_context()
+        mem.relocalize(run[0])
+        ests = []
+        for k, (p, s) in enumerate(zip(run, scans_along(world, run, seed=3))):
+            if k == lock:
+                mem.localizer_.particles_[:, 1] += 6.0  # the wrong lock
+            ests.append(mem.localize(corridor_features(p[0], p[1]), p[:2], p[2], odometry=True, laser=s))
+        out[name] = ests
+    est = np.array([e.pose for e in out["guard"]])
+    assert all(e.localized for e in out["guard"][10:lock]) and lock > lp.track_first_frames + 10
+    # the belief sits in B: the guard's answer stays in A, right, and says it is not localized
+    held = slice(lock, lock + lp.track_frames - 1)  # (the lock's own frame is the jump's first)
+    assert np.all(np.hypot(*(est[held, :2] - run[held, :2]).T) < 0.3)
+    assert not any(e.localized for e in out["guard"][held])
+    # once the jump has held track_frames localized frames, it is taken
+    assert np.all(np.abs(est[lock + lp.track_frames - 1:, 1] - 6.0) < 0.5)
+    # without the guard the answer is the belief's: B, a few frames after the lock
+    free = np.array([e.pose for e in out["no guard"]])
+    assert np.all(np.abs(free[lock + 5:lock + 60, 1] - 6.0) < 0.5)

@@ -76,11 +76,14 @@ class Localizer:
         self.laser_ = None  # the last frame's scan end points and the map's field (not saved: one frame)
         self.fit_est_ = math.nan  # the laser's fit at the last estimate: RMS distance of its best end points to the hits (nan: no scan)
         self.fit_run_ = math.nan  # its running mean (nan: no scan yet)
-        # `track`: the last plausible estimate moved by the odometry, and a jump away from it being
-        # tried (pose, frames it has held); not saved (a map's belief restarts from its estimate)
+        # `track`: the last plausible estimate moved by the odometry, the laser's fit there (running
+        # mean of the RMS distance, nan: none yet), and a jump away from it being tried (pose,
+        # localized frames it has held, of which the track was contradicted on how many)
         self.track_: np.ndarray | None = None
+        self.track_fit_ = math.nan
         self.jump_: np.ndarray | None = None
         self.jump_frames_ = 0
+        self.jump_contra_ = 0
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -98,7 +101,7 @@ class Localizer:
         self.support_ = 1.0
         self.lost_ = False
         self.pose_ = np.asarray(pose, dtype=np.float64).copy()
-        self.track_, self.jump_, self.jump_frames_ = None, None, 0
+        self._clear_track()
 
     def start_unknown(self, places_xy: np.ndarray) -> None:
         """A kidnapped start: hypotheses spread over the whole map (around random places, any
@@ -112,13 +115,17 @@ class Localizer:
         self.fit_run_ = math.nan
         self.lost_ = True
         self.support_ = 0.0
-        self.track_, self.jump_, self.jump_frames_ = None, None, 0
+        self._clear_track()
         if len(places_xy) == 0:
             self.particles_[:] = 0.0
             return
         pick = self.rng_.integers(0, len(places_xy), n)
         self.particles_[:, :2] = places_xy[pick] + pr.inject_sigma_m * self.rng_.standard_normal((n, 2))
         self.particles_[:, 2] = self.rng_.uniform(-math.pi, math.pi, n)
+
+    def _clear_track(self) -> None:
+        self.track_, self.track_fit_ = None, math.nan
+        self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
 
     # ------------------------------------------------------------ the filter
     def predict(self, delta, scanned: bool = False) -> None:
@@ -252,11 +259,25 @@ class Localizer:
         self.weights_ /= self.weights_.sum()
 
     # ------------------------------------------------------------ the answer
-    def estimate(self) -> tuple[np.ndarray, float, bool]:
+    def _fit_at(self, pose) -> float:
+        """The laser's fit at `pose` (x, y, heading): the RMS distance from the map's hits of the
+        best field_fit_share of the last frame's scan end points seen from there (nan: no scan)."""
+        if self.laser_ is None:
+            return math.nan
+        scan, field = self.laser_
+        c, s_ = math.cos(pose[2]), math.sin(pose[2])
+        d = field.distance(np.column_stack((pose[0] + c * scan[:, 0] - s_ * scan[:, 1],
+                                            pose[1] + s_ * scan[:, 0] + c * scan[:, 1])))
+        # the best field_fit_share of the beams: a door shut since, or a person, is not the map
+        k = max(1, int(round(self.params.field_fit_share * d.size)))
+        return math.sqrt(float(np.mean(np.partition(d, k - 1)[:k] ** 2)))
+
+    def estimate(self, place_near=None) -> tuple[np.ndarray, float, bool]:
         """(pose x, y, heading; confidence in [0, 1]; localized). The pose is the weighted mean of
         the strongest cluster: the belief is binned into cells of `cluster_m`, the heaviest cell
         (with its 8 neighbours) is taken, and the share of belief within `cluster_m` of its mean is
-        the confidence."""
+        the confidence. `place_near(xy, r)`: whether the map has a place within r of xy (the
+        `track` guard asks it of the track; None: as if it had)."""
         pr = self.params
         pts, w = self.particles_, self.weights_
         cell = np.floor(pts[:, :2] / pr.cluster_m).astype(np.int64)
@@ -286,15 +307,8 @@ class Localizer:
         self.support_ += pr.support_rate * (support - self.support_)
         # does the laser, seen from the estimate, fall on the map's hits? (RMS distance, running
         # mean): the camera may be fooled by an aliased corridor, the walls seldom are
-        self.fit_est_ = math.nan
+        self.fit_est_ = self._fit_at((xy[0], xy[1], heading))
         if self.laser_ is not None:
-            scan, field = self.laser_
-            c, s_ = math.cos(heading), math.sin(heading)
-            d = field.distance(np.column_stack((xy[0] + c * scan[:, 0] - s_ * scan[:, 1],
-                                                xy[1] + s_ * scan[:, 0] + c * scan[:, 1])))
-            # the best field_fit_share of the beams: a door shut since, or a person, is not the map
-            k = max(1, int(round(pr.field_fit_share * d.size)))
-            self.fit_est_ = math.sqrt(float(np.mean(np.partition(d, k - 1)[:k] ** 2)))
             self.fit_run_ = (self.fit_est_ if not math.isfinite(self.fit_run_)
                              else self.fit_run_ + pr.support_rate * (self.fit_est_ - self.fit_run_))
         fits = not (self.laser_ is not None and self.fit_run_ > pr.field_fit_m)
@@ -309,33 +323,47 @@ class Localizer:
         self.pose_ = np.array([xy[0], xy[1], heading])
         out = self.pose_
         if pr.track:
-            out, localized = self._guard(self.pose_, localized)
+            out, localized = self._guard(self.pose_, localized, place_near)
         return out.copy(), confidence, bool(localized)
 
-    def _guard(self, pose: np.ndarray, localized: bool) -> tuple[np.ndarray, bool]:
+    def _guard(self, pose: np.ndarray, localized: bool, place_near=None) -> tuple[np.ndarray, bool]:
         """`track`: the belief may not jump from the track (the last plausible estimate moved by
         the odometry) by more than track_m (or turn by more than track_rad) until the jump has held
         for track_frames frames that would count as localized, each near the jump moved by the
         odometry; meanwhile the track is the answer and the robot is not localized. The first track
-        is made the same way (a lock held for track_first_frames), so a brief wrong lock makes none."""
+        is made the same way (a lock held for track_first_frames), so a brief wrong lock makes none.
+
+        A jump is taken sooner, after track_contra_frames such frames, when on each of them the
+        sensors contradicted the track: the laser's fit there (a running mean, as the belief's)
+        worse than track_contra_m, where the map has a place within track_m (so it knows what the
+        track should see). A robot carried off sees walls that do not fit its old track; a wrong
+        lock leaves a track that still fits, and a track through ground the map never saw is not
+        contradicted by it."""
         pr = self.params
 
         def near(a, b):
             return math.dist(a[:2], b[:2]) <= pr.track_m and abs(wrap_angle(float(a[2] - b[2]))) <= pr.track_rad
 
+        if self.track_ is not None and self.laser_ is not None:
+            f = self._fit_at(self.track_)
+            self.track_fit_ = f if not math.isfinite(self.track_fit_) else self.track_fit_ + pr.support_rate * (f - self.track_fit_)
         if self.track_ is not None and near(pose, self.track_):
             self.track_ = pose.copy()
-            self.jump_, self.jump_frames_ = None, 0
+            self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
             return pose, localized
+        contra = (localized and self.track_ is not None and self.track_fit_ > pr.track_contra_m
+                  and (place_near is None or place_near(self.track_[:2], pr.track_m)))
         # only frames that would count as localized there make the jump
         if self.jump_ is not None and near(pose, self.jump_):
             self.jump_frames_ += int(localized)
+            self.jump_contra_ += int(contra)
         else:
-            self.jump_frames_ = int(localized)
+            self.jump_frames_, self.jump_contra_ = int(localized), int(contra)
         self.jump_ = pose.copy()
-        if self.jump_frames_ >= (pr.track_frames if self.track_ is not None else pr.track_first_frames):
-            self.track_ = pose.copy()
-            self.jump_, self.jump_frames_ = None, 0
+        if (self.jump_frames_ >= (pr.track_frames if self.track_ is not None else pr.track_first_frames)
+                or self.jump_contra_ >= pr.track_contra_frames):
+            self.track_, self.track_fit_ = pose.copy(), self.fit_run_
+            self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
             return pose, localized
         if self.track_ is None:  # no track yet: one is made as a jump is, from nothing
             return pose, localized
@@ -347,7 +375,11 @@ class Localizer:
         meta = {"w_slow": self.w_slow_, "w_fast": self.w_fast_, "frames": self.frames_, "lost": self.lost_,
                 "moved": [float(v) if math.isfinite(v) else None for v in self.moved_],
                 "support": self.support_, "fit": self.fit_run_ if math.isfinite(self.fit_run_) else None,
-                "rng": self.rng_.bit_generator.state}
+                "rng": self.rng_.bit_generator.state,
+                "track": {"pose": None if self.track_ is None else [float(v) for v in self.track_],
+                          "fit": self.track_fit_ if math.isfinite(self.track_fit_) else None,
+                          "jump": None if self.jump_ is None else [float(v) for v in self.jump_],
+                          "jump_frames": self.jump_frames_, "jump_contra": self.jump_contra_}}
         return arrays, meta
 
     def set_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
@@ -364,3 +396,18 @@ class Localizer:
         moved = meta.get("moved")  # absent from maps saved before the motion gate: the next frame corrects
         self.moved_ = np.array([np.inf if v is None else float(v) for v in moved]) if moved else np.full(2, np.inf)
         self.rng_.bit_generator.state = meta["rng"]
+        self._clear_track()
+        tr = meta.get("track")  # absent from maps saved before the guard's state was: no track yet
+        if tr is not None:
+            def pose3(v):
+                if v is None:
+                    return None
+                a = np.asarray(v, dtype=np.float64)
+                if a.shape != (3,) or not np.all(np.isfinite(a)):
+                    raise ValueError(f"localizer track poses must be three finite numbers, got {v!r}")
+                return a
+            self.track_, self.jump_ = pose3(tr["pose"]), pose3(tr["jump"])
+            self.track_fit_ = math.nan if tr["fit"] is None else float(tr["fit"])
+            self.jump_frames_, self.jump_contra_ = int(tr["jump_frames"]), int(tr["jump_contra"])
+            if self.jump_frames_ < 0 or self.jump_contra_ < 0 or self.jump_contra_ > self.jump_frames_:
+                raise ValueError("localizer track frame counts must be >= 0, the contradicted ones at most all")

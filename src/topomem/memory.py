@@ -512,7 +512,16 @@ class Memory:
             field = self.field_
         extra = self.params.localizer.lost_candidates if (loc.lost_ and pts is not None) else 0
         loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_, extra), pts, field)
-        return loc.estimate()
+        return loc.estimate(self._place_near)
+
+    def _place_near(self, xy, radius_m: float) -> bool:
+        """Whether the map has a place within radius_m of xy (the localizer's track guard: the map
+        knows what a robot there should see)."""
+        ep = self.episodic
+        if ep is None or ep.n_nodes == 0:
+            return False
+        d2 = ((ep.positions(ep.live_slots()) - np.asarray(xy, dtype=np.float64)[:2]) ** 2).sum(1)
+        return bool(np.any(d2 <= radius_m**2))
 
     def _beam_angles(self, n: int) -> np.ndarray:
         """The bearings of a scan's n beams over `laser_fov_deg` (geometry.beam_angles)."""

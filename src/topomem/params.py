@@ -203,11 +203,13 @@ class LocalizerParams:
     # a scan-odometry revisit puts the map pose where it stood to the odometry when its keyframe
     # was banked (the old hits' corrections and snaps made since were made elsewhere)
     map_match_rebase: bool = True
-    track: bool = False  # the estimate may not jump off its odometry track until the jump has held
-    track_m: float = 1.0  # (a jump: further than this from the track)
+    track: bool = True  # the estimate may not jump off its odometry track until the jump has held
+    track_m: float = 0.7  # (a jump: further than this from the track)
     track_rad: float = 0.6  # (or turned further than this)
     track_frames: int = 80  # (held: this many localized frames, each near the last moved by the odometry)
     track_first_frames: int = 30  # (and the first track: a lock held this many)
+    track_contra_m: float = 0.2  # a jump is taken sooner where the laser's fit at the track (RMS, running mean) is worse than this ...
+    track_contra_frames: int = 20  # ... on this many of its localized frames (and the map has a place within track_m of the track)
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
 
@@ -219,7 +221,7 @@ class LocalizerParams:
                     raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
             elif isinstance(d, int):
                 low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings", "field_tracking_poses",
-                                         "map_match_beams") else 0
+                                         "map_match_beams", "track_contra_frames") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
@@ -231,7 +233,7 @@ class LocalizerParams:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("place_sigma_m", "cluster_m", "search_m", "link_sigma_m", "link_sigma_rad", "field_res_m",
                      "field_max_m", "field_sigma_m", "map_match_prior_m", "map_match_prior_rad",
-                     "map_match_step_m", "map_match_step_rad"):
+                     "map_match_step_m", "map_match_step_rad", "track_contra_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
