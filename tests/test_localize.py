@@ -727,3 +727,52 @@ def test_a_wrong_lock_whose_track_still_fits_is_held_for_track_frames():
     # without the guard the answer is the belief's: B, a few frames after the lock
     free = np.array([e.pose for e in out["no guard"]])
     assert np.all(np.abs(free[lock + 5:lock + 60, 1] - 6.0) < 0.5)
+
+
+def test_the_track_guard_state_round_trips_through_the_map_file(tmp_path):
+    """Saved while a jump is held (carried off, the belief in B, the answer still the track in A),
+    a map loaded back answers every later frame as the one that went on."""
+    mem, world = twin_map(deep=True)
+    a = path([(0.5, 0.0), (4.0, 0.0)])
+    b = path([(4.0, 6.0), (9.5, 6.0)])
+    truth = np.vstack([a, b])
+    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
+    scans = scans_along(world, truth, seed=3)
+    mem.reset_context()
+    mem.relocalize(truth[0])
+    cut = len(a) + 15
+    for p, o, s in zip(truth[:cut], odo[:cut], scans[:cut]):
+        mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+    loc = mem.localizer_
+    assert loc.track_ is not None and loc.jump_ is not None and loc.jump_frames_ > 0 and loc.jump_contra_ > 0
+    mem.save(tmp_path / "m.db")
+    back = Memory.load(tmp_path / "m.db")
+    bl = back.localizer_
+    assert np.array_equal(bl.track_, loc.track_) and np.array_equal(bl.jump_, loc.jump_)
+    assert (bl.jump_frames_, bl.jump_contra_, bl.track_fit_) == (loc.jump_frames_, loc.jump_contra_, loc.track_fit_)
+    for p, o, s in zip(truth[cut:], odo[cut:], scans[cut:]):
+        e1 = mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+        e2 = back.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+        assert np.array_equal(e1.pose, e2.pose) and e1.localized == e2.localized
+
+
+def test_the_track_release_settings_are_validated_and_a_damaged_track_state_refused():
+    from topomem.localize import Localizer
+    from topomem.params import LocalizerParams
+    for over, needle in (({"track_contra_frames": 0}, "track_contra_frames must be an integer >= 1"),
+                         ({"track_contra_frames": 2.5}, "track_contra_frames must be an integer"),
+                         ({"track_contra_m": 0.0}, "track_contra_m must be > 0"),
+                         ({"track_contra_m": float("nan")}, "track_contra_m must be a finite number")):
+        with pytest.raises(ValueError, match=needle):
+            LocalizerParams(**over).validate()
+    loc = Localizer(LocalizerParams(), seed=0)
+    arrays, meta = loc.get_state()
+    assert meta["track"] == {"pose": None, "fit": None, "jump": None, "jump_frames": 0, "jump_contra": 0}
+    for bad in ({"pose": [1.0, 2.0]}, {"jump": [0.0, float("inf"), 0.0]}, {"jump_frames": 2, "jump_contra": 3}):
+        m = {**meta, "track": {**meta["track"], **bad}}
+        with pytest.raises(ValueError, match="localizer track"):
+            Localizer(LocalizerParams(), seed=0).set_state(arrays, m)
+    old = {k: v for k, v in meta.items() if k != "track"}  # a map saved before the guard's state was
+    again = Localizer(LocalizerParams(), seed=0)
+    again.set_state(arrays, old)
+    assert again.track_ is None and again.jump_frames_ == 0

@@ -344,13 +344,14 @@ class Localizer:
         def near(a, b):
             return math.dist(a[:2], b[:2]) <= pr.track_m and abs(wrap_angle(float(a[2] - b[2]))) <= pr.track_rad
 
-        if self.track_ is not None and self.laser_ is not None:
-            f = self._fit_at(self.track_)
-            self.track_fit_ = f if not math.isfinite(self.track_fit_) else self.track_fit_ + pr.support_rate * (f - self.track_fit_)
         if self.track_ is not None and near(pose, self.track_):
-            self.track_ = pose.copy()
+            # the track is the estimate again, and the laser's fit there the estimate's
+            self.track_, self.track_fit_ = pose.copy(), self.fit_run_
             self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
             return pose, localized
+        if self.track_ is not None and self.laser_ is not None:  # held off the estimate: its own fit
+            f = self._fit_at(self.track_)
+            self.track_fit_ = f if not math.isfinite(self.track_fit_) else self.track_fit_ + pr.support_rate * (f - self.track_fit_)
         contra = (localized and self.track_ is not None and self.track_fit_ > pr.track_contra_m
                   and (place_near is None or place_near(self.track_[:2], pr.track_m)))
         # only frames that would count as localized there make the jump
