@@ -649,23 +649,24 @@ def test_the_track_holds_the_estimate_until_a_jump_has_held():
     assert np.median(err) < 0.15 and err[-10:].max() < 0.3
 
 
-def guarded(mem, **over):
-    """The memory's localizer with the track guard and `over` set."""
-    lp = dataclasses.replace(mem.params.localizer, **{"track": True, **over})
+def with_localizer(mem, **over):
+    """The memory's localizer parameters (the defaults: the track guard on) with `over` set."""
+    lp = dataclasses.replace(mem.params.localizer, **over)
     mem.params = dataclasses.replace(mem.params, localizer=lp)
     mem.localizer_.params = lp
     return lp
 
 
 def test_a_carried_off_robot_is_followed_soon_because_its_track_no_longer_fits():
-    """The track guard's early release: carried from A to B (the odometry says it drove on in A),
-    the scans do not fit A's walls at the track (B's piers are deeper), so once the belief has been
-    localized in B for track_contra_frames frames the answer follows it, long before track_frames;
-    with the release off (no fit counts as contradicting) it waits track_frames."""
+    """The track guard's early release (the defaults): carried from A to B (the odometry says it
+    drove on in A), the scans do not fit A's walls at the track (B's piers are deeper), so once the
+    belief has been localized in B for track_contra_frames frames the answer follows it, long
+    before track_frames; with the release off (no fit counts as contradicting) it waits
+    track_frames."""
     found = {}
     for name, over in (("release", {}), ("no release", {"track_contra_m": 1.0})):
         mem, world = twin_map(deep=True)
-        lp = guarded(mem, **over)
+        lp = with_localizer(mem, **over)
         ests, truth, na = carried_off(mem, world)
         est = np.array([e.pose for e in ests])
         assert mem.localizer_.track_ is not None
@@ -692,11 +693,11 @@ def same_corridors():
 
 
 def test_a_wrong_lock_whose_track_still_fits_is_held_for_track_frames():
-    """The track guard's long hold: tracked in A, the belief is thrown onto B (as a wrong lock
-    after an injection: every hypothesis moved 6 m), which fits the scans as well as A does. The
-    track in A still fits them too, so nothing contradicts it: the answer stays on the track, right
-    and not localized, until the belief has been localized in B for track_frames frames. Without
-    the guard the answer goes to B at once."""
+    """The track guard's long hold (the defaults): tracked in A, the belief is thrown onto B (as a
+    wrong lock after an injection: every hypothesis moved 6 m), which fits the scans as well as A
+    does. The track in A still fits them too, so nothing contradicts it: the answer stays on the
+    track, right and not localized, until the belief has been localized in B for track_frames
+    frames. Without the guard the answer goes to B at once."""
     world = same_corridors()
     a, b = path([(0, 0), (10, 0)]), path([(0, 6), (10, 6)])
     poses = np.vstack([a, b])
@@ -707,7 +708,7 @@ def test_a_wrong_lock_whose_track_still_fits_is_held_for_track_frames():
         mem = Memory(seed=0)
         for i, (p, s) in enumerate(zip(poses, scans_along(world, poses))):
             mem.observe(corridor_features(p[0], p[1]), p[:2], heading=p[2], time=0.2 * i, laser=s)
-        lp = guarded(mem) if name == "guard" else guarded(mem, track=False)
+        lp = with_localizer(mem) if name == "guard" else with_localizer(mem, track=False)
         mem.reset_context()
         mem.relocalize(run[0])
         ests = []
