@@ -57,6 +57,7 @@ class Localizer:
     w_slow_, w_fast_ : long- and short-term mean likelihood (augmented MCL)
     frames_ : corrections applied since the one at the belief's (re)start (each after enough motion)
     moved_ : distance (m) and turn (rad) driven since the last correction
+    track_, track_fit_, jump_, jump_frames_, jump_contra_ : the `track` guard (`_guard`)
     """
 
     def __init__(self, params, seed: int = 0):
@@ -409,6 +410,8 @@ class Localizer:
                 return a
             self.track_, self.jump_ = pose3(tr["pose"]), pose3(tr["jump"])
             self.track_fit_ = math.nan if tr["fit"] is None else float(tr["fit"])
+            if tr["fit"] is not None and not (math.isfinite(self.track_fit_) and self.track_fit_ >= 0):
+                raise ValueError(f"localizer track fit must be a finite distance >= 0, got {tr['fit']!r}")
             self.jump_frames_, self.jump_contra_ = int(tr["jump_frames"]), int(tr["jump_contra"])
             if self.jump_frames_ < 0 or self.jump_contra_ < 0 or self.jump_contra_ > self.jump_frames_:
                 raise ValueError("localizer track frame counts must be >= 0, the contradicted ones at most all")
