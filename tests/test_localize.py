@@ -647,3 +647,134 @@ def test_the_track_holds_the_estimate_until_a_jump_has_held():
     # then found in B for the rest of the run
     err = np.hypot(*(est[na + int(jumped[0]):, :2] - truth[na + int(jumped[0]):, :2]).T)
     assert np.median(err) < 0.15 and err[-10:].max() < 0.3
+
+
+def with_localizer(mem, **over):
+    """The memory's localizer parameters (the defaults: the track guard on) with `over` set."""
+    lp = dataclasses.replace(mem.params.localizer, **over)
+    mem.params = dataclasses.replace(mem.params, localizer=lp)
+    mem.localizer_.params = lp
+    return lp
+
+
+def test_a_carried_off_robot_is_followed_soon_because_its_track_no_longer_fits():
+    """The track guard's early release (the defaults): carried from A to B (the odometry says it
+    drove on in A), the scans do not fit A's walls at the track (B's piers are deeper), so once the
+    belief has been localized in B for track_contra_frames frames the answer follows it, long
+    before track_frames; with the release off (no fit counts as contradicting) it waits
+    track_frames."""
+    found = {}
+    for name, over in (("release", {}), ("no release", {"track_contra_m": 1.0})):
+        mem, world = twin_map(deep=True)
+        lp = with_localizer(mem, **over)
+        ests, truth, na = carried_off(mem, world)
+        est = np.array([e.pose for e in ests])
+        assert mem.localizer_.track_ is not None
+        in_b = np.flatnonzero(np.abs(est[na:, 1] - 6.0) < 0.5)
+        assert in_b.size, name
+        found[name] = int(in_b[0])
+        # held on the track in A (never localized there past the first frames) until it follows
+        assert np.all(np.abs(est[na:na + found[name], 1]) < 0.5), name
+        said = [k for k, e in enumerate(ests[na:na + found[name]]) if e.localized]
+        assert len(said) <= 5 and all(k < 8 for k in said), (name, said)
+        # and in B, right, for the rest of the run
+        err = np.hypot(*(est[na + found[name]:, :2] - truth[na + found[name]:, :2]).T)
+        assert np.median(err) < 0.15 and err[-10:].max() < 0.3, name
+    # the belief is localized in B from about the 9th frame: the release counts from there
+    assert lp.track_contra_frames <= found["release"] <= lp.track_contra_frames + 15, found
+    assert found["no release"] >= lp.track_frames, found
+
+
+def same_corridors():
+    """Corridors A (y = 0) and B (y = 6) that neither the camera nor the laser can tell apart:
+    the same piers on both south walls."""
+    piers = [(x, x + 0.3, y - 1.0, y - 0.7) for x in np.arange(1.0, 10.0, 1.0) for y in (0.0, 6.0)]
+    return walled([(-1.0, 11.0, -1.0, 1.0), (-1.0, 11.0, 5.0, 7.0)], piers)
+
+
+def test_a_wrong_lock_whose_track_still_fits_is_held_for_track_frames():
+    """The track guard's long hold (the defaults): tracked in A, the belief is thrown onto B (as a
+    wrong lock after an injection: every hypothesis moved 6 m), which fits the scans as well as A
+    does. The track in A still fits them too, so nothing contradicts it: the answer stays on the
+    track, right and not localized, until the belief has been localized in B for track_frames
+    frames. Without the guard the answer goes to B at once."""
+    world = same_corridors()
+    a, b = path([(0, 0), (10, 0)]), path([(0, 6), (10, 6)])
+    poses = np.vstack([a, b])
+    run = path([(0.5, 0.0), (9.5, 0.0)])
+    lock = 45  # after the first track is made (track_first_frames)
+    out = {}
+    for name in ("guard", "no guard"):
+        mem = Memory(seed=0)
+        for i, (p, s) in enumerate(zip(poses, scans_along(world, poses))):
+            mem.observe(corridor_features(p[0], p[1]), p[:2], heading=p[2], time=0.2 * i, laser=s)
+        lp = with_localizer(mem) if name == "guard" else with_localizer(mem, track=False)
+        mem.reset_context()
+        mem.relocalize(run[0])
+        ests = []
+        for k, (p, s) in enumerate(zip(run, scans_along(world, run, seed=3))):
+            if k == lock:
+                mem.localizer_.particles_[:, 1] += 6.0  # the wrong lock
+            ests.append(mem.localize(corridor_features(p[0], p[1]), p[:2], p[2], odometry=True, laser=s))
+        out[name] = ests
+    est = np.array([e.pose for e in out["guard"]])
+    assert all(e.localized for e in out["guard"][10:lock]) and lock > lp.track_first_frames + 10
+    # the belief sits in B: the guard's answer stays in A, right, and says it is not localized
+    held = slice(lock, lock + lp.track_frames - 1)  # (the lock's own frame is the jump's first)
+    assert np.all(np.hypot(*(est[held, :2] - run[held, :2]).T) < 0.3)
+    assert not any(e.localized for e in out["guard"][held])
+    # once the jump has held track_frames localized frames, it is taken
+    assert np.all(np.abs(est[lock + lp.track_frames - 1:, 1] - 6.0) < 0.5)
+    # without the guard the answer is the belief's: B, a few frames after the lock
+    free = np.array([e.pose for e in out["no guard"]])
+    assert np.all(np.abs(free[lock + 5:lock + 60, 1] - 6.0) < 0.5)
+
+
+def test_the_track_guard_state_round_trips_through_the_map_file(tmp_path):
+    """Saved while a jump is held (carried off, the belief in B, the answer still the track in A),
+    a map loaded back answers every later frame as the one that went on."""
+    mem, world = twin_map(deep=True)
+    a = path([(0.5, 0.0), (4.0, 0.0)])
+    b = path([(4.0, 6.0), (9.5, 6.0)])
+    truth = np.vstack([a, b])
+    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
+    scans = scans_along(world, truth, seed=3)
+    mem.reset_context()
+    mem.relocalize(truth[0])
+    cut = len(a) + 15
+    for p, o, s in zip(truth[:cut], odo[:cut], scans[:cut]):
+        mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+    loc = mem.localizer_
+    assert loc.track_ is not None and loc.jump_ is not None and loc.jump_frames_ > 0 and loc.jump_contra_ > 0
+    mem.save(tmp_path / "m.db")
+    back = Memory.load(tmp_path / "m.db")
+    bl = back.localizer_
+    assert np.array_equal(bl.track_, loc.track_) and np.array_equal(bl.jump_, loc.jump_)
+    assert (bl.jump_frames_, bl.jump_contra_, bl.track_fit_) == (loc.jump_frames_, loc.jump_contra_, loc.track_fit_)
+    for p, o, s in zip(truth[cut:], odo[cut:], scans[cut:]):
+        e1 = mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+        e2 = back.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
+        assert np.array_equal(e1.pose, e2.pose) and e1.localized == e2.localized
+
+
+def test_the_track_release_settings_are_validated_and_a_damaged_track_state_refused():
+    from topomem.localize import Localizer
+    from topomem.params import LocalizerParams
+    for over, needle in (({"track_contra_frames": 0}, "track_contra_frames must be an integer >= 1"),
+                         ({"track_contra_frames": 2.5}, "track_contra_frames must be an integer"),
+                         ({"track_contra_m": 0.0}, "track_contra_m must be > 0"),
+                         ({"track_contra_m": float("nan")}, "track_contra_m must be a finite number")):
+        with pytest.raises(ValueError, match=needle):
+            LocalizerParams(**over).validate()
+    loc = Localizer(LocalizerParams(), seed=0)
+    arrays, meta = loc.get_state()
+    assert meta["track"] == {"pose": None, "fit": None, "jump": None, "jump_frames": 0, "jump_contra": 0}
+    for bad in ({"pose": [1.0, 2.0]}, {"jump": [0.0, float("inf"), 0.0]}, {"jump_frames": 2, "jump_contra": 3},
+                {"fit": float("nan")}, {"fit": -0.1}):
+        m = {**meta, "track": {**meta["track"], **bad}}
+        with pytest.raises(ValueError, match="localizer track"):
+            Localizer(LocalizerParams(), seed=0).set_state(arrays, m)
+    old = {k: v for k, v in meta.items() if k != "track"}  # a map saved before the guard's state was
+    again = Localizer(LocalizerParams(), seed=0)
+    again.set_state(arrays, old)
+    assert again.track_ is None and again.jump_frames_ == 0
