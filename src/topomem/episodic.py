@@ -204,13 +204,25 @@ class EpisodicLayer(IRKM):
             self.links_from_[m].discard(slot)
 
     # ------------------------------------------------------------ forgetting
+    def sq_distances(self, xy) -> np.ndarray:
+        """Squared distance (m^2) from `xy` (metres) to the stored position of every slot
+        [0, high_), free slots included (a new array). Column by column: the same values as
+        ((positions - xy) ** 2).sum(1), without its temporaries and its reduction over pairs."""
+        n, nf, s = self.high_, self.n_features, self.position_scale_m
+        dx = self.state_[:n, nf] * s - float(xy[0])
+        dy = self.state_[:n, nf + 1] * s - float(xy[1])
+        dx *= dx
+        dy *= dy
+        dx += dy
+        return dx
+
     def nearest_slot(self, xy, radius_m: float) -> int:
         """The live slot whose stored position is nearest `xy` (metres), -1 when none lies within
         `radius_m`. One vectorised pass over the map."""
         n = self.high_
         if n == 0:
             return -1
-        d2 = ((self.positions(slice(0, n)) - np.asarray(xy, float)[:2]) ** 2).sum(1)
+        d2 = self.sq_distances(xy)
         d2[~self.alive_[:n]] = np.inf
         j = int(np.argmin(d2))
         return j if d2[j] <= radius_m * radius_m else -1

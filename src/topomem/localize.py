@@ -165,7 +165,9 @@ class Localizer:
             self.frames_ += 1
         self.moved_[:] = 0.0
         pts = self.particles_
-        d2 = ((pts[:, None, :2] - cand.xy[None, :, :]) ** 2).sum(-1)  # (P, K)
+        dx = pts[:, 0, None] - cand.xy[None, :, 0]  # (P, K), column by column: as the sum of
+        dy = pts[:, 1, None] - cand.xy[None, :, 1]  # the squares over the last axis, less work
+        d2 = dx * dx + dy * dy
         u = np.stack((np.cos(pts[:, 2]), np.sin(pts[:, 2])), 1)
         hv = cand.heading
         # a place seen facing one way says little about a robot facing the other way

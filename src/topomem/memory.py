@@ -380,7 +380,7 @@ class Memory:
         if ep is not None and ep.n_nodes and lp.loop_closure:
             cos = ep.appearance(f)
             cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
-            d2 = ((ep.positions(slice(0, ep.high_)) - self.map_pose_[:2]) ** 2).sum(1)
+            d2 = ep.sq_distances(self.map_pose_)
             cos[d2 > lp.search_m**2] = -np.inf
             j = int(np.argmax(cos))
             best_cos = float(cos[j])
@@ -520,8 +520,8 @@ class Memory:
         ep = self.episodic
         if ep is None or ep.n_nodes == 0:
             return False
-        d2 = ((ep.positions(ep.live_slots()) - np.asarray(xy, dtype=np.float64)[:2]) ** 2).sum(1)
-        return bool(np.any(d2 <= radius_m**2))
+        d2 = ep.sq_distances(xy)
+        return bool(np.any((d2 <= radius_m**2) & ep.alive_[: ep.high_]))
 
     def _beam_angles(self, n: int) -> np.ndarray:
         """The bearings of a scan's n beams over `laser_fov_deg` (geometry.beam_angles)."""
@@ -597,7 +597,7 @@ class Memory:
         k = min(lp.candidates, cos.size)
         top = np.argpartition(-cos, k - 1)[:k]
         if near is not None and lp.local_candidates:
-            d2 = ((ep.positions(slice(0, ep.high_)) - near[:2]) ** 2).sum(1)
+            d2 = ep.sq_distances(near)
             d2[~np.isfinite(cos)] = np.inf
             m = min(lp.local_candidates, d2.size)
             top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
@@ -1068,7 +1068,7 @@ class Memory:
         if ep is None or ep.n_nodes == 0:
             raise ValueError("this memory is empty: it has no places")
         live = ep.live_slots()
-        d2 = ((ep.positions(live) - p) ** 2).sum(1)
+        d2 = ep.sq_distances(p)[live]
         ids = ep.ids_[live]
         best = np.flatnonzero(d2 == d2.min())
         return int(ids[best].min())
