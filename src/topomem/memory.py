@@ -814,7 +814,9 @@ class Memory:
         `misses` misses in a row remove it. A place `contradicted` (it would have won the frame,
         but the frame's label differs from its own and a new place was made) takes
         `contradiction_misses` misses: a room put to a new use loses its old places as it is
-        driven through. O(places) vectorised work, no loop over places."""
+        driven through. When that removes it, the new place takes its edges and links first
+        (`_hand_over`), so that the map stays joined where it stood. O(places) vectorised work, no
+        loop over places."""
         ep, fp = self.episodic, self.params.forget
         ids = ep.ids_
         wid = int(ids[winner])
@@ -831,6 +833,7 @@ class Memory:
         if contradicted >= 0 and contradicted != winner:
             ep.misses_[contradicted] += fp.contradiction_misses
             if ep.misses_[contradicted] >= fp.misses:
+                self._hand_over(contradicted, winner)
                 doomed.append(contradicted)
         if jid != self.expected_:
             old = ep.id_to_slot_.get(self.expected_)
@@ -845,6 +848,27 @@ class Memory:
             self.forget_places(doomed)
         if self.graph_dead_ > max(16, len(self.graph_.initial_) // 4):
             self._compact_graph()
+
+    def _hand_over(self, old: int, new: int) -> None:
+        """The place `new` (slot), made for a frame whose label contradicted the place `old`, takes
+        its part before `old` is removed: a GWR edge joins `new` to each place `old` was joined to
+        by an edge or a driven link (either way), except over a pair the robot found blocked
+        (`blocked_ahead`). Without it the places on either side of `old` were joined only through
+        it: on a route driven once (a chain of places, each a cut vertex) removing a door line's
+        place cut the map in two. The edges are undriven (a planner costs them as straight lines)
+        and age as any edge; a drive through `new` lays driven links. O(degree of old)."""
+        ep = self.episodic
+        nbrs = set(ep.neighbours(old).tolist()) | ep.links_from_.get(old, set()) | ep.links_to_.get(old, set())
+        nbrs -= {old, new}
+        if not nbrs:
+            return
+        ids = ep.ids_
+        oid = int(ids[old])
+        for n in sorted(nbrs):
+            nid = int(ids[n])
+            if (min(oid, nid), max(oid, nid)) in self.blocked_ or ep.has_edge(new, n):
+                continue
+            ep.connect(new, n)
 
     def forget_places(self, place_slots) -> list[int]:
         """Remove places (EPMN slots) and every reference to them: layer arrays and indexes,
