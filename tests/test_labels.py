@@ -156,3 +156,69 @@ def test_a_renamed_room_gets_places_of_its_new_name_and_loses_the_old_ones():
     assert names == {"kitchen"}, names
     assert mem.episodic.n_nodes <= 1.2 * before and mem.n_forgotten_ >= 0.5 * before
     mem.check_consistency()
+
+
+def _drive_through_a_door(blocked_before_door=False):
+    """One drive along y = 0 from room a (x < 3) into room b, label test and forgetting on. The
+    place the robot stands on at the door line is contradicted by the first frame of b and
+    removed. Returns the memory, that place's id and the id of the place the robot came from."""
+    mem = Memory(_label_params(1.0, forget=True), seed=0)
+    xs = np.arange(0.0, 6.0, 0.06)
+    door, came_from = None, None
+    for i, x in enumerate(xs):
+        if x >= 3 and door is None:
+            door = mem.last_place()
+            came_from = int(next(iter(mem.episodic.links_to_[mem.episodic.slot(door)])))
+            came_from = int(mem.episodic.ids_[came_from])
+            if blocked_before_door:  # as if the robot had found a wall between the two
+                mem.blocked_.add((min(door, came_from), max(door, came_from)))
+        mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="a" if x < 3 else "b", time=0.2 * i)
+    return mem, door, came_from
+
+
+def test_a_contradicted_place_hands_its_links_to_the_place_made_for_the_frame():
+    """Places on a route driven once are joined by the drive's links, one after the other; the
+    door line's place, contradicted and removed, was the only link between the rooms. The place
+    made for the frame takes its edges and driven links, so a route along driven links still
+    leads back into room a (without that: no route, the map in two parts)."""
+    import math
+
+    import networkx as nx
+
+    from topomem.nav.planner import place_graph, plan
+
+    mem, door, came_from = _drive_through_a_door()
+    assert door not in set(mem.place_ids().tolist()), "the door line's place is forgotten"
+    assert mem.n_forgotten_ >= 1
+    assert nx.is_connected(place_graph(mem, math.inf)), "the driven links keep the map in one part"
+    route = plan(mem, "a", start=mem.last_place(), undriven_penalty=math.inf)
+    assert route.ok, route.reason
+    assert came_from in route.path and all(a["driven"] for a in route.actions)
+    # the place that took the door's part: driven into from where the robot came, as far as the door was
+    taker = route.path[route.path.index(came_from) - 1]
+    assert mem.place_label(taker) == "b" and mem.place_label(came_from) == "a"
+    link = mem.link(came_from, taker)
+    assert link is not None and link["count"] == 1 and 0.0 < link["distance_m"] < 0.3
+    assert mem.link(taker, taker) is None
+    mem.check_consistency()
+
+
+def test_the_hand_over_keeps_a_way_found_blocked_closed(tmp_path):
+    """A pair the robot found blocked is not handed over: the new place gets no edge or link to
+    the place behind the wall. The links handed over are saved and loaded as any link."""
+    from topomem.nav.planner import plan
+
+    mem, door, came_from = _drive_through_a_door(blocked_before_door=True)
+    assert door not in set(mem.place_ids().tolist())
+    route = plan(mem, "a", start=mem.last_place())
+    assert route.ok and came_from not in route.path[:2], "the way handed over does not cross the wall"
+    src = mem.episodic.slot(came_from)
+    assert all(mem.place_label(int(mem.episodic.ids_[n])) != "b" for n in mem.episodic.links_from_.get(src, ())), \
+        "no driven link from behind the wall into room b"
+    # and the memory of the first drive (no wall) saves and loads its handed-over links
+    mem2, _, _ = _drive_through_a_door()
+    mem2.save(tmp_path / "m.topomem")
+    back = Memory.load(tmp_path / "m.topomem")
+    assert np.array_equal(back.links(), mem2.links())
+    for a, b in mem2.links().tolist():
+        assert back.link(a, b) == mem2.link(a, b)

@@ -191,6 +191,37 @@ class EpisodicLayer(IRKM):
             "dy_m": stats[_DY] / k,
         }
 
+    def take_links(self, old: int, new: int, skip=()) -> None:
+        """Move the driven links and temporal counts of slot `old` to slot `new`
+        (`Memory._hand_over`: `new` takes the part of `old`, which is then removed): m -> old
+        becomes m -> new and old -> n becomes new -> n, their running sums added to a link `new`
+        has already; a link between the two goes, and so do the links to the slots in `skip`.
+        Every driven link keeps its temporal count (`Memory.to_networkx` reads them together).
+        O(links of old)."""
+        self.take_transitions(old, new, skip)
+        skip = set(skip) | {old, new}
+        for n in list(self.links_from_.get(old, ())):
+            stats = self.links_.pop((old, n))
+            self.links_to_[n].discard(old)
+            if n not in skip:
+                self._add_link(new, n, stats)
+        self.links_from_.pop(old, None)
+        for m in list(self.links_to_.get(old, ())):
+            stats = self.links_.pop((m, old))
+            self.links_from_[m].discard(old)
+            if m not in skip:
+                self._add_link(m, new, stats)
+        self.links_to_.pop(old, None)
+
+    def _add_link(self, m: int, n: int, stats: np.ndarray) -> None:
+        have = self.links_.get((m, n))
+        if have is None:
+            self.links_[(m, n)] = stats
+            self.links_from_.setdefault(m, set()).add(n)
+            self.links_to_.setdefault(n, set()).add(m)
+        else:
+            have += stats
+
     def on_remove(self, slot: int) -> None:
         self.view_[slot] = 0.0
         self.born_[slot] = 0

@@ -680,6 +680,25 @@ class IRKM:
         if s < 0 or s == cur or v > row[s] or (v == row[s] and cur < s):
             self.succ_[prev] = cur
 
+    def take_transitions(self, old: int, new: int, skip=()) -> None:
+        """Move the temporal counts of slot `old` to slot `new` (m -> old becomes m -> new, old -> n
+        becomes new -> n, added to what `new` has), before `old` is removed; counts between the
+        two and to the slots in `skip` go. O(transitions of old)."""
+        skip = set(skip) | {old, new}
+        for n, c in self.next_.pop(old, {}).items():
+            self.prev_of_[n].discard(old)
+            if n not in skip:
+                row = self.next_.setdefault(new, {})
+                row[n] = row.get(n, 0.0) + c
+                self.prev_of_.setdefault(n, set()).add(new)
+        for m in self.prev_of_.pop(old, set()):
+            c = self.next_[m].pop(old)
+            if m not in skip:
+                self.next_[m][new] = self.next_[m].get(new, 0.0) + c
+                self.prev_of_.setdefault(new, set()).add(m)
+            elif not self.next_[m]:
+                del self.next_[m]
+
     def successor(self, slot: int) -> int:
         """Eq. 13: argmax_n P[slot, n] (the lowest slot on ties), or -1 for an empty row."""
         return self.succ_.get(slot, -1)

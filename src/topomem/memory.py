@@ -851,24 +851,21 @@ class Memory:
 
     def _hand_over(self, old: int, new: int) -> None:
         """The place `new` (slot), made for a frame whose label contradicted the place `old`, takes
-        its part before `old` is removed: a GWR edge joins `new` to each place `old` was joined to
-        by an edge or a driven link (either way), except over a pair the robot found blocked
-        (`blocked_ahead`). Without it the places on either side of `old` were joined only through
-        it: on a route driven once (a chain of places, each a cut vertex) removing a door line's
-        place cut the map in two. The edges are undriven (a planner costs them as straight lines)
-        and age as any edge; a drive through `new` lays driven links. O(degree of old)."""
+        its part before `old` is removed: each GWR edge of `old` becomes an edge of `new` (age 0)
+        and each driven link to or from `old` a link of `new` (`EpisodicLayer.take_links`: the
+        drive into where `old` stood is the drive into where `new` stands now), except over a pair
+        the robot found blocked (`blocked_ahead`). Without it the places on either side of `old`
+        were joined only through it: on a route driven once (a chain of places, each a cut
+        vertex) removing a door line's place cut the map in two. O(degree of old)."""
         ep = self.episodic
-        nbrs = set(ep.neighbours(old).tolist()) | ep.links_from_.get(old, set()) | ep.links_to_.get(old, set())
-        nbrs -= {old, new}
-        if not nbrs:
-            return
         ids = ep.ids_
         oid = int(ids[old])
-        for n in sorted(nbrs):
-            nid = int(ids[n])
-            if (min(oid, nid), max(oid, nid)) in self.blocked_ or ep.has_edge(new, n):
-                continue
-            ep.connect(new, n)
+        near = set(ep.neighbours(old).tolist()) | ep.links_from_.get(old, set()) | ep.links_to_.get(old, set())
+        walled = {n for n in near if (min(oid, int(ids[n])), max(oid, int(ids[n]))) in self.blocked_}
+        for n in sorted(set(ep.neighbours(old).tolist()) - walled - {new}):
+            if not ep.has_edge(new, n):
+                ep.connect(new, n)
+        ep.take_links(old, new, walled)
 
     def forget_places(self, place_slots) -> list[int]:
         """Remove places (EPMN slots) and every reference to them: layer arrays and indexes,
