@@ -264,7 +264,8 @@ class ForgetParams:
     # misses a place takes when a frame it would have won names another label and a new place is
     # made instead (the EPMN's label test, LayerParams.rho_label); a win clears them as any miss.
     # 3 (= misses): a contradiction removes it at once; 2 grew the unchanged office's map by 8 % from
-    # lap 3 to 11 at noise 1 (docs/lifelong.md)
+    # lap 3 to 11 at noise 1 (docs/lifelong.md). A place a contradiction removes hands its edges,
+    # driven links and temporal counts to the place made for the frame (`Memory._hand_over`)
     contradiction_misses: int = 3
     range_m: float = 0.35  # the wall's distance when the caller does not measure it
     wall_band_m: float = 0.2  # about the robot's radius: no place stands nearer a wall than this
