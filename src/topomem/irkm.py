@@ -683,21 +683,30 @@ class IRKM:
     def take_transitions(self, old: int, new: int, skip=()) -> None:
         """Move the temporal counts of slot `old` to slot `new` (m -> old becomes m -> new, old -> n
         becomes new -> n, added to what `new` has), before `old` is removed; counts between the
-        two and to the slots in `skip` go. O(transitions of old)."""
+        two and to the slots in `skip` go; the kept successors (Eq. 13) of the rows touched are
+        taken again. O(transitions of old)."""
         skip = set(skip) | {old, new}
+        touched = {new}
         for n, c in self.next_.pop(old, {}).items():
             self.prev_of_[n].discard(old)
             if n not in skip:
                 row = self.next_.setdefault(new, {})
                 row[n] = row.get(n, 0.0) + c
                 self.prev_of_.setdefault(n, set()).add(new)
+        self.succ_.pop(old, None)
         for m in self.prev_of_.pop(old, set()):
             c = self.next_[m].pop(old)
+            touched.add(m)
             if m not in skip:
                 self.next_[m][new] = self.next_[m].get(new, 0.0) + c
                 self.prev_of_.setdefault(new, set()).add(m)
             elif not self.next_[m]:
                 del self.next_[m]
+        for m in touched:
+            if m in self.next_:
+                self.succ_[m] = self._argmax_row(m)
+            else:
+                self.succ_.pop(m, None)
 
     def successor(self, slot: int) -> int:
         """Eq. 13: argmax_n P[slot, n] (the lowest slot on ties), or -1 for an empty row."""
