@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -44,6 +45,35 @@ class Candidates:
     xy: np.ndarray  # (K, 2) stored positions, metres, map frame
     heading: np.ndarray  # (K, 2) mean viewing direction as a vector (cos, sin), length <= 1
     score: np.ndarray  # (K,) appearance likelihood in (0, 1]: 1 is a perfect match
+
+    @cached_property
+    def strength(self) -> np.ndarray:
+        """(K,) the length of each viewing-direction vector (how one-way the place was seen)."""
+        return np.linalg.norm(self.heading, axis=1)
+
+
+def _sq_dist(pts: np.ndarray, xy) -> np.ndarray:
+    """Squared distance of each row's (x, y) (the first two columns) from xy, column by column:
+    the values of ((pts[:, :2] - xy) ** 2).sum(1) without its temporaries."""
+    dx = pts[:, 0] - xy[0]
+    dy = pts[:, 1] - xy[1]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx
+
+
+def _cell_index(key: np.ndarray) -> np.ndarray:
+    """np.unique(key, return_inverse=True)[1], the index of each key among the sorted distinct
+    keys, in a few operations (np.unique's own overhead is most of its cost on a belief)."""
+    order = np.argsort(key, kind="stable")
+    ranked = key[order]
+    step = np.empty(key.size, dtype=np.int64)
+    step[0] = 0
+    np.not_equal(ranked[1:], ranked[:-1], out=step[1:], casting="unsafe")
+    inv = np.empty(key.size, dtype=np.int64)
+    inv[order] = np.cumsum(step)
+    return inv
 
 
 class Localizer:
@@ -171,7 +201,7 @@ class Localizer:
         u = np.stack((np.cos(pts[:, 2]), np.sin(pts[:, 2])), 1)
         hv = cand.heading
         # a place seen facing one way says little about a robot facing the other way
-        facing = u @ hv.T - np.linalg.norm(hv, axis=1)[None, :]  # <= 0
+        facing = u @ hv.T - cand.strength[None, :]  # <= 0
         k = np.exp(-d2 * (0.5 / pr.place_sigma_m**2) + pr.heading_kappa * facing) * cand.score[None, :]
         like = pr.floor + k.max(axis=1)
         if scan is not None and field is not None and pr.field_weight > 0:
@@ -251,7 +281,7 @@ class Localizer:
         xy = cand.xy[place] + pr.inject_sigma_m * self.rng_.standard_normal((idx.size, 2))
         poses = np.column_stack((xy, th))
         hv = cand.heading[place]
-        facing = np.cos(th) * hv[:, 0] + np.sin(th) * hv[:, 1] - np.linalg.norm(hv, axis=1)
+        facing = np.cos(th) * hv[:, 0] + np.sin(th) * hv[:, 1] - cand.strength[place]
         like = cand.score[place] * np.exp(pr.heading_kappa * facing) * self._laser_likelihood(scan, field, poses)
         pick = self.rng_.choice(like.size, size=m, p=like / like.sum())
         slots = np.argpartition(self.weights_, m - 1)[:m] if m < pr.n_particles else np.arange(m)
@@ -285,26 +315,26 @@ class Localizer:
         pts, w = self.particles_, self.weights_
         cell = np.floor(pts[:, :2] / pr.cluster_m).astype(np.int64)
         key = cell[:, 0] * 1_000_003 + cell[:, 1]
-        uniq, inv = np.unique(key, return_inverse=True)
-        mass = np.bincount(inv, weights=w, minlength=uniq.size)
+        inv = _cell_index(key)
+        mass = np.bincount(inv, weights=w)
         member = int(np.flatnonzero(inv == int(np.argmax(mass)))[0])
         bx, by = cell[member]
         near = (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
         wn = w[near]
         xy = (pts[near, :2] * wn[:, None]).sum(0) / wn.sum()
-        inside = ((pts[:, :2] - xy) ** 2).sum(1) <= pr.cluster_m**2
+        inside = _sq_dist(pts, xy) <= pr.cluster_m**2
         wi = w[inside] if inside.any() else wn
         src = pts[inside] if inside.any() else pts[near]
         xy = (src[:, :2] * wi[:, None]).sum(0) / wi.sum()
         heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))
-        confidence = float(w[((pts[:, :2] - xy) ** 2).sum(1) <= pr.cluster_m**2].sum())
+        confidence = float(w[_sq_dist(pts, xy) <= pr.cluster_m**2].sum())
         # does the map around the estimate look like what the robot sees, as well as the best
         # place anywhere does? (a running mean of that ratio): a tight belief in a place that does
         # not look like the images is not localized
         cand = self.cand_
         support = 0.0
         if cand is not None and len(cand.score):
-            near = ((cand.xy - xy) ** 2).sum(1) <= pr.cluster_m**2
+            near = _sq_dist(cand.xy, xy) <= pr.cluster_m**2
             # relative to the best-looking place anywhere: light and season dim every score alike
             support = float(cand.score[near].max() / cand.score.max()) if near.any() else 0.0
         self.support_ += pr.support_rate * (support - self.support_)
