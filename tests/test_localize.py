@@ -379,10 +379,10 @@ def test_the_laser_tells_corridors_apart_that_the_camera_cannot():
     assert np.median(err) > 5.0
 
 
-def carried_off(mem, world):
-    """Tracked in corridor A from a known start, then carried to B at the same x while the
-    odometry (continuous) says it drove on: the camera sees no change. Returns the estimates, the
-    true poses and the number of frames in A."""
+def carried_off_course(mem, world):
+    """The course of a robot tracked in corridor A from a known start, then carried to B at the
+    same x while the odometry (continuous) says it drove on: (true poses, odometry, scans, frames
+    in A), the memory's belief reset to the start."""
     a = path([(0.5, 0.0), (4.0, 0.0)])
     b = path([(4.0, 6.0), (9.5, 6.0)])
     truth = np.vstack([a, b])
@@ -390,9 +390,16 @@ def carried_off(mem, world):
     scans = scans_along(world, truth, seed=3)
     mem.reset_context()
     mem.relocalize(truth[0])
+    return truth, odo, scans, len(a)
+
+
+def carried_off(mem, world):
+    """`carried_off_course` driven through: the camera sees no change. Returns the estimates, the
+    true poses and the number of frames in A."""
+    truth, odo, scans, in_a = carried_off_course(mem, world)
     ests = [mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
             for p, o, s in zip(truth, odo, scans)]
-    return ests, truth, len(a)
+    return ests, truth, in_a
 
 
 def test_a_robot_carried_off_is_lost_and_found_again_by_the_laser():
@@ -734,14 +741,8 @@ def test_the_track_guard_state_round_trips_through_the_map_file(tmp_path):
     """Saved while a jump is held (carried off, the belief in B, the answer still the track in A),
     a map loaded back answers every later frame as the one that went on."""
     mem, world = twin_map(deep=True)
-    a = path([(0.5, 0.0), (4.0, 0.0)])
-    b = path([(4.0, 6.0), (9.5, 6.0)])
-    truth = np.vstack([a, b])
-    odo = np.vstack([a, b - (0.0, 6.0, 0.0)])
-    scans = scans_along(world, truth, seed=3)
-    mem.reset_context()
-    mem.relocalize(truth[0])
-    cut = len(a) + 15
+    truth, odo, scans, in_a = carried_off_course(mem, world)
+    cut = in_a + 15
     for p, o, s in zip(truth[:cut], odo[:cut], scans[:cut]):
         mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
     loc = mem.localizer_
