@@ -771,7 +771,7 @@ def test_the_track_release_settings_are_validated_and_a_damaged_track_state_refu
     arrays, meta = loc.get_state()
     assert meta["track"] == {"pose": None, "fit": None, "jump": None, "jump_frames": 0, "jump_contra": 0}
     for bad in ({"pose": [1.0, 2.0]}, {"jump": [0.0, float("inf"), 0.0]}, {"jump_frames": 2, "jump_contra": 3},
-                {"fit": float("nan")}, {"fit": -0.1}):
+                {"fit": float("nan")}, {"fit": -0.1}, {"jump_frames": 2.5}, {"jump_contra": True}):
         m = {**meta, "track": {**meta["track"], **bad}}
         with pytest.raises(ValueError, match="localizer track"):
             Localizer(LocalizerParams(), seed=0).set_state(arrays, m)

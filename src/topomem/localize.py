@@ -444,6 +444,9 @@ class Localizer:
             self.track_fit_ = math.nan if tr["fit"] is None else float(tr["fit"])
             if tr["fit"] is not None and not (math.isfinite(self.track_fit_) and self.track_fit_ >= 0):
                 raise ValueError(f"localizer track fit must be a finite distance >= 0, got {tr['fit']!r}")
-            self.jump_frames_, self.jump_contra_ = int(tr["jump_frames"]), int(tr["jump_contra"])
+            counts = (tr["jump_frames"], tr["jump_contra"])
+            if any(isinstance(c, bool) or not isinstance(c, int) for c in counts):
+                raise ValueError(f"localizer track frame counts must be integers, got {counts!r}")
+            self.jump_frames_, self.jump_contra_ = counts
             if self.jump_frames_ < 0 or self.jump_contra_ < 0 or self.jump_contra_ > self.jump_frames_:
                 raise ValueError("localizer track frame counts must be >= 0, the contradicted ones at most all")

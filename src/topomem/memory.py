@@ -869,9 +869,10 @@ class Memory:
         ep = self.episodic
         ids = ep.ids_
         oid = int(ids[old])
-        near = set(ep.neighbours(old).tolist()) | ep.links_from_.get(old, set()) | ep.links_to_.get(old, set())
+        edged = set(ep.neighbours(old).tolist())
+        near = edged | ep.links_from_.get(old, set()) | ep.links_to_.get(old, set())
         walled = {n for n in near if (min(oid, int(ids[n])), max(oid, int(ids[n]))) in self.blocked_}
-        for n in sorted(set(ep.neighbours(old).tolist()) - walled - {new}):
+        for n in sorted(edged - walled - {new}):
             if not ep.has_edge(new, n):
                 ep.connect(new, n)
         ep.take_links(old, new, walled)
