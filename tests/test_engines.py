@@ -247,9 +247,11 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
     0 and not, queries near nodes and far from all of them."""
     from topomem import irkm
 
+    assert irkm._load_kernels()
     k_ = irkm._kernels
     rng = np.random.default_rng(11)
     skipped = 0
+    settled = 0  # queries far from every node whose fallback computed only the blocks nearest them
     for trial in range(30):
         nf = int(rng.integers(1, 40))
         ctx = int(rng.choice([0, nf, nf + 2]))
@@ -274,7 +276,11 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
             assert r0[:3] == r1[:3]
             assert np.array_equal(k0, k1)
             skipped += r1[3] < r0[3]
+            settled += k % 5 == 0 and r1[3] < r0[3]
     assert skipped > 100  # positions up to 30 m apart: the bound prunes most queries
+    # a query 1000 units from every node has none below the bound: the fallback computes blocks
+    # nearest first and stops once the rest lie beyond the second's T, not all of them
+    assert settled > 60
 
 
 def test_stale_box_is_caught():

@@ -155,6 +155,44 @@ def _energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero
 
 
 @njit(cache=True, fastmath=_FASTMATH)
+def _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t, alive, tarr,
+            skip, gskip, box, nb, nblk, best, second, t_best, t_second):
+    """The bounded pass's fallback when the nodes below the bound do not settle the best two:
+    the skipped blocks in ascending order of their bound, computed (T into `tarr`, K written as
+    `_energy_k` does, their `skip` and their group's `gskip` cleared) until the next block's bound
+    exceeds the second T so far. A block left has every T above the second's, so no node of it can
+    be winner or second, ties included. Returns the rows computed."""
+    lbs = np.empty(nb)
+    order = np.empty(nb, dtype=np.int64)
+    cnt = 0
+    for b in range(nb):
+        if skip[b]:
+            lbs[cnt] = _block_bound(box, b, q, hi_cols, alpha, c_in)
+            order[cnt] = b
+            cnt += 1
+    rank = np.argsort(lbs[:cnt])
+    rows = 0
+    for r in range(cnt):
+        lb = lbs[rank[r]]
+        if lb == np.inf or (second >= 0 and lb > t_second):
+            break
+        b = order[rank[r]]
+        _dot_block(low, qlow, b, n, zero, scratch)
+        end = min(4 * b + 4, n)
+        for j in range(4 * b, end):
+            if alive[j]:
+                t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
+                tarr[j] = t
+                best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
+            else:
+                kernel[j] = 0.0
+        rows += end - 4 * b
+        skip[b] = False
+        gskip[b // GROUP] = False
+    return rows
+
+
+@njit(cache=True, fastmath=_FASTMATH)
 def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, n, q, qlow,
          zero, c_in, c_rec, scratch, box, zero_t, use_bound, tarr, skip):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`, K(t) = 0.0
@@ -166,7 +204,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     With `use_bound`, a block of four slots whose box of high columns (`box`, see `box_block`)
     puts every node's T at or above `zero_t` is not computed: its K(t) is written as 0.0, as the
     full pass would, and it cannot be winner or second unless fewer than two computed nodes lie
-    below the bound (then every block is computed): bit for bit the pass without the bound."""
+    below the bound (then the skipped blocks are computed nearest bound first until the rest
+    cannot hold the best two, `_settle`): bit for bit the pass without the bound."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -234,20 +273,12 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                     tarr[j] = t
                     best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
     if min_skip < np.inf and (second < 0 or t_second >= min_skip):
-        # the nodes below the bound do not settle the best two: compute the rest too
-        for b in range(nb):
-            if skip[b]:
-                _dot_block(low, qlow, b, n, zero, scratch)
-                for j in range(4 * b, min(4 * b + 4, n)):
-                    if alive[j]:
-                        tarr[j] = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
-                    else:
-                        kernel[j] = 0.0
-                rows += min(4 * b + 4, n) - 4 * b
-                skip[b] = False
-        for g in range(ng):
-            gskip[g] = False
-        best, second, t_best, t_second = _select(n, alive, tarr, skip, False)
+        # the nodes below the bound do not settle the best two: compute skipped blocks nearest
+        # bound first, until every block left has a bound above the second's T (none of its nodes
+        # can be winner or second, ties included), then rank all computed rows in slot order
+        rows += _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t,
+                        alive, tarr, skip, gskip, box, nb, nblk, best, second, t_best, t_second)
+        best, second, t_best, t_second = _select(n, alive, tarr, skip, True)
     for g in range(ng):
         if gskip[g]:
             for j in range(4 * GROUP * g, min(4 * GROUP * (g + 1), n)):
