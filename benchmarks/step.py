@@ -1,7 +1,11 @@
 """Microseconds per Memory.observe against maps of about 500-4000 episodic nodes.
 
-Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N] [--localizer]
+Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N] [--localizer] [--revisit jump|drive]
   --quick  the 2,000-place cases only (under a minute)
+  --revisit  how the timed frames revisit the sweep: "jump" (the default, as in every table so far:
+             each frame at a random point of the sweep, so that every frame starts a new driven
+             link and meets a cold neighbourhood) or "drive" (the sweep driven again from a random
+             point, 6 cm a frame, as a robot revisits: rows carry "revisit": "drive")
   --busy   repeat every case beside one competing CPU-bound process; those rows carry "busy": true
   --json   one JSON row per case on stdout instead of the table
   --localizer  instead: what the localizer adds to Memory.localize per frame (odometry input
@@ -132,12 +136,17 @@ def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str, f
     return best[0], best[1], one
 
 
-def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool, seed: int = 0) -> dict:
+def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool, seed: int = 0,
+             revisit_by: str = "jump") -> dict:
     rng = np.random.default_rng(seed)
     proj = rng.normal(0, 1.5, (D, 2))
     mem, path = build(target, replay, proj, labelled)
     ep = mem.episodic
-    revisit = path[rng.integers(0, len(path), n_frames)] + rng.normal(0, 0.02, (n_frames, 2))
+    if revisit_by == "drive":  # the sweep again, from a random point on (wrapping to its start)
+        at = (int(rng.integers(0, len(path))) + np.arange(n_frames)) % len(path)
+    else:
+        at = rng.integers(0, len(path), n_frames)
+    revisit = path[at] + rng.normal(0, 0.02, (n_frames, 2))
     frames = [features_at(p, proj) for p in revisit]
     labels = [room(p) if labelled else None for p in revisit]
     # whole mini-batches, so that every frame's share of replay is in the mean
@@ -152,6 +161,7 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     floor, how, floor1 = floor_us(W, xs, 1000)
     return {
         "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
+        "revisit": revisit_by,
         "busy": busy, "engine": ep.engine, "frames": n, "median_us": round(float(np.median(ts)), 1),
         "p99_us": round(float(np.percentile(ts, 99)), 1), "mean_us": round(float(ts.mean()), 1),
         "max_us": round(float(ts.max()), 1), "cpu_median_us": round(float(np.median(cpu)), 1),
@@ -198,6 +208,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="one JSON row per case")
     ap.add_argument("--frames", type=int, default=2000, help="timed frames per case")
     ap.add_argument("--localizer", action="store_true", help="time what the localizer adds per frame")
+    ap.add_argument("--revisit", choices=("jump", "drive"), default="jump",
+                    help="timed frames at random points of the sweep (jump) or along it (drive)")
     a = ap.parse_args()
     sizes = (2000,) if a.quick else SIZES
     if a.localizer:
@@ -220,7 +232,7 @@ def main() -> None:
         try:
             for target in sizes:
                 for replay, labelled in CASES:
-                    r = run_case(target, replay, labelled, a.frames, busy)
+                    r = run_case(target, replay, labelled, a.frames, busy, revisit_by=a.revisit)
                     rows.append(r)
                     if a.json:
                         print(json.dumps(r), flush=True)

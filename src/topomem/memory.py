@@ -54,6 +54,15 @@ class Estimate:
     localized: bool  # the memory knows where the robot is; False while it is lost
     region_label: str | None = None  # the SMN winner's label (SPEC 5's SMN accuracy; region behaviours)
 
+    @classmethod
+    def _made(cls, **fields) -> "Estimate":
+        """The memory's own construction, once a frame, of fields it has just made (every field
+        given): the same frozen object as `Estimate(**fields)` without the frozen dataclass's
+        setattr per field (about 1.4 us of a frame's 50)."""
+        est = object.__new__(cls)
+        est.__dict__.update(fields)
+        return est
+
 
 def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """For segments a[i]-b[i] (N x 2 each): does each cross the segment p-q? (Proper or touching
@@ -634,7 +643,7 @@ class Memory:
         # the place's own label where its frames agree on it; where they are split (a door line
         # through it, a room renamed since) the region decides
         own = ep.agreed_label(e, self.params.label_margin)
-        return Estimate(
+        return Estimate._made(
             pose=pose,
             confidence=float(confidence),
             localized=bool(localized),
@@ -714,12 +723,28 @@ class Memory:
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             seqs.append(seq)
             fed += len(seq) - seq.count(None)
-        with self.recurrence_kept():
+        saved = self._recurrence()  # recurrence_kept's save and restore, without a generator a frame
+        try:
             if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
                 self._feed_compiled(seqs)
             else:
                 self._feed(seqs)
+        finally:
+            self._restore_recurrence(saved)
         return fed
+
+    def _recurrence(self) -> tuple:
+        """Both layers' recurrent state: (EPMN K, EPMN last winner, SMN K, SMN last winner)."""
+        ep, sm = self.episodic, self.semantic
+        return ep.kernel_[: ep.high_].copy(), ep.prev_winner_, sm.kernel_[: sm.high_].copy(), sm.prev_winner_
+
+    def _restore_recurrence(self, saved: tuple) -> None:
+        """Put back what `_recurrence` saved; nodes added since keep theirs (the state goes back
+        into the old prefix)."""
+        ep, sm = self.episodic, self.semantic
+        ek, ep.prev_winner_, sk, sm.prev_winner_ = saved
+        ep.kernel_[: ek.size] = ek
+        sm.kernel_[: sk.size] = sk
 
     @contextmanager
     def recurrence_kept(self, fresh: bool = False):
@@ -727,17 +752,17 @@ class Memory:
         after it the live state is back as it was (replay, or an inference pass over frames
         already learned). With `fresh`, the block starts from a fresh recurrence (SPEC 5: C = 0,
         every K = 1). Nodes added inside keep theirs: the state goes back into the old prefix."""
-        layers = [layer for layer in (self.episodic, self.semantic) if layer is not None]
-        saved = [(layer.kernel_[: layer.high_].copy(), layer.prev_winner_) for layer in layers]
+        if self.episodic is None:  # nothing learned yet: no recurrent state
+            yield self
+            return
+        saved = self._recurrence()
         if fresh:
-            for layer in layers:
-                layer.reset_context()
+            self.episodic.reset_context()
+            self.semantic.reset_context()
         try:
             yield self
         finally:
-            for layer, (kernel, prev) in zip(layers, saved):
-                layer.kernel_[: kernel.size] = kernel
-                layer.prev_winner_ = prev
+            self._restore_recurrence(saved)
 
     def _feed(self, seqs: list[list[int | None]]) -> None:
         """Replay sequences of EPMN slots (None: pruned since queued) through both layers, input
