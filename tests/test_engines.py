@@ -223,6 +223,42 @@ def test_position_bound_is_bit_exact(seed, n, dim, labelled, step_m, scale, cont
     assert np.array_equal(plain[0].episodic.scan_rows_, plain[0].episodic.scan_slots_)
 
 
+@contextmanager
+def fused(on):
+    old = Memory.fuse_layers
+    Memory.fuse_layers = on
+    try:
+        yield
+    finally:
+        Memory.fuse_layers = old
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    n=st.integers(30, 160),
+    labelled=st.sampled_from([0.0, 0.5, 1.0]),
+    replay=st.sampled_from(["recent", "off"]),
+    rho_label=st.sampled_from([0.0, 1.0]),
+    events=st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move", "remove"]),
+                                                          st.floats(-3, 3)), max_size=4),
+)
+def test_a_frame_through_both_layers_in_one_call_is_the_two_steps(seed, n, labelled, replay, rho_label, events):
+    """`_kernels.frame` (the live frame's EPMN and SMN steps in one call) against the layers stepped
+    one by one: every estimate, region label included, and every learned array the same, with
+    insertions, the EPMN's label test, replay, moved and removed places between frames."""
+    params = MemoryParams(episodic=dataclasses.replace(MemoryParams().episodic, rho_label=rho_label), replay=replay,
+                          batch_size=7)
+    frames = wide_stream(seed, n, 12, labelled, 0.3)
+    with fused(False):
+        apart = run_events(frames, params, seed, events)
+    with fused(True):
+        joined = run_events(frames, params, seed, events)
+    assert_identical(apart, joined)
+    assert [e.region_label for e in apart[1]] == [e.region_label for e in joined[1]]
+    joined[0].check_consistency()
+
+
 def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
     """On a long corridor most places lie beyond the bound and are not computed; a frame far from
     every place (a jump of 100 m) makes the pass compute them all, and decides as without it."""

@@ -578,3 +578,39 @@ def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
         learned += 1
         full = f1 or f2
     return i, e_prev, s_prev, e_n, s_n, used, learned, e_rows, e_cover, s_rows, s_cover, full
+
+
+@njit(cache=True)
+def frame(f, px, py, scale, label, margin, x,
+          e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi,
+          e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch,
+          e_tarr, e_skip,
+          s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi,
+          s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch,
+          s_tarr, s_skip,
+          zero, mirror, e_bound, s_bound):
+    """A live frame through both layers in one call, as `Memory.observe` steps them one after the
+    other when nothing moves a place in between (recorded pose, or no loop closure): the EPMN input
+    x = [f ; (px, py) / scale] (`EpisodicLayer.encode`, written into `x`), its step
+    (`learn_step`, label, insertion and temporal test on), then the SMN's step on the EPMN winner's
+    weight with the same label, then the SMN winner's label (`label_of`) and the EPMN winner's
+    agreed label (`agreed_label` with `margin`), which the estimate names. The caller keeps the
+    Python-side indexes of both layers, as after each `learn_step`.
+
+    Returns the EPMN step's 7 values, the SMN step's 7, the region's label and the place's."""
+    nf = f.size
+    for k in range(nf):
+        x[k] = f[k]
+    x[nf] = px / scale
+    x[nf + 1] = py / scale
+    ew, eb, es, ea, ei, er, efull = learn_step(
+        x, label, True, True, True, False, e_new, e_prev, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols,
+        e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg,
+        e_box, e_n, e_q, e_qlow, zero, e_scratch, e_tarr, e_skip, mirror, e_bound)
+    sw, sb, ss, sa, si, sr, sfull = learn_step(
+        e_state[ew, :e_dim], label, True, True, True, True, s_new, s_prev, s_pf, s_dim, s_nctx, s_alpha, s_low_cols,
+        s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr,
+        s_age, s_deg, s_box, s_n, s_q, s_qlow, zero, s_scratch, s_tarr, s_skip, mirror, s_bound)
+    region = label_of(s_labels, sw)
+    own = agreed_label(e_labels, ew, margin)
+    return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own

@@ -34,6 +34,7 @@ class EpisodicLayer(IRKM):
         super().__init__(params, dim, context_dims, n_labels, low_dims=n_features, engine=engine)
         self.n_features = int(n_features)
         self.position_scale_m = float(position_scale_m)
+        self._input = np.zeros(dim)  # a live frame's encoded input, written by _kernels.frame
         self.links_: dict[tuple[int, int], np.ndarray] = {}
         self.links_from_: dict[int, set[int]] = {}  # m -> {n}, for removal
         self.links_to_: dict[int, set[int]] = {}

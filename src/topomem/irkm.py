@@ -571,18 +571,40 @@ class IRKM:
     def _compiled_step(self, x: np.ndarray, label: int, learn: bool, insert: bool, temporal: bool) -> StepResult:
         """`_step` on the compiled engines: one call of `_kernels.learn_step`, then the Python-side
         indexes (a new node's id, the free slots, the temporal count)."""
-        free = self.free_
-        new_slot = free[0] if free else self.high_
-        if new_slot >= self.state_.shape[0]:
-            self._ensure_capacity(new_slot + 1)
+        new_slot = self.new_slot()
         low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
         prev = self.prev_winner_
-        winner, best, second, activity, inserted, rows, full = _kernels.learn_step(
+        out = _kernels.learn_step(
             x, label, learn, insert, temporal, self._semantic, new_slot, prev, self._step_params(), self.dim,
             self.context_dims, self._norm_weights, self._low_cols, self._hi_cols, self.state_, low, lown, self.hi_,
             self.alive_, self.kernel_, self.regularity_, self.sqnorm_, self.labels_, self.pending_, self.nbr_,
             self.age_, self.deg_, self.box_, self.high_, self._q, self._qlow, self._zero, self._scratch, self._tarr,
             self._skip, self._mirror, self._bound)
+        return self.stepped(prev, out, learn, temporal)
+
+    def new_slot(self) -> int:
+        """The slot a node made by the next compiled step takes (the smallest free one, or the next
+        unused one), with room for it."""
+        free = self.free_
+        slot = free[0] if free else self.high_
+        if slot >= self.state_.shape[0]:
+            self._ensure_capacity(slot + 1)
+        return slot
+
+    def kernel_args(self) -> tuple:
+        """The layer's parameters and arrays in the order `_kernels.replay` and `_kernels.frame`
+        take them for a layer (after its new slot, previous winner and used range)."""
+        low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
+        return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
+                self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.regularity_, self.sqnorm_,
+                self.labels_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
+                self._scratch, self._tarr, self._skip)
+
+    def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool) -> StepResult:
+        """The Python side of a compiled step that `prev` won before: `out` is `learn_step`'s
+        (winner, best, second, activity, inserted, rows, full); the counters, a new node's id and
+        slot, wider edge rows when one filled, the temporal count, the last winner."""
+        winner, best, second, activity, inserted, rows, full = out
         replayed = 0 if temporal else 1
         counts = self._scan_counts
         counts[replayed] += rows

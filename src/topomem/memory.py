@@ -100,6 +100,10 @@ class Memory:
     construction; learned state carries a trailing underscore.
     """
 
+    # compiled engines: a live frame steps both layers in one call (`_kernels.frame`) where nothing
+    # moves a place between the two steps; False steps them one by one (the tests compare the two)
+    fuse_layers = True
+
     def __init__(self, params: MemoryParams | None = None, seed: int = 0):
         params = MemoryParams() if params is None else params
         if not isinstance(params, MemoryParams):
@@ -264,20 +268,28 @@ class Memory:
         else:
             pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
         prev = ep.prev_winner_
-        res = ep.step_checked(ep.encode(f, pose[:2]), z)  # f, z and the position are checked above
+        closing = odometry and self.params.localizer.loop_closure
+        # both layers in one compiled call where nothing moves a place between their steps
+        fused = self.fuse_layers and not closing and ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
+        if fused:
+            res, sres, region, own = self._step_layers(f, pose, z)
+        else:  # f, z and the position are checked above
+            res, region, own = ep.step_checked(ep.encode(f, pose[:2]), z), None, None
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         if scan is not None and self.field_ is not None:
             lp = self.params.localizer
             self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
-        if odometry and self.params.localizer.loop_closure:
+        if closing:
             self._close_loops(f, prev, res.winner, res.inserted, pose, np.array([p[0], p[1], h]))
-        sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
+        if not fused:
+            sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
-        est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok)
+        est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok,
+                             region, own)
         if self.params.forget.enabled or self.blocked_:
             # with the EPMN's label test (LayerParams.rho_label): the place this frame's label
             # contradicted, so that a new place was made instead, takes contradiction_misses misses
@@ -636,13 +648,31 @@ class Memory:
                 return math.atan2(d[1], d[0])
         return self.last_heading_
 
-    def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
-                  confidence: float, localized: bool) -> Estimate:
+    def _step_layers(self, f: np.ndarray, pose: np.ndarray, z: int):
+        """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
+        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do). Returns
+        (EPMN StepResult, SMN StepResult, the SMN winner's label column, the EPMN winner's agreed
+        label column), the two columns as `_estimate` takes them."""
         ep, sm = self.episodic, self.semantic
-        region = self.labels_.name(sm.label_of(s))
+        e_new, s_new = ep.new_slot(), sm.new_slot()
+        e_prev, s_prev = ep.prev_winner_, sm.prev_winner_
+        out = _irkm._kernels.frame(
+            f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
+            e_new, e_prev, ep.high_, *ep.kernel_args(), s_new, s_prev, sm.high_, *sm.kernel_args(),
+            ep._zero, ep._mirror, ep._bound, sm._bound)
+        return ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14], out[15]
+
+    def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
+                  confidence: float, localized: bool, region_col: int | None = None,
+                  own: int | None = None) -> Estimate:
+        """The frame's estimate; `region_col` and `own` (label columns, -1 for none) where the
+        compiled frame has already read them (`_step_layers`)."""
+        ep, sm = self.episodic, self.semantic
+        region = self.labels_.name(sm.label_of(s) if region_col is None else region_col)
         # the place's own label where its frames agree on it; where they are split (a door line
         # through it, a room renamed since) the region decides
-        own = ep.agreed_label(e, self.params.label_margin)
+        if own is None:
+            own = ep.agreed_label(e, self.params.label_margin)
         return Estimate._made(
             pose=pose,
             confidence=float(confidence),
@@ -806,17 +836,9 @@ class Memory:
             free = sorted(sm.free_)[:REPLAY_SLOTS]
             new_slots = np.array(free + list(range(sm.high_, sm.high_ + REPLAY_SLOTS - len(free))), dtype=np.int64)
             sm._ensure_capacity(int(new_slots.max()) + 1)
-            e_low, e_lown = (ep.low_, ep.lown_) if ep._mirror else (ep.state_, ep.sqnorm_)
-            s_low, s_lown = (sm.low_, sm.lown_) if sm._mirror else (sm.state_, sm.sqnorm_)
             (i, e_prev, s_prev, _, _, used, learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
                 inputs, first, i, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_,
-                ep._step_params(), ep.dim, ep.context_dims, ep._norm_weights, ep._low_cols, ep._hi_cols, ep.state_,
-                e_low, e_lown, ep.hi_, ep.alive_, ep.kernel_, ep.regularity_, ep.sqnorm_, ep.labels_, ep.pending_,
-                ep.nbr_, ep.age_, ep.deg_, ep.box_, ep._q, ep._qlow, ep._scratch, ep._tarr, ep._skip,
-                sm._step_params(), sm.dim, sm.context_dims, sm._norm_weights, sm._low_cols, sm._hi_cols, sm.state_,
-                s_low, s_lown, sm.hi_, sm.alive_, sm.kernel_, sm.regularity_, sm.sqnorm_, sm.labels_, sm.pending_,
-                sm.nbr_, sm.age_, sm.deg_, sm.box_, sm._q, sm._qlow, sm._scratch, sm._tarr, sm._skip,
-                ep._zero, ep._mirror, ep._bound, sm._bound)
+                *ep.kernel_args(), *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
             ep.n_seen_ += learned
             sm.n_seen_ += learned
             ep._scan_counts[1] += e_rows
