@@ -6,7 +6,9 @@ Run: python benchmarks/step.py [--quick] [--busy] [--json] [--frames N] [--local
              each frame at a random point of the sweep, so that every frame starts a new driven
              link and meets a cold neighbourhood) or "drive" (the sweep driven again from a random
              point, 6 cm a frame, as a robot revisits: rows carry "revisit": "drive")
-  --busy   repeat every case beside one competing CPU-bound process; those rows carry "busy": true
+  --busy   time every case's frames alternately idle and beside one competing CPU-bound process
+           (blocks of ten mini-batches; the process is stopped between them); the busy frames
+           make a second row per case, with "busy": true
   --json   one JSON row per case on stdout instead of the table
   --localizer  instead: what the localizer adds to Memory.localize per frame (odometry input
                against recorded pose, the same frames and map; rows carry "case": "localizer"),
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -136,8 +139,13 @@ def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str, f
     return best[0], best[1], one
 
 
-def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool, seed: int = 0,
-             revisit_by: str = "jump") -> dict:
+def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, seed: int = 0,
+             revisit_by: str = "jump") -> list[dict]:
+    """One case: a map of `target` places, then `n_frames` timed frames. With `hog` (a stopped
+    CPU-bound process), the frames alternate in blocks of ten mini-batches between the hog stopped
+    and running, and two rows come back (idle, then busy): both conditions meet the same map at the
+    same point of the run and the same moments of this machine's speed, so their ratio is not
+    the machine's drift between two runs. The floor is measured under each condition."""
     rng = np.random.default_rng(seed)
     proj = rng.normal(0, 1.5, (D, 2))
     mem, path = build(target, replay, proj, labelled)
@@ -151,24 +159,44 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, busy: bool
     labels = [room(p) if labelled else None for p in revisit]
     # whole mini-batches, so that every frame's share of replay is in the mean
     n = n_frames - n_frames % mem.params.batch_size
-    cpu = np.empty(n)
+    block = 10 * mem.params.batch_size
+    conditions = (False,) if hog is None else (False, True)
+    ts, cpu = np.empty(n), np.empty(n)
+    busy_frame = np.zeros(n, dtype=bool)
     rows0, slots0 = ep.scan_rows_.copy(), ep.scan_slots_.copy()
-    ts = timeit(lambda k: mem.observe(frames[k], revisit[k], label=labels[k]), n, cpu)
+    for b0 in range(0, n, block):
+        k0, k1 = b0, min(b0 + block, n)
+        busy = hog is not None and (b0 // block) % 2 == 1
+        if hog is not None:
+            hog.send_signal(signal.SIGCONT if busy else signal.SIGSTOP)
+        busy_frame[k0:k1] = busy
+        part = np.empty(k1 - k0)
+        ts[k0:k1] = timeit(lambda k: mem.observe(frames[k0 + k], revisit[k0 + k], label=labels[k0 + k]), k1 - k0,
+                           part)
+        cpu[k0:k1] = part
     # share of the EPMN slots the timed frames' passes computed (the position bound skips the rest)
     computed = (ep.scan_rows_ - rows0) / np.maximum(ep.scan_slots_ - slots0, 1)
     W = ep.weights_[: ep.high_]
     xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])]
-    floor, how, floor1 = floor_us(W, xs, 1000)
-    return {
-        "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
-        "revisit": revisit_by,
-        "busy": busy, "engine": ep.engine, "frames": n, "median_us": round(float(np.median(ts)), 1),
-        "p99_us": round(float(np.percentile(ts, 99)), 1), "mean_us": round(float(ts.mean()), 1),
-        "max_us": round(float(ts.max()), 1), "cpu_median_us": round(float(np.median(cpu)), 1),
-        "cpu_p99_us": round(float(np.percentile(cpu, 99)), 1), "cpu_mean_us": round(float(cpu.mean()), 1), "floor_us": round(floor, 1), "floor": how,
-        "floor_1thread_us": round(floor1, 1),
-        "epmn_computed_live": round(float(computed[0]), 3), "epmn_computed_replay": round(float(computed[1]), 3),
-    }
+    out = []
+    for busy in conditions:
+        if hog is not None:
+            hog.send_signal(signal.SIGCONT if busy else signal.SIGSTOP)
+        floor, how, floor1 = floor_us(W, xs, 1000)
+        t, c = ts[busy_frame == busy], cpu[busy_frame == busy]
+        out.append({
+            "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
+            "revisit": revisit_by, "busy": busy, "engine": ep.engine, "frames": int(t.size),
+            "median_us": round(float(np.median(t)), 1), "p99_us": round(float(np.percentile(t, 99)), 1),
+            "mean_us": round(float(t.mean()), 1), "max_us": round(float(t.max()), 1),
+            "cpu_median_us": round(float(np.median(c)), 1), "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
+            "cpu_mean_us": round(float(c.mean()), 1), "floor_us": round(floor, 1), "floor": how,
+            "floor_1thread_us": round(floor1, 1),
+            "epmn_computed_live": round(float(computed[0]), 3), "epmn_computed_replay": round(float(computed[1]), 3),
+        })
+    if hog is not None:
+        hog.send_signal(signal.SIGSTOP)
+    return out
 
 
 def run_localizer_case(target: int, n_frames: int, seed: int = 0, laser: bool = False) -> dict:
@@ -225,27 +253,27 @@ def main() -> None:
     if not a.json:
         print(f"{'nodes':>6} {'regions':>7} {'replay':>7} {'busy':>5} {'median us':>10} {'p99 us':>9} {'mean us':>8} "
               f"{'cpu med':>8} {'cpu p99':>8} {'floor us':>9} {'ratio':>6} {'1-thread floor':>14}  floor")
-    for busy in ((False, True) if a.busy else (False,)):
-        hog = None
-        if busy:  # one competing CPU-bound process for the whole of these cases
-            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-        try:
-            for target in sizes:
-                for replay, labelled in CASES:
-                    r = run_case(target, replay, labelled, a.frames, busy, revisit_by=a.revisit)
+    hog = None
+    if a.busy:  # one competing CPU-bound process, running only while a case's busy blocks are timed
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        hog.send_signal(signal.SIGSTOP)
+    try:
+        for target in sizes:
+            for replay, labelled in CASES:
+                for r in run_case(target, replay, labelled, a.frames, hog, revisit_by=a.revisit):
                     rows.append(r)
                     if a.json:
                         print(json.dumps(r), flush=True)
                     else:
                         reg = f"{r['regions']}" + ("" if labelled else "*")
-                        print(f"{r['nodes']:>6} {reg:>7} {replay:>7} {str(busy):>5} {r['median_us']:>10.0f} "
+                        print(f"{r['nodes']:>6} {reg:>7} {replay:>7} {str(r['busy']):>5} {r['median_us']:>10.0f} "
                               f"{r['p99_us']:>9.0f} {r['mean_us']:>8.0f} {r['cpu_median_us']:>8.0f} {r['cpu_p99_us']:>8.0f} "
                               f"{r['floor_us']:>9.0f} "
                               f"{r['median_us'] / r['floor_us']:>6.2f} {r['floor_1thread_us']:>14.0f}  {r['floor']}", flush=True)
-        finally:
-            if hog is not None:
-                hog.kill()
-                hog.wait()
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
     if not a.json:
         print("* unlabelled: the SMN drops its label test and grows like the EPMN")
 
