@@ -833,9 +833,12 @@ class Memory:
         while i < inputs.size:
             # the next slots new regions may take, in the order IRKM._new_node would take them (a
             # few at a time: replay seldom adds a region, and reserved rows are memory kept)
-            free = sorted(sm.free_)[:REPLAY_SLOTS]
-            new_slots = np.array(free + list(range(sm.high_, sm.high_ + REPLAY_SLOTS - len(free))), dtype=np.int64)
-            sm._ensure_capacity(int(new_slots.max()) + 1)
+            if sm.free_:
+                free = sorted(sm.free_)[:REPLAY_SLOTS]
+                new_slots = np.array(free + list(range(sm.high_, sm.high_ + REPLAY_SLOTS - len(free))), dtype=np.int64)
+            else:  # (the common case: no region was removed)
+                new_slots = np.arange(sm.high_, sm.high_ + REPLAY_SLOTS, dtype=np.int64)
+            sm._ensure_capacity(int(new_slots[-1]) + 1)  # ascending: free slots lie below high_
             (i, e_prev, s_prev, _, _, used, learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
                 inputs, first, i, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_,
                 *ep.kernel_args(), *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
