@@ -493,3 +493,24 @@ def test_edge_rows_widen_round_trip_and_refuse_to_overflow():
     _edges.connect(nbr, age, deg, 0, 1)
     with pytest.raises(IndexError):
         _edges.connect(nbr, age, deg, 0, 2)
+
+
+def test_kept_kernel_arguments_follow_the_arrays_and_a_stale_one_is_caught():
+    """`IRKM.kernel_args` is built once and kept: after the layers grow (capacity, edge rows,
+    label columns) it holds the new arrays, and an array replaced behind its back (a planted
+    bug) fails `check_consistency` instead of letting the compiled step write into the old one."""
+    frames = wide_stream(4, 400, 8, 1.0, 0.3)
+    with engine("numba32"):
+        mem = Memory()
+        for f, p, z in zip(*frames):
+            mem.observe(f, p, label=z)
+    for layer in (mem.episodic, mem.semantic):
+        args = layer.kernel_args()
+        assert args[6] is layer.state_ and args[16] is layer.nbr_ and args[14] is layer.labels_
+        layer.check_consistency()
+    ep = mem.episodic
+    ep.ensure_label_columns(ep.labels_.shape[1] + 1)  # replaced: a new array, the kept tuple dropped
+    assert ep.kernel_args()[14] is ep.labels_
+    ep.kernel_ = ep.kernel_.copy()  # the planted bug: replaced without dropping the kept tuple
+    with pytest.raises(AssertionError, match="stale"):
+        ep.check_consistency()

@@ -216,6 +216,7 @@ class IRKM:
         # replayed ones [1] (diagnostics, not saved)
         self._scan_counts = [0, 0, 0, 0]  # rows live, rows replayed, slots live, slots replayed
         self._pf, self._pf_for = None, None  # the compiled step's float parameters, and for which params
+        self._args = None  # kernel_args, kept until an array is replaced (_ensure_capacity and the like)
 
     # ----------------------------------------------------------------- views
     @property
@@ -332,6 +333,7 @@ class IRKM:
         self.box_ = box
         self._tarr = np.zeros(new)
         self._skip = np.zeros(new // 4, dtype=bool)
+        self._args = None
 
     def _ensure_degree(self, n: int) -> None:
         """Room for n entries in every row of the edge arrays (doubling)."""
@@ -344,6 +346,7 @@ class IRKM:
         age = np.zeros((self.age_.shape[0], new), dtype=np.int64)
         age[:, :width] = self.age_
         self.nbr_, self.age_ = nbr, age
+        self._args = None
 
     def _keep_room(self, *slots: int) -> None:
         """Keep one free entry in the rows of `slots` (a step adds at most one to a row)."""
@@ -359,6 +362,7 @@ class IRKM:
         grown = np.zeros((self.labels_.shape[0], new))
         grown[:, :cols] = self.labels_
         self.labels_ = grown
+        self._args = None
 
     def _sqnorms(self, rows: np.ndarray) -> np.ndarray:
         """alpha1 |w|^2 + alpha2 |c|^2 per row, each row summed on its own (a matrix-vector
@@ -593,7 +597,18 @@ class IRKM:
 
     def kernel_args(self) -> tuple:
         """The layer's parameters and arrays in the order `_kernels.replay` and `_kernels.frame`
-        take them for a layer (after its new slot, previous winner and used range)."""
+        take them for a layer (after its new slot, previous winner and used range). Built once and
+        kept: every method that replaces one of these arrays drops it (`check_consistency` checks
+        that the kept one holds the layer's arrays)."""
+        args = self._args
+        # (and one array of each group that is replaced together: the per-slot arrays, the edge
+        # arrays, the label counts, so that a replacement that forgot to drop it is seen here)
+        if (args is None or args[0] is not self._step_params() or args[6] is not self.state_
+                or args[16] is not self.nbr_ or args[14] is not self.labels_):
+            args = self._args = self._fresh_kernel_args()
+        return args
+
+    def _fresh_kernel_args(self) -> tuple:
         low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
         return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
                 self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.regularity_, self.sqnorm_,
@@ -817,6 +832,9 @@ class IRKM:
         assert np.all(r <= 1.0 + 1e-12) and np.all(r >= lo - 1e-9), "regularity out of range"
         if self._bound:
             self._check_boxes()
+        if self._args is not None and self._args[0] is self._pf:
+            kept = self._args
+            assert all(a is b for a, b in zip(kept, self._fresh_kernel_args())), "kept kernel arguments are stale"
 
     def _check_boxes(self) -> None:
         """Every block's box holds its live slots' high columns, and every group's box the union
