@@ -20,7 +20,8 @@ where the SMN grows as large as the EPMN, as SPEC 3 says it must). Maps are buil
 sweep that never revisits; the timed frames then revisit the sweep (so the node count stays near
 its size). The floor is the fastest single squared-distance pass of one query against the same node
 array that this machine does: |w|^2 - 2 W x + |x|^2 with cached norms, in float64 and float32, with
-one BLAS thread and with all of them; the best median of the four is the floor.
+one BLAS thread and with all of them; the best median of the four is the floor, sampled after every
+block of timed frames so that it meets the same moments of the machine's speed as they do.
 Rows also carry this thread's CPU time per observe (cpu_*_us): on a shared machine the wall-clock
 p99 is mostly other processes' preemptions, the CPU time is the work the memory did.
 """
@@ -120,23 +121,37 @@ def timeit(fn, n, cpu=None):
     return ts / 1e3
 
 
-def floor_us(W: np.ndarray, xs: list[np.ndarray], n: int) -> tuple[float, str, float]:
-    """Best median over float64/float32 and one/all BLAS threads of one distance pass, how, and
-    the best median with one thread (what a memory that takes one core can hope for)."""
-    best = (np.inf, "")
-    one = np.inf
-    for dtype in (np.float64, np.float32):
-        Wd = np.ascontiguousarray(W, dtype=dtype)
-        sq = (Wd * Wd).sum(1)
-        qs = [x.astype(dtype) for x in xs]
-        for threads in (1, os.cpu_count() or 1):
+class Floor:
+    """The floor: one distance pass of a query against the node array, |w|^2 - 2 W x + |x|^2 with
+    cached norms, in float64 and float32, with one BLAS thread and with all of them. `sample`
+    times `n` passes of each way under a condition (idle or busy); `result` gives the best median
+    over the ways, how, and the best median with one thread (what a memory that takes one core can
+    hope for). A case samples it after every block of timed frames, so that the floor and the
+    frames it is the measure of meet the same moments of this machine's speed."""
+
+    def __init__(self, W: np.ndarray, xs: list[np.ndarray]):
+        self.ways = []
+        for dtype in (np.float64, np.float32):
+            Wd = np.ascontiguousarray(W, dtype=dtype)
+            for threads in (1, os.cpu_count() or 1):
+                self.ways.append((dtype, threads, Wd, (Wd * Wd).sum(1), [x.astype(dtype) for x in xs]))
+        self.times = {}  # (condition, way) -> list of arrays of microseconds
+
+    def sample(self, condition, n: int) -> None:
+        for w, (_, threads, Wd, sq, qs) in enumerate(self.ways):
             with threadpool_limits(threads, user_api="blas"):
-                t = float(np.median(timeit(lambda k: sq - 2.0 * (Wd @ qs[k % len(qs)]) + qs[k % len(qs)] @ qs[k % len(qs)], n)))
-            if t < best[0]:
-                best = (t, f"{np.dtype(dtype).name}, {threads} thread{'s' if threads > 1 else ''}")
+                t = timeit(lambda k: sq - 2.0 * (Wd @ qs[k % len(qs)]) + qs[k % len(qs)] @ qs[k % len(qs)], n)
+            self.times.setdefault((condition, w), []).append(t)
+
+    def result(self, condition) -> tuple[float, str, float]:
+        best, how, one = np.inf, "", np.inf
+        for w, (dtype, threads, *_) in enumerate(self.ways):
+            t = float(np.median(np.concatenate(self.times[(condition, w)])))
+            if t < best:
+                best, how = t, f"{np.dtype(dtype).name}, {threads} thread{'s' if threads > 1 else ''}"
             if threads == 1:
                 one = min(one, t)
-    return best[0], best[1], one
+        return best, how, one
 
 
 def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, seed: int = 0,
@@ -145,7 +160,8 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, 
     CPU-bound process), the frames alternate in blocks of ten mini-batches between the hog stopped
     and running, and two rows come back (idle, then busy): both conditions meet the same map at the
     same point of the run and the same moments of this machine's speed, so their ratio is not
-    the machine's drift between two runs. The floor is measured under each condition."""
+    the machine's drift between two runs. The floor is sampled after each block, under its
+    condition (`Floor`)."""
     rng = np.random.default_rng(seed)
     proj = rng.normal(0, 1.5, (D, 2))
     mem, path = build(target, replay, proj, labelled)
@@ -160,6 +176,7 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, 
     # whole mini-batches, so that every frame's share of replay is in the mean
     n = n_frames - n_frames % mem.params.batch_size
     block = 10 * mem.params.batch_size
+    floor = Floor(ep.weights_[: ep.high_], [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])])
     conditions = (False,) if hog is None else (False, True)
     ts, cpu = np.empty(n), np.empty(n)
     busy_frame = np.zeros(n, dtype=bool)
@@ -174,15 +191,12 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, 
         ts[k0:k1] = timeit(lambda k: mem.observe(frames[k0 + k], revisit[k0 + k], label=labels[k0 + k]), k1 - k0,
                            part)
         cpu[k0:k1] = part
+        floor.sample(busy, 100)
     # share of the EPMN slots the timed frames' passes computed (the position bound skips the rest)
     computed = (ep.scan_rows_ - rows0) / np.maximum(ep.scan_slots_ - slots0, 1)
-    W = ep.weights_[: ep.high_]
-    xs = [ep.encode(f / np.linalg.norm(f), p) for f, p in zip(frames[:200], revisit[:200])]
     out = []
     for busy in conditions:
-        if hog is not None:
-            hog.send_signal(signal.SIGCONT if busy else signal.SIGSTOP)
-        floor, how, floor1 = floor_us(W, xs, 1000)
+        low, how, floor1 = floor.result(busy)
         t, c = ts[busy_frame == busy], cpu[busy_frame == busy]
         out.append({
             "nodes": ep.n_nodes, "regions": mem.semantic.n_nodes, "labelled": labelled, "replay": replay,
@@ -190,7 +204,7 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, 
             "median_us": round(float(np.median(t)), 1), "p99_us": round(float(np.percentile(t, 99)), 1),
             "mean_us": round(float(t.mean()), 1), "max_us": round(float(t.max()), 1),
             "cpu_median_us": round(float(np.median(c)), 1), "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
-            "cpu_mean_us": round(float(c.mean()), 1), "floor_us": round(floor, 1), "floor": how,
+            "cpu_mean_us": round(float(c.mean()), 1), "floor_us": round(low, 1), "floor": how,
             "floor_1thread_us": round(floor1, 1),
             "epmn_computed_live": round(float(computed[0]), 3), "epmn_computed_replay": round(float(computed[1]), 3),
         })
