@@ -44,12 +44,8 @@ def _scan_args(layer, x):
 
 
 def _step_args(layer, x, label, learn, semantic):
-    low, lown = (layer.low_, layer.lown_) if layer._mirror else (layer.state_, layer.sqnorm_)
-    return (x, label, learn, False, False, semantic, -1, -1, layer._step_params(), layer.dim, layer.context_dims,
-            layer._norm_weights, layer._low_cols, layer._hi_cols, layer.state_, low, lown, layer.hi_, layer.alive_,
-            layer.kernel_, layer.regularity_, layer.sqnorm_, layer.labels_, layer.pending_, layer.nbr_, layer.age_,
-            layer.deg_, layer.box_, layer.high_, layer._q, layer._qlow, layer._zero, layer._scratch, layer._tarr,
-            layer._skip, layer._mirror, layer._bound)
+    return (x, label, learn, False, False, semantic, -1, -1, layer.high_, *layer.kernel_args(), layer._zero,
+            layer._mirror, layer._bound)
 
 
 def main() -> None:

@@ -435,9 +435,9 @@ def _judge_glitch(prev, best, second, pending, nbr, deg):
 
 
 @njit(cache=True)
-def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, pf, dim, nctx, alpha, low_cols,
+def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, pf, dim, nctx, alpha, low_cols,
                hi_cols, state, low, lown, hi, alive, kernel, regularity, sqnorm, labels, pending, nbr, age, deg, box,
-               n, q, qlow, zero, scratch, tarr, skip, mirror, use_bound):
+               q, qlow, scratch, tarr, skip, zero, mirror, use_bound):
     """One input through a layer, every array operation of `IRKM._step` in one call: the pass
     (`scan`), then with `learn` the glitch test, edge ageing, the insertion test (with `semantic`,
     the SMN's label test, Eq. 16's psi when the label is right; with pf[P_RHO_LABEL] > 0 the
@@ -557,17 +557,17 @@ def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
             continue
         z = label_of(e_labels, u)
         w, _, _, _, _, rows, f1 = learn_step(
-            e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_pf, e_dim, e_nctx, e_alpha, e_low_cols,
-            e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr,
-            e_age, e_deg, e_box, e_n, e_q, e_qlow, zero, e_scratch, e_tarr, e_skip, mirror, e_bound)
+            e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha,
+            e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels,
+            e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip, zero, mirror, e_bound)
         e_prev = w
         e_rows += rows
         e_cover += e_n
         slot = new_slots[used]
         r, _, _, _, ins, rows, f2 = learn_step(
-            e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_pf, s_dim, s_nctx, s_alpha, s_low_cols,
-            s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr,
-            s_age, s_deg, s_box, s_n, s_q, s_qlow, zero, s_scratch, s_tarr, s_skip, mirror, s_bound)
+            e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha,
+            s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels,
+            s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip, zero, mirror, s_bound)
         s_rows += rows
         s_cover += s_n
         if ins:
@@ -604,13 +604,13 @@ def frame(f, px, py, scale, label, margin, x,
     x[nf] = px / scale
     x[nf + 1] = py / scale
     ew, eb, es, ea, ei, er, efull = learn_step(
-        x, label, True, True, True, False, e_new, e_prev, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols,
+        x, label, True, True, True, False, e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols,
         e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg,
-        e_box, e_n, e_q, e_qlow, zero, e_scratch, e_tarr, e_skip, mirror, e_bound)
+        e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip, zero, mirror, e_bound)
     sw, sb, ss, sa, si, sr, sfull = learn_step(
-        e_state[ew, :e_dim], label, True, True, True, True, s_new, s_prev, s_pf, s_dim, s_nctx, s_alpha, s_low_cols,
-        s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr,
-        s_age, s_deg, s_box, s_n, s_q, s_qlow, zero, s_scratch, s_tarr, s_skip, mirror, s_bound)
+        e_state[ew, :e_dim], label, True, True, True, True, s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha,
+        s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending,
+        s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip, zero, mirror, s_bound)
     region = label_of(s_labels, sw)
     own = agreed_label(e_labels, ew, margin)
     return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own

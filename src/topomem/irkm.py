@@ -576,14 +576,9 @@ class IRKM:
         """`_step` on the compiled engines: one call of `_kernels.learn_step`, then the Python-side
         indexes (a new node's id, the free slots, the temporal count)."""
         new_slot = self.new_slot()
-        low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
         prev = self.prev_winner_
-        out = _kernels.learn_step(
-            x, label, learn, insert, temporal, self._semantic, new_slot, prev, self._step_params(), self.dim,
-            self.context_dims, self._norm_weights, self._low_cols, self._hi_cols, self.state_, low, lown, self.hi_,
-            self.alive_, self.kernel_, self.regularity_, self.sqnorm_, self.labels_, self.pending_, self.nbr_,
-            self.age_, self.deg_, self.box_, self.high_, self._q, self._qlow, self._zero, self._scratch, self._tarr,
-            self._skip, self._mirror, self._bound)
+        out = _kernels.learn_step(x, label, learn, insert, temporal, self._semantic, new_slot, prev, self.high_,
+                                  *self.kernel_args(), self._zero, self._mirror, self._bound)
         return self.stepped(prev, out, learn, temporal)
 
     def new_slot(self) -> int:
@@ -596,8 +591,9 @@ class IRKM:
         return slot
 
     def kernel_args(self) -> tuple:
-        """The layer's parameters and arrays in the order `_kernels.replay` and `_kernels.frame`
-        take them for a layer (after its new slot, previous winner and used range). Built once and
+        """The layer's parameters and arrays in the order the compiled steps take them
+        (`_kernels.learn_step`, and each layer's in `replay` and `frame`: after its new slot,
+        previous winner and used range, before the float32 zero and the flags). Built once and
         kept: every method that replaces one of these arrays drops it (`check_consistency` checks
         that the kept one holds the layer's arrays)."""
         args = self._args
