@@ -187,10 +187,8 @@ def run_case(target: int, replay: str, labelled: bool, n_frames: int, hog=None, 
         if hog is not None:
             hog.send_signal(signal.SIGCONT if busy else signal.SIGSTOP)
         busy_frame[k0:k1] = busy
-        part = np.empty(k1 - k0)
         ts[k0:k1] = timeit(lambda k: mem.observe(frames[k0 + k], revisit[k0 + k], label=labels[k0 + k]), k1 - k0,
-                           part)
-        cpu[k0:k1] = part
+                           cpu[k0:k1])
         floor.sample(busy, 100)
     # share of the EPMN slots the timed frames' passes computed (the position bound skips the rest)
     computed = (ep.scan_rows_ - rows0) / np.maximum(ep.scan_slots_ - slots0, 1)

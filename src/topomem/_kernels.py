@@ -131,15 +131,15 @@ def _rank(j, t, best, second, t_best, t_second):
 
 
 @njit(cache=True)
-def _select(n, alive, tarr, skip, use_skip):
+def _select(n, alive, tarr, skip):
     """Winner and second by T over rows [0, n) in ascending order (strict <: the lowest slot on
-    ties), rows of skipped blocks left out when `use_skip`."""
+    ties), rows of skipped blocks left out."""
     best = -1
     second = -1
     t_best = np.inf
     t_second = np.inf
     for j in range(n):
-        if not alive[j] or (use_skip and skip[j >> 2]):
+        if not alive[j] or skip[j >> 2]:
             continue
         best, second, t_best, t_second = _rank(j, tarr[j], best, second, t_best, t_second)
     return best, second, t_best, t_second
@@ -156,7 +156,7 @@ def _energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero
 
 @njit(cache=True, fastmath=_FASTMATH)
 def _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t, alive, tarr,
-            skip, gskip, box, nb, nblk, best, second, t_best, t_second):
+            skip, gskip, box, nb, best, second, t_best, t_second):
     """The bounded pass's fallback when the nodes below the bound do not settle the best two:
     the skipped blocks in ascending order of their bound, computed (T into `tarr`, K written as
     `_energy_k` does, their `skip` and their group's `gskip` cleared) until the next block's bound
@@ -277,8 +277,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         # bound first, until every block left has a bound above the second's T (none of its nodes
         # can be winner or second, ties included), then rank all computed rows in slot order
         rows += _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t,
-                        alive, tarr, skip, gskip, box, nb, nblk, best, second, t_best, t_second)
-        best, second, t_best, t_second = _select(n, alive, tarr, skip, True)
+                        alive, tarr, skip, gskip, box, nb, best, second, t_best, t_second)
+        best, second, t_best, t_second = _select(n, alive, tarr, skip)
     for g in range(ng):
         if gskip[g]:
             for j in range(4 * GROUP * g, min(4 * GROUP * (g + 1), n)):
