@@ -779,3 +779,28 @@ def test_the_track_release_settings_are_validated_and_a_damaged_track_state_refu
     again = Localizer(LocalizerParams(), seed=0)
     again.set_state(arrays, old)
     assert again.track_ is None and again.jump_frames_ == 0
+
+
+def test_a_rival_cluster_keeps_an_aliased_belief_from_counting_as_localized():
+    """The two-corridor world at seed 0: without the rival guard (rival_share 1) drift alone tips
+    the split belief past `confident` in the wrong corridor; with it the belief says so only once
+    B's own end has decided it. And the share is validated."""
+    from topomem.params import LocalizerParams
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="rival_share"):
+            LocalizerParams(rival_share=bad).validate()
+    poses, feats, na = two_corridors()
+    b = poses[na:]
+    run = b[(b[:, 0] >= 1.0)]
+    odo = Rigid2D(2.0, 40.0, -25.0).poses(run)
+    wrong = {}
+    for share in (1.0, LocalizerParams().rival_share):
+        p = MemoryParams()
+        mem = learned(poses, feats, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, rival_share=share)))
+        mem.reset_context()
+        mem.relocalize(None)
+        ests = [mem.localize(corridor_features(x, y, distinct=x > 8), o[:2], o[2], odometry=True)
+                for (x, y, _), o in zip(run, odo)]
+        wrong[share] = sum(e.localized and abs(e.pose[1] - 6.0) >= 0.5 for e, q in zip(ests, run) if q[0] < 6.0)
+    assert wrong[1.0] > 10
+    assert wrong[LocalizerParams().rival_share] == 0

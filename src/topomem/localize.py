@@ -327,7 +327,9 @@ class Localizer:
         src = pts[inside] if inside.any() else pts[near]
         xy = (src[:, :2] * wi[:, None]).sum(0) / wi.sum()
         heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))
-        confidence = float(w[_sq_dist(pts, xy) <= pr.cluster_m**2].sum())
+        within = _sq_dist(pts, xy) <= pr.cluster_m**2
+        confidence = float(w[within].sum())
+        rival = self._rival(cell, inv, w, ~within)
         # does the map around the estimate look like what the robot sees, as well as the best
         # place anywhere does? (a running mean of that ratio): a tight belief in a place that does
         # not look like the images is not localized
@@ -345,8 +347,8 @@ class Localizer:
             self.fit_run_ = (self.fit_est_ if not math.isfinite(self.fit_run_)
                              else self.fit_run_ + pr.support_rate * (self.fit_est_ - self.fit_run_))
         fits = not (self.laser_ is not None and self.fit_run_ > pr.field_fit_m)
-        localized = (confidence >= pr.confident and self.frames_ >= pr.settle_frames
-                     and self.support_ >= pr.support_min and fits)
+        localized = (confidence >= pr.confident and rival < pr.rival_share * confidence
+                     and self.frames_ >= pr.settle_frames and self.support_ >= pr.support_min and fits)
         if localized:
             self.lost_ = False
         elif self.laser_ is not None and self.fit_run_ > pr.field_lost_m:
@@ -358,6 +360,18 @@ class Localizer:
         if pr.track:
             out, localized = self._guard(self.pose_, localized, place_near)
         return out.copy(), confidence, bool(localized)
+
+    @staticmethod
+    def _rival(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, out: np.ndarray) -> float:
+        """The belief of the strongest cluster among the hypotheses `out` of the estimate's: their
+        heaviest cell with its 8 neighbours, as the estimate's own cluster is found."""
+        if not out.any():
+            return 0.0
+        mass = np.bincount(inv[out], weights=w[out])
+        first = np.flatnonzero(out)[int(np.argmax(inv[out] == int(np.argmax(mass))))]
+        bx, by = cell[first]
+        near = out & (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
+        return float(w[near].sum())
 
     def _guard(self, pose: np.ndarray, localized: bool, place_near=None) -> tuple[np.ndarray, bool]:
         """`track`: the belief may not jump from the track (the last plausible estimate moved by

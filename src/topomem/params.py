@@ -136,6 +136,9 @@ class LocalizerParams:
     start_sigma_rad: float = 0.02
     cluster_m: float = 0.5  # the estimate is the mean of the strongest cluster of this radius
     confident: float = 0.6  # share of belief in the cluster for the estimate to count as localized
+    # nor while a rival cluster elsewhere holds this share of the strongest one's belief or more
+    # (two corridors that look alike: the belief splits, and drift alone tips it past `confident`)
+    rival_share: float = 0.5
     update_min_m: float = 0.0  # correct by appearance only after driving this far ...
     update_min_rad: float = 0.0  # ... or turning this much since the last correction (a still robot adds no evidence)
     settle_frames: int = 5  # an unknown start is not localized before this many corrections
@@ -237,6 +240,7 @@ class LocalizerParams:
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
+                     "rival_share",
                      "field_rand", "map_match_rand", "map_match_overlap", "field_fit_share"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LocalizerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
