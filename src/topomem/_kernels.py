@@ -345,33 +345,51 @@ def refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, h
         for k in range(width):
             s += alpha[k] * state[j, k] * state[j, k]
         sqnorm[j] = s
-        if mirror:
-            s = 0.0
-            for c in range(low_cols.size):
-                v = state[j, low_cols[c]]
-                low[j, c] = v
-                s += alpha[low_cols[c]] * v * v
-            lown[j] = s
-            for c in range(hi_cols.size):
-                hi[j, c] = state[j, hi_cols[c]]
-            if hi_cols.size:
-                box_block(hi, alive, j >> 2, j, box)
+    if mirror:
+        _mirror_rows(state, slots, alpha, low_cols, hi_cols, low, lown, hi, alive, box)
+
+
+@njit(cache=True)
+def _mirror_rows(state, slots, alpha, low_cols, hi_cols, low, lown, hi, alive, box):
+    """The float32 low columns and their norm, the compact high columns and the block boxes of
+    the given slots (`refresh` with `mirror`)."""
+    for i in range(slots.size):
+        j = slots[i]
+        s = 0.0
+        for c in range(low_cols.size):
+            v = state[j, low_cols[c]]
+            low[j, c] = v
+            s += alpha[low_cols[c]] * v * v
+        lown[j] = s
+        for c in range(hi_cols.size):
+            hi[j, c] = state[j, hi_cols[c]]
+        if hi_cols.size:
+            box_block(hi, alive, j >> 2, j, box)
 
 
 @njit(cache=True)
 def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, lam, alpha, low_cols, hi_cols,
           sqnorm, mirror, low, lown, hi, alive, box):
-    """Eq. 9 (w, c += rate * r * ([x ; C] - [w ; c])) and Eq. 10 habituation; slots[0] is the winner."""
+    """Eq. 9 (w, c += rate * r * ([x ; C] - [w ; c])) and Eq. 10 habituation; slots[0] is the winner.
+    Each row's cached norms are summed as it is written (`refresh`'s sums, in its order: the same
+    values); a block's box is recomputed with each of its rows, so the last one leaves it exact."""
     width = state.shape[1]
+    one = np.empty(1, dtype=np.int64)
     for i in range(slots.size):
         j = slots[i]
         r = regularity[j]
         rate = (gamma_b if i == 0 else gamma_n) * r * factor
+        s = 0.0
         for k in range(width):
-            state[j, k] += rate * (q[k] - state[j, k])
+            v = state[j, k] + rate * (q[k] - state[j, k])
+            state[j, k] = v
+            s += alpha[k] * v * v
+        sqnorm[j] = s
         tau = tau_b if i == 0 else tau_n
         regularity[j] = r + tau * (lam * (1.0 - r) - 1.0)
-    refresh(state, slots, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi, alive, box)
+        if mirror:
+            one[0] = j
+            _mirror_rows(state, one, alpha, low_cols, hi_cols, low, lown, hi, alive, box)
 
 
 @njit(cache=True)
