@@ -1,6 +1,7 @@
 """What one replayed input costs, piece by piece, on a real map: Freiburg seq1-3 (COLD, cloudy) fed
 as one stream through Memory.observe up to frame F, then the replay that the mini-batch ending
-there owes, timed as `Memory._feed_compiled` runs it and as its parts: each layer's pass
+there owes, timed as `Memory._feed_compiled` runs it (as owed: the drawn sequences to the SMN alone,
+`replay_random_layers`; and every sequence through both layers, or to the SMN alone) and as its parts: each layer's pass
 (`_kernels.scan`) and each layer's whole step (`_kernels.learn_step`, without and with learning; insertion off).
 The parts are timed call by call, so each includes numba's dispatch of its arguments (about
 1.5 us for the pass, 2.5 us for the step, measured on an empty call); the feed pays it once.
@@ -64,18 +65,24 @@ def main() -> None:
     ep, sm = mem.episodic, mem.semantic
     mem._queue_replay()
     owed = [list(seq) for seq in mem.pending_]
+    alone = list(mem.pending_semantic_)
     slots = [[ep.id_to_slot_.get(i) for i in seq] for seq in owed]
     inputs = [u for seq in slots for u in seq if u is not None]
     n = len(inputs)
 
     fed = copy.deepcopy(mem)
 
-    def feed():
-        with fed.recurrence_kept():
-            fed._feed_compiled([[fed.episodic.id_to_slot_.get(i) for i in seq] for seq in owed])
+    def feed(marks):
+        def run():
+            with fed.recurrence_kept():
+                fed._feed_compiled([[fed.episodic.id_to_slot_.get(i) for i in seq] for seq in owed], marks)
+        return run
 
     row = {"frame": a.frame, "places": ep.n_nodes, "regions": sm.n_nodes, "sequences": len(owed), "inputs": n,
-           "feed_us": round(_least(feed, a.repeat) / n, 2)}
+           "drawn_alone": sum(len(seq) for seq, x in zip(slots, alone) if x),
+           "feed_us": round(_least(feed(alone), a.repeat) / n, 2),
+           "feed_both_us": round(_least(feed([False] * len(owed)), a.repeat) / n, 2),
+           "feed_smn_alone_us": round(_least(feed([True] * len(owed)), a.repeat) / n, 2)}
     k = irkm._kernels
     for name in ("epmn", "smn"):
         m = copy.deepcopy(mem)
@@ -96,7 +103,9 @@ def main() -> None:
         return
     print(f"frame {row['frame']}: {row['places']} places, {row['regions']} regions; {row['sequences']} sequences, "
           f"{n} inputs owed")
-    print(f"  the feed (both layers, one compiled call): {row['feed_us']} us an input")
+    print(f"  the feed as owed ({row['drawn_alone']} drawn inputs to the SMN alone, one compiled call): "
+          f"{row['feed_us']} us an input; every input through both layers {row['feed_both_us']} us, "
+          f"every input to the SMN alone {row['feed_smn_alone_us']} us")
     for name in ("epmn", "smn"):
         print(f"  {name.upper()}: pass {row[f'{name}_scan_us']} us ({row[f'{name}_rows']} of {row[f'{name}_slots']} "
               f"slots computed), step {row[f'{name}_step_us']} us, step with learning {row[f'{name}_step_learn_us']} us")

@@ -412,12 +412,13 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
 # The compiled engines run a layer's step in one call and a replay's inputs in one call, over the
 # GWR edges held as arrays. The reference loop (`Memory._feed`) and the compiled one must leave the
 # same memory bit for bit, including the region insertions replay makes, inputs of places pruned
-# since they were queued, and edge rows that fill up and must widen halfway through.
+# since they were queued, sequences that feed the SMN alone (replay_random_layers), and edge rows
+# that fill up and must widen halfway through.
 
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**16), n=st.integers(20, 160), labelled=st.floats(0, 1),
-       depth=st.integers(1, 6), starts=st.integers(1, 40), dead=st.floats(0, 0.3))
-def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, starts, dead):
+       depth=st.integers(1, 6), starts=st.integers(1, 40), dead=st.floats(0, 0.3), alone=st.floats(0, 1))
+def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, starts, dead, alone):
     import copy
 
     import topomem.irkm as irkm_module
@@ -425,13 +426,13 @@ def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, s
     old, irkm_module._INITIAL_DEGREE = irkm_module._INITIAL_DEGREE, 4  # rows fill and widen often
     slots, memory_module.REPLAY_SLOTS = memory_module.REPLAY_SLOTS, 1  # and the region slots run out
     try:
-        _replay_both_ways(seed, n, labelled, depth, starts, dead)
+        _replay_both_ways(seed, n, labelled, depth, starts, dead, alone)
     finally:
         irkm_module._INITIAL_DEGREE = old
         memory_module.REPLAY_SLOTS = slots
 
 
-def _replay_both_ways(seed, n, labelled, depth, starts, dead):
+def _replay_both_ways(seed, n, labelled, depth, starts, dead, alone):
     import copy
 
     layer = LayerParams(context="features", rho_r=0.3, tau_b=0.9, sigma2=5.0)
@@ -447,9 +448,10 @@ def _replay_both_ways(seed, n, labelled, depth, starts, dead):
     live = ep.live_slots()
     seqs = [ep.replay_sequence(int(s), depth) for s in rng.choice(live, size=starts)]
     seqs = [[None if rng.random() < dead else u for u in seq] for seq in seqs]
+    semantic = [bool(rng.random() < alone) for _ in seqs]
     ref, got = copy.deepcopy(mem), copy.deepcopy(mem)
-    ref._feed(seqs)
-    got._feed_compiled(seqs)
+    ref._feed(seqs, semantic)
+    got._feed_compiled(seqs, semantic)
     assert_same_map(ref, got)
     for a, b in ((ref.episodic, got.episodic), (ref.semantic, got.semantic)):
         k = a.high_

@@ -103,6 +103,37 @@ def test_save_load_mid_debt_continues_identically(tmp_path):
     assert resumed.pending_ == whole.pending_
 
 
+@pytest.mark.parametrize("layers", ["semantic", "both"])
+def test_drawn_sequences_feed_the_smn_alone_unless_both_layers_are_asked(layers):
+    """replay_random_layers: the recent schedule's drawn sequences leave the EPMN as it was
+    ("semantic": every place's weight, regularity and edges unchanged) while the SMN learns one
+    input per replayed place, the place's own weight with its label; with "both" they go through
+    the EPMN's learning too. The recent starts feed both layers either way."""
+    import copy
+
+    mem = Memory(MemoryParams(replay_random_layers=layers, replay_random=6), seed=5)
+    fed_per_frame(mem, 60)
+    mem.replay()  # nothing owed
+    ep, sm = mem.episodic, mem.semantic
+    mem._queue_replay()  # recent_ is empty now: six drawn sequences alone
+    assert len(mem.pending_) == 6 and mem.pending_semantic_ == [layers == "semantic"] * 6
+    inputs = sum(len(s) for s in mem.pending_)
+    before = copy.deepcopy(mem)
+    e_seen, s_seen = ep.n_seen_, sm.n_seen_
+    assert mem._replay_some(None) == inputs
+    assert sm.n_seen_ == s_seen + inputs
+    assert not np.array_equal(sm.state_, before.semantic.state_)
+    same = (np.array_equal(ep.state_, before.episodic.state_) and np.array_equal(ep.regularity_, before.episodic.regularity_)
+            and ep.edges_ == before.episodic.edges_)
+    assert same == (layers == "semantic")
+    assert ep.n_seen_ == e_seen + (0 if layers == "semantic" else inputs)
+    # a mini-batch's own winners still replay through the EPMN
+    fed_per_frame(mem, 10, start=60)
+    assert mem.recent_ == [] and not any(mem.pending_semantic_[: len(mem.pending_) - 6])
+    assert all(mem.pending_semantic_[-6:]) == (layers == "semantic")
+    mem.check_consistency()
+
+
 def test_thread_count_from_params_or_environment(monkeypatch):
     monkeypatch.delenv("TOPOMEM_THREADS", raising=False)
     assert threads.resolve(0) == 1 and threads.resolve(3) == 3

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from topomem import MapFileError, Memory
+from topomem import MapFileError, Memory, MemoryParams
 from topomem import store
 
 
@@ -175,6 +175,9 @@ def _edited(path, tmp_path, edit_meta=None, edit_arrays=None):
     (_set("labels", ["a", "a"]), None, "distinct"),
     (_set("params", {"batch_size": 0}), None, "batch_size"),
     (_set("params", {"episodic": {"alpha1": True}}), None, "alpha1"),
+    (_set("params", {"replay_random_layers": "episodic"}), None, "replay_random_layers"),
+    (_set("pending", [["7"]]), None, "'pending' must be"),
+    (_set("pending_semantic", [1]), None, "'pending_semantic' must be"),
     (_set("rng", {"bit_generator": "nope"}), None, "inconsistent"),
     (_set("last_position", [1.0]), None, "last_position"),
     (_layer_meta("high", 10**6), None, "shape"),
@@ -194,6 +197,33 @@ def test_hand_edited_maps_name_the_problem(saved, tmp_path, edit_meta, edit_arra
     _, path = saved
     with pytest.raises(MapFileError, match=message):
         Memory.load(_edited(path, tmp_path, edit_meta, edit_arrays))
+
+
+def test_a_map_saved_before_replay_random_layers_goes_on_as_it_was_saved(tmp_path):
+    """A map whose parameters and replay debt predate `replay_random_layers` was learned with every
+    replayed sequence fed through both layers: it loads with "both", its owed sequences marked so,
+    and goes on as a memory built with "both" does."""
+    from test_memory import loop_frame
+
+    both = MemoryParams(replay_random_layers="both")
+    mem = Memory(both, seed=3)
+    for i in range(44):
+        f, p, h, z = loop_frame(i, 300)
+        mem.observe(f, p, heading=h, label=z)
+    assert mem.pending_ and not any(mem.pending_semantic_)
+    mem.save(tmp_path / "m.db")
+
+    def old(meta):
+        meta["params"].pop("replay_random_layers")
+        meta.pop("pending_semantic")
+
+    back = Memory.load(_edited(tmp_path / "m.db", tmp_path, old))
+    assert back.params.replay_random_layers == "both" and back.pending_semantic_ == [False] * len(back.pending_)
+    for m in (mem, back):
+        for i in range(44, 80):
+            f, p, h, z = loop_frame(i, 300)
+            m.observe(f, p, heading=h, label=z)
+    assert state_of(back) == state_of(mem)
 
 
 def test_resigned_unchanged_map_still_loads(saved, tmp_path):
@@ -364,7 +394,7 @@ def test_a_memory_with_a_pose_graph_copies_and_pickles_as_it_saves(drifting, tmp
     mem, path = drifting
     copies = [copy.deepcopy(mem), pickle.loads(pickle.dumps(mem)), Memory.load(path)]
     closures = mem.n_closures_
-    runs = [_observe(m, 330, 900) for m in [mem] + copies]
+    runs = [_observe(m, 330, 1210) for m in [mem] + copies]  # a closure at frame 1200
     assert mem.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
     assert runs[0] == runs[1] == runs[2] == runs[3]
     for m in copies:

@@ -541,23 +541,25 @@ def _fresh(kernel, alive, n):
 
 
 @njit(cache=True)
-def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
+def replay(inputs, first, through, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
            e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel,
            e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip,
            s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel,
            s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip,
            zero, mirror, e_bound, s_bound):
     """Replayed inputs i, i+1, ... of `inputs` (EPMN slots; -1 for a node pruned since it was
-    queued) through both layers, as `Memory._replay_some` feeds them one by one: where `first[i]`
+    queued) through both layers, as `Memory._feed` feeds them one by one: where `first[i]`
     a sequence starts (both contexts reset); each input is the node's weight, learned by the EPMN
-    without insertion, and its winner's weight goes to the SMN with the node's label (insertion
-    as `insert`; a new region takes `new_slots[used]`, the next free slot).
+    without insertion where `through[i]`, and its winner's weight (elsewhere the node's own) goes
+    to the SMN with the node's label (insertion as `insert`; a new region takes `new_slots[used]`,
+    the next free slot).
 
     Stops after the input that leaves an edge row full, and before an input when every slot of
     `new_slots` has been taken (the caller reserves more). Returns (next i, EPMN previous winner,
-    SMN previous winner, EPMN slots in use, SMN slots in use, new regions so far, inputs learned,
-    EPMN rows computed, EPMN slots covered, SMN rows, SMN slots, full)."""
+    SMN previous winner, EPMN slots in use, SMN slots in use, new regions so far, inputs learned by
+    the SMN, by the EPMN, EPMN rows computed, EPMN slots covered, SMN rows, SMN slots, full)."""
     learned = 0
+    e_learned = 0
     e_rows = 0
     e_cover = 0
     s_rows = 0
@@ -574,13 +576,17 @@ def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
         if u < 0:
             continue
         z = label_of(e_labels, u)
-        w, _, _, _, _, rows, f1 = learn_step(
-            e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha,
-            e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels,
-            e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip, zero, mirror, e_bound)
-        e_prev = w
-        e_rows += rows
-        e_cover += e_n
+        w = u
+        f1 = False
+        if through[i - 1]:
+            w, _, _, _, _, rows, f1 = learn_step(
+                e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha,
+                e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels,
+                e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip, zero, mirror, e_bound)
+            e_prev = w
+            e_rows += rows
+            e_cover += e_n
+            e_learned += 1
         slot = new_slots[used]
         r, _, _, _, ins, rows, f2 = learn_step(
             e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha,
@@ -595,7 +601,7 @@ def replay(inputs, first, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
         s_prev = r
         learned += 1
         full = f1 or f2
-    return i, e_prev, s_prev, e_n, s_n, used, learned, e_rows, e_cover, s_rows, s_cover, full
+    return i, e_prev, s_prev, e_n, s_n, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full
 
 
 @njit(cache=True)

@@ -80,7 +80,10 @@ def check_meta(meta: dict) -> MemoryParams:
         if not ok:
             _fail(f"meta {key!r} has the wrong type: {type(v).__name__}")
     try:
-        params = MemoryParams.from_dict(meta["params"])
+        saved = meta["params"]
+        if "replay_random_layers" not in saved:  # saved before it: the drawn sequences fed both layers
+            saved = {**saved, "replay_random_layers": "both"}
+        params = MemoryParams.from_dict(saved)
         params.validate()
     except (ValueError, TypeError) as e:
         _fail(f"meta 'params' is invalid: {e}")
@@ -94,6 +97,14 @@ def check_meta(meta: dict) -> MemoryParams:
         _fail(f"meta 'last_position' must be two finite numbers, got {lp!r}")
     if not all(_is_int(s) and s >= 0 for s in meta["recent"]):
         _fail("meta 'recent' must hold slot numbers >= 0")
+    pending = meta.get("pending", [])
+    if not (isinstance(pending, list) and all(isinstance(seq, list) and all(_is_int(i) for i in seq)
+                                              for seq in pending)):
+        _fail("meta 'pending' must be a list of sequences of place ids")
+    if "pending_semantic" in meta:
+        alone = meta["pending_semantic"]
+        if not (isinstance(alone, list) and len(alone) == len(pending) and all(isinstance(a, bool) for a in alone)):
+            _fail("meta 'pending_semantic' must be one true or false for each owed sequence in 'pending'")
     if "forget" in meta:
         _check_forget(meta["forget"])
     layers = meta["layers"]

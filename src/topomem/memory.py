@@ -120,6 +120,8 @@ class Memory:
         self.n_frames_ = 0
         self.recent_: list[int] = []  # EPMN winners of the current mini-batch (slots)
         self.pending_: list[list[int]] = []  # replay sequences owed, as EPMN node ids, oldest first
+        # per owed sequence: True where it feeds the SMN alone (MemoryParams.replay_random_layers)
+        self.pending_semantic_: list[bool] = []
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -728,6 +730,7 @@ class Memory:
         drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
         self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, depth)] for s in recent]
         self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, drawn_depth)] for s in drawn]
+        self.pending_semantic_ += [False] * len(recent) + [p.replay_random_layers == "semantic"] * len(drawn)
 
     def _replay_quota(self) -> int | None:
         """Replay inputs for this frame: what is owed spread over the frames left in this mini-batch
@@ -748,17 +751,18 @@ class Memory:
         if not self.pending_:
             return 0
         fed = 0
-        seqs = []
+        seqs, alone = [], []
         while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
             seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
             seqs.append(seq)
+            alone.append(self.pending_semantic_.pop(0))
             fed += len(seq) - seq.count(None)
         saved = self._recurrence()  # recurrence_kept's save and restore, without a generator a frame
         try:
             if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
-                self._feed_compiled(seqs)
+                self._feed_compiled(seqs, alone)
             else:
-                self._feed(seqs)
+                self._feed(seqs, alone)
         finally:
             self._restore_recurrence(saved)
         return fed
@@ -794,12 +798,15 @@ class Memory:
         finally:
             self._restore_recurrence(saved)
 
-    def _feed(self, seqs: list[list[int | None]]) -> None:
+    def _feed(self, seqs: list[list[int | None]], alone: list[bool]) -> None:
         """Replay sequences of EPMN slots (None: pruned since queued) through both layers, input
-        by input (the reference; `_feed_compiled` does the same in one compiled call)."""
+        by input (the reference; `_feed_compiled` does the same in one compiled call). A sequence
+        marked in `alone` feeds the SMN alone: each node's own weight, which is what the EPMN's
+        step would pass on (a node's weight as the input makes that node the EPMN's winner, and
+        insertion is off), without the EPMN's learning (MemoryParams.replay_random_layers)."""
         ep, sm = self.episodic, self.semantic
         dim, insert = ep.dim, self.params.replay_semantic_insertion
-        for seq in seqs:
+        for seq, semantic_only in zip(seqs, alone):
             ep.reset_context()
             sm.reset_context()
             for u in seq:
@@ -811,23 +818,25 @@ class Memory:
                 # label"), not back into the node's counts: that would only repeat its argmax, several
                 # times a frame, until no labelled frame could change it (a room put to a new use kept
                 # its old name for good: docs/lifelong.md)
-                res = ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False)
-                sm.step_checked(ep.state_[res.winner, :dim], z, insert=insert, temporal=False)
+                w = u if semantic_only else ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False).winner
+                sm.step_checked(ep.state_[w, :dim], z, insert=insert, temporal=False)
 
-    def _feed_compiled(self, seqs: list[list[int | None]]) -> None:
+    def _feed_compiled(self, seqs: list[list[int | None]], alone: list[bool]) -> None:
         """`_feed` in calls of `_kernels.replay`: one, unless an edge row fills (the edge arrays
         widen) or the slots reserved for new regions run out (more are reserved); after each, the
         new regions' ids and the layers' counters."""
         ep, sm = self.episodic, self.semantic
         k = _irkm._kernels
-        flat, starts = [], []
-        for seq in seqs:
+        flat, starts, through = [], [], []
+        for seq, semantic_only in zip(seqs, alone):
             if seq:
                 starts.append(len(flat))
                 flat += [-1 if u is None else u for u in seq]
+                through += [not semantic_only] * len(seq)
         inputs = np.array(flat, dtype=np.int64)
         first = np.zeros(inputs.size, dtype=np.bool_)
         first[starts] = True
+        through = np.array(through, dtype=np.bool_)
         i, e_prev, s_prev = 0, ep.prev_winner_, sm.prev_winner_
         insert = self.params.replay_semantic_insertion
         while i < inputs.size:
@@ -839,10 +848,10 @@ class Memory:
             else:  # (the common case: no region was removed)
                 new_slots = np.arange(sm.high_, sm.high_ + REPLAY_SLOTS, dtype=np.int64)
             sm._ensure_capacity(int(new_slots[-1]) + 1)  # ascending: free slots lie below high_
-            (i, e_prev, s_prev, _, _, used, learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
-                inputs, first, i, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_,
+            (i, e_prev, s_prev, _, _, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
+                inputs, first, through, i, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_,
                 *ep.kernel_args(), *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
-            ep.n_seen_ += learned
+            ep.n_seen_ += e_learned
             sm.n_seen_ += learned
             ep._scan_counts[1] += e_rows
             ep._scan_counts[3] += e_cover
@@ -1225,3 +1234,4 @@ class Memory:
             self.semantic.check_consistency()
             live = self.episodic.id_to_slot_
             assert all(a in live and b in live and a < b for a, b in self.blocked_), "blocked pair of a removed place"
+        assert len(self.pending_semantic_) == len(self.pending_), "an owed sequence without its layers"

@@ -13,6 +13,8 @@ from typing import Any
 
 CONTEXT_MODES = ("all", "features", "none")
 REPLAY_SCHEDULES = ("recent", "paper", "off")
+# which layers the recent schedule's drawn sequences feed (MemoryParams.replay_random_layers)
+REPLAY_RANDOM_LAYERS = ("semantic", "both")
 
 
 # Bounds on the work per mini-batch, so that no configuration can make a run never finish:
@@ -316,6 +318,12 @@ class MemoryParams:
     replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
     # steps after each drawn start (-1: replay_depth, as the recent starts); see docs/benchmarks.md
     replay_random_depth: int = -1
+    # what the drawn sequences feed: "semantic", the SMN alone, each node's weight and label (what
+    # the EPMN passes on: a replayed weight wins at its own node); "both", through the EPMN's
+    # learning too (SPEC 2; maps saved before this parameter load with it). The recent starts always
+    # feed both layers.
+    # Measured: docs/benchmarks.md, "Issue 9, sixth pass"
+    replay_random_layers: str = "semantic"
     replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time
     localizer: LocalizerParams = field(default_factory=LocalizerParams)
@@ -367,6 +375,9 @@ class MemoryParams:
                 or not -1 <= self.replay_random_depth <= MAX_REPLAY_DEPTH:
             raise ValueError(f"MemoryParams.replay_random_depth must be an integer in [-1, {MAX_REPLAY_DEPTH}] "
                              f"(-1: replay_depth), got {self.replay_random_depth!r}")
+        if self.replay_random_layers not in REPLAY_RANDOM_LAYERS:
+            raise ValueError(f"MemoryParams.replay_random_layers must be one of {REPLAY_RANDOM_LAYERS}, "
+                             f"got {self.replay_random_layers!r}")
         if self.replay_depth > MAX_REPLAY_DEPTH:
             raise ValueError(f"MemoryParams.replay_depth must be <= {MAX_REPLAY_DEPTH} steps, got {self.replay_depth!r}")
         if self.replay_random > MAX_REPLAY_RANDOM:

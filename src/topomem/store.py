@@ -56,6 +56,7 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
         "n_frames": memory.n_frames_,
         "recent": [int(s) for s in memory.recent_],
         "pending": [[int(i) for i in seq] for seq in memory.pending_],
+        "pending_semantic": [bool(a) for a in memory.pending_semantic_],
         "last_time": memory.last_time_,
         "last_position": None if memory.last_position_ is None else memory.last_position_.tolist(),
         "last_heading": memory.last_heading_,
@@ -385,6 +386,8 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
     mem.n_frames_ = meta["n_frames"]
     mem.recent_ = list(meta["recent"])
     mem.pending_ = [list(seq) for seq in meta.get("pending", [])]  # absent in maps of topomem 0.1
+    # absent in maps saved before replay_random_layers: every owed sequence fed both layers then
+    mem.pending_semantic_ = list(meta.get("pending_semantic", [False] * len(mem.pending_)))
     mem.last_time_ = meta["last_time"]
     mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"], float)
     mem.last_heading_ = meta["last_heading"]
