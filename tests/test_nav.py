@@ -64,8 +64,11 @@ def short_edge_life():
 @pytest.fixture(scope="module")
 def two_corridors():
     """Two corridors 20 m apart, driven in two runs. With a short edge life the GWR edge that
-    joined the second run's first place to the first corridor ages out: two separate parts."""
-    mem = Memory(short_edge_life(), seed=0)
+    joined the second run's first place to the first corridor ages out: two separate parts.
+    The places it joins win again only in replay (the second run's first places lie between the
+    corridors), so the drawn sequences go through the EPMN here (replay_random_layers "both"):
+    fed to the SMN alone, those edges never age and the corridors stay joined."""
+    mem = Memory(dataclasses.replace(short_edge_life(), replay_random_layers="both"), seed=0)
     drive(mem, route([(0, 0), (4, 0)]), label=lambda p: "lab")
     mem.reset_context()
     drive(mem, route([(0, 20), (4, 20), (0, 20)]), label=lambda p: "kitchen", t0=100.0)
