@@ -6,9 +6,10 @@ Run: python benchmarks/frame_parts.py [--data ../shared/data] [--runs freiburg/s
 Each part is wrapped in a timer (about 0.2 us a call, counted in the part), after a warm-up stream
 that loads the compiled kernels. Figures are microseconds per frame over the whole stream, CPU time
 for the total. The parts nest: `_replay_some` holds `_feed_compiled`, which holds the compiled
-`replay`, and `_recurrence` and `_restore_recurrence`; so "replay's Python" is `_replay_some` less
-the compiled `replay`, plus `_queue_replay` and `_replay_quota`. Also printed: the replayed inputs
-a frame, and how many of them went through both layers (the rest fed the SMN alone).
+`replay` (which also saves and restores the live recurrence) and `owed_end`; so "replay's Python"
+(`replay_python_us`) is `_replay_some` less the compiled `replay`, plus `_queue_replay` and
+`_replay_quota`. Also printed: the owed inputs a frame, and how many of them went through both
+layers (the rest fed the SMN alone), counted in a second, untimed stream.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ from stream import RUNS, load
 from topomem import Memory, MemoryParams, irkm
 from topomem import memory as memory_module
 
-PARTS = ("_replay_some", "_feed_compiled", "_recurrence", "_restore_recurrence", "_replay_quota", "_queue_replay",
+PARTS = ("_replay_some", "_feed_compiled", "_replay_quota", "_queue_replay",
          "prune", "_forget_step", "_estimate")
-KERNELS = ("frame", "replay")
+KERNELS = ("frame", "replay", "owed_end")
 
 
 def _timed(fn, name: str, acc: dict):
@@ -40,11 +41,14 @@ def _timed(fn, name: str, acc: dict):
 
 
 def _count_inputs(fn, acc: dict):
+    """`_kernels.replay`, counting the owed inputs each replay takes (on its first call; any pruned
+    since they were queued, which it skips, count too) and those that go through both layers."""
     @functools.wraps(fn)
-    def run(inputs, first, through, i, *rest):
-        acc["inputs"] = acc.get("inputs", 0) + int((inputs[i:] >= 0).sum())
-        acc["through"] = acc.get("through", 0) + int((through[i:] & (inputs[i:] >= 0)).sum())
-        return fn(inputs, first, through, i, *rest)
+    def run(ids, slots, first, through, i, end, save, *rest):
+        if save:
+            acc["inputs"] = acc.get("inputs", 0) + end - i
+            acc["through"] = acc.get("through", 0) + int(through[i:end].sum())
+        return fn(ids, slots, first, through, i, end, save, *rest)
     return run
 
 

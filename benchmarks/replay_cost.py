@@ -73,9 +73,9 @@ def main() -> None:
     fed = copy.deepcopy(mem)
 
     def feed(marks):
-        def run():
-            with fed.recurrence_kept():
-                fed._feed_compiled([[fed.episodic.id_to_slot_.get(i) for i in seq] for seq in owed], marks)
+        def run():  # (the compiled feed keeps the live recurrence itself)
+            fed.set_pending(owed, marks)
+            fed._feed_compiled(-1)
         return run
 
     row = {"frame": a.frame, "places": ep.n_nodes, "regions": sm.n_nodes, "sequences": len(owed), "inputs": n,

@@ -449,9 +449,15 @@ def _replay_both_ways(seed, n, labelled, depth, starts, dead, alone):
     seqs = [ep.replay_sequence(int(s), depth) for s in rng.choice(live, size=starts)]
     seqs = [[None if rng.random() < dead else u for u in seq] for seq in seqs]
     semantic = [bool(rng.random() < alone) for _ in seqs]
+    # the same debt owed as ids (a place gone since it was queued: an id no place holds)
+    gone = int(ep.next_id_) + 1000
+    owed = [[gone if u is None else int(ep.ids_[u]) for u in seq] for seq in seqs]
     ref, got = copy.deepcopy(mem), copy.deepcopy(mem)
-    ref._feed(seqs, semantic)
-    got._feed_compiled(seqs, semantic)
+    with ref.recurrence_kept():  # the compiled feed keeps the live recurrence itself
+        ref._feed(seqs, semantic)
+    got.set_pending(owed, semantic)
+    assert got._feed_compiled(-1) == sum(len(seq) - seq.count(None) for seq in seqs)
+    assert got.pending_ == []
     assert_same_map(ref, got)
     for a, b in ((ref.episodic, got.episodic), (ref.semantic, got.semantic)):
         k = a.high_

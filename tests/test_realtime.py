@@ -90,6 +90,31 @@ def test_pending_sequence_with_a_pruned_node_skips_it():
     mem.check_consistency()
 
 
+@pytest.mark.parametrize("engine_name", ["numba32", "numpy"])
+def test_an_owed_input_whose_slot_a_new_place_took_is_skipped(monkeypatch, engine_name):
+    """The owed replay keeps each input's slot as it was queued: once that place is removed and a
+    new place takes the slot, the input is skipped (the new place is not replayed in its stead),
+    by the compiled feed and by the reference alike."""
+    monkeypatch.setenv("TOPOMEM_ENGINE", engine_name)
+    mem = Memory(seed=2)
+    fed_per_frame(mem, 12)
+    ep = mem.episodic
+    victim = mem.pending_[0][0]
+    slot = ep.slot(victim)
+    ep.remove(slot)
+    far = ep.state_[ep.live_slots()[0], : ep.dim] + 50.0
+    ep._new_node(far, np.zeros(ep.state_.shape[1] - ep.dim), 1.0)
+    assert ep.alive_[slot] and int(ep.ids_[slot]) != victim  # the slot now holds another place
+    before = ep.state_[slot].copy()
+    n = sum(len(s) for s in mem.pending_)
+    gone = sum(s.count(victim) for s in mem.pending_)
+    assert mem._replay_some(None) == n - gone
+    assert mem.pending_ == []
+    # the new place, far from every replayed weight, was not fed: its weight did not move
+    assert np.array_equal(ep.state_[slot, : ep.dim], before[: ep.dim])
+    mem.check_consistency()
+
+
 def test_save_load_mid_debt_continues_identically(tmp_path):
     whole, part = Memory(seed=4), Memory(seed=4)
     fed_per_frame(whole, 90)

@@ -541,23 +541,63 @@ def _fresh(kernel, alive, n):
 
 
 @njit(cache=True)
-def replay(inputs, first, through, i, insert, new_slots, used, e_prev, s_prev, e_n, s_n,
+def owed_live(ids, slots, j, e_ids, e_alive, e_n):
+    """Whether owed input j still names a live place: the slot it was queued at holds that id."""
+    u = slots[j]
+    return u >= 0 and u < e_n and e_alive[u] and e_ids[u] == ids[j]
+
+
+@njit(cache=True)
+def owed_end(ids, slots, first, i, budget, e_ids, e_alive, e_n):
+    """The end of the owed inputs a replay from i feeds, as `Memory._replay_some` takes them:
+    whole sequences (`first` marks their starts), oldest first, while the live inputs taken stay
+    within `budget` (< 0: all), and at least one sequence. Returns (end, live inputs taken)."""
+    n = ids.size
+    fed = 0
+    pos = i
+    while pos < n:
+        q = pos + 1
+        while q < n and not first[q]:
+            q += 1
+        if budget >= 0 and fed > 0 and fed + (q - pos) > budget:
+            break
+        for j in range(pos, q):
+            if owed_live(ids, slots, j, e_ids, e_alive, e_n):
+                fed += 1
+        pos = q
+    return pos, fed
+
+
+@njit(cache=True)
+def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s0, e_ids, insert, new_slots, used,
+           e_prev, s_prev, e_n, s_n,
            e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel,
            e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip,
            s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel,
            s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip,
            zero, mirror, e_bound, s_bound):
-    """Replayed inputs i, i+1, ... of `inputs` (EPMN slots; -1 for a node pruned since it was
-    queued) through both layers, as `Memory._feed` feeds them one by one: where `first[i]`
-    a sequence starts (both contexts reset); each input is the node's weight, learned by the EPMN
-    without insertion where `through[i]`, and its winner's weight (elsewhere the node's own) goes
-    to the SMN with the node's label (insertion as `insert`; a new region takes `new_slots[used]`,
-    the next free slot).
+    """Owed replay inputs i .. end-1 through both layers, as `Memory._feed` feeds them one by one.
+    Input j is EPMN node `ids[j]`, queued at slot `slots[j]`; it is skipped where that slot no
+    longer holds it (pruned since). Where `first[j]` a sequence starts (both contexts reset); each
+    input is the node's weight, learned by the EPMN without insertion where `through[j]`, and its
+    winner's weight (elsewhere the node's own) goes to the SMN with the node's label (insertion as
+    `insert`; a new region takes `new_slots[used]`, the next free slot).
+
+    The live recurrence is kept across the replay: with `save` (the first call of a replay) both
+    layers' K of their first n_e0 and n_s0 slots go into `saved_e` and `saved_s`, and once i
+    reaches `end` they are put back (nodes added since keep theirs); the caller keeps the previous
+    winners.
 
     Stops after the input that leaves an edge row full, and before an input when every slot of
-    `new_slots` has been taken (the caller reserves more). Returns (next i, EPMN previous winner,
-    SMN previous winner, EPMN slots in use, SMN slots in use, new regions so far, inputs learned by
-    the SMN, by the EPMN, EPMN rows computed, EPMN slots covered, SMN rows, SMN slots, full)."""
+    `new_slots` has been taken (the caller reserves more, and calls again from the returned i).
+    Returns (next i, EPMN previous winner, SMN previous winner, EPMN slots in use, SMN slots in use,
+    new regions so far, inputs learned by the SMN, by the EPMN, EPMN rows computed, EPMN slots
+    covered, SMN rows, SMN slots, full)."""
+    if save:
+        for j in range(n_e0):
+            saved_e[j] = e_kernel[j]
+        for j in range(n_s0):
+            saved_s[j] = s_kernel[j]
     learned = 0
     e_learned = 0
     e_rows = 0
@@ -565,15 +605,16 @@ def replay(inputs, first, through, i, insert, new_slots, used, e_prev, s_prev, e
     s_rows = 0
     s_cover = 0
     full = False
-    while i < inputs.size and not full and used < new_slots.size:
+    while i < end and not full and used < new_slots.size:
         if first[i]:
             _fresh(e_kernel, e_alive, e_n)
             _fresh(s_kernel, s_alive, s_n)
             e_prev = -1
             s_prev = -1
-        u = inputs[i]
+        live = owed_live(ids, slots, i, e_ids, e_alive, e_n)
+        u = slots[i]
         i += 1
-        if u < 0:
+        if not live:
             continue
         z = label_of(e_labels, u)
         w = u
@@ -601,6 +642,11 @@ def replay(inputs, first, through, i, insert, new_slots, used, e_prev, s_prev, e
         s_prev = r
         learned += 1
         full = f1 or f2
+    if i >= end:
+        for j in range(n_e0):
+            e_kernel[j] = saved_e[j]
+        for j in range(n_s0):
+            s_kernel[j] = saved_s[j]
     return i, e_prev, s_prev, e_n, s_n, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full
 
 

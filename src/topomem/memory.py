@@ -119,9 +119,16 @@ class Memory:
         self.semantic: SemanticLayer | None = None
         self.n_frames_ = 0
         self.recent_: list[int] = []  # EPMN winners of the current mini-batch (slots)
-        self.pending_: list[list[int]] = []  # replay sequences owed, as EPMN node ids, oldest first
-        # per owed sequence: True where it feeds the SMN alone (MemoryParams.replay_random_layers)
-        self.pending_semantic_: list[bool] = []
+        # the replay owed (`_queue_replay`), oldest first, one entry an input from `_owed_head` on:
+        # the EPMN node's id, the slot it was queued at (an input whose slot no longer holds its
+        # id was pruned since and is skipped), True where a sequence starts, True where the input
+        # goes through the EPMN's learning (False: to the SMN alone, replay_random_layers). Read
+        # as lists through `pending_` and `pending_semantic_`.
+        self._owed_ids = np.zeros(0, dtype=np.int64)
+        self._owed_slots = np.zeros(0, dtype=np.int64)
+        self._owed_first = np.zeros(0, dtype=np.bool_)
+        self._owed_through = np.zeros(0, dtype=np.bool_)
+        self._owed_head = 0
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -298,7 +305,7 @@ class Memory:
             test = ep.params.rho_label > 0 and res.inserted and z >= 0 and res.best != res.winner
             own = ep.label_of(res.best) if test else -1
             self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
-        if self.pending_:
+        if self._owed_head < self._owed_ids.size:
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
             self._queue_replay()
@@ -725,12 +732,59 @@ class Memory:
         self.recent_ = []
         if ep.n_nodes < 2:  # one place: nothing to consolidate, and no region to add
             return
-        ids = ep.ids_
         depth = p.replay_depth
         drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
-        self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, depth)] for s in recent]
-        self.pending_ += [[int(ids[u]) for u in ep.replay_sequence(s, drawn_depth)] for s in drawn]
-        self.pending_semantic_ += [False] * len(recent) + [p.replay_random_layers == "semantic"] * len(drawn)
+        seqs = [ep.replay_sequence(s, depth) for s in recent] + [ep.replay_sequence(s, drawn_depth) for s in drawn]
+        if not seqs:
+            return
+        alone = [False] * len(recent) + [p.replay_random_layers == "semantic"] * len(drawn)
+        slots = np.array([u for seq in seqs for u in seq], dtype=np.int64)
+        self._owe(ep.ids_[slots], slots, [len(seq) for seq in seqs], alone)
+
+    def _owe(self, ids: np.ndarray, slots: np.ndarray, lengths: list[int], alone: list[bool]) -> None:
+        """Append sequences (flat `ids` and `slots`, their `lengths`, and per sequence whether it
+        feeds the SMN alone) to the replay owed."""
+        lengths = np.asarray(lengths, dtype=np.int64)
+        first = np.zeros(int(lengths.sum()), dtype=np.bool_)
+        first[np.cumsum(lengths) - lengths] = True
+        through = np.repeat(~np.asarray(alone, dtype=np.bool_), lengths)
+        h = self._owed_head
+        self._owed_ids = np.concatenate((self._owed_ids[h:], ids.astype(np.int64)))
+        self._owed_slots = np.concatenate((self._owed_slots[h:], slots.astype(np.int64)))
+        self._owed_first = np.concatenate((self._owed_first[h:], first))
+        self._owed_through = np.concatenate((self._owed_through[h:], through))
+        self._owed_head = 0
+
+    @property
+    def pending_(self) -> list[list[int]]:
+        """The replay sequences owed, as EPMN node ids, oldest first."""
+        h = self._owed_head
+        ids = self._owed_ids[h:]
+        if not ids.size:
+            return []
+        return [seq.tolist() for seq in np.split(ids, np.flatnonzero(self._owed_first[h:])[1:])]
+
+    @property
+    def pending_semantic_(self) -> list[bool]:
+        """Per owed sequence: True where it feeds the SMN alone (MemoryParams.replay_random_layers)."""
+        h = self._owed_head
+        return (~self._owed_through[h:][self._owed_first[h:]]).tolist()
+
+    def set_pending(self, seqs: list[list[int]], alone: list[bool]) -> None:
+        """Replace the replay owed by these sequences of EPMN node ids (a loaded map's; empty ones
+        are dropped), with per sequence whether it feeds the SMN alone."""
+        if len(seqs) != len(alone):
+            raise ValueError(f"{len(seqs)} owed sequences but {len(alone)} flags of their layers")
+        keep = [(list(seq), bool(a)) for seq, a in zip(seqs, alone) if len(seq)]
+        lookup = self.episodic.id_to_slot_ if self.episodic is not None else {}
+        ids = np.array([int(i) for seq, _ in keep for i in seq], dtype=np.int64)
+        slots = np.array([lookup.get(int(i), -1) for i in ids.tolist()], dtype=np.int64)
+        self._owed_ids = self._owed_ids[:0]
+        self._owed_slots = self._owed_slots[:0]
+        self._owed_first = self._owed_first[:0]
+        self._owed_through = self._owed_through[:0]
+        self._owed_head = 0
+        self._owe(ids, slots, [len(seq) for seq, _ in keep], [a for _, a in keep])
 
     def _replay_quota(self) -> int | None:
         """Replay inputs for this frame: what is owed spread over the frames left in this mini-batch
@@ -739,7 +793,7 @@ class Memory:
         if done == 0:  # the mini-batch ends on this frame
             return None
         left = self.params.batch_size - done + 1
-        owed = sum(len(seq) for seq in self.pending_)
+        owed = self._owed_ids.size - self._owed_head
         quota = -(-owed // left)
         budget = self.params.replay_budget
         return min(quota, budget) if budget > 0 else quota
@@ -748,21 +802,29 @@ class Memory:
         """Feed whole pending sequences, oldest first, up to `budget` inputs (at least one sequence;
         None: all). Nodes pruned since a sequence was queued are skipped. Returns inputs fed."""
         ep, sm = self.episodic, self.semantic
-        if not self.pending_:
+        if self._owed_head >= self._owed_ids.size:
             return 0
-        fed = 0
+        if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
+            return self._feed_compiled(-1 if budget is None else budget)
+        # the reference: the same sequences, fed input by input
+        ids, first, through = self._owed_ids, self._owed_first, self._owed_through
+        n, pos, fed = ids.size, self._owed_head, 0
         seqs, alone = [], []
-        while self.pending_ and (budget is None or fed == 0 or fed + len(self.pending_[0]) <= budget):
-            seq = [ep.id_to_slot_.get(i) for i in self.pending_.pop(0)]
+        while pos < n:
+            q = pos + 1
+            while q < n and not first[q]:
+                q += 1
+            if budget is not None and fed > 0 and fed + (q - pos) > budget:
+                break
+            seq = [ep.id_to_slot_.get(i) for i in ids[pos:q].tolist()]
             seqs.append(seq)
-            alone.append(self.pending_semantic_.pop(0))
+            alone.append(not through[pos])
             fed += len(seq) - seq.count(None)
+            pos = q
+        self._owed_head = pos
         saved = self._recurrence()  # recurrence_kept's save and restore, without a generator a frame
         try:
-            if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
-                self._feed_compiled(seqs, alone)
-            else:
-                self._feed(seqs, alone)
+            self._feed(seqs, alone)
         finally:
             self._restore_recurrence(saved)
         return fed
@@ -821,25 +883,23 @@ class Memory:
                 w = u if semantic_only else ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False).winner
                 sm.step_checked(ep.state_[w, :dim], z, insert=insert, temporal=False)
 
-    def _feed_compiled(self, seqs: list[list[int | None]], alone: list[bool]) -> None:
-        """`_feed` in calls of `_kernels.replay`: one, unless an edge row fills (the edge arrays
-        widen) or the slots reserved for new regions run out (more are reserved); after each, the
-        new regions' ids and the layers' counters."""
+    def _feed_compiled(self, budget: int) -> int:
+        """`_replay_some` in calls of `_kernels.replay` (budget < 0: all that is owed): one, unless an
+        edge row fills (the edge arrays widen) or the slots reserved for new regions run out (more
+        are reserved); after each, the new regions' ids and the layers' counters. The kernel keeps
+        the live recurrence; the previous winners are put back here. Returns the inputs fed."""
         ep, sm = self.episodic, self.semantic
         k = _irkm._kernels
-        flat, starts, through = [], [], []
-        for seq, semantic_only in zip(seqs, alone):
-            if seq:
-                starts.append(len(flat))
-                flat += [-1 if u is None else u for u in seq]
-                through += [not semantic_only] * len(seq)
-        inputs = np.array(flat, dtype=np.int64)
-        first = np.zeros(inputs.size, dtype=np.bool_)
-        first[starts] = True
-        through = np.array(through, dtype=np.bool_)
-        i, e_prev, s_prev = 0, ep.prev_winner_, sm.prev_winner_
+        ids, slots, first, through = self._owed_ids, self._owed_slots, self._owed_first, self._owed_through
+        i = self._owed_head
+        end, fed = k.owed_end(ids, slots, first, i, budget, ep.ids_, ep.alive_, ep.high_)
+        e_live, s_live = ep.prev_winner_, sm.prev_winner_
+        e_prev, s_prev = e_live, s_live
+        n_e0, n_s0 = ep.high_, sm.high_
+        saved_e, saved_s = np.empty(n_e0), np.empty(n_s0)
         insert = self.params.replay_semantic_insertion
-        while i < inputs.size:
+        save = True
+        while True:
             # the next slots new regions may take, in the order IRKM._new_node would take them (a
             # few at a time: replay seldom adds a region, and reserved rows are memory kept)
             if sm.free_:
@@ -849,8 +909,10 @@ class Memory:
                 new_slots = np.arange(sm.high_, sm.high_ + REPLAY_SLOTS, dtype=np.int64)
             sm._ensure_capacity(int(new_slots[-1]) + 1)  # ascending: free slots lie below high_
             (i, e_prev, s_prev, _, _, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
-                inputs, first, through, i, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_,
-                *ep.kernel_args(), *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
+                ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s0, ep.ids_, insert, new_slots, 0,
+                e_prev, s_prev, ep.high_, sm.high_, *ep.kernel_args(), *sm.kernel_args(), ep._zero, ep._mirror,
+                ep._bound, sm._bound)
+            save = False
             ep.n_seen_ += e_learned
             sm.n_seen_ += learned
             ep._scan_counts[1] += e_rows
@@ -862,7 +924,11 @@ class Memory:
             if full:
                 ep._ensure_degree(ep.nbr_.shape[1] + 1)
                 sm._ensure_degree(sm.nbr_.shape[1] + 1)
-        ep.prev_winner_, sm.prev_winner_ = e_prev, s_prev
+            if i >= end:
+                break
+        self._owed_head = end
+        ep.prev_winner_, sm.prev_winner_ = e_live, s_live
+        return fed
 
     def prune(self) -> tuple[list[int], list[int]]:
         """Eq. 11 in both layers. Returns the removed (episodic ids, semantic ids)."""
@@ -1234,4 +1300,6 @@ class Memory:
             self.semantic.check_consistency()
             live = self.episodic.id_to_slot_
             assert all(a in live and b in live and a < b for a, b in self.blocked_), "blocked pair of a removed place"
-        assert len(self.pending_semantic_) == len(self.pending_), "an owed sequence without its layers"
+        owed = (self._owed_ids, self._owed_slots, self._owed_first, self._owed_through)
+        assert len({a.size for a in owed}) == 1 and 0 <= self._owed_head <= self._owed_ids.size, "owed replay arrays disagree"
+        assert self._owed_head == self._owed_ids.size or self._owed_first[self._owed_head], "owed replay starts mid-sequence"

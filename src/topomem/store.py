@@ -385,9 +385,6 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
         mem.labels_.add(name)
     mem.n_frames_ = meta["n_frames"]
     mem.recent_ = list(meta["recent"])
-    mem.pending_ = [list(seq) for seq in meta.get("pending", [])]  # absent in maps of topomem 0.1
-    # absent in maps saved before replay_random_layers: every owed sequence fed both layers then
-    mem.pending_semantic_ = list(meta.get("pending_semantic", [False] * len(mem.pending_)))
     mem.last_time_ = meta["last_time"]
     mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"], float)
     mem.last_heading_ = meta["last_heading"]
@@ -451,4 +448,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
         mem.graph_dead_ = sum(1 for i in mem.graph_.initial_ if i not in ep.id_to_slot_)
     elif mem.recent_ or mem.blocked_:
         raise ValueError("an empty map has recent winners or blocked links")
+    pending = [list(seq) for seq in meta.get("pending", [])]  # absent in maps of topomem 0.1
+    # absent in maps saved before replay_random_layers: every owed sequence fed both layers then
+    mem.set_pending(pending, list(meta.get("pending_semantic", [False] * len(pending))))
     return mem
