@@ -607,7 +607,8 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
     full = False
     while i < end and not full and used < new_slots.size:
         if first[i]:
-            _fresh(e_kernel, e_alive, e_n)
+            if through[i]:  # (a sequence to the SMN alone never reads the EPMN's K: left as it is)
+                _fresh(e_kernel, e_alive, e_n)
             _fresh(s_kernel, s_alive, s_n)
             e_prev = -1
             s_prev = -1

@@ -268,13 +268,26 @@ class EpisodicLayer(IRKM):
     # ------------------------------------------------------------ replay
     def replay_sequence(self, start: int, depth: int) -> list[int]:
         """Eq. 17-18: u(0) = start, u(i) = argmax_n P[u(i-1), n], at most depth steps."""
-        seq = [start]
-        for _ in range(depth):
-            nxt = self.successor(seq[-1])
-            if nxt < 0:
-                break
-            seq.append(nxt)
-        return seq
+        flat, _ = self.replay_sequences([start], depth)
+        return flat
+
+    def replay_sequences(self, starts: list[int], depth: int, flat: list[int] | None = None,
+                         lengths: list[int] | None = None) -> tuple[list[int], list[int]]:
+        """`replay_sequence` from each start, appended end to end to `flat` (new if None), with
+        each one's length appended to `lengths`. Returns (flat, lengths)."""
+        flat = [] if flat is None else flat
+        lengths = [] if lengths is None else lengths
+        succ = self.succ_.get  # (`successor`, without a call a step)
+        for u in starts:
+            n0 = len(flat)
+            flat.append(u)
+            for _ in range(depth):
+                u = succ(u, -1)
+                if u < 0:
+                    break
+                flat.append(u)
+            lengths.append(len(flat) - n0)
+        return flat, lengths
 
     def check_consistency(self) -> None:
         super().check_consistency()

@@ -734,25 +734,32 @@ class Memory:
             return
         depth = p.replay_depth
         drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
-        seqs = [ep.replay_sequence(s, depth) for s in recent] + [ep.replay_sequence(s, drawn_depth) for s in drawn]
-        if not seqs:
+        if not recent and not drawn:
             return
+        flat, lengths = ep.replay_sequences(recent, depth)
+        ep.replay_sequences(drawn, drawn_depth, flat, lengths)
         alone = [False] * len(recent) + [p.replay_random_layers == "semantic"] * len(drawn)
-        slots = np.array([u for seq in seqs for u in seq], dtype=np.int64)
-        self._owe(ep.ids_[slots], slots, [len(seq) for seq in seqs], alone)
+        slots = np.array(flat, dtype=np.int64)
+        self._owe(ep.ids_[slots], slots, lengths, alone)
 
     def _owe(self, ids: np.ndarray, slots: np.ndarray, lengths: list[int], alone: list[bool]) -> None:
         """Append sequences (flat `ids` and `slots`, their `lengths`, and per sequence whether it
         feeds the SMN alone) to the replay owed."""
-        lengths = np.asarray(lengths, dtype=np.int64)
-        first = np.zeros(int(lengths.sum()), dtype=np.bool_)
-        first[np.cumsum(lengths) - lengths] = True
-        through = np.repeat(~np.asarray(alone, dtype=np.bool_), lengths)
+        first: list[bool] = []
+        through: list[bool] = []
+        for n, a in zip(lengths, alone):
+            first += [True] + [False] * (n - 1)
+            through += [not a] * n
+        first_a, through_a = np.array(first, dtype=np.bool_), np.array(through, dtype=np.bool_)
         h = self._owed_head
-        self._owed_ids = np.concatenate((self._owed_ids[h:], ids.astype(np.int64)))
-        self._owed_slots = np.concatenate((self._owed_slots[h:], slots.astype(np.int64)))
-        self._owed_first = np.concatenate((self._owed_first[h:], first))
-        self._owed_through = np.concatenate((self._owed_through[h:], through))
+        if h >= self._owed_ids.size:  # (the common case: nothing is still owed)
+            self._owed_ids, self._owed_slots = ids.astype(np.int64), slots.astype(np.int64)
+            self._owed_first, self._owed_through = first_a, through_a
+        else:
+            self._owed_ids = np.concatenate((self._owed_ids[h:], ids.astype(np.int64)))
+            self._owed_slots = np.concatenate((self._owed_slots[h:], slots.astype(np.int64)))
+            self._owed_first = np.concatenate((self._owed_first[h:], first_a))
+            self._owed_through = np.concatenate((self._owed_through[h:], through_a))
         self._owed_head = 0
 
     @property
