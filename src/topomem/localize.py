@@ -316,10 +316,7 @@ class Localizer:
         cell = np.floor(pts[:, :2] / pr.cluster_m).astype(np.int64)
         key = cell[:, 0] * 1_000_003 + cell[:, 1]
         inv = _cell_index(key)
-        mass = np.bincount(inv, weights=w)
-        member = int(np.flatnonzero(inv == int(np.argmax(mass)))[0])
-        bx, by = cell[member]
-        near = (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
+        near = self._heaviest_cell(cell, inv, w)
         wn = w[near]
         xy = (pts[near, :2] * wn[:, None]).sum(0) / wn.sum()
         inside = _sq_dist(pts, xy) <= pr.cluster_m**2
@@ -362,16 +359,23 @@ class Localizer:
         return out.copy(), confidence, bool(localized)
 
     @staticmethod
-    def _rival(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, out: np.ndarray) -> float:
-        """The belief of the strongest cluster among the hypotheses `out` of the estimate's: their
-        heaviest cell with its 8 neighbours, as the estimate's own cluster is found."""
-        if not out.any():
-            return 0.0
-        mass = np.bincount(inv[out], weights=w[out])
-        first = np.flatnonzero(out)[int(np.argmax(inv[out] == int(np.argmax(mass))))]
-        bx, by = cell[first]
-        near = out & (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
-        return float(w[near].sum())
+    def _heaviest_cell(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
+        """A cluster: the hypotheses in the heaviest cell of belief, and in its 8 neighbours, of those
+        `among` (None: all)."""
+        if among is None:
+            hit = inv == int(np.argmax(np.bincount(inv, weights=w)))
+        else:
+            hit = among & (inv == int(np.argmax(np.bincount(inv[among], weights=w[among]))))
+        idx = np.flatnonzero(hit)
+        bx, by = cell[int(idx[0]) if idx.size else int(np.flatnonzero(among)[0])]
+        near = (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
+        return near if among is None else near & among
+
+    @classmethod
+    def _rival(cls, cell: np.ndarray, inv: np.ndarray, w: np.ndarray, out: np.ndarray) -> float:
+        """The belief of the strongest cluster among the hypotheses `out` of the estimate's, found
+        as the estimate's own cluster is."""
+        return float(w[cls._heaviest_cell(cell, inv, w, out)].sum()) if out.any() else 0.0
 
     def _guard(self, pose: np.ndarray, localized: bool, place_near=None) -> tuple[np.ndarray, bool]:
         """`track`: the belief may not jump from the track (the last plausible estimate moved by

@@ -129,6 +129,7 @@ class Memory:
         self._owed_first = np.zeros(0, dtype=np.bool_)
         self._owed_through = np.zeros(0, dtype=np.bool_)
         self._owed_head = 0
+        self._saved_k = (np.empty(0), np.empty(0))  # scratch of the compiled replay (_recurrence_buffers)
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -752,12 +753,13 @@ class Memory:
             through += [not a] * n
         first_a, through_a = np.array(first, dtype=np.bool_), np.array(through, dtype=np.bool_)
         h = self._owed_head
+        ids, slots = ids.astype(np.int64, copy=False), slots.astype(np.int64, copy=False)
         if h >= self._owed_ids.size:  # (the common case: nothing is still owed)
-            self._owed_ids, self._owed_slots = ids.astype(np.int64), slots.astype(np.int64)
+            self._owed_ids, self._owed_slots = ids, slots
             self._owed_first, self._owed_through = first_a, through_a
         else:
-            self._owed_ids = np.concatenate((self._owed_ids[h:], ids.astype(np.int64)))
-            self._owed_slots = np.concatenate((self._owed_slots[h:], slots.astype(np.int64)))
+            self._owed_ids = np.concatenate((self._owed_ids[h:], ids))
+            self._owed_slots = np.concatenate((self._owed_slots[h:], slots))
             self._owed_first = np.concatenate((self._owed_first[h:], first_a))
             self._owed_through = np.concatenate((self._owed_through[h:], through_a))
         self._owed_head = 0
@@ -786,11 +788,7 @@ class Memory:
         lookup = self.episodic.id_to_slot_ if self.episodic is not None else {}
         ids = np.array([int(i) for seq, _ in keep for i in seq], dtype=np.int64)
         slots = np.array([lookup.get(int(i), -1) for i in ids.tolist()], dtype=np.int64)
-        self._owed_ids = self._owed_ids[:0]
-        self._owed_slots = self._owed_slots[:0]
-        self._owed_first = self._owed_first[:0]
-        self._owed_through = self._owed_through[:0]
-        self._owed_head = 0
+        self._owed_head = self._owed_ids.size  # nothing owed before these
         self._owe(ids, slots, [len(seq) for seq, _ in keep], [a for _, a in keep])
 
     def _replay_quota(self) -> int | None:
@@ -903,7 +901,7 @@ class Memory:
         e_live, s_live = ep.prev_winner_, sm.prev_winner_
         e_prev, s_prev = e_live, s_live
         n_e0, n_s0 = ep.high_, sm.high_
-        saved_e, saved_s = np.empty(n_e0), np.empty(n_s0)
+        saved_e, saved_s = self._recurrence_buffers(n_e0, n_s0)
         insert = self.params.replay_semantic_insertion
         save = True
         while True:
@@ -936,6 +934,17 @@ class Memory:
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = e_live, s_live
         return fed
+
+    def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:
+        """Room for n_e EPMN and n_s SMN values of K, where the compiled replay keeps the live
+        recurrence (kept between frames, doubled when a layer outgrows it)."""
+        e, s = self._saved_k
+        if e.size < n_e:
+            e = np.empty(max(n_e, 2 * e.size))
+        if s.size < n_s:
+            s = np.empty(max(n_s, 2 * s.size))
+        self._saved_k = (e, s)
+        return e, s
 
     def prune(self) -> tuple[list[int], list[int]]:
         """Eq. 11 in both layers. Returns the removed (episodic ids, semantic ids)."""
