@@ -2,13 +2,17 @@
 with the default replay and with replay off, each of the functions below timed as it runs.
 
 Run: python benchmarks/frame_parts.py [--data ../shared/data] [--runs freiburg/seq1_cloudy1,...] [--json]
+                                      [--no-fold]
 
 Each part is wrapped in a timer (about 0.2 us a call, counted in the part), after a warm-up stream
 that loads the compiled kernels. Figures are microseconds per frame over the whole stream, CPU time
 for the total. The parts nest: `_replay_some` holds `_feed_compiled`, which holds the compiled
 `replay` (which also saves and restores the live recurrence) and `owed_end`; so "replay's Python"
 (`replay_python_us`) is `_replay_some` less the compiled `replay`, plus `_queue_replay` and
-`_replay_quota`. Also printed: the owed inputs a frame, and how many of them went through both
+`_replay_quota`. A frame that replays feeds its share in its own compiled call
+(`frame_replay`, Memory.fold_replay), where the frame's and the replay's parts are not told apart;
+`--no-fold` feeds it after the frame, in the calls above, to time them apart. Also printed: the
+owed inputs a frame, and how many of them went through both
 layers (the rest fed the SMN alone), counted in a second, untimed stream.
 """
 
@@ -26,7 +30,7 @@ from topomem import memory as memory_module
 
 PARTS = ("_replay_some", "_feed_compiled", "_replay_quota", "_queue_replay",
          "prune", "_forget_step", "_estimate")
-KERNELS = ("frame", "replay", "owed_end")
+KERNELS = ("frame", "frame_replay", "replay", "owed_end")
 
 
 def _timed(fn, name: str, acc: dict):
@@ -57,7 +61,9 @@ def main() -> None:
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
     ap.add_argument("--runs", default=RUNS)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-fold", action="store_true", help="feed a frame's replay after it (Memory.fold_replay off)")
     a = ap.parse_args()
+    Memory.fold_replay = not a.no_fold
     feats, poses, labels = load(Path(a.data), a.runs.split(","))
     schedules = {"default": MemoryParams(), "off": MemoryParams(replay="off")}
     for params in schedules.values():  # load the compiled kernels outside the timed streams
@@ -85,9 +91,11 @@ def main() -> None:
             timed = dict(acc)
             # the inputs counted in a second, untimed stream (counting costs numpy calls)
             kernels.replay = _count_inputs(saved_k["replay"], acc)
+            fold, Memory.fold_replay = Memory.fold_replay, False  # (the same replay, in calls of its own)
             again = Memory(params)
             for f, p, z in zip(feats, poses, labels):
                 again.observe(f, p[:2], heading=float(p[2]), label=z)
+            Memory.fold_replay = fold
             kernels.replay = _timed(saved_k["replay"], "compiled replay", acc)
             row = {"schedule": name, "frames": n, "places": mem.episodic.n_nodes, "regions": mem.semantic.n_nodes,
                    "total_us": round(total, 1)}

@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from topomem import Memory, MemoryParams
+from topomem import memory as memory_module
 from topomem.irkm import IRKM, default_engine
 from topomem.params import LayerParams
 
@@ -256,6 +257,55 @@ def test_a_frame_through_both_layers_in_one_call_is_the_two_steps(seed, n, label
         joined = run_events(frames, params, seed, events)
     assert_identical(apart, joined)
     assert [e.region_label for e in apart[1]] == [e.region_label for e in joined[1]]
+    joined[0].check_consistency()
+
+
+@contextmanager
+def folded(on):
+    old = Memory.fold_replay
+    Memory.fold_replay = on
+    try:
+        yield
+    finally:
+        Memory.fold_replay = old
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    n=st.integers(30, 160),
+    labelled=st.sampled_from([0.0, 0.5, 1.0]),
+    replay=st.sampled_from(["recent", "paper"]),
+    layers=st.sampled_from(["semantic", "both"]),
+    insertion=st.booleans(),
+    budget=st.sampled_from([0, 2]),
+    reserved=st.sampled_from([1, 16]),
+    events=st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move", "remove"]),
+                                                          st.floats(-3, 3)), max_size=4),
+)
+def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, labelled, replay, layers, insertion,
+                                                                   budget, reserved, events):
+    """`_kernels.frame_replay` (a frame and its share of the owed replay in one call) against the
+    frame's call and the replay's calls after it: every estimate (the place's position is read
+    before the replay moves it), every learned array, the regions replay makes (their slots after
+    the one the frame may take) and the debt the same, with moved and removed places between frames.
+    With one slot reserved for the regions a replay call may make, the replay that makes more
+    goes on in calls after the frame's, from the recurrence the frame's call kept."""
+    params = MemoryParams(replay=replay, replay_random_layers=layers, replay_semantic_insertion=insertion,
+                          replay_budget=budget, batch_size=7)
+    frames = wide_stream(seed, n, 12, labelled, 0.3)
+    old = memory_module.REPLAY_SLOTS
+    memory_module.REPLAY_SLOTS = reserved
+    try:
+        with folded(False):
+            apart = run_events(frames, params, seed, events)
+        with folded(True):
+            joined = run_events(frames, params, seed, events)
+    finally:
+        memory_module.REPLAY_SLOTS = old
+    assert_identical(apart, joined)
+    assert apart[0].pending_ == joined[0].pending_
+    assert apart[0].semantic.n_seen_ == joined[0].semantic.n_seen_
     joined[0].check_consistency()
 
 

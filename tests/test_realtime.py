@@ -12,22 +12,16 @@ from test_memory import assert_same_map, loop_frame
 
 
 def fed_per_frame(mem, n, start=0):
-    """Observe n loop frames; per frame, the replay inputs fed and what was pending before it."""
+    """Observe n loop frames; per frame, the replay inputs fed (every one is an SMN step beside the
+    frame's own, wherever it is fed: in the frame's compiled call or after it) and what was
+    pending before it."""
     fed, owed_before = [], []
-    orig = mem._replay_some
-
-    def spy(budget):
-        k = orig(budget)
-        fed[-1] += k
-        return k
-
-    mem._replay_some = spy
     for i in range(start, start + n):
         owed_before.append(sum(len(s) for s in mem.pending_))
-        fed.append(0)
+        seen = mem.semantic.n_seen_ if mem.semantic is not None else 0
         f, p, h, z = loop_frame(i, 300)
         mem.observe(f, p, heading=h, label=z, time=0.2 * i)
-    mem._replay_some = orig
+        fed.append(mem.semantic.n_seen_ - seen - 1)
     return fed, owed_before
 
 

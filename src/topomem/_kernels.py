@@ -685,3 +685,54 @@ def frame(f, px, py, scale, label, margin, x,
     region = label_of(s_labels, sw)
     own = agreed_label(e_labels, ew, margin)
     return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own
+
+
+@njit(cache=True)
+def frame_replay(f, px, py, scale, label, margin, x,
+                 e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi,
+                 e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow,
+                 e_scratch, e_tarr, e_skip,
+                 s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi,
+                 s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow,
+                 s_scratch, s_tarr, s_skip,
+                 zero, mirror, e_bound, s_bound,
+                 ids, slots, first, through, head, budget, saved_e, saved_s, e_ids, insert, new_slots):
+    """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
+    feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
+    so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
+    makes take the slots after it when the live step made one there. The replay is left to the
+    caller (none done: the returned end is `head`) when the live step filled an edge row, which
+    must widen first. The EPMN winner's stored position (its two position columns) is read before
+    the replay, which may move it, for the frame's estimate.
+
+    Returns `frame`'s 16 values, the winner's two position columns, `replay`'s 13 values (from
+    `head` when none was done), the replay's end, the live inputs it takes, and the slots of
+    `new_slots` the live step used (0 or 1)."""
+    out = frame(f, px, py, scale, label, margin, x,
+                e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi,
+                e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow,
+                e_scratch, e_tarr, e_skip,
+                s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi,
+                s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow,
+                s_scratch, s_tarr, s_skip,
+                zero, mirror, e_bound, s_bound)
+    ew = out[0]
+    ex = e_state[ew, e_dim - 2]
+    ey = e_state[ew, e_dim - 1]
+    # the used ranges after the live step (a node made at the next unused slot extends them)
+    if out[4] and e_new >= e_n:
+        e_n = e_new + 1
+    if out[11] and s_new >= s_n:
+        s_n = s_new + 1
+    used0 = 1 if out[11] else 0
+    if out[6] or out[13]:
+        return out + (ex, ey) + (head, ew, out[7], e_n, s_n, used0, 0, 0, 0, 0, 0, 0, False) + (head, 0, used0)
+    end, fed = owed_end(ids, slots, first, head, budget, e_ids, e_alive, e_n)
+    r = replay(ids, slots, first, through, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots, used0,
+               ew, out[7], e_n, s_n,
+               e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel,
+               e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip,
+               s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel,
+               s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip,
+               zero, mirror, e_bound, s_bound)
+    return out + (ex, ey) + r + (end, fed, used0)

@@ -103,6 +103,9 @@ class Memory:
     # compiled engines: a live frame steps both layers in one call (`_kernels.frame`) where nothing
     # moves a place between the two steps; False steps them one by one (the tests compare the two)
     fuse_layers = True
+    # and the frame's share of the owed replay in the same call (`_kernels.frame_replay`); False
+    # feeds it after the frame in calls of its own (the tests and benchmarks/frame_parts.py compare)
+    fold_replay = True
 
     def __init__(self, params: MemoryParams | None = None, seed: int = 0):
         params = MemoryParams() if params is None else params
@@ -281,8 +284,15 @@ class Memory:
         closing = odometry and self.params.localizer.loop_closure
         # both layers in one compiled call where nothing moves a place between their steps
         fused = self.fuse_layers and not closing and ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
+        # this frame's share of the owed replay in the same call, where nothing the frame does
+        # before the replay would read the layers after it (forgetting removes places first)
+        owed = self._owed_head < self._owed_ids.size
+        fold = self.fold_replay and fused and owed and not self.params.forget.enabled
+        place_xy = None
         if fused:
-            res, sres, region, own = self._step_layers(f, pose, z)
+            quota = self._replay_quota(self.n_frames_ + 1) if fold else None
+            res, sres, region, own, place_xy, fed = self._step_layers(f, pose, z, fold, quota)
+            owed = owed and not fed
         else:  # f, z and the position are checked above
             res, region, own = ep.step_checked(ep.encode(f, pose[:2]), z), None, None
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
@@ -299,14 +309,14 @@ class Memory:
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok,
-                             region, own)
+                             region, own, place_xy)
         if self.params.forget.enabled or self.blocked_:
             # with the EPMN's label test (LayerParams.rho_label): the place this frame's label
             # contradicted, so that a new place was made instead, takes contradiction_misses misses
             test = ep.params.rho_label > 0 and res.inserted and z >= 0 and res.best != res.winner
             own = ep.label_of(res.best) if test else -1
             self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
-        if self._owed_head < self._owed_ids.size:
+        if owed and self._owed_head < self._owed_ids.size:  # (not fed by this frame's compiled call)
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
             self._queue_replay()
@@ -658,25 +668,50 @@ class Memory:
                 return math.atan2(d[1], d[0])
         return self.last_heading_
 
-    def _step_layers(self, f: np.ndarray, pose: np.ndarray, z: int):
+    def _step_layers(self, f: np.ndarray, pose: np.ndarray, z: int, fold: bool = False, quota: int | None = None):
         """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
-        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do). Returns
-        (EPMN StepResult, SMN StepResult, the SMN winner's label column, the EPMN winner's agreed
-        label column), the two columns as `_estimate` takes them."""
+        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do); with `fold`,
+        of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`quota`
+        inputs, None: all), as `_replay_some` would after the frame. Returns (EPMN StepResult, SMN
+        StepResult, the SMN winner's label column, the EPMN winner's agreed label column, the EPMN
+        winner's position before the replay or None, whether this frame's replay was fed); the two
+        columns as `_estimate` takes them."""
         ep, sm = self.episodic, self.semantic
         e_new, s_new = ep.new_slot(), sm.new_slot()
         e_prev, s_prev = ep.prev_winner_, sm.prev_winner_
-        out = _irkm._kernels.frame(
+        if not fold:
+            out = _irkm._kernels.frame(
+                f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
+                e_new, e_prev, ep.high_, *ep.kernel_args(), s_new, s_prev, sm.high_, *sm.kernel_args(),
+                ep._zero, ep._mirror, ep._bound, sm._bound)
+            return (ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14],
+                    out[15], None, False)
+        new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
+        saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
+        out = _irkm._kernels.frame_replay(
             f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
             e_new, e_prev, ep.high_, *ep.kernel_args(), s_new, s_prev, sm.high_, *sm.kernel_args(),
-            ep._zero, ep._mirror, ep._bound, sm._bound)
-        return ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14], out[15]
+            ep._zero, ep._mirror, ep._bound, sm._bound,
+            self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
+            -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion, new_slots)
+        res, sres = ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True)
+        xy = np.array([out[16], out[17]]) * ep.position_scale_m  # as EpisodicLayer.positions
+        end, used0 = out[31], out[33]
+        if end == self._owed_head:  # the live step filled an edge row: the replay follows the widening
+            return res, sres, out[14], out[15], xy, False
+        n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
+        i, e_prev, s_prev, _ = self._replayed(out[18:31], new_slots, used0)
+        if i < end:
+            self._replay_from(i, end, e_prev, s_prev, False, saved_e, saved_s, n_e0, n_s0)
+        self._owed_head = end
+        ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
+        return res, sres, out[14], out[15], xy, True
 
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool, region_col: int | None = None,
-                  own: int | None = None) -> Estimate:
-        """The frame's estimate; `region_col` and `own` (label columns, -1 for none) where the
-        compiled frame has already read them (`_step_layers`)."""
+                  own: int | None = None, place_xy: np.ndarray | None = None) -> Estimate:
+        """The frame's estimate; `region_col` and `own` (label columns, -1 for none) and the place's
+        position `place_xy` where the compiled frame has already read them (`_step_layers`)."""
         ep, sm = self.episodic, self.semantic
         region = self.labels_.name(sm.label_of(s) if region_col is None else region_col)
         # the place's own label where its frames agree on it; where they are split (a door line
@@ -691,7 +726,7 @@ class Memory:
             semantic_node=int(sm.ids_[s]),
             label=region if own < 0 else self.labels_.name(own),
             region_label=region,
-            position=ep.positions(e),  # a new array already
+            position=ep.positions(e) if place_xy is None else place_xy,  # a new array already
             activity=ea,
             semantic_activity=sa,
             inserted=inserted,
@@ -791,10 +826,11 @@ class Memory:
         self._owed_head = self._owed_ids.size  # nothing owed before these
         self._owe(ids, slots, [len(seq) for seq, _ in keep], [a for _, a in keep])
 
-    def _replay_quota(self) -> int | None:
+    def _replay_quota(self, frames: int | None = None) -> int | None:
         """Replay inputs for this frame: what is owed spread over the frames left in this mini-batch
-        (all of it on its last frame), capped at replay_budget when that is > 0."""
-        done = self.n_frames_ % self.params.batch_size  # frames of this mini-batch so far, this one included
+        (all of it on its last frame), capped at replay_budget when that is > 0. `frames`: the
+        frames learned once this one is counted (default: n_frames_, counted already)."""
+        done = (self.n_frames_ if frames is None else frames) % self.params.batch_size  # (this frame included)
         if done == 0:  # the mini-batch ends on this frame
             return None
         left = self.params.batch_size - done + 1
@@ -891,49 +927,67 @@ class Memory:
     def _feed_compiled(self, budget: int) -> int:
         """`_replay_some` in calls of `_kernels.replay` (budget < 0: all that is owed): one, unless an
         edge row fills (the edge arrays widen) or the slots reserved for new regions run out (more
-        are reserved); after each, the new regions' ids and the layers' counters. The kernel keeps
-        the live recurrence; the previous winners are put back here. Returns the inputs fed."""
+        are reserved). The kernel keeps the live recurrence; the previous winners are put back
+        here. Returns the inputs fed."""
         ep, sm = self.episodic, self.semantic
-        k = _irkm._kernels
-        ids, slots, first, through = self._owed_ids, self._owed_slots, self._owed_first, self._owed_through
         i = self._owed_head
-        end, fed = k.owed_end(ids, slots, first, i, budget, ep.ids_, ep.alive_, ep.high_)
+        end, fed = _irkm._kernels.owed_end(self._owed_ids, self._owed_slots, self._owed_first, i, budget, ep.ids_,
+                                           ep.alive_, ep.high_)
         e_live, s_live = ep.prev_winner_, sm.prev_winner_
-        e_prev, s_prev = e_live, s_live
-        n_e0, n_s0 = ep.high_, sm.high_
-        saved_e, saved_s = self._recurrence_buffers(n_e0, n_s0)
-        insert = self.params.replay_semantic_insertion
-        save = True
-        while True:
-            # the next slots new regions may take, in the order IRKM._new_node would take them (a
-            # few at a time: replay seldom adds a region, and reserved rows are memory kept)
-            if sm.free_:
-                free = sorted(sm.free_)[:REPLAY_SLOTS]
-                new_slots = np.array(free + list(range(sm.high_, sm.high_ + REPLAY_SLOTS - len(free))), dtype=np.int64)
-            else:  # (the common case: no region was removed)
-                new_slots = np.arange(sm.high_, sm.high_ + REPLAY_SLOTS, dtype=np.int64)
-            sm._ensure_capacity(int(new_slots[-1]) + 1)  # ascending: free slots lie below high_
-            (i, e_prev, s_prev, _, _, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full) = k.replay(
-                ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s0, ep.ids_, insert, new_slots, 0,
-                e_prev, s_prev, ep.high_, sm.high_, *ep.kernel_args(), *sm.kernel_args(), ep._zero, ep._mirror,
-                ep._bound, sm._bound)
-            save = False
-            ep.n_seen_ += e_learned
-            sm.n_seen_ += learned
-            ep._scan_counts[1] += e_rows
-            ep._scan_counts[3] += e_cover
-            sm._scan_counts[1] += s_rows
-            sm._scan_counts[3] += s_cover
-            for slot in new_slots[:used].tolist():
-                sm.adopt_new_slot(slot)
-            if full:
-                ep._ensure_degree(ep.nbr_.shape[1] + 1)
-                sm._ensure_degree(sm.nbr_.shape[1] + 1)
-            if i >= end:
-                break
+        saved_e, saved_s = self._recurrence_buffers(ep.high_, sm.high_)
+        self._replay_from(i, end, e_live, s_live, True, saved_e, saved_s, ep.high_, sm.high_)
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = e_live, s_live
         return fed
+
+    def _region_slots(self, n: int) -> np.ndarray:
+        """The next n slots new regions may take, in the order IRKM._new_node would take them (the
+        free ones, ascending, then the unused ones), with room for them."""
+        sm = self.semantic
+        if sm.free_:
+            free = sorted(sm.free_)[:n]
+            slots = np.array(free + list(range(sm.high_, sm.high_ + n - len(free))), dtype=np.int64)
+        else:  # (the common case: no region was removed)
+            slots = np.arange(sm.high_, sm.high_ + n, dtype=np.int64)
+        sm._ensure_capacity(int(slots[-1]) + 1)  # ascending: free slots lie below high_
+        return slots
+
+    def _replay_from(self, i: int, end: int, e_prev: int, s_prev: int, save: bool, saved_e: np.ndarray,
+                     saved_s: np.ndarray, n_e0: int, n_s0: int) -> None:
+        """Owed inputs i .. end-1 in calls of `_kernels.replay`, from the previous winners given
+        (`save`: this is the replay's first call, which keeps the live recurrence of the layers'
+        first n_e0 and n_s0 slots in `saved_e` and `saved_s`; the last call puts it back)."""
+        ep, sm = self.episodic, self.semantic
+        k = _irkm._kernels
+        insert = self.params.replay_semantic_insertion
+        while i < end:
+            # a few slots at a time: replay seldom adds a region, and reserved rows are memory kept
+            new_slots = self._region_slots(REPLAY_SLOTS)
+            out = k.replay(
+                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, i, end, save, saved_e, saved_s,
+                n_e0, n_s0, ep.ids_, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_, *ep.kernel_args(),
+                *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
+            save = False
+            i, e_prev, s_prev, _ = self._replayed(out, new_slots, 0)
+
+    def _replayed(self, out: tuple, new_slots: np.ndarray, used0: int) -> tuple[int, int, int, bool]:
+        """The Python side of one call of `_kernels.replay` (its 13 values `out`, from `new_slots[used0]`
+        on): the layers' counters, the new regions' ids, wider edge rows when one filled. Returns
+        (next input, EPMN previous winner, SMN previous winner, whether a row filled)."""
+        ep, sm = self.episodic, self.semantic
+        (i, e_prev, s_prev, _, _, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full) = out
+        ep.n_seen_ += e_learned
+        sm.n_seen_ += learned
+        ep._scan_counts[1] += e_rows
+        ep._scan_counts[3] += e_cover
+        sm._scan_counts[1] += s_rows
+        sm._scan_counts[3] += s_cover
+        for slot in new_slots[used0:used].tolist():
+            sm.adopt_new_slot(slot)
+        if full:
+            ep._ensure_degree(ep.nbr_.shape[1] + 1)
+            sm._ensure_degree(sm.nbr_.shape[1] + 1)
+        return i, e_prev, s_prev, full
 
     def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:
         """Room for n_e EPMN and n_s SMN values of K, where the compiled replay keeps the live
