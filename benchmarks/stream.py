@@ -4,9 +4,11 @@ Memory.observe, with the default replay, with replay all at once (topomem 0.1) a
 Run: python benchmarks/stream.py [--data ../shared/data] [--runs freiburg/seq1_cloudy1,...] [--json]
      [--schedules "default (spread),off"] [--repeat N]
   --schedules  only these (names as printed; the last one is the ratios' baseline)
-  --repeat N   run each schedule N times and keep the run of least CPU time (on a noisy machine
-               the minimum is the figure that repeats; two source trees are compared by running
-               this under each one's PYTHONPATH, alternately)
+  --repeat N   N rounds, each running every schedule in turn; per schedule the run of least CPU
+               time is kept (on a noisy machine the minimum is the figure that repeats), and
+               `cpu_vs_off_paired` is the median over the rounds of the CPU-time ratio to the
+               baseline run of the same round (two source trees are compared by running this
+               under each one's PYTHONPATH, alternately)
 Features are computed first (simulated camera, random-weight CNN, as `topomem map` does); only
 Memory.observe is timed, plus the replay still owed when the stream stops. On a shared machine the
 wall-clock mean carries other processes' preemptions; the CPU time of this process per frame
@@ -71,15 +73,19 @@ def main() -> None:
         raise SystemExit(f"unknown schedule(s) {unknown} (choose from {list(SCHEDULES)})" if unknown
                          else "--repeat must be at least 1")
     feats, poses, labels = load(Path(a.data), a.runs.split(","))
-    rows = []
-    for name in chosen:
-        kw, engine = SCHEDULES[name]
+    for engine in dict.fromkeys(SCHEDULES[name][1] for name in chosen):  # load the compiled kernels untimed
         os.environ["TOPOMEM_ENGINE"] = engine  # read when the layers are built, at the first frame
-        warm = Memory()  # load the compiled kernels outside the timed loop
+        warm = Memory()
         for f, p, z in zip(feats[:30], poses, labels):
             warm.observe(f, p[:2], label=z)
-        best = None
-        for _ in range(a.repeat):
+    # the schedules in turn, round after round, so that each round's ratios meet one moment of the
+    # machine's speed; per schedule the run of least CPU time is kept
+    best: dict = {}
+    cpus: dict = {name: [] for name in chosen}
+    for _ in range(a.repeat):
+        for name in chosen:
+            kw, engine = SCHEDULES[name]
+            os.environ["TOPOMEM_ENGINE"] = engine
             mem = Memory(MemoryParams(**kw))
             ts = np.empty(len(feats))
             cpu0 = time.process_time()
@@ -91,9 +97,12 @@ def main() -> None:
             mem.replay()
             flush = (time.perf_counter_ns() - t0) / 1e6
             cpu = (time.process_time() - cpu0) * 1e3 / len(feats)
-            if best is None or cpu < best[0]:
-                best = (cpu, ts, flush, mem)
-        cpu, ts, flush, mem = best
+            cpus[name].append(cpu)
+            if name not in best or cpu < best[name][0]:
+                best[name] = (cpu, ts, flush, mem)
+    rows = []
+    for name in chosen:
+        cpu, ts, flush, mem = best[name]
         ms = ts / 1e6
         ep, sm = mem.episodic, mem.semantic
         shares = {}  # share of the slots the compiled passes computed (the position bound skips the rest)
@@ -101,17 +110,19 @@ def main() -> None:
             share = layer.scan_rows_ / np.maximum(layer.scan_slots_, 1)
             shares[f"{layer_name}_computed_live"] = round(float(share[0]), 3) if layer._compiled else None
             shares[f"{layer_name}_computed_replay"] = round(float(share[1]), 3) if layer._compiled else None
+        paired = np.median(np.array(cpus[name]) / np.array(cpus[chosen[-1]]))
         rows.append({"schedule": name, "frames": len(feats), "places": ep.n_nodes,
                      "regions": sm.n_nodes, "cpu_ms": round(cpu, 3), "mean_ms": round(float(ms.mean()), 3),
                      "median_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3),
-                     "max_ms": round(float(ms.max()), 3), "flush_ms": round(flush, 2), **shares})
+                     "max_ms": round(float(ms.max()), 3), "flush_ms": round(flush, 2), **shares,
+                     "rounds": a.repeat, "cpu_vs_off_paired": round(float(paired), 2)})
     off, off_cpu = rows[-1]["mean_ms"], rows[-1]["cpu_ms"]
     for r in rows:
         r["mean_vs_off"] = round(r["mean_ms"] / off, 2)
         r["cpu_vs_off"] = round(r["cpu_ms"] / off_cpu, 2)
         print(json.dumps(r) if a.json else
               f"{r['schedule']:>24}: {r['frames']} frames, {r['places']} places, {r['regions']} regions; per frame "
-              f"CPU {r['cpu_ms']:.3f} ms ({r['cpu_vs_off']:.2f}x off), wall mean {r['mean_ms']:.3f} ms ({r['mean_vs_off']:.2f}x off), median {r['median_ms']:.3f}, "
+              f"CPU {r['cpu_ms']:.3f} ms ({r['cpu_vs_off']:.2f}x off; {r['cpu_vs_off_paired']:.2f}x paired by round), wall mean {r['mean_ms']:.3f} ms ({r['mean_vs_off']:.2f}x off), median {r['median_ms']:.3f}, "
               f"p99 {r['p99_ms']:.3f}, max {r['max_ms']:.1f}; final replay {r['flush_ms']:.1f} ms"
               + (f"; slots computed: EPMN {r['epmn_computed_live']:.0%} live, {r['epmn_computed_replay']:.0%} replayed"
                  if r["epmn_computed_live"] is not None else ""))
