@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import json
 import time
 from pathlib import Path
@@ -82,6 +83,11 @@ def main() -> None:
         rows = []
         for name, params in schedules.items():
             acc.clear()
+            # the last schedule's memories go first: the garbage collector's full passes walk every
+            # live object, and with them alive they landed in this schedule's parts (off's pruning
+            # read 18-21 us a frame instead of 4-5)
+            mem = again = None
+            gc.collect()
             t0 = time.process_time()
             mem = Memory(params)
             for f, p, z in zip(feats, poses, labels):
