@@ -241,3 +241,62 @@ def test_fast_frame_check_gives_what_the_full_checks_give(seed, scale, bad):
             assert (x.episodic_node, x.semantic_node, x.label, x.activity) == (y.episodic_node, y.semantic_node, y.label, y.activity)
     assert_same_map(fast, full)
     assert (bad in ("nan", "inf", "far")) == any(isinstance(x, str) for x in a)
+
+
+_FIRST_LOADS = r'''
+import sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+from topomem import Memory, MemoryParams, _edges, _kernels
+from topomem import memory as M
+
+if sys.argv[1] == "cold":  # the control: as if the kernels were warm already, so none is loaded early
+    M._warmed = True
+
+
+def loaded():
+    return {(m.__name__, n): len(d.signatures) for m in (_kernels, _edges) for n, d in vars(m).items()
+            if isinstance(d, CPUDispatcher)}
+
+
+rng = np.random.default_rng(1)
+feats = rng.normal(size=(300, 16))
+mem = Memory(MemoryParams(batch_size=5))
+mem.observe(feats[0], np.zeros(2), label="a")
+before = loaded()
+M.REPLAY_SLOTS = 1  # replay calls that run out of region slots and go on in calls of their own
+for i in range(1, 150):  # labels that change, so that replay adds regions
+    mem.observe(feats[i], np.array([0.2 * i, 0.0]), label="abc"[(i // 3) % 3])
+mem.localize(feats[5], np.array([1.0, 0.0]))
+for i in range(150, 220):
+    mem.observe(feats[i - 150], np.array([0.2 * (i - 150), 0.1]), heading=0.0, odometry=True,
+                label="abc"[(i // 3) % 3])
+ep = mem.episodic
+live = ep.live_slots()
+ep.move_places(live[:3], ep.positions(live[:3]) + 0.2)
+ep.remove(int(live[4]))
+for i in range(220, 300):
+    mem.observe(feats[i], np.array([0.2 * (i - 220), -0.1]), label="abc"[(i // 3) % 3])
+mem.replay()
+after = loaded()
+print(sorted(k for k in after if after[k] != before.get(k)))
+'''
+
+
+def test_no_compiled_kernel_is_first_loaded_after_the_first_frame():
+    """The first frame loads every kernel a run calls from Python (`memory.warm_kernels`), so that
+    none stalls a frame deep in a run on its first use: in a fresh process, a stream with replay
+    that outruns its reserved region slots, odometry frames, `localize`, moved and removed places
+    and a final replay loads nothing new after the first frame. The control (the warm-up skipped)
+    shows that the same stream does load kernels after its first frame."""
+    import subprocess
+    import sys
+
+    def late(mode):
+        out = subprocess.run([sys.executable, "-c", _FIRST_LOADS, mode], capture_output=True, text=True,
+                             timeout=900, check=True)
+        return out.stdout.strip().splitlines()[-1]
+
+    assert late("warm") == "[]"
+    cold = late("cold")
+    assert cold != "[]" and "frame_replay" in cold

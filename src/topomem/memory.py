@@ -93,6 +93,47 @@ def _correction_grid(step_m: float = 0.04, reach_m: float = 0.2, step_rad: float
 _CORRECTIONS = _correction_grid()  # the grid _match_old_hits scores, made once
 
 
+_warmed = False  # warm_kernels has run in this process
+
+
+def warm_kernels() -> None:
+    """Load every compiled kernel that a stream calls from Python, once per process, by running a
+    small throwaway memory through what a long run meets: frames through both layers in one call
+    and with their share of replay, odometry frames (the layers stepped one by one, the
+    localizer's appearance products, loop closure), `localize`, moved and removed places, a
+    replay to the end, and a replay that goes on after its first call. numba loads a kernel (from
+    its cache, or compiles it) on its first call; without this, a first use deep in a run (the
+    first replay whose regions outrun the slots reserved for them, at frame 4,365 of the Freiburg
+    seq1-3 stream) stalled that frame by 30-50 ms. `Memory` calls it when it builds compiled
+    layers, so the first frame pays for all of it. The user's memory is not touched."""
+    global _warmed, REPLAY_SLOTS
+    if _warmed:
+        return
+    _warmed = True
+    rng = np.random.default_rng(0)
+    reserved, REPLAY_SLOTS = REPLAY_SLOTS, 1  # so that a replay call runs out of region slots
+    try:
+        feats = rng.normal(size=(40, 8))
+        plain = Memory(MemoryParams(replay="off"))  # frames with no replay owed
+        for i in range(4):
+            plain.observe(feats[i], np.array([0.3 * i, 0.0]), label="a")
+        mem = Memory(MemoryParams(batch_size=2))
+        for i in range(24):  # labels that change often, so that replay adds regions
+            mem.observe(feats[i], np.array([0.3 * i, 0.0]), label="ab"[(i // 2) % 2])
+        mem.localize(feats[3], np.array([0.9, 0.0]))
+        for i in range(24, 40):  # odometry: the unfused step, appearance, loop closure
+            mem.observe(feats[i - 24], np.array([0.3 * (i - 24), 0.05]), heading=0.0, odometry=True,
+                        label="ab"[(i // 2) % 2])
+        ep = mem.episodic
+        live = ep.live_slots()
+        ep.move_places(live[:2], ep.positions(live[:2]) + 0.1)
+        ep.has_edge(int(live[0]), int(live[1]))
+        ep.remove(int(live[2]))
+        mem.replay()
+    finally:
+        REPLAY_SLOTS = reserved
+
+
 class Memory:
     """Lifelong topological memory of places (EPMN) and labelled regions (SMN).
 
@@ -235,6 +276,8 @@ class Memory:
         sem_ctx = {"all": sem_dim, "features": n_features, "none": 0}[p.semantic.context]
         self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx, low_dims=n_features)
         self.episodic.threads = self.semantic.threads = threads.resolve(p.threads)
+        if self.episodic._compiled:
+            warm_kernels()
 
     # ------------------------------------------------------------ frames
     def observe(self, features, position, heading=None, label=None, time=None, odometry: bool = False,
