@@ -224,14 +224,20 @@ def test_position_bound_is_bit_exact(seed, n, dim, labelled, step_m, scale, cont
     assert np.array_equal(plain[0].episodic.scan_rows_, plain[0].episodic.scan_slots_)
 
 
+# places moved (as loop closure does) or removed at some frames of a stream (`run_events`)
+EVENTS = st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move", "remove"]), st.floats(-3, 3)),
+                         max_size=4)
+
+
 @contextmanager
-def fused(on):
-    old = Memory.fuse_layers
-    Memory.fuse_layers = on
+def memory_flag(name, on):
+    """Set one of Memory's class-level switches (`fuse_layers`, `fold_replay`) within the block."""
+    old = getattr(Memory, name)
+    setattr(Memory, name, on)
     try:
         yield
     finally:
-        Memory.fuse_layers = old
+        setattr(Memory, name, old)
 
 
 @settings(max_examples=20, deadline=None)
@@ -241,8 +247,7 @@ def fused(on):
     labelled=st.sampled_from([0.0, 0.5, 1.0]),
     replay=st.sampled_from(["recent", "off"]),
     rho_label=st.sampled_from([0.0, 1.0]),
-    events=st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move", "remove"]),
-                                                          st.floats(-3, 3)), max_size=4),
+    events=EVENTS,
 )
 def test_a_frame_through_both_layers_in_one_call_is_the_two_steps(seed, n, labelled, replay, rho_label, events):
     """`_kernels.frame` (the live frame's EPMN and SMN steps in one call) against the layers stepped
@@ -251,23 +256,13 @@ def test_a_frame_through_both_layers_in_one_call_is_the_two_steps(seed, n, label
     params = MemoryParams(episodic=dataclasses.replace(MemoryParams().episodic, rho_label=rho_label), replay=replay,
                           batch_size=7)
     frames = wide_stream(seed, n, 12, labelled, 0.3)
-    with fused(False):
+    with memory_flag("fuse_layers", False):
         apart = run_events(frames, params, seed, events)
-    with fused(True):
+    with memory_flag("fuse_layers", True):
         joined = run_events(frames, params, seed, events)
     assert_identical(apart, joined)
     assert [e.region_label for e in apart[1]] == [e.region_label for e in joined[1]]
     joined[0].check_consistency()
-
-
-@contextmanager
-def folded(on):
-    old = Memory.fold_replay
-    Memory.fold_replay = on
-    try:
-        yield
-    finally:
-        Memory.fold_replay = old
 
 
 @settings(max_examples=20, deadline=None)
@@ -280,8 +275,7 @@ def folded(on):
     insertion=st.booleans(),
     budget=st.sampled_from([0, 2]),
     reserved=st.sampled_from([1, 16]),
-    events=st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move", "remove"]),
-                                                          st.floats(-3, 3)), max_size=4),
+    events=EVENTS,
 )
 def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, labelled, replay, layers, insertion,
                                                                    budget, reserved, events):
@@ -297,9 +291,9 @@ def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, label
     old = memory_module.REPLAY_SLOTS
     memory_module.REPLAY_SLOTS = reserved
     try:
-        with folded(False):
+        with memory_flag("fold_replay", False):
             apart = run_events(frames, params, seed, events)
-        with folded(True):
+        with memory_flag("fold_replay", True):
             joined = run_events(frames, params, seed, events)
     finally:
         memory_module.REPLAY_SLOTS = old
