@@ -103,8 +103,8 @@ def warm_kernels() -> None:
     localizer's appearance products, loop closure), `localize`, moved and removed places, a
     replay to the end, and a replay that goes on after its first call. numba loads a kernel (from
     its cache, or compiles it) on its first call; without this, a first use deep in a run (the
-    first replay whose regions outrun the slots reserved for them, at frame 4,365 of the Freiburg
-    seq1-3 stream) stalled that frame by 30-50 ms. `Memory` calls it when it builds compiled
+    first replay that goes on in a call of its own, after an edge row filled, at frame 4,365 of
+    the Freiburg seq1-3 stream) stalled that frame by 30-40 ms. `Memory` calls it when it builds compiled
     layers, so the first frame pays for all of it. The user's memory is not touched."""
     global _warmed, REPLAY_SLOTS
     if _warmed:
@@ -743,7 +743,7 @@ class Memory:
         if end == self._owed_head:  # the live step filled an edge row: the replay follows the widening
             return res, sres, out[14], out[15], xy, False
         n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
-        i, e_prev, s_prev, _ = self._replayed(out[18:31], new_slots, used0)
+        i, e_prev, s_prev = self._replayed(out[18:31], new_slots, used0)
         if i < end:
             self._replay_from(i, end, e_prev, s_prev, False, saved_e, saved_s, n_e0, n_s0)
         self._owed_head = end
@@ -1011,12 +1011,12 @@ class Memory:
                 n_e0, n_s0, ep.ids_, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_, *ep.kernel_args(),
                 *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
             save = False
-            i, e_prev, s_prev, _ = self._replayed(out, new_slots, 0)
+            i, e_prev, s_prev = self._replayed(out, new_slots, 0)
 
-    def _replayed(self, out: tuple, new_slots: np.ndarray, used0: int) -> tuple[int, int, int, bool]:
+    def _replayed(self, out: tuple, new_slots: np.ndarray, used0: int) -> tuple[int, int, int]:
         """The Python side of one call of `_kernels.replay` (its 13 values `out`, from `new_slots[used0]`
         on): the layers' counters, the new regions' ids, wider edge rows when one filled. Returns
-        (next input, EPMN previous winner, SMN previous winner, whether a row filled)."""
+        (next input, EPMN previous winner, SMN previous winner)."""
         ep, sm = self.episodic, self.semantic
         (i, e_prev, s_prev, _, _, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full) = out
         ep.n_seen_ += e_learned
@@ -1030,7 +1030,7 @@ class Memory:
         if full:
             ep._ensure_degree(ep.nbr_.shape[1] + 1)
             sm._ensure_degree(sm.nbr_.shape[1] + 1)
-        return i, e_prev, s_prev, full
+        return i, e_prev, s_prev
 
     def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:
         """Room for n_e EPMN and n_s SMN values of K, where the compiled replay keeps the live
