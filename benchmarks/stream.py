@@ -99,20 +99,23 @@ def main() -> None:
             cpu = (time.process_time() - cpu0) * 1e3 / len(feats)
             cpus[name].append(cpu)
             if name not in best or cpu < best[name][0]:
-                best[name] = (cpu, ts, flush, mem)
+                # what the row reports of the memory, not the memory: kept alive, the runs' memories
+                # would lengthen the garbage collector's full passes in the runs after them
+                shares = {"places": mem.episodic.n_nodes, "regions": mem.semantic.n_nodes}
+                for layer_name, layer in (("epmn", mem.episodic), ("smn", mem.semantic)):
+                    # share of the slots the compiled passes computed (the position bound skips the rest)
+                    share = layer.scan_rows_ / np.maximum(layer.scan_slots_, 1)
+                    shares[f"{layer_name}_computed_live"] = round(float(share[0]), 3) if layer._compiled else None
+                    shares[f"{layer_name}_computed_replay"] = round(float(share[1]), 3) if layer._compiled else None
+                best[name] = (cpu, ts, flush, shares)
+            mem = None
     rows = []
     for name in chosen:
-        cpu, ts, flush, mem = best[name]
+        cpu, ts, flush, shares = best[name]
         ms = ts / 1e6
-        ep, sm = mem.episodic, mem.semantic
-        shares = {}  # share of the slots the compiled passes computed (the position bound skips the rest)
-        for layer_name, layer in (("epmn", ep), ("smn", sm)):
-            share = layer.scan_rows_ / np.maximum(layer.scan_slots_, 1)
-            shares[f"{layer_name}_computed_live"] = round(float(share[0]), 3) if layer._compiled else None
-            shares[f"{layer_name}_computed_replay"] = round(float(share[1]), 3) if layer._compiled else None
         paired = np.median(np.array(cpus[name]) / np.array(cpus[chosen[-1]]))
-        rows.append({"schedule": name, "frames": len(feats), "places": ep.n_nodes,
-                     "regions": sm.n_nodes, "cpu_ms": round(cpu, 3), "mean_ms": round(float(ms.mean()), 3),
+        rows.append({"schedule": name, "frames": len(feats), "places": shares.pop("places"),
+                     "regions": shares.pop("regions"), "cpu_ms": round(cpu, 3), "mean_ms": round(float(ms.mean()), 3),
                      "median_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3),
                      "max_ms": round(float(ms.max()), 3), "flush_ms": round(flush, 2), **shares,
                      "rounds": a.repeat, "cpu_vs_off_paired": round(float(paired), 2)})
