@@ -566,3 +566,26 @@ def test_kept_kernel_arguments_follow_the_arrays_and_a_stale_one_is_caught():
     ep.kernel_ = ep.kernel_.copy()  # the planted bug: replaced without dropping the kept tuple
     with pytest.raises(AssertionError, match="stale"):
         ep.check_consistency()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30_000), k=st.integers(0, 40),
+       live_share=st.floats(0.05, 1.0), skew=st.integers(0, 3))
+def test_the_compiled_draw_is_numpys_choice_bit_for_bit(seed, n, k, live_share, skew):
+    """`_draw.Drawer.choice` (the replay's random starts) against `Generator.choice(live slots,
+    size=k, replace=False)` on a twin generator: the same slots in the same order, and the same
+    generator state after (the next draws agree), from any state (a half-used 32-bit word left
+    by earlier draws included) and on both of NumPy's branches (Floyd's, and the tail shuffle of
+    a population over 10,000 when k exceeds a fiftieth of it)."""
+    from topomem._draw import Drawer
+    alive = np.random.default_rng(seed ^ 0x5EED).random(n + 3) < live_share
+    pop = int(alive[:n].sum())
+    k = min(k, pop)
+    mine, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
+    for g in (mine, theirs):
+        g.integers(0, 7, size=skew)  # 0-3 32-bit draws before: an odd count leaves half a word
+    want = theirs.choice(np.flatnonzero(alive[:n]), size=k, replace=False)
+    got = Drawer().choice(mine, alive, n, k)
+    assert got.dtype == want.dtype and got.tolist() == want.tolist()
+    assert mine.integers(0, 2**40, size=3).tolist() == theirs.integers(0, 2**40, size=3).tolist()
+    assert mine.random() == theirs.random()

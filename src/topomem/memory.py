@@ -12,6 +12,7 @@ import numpy as np
 
 from .checks import MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
 from . import irkm as _irkm
+from ._draw import Drawer
 from . import threads
 from .episodic import EpisodicLayer
 from .geometry import beam_angles, compose, relative_pose, wrap_angle
@@ -158,6 +159,7 @@ class Memory:
         self.params = params
         self.seed = int(seed)
         self.rng_ = np.random.Generator(np.random.PCG64(self.seed))
+        self._drawer = Drawer()
         self.labels_ = LabelSet()
         self.episodic: EpisodicLayer | None = None
         self.semantic: SemanticLayer | None = None
@@ -787,12 +789,12 @@ class Memory:
         ep = self.episodic
         if ep is None or self.params.replay == "off":
             return [], []
-        live = ep.live_slots()
         if self.params.replay == "paper":
-            return [int(s) for s in live], []
+            return [int(s) for s in ep.live_slots()], []
         starts = list(dict.fromkeys(s for s in self.recent_ if ep.alive_[s]))
-        k = min(self.params.replay_random, live.size)
-        drawn = [int(s) for s in self.rng_.choice(live, size=k, replace=False)] if k else []
+        k = min(self.params.replay_random, ep.n_nodes)
+        # rng_.choice(live slots, size=k, replace=False), bit for bit, at a fraction of its cost
+        drawn = self._drawer.choice(self.rng_, ep.alive_, ep.high_, k).tolist() if k else []
         return starts, drawn
 
     def replay(self) -> int:
