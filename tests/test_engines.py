@@ -589,3 +589,27 @@ def test_the_compiled_draw_is_numpys_choice_bit_for_bit(seed, n, k, live_share, 
     assert got.dtype == want.dtype and got.tolist() == want.tolist()
     assert mine.integers(0, 2**40, size=3).tolist() == theirs.integers(0, 2**40, size=3).tolist()
     assert mine.random() == theirs.random()
+
+
+def test_a_copied_memory_learns_into_arrays_of_its_own():
+    """The compiled calls take each layer's arrays through one kept object (`IRKM.kernel_ref`).
+    A deep copy of a memory builds its own: learning on the copy leaves the original's map as it
+    was, and the copy learns what the original would have (the original, fed the same frames
+    after, ends with the same map)."""
+    import copy
+    frames = wide_stream(11, 240, 8, 1.0, 0.3)
+    with engine("numba32"):
+        mem = Memory()
+        stream = list(zip(*frames))
+        for f, p, z in stream[:120]:
+            mem.observe(f, p, label=z)
+        twin = copy.deepcopy(mem)
+        before = snapshot(mem)
+        for f, p, z in stream[120:]:
+            twin.observe(f, p, label=z)
+        after = snapshot(mem)
+        assert before.keys() == after.keys() and all(np.array_equal(before[k], after[k]) for k in before)
+        for f, p, z in stream[120:]:
+            mem.observe(f, p, label=z)
+    assert_same_map(mem, twin)
+    twin.check_consistency()

@@ -16,7 +16,8 @@ expansion never cancels large numbers in single precision.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from . import _edges
 from .irkm import BOX_GROUP
@@ -533,6 +534,57 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
     return winner, best, second, activity, inserted, rows, full
 
 
+# ----------------------------------------------------------------- a layer's arguments in one object
+# `learn_step` takes a layer's parameters and arrays as 25 arguments. numba unboxes every array
+# argument of a call from Python on its own (about 0.1 us each): a frame's call with both layers'
+# cost 7 us before any work. A `LayerRef` holds the same 25 (the same arrays, not copies), built
+# once per `IRKM.kernel_args` tuple, so that a call passes each layer as one argument.
+LAYER_FIELDS = ("pf", "dim", "nctx", "alpha", "low_cols", "hi_cols", "state", "low", "lown", "hi", "alive", "kernel",
+                "reg", "sqnorm", "labels", "pending", "nbr", "age", "deg", "box", "q", "qlow", "scratch", "tarr", "skip")
+
+
+@structref.register
+class LayerRefType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class LayerRef(structref.StructRefProxy):
+    """A layer's `IRKM.kernel_args` (in `LAYER_FIELDS` order) as one object of compiled code."""
+
+
+structref.define_proxy(LayerRef, LayerRefType, list(LAYER_FIELDS))
+
+
+@njit(cache=True)
+def layer_ref(pf, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, reg, sqnorm, labels,
+              pending, nbr, age, deg, box, q, qlow, scratch, tarr, skip):
+    """The `LayerRef` of these kernel arguments."""
+    return LayerRef(pf, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, reg, sqnorm, labels,
+                    pending, nbr, age, deg, box, q, qlow, scratch, tarr, skip)
+
+
+@njit(cache=True)
+def ref_data(L):
+    """The data addresses of the arrays `L` holds, in `LAYER_FIELDS` order (0 for dim and nctx):
+    what `IRKM.check_consistency` compares with the layer's own arrays."""
+    return np.array([L.pf.ctypes.data, 0, 0, L.alpha.ctypes.data, L.low_cols.ctypes.data, L.hi_cols.ctypes.data,
+                     L.state.ctypes.data, L.low.ctypes.data, L.lown.ctypes.data, L.hi.ctypes.data, L.alive.ctypes.data,
+                     L.kernel.ctypes.data, L.reg.ctypes.data, L.sqnorm.ctypes.data, L.labels.ctypes.data,
+                     L.pending.ctypes.data, L.nbr.ctypes.data, L.age.ctypes.data, L.deg.ctypes.data, L.box.ctypes.data,
+                     L.q.ctypes.data, L.qlow.ctypes.data, L.scratch.ctypes.data, L.tarr.ctypes.data,
+                     L.skip.ctypes.data], dtype=np.uint64)
+
+
+@njit(cache=True)
+def step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, L, zero, mirror, use_bound):
+    """`learn_step` on the layer that `L` (a `LayerRef`) holds."""
+    return learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, L.pf, L.dim, L.nctx, L.alpha,
+                      L.low_cols, L.hi_cols, L.state, L.low, L.lown, L.hi, L.alive, L.kernel, L.reg, L.sqnorm,
+                      L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip, zero,
+                      mirror, use_bound)
+
+
 @njit(cache=True)
 def _fresh(kernel, alive, n):
     """A fresh recurrent state's K: 1 on live slots, 0 elsewhere (IRKM.reset_context)."""
@@ -570,13 +622,9 @@ def owed_end(ids, slots, first, i, budget, e_ids, e_alive, e_n):
 
 @njit(cache=True)
 def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s0, e_ids, insert, new_slots, used,
-           e_prev, s_prev, e_n, s_n,
-           e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel,
-           e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip,
-           s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel,
-           s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip,
-           zero, mirror, e_bound, s_bound):
-    """Owed replay inputs i .. end-1 through both layers, as `Memory._feed` feeds them one by one.
+           e_prev, s_prev, e_n, s_n, E, S, zero, mirror, e_bound, s_bound):
+    """Owed replay inputs i .. end-1 through both layers (E and S: their `LayerRef`s), as
+    `Memory._feed` feeds them one by one.
     Input j is EPMN node `ids[j]`, queued at slot `slots[j]`; it is skipped where that slot no
     longer holds it (pruned since). Where `first[j]` a sequence starts (both contexts reset); each
     input is the node's weight, learned by the EPMN without insertion where `through[j]`, and its
@@ -593,6 +641,8 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
     Returns (next i, EPMN previous winner, SMN previous winner, EPMN slots in use, SMN slots in use,
     new regions so far, inputs learned by the SMN, by the EPMN, EPMN rows computed, EPMN slots
     covered, SMN rows, SMN slots, full)."""
+    e_kernel, e_alive, e_state, e_labels, e_dim = E.kernel, E.alive, E.state, E.labels, E.dim
+    s_kernel, s_alive = S.kernel, S.alive
     if save:
         for j in range(n_e0):
             saved_e[j] = e_kernel[j]
@@ -621,19 +671,15 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
         w = u
         f1 = False
         if through[i - 1]:
-            w, _, _, _, _, rows, f1 = learn_step(
-                e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha,
-                e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels,
-                e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip, zero, mirror, e_bound)
+            w, _, _, _, _, rows, f1 = step(e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n, E, zero,
+                                           mirror, e_bound)
             e_prev = w
             e_rows += rows
             e_cover += e_n
             e_learned += 1
         slot = new_slots[used]
-        r, _, _, _, ins, rows, f2 = learn_step(
-            e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha,
-            s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels,
-            s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip, zero, mirror, s_bound)
+        r, _, _, _, ins, rows, f2 = step(e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n, S, zero,
+                                         mirror, s_bound)
         s_rows += rows
         s_cover += s_n
         if ins:
@@ -652,15 +698,10 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
 
 
 @njit(cache=True)
-def frame(f, px, py, scale, label, margin, x,
-          e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi,
-          e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch,
-          e_tarr, e_skip,
-          s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi,
-          s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch,
-          s_tarr, s_skip,
-          zero, mirror, e_bound, s_bound):
-    """A live frame through both layers in one call, as `Memory.observe` steps them one after the
+def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror, e_bound,
+          s_bound):
+    """A live frame through both layers (E and S: their `LayerRef`s) in one call, as
+    `Memory.observe` steps them one after the
     other when nothing moves a place in between (recorded pose, or no loop closure): the EPMN input
     x = [f ; (px, py) / scale] (`EpisodicLayer.encode`, written into `x`), its step
     (`learn_step`, label, insertion and temporal test on), then the SMN's step on the EPMN winner's
@@ -674,29 +715,17 @@ def frame(f, px, py, scale, label, margin, x,
         x[k] = f[k]
     x[nf] = px / scale
     x[nf + 1] = py / scale
-    ew, eb, es, ea, ei, er, efull = learn_step(
-        x, label, True, True, True, False, e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols,
-        e_state, e_low, e_lown, e_hi, e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg,
-        e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip, zero, mirror, e_bound)
-    sw, sb, ss, sa, si, sr, sfull = learn_step(
-        e_state[ew, :e_dim], label, True, True, True, True, s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha,
-        s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending,
-        s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip, zero, mirror, s_bound)
-    region = label_of(s_labels, sw)
-    own = agreed_label(e_labels, ew, margin)
+    ew, eb, es, ea, ei, er, efull = step(x, label, True, True, True, False, e_new, e_prev, e_n, E, zero, mirror, e_bound)
+    sw, sb, ss, sa, si, sr, sfull = step(E.state[ew, :E.dim], label, True, True, True, True, s_new, s_prev, s_n, S, zero,
+                                         mirror, s_bound)
+    region = label_of(S.labels, sw)
+    own = agreed_label(E.labels, ew, margin)
     return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own
 
 
 @njit(cache=True)
-def frame_replay(f, px, py, scale, label, margin, x,
-                 e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi,
-                 e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow,
-                 e_scratch, e_tarr, e_skip,
-                 s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi,
-                 s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow,
-                 s_scratch, s_tarr, s_skip,
-                 zero, mirror, e_bound, s_bound,
-                 ids, slots, first, through, head, budget, saved_e, saved_s, e_ids, insert, new_slots):
+def frame_replay(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
+                 e_bound, s_bound, ids, slots, first, through, head, budget, saved_e, saved_s, e_ids, insert, new_slots):
     """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
     feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
     so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
@@ -708,17 +737,11 @@ def frame_replay(f, px, py, scale, label, margin, x,
     Returns `frame`'s 16 values, the winner's two position columns, `replay`'s 13 values (from
     `head` when none was done), the replay's end, the live inputs it takes, and the slots of
     `new_slots` the live step used (0 or 1)."""
-    out = frame(f, px, py, scale, label, margin, x,
-                e_new, e_prev, e_n, e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi,
-                e_alive, e_kernel, e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow,
-                e_scratch, e_tarr, e_skip,
-                s_new, s_prev, s_n, s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi,
-                s_alive, s_kernel, s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow,
-                s_scratch, s_tarr, s_skip,
-                zero, mirror, e_bound, s_bound)
+    out = frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror, e_bound,
+                s_bound)
     ew = out[0]
-    ex = e_state[ew, e_dim - 2]
-    ey = e_state[ew, e_dim - 1]
+    ex = E.state[ew, E.dim - 2]
+    ey = E.state[ew, E.dim - 1]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:
         e_n = e_new + 1
@@ -727,12 +750,7 @@ def frame_replay(f, px, py, scale, label, margin, x,
     used0 = 1 if out[11] else 0
     if out[6] or out[13]:
         return out + (ex, ey) + (head, ew, out[7], e_n, s_n, used0, 0, 0, 0, 0, 0, 0, False) + (head, 0, used0)
-    end, fed = owed_end(ids, slots, first, head, budget, e_ids, e_alive, e_n)
+    end, fed = owed_end(ids, slots, first, head, budget, e_ids, E.alive, e_n)
     r = replay(ids, slots, first, through, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots, used0,
-               ew, out[7], e_n, s_n,
-               e_pf, e_dim, e_nctx, e_alpha, e_low_cols, e_hi_cols, e_state, e_low, e_lown, e_hi, e_alive, e_kernel,
-               e_reg, e_sqnorm, e_labels, e_pending, e_nbr, e_age, e_deg, e_box, e_q, e_qlow, e_scratch, e_tarr, e_skip,
-               s_pf, s_dim, s_nctx, s_alpha, s_low_cols, s_hi_cols, s_state, s_low, s_lown, s_hi, s_alive, s_kernel,
-               s_reg, s_sqnorm, s_labels, s_pending, s_nbr, s_age, s_deg, s_box, s_q, s_qlow, s_scratch, s_tarr, s_skip,
-               zero, mirror, e_bound, s_bound)
+               ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
     return out + (ex, ey) + r + (end, fed, used0)

@@ -217,6 +217,7 @@ class IRKM:
         self._scan_counts = [0, 0, 0, 0]  # rows live, rows replayed, slots live, slots replayed
         self._pf, self._pf_for = None, None  # the compiled step's float parameters, and for which params
         self._args = None  # kernel_args, kept until an array is replaced (_ensure_capacity and the like)
+        self._ref, self._ref_for = None, None  # kernel_ref, and the kernel_args tuple it holds
 
     # ----------------------------------------------------------------- views
     @property
@@ -577,8 +578,8 @@ class IRKM:
         indexes (a new node's id, the free slots, the temporal count)."""
         new_slot = self.new_slot()
         prev = self.prev_winner_
-        out = _kernels.learn_step(x, label, learn, insert, temporal, self._semantic, new_slot, prev, self.high_,
-                                  *self.kernel_args(), self._zero, self._mirror, self._bound)
+        out = _kernels.step(x, label, learn, insert, temporal, self._semantic, new_slot, prev, self.high_,
+                            self.kernel_ref(), self._zero, self._mirror, self._bound)
         return self.stepped(prev, out, learn, temporal)
 
     def new_slot(self) -> int:
@@ -603,6 +604,20 @@ class IRKM:
                 or args[16] is not self.nbr_ or args[14] is not self.labels_):
             args = self._args = self._fresh_kernel_args()
         return args
+
+    def __getstate__(self):  # (copy, pickle) a copy builds its own kernel_ref: the compiled object holds these arrays
+        state = self.__dict__.copy()
+        state["_ref"] = state["_ref_for"] = None
+        return state
+
+    def kernel_ref(self):
+        """`kernel_args` as one `_kernels.LayerRef` (the same arrays), which the compiled calls from
+        Python take in their place: one argument to unbox instead of 25. Built again only when
+        `kernel_args` is."""
+        args = self.kernel_args()
+        if self._ref_for is not args:
+            self._ref, self._ref_for = _kernels.layer_ref(*args), args
+        return self._ref
 
     def _fresh_kernel_args(self) -> tuple:
         low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
@@ -831,6 +846,10 @@ class IRKM:
         if self._args is not None and self._args[0] is self._pf:
             kept = self._args
             assert all(a is b for a, b in zip(kept, self._fresh_kernel_args())), "kept kernel arguments are stale"
+            if self._ref_for is kept:  # the compiled object holds the same arrays
+                held = _kernels.ref_data(self._ref).tolist()
+                assert held == [a.ctypes.data if isinstance(a, np.ndarray) else 0 for a in kept], \
+                    "kept kernel object holds other arrays"
 
     def _check_boxes(self) -> None:
         """Every block's box holds its live slots' high columns, and every group's box the union

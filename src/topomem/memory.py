@@ -727,7 +727,7 @@ class Memory:
         if not fold:
             out = _irkm._kernels.frame(
                 f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
-                e_new, e_prev, ep.high_, *ep.kernel_args(), s_new, s_prev, sm.high_, *sm.kernel_args(),
+                e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
                 ep._zero, ep._mirror, ep._bound, sm._bound)
             return (ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14],
                     out[15], None, False)
@@ -735,7 +735,7 @@ class Memory:
         saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
         out = _irkm._kernels.frame_replay(
             f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
-            e_new, e_prev, ep.high_, *ep.kernel_args(), s_new, s_prev, sm.high_, *sm.kernel_args(),
+            e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
             ep._zero, ep._mirror, ep._bound, sm._bound,
             self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
             -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion, new_slots)
@@ -1010,8 +1010,8 @@ class Memory:
             new_slots = self._region_slots(REPLAY_SLOTS)
             out = k.replay(
                 self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, i, end, save, saved_e, saved_s,
-                n_e0, n_s0, ep.ids_, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_, *ep.kernel_args(),
-                *sm.kernel_args(), ep._zero, ep._mirror, ep._bound, sm._bound)
+                n_e0, n_s0, ep.ids_, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_, ep.kernel_ref(),
+                sm.kernel_ref(), ep._zero, ep._mirror, ep._bound, sm._bound)
             save = False
             i, e_prev, s_prev = self._replayed(out, new_slots, 0)
 
