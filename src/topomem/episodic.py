@@ -13,7 +13,7 @@ import numpy as np
 
 from . import irkm as _irkm
 from . import threads
-from .geometry import relative_pose
+from .geometry import relative_pose_values
 from .irkm import IRKM
 from .params import LayerParams
 
@@ -149,17 +149,17 @@ class EpisodicLayer(IRKM):
             return  # still at the same place: the anchor stays
         here = np.array([x, y, heading, time, self.odometer_m_])
         if prev >= 0 and prev != winner and self.anchor_ is not None:
-            a = self.anchor_
-            rel = relative_pose(a, (x, y, heading))
+            a = self.anchor_.tolist()  # (floats: the same IEEE operations as on the array's elements)
+            rx, ry, turn = relative_pose_values(a, (x, y, heading))
+            add = (1.0, time - a[3], self.odometer_m_ - a[4], rx, ry, math.sin(turn), math.cos(turn))
             key = (prev, winner)
             stats = self.links_.get(key)
-            if stats is None:
-                stats = np.zeros(len(LINK_FIELDS))
-                self.links_[key] = stats
+            if stats is None:  # zeros plus the first action (0.0 + v: a -0.0 becomes 0.0, as it would)
+                self.links_[key] = np.array([0.0 + v for v in add])
                 self.links_from_.setdefault(prev, set()).add(winner)
                 self.links_to_.setdefault(winner, set()).add(prev)
-            turn = rel[2]
-            stats += (1.0, time - a[3], here[4] - a[4], rel[0], rel[1], math.sin(turn), math.cos(turn))
+            else:
+                stats += add
             self.anchor_ = here
             return
         # the anchor is the frame that entered the current place: a link then holds the whole

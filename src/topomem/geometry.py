@@ -30,9 +30,14 @@ def beam_angles(n: int, fov_deg: float) -> np.ndarray:
 
 def relative_pose(a, b) -> np.ndarray:
     """The motion from pose a to pose b (x, y, heading) in a's frame: (dx, dy, dtheta)."""
+    return np.array(relative_pose_values(a, b))
+
+
+def relative_pose_values(a, b) -> tuple[float, float, float]:
+    """`relative_pose` as three floats (no array: a frame's procedural link takes them one by one)."""
     c, s = math.cos(a[2]), math.sin(a[2])
     ddx, ddy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(float(b[2] - a[2]))])
+    return c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(float(b[2] - a[2]))
 
 
 def compose(pose, rel) -> np.ndarray:

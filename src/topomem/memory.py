@@ -299,7 +299,10 @@ class Memory:
         f, p = self._check_frame(features, position, heading, time)
         if odometry and heading is None:
             raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
-        LabelSet.check(label)
+        # a label this memory knows was checked when it first came (and `check` costs 1 us a frame)
+        known = self.labels_.index(label) if type(label) is str else -1
+        if known < 0:
+            LabelSet.check(label)
         check_time_order(self.last_time_, time)
         scan = check_laser(laser)
         if odometry:
@@ -313,7 +316,7 @@ class Memory:
         ep, sm = self.episodic, self.semantic
         z = -1
         if label is not None:
-            z = self.labels_.add(label)
+            z = known if known >= 0 else self.labels_.add(label)
             ep.ensure_label_columns(z + 1)
             sm.ensure_label_columns(z + 1)
         t = self._frame_time(time)
