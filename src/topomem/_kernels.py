@@ -709,7 +709,8 @@ def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_pr
     agreed label (`agreed_label` with `margin`), which the estimate names. The caller keeps the
     Python-side indexes of both layers, as after each `learn_step`.
 
-    Returns the EPMN step's 7 values, the SMN step's 7, the region's label and the place's."""
+    Returns the EPMN step's 7 values, the SMN step's 7, the region's label and the place's, and
+    the EPMN winner's two stored position columns (for the estimate's position)."""
     nf = f.size
     for k in range(nf):
         x[k] = f[k]
@@ -720,7 +721,8 @@ def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_pr
                                          mirror, s_bound)
     region = label_of(S.labels, sw)
     own = agreed_label(E.labels, ew, margin)
-    return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own
+    state, dim = E.state, E.dim
+    return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own, state[ew, dim - 2], state[ew, dim - 1]
 
 
 @njit(cache=True)
@@ -734,14 +736,12 @@ def frame_replay(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_ne
     must widen first. The EPMN winner's stored position (its two position columns) is read before
     the replay, which may move it, for the frame's estimate.
 
-    Returns `frame`'s 16 values, the winner's two position columns, `replay`'s 13 values (from
-    `head` when none was done), the replay's end, the live inputs it takes, and the slots of
-    `new_slots` the live step used (0 or 1)."""
+    Returns `frame`'s 18 values (the winner's position columns last: read before the replay),
+    `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
+    takes, and the slots of `new_slots` the live step used (0 or 1)."""
     out = frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror, e_bound,
                 s_bound)
     ew = out[0]
-    ex = E.state[ew, E.dim - 2]
-    ey = E.state[ew, E.dim - 1]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:
         e_n = e_new + 1
@@ -749,8 +749,8 @@ def frame_replay(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_ne
         s_n = s_new + 1
     used0 = 1 if out[11] else 0
     if out[6] or out[13]:
-        return out + (ex, ey) + (head, ew, out[7], e_n, s_n, used0, 0, 0, 0, 0, 0, 0, False) + (head, 0, used0)
+        return out + (head, ew, out[7], e_n, s_n, used0, 0, 0, 0, 0, 0, 0, False) + (head, 0, used0)
     end, fed = owed_end(ids, slots, first, head, budget, e_ids, E.alive, e_n)
     r = replay(ids, slots, first, through, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots, used0,
                ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
-    return out + (ex, ey) + r + (end, fed, used0)
+    return out + r + (end, fed, used0)

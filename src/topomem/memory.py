@@ -710,10 +710,11 @@ class Memory:
         if heading is not None:
             return float(heading)
         # No compass: take the direction of motion, and keep the last one while standing still.
-        if self.last_position_ is not None:
-            d = p - self.last_position_
-            if math.hypot(d[0], d[1]) > 1e-3:
-                return math.atan2(d[1], d[0])
+        last = self.last_position_
+        if last is not None:
+            dx, dy = float(p[0]) - float(last[0]), float(p[1]) - float(last[1])  # (p - last, as floats)
+            if math.hypot(dx, dy) > 1e-3:
+                return math.atan2(dy, dx)
         return self.last_heading_
 
     def _step_layers(self, f: np.ndarray, pose: np.ndarray, z: int, fold: bool = False, quota: int | None = None):
@@ -732,8 +733,9 @@ class Memory:
                 f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
                 e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
                 ep._zero, ep._mirror, ep._bound, sm._bound)
+            xy = np.array([out[16], out[17]]) * ep.position_scale_m  # as EpisodicLayer.positions
             return (ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14],
-                    out[15], None, False)
+                    out[15], xy, False)
         new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
         saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
         out = _irkm._kernels.frame_replay(
