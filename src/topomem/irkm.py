@@ -614,9 +614,13 @@ class IRKM:
         """`kernel_args` as one `_kernels.LayerRef` (the same arrays), which the compiled calls from
         Python take in their place: one argument to unbox instead of 25. Built again only when
         `kernel_args` is."""
-        args = self.kernel_args()
-        if self._ref_for is not args:
-            self._ref, self._ref_for = _kernels.layer_ref(*args), args
+        a = self._ref_for
+        # (kernel_args' checks, inline: this runs twice a frame)
+        if (a is None or a is not self._args or self._pf_for is not self.params or a[0] is not self._pf
+                or a[6] is not self.state_ or a[16] is not self.nbr_ or a[14] is not self.labels_):
+            args = self.kernel_args()
+            if a is not args:
+                self._ref, self._ref_for = _kernels.layer_ref(*args), args
         return self._ref
 
     def _fresh_kernel_args(self) -> tuple:

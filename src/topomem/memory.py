@@ -225,12 +225,9 @@ class Memory:
 
     def _check_frame(self, features, position, heading, time):
         fast = self._fast_frame(features, position)
-        if fast is not None:
-            for name, v in (("heading", heading), ("time", time)):
-                if v is not None and (not isinstance(v, float) or not math.isfinite(v)):
-                    break
-            else:
-                return fast
+        if (fast is not None and (heading is None or (isinstance(heading, float) and math.isfinite(heading)))
+                and (time is None or (isinstance(time, float) and math.isfinite(time)))):
+            return fast
         f = real_array(features, "features", "a 1-D array of numbers")
         if f.ndim != 1 or f.size == 0:
             raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
