@@ -1029,8 +1029,9 @@ class Memory:
         ep._scan_counts[3] += e_cover
         sm._scan_counts[1] += s_rows
         sm._scan_counts[3] += s_cover
-        for slot in new_slots[used0:used].tolist():
-            sm.adopt_new_slot(slot)
+        if used > used0:  # (seldom: replay adds few regions)
+            for slot in new_slots[used0:used].tolist():
+                sm.adopt_new_slot(slot)
         if full:
             ep._ensure_degree(ep.nbr_.shape[1] + 1)
             sm._ensure_degree(sm.nbr_.shape[1] + 1)
