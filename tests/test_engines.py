@@ -613,3 +613,51 @@ def test_a_copied_memory_learns_into_arrays_of_its_own():
             mem.observe(f, p, label=z)
     assert_same_map(mem, twin)
     twin.check_consistency()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 9), nl=st.integers(1, 40), winner_first=st.booleans())
+def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, winner_first):
+    """`_kernels.adapt` on the float32-mirror layout writes four rows in one pass over the
+    columns (`_adapt4`, then `_adapt1`), so that their norm sums run side by side. Against Eq. 9
+    and 10 done row by row in Python floats, in `adapt`'s original order (the update of each
+    column, then the norm of the row and of its mirror, summed column by column): every state
+    value, norm, mirror entry, regularity and block box the same, bit for bit."""
+    from topomem import _kernels
+    from topomem.irkm import _empty_boxes
+    rng = np.random.default_rng(seed)
+    n, width = 24, nl + 2
+    state = rng.normal(size=(n, width)) * np.r_[np.ones(nl), [30.0, 30.0]]
+    alpha = np.r_[np.full(nl, 0.7), [0.3, 0.3]]
+    reg = rng.uniform(0.2, 1.0, n)
+    alive = rng.random(n) < 0.8
+    slots = rng.choice(np.flatnonzero(alive), size=min(rows, int(alive.sum())), replace=False).astype(np.int64)
+    q = rng.normal(size=width) * np.r_[np.ones(nl), [30.0, 30.0]]
+    low_cols, hi_cols = np.arange(nl, dtype=np.int64), np.arange(nl, width, dtype=np.int64)
+    low, lown, hi = state[:, :nl].astype(np.float32), np.zeros(n), state[:, nl:].copy()
+    sqnorm, box = np.zeros(n), _empty_boxes(n, 2)
+    _kernels.boxes(hi, alive, n, box)
+    gb, gn, factor, tb, tn, lam = 0.3, 0.01, 1.0 if winner_first else 0.5, 0.3, 0.1, 1.05
+    want = state.copy()
+    want_sq, want_lown, want_reg = sqnorm.copy(), lown.copy(), reg.copy()
+    for i, j in enumerate(slots.tolist()):  # adapt's loops as they were, in Python floats
+        r = float(reg[j])
+        rate = (gb if i == 0 else gn) * r * factor
+        s = 0.0
+        for k in range(width):
+            v = float(want[j, k]) + rate * (float(q[k]) - float(want[j, k]))
+            want[j, k] = v
+            s += float(alpha[k]) * v * v
+        want_sq[j] = s
+        s = 0.0
+        for k in range(nl):
+            s += float(alpha[k]) * float(want[j, k]) * float(want[j, k])
+        want_lown[j] = s
+        want_reg[j] = r + (tb if i == 0 else tn) * (lam * (1.0 - r) - 1.0)
+    _kernels.adapt(state, reg, slots, q, gb, gn, factor, tb, tn, lam, alpha, low_cols, hi_cols, sqnorm, True, low,
+                   lown, hi, alive, box)
+    want_box = _empty_boxes(n, 2)
+    _kernels.boxes(want[:, nl:].copy(), alive, n, want_box)
+    assert np.array_equal(state, want) and np.array_equal(sqnorm, want_sq) and np.array_equal(lown, want_lown)
+    assert np.array_equal(reg, want_reg) and np.array_equal(low, want[:, :nl].astype(np.float32))
+    assert np.array_equal(hi, want[:, nl:]) and np.array_equal(box, want_box)

@@ -373,24 +373,139 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
           sqnorm, mirror, low, lown, hi, alive, box):
     """Eq. 9 (w, c += rate * r * ([x ; C] - [w ; c])) and Eq. 10 habituation; slots[0] is the winner.
     Each row's cached norms are summed as it is written (`refresh`'s sums, in its order: the same
-    values); a block's box is recomputed with each of its rows, so the last one leaves it exact."""
+    values); a block's box is recomputed with each of its rows, so the last one leaves it exact.
+
+    With the float32 mirror of a prefix of low columns (the numba32 layout without context
+    columns), four rows are written in one pass over the columns (`_adapt4`; the rest one by one,
+    `_adapt1`), each row's two norms in that pass, and the boxes after. Each sum keeps its own
+    order, so every value is the one the row alone gives; the sums (chains of dependent adds) run
+    side by side instead of one after another."""
     width = state.shape[1]
-    one = np.empty(1, dtype=np.int64)
-    for i in range(slots.size):
+    m = slots.size
+    rates = np.empty(m)  # (each row's rate from its own regularity before its update: rows are distinct)
+    for i in range(m):
+        rates[i] = (gamma_b if i == 0 else gamma_n) * regularity[slots[i]] * factor
+    nl = low_cols.size
+    fused = mirror and nl > 0 and low_cols[nl - 1] == nl - 1 and hi_cols.size == width - nl
+    if fused:
+        i = 0
+        while i + 4 <= m:
+            _adapt4(state, slots[i], slots[i + 1], slots[i + 2], slots[i + 3], rates[i], rates[i + 1], rates[i + 2],
+                    rates[i + 3], q, alpha, nl, sqnorm, low, lown, hi)
+            i += 4
+        for i in range(i, m):  # the rest one by one, each row's two sums in one pass
+            _adapt1(state, slots[i], rates[i], q, alpha, nl, sqnorm, low, lown, hi)
+        for i in range(m):  # the boxes of the rows' blocks, from their final columns
+            box_block(hi, alive, slots[i] >> 2, slots[i], box)
+    else:
+        one = np.empty(1, dtype=np.int64)
+        for i in range(m):
+            j = slots[i]
+            rate = rates[i]
+            s = 0.0
+            for k in range(width):
+                v = state[j, k] + rate * (q[k] - state[j, k])
+                state[j, k] = v
+                s += alpha[k] * v * v
+            sqnorm[j] = s
+            if mirror:
+                one[0] = j
+                _mirror_rows(state, one, alpha, low_cols, hi_cols, low, lown, hi, alive, box)
+    for i in range(m):
         j = slots[i]
         r = regularity[j]
-        rate = (gamma_b if i == 0 else gamma_n) * r * factor
-        s = 0.0
-        for k in range(width):
-            v = state[j, k] + rate * (q[k] - state[j, k])
-            state[j, k] = v
-            s += alpha[k] * v * v
-        sqnorm[j] = s
         tau = tau_b if i == 0 else tau_n
         regularity[j] = r + tau * (lam * (1.0 - r) - 1.0)
-        if mirror:
-            one[0] = j
-            _mirror_rows(state, one, alpha, low_cols, hi_cols, low, lown, hi, alive, box)
+
+
+@njit(cache=True)
+def _adapt1(state, j, r, q, alpha, nl, sqnorm, low, lown, hi):
+    """`_adapt4` for one row: its norm and its mirror's norm summed in the same pass."""
+    s = 0.0
+    low_s = 0.0
+    for k in range(nl):
+        v = state[j, k] + r * (q[k] - state[j, k])
+        state[j, k] = v
+        low[j, k] = v
+        p = alpha[k] * v * v
+        s += p
+        low_s += p
+    for k in range(nl, state.shape[1]):
+        v = state[j, k] + r * (q[k] - state[j, k])
+        state[j, k] = v
+        hi[j, k - nl] = v
+        s += alpha[k] * v * v
+    sqnorm[j] = s
+    lown[j] = low_s
+
+
+@njit(cache=True)
+def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lown, hi):
+    """Eq. 9 on rows j0..j3 (rates r0..r3) in one pass over the columns: the low ones (a prefix
+    of nl) also into the float32 mirror and its norm, the rest into the compact high columns.
+    Every sum adds its terms in column order, as `adapt`'s and `_mirror_rows`' loops do."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    l0 = 0.0
+    l1 = 0.0
+    l2 = 0.0
+    l3 = 0.0
+    for k in range(nl):
+        a = alpha[k]
+        x = q[k]
+        v0 = state[j0, k] + r0 * (x - state[j0, k])
+        v1 = state[j1, k] + r1 * (x - state[j1, k])
+        v2 = state[j2, k] + r2 * (x - state[j2, k])
+        v3 = state[j3, k] + r3 * (x - state[j3, k])
+        state[j0, k] = v0
+        state[j1, k] = v1
+        state[j2, k] = v2
+        state[j3, k] = v3
+        low[j0, k] = v0
+        low[j1, k] = v1
+        low[j2, k] = v2
+        low[j3, k] = v3
+        p0 = a * v0 * v0
+        p1 = a * v1 * v1
+        p2 = a * v2 * v2
+        p3 = a * v3 * v3
+        s0 += p0
+        s1 += p1
+        s2 += p2
+        s3 += p3
+        l0 += p0
+        l1 += p1
+        l2 += p2
+        l3 += p3
+    for k in range(nl, state.shape[1]):
+        a = alpha[k]
+        x = q[k]
+        v0 = state[j0, k] + r0 * (x - state[j0, k])
+        v1 = state[j1, k] + r1 * (x - state[j1, k])
+        v2 = state[j2, k] + r2 * (x - state[j2, k])
+        v3 = state[j3, k] + r3 * (x - state[j3, k])
+        state[j0, k] = v0
+        state[j1, k] = v1
+        state[j2, k] = v2
+        state[j3, k] = v3
+        hi[j0, k - nl] = v0
+        hi[j1, k - nl] = v1
+        hi[j2, k - nl] = v2
+        hi[j3, k - nl] = v3
+        s0 += a * v0 * v0
+        s1 += a * v1 * v1
+        s2 += a * v2 * v2
+        s3 += a * v3 * v3
+    sqnorm[j0] = s0
+    sqnorm[j1] = s1
+    sqnorm[j2] = s2
+    sqnorm[j3] = s3
+    lown[j0] = l0
+    lown[j1] = l1
+    lown[j2] = l2
+    lown[j3] = l3
 
 
 @njit(cache=True)
