@@ -692,12 +692,19 @@ def ref_data(L):
 
 
 @njit(cache=True)
+def fields(L):
+    """A `LayerRef`'s 25 fields as a tuple, in `LAYER_FIELDS` order, for `learn_step(..., *fields, ...)`.
+    Read once per call from Python: every read of an array field counts a reference up and down
+    again (measured: 4.7 % of a default frame when each step read them)."""
+    return (L.pf, L.dim, L.nctx, L.alpha, L.low_cols, L.hi_cols, L.state, L.low, L.lown, L.hi, L.alive, L.kernel, L.reg,
+            L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip)
+
+
+@njit(cache=True)
 def step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, L, zero, mirror, use_bound):
     """`learn_step` on the layer that `L` (a `LayerRef`) holds."""
-    return learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, L.pf, L.dim, L.nctx, L.alpha,
-                      L.low_cols, L.hi_cols, L.state, L.low, L.lown, L.hi, L.alive, L.kernel, L.reg, L.sqnorm,
-                      L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip, zero,
-                      mirror, use_bound)
+    return learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, *fields(L), zero, mirror,
+                      use_bound)
 
 
 @njit(cache=True)
@@ -756,8 +763,9 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
     Returns (next i, EPMN previous winner, SMN previous winner, EPMN slots in use, SMN slots in use,
     new regions so far, inputs learned by the SMN, by the EPMN, EPMN rows computed, EPMN slots
     covered, SMN rows, SMN slots, full)."""
-    e_kernel, e_alive, e_state, e_labels, e_dim = E.kernel, E.alive, E.state, E.labels, E.dim
-    s_kernel, s_alive = S.kernel, S.alive
+    Ef, Sf = fields(E), fields(S)
+    e_kernel, e_alive, e_state, e_labels, e_dim = Ef[11], Ef[10], Ef[6], Ef[14], Ef[1]
+    s_kernel, s_alive = Sf[11], Sf[10]
     if save:
         for j in range(n_e0):
             saved_e[j] = e_kernel[j]
@@ -786,15 +794,15 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
         w = u
         f1 = False
         if through[i - 1]:
-            w, _, _, _, _, rows, f1 = step(e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n, E, zero,
-                                           mirror, e_bound)
+            w, _, _, _, _, rows, f1 = learn_step(e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n,
+                                                 *Ef, zero, mirror, e_bound)
             e_prev = w
             e_rows += rows
             e_cover += e_n
             e_learned += 1
         slot = new_slots[used]
-        r, _, _, _, ins, rows, f2 = step(e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n, S, zero,
-                                         mirror, s_bound)
+        r, _, _, _, ins, rows, f2 = learn_step(e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n,
+                                               *Sf, zero, mirror, s_bound)
         s_rows += rows
         s_cover += s_n
         if ins:
@@ -831,12 +839,14 @@ def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_pr
         x[k] = f[k]
     x[nf] = px / scale
     x[nf + 1] = py / scale
-    ew, eb, es, ea, ei, er, efull = step(x, label, True, True, True, False, e_new, e_prev, e_n, E, zero, mirror, e_bound)
-    sw, sb, ss, sa, si, sr, sfull = step(E.state[ew, :E.dim], label, True, True, True, True, s_new, s_prev, s_n, S, zero,
-                                         mirror, s_bound)
-    region = label_of(S.labels, sw)
-    own = agreed_label(E.labels, ew, margin)
-    state, dim = E.state, E.dim
+    Ef, Sf = fields(E), fields(S)
+    state, dim = Ef[6], Ef[1]
+    ew, eb, es, ea, ei, er, efull = learn_step(x, label, True, True, True, False, e_new, e_prev, e_n, *Ef, zero, mirror,
+                                               e_bound)
+    sw, sb, ss, sa, si, sr, sfull = learn_step(state[ew, :dim], label, True, True, True, True, s_new, s_prev, s_n, *Sf,
+                                               zero, mirror, s_bound)
+    region = label_of(Sf[14], sw)
+    own = agreed_label(Ef[14], ew, margin)
     return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own, state[ew, dim - 2], state[ew, dim - 1]
 
 
