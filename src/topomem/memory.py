@@ -176,6 +176,7 @@ class Memory:
         self._owed_through = np.zeros(0, dtype=np.bool_)
         self._owed_head = 0
         self._saved_k = (np.empty(0), np.empty(0))  # scratch of the compiled replay (_recurrence_buffers)
+        self._kept_slots = None  # _region_slots' last slots for new regions, while none is free
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -828,12 +829,10 @@ class Memory:
     def _owe(self, ids: np.ndarray, slots: np.ndarray, lengths: list[int], alone: list[bool]) -> None:
         """Append sequences (flat `ids` and `slots`, their `lengths`, and per sequence whether it
         feeds the SMN alone) to the replay owed."""
-        first: list[bool] = []
-        through: list[bool] = []
-        for n, a in zip(lengths, alone):
-            first += [True] + [False] * (n - 1)
-            through += [not a] * n
-        first_a, through_a = np.array(first, dtype=np.bool_), np.array(through, dtype=np.bool_)
+        n_seq = np.array(lengths, dtype=np.int64)  # (every sequence holds its start: lengths >= 1)
+        first_a = np.zeros(int(n_seq.sum()), dtype=np.bool_)
+        first_a[np.cumsum(n_seq) - n_seq] = True
+        through_a = np.repeat(~np.array(alone, dtype=np.bool_), n_seq)
         h = self._owed_head
         ids, slots = ids.astype(np.int64, copy=False), slots.astype(np.int64, copy=False)
         if h >= self._owed_ids.size:  # (the common case: nothing is still owed)
@@ -995,7 +994,10 @@ class Memory:
             free = sorted(sm.free_)[:n]
             slots = np.array(free + list(range(sm.high_, sm.high_ + n - len(free))), dtype=np.int64)
         else:  # (the common case: no region was removed)
-            slots = np.arange(sm.high_, sm.high_ + n, dtype=np.int64)
+            kept = self._kept_slots  # the last frame's, while no region was made (read-only to the kernels)
+            if kept is not None and kept[0] == sm.high_ and kept.size == n and kept[-1] < sm.state_.shape[0]:
+                return kept
+            slots = self._kept_slots = np.arange(sm.high_, sm.high_ + n, dtype=np.int64)
         sm._ensure_capacity(int(slots[-1]) + 1)  # ascending: free slots lie below high_
         return slots
 
