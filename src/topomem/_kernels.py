@@ -439,6 +439,20 @@ def _adapt1(state, j, r, q, alpha, nl, sqnorm, low, lown, hi):
     lown[j] = low_s
 
 
+@njit(cache=True, inline="always")
+def _eq9_4(state, j0, j1, j2, j3, r0, r1, r2, r3, x, k):
+    """Eq. 9 on column k of rows j0..j3 (rates r0..r3, input value x): the new values, written."""
+    v0 = state[j0, k] + r0 * (x - state[j0, k])
+    v1 = state[j1, k] + r1 * (x - state[j1, k])
+    v2 = state[j2, k] + r2 * (x - state[j2, k])
+    v3 = state[j3, k] + r3 * (x - state[j3, k])
+    state[j0, k] = v0
+    state[j1, k] = v1
+    state[j2, k] = v2
+    state[j3, k] = v3
+    return v0, v1, v2, v3
+
+
 @njit(cache=True)
 def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lown, hi):
     """Eq. 9 on rows j0..j3 (rates r0..r3) in one pass over the columns: the low ones (a prefix
@@ -455,14 +469,7 @@ def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lo
     for k in range(nl):
         a = alpha[k]
         x = q[k]
-        v0 = state[j0, k] + r0 * (x - state[j0, k])
-        v1 = state[j1, k] + r1 * (x - state[j1, k])
-        v2 = state[j2, k] + r2 * (x - state[j2, k])
-        v3 = state[j3, k] + r3 * (x - state[j3, k])
-        state[j0, k] = v0
-        state[j1, k] = v1
-        state[j2, k] = v2
-        state[j3, k] = v3
+        v0, v1, v2, v3 = _eq9_4(state, j0, j1, j2, j3, r0, r1, r2, r3, x, k)
         low[j0, k] = v0
         low[j1, k] = v1
         low[j2, k] = v2
@@ -482,14 +489,7 @@ def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lo
     for k in range(nl, state.shape[1]):
         a = alpha[k]
         x = q[k]
-        v0 = state[j0, k] + r0 * (x - state[j0, k])
-        v1 = state[j1, k] + r1 * (x - state[j1, k])
-        v2 = state[j2, k] + r2 * (x - state[j2, k])
-        v3 = state[j3, k] + r3 * (x - state[j3, k])
-        state[j0, k] = v0
-        state[j1, k] = v1
-        state[j2, k] = v2
-        state[j3, k] = v3
+        v0, v1, v2, v3 = _eq9_4(state, j0, j1, j2, j3, r0, r1, r2, r3, x, k)
         hi[j0, k - nl] = v0
         hi[j1, k - nl] = v1
         hi[j2, k - nl] = v2
