@@ -247,7 +247,7 @@ _FIRST_LOADS = r'''
 import sys
 import numpy as np
 from numba.core.registry import CPUDispatcher
-from topomem import Memory, MemoryParams, _edges, _kernels
+from topomem import Memory, MemoryParams, _draw, _edges, _kernels
 from topomem import memory as M
 
 if sys.argv[1] == "cold":  # the control: as if the kernels were warm already, so none is loaded early
@@ -255,7 +255,7 @@ if sys.argv[1] == "cold":  # the control: as if the kernels were warm already, s
 
 
 def loaded():
-    return {(m.__name__, n): len(d.signatures) for m in (_kernels, _edges) for n, d in vars(m).items()
+    return {(m.__name__, n): len(d.signatures) for m in (_kernels, _edges, _draw) for n, d in vars(m).items()
             if isinstance(d, CPUDispatcher)}
 
 
