@@ -680,22 +680,11 @@ def layer_ref(pf, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, ali
 
 
 @njit(cache=True)
-def ref_data(L):
-    """The data addresses of the arrays `L` holds, in `LAYER_FIELDS` order (0 for dim and nctx):
-    what `IRKM.check_consistency` compares with the layer's own arrays."""
-    return np.array([L.pf.ctypes.data, 0, 0, L.alpha.ctypes.data, L.low_cols.ctypes.data, L.hi_cols.ctypes.data,
-                     L.state.ctypes.data, L.low.ctypes.data, L.lown.ctypes.data, L.hi.ctypes.data, L.alive.ctypes.data,
-                     L.kernel.ctypes.data, L.reg.ctypes.data, L.sqnorm.ctypes.data, L.labels.ctypes.data,
-                     L.pending.ctypes.data, L.nbr.ctypes.data, L.age.ctypes.data, L.deg.ctypes.data, L.box.ctypes.data,
-                     L.q.ctypes.data, L.qlow.ctypes.data, L.scratch.ctypes.data, L.tarr.ctypes.data,
-                     L.skip.ctypes.data], dtype=np.uint64)
-
-
-@njit(cache=True)
 def fields(L):
     """A `LayerRef`'s 25 fields as a tuple, in `LAYER_FIELDS` order, for `learn_step(..., *fields, ...)`.
-    Read once per call from Python: every read of an array field counts a reference up and down
-    again (measured: 4.7 % of a default frame when each step read them)."""
+    The kernels read it once per call: every read of an array field counts a reference up and down
+    again (measured: 4.7 % of a default frame when each step read them). From Python, the arrays
+    come back as the layer's own objects (`IRKM.check_consistency` compares them)."""
     return (L.pf, L.dim, L.nctx, L.alpha, L.low_cols, L.hi_cols, L.state, L.low, L.lown, L.hi, L.alive, L.kernel, L.reg,
             L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip)
 

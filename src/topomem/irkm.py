@@ -598,12 +598,17 @@ class IRKM:
         kept: every method that replaces one of these arrays drops it (`check_consistency` checks
         that the kept one holds the layer's arrays)."""
         args = self._args
-        # (and one array of each group that is replaced together: the per-slot arrays, the edge
-        # arrays, the label counts, so that a replacement that forgot to drop it is seen here)
-        if (args is None or args[0] is not self._step_params() or args[6] is not self.state_
-                or args[16] is not self.nbr_ or args[14] is not self.labels_):
+        if self._stale(args):
             args = self._args = self._fresh_kernel_args()
         return args
+
+    def _stale(self, args) -> bool:
+        """Whether a kept `kernel_args` tuple no longer holds the layer's parameters and arrays:
+        none kept, other params, or one array of each group that is replaced together replaced
+        (the per-slot arrays, the edge arrays, the label counts), so that a replacement that forgot
+        to drop the tuple is seen here."""
+        return (args is None or self._pf_for is not self.params or args[0] is not self._pf
+                or args[6] is not self.state_ or args[16] is not self.nbr_ or args[14] is not self.labels_)
 
     def __getstate__(self):  # (copy, pickle) a copy builds its own kernel_ref: the compiled object holds these arrays
         state = self.__dict__.copy()
@@ -615,9 +620,7 @@ class IRKM:
         Python take in their place: one argument to unbox instead of 25. Built again only when
         `kernel_args` is."""
         a = self._ref_for
-        # (kernel_args' checks, inline: this runs twice a frame)
-        if (a is None or a is not self._args or self._pf_for is not self.params or a[0] is not self._pf
-                or a[6] is not self.state_ or a[16] is not self.nbr_ or a[14] is not self.labels_):
+        if a is not self._args or self._stale(a):
             args = self.kernel_args()
             if a is not args:
                 self._ref, self._ref_for = _kernels.layer_ref(*args), args
@@ -850,9 +853,9 @@ class IRKM:
         if self._args is not None and self._args[0] is self._pf:
             kept = self._args
             assert all(a is b for a, b in zip(kept, self._fresh_kernel_args())), "kept kernel arguments are stale"
-            if self._ref_for is kept:  # the compiled object holds the same arrays
-                held = _kernels.ref_data(self._ref).tolist()
-                assert held == [a.ctypes.data if isinstance(a, np.ndarray) else 0 for a in kept], \
+            if self._ref_for is kept:  # the compiled object holds the same arrays (boxed back: the same objects)
+                held = _kernels.fields(self._ref)
+                assert all(a is b for a, b in zip(held, kept) if isinstance(b, np.ndarray)), \
                     "kept kernel object holds other arrays"
 
     def _check_boxes(self) -> None:
