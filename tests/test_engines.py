@@ -619,7 +619,8 @@ def test_a_copied_memory_learns_into_arrays_of_its_own():
 @given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 9), nl=st.integers(1, 40), winner_first=st.booleans())
 def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, winner_first):
     """`_kernels.adapt` on the float32-mirror layout writes four rows in one pass over the
-    columns (`_adapt4`, then `_adapt1`), so that their norm sums run side by side. Against Eq. 9
+    columns (`_adapt4`, then the last one to three rows in one more pass: `_adapt3`, `_adapt2`,
+    `_adapt1`), so that their norm sums run side by side. Against Eq. 9
     and 10 done row by row in Python floats, in `adapt`'s original order (the update of each
     column, then the norm of the row and of its mirror, summed column by column): every state
     value, norm, mirror entry, regularity and block box the same, bit for bit."""

@@ -122,6 +122,26 @@ def _block_bound(box, b, q, hi_cols, alpha, c_in):
 
 
 @njit(cache=True)
+def _rows_bound(hi, alive, b, n, q, hi_cols, alpha, c_in):
+    """A lower bound on T_j over the live nodes of block b from their own high columns: the least
+    over its rows of the high-column term of `_energy` (the low-column distance and the recursion
+    term are >= 0), inf for a block with no node. At least `_block_bound`, and much more where the
+    block's four nodes lie far apart (a layer's slots are reused in any order: the SMN's are)."""
+    s_min = np.inf
+    for j in range(4 * b, min(4 * b + 4, n)):
+        if not alive[j]:
+            continue
+        s = 0.0
+        for i in range(hi_cols.size):
+            k = hi_cols[i]
+            e = hi[j, i] - q[k]
+            s += alpha[k] * e * e
+        if s < s_min:
+            s_min = s
+    return s_min * c_in
+
+
+@njit(cache=True)
 def _rank(j, t, best, second, t_best, t_second):
     """Row j of energy t into the best two so far (strict <: the lowest slot on ties)."""
     if t < t_best:
@@ -258,6 +278,8 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             continue
         for b in range(b0, b1):
             lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
+            if lb < zero_t:  # the box does not settle it: the rows' own positions may
+                lb = _rows_bound(hi, alive, b, n, q, hi_cols, alpha, c_in)
             skip[b] = lb >= zero_t
             if skip[b]:
                 if lb < min_skip:
@@ -280,15 +302,13 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         rows += _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t,
                         alive, tarr, skip, gskip, box, nb, best, second, t_best, t_second)
         best, second, t_best, t_second = _select(n, alive, tarr, skip)
-    for g in range(ng):
+    for g in range(ng):  # (slices: a third of the time of the same stores one by one)
         if gskip[g]:
-            for j in range(4 * GROUP * g, min(4 * GROUP * (g + 1), n)):
-                kernel[j] = 0.0
+            kernel[4 * GROUP * g:min(4 * GROUP * (g + 1), n)] = 0.0
             continue
         for b in range(g * GROUP, min(g * GROUP + GROUP, nb)):
             if skip[b]:
-                for j in range(4 * b, min(4 * b + 4, n)):
-                    kernel[j] = 0.0
+                kernel[4 * b:min(4 * b + 4, n)] = 0.0
     if best >= 0:
         kernel[best] = np.exp(-t_best)
     return best, second, t_best, rows
@@ -376,10 +396,11 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
     values); a block's box is recomputed with each of its rows, so the last one leaves it exact.
 
     With the float32 mirror of a prefix of low columns (the numba32 layout without context
-    columns), four rows are written in one pass over the columns (`_adapt4`; the rest one by one,
-    `_adapt1`), each row's two norms in that pass, and the boxes after. Each sum keeps its own
-    order, so every value is the one the row alone gives; the sums (chains of dependent adds) run
-    side by side instead of one after another."""
+    columns), four rows are written in one pass over the columns (`_adapt4`; the last one to three
+    in one more pass, `_adapt3`, `_adapt2`, `_adapt1`), each row's two norms in that pass, and the
+    boxes after. Each sum keeps its own order, so every value is the one the row alone gives; the
+    sums (chains of dependent adds) run side by side instead of one after another, and a pass
+    takes about the time of one chain whether it writes one row or four."""
     width = state.shape[1]
     m = slots.size
     rates = np.empty(m)  # (each row's rate from its own regularity before its update: rows are distinct)
@@ -393,7 +414,12 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
             _adapt4(state, slots[i], slots[i + 1], slots[i + 2], slots[i + 3], rates[i], rates[i + 1], rates[i + 2],
                     rates[i + 3], q, alpha, nl, sqnorm, low, lown, hi)
             i += 4
-        for i in range(i, m):  # the rest one by one, each row's two sums in one pass
+        if m - i == 3:  # the rest side by side too: a pass costs its sums' chain, however few rows
+            _adapt3(state, slots[i], slots[i + 1], slots[i + 2], rates[i], rates[i + 1], rates[i + 2], q, alpha, nl,
+                    sqnorm, low, lown, hi)
+        elif m - i == 2:
+            _adapt2(state, slots[i], slots[i + 1], rates[i], rates[i + 1], q, alpha, nl, sqnorm, low, lown, hi)
+        elif m - i == 1:
             _adapt1(state, slots[i], rates[i], q, alpha, nl, sqnorm, low, lown, hi)
         for i in range(m):  # the boxes of the rows' blocks, from their final columns
             box_block(hi, alive, slots[i] >> 2, slots[i], box)
@@ -422,21 +448,18 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
 def _adapt1(state, j, r, q, alpha, nl, sqnorm, low, lown, hi):
     """`_adapt4` for one row: its norm and its mirror's norm summed in the same pass."""
     s = 0.0
-    low_s = 0.0
     for k in range(nl):
         v = state[j, k] + r * (q[k] - state[j, k])
         state[j, k] = v
         low[j, k] = v
-        p = alpha[k] * v * v
-        s += p
-        low_s += p
+        s += alpha[k] * v * v
+    lown[j] = s  # (the mirror's terms are the row's first nl, in the same order)
     for k in range(nl, state.shape[1]):
         v = state[j, k] + r * (q[k] - state[j, k])
         state[j, k] = v
         hi[j, k - nl] = v
         s += alpha[k] * v * v
     sqnorm[j] = s
-    lown[j] = low_s
 
 
 @njit(cache=True, inline="always")
@@ -462,10 +485,6 @@ def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lo
     s1 = 0.0
     s2 = 0.0
     s3 = 0.0
-    l0 = 0.0
-    l1 = 0.0
-    l2 = 0.0
-    l3 = 0.0
     for k in range(nl):
         a = alpha[k]
         x = q[k]
@@ -474,18 +493,15 @@ def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lo
         low[j1, k] = v1
         low[j2, k] = v2
         low[j3, k] = v3
-        p0 = a * v0 * v0
-        p1 = a * v1 * v1
-        p2 = a * v2 * v2
-        p3 = a * v3 * v3
-        s0 += p0
-        s1 += p1
-        s2 += p2
-        s3 += p3
-        l0 += p0
-        l1 += p1
-        l2 += p2
-        l3 += p3
+        s0 += a * v0 * v0
+        s1 += a * v1 * v1
+        s2 += a * v2 * v2
+        s3 += a * v3 * v3
+    # the mirror's norm: the same terms in the same order, so the row's sum so far
+    l0 = s0
+    l1 = s1
+    l2 = s2
+    l3 = s3
     for k in range(nl, state.shape[1]):
         a = alpha[k]
         x = q[k]
@@ -506,6 +522,83 @@ def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lo
     lown[j1] = l1
     lown[j2] = l2
     lown[j3] = l3
+
+
+@njit(cache=True)
+def _adapt3(state, j0, j1, j2, r0, r1, r2, q, alpha, nl, sqnorm, low, lown, hi):
+    """`_adapt4` on three rows."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for k in range(nl):
+        a = alpha[k]
+        x = q[k]
+        v0 = state[j0, k] + r0 * (x - state[j0, k])
+        v1 = state[j1, k] + r1 * (x - state[j1, k])
+        v2 = state[j2, k] + r2 * (x - state[j2, k])
+        state[j0, k] = v0
+        state[j1, k] = v1
+        state[j2, k] = v2
+        low[j0, k] = v0
+        low[j1, k] = v1
+        low[j2, k] = v2
+        s0 += a * v0 * v0
+        s1 += a * v1 * v1
+        s2 += a * v2 * v2
+    lown[j0] = s0
+    lown[j1] = s1
+    lown[j2] = s2
+    for k in range(nl, state.shape[1]):
+        a = alpha[k]
+        x = q[k]
+        v0 = state[j0, k] + r0 * (x - state[j0, k])
+        v1 = state[j1, k] + r1 * (x - state[j1, k])
+        v2 = state[j2, k] + r2 * (x - state[j2, k])
+        state[j0, k] = v0
+        state[j1, k] = v1
+        state[j2, k] = v2
+        hi[j0, k - nl] = v0
+        hi[j1, k - nl] = v1
+        hi[j2, k - nl] = v2
+        s0 += a * v0 * v0
+        s1 += a * v1 * v1
+        s2 += a * v2 * v2
+    sqnorm[j0] = s0
+    sqnorm[j1] = s1
+    sqnorm[j2] = s2
+
+
+@njit(cache=True)
+def _adapt2(state, j0, j1, r0, r1, q, alpha, nl, sqnorm, low, lown, hi):
+    """`_adapt4` on two rows."""
+    s0 = 0.0
+    s1 = 0.0
+    for k in range(nl):
+        a = alpha[k]
+        x = q[k]
+        v0 = state[j0, k] + r0 * (x - state[j0, k])
+        v1 = state[j1, k] + r1 * (x - state[j1, k])
+        state[j0, k] = v0
+        state[j1, k] = v1
+        low[j0, k] = v0
+        low[j1, k] = v1
+        s0 += a * v0 * v0
+        s1 += a * v1 * v1
+    lown[j0] = s0
+    lown[j1] = s1
+    for k in range(nl, state.shape[1]):
+        a = alpha[k]
+        x = q[k]
+        v0 = state[j0, k] + r0 * (x - state[j0, k])
+        v1 = state[j1, k] + r1 * (x - state[j1, k])
+        state[j0, k] = v0
+        state[j1, k] = v1
+        hi[j0, k - nl] = v0
+        hi[j1, k - nl] = v1
+        s0 += a * v0 * v0
+        s1 += a * v1 * v1
+    sqnorm[j0] = s0
+    sqnorm[j1] = s1
 
 
 @njit(cache=True)
