@@ -122,26 +122,6 @@ def _block_bound(box, b, q, hi_cols, alpha, c_in):
 
 
 @njit(cache=True)
-def _rows_bound(hi, alive, b, n, q, hi_cols, alpha, c_in):
-    """A lower bound on T_j over the live nodes of block b from their own high columns: the least
-    over its rows of the high-column term of `_energy` (the low-column distance and the recursion
-    term are >= 0), inf for a block with no node. At least `_block_bound`, and much more where the
-    block's four nodes lie far apart (a layer's slots are reused in any order: the SMN's are)."""
-    s_min = np.inf
-    for j in range(4 * b, min(4 * b + 4, n)):
-        if not alive[j]:
-            continue
-        s = 0.0
-        for i in range(hi_cols.size):
-            k = hi_cols[i]
-            e = hi[j, i] - q[k]
-            s += alpha[k] * e * e
-        if s < s_min:
-            s_min = s
-    return s_min * c_in
-
-
-@njit(cache=True)
 def _rank(j, t, best, second, t_best, t_second):
     """Row j of energy t into the best two so far (strict <: the lowest slot on ties)."""
     if t < t_best:
@@ -278,8 +258,6 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             continue
         for b in range(b0, b1):
             lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
-            if lb < zero_t:  # the box does not settle it: the rows' own positions may
-                lb = _rows_bound(hi, alive, b, n, q, hi_cols, alpha, c_in)
             skip[b] = lb >= zero_t
             if skip[b]:
                 if lb < min_skip:
