@@ -303,6 +303,39 @@ def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, label
     joined[0].check_consistency()
 
 
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    n=st.integers(30, 160),
+    labelled=st.sampled_from([0.0, 0.5, 1.0]),
+    layers=st.sampled_from(["semantic", "both"]),
+    depth=st.integers(0, 3),
+    drawn=st.sampled_from([0, 3, 10]),
+    drawn_depth=st.sampled_from([-1, 0, 2]),
+    budget=st.sampled_from([0, -1, 2]),
+    events=EVENTS,
+)
+def test_the_compiled_replay_queue_is_the_python_queue(seed, n, labelled, layers, depth, drawn, drawn_depth, budget,
+                                                       events):
+    """`_kernels.queue_owed` (a mini-batch's replay queued in one compiled call, from the kept
+    successors by slot) against `_queue_replay`'s Python code (`_replay_starts`,
+    `replay_sequences`, `_owe`): the same sequences owed, so the same map, with places moved and
+    removed between frames (removal takes successors away). `check_consistency` holds the
+    successors by slot to the kept ones."""
+    params = MemoryParams(replay_random_layers=layers, replay_depth=depth, replay_random=drawn,
+                          replay_random_depth=drawn_depth, replay_budget=budget, batch_size=7)
+    frames = wide_stream(seed, n, 12, labelled, 0.3)
+    with memory_flag("queue_compiled", False):
+        python = run_events(frames, params, seed, events)
+    with memory_flag("queue_compiled", True):
+        compiled = run_events(frames, params, seed, events)
+    assert_identical(python, compiled)
+    assert python[0].pending_ == compiled[0].pending_
+    assert python[0].pending_semantic_ == compiled[0].pending_semantic_
+    assert python[0].semantic.n_seen_ == compiled[0].semantic.n_seen_
+    compiled[0].check_consistency()
+
+
 def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
     """On a long corridor most places lie beyond the bound and are not computed; a frame far from
     every place (a jump of 100 m) makes the pass compute them all, and decides as without it."""

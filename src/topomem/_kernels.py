@@ -881,6 +881,64 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
 
 
 @njit(cache=True)
+def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone, old_ids, old_slots, old_first,
+               old_through, head):
+    """`Memory._queue_replay` on the recent schedule, in one call: the sequences a mini-batch owes,
+    after the owed inputs from `head` on. The starts are the batch's winners (`recent`: the live
+    ones, each once, in the order of their first win), then the drawn starts `drawn`; each start
+    is followed by up to `depth` (drawn: `drawn_depth`) kept successors (`succ`: Eq. 13's argmax
+    by slot, -1 for none), as `EpisodicLayer.replay_sequences` walks them. A drawn sequence feeds
+    the SMN alone where `drawn_alone`. Returns the owed (ids, slots, first, through) and the
+    inputs queued (0: the owed arrays are left as they were)."""
+    nr = recent.size
+    starts = np.empty(nr + drawn.size, dtype=np.int64)
+    ns = 0
+    for i in range(nr):
+        u = recent[i]
+        if not alive[u]:
+            continue
+        seen = False
+        for j in range(ns):
+            if starts[j] == u:
+                seen = True
+                break
+        if not seen:
+            starts[ns] = u
+            ns += 1
+    n_recent = ns
+    for i in range(drawn.size):
+        starts[ns] = drawn[i]
+        ns += 1
+    keep = max(old_ids.size - head, 0)
+    cap = keep + ns * (max(depth, drawn_depth) + 1)
+    o_ids = np.empty(cap, dtype=np.int64)
+    o_slots = np.empty(cap, dtype=np.int64)
+    o_first = np.zeros(cap, dtype=np.bool_)
+    o_through = np.empty(cap, dtype=np.bool_)
+    for j in range(keep):
+        o_ids[j] = old_ids[head + j]
+        o_slots[j] = old_slots[head + j]
+        o_first[j] = old_first[head + j]
+        o_through[j] = old_through[head + j]
+    m = keep
+    for i in range(ns):
+        u = starts[i]
+        d = depth if i < n_recent else drawn_depth
+        through = i < n_recent or not drawn_alone
+        o_first[m] = True
+        for step in range(d + 1):
+            if step > 0:
+                u = succ[u]
+                if u < 0:
+                    break
+            o_slots[m] = u
+            o_ids[m] = ids[u]
+            o_through[m] = through
+            m += 1
+    return o_ids[:m].copy(), o_slots[:m].copy(), o_first[:m].copy(), o_through[:m].copy(), m - keep
+
+
+@njit(cache=True)
 def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror, e_bound,
           s_bound):
     """A live frame through both layers (E and S: their `LayerRef`s) in one call, as

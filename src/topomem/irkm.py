@@ -182,6 +182,8 @@ class IRKM:
         self.next_: dict[int, dict[int, float]] = {}  # temporal counts P[m, n], by row
         self.prev_of_: dict[int, set[int]] = {}  # column index of P, for removal
         self.succ_: dict[int, int] = {}  # Eq. 13's argmax of each non-empty row of P, kept as P changes
+        # the same successors by slot (-1: an empty row), for the compiled replay queue
+        self.succ_slots_ = np.full(cap, -1, dtype=np.int64)
         self.id_to_slot_: dict[int, int] = {}
         self.free_: list[int] = []  # heap of reusable slots
         self.high_ = 0  # slots [0, high_) have ever been used
@@ -326,6 +328,7 @@ class IRKM:
         self.nbr_ = grow(self.nbr_, -1)
         self.age_ = grow(self.age_, 0)
         self.deg_ = grow(self.deg_, 0)
+        self.succ_slots_ = grow(self.succ_slots_, -1)
         self._scratch = np.zeros(new)
         box = _empty_boxes(new, self._hi_cols.size)
         blocks, groups = cap // 4, box_rows(cap) - cap // 4
@@ -734,6 +737,7 @@ class IRKM:
         s = self.succ_.get(prev, -1)
         if s < 0 or s == cur or v > row[s] or (v == row[s] and cur < s):
             self.succ_[prev] = cur
+            self.succ_slots_[prev] = cur
 
     def take_transitions(self, old: int, new: int, skip=()) -> None:
         """Move the temporal counts of slot `old` to slot `new` (m -> old becomes m -> new, old -> n
@@ -748,7 +752,7 @@ class IRKM:
                 row = self.next_.setdefault(new, {})
                 row[n] = row.get(n, 0.0) + c
                 self.prev_of_.setdefault(n, set()).add(new)
-        self.succ_.pop(old, None)
+        self._set_successor(old, -1)
         for m in self.prev_of_.pop(old, set()):
             c = self.next_[m].pop(old)
             touched.add(m)
@@ -758,14 +762,19 @@ class IRKM:
             elif not self.next_[m]:
                 del self.next_[m]
         for m in touched:
-            if m in self.next_:
-                self.succ_[m] = self._argmax_row(m)
-            else:
-                self.succ_.pop(m, None)
+            self._set_successor(m, self._argmax_row(m))
 
     def successor(self, slot: int) -> int:
         """Eq. 13: argmax_n P[slot, n] (the lowest slot on ties), or -1 for an empty row."""
         return self.succ_.get(slot, -1)
+
+    def _set_successor(self, slot: int, s: int) -> None:
+        """Slot's kept successor (Eq. 13) is s (-1: its row of P is empty), in both forms."""
+        if s < 0:
+            self.succ_.pop(slot, None)
+        else:
+            self.succ_[slot] = s
+        self.succ_slots_[slot] = s
 
     def _argmax_row(self, slot: int) -> int:
         """Eq. 13 from the row itself (where a count was taken away)."""
@@ -797,14 +806,14 @@ class IRKM:
             self.disconnect(slot, n)
         for n in self.next_.pop(slot, {}):
             self.prev_of_[n].discard(slot)
-        self.succ_.pop(slot, None)
+        self._set_successor(slot, -1)
         for m in self.prev_of_.pop(slot, set()):
             self.next_[m].pop(slot, None)
             if not self.next_[m]:
                 del self.next_[m]
-                del self.succ_[m]
+                self._set_successor(m, -1)
             elif self.succ_[m] == slot:
-                self.succ_[m] = self._argmax_row(m)
+                self._set_successor(m, self._argmax_row(m))
         node_id = int(self.ids_[slot])
         del self.id_to_slot_[node_id]
         self.ids_[slot] = -1
@@ -840,6 +849,9 @@ class IRKM:
                 assert b in live and b != a, f"dangling or self edge {a}-{b}"
                 assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
         assert self.succ_ == {m: self._argmax_row(m) for m in self.next_}, "kept successors differ from P's argmax"
+        by_slot = np.full(self.state_.shape[0], -1, dtype=np.int64)
+        by_slot[list(self.succ_)] = list(self.succ_.values())
+        assert np.array_equal(self.succ_slots_, by_slot), "successors by slot differ from the kept successors"
         for m, row in self.next_.items():
             assert m in live, f"temporal row of dead slot {m}"
             for n in row:
@@ -950,6 +962,9 @@ class IRKM:
             self.next_.setdefault(int(m), {})[int(n_)] = c
             self.prev_of_.setdefault(int(n_), set()).add(int(m))
         self.succ_ = {m: self._argmax_row(m) for m in self.next_}
+        self.succ_slots_ = np.full(self.state_.shape[0], -1, dtype=np.int64)
+        for m, s_ in self.succ_.items():
+            self.succ_slots_[m] = s_
         self.free_ = [int(s) for s in arrays["free"]]
         heapq.heapify(self.free_)
         self.next_id_ = int(meta["next_id"])

@@ -24,6 +24,8 @@ from .posegraph import PlaceGraph
 from .scanmatch import scan_odometry
 from .semantic import SemanticLayer
 
+_NO_SLOTS = np.zeros(0, dtype=np.int64)
+
 
 def _finite_xy(x, y) -> tuple[float, float]:
     for name, v in (("x", x), ("y", y)):
@@ -148,6 +150,9 @@ class Memory:
     # and the frame's share of the owed replay in the same call (`_kernels.frame_replay`); False
     # feeds it after the frame in calls of its own (the tests and benchmarks/frame_parts.py compare)
     fold_replay = True
+    # and the recent schedule's replay queued at the end of a mini-batch in one compiled call
+    # (`_kernels.queue_owed`); False queues it in Python (`_replay_starts`, `replay_sequences`, `_owe`)
+    queue_compiled = True
 
     def __init__(self, params: MemoryParams | None = None, seed: int = 0):
         params = MemoryParams() if params is None else params
@@ -810,8 +815,26 @@ class Memory:
         return self._replay_some(None)
 
     def _queue_replay(self) -> None:
-        """Owe the replay of the mini-batch that just ended: its sequences join `pending_`."""
+        """Owe the replay of the mini-batch that just ended: its sequences join `pending_`. The
+        recent schedule on the compiled engines queues them in one compiled call
+        (`_kernels.queue_owed`, with `queue_compiled`); the code below is its reference."""
         ep, p = self.episodic, self.params
+        if self.queue_compiled and p.replay == "recent" and ep is not None and ep._compiled:
+            k = min(p.replay_random, ep.n_nodes)
+            drawn = self._drawer.choice(self.rng_, ep.alive_, ep.high_, k) if k else _NO_SLOTS
+            recent = np.array(self.recent_, dtype=np.int64)
+            self.recent_ = []
+            if ep.n_nodes < 2:
+                return
+            out = _irkm._kernels.queue_owed(
+                recent, ep.alive_, ep.succ_slots_, ep.ids_, p.replay_depth, drawn.astype(np.int64, copy=False),
+                p.replay_depth if p.replay_random_depth < 0 else p.replay_random_depth,
+                p.replay_random_layers == "semantic", self._owed_ids, self._owed_slots, self._owed_first,
+                self._owed_through, self._owed_head)
+            if out[4]:
+                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through = out[:4]
+                self._owed_head = 0
+            return
         recent, drawn = self._replay_starts()
         self.recent_ = []
         if ep.n_nodes < 2:  # one place: nothing to consolidate, and no region to add
