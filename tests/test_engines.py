@@ -229,6 +229,10 @@ EVENTS = st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move",
                          max_size=4)
 
 
+# a stream of `wide_stream` (seed, frames, share labelled) for the tests that compare two ways
+STREAM = dict(seed=st.integers(0, 2**16), n=st.integers(30, 160), labelled=st.sampled_from([0.0, 0.5, 1.0]))
+
+
 @contextmanager
 def memory_flag(name, on):
     """Set one of Memory's class-level switches (`fuse_layers`, `fold_replay`) within the block."""
@@ -242,9 +246,7 @@ def memory_flag(name, on):
 
 @settings(max_examples=20, deadline=None)
 @given(
-    seed=st.integers(0, 2**16),
-    n=st.integers(30, 160),
-    labelled=st.sampled_from([0.0, 0.5, 1.0]),
+    **STREAM,
     replay=st.sampled_from(["recent", "off"]),
     rho_label=st.sampled_from([0.0, 1.0]),
     events=EVENTS,
@@ -267,9 +269,7 @@ def test_a_frame_through_both_layers_in_one_call_is_the_two_steps(seed, n, label
 
 @settings(max_examples=20, deadline=None)
 @given(
-    seed=st.integers(0, 2**16),
-    n=st.integers(30, 160),
-    labelled=st.sampled_from([0.0, 0.5, 1.0]),
+    **STREAM,
     replay=st.sampled_from(["recent", "paper"]),
     layers=st.sampled_from(["semantic", "both"]),
     insertion=st.booleans(),
@@ -305,9 +305,7 @@ def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, label
 
 @settings(max_examples=20, deadline=None)
 @given(
-    seed=st.integers(0, 2**16),
-    n=st.integers(30, 160),
-    labelled=st.sampled_from([0.0, 0.5, 1.0]),
+    **STREAM,
     layers=st.sampled_from(["semantic", "both"]),
     depth=st.integers(0, 3),
     drawn=st.sampled_from([0, 3, 10]),

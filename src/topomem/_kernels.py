@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 from numba.experimental import structref
+from numba.extending import intrinsic
 
 from . import _edges
 from .irkm import BOX_GROUP
@@ -760,10 +761,42 @@ def fields(L):
             L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip)
 
 
+@intrinsic
+def _borrow(typingctx, arr):
+    """The same array with no reference count of its own (a null meminfo): what a kernel hands
+    its callees of a layer's arrays while the LayerRef that holds them is its argument. numba
+    counts a reference up and down (an atomic add each) wherever an array is passed or kept; on a
+    null meminfo that is a test and a return."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        src = context.make_array(aryty)(context, builder, value=args[0])
+        dst = context.make_array(aryty)(context, builder)
+        for name in ("nitems", "itemsize", "data", "shape", "strides"):
+            setattr(dst, name, getattr(src, name))
+        dst.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+        dst.parent = context.get_constant_null(types.pyobject)
+        return dst._getvalue()
+
+    return arr(arr), codegen
+
+
+@njit(cache=True)
+def borrowed(L):
+    """`fields(L)` with every array borrowed (`_borrow`), for the kernels' own calls: valid while
+    L is held, and never handed back to Python."""
+    return (_borrow(L.pf), L.dim, L.nctx, _borrow(L.alpha), _borrow(L.low_cols), _borrow(L.hi_cols), _borrow(L.state),
+            _borrow(L.low), _borrow(L.lown), _borrow(L.hi), _borrow(L.alive), _borrow(L.kernel), _borrow(L.reg),
+            _borrow(L.sqnorm), _borrow(L.labels), _borrow(L.pending), _borrow(L.nbr), _borrow(L.age), _borrow(L.deg),
+            _borrow(L.box), _borrow(L.q), _borrow(L.qlow), _borrow(L.scratch), _borrow(L.tarr), _borrow(L.skip))
+
+
 @njit(cache=True)
 def step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, L, zero, mirror, use_bound):
     """`learn_step` on the layer that `L` (a `LayerRef`) holds."""
-    return learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, *fields(L), zero, mirror,
+    return learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, *borrowed(L), zero, mirror,
                       use_bound)
 
 
@@ -823,7 +856,7 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
     Returns (next i, EPMN previous winner, SMN previous winner, EPMN slots in use, SMN slots in use,
     new regions so far, inputs learned by the SMN, by the EPMN, EPMN rows computed, EPMN slots
     covered, SMN rows, SMN slots, full)."""
-    Ef, Sf = fields(E), fields(S)
+    Ef, Sf = borrowed(E), borrowed(S)
     e_kernel, e_alive, e_state, e_labels, e_dim = Ef[11], Ef[10], Ef[6], Ef[14], Ef[1]
     s_kernel, s_alive = Sf[11], Sf[10]
     if save:
@@ -957,7 +990,7 @@ def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_pr
         x[k] = f[k]
     x[nf] = px / scale
     x[nf + 1] = py / scale
-    Ef, Sf = fields(E), fields(S)
+    Ef, Sf = borrowed(E), borrowed(S)
     state, dim = Ef[6], Ef[1]
     ew, eb, es, ea, ei, er, efull = learn_step(x, label, True, True, True, False, e_new, e_prev, e_n, *Ef, zero, mirror,
                                                e_bound)
