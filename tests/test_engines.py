@@ -235,13 +235,23 @@ STREAM = dict(seed=st.integers(0, 2**16), n=st.integers(30, 160), labelled=st.sa
 
 @contextmanager
 def memory_flag(name, on):
-    """Set one of Memory's class-level switches (`fuse_layers`, `fold_replay`) within the block."""
+    """Set one of Memory's class-level switches (`fuse_layers`, `fold_replay`, `queue_compiled`)
+    within the block."""
     old = getattr(Memory, name)
     setattr(Memory, name, on)
     try:
         yield
     finally:
         setattr(Memory, name, old)
+
+
+def both_ways(name, frames, params, seed, events):
+    """`run_events` with Memory's switch `name` off, then on."""
+    with memory_flag(name, False):
+        off = run_events(frames, params, seed, events)
+    with memory_flag(name, True):
+        on = run_events(frames, params, seed, events)
+    return off, on
 
 
 @settings(max_examples=20, deadline=None)
@@ -258,10 +268,7 @@ def test_a_frame_through_both_layers_in_one_call_is_the_two_steps(seed, n, label
     params = MemoryParams(episodic=dataclasses.replace(MemoryParams().episodic, rho_label=rho_label), replay=replay,
                           batch_size=7)
     frames = wide_stream(seed, n, 12, labelled, 0.3)
-    with memory_flag("fuse_layers", False):
-        apart = run_events(frames, params, seed, events)
-    with memory_flag("fuse_layers", True):
-        joined = run_events(frames, params, seed, events)
+    apart, joined = both_ways("fuse_layers", frames, params, seed, events)
     assert_identical(apart, joined)
     assert [e.region_label for e in apart[1]] == [e.region_label for e in joined[1]]
     joined[0].check_consistency()
@@ -291,10 +298,7 @@ def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, label
     old = memory_module.REPLAY_SLOTS
     memory_module.REPLAY_SLOTS = reserved
     try:
-        with memory_flag("fold_replay", False):
-            apart = run_events(frames, params, seed, events)
-        with memory_flag("fold_replay", True):
-            joined = run_events(frames, params, seed, events)
+        apart, joined = both_ways("fold_replay", frames, params, seed, events)
     finally:
         memory_module.REPLAY_SLOTS = old
     assert_identical(apart, joined)
@@ -323,10 +327,7 @@ def test_the_compiled_replay_queue_is_the_python_queue(seed, n, labelled, layers
     params = MemoryParams(replay_random_layers=layers, replay_depth=depth, replay_random=drawn,
                           replay_random_depth=drawn_depth, replay_budget=budget, batch_size=7)
     frames = wide_stream(seed, n, 12, labelled, 0.3)
-    with memory_flag("queue_compiled", False):
-        python = run_events(frames, params, seed, events)
-    with memory_flag("queue_compiled", True):
-        compiled = run_events(frames, params, seed, events)
+    python, compiled = both_ways("queue_compiled", frames, params, seed, events)
     assert_identical(python, compiled)
     assert python[0].pending_ == compiled[0].pending_
     assert python[0].pending_semantic_ == compiled[0].pending_semantic_
@@ -650,8 +651,8 @@ def test_a_copied_memory_learns_into_arrays_of_its_own():
 @given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 9), nl=st.integers(1, 40), winner_first=st.booleans())
 def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, winner_first):
     """`_kernels.adapt` on the float32-mirror layout writes four rows in one pass over the
-    columns (`_adapt4`, then the last one to three rows in one more pass: `_adapt3`, `_adapt2`,
-    `_adapt1`), so that their norm sums run side by side. Against Eq. 9
+    columns (`_adapt4`, the last two or three rows in one more pass padded with rate-0 copies, a last
+    one alone in `_adapt1`), so that their norm sums run side by side. Against Eq. 9
     and 10 done row by row in Python floats, in `adapt`'s original order (the update of each
     column, then the norm of the row and of its mirror, summed column by column): every state
     value, norm, mirror entry, regularity and block box the same, bit for bit."""

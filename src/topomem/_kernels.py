@@ -375,8 +375,8 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
     values); a block's box is recomputed with each of its rows, so the last one leaves it exact.
 
     With the float32 mirror of a prefix of low columns (the numba32 layout without context
-    columns), four rows are written in one pass over the columns (`_adapt4`; the last one to three
-    in one more pass, `_adapt3`, `_adapt2`, `_adapt1`), each row's two norms in that pass, and the
+    columns), four rows are written in one pass over the columns (`_adapt4`; the last two or three
+    in one more, padded; a last one alone, `_adapt1`), each row's two norms in that pass, and the
     boxes after. Each sum keeps its own order, so every value is the one the row alone gives; the
     sums (chains of dependent adds) run side by side instead of one after another, and a pass
     takes about the time of one chain whether it writes one row or four."""
@@ -393,11 +393,16 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
             _adapt4(state, slots[i], slots[i + 1], slots[i + 2], slots[i + 3], rates[i], rates[i + 1], rates[i + 2],
                     rates[i + 3], q, alpha, nl, sqnorm, low, lown, hi)
             i += 4
-        if m - i == 3:  # the rest side by side too: a pass costs its sums' chain, however few rows
-            _adapt3(state, slots[i], slots[i + 1], slots[i + 2], rates[i], rates[i + 1], rates[i + 2], q, alpha, nl,
-                    sqnorm, low, lown, hi)
+        # the last two or three rows in one more pass (a pass costs its sums' chain, however few
+        # rows), the first padded with copies of itself at rate 0 written before it: a pass reads a
+        # column of its four rows before it writes them, so a copy writes back the old value and
+        # norms, and the row's own writes, which come after, are the ones that stay
+        if m - i == 3:
+            _adapt4(state, slots[i], slots[i], slots[i + 1], slots[i + 2], 0.0, rates[i], rates[i + 1], rates[i + 2],
+                    q, alpha, nl, sqnorm, low, lown, hi)
         elif m - i == 2:
-            _adapt2(state, slots[i], slots[i + 1], rates[i], rates[i + 1], q, alpha, nl, sqnorm, low, lown, hi)
+            _adapt4(state, slots[i], slots[i], slots[i], slots[i + 1], 0.0, 0.0, rates[i], rates[i + 1], q, alpha,
+                    nl, sqnorm, low, lown, hi)
         elif m - i == 1:
             _adapt1(state, slots[i], rates[i], q, alpha, nl, sqnorm, low, lown, hi)
         for i in range(m):  # the boxes of the rows' blocks, from their final columns
@@ -501,83 +506,6 @@ def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lo
     lown[j1] = l1
     lown[j2] = l2
     lown[j3] = l3
-
-
-@njit(cache=True)
-def _adapt3(state, j0, j1, j2, r0, r1, r2, q, alpha, nl, sqnorm, low, lown, hi):
-    """`_adapt4` on three rows."""
-    s0 = 0.0
-    s1 = 0.0
-    s2 = 0.0
-    for k in range(nl):
-        a = alpha[k]
-        x = q[k]
-        v0 = state[j0, k] + r0 * (x - state[j0, k])
-        v1 = state[j1, k] + r1 * (x - state[j1, k])
-        v2 = state[j2, k] + r2 * (x - state[j2, k])
-        state[j0, k] = v0
-        state[j1, k] = v1
-        state[j2, k] = v2
-        low[j0, k] = v0
-        low[j1, k] = v1
-        low[j2, k] = v2
-        s0 += a * v0 * v0
-        s1 += a * v1 * v1
-        s2 += a * v2 * v2
-    lown[j0] = s0
-    lown[j1] = s1
-    lown[j2] = s2
-    for k in range(nl, state.shape[1]):
-        a = alpha[k]
-        x = q[k]
-        v0 = state[j0, k] + r0 * (x - state[j0, k])
-        v1 = state[j1, k] + r1 * (x - state[j1, k])
-        v2 = state[j2, k] + r2 * (x - state[j2, k])
-        state[j0, k] = v0
-        state[j1, k] = v1
-        state[j2, k] = v2
-        hi[j0, k - nl] = v0
-        hi[j1, k - nl] = v1
-        hi[j2, k - nl] = v2
-        s0 += a * v0 * v0
-        s1 += a * v1 * v1
-        s2 += a * v2 * v2
-    sqnorm[j0] = s0
-    sqnorm[j1] = s1
-    sqnorm[j2] = s2
-
-
-@njit(cache=True)
-def _adapt2(state, j0, j1, r0, r1, q, alpha, nl, sqnorm, low, lown, hi):
-    """`_adapt4` on two rows."""
-    s0 = 0.0
-    s1 = 0.0
-    for k in range(nl):
-        a = alpha[k]
-        x = q[k]
-        v0 = state[j0, k] + r0 * (x - state[j0, k])
-        v1 = state[j1, k] + r1 * (x - state[j1, k])
-        state[j0, k] = v0
-        state[j1, k] = v1
-        low[j0, k] = v0
-        low[j1, k] = v1
-        s0 += a * v0 * v0
-        s1 += a * v1 * v1
-    lown[j0] = s0
-    lown[j1] = s1
-    for k in range(nl, state.shape[1]):
-        a = alpha[k]
-        x = q[k]
-        v0 = state[j0, k] + r0 * (x - state[j0, k])
-        v1 = state[j1, k] + r1 * (x - state[j1, k])
-        state[j0, k] = v0
-        state[j1, k] = v1
-        hi[j0, k - nl] = v0
-        hi[j1, k - nl] = v1
-        s0 += a * v0 * v0
-        s1 += a * v1 * v1
-    sqnorm[j0] = s0
-    sqnorm[j1] = s1
 
 
 @njit(cache=True)

@@ -776,6 +776,12 @@ class IRKM:
             self.succ_[slot] = s
         self.succ_slots_[slot] = s
 
+    def _successors_by_slot(self) -> np.ndarray:
+        """`succ_` as an array over the slots (-1: an empty row), as `succ_slots_` keeps it."""
+        by_slot = np.full(self.state_.shape[0], -1, dtype=np.int64)
+        by_slot[list(self.succ_)] = list(self.succ_.values())
+        return by_slot
+
     def _argmax_row(self, slot: int) -> int:
         """Eq. 13 from the row itself (where a count was taken away)."""
         row = self.next_.get(slot)
@@ -849,9 +855,8 @@ class IRKM:
                 assert b in live and b != a, f"dangling or self edge {a}-{b}"
                 assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
         assert self.succ_ == {m: self._argmax_row(m) for m in self.next_}, "kept successors differ from P's argmax"
-        by_slot = np.full(self.state_.shape[0], -1, dtype=np.int64)
-        by_slot[list(self.succ_)] = list(self.succ_.values())
-        assert np.array_equal(self.succ_slots_, by_slot), "successors by slot differ from the kept successors"
+        assert np.array_equal(self.succ_slots_, self._successors_by_slot()), \
+            "successors by slot differ from the kept successors"
         for m, row in self.next_.items():
             assert m in live, f"temporal row of dead slot {m}"
             for n in row:
@@ -962,9 +967,7 @@ class IRKM:
             self.next_.setdefault(int(m), {})[int(n_)] = c
             self.prev_of_.setdefault(int(n_), set()).add(int(m))
         self.succ_ = {m: self._argmax_row(m) for m in self.next_}
-        self.succ_slots_ = np.full(self.state_.shape[0], -1, dtype=np.int64)
-        for m, s_ in self.succ_.items():
-            self.succ_slots_[m] = s_
+        self.succ_slots_ = self._successors_by_slot()
         self.free_ = [int(s) for s in arrays["free"]]
         heapq.heapify(self.free_)
         self.next_id_ = int(meta["next_id"])

@@ -800,10 +800,14 @@ class Memory:
         if self.params.replay == "paper":
             return [int(s) for s in ep.live_slots()], []
         starts = list(dict.fromkeys(s for s in self.recent_ if ep.alive_[s]))
+        return starts, self._drawn_starts().tolist()
+
+    def _drawn_starts(self) -> np.ndarray:
+        """The recent schedule's random extra start slots (int64), drawn from the seeded RNG."""
+        ep = self.episodic
         k = min(self.params.replay_random, ep.n_nodes)
         # rng_.choice(live slots, size=k, replace=False), bit for bit, at a fraction of its cost
-        drawn = self._drawer.choice(self.rng_, ep.alive_, ep.high_, k).tolist() if k else []
-        return starts, drawn
+        return self._drawer.choice(self.rng_, ep.alive_, ep.high_, k).astype(np.int64, copy=False) if k else _NO_SLOTS
 
     def replay(self) -> int:
         """Eq. 17-18: feed remembered sequences to both layers (learning on, insertion off): what
@@ -819,18 +823,18 @@ class Memory:
         recent schedule on the compiled engines queues them in one compiled call
         (`_kernels.queue_owed`, with `queue_compiled`); the code below is its reference."""
         ep, p = self.episodic, self.params
+        depth = p.replay_depth
+        drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
+        drawn_alone = p.replay_random_layers == "semantic"  # (drawn sequences feed the SMN alone)
         if self.queue_compiled and p.replay == "recent" and ep is not None and ep._compiled:
-            k = min(p.replay_random, ep.n_nodes)
-            drawn = self._drawer.choice(self.rng_, ep.alive_, ep.high_, k) if k else _NO_SLOTS
+            drawn = self._drawn_starts()
             recent = np.array(self.recent_, dtype=np.int64)
             self.recent_ = []
             if ep.n_nodes < 2:
                 return
             out = _irkm._kernels.queue_owed(
-                recent, ep.alive_, ep.succ_slots_, ep.ids_, p.replay_depth, drawn.astype(np.int64, copy=False),
-                p.replay_depth if p.replay_random_depth < 0 else p.replay_random_depth,
-                p.replay_random_layers == "semantic", self._owed_ids, self._owed_slots, self._owed_first,
-                self._owed_through, self._owed_head)
+                recent, ep.alive_, ep.succ_slots_, ep.ids_, depth, drawn, drawn_depth, drawn_alone, self._owed_ids,
+                self._owed_slots, self._owed_first, self._owed_through, self._owed_head)
             if out[4]:
                 self._owed_ids, self._owed_slots, self._owed_first, self._owed_through = out[:4]
                 self._owed_head = 0
@@ -839,13 +843,11 @@ class Memory:
         self.recent_ = []
         if ep.n_nodes < 2:  # one place: nothing to consolidate, and no region to add
             return
-        depth = p.replay_depth
-        drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
         if not recent and not drawn:
             return
         flat, lengths = ep.replay_sequences(recent, depth)
         ep.replay_sequences(drawn, drawn_depth, flat, lengths)
-        alone = [False] * len(recent) + [p.replay_random_layers == "semantic"] * len(drawn)
+        alone = [False] * len(recent) + [drawn_alone] * len(drawn)
         slots = np.array(flat, dtype=np.int64)
         self._owe(ep.ids_[slots], slots, lengths, alone)
 
