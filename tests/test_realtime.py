@@ -300,3 +300,67 @@ def test_no_compiled_kernel_is_first_loaded_after_the_first_frame():
     assert late("warm") == "[]"
     cold = late("cold")
     assert cold != "[]" and "frame_replay" in cold
+
+
+# ------------------------------------------------------------------ the frame kernels' entry points
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**16), batch=st.sampled_from([3, 10]),
+       replay=st.sampled_from(["recent", "off", "paper"]))
+def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(seed, batch, replay):
+    """`Memory` calls the frame kernels through the entry points compiled for the first frame's
+    argument types (`_kernels.direct`), which check no type. Over a stream of every kind of input
+    the checks let through (lists, float32, non-contiguous and read-only arrays, zero features,
+    huge and tiny values, int positions, new labels, none), every call's arguments have exactly
+    those types; and the map is the one the dispatchers give."""
+    from topomem import _kernels
+
+    rng = np.random.default_rng(seed)
+    frames = []
+    for i in range(45):
+        f, p, h, z = loop_frame(i, 300)
+        f = np.asarray(f, dtype=np.float64)
+        kind = int(rng.integers(0, 8))
+        if kind == 1:
+            f = list(f)
+        elif kind == 2:
+            f = f.astype(np.float32)
+        elif kind == 3:
+            f = np.repeat(f, 2)[::2]  # a strided view
+        elif kind == 4:
+            f = f.copy()
+            f.flags.writeable = False
+        elif kind == 5:
+            f = np.repeat(np.zeros_like(f), 2)[::2]  # zero features, returned as they came
+        elif kind == 6:
+            f = f * float(rng.choice([1e-200, 1e200]))
+        elif kind == 7:
+            p = [int(p[0]), int(p[1])]
+        frames.append((f, p, h, z if rng.random() < 0.9 else None))
+
+    kept, calls, entry = {}, [], {}
+
+    class Checked(Memory):
+        def _direct_call(self, name, args):
+            call = super()._direct_call(name, args)
+            disp = getattr(_kernels, name)
+            kept[name] = tuple(disp.typeof_pyval(a) for a in args)
+            entry[name] = call is not disp
+
+            def checked(*a):
+                calls.append((name, tuple(disp.typeof_pyval(v) for v in a)))
+                return call(*a)
+            self._direct[name] = checked
+            return checked
+
+    mem = Checked(MemoryParams(batch_size=batch, replay=replay), seed=1)
+    ref = Memory(MemoryParams(batch_size=batch, replay=replay), seed=1)
+    ref.direct_calls = False
+    for f, p, h, z in frames:
+        a = mem.observe(f, p, heading=h, label=z)
+        b = ref.observe(f, p, heading=h, label=z)
+        assert (a.episodic_node, a.semantic_node, a.label, a.activity) == (b.episodic_node, b.semantic_node, b.label, b.activity)
+    assert "frame" in kept and all(entry.values())  # (the calls went through entry points)
+    for name, types in calls:
+        assert types == kept[name], name
+    assert not ref._direct
+    assert_same_map(mem, ref)

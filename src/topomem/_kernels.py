@@ -519,6 +519,20 @@ def count_label(labels, slot, label, phi_plus, phi_minus):
 
 
 @njit(cache=True)
+def peak_abs(f):
+    """max |f_i| of a 1-D float64 array, NaN if one is NaN (`np.abs(f).max()` in one pass, no
+    temporary): `Memory._fast_frame`'s test that features are neither huge nor tiny."""
+    m = 0.0
+    for i in range(f.size):
+        a = abs(f[i])
+        if not a <= m:  # a larger value, or NaN
+            if a != a:
+                return a
+            m = a
+    return m
+
+
+@njit(cache=True)
 def label_of(labels, slot):
     """argmax_l V[slot, l] (first on ties), or -1 for a row of zeros."""
     best = -1
@@ -958,3 +972,20 @@ def frame_replay(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_ne
     r = replay(ids, slots, first, through, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots, used0,
                ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
     return out + r + (end, fed, used0)
+
+
+def direct(dispatcher, args: tuple):
+    """The machine code that `dispatcher` runs for exactly the types of `args` (its compiled
+    entry point), to call in its place where a call site's argument types cannot change from one
+    call to the next; the dispatcher itself where it has none compiled for exactly them.
+
+    A dispatcher types every argument on each call before it picks the machine code: for `frame`'s
+    19 arguments, two of them `LayerRef`s (typed in Python), that was 3.5 us a call against 1.2 us
+    for the entry point with the same arguments (docs/benchmarks.md, tenth pass). The entry point
+    unboxes its arguments as the types it was compiled for and checks none of them: a caller must
+    pass the same types each time (`Memory` keeps its arrays' dtypes and layouts, and gives the
+    frame kernels a fresh C-contiguous float64 feature vector; `tests/test_realtime.py` checks
+    every call of a stream against the kept types)."""
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    compiled = dispatcher.overloads.get(sig)
+    return dispatcher if compiled is None else compiled.entry_point

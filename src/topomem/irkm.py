@@ -728,10 +728,16 @@ class IRKM:
     def _count_transition(self, prev: int, cur: int) -> None:
         if prev < 0 or prev == cur:
             return
-        row = self.next_.setdefault(prev, {})
+        row = self.next_.get(prev)
+        if row is None:
+            row = self.next_[prev] = {}
         v = row.get(cur, 0.0) + 1.0
         row[cur] = v
-        self.prev_of_.setdefault(cur, set()).add(prev)
+        came = self.prev_of_.get(cur)
+        if came is None:
+            self.prev_of_[cur] = {prev}
+        else:
+            came.add(prev)
         # counts only grow here: the argmax moves to cur once cur's count passes it (or ties it
         # from a lower slot)
         s = self.succ_.get(prev, -1)

@@ -24,6 +24,8 @@ from .posegraph import PlaceGraph
 from .scanmatch import scan_odometry
 from .semantic import SemanticLayer
 
+_F64 = np.dtype(np.float64)
+
 _NO_SLOTS = np.zeros(0, dtype=np.int64)
 
 
@@ -153,6 +155,9 @@ class Memory:
     # and the recent schedule's replay queued at the end of a mini-batch in one compiled call
     # (`_kernels.queue_owed`); False queues it in Python (`_replay_starts`, `replay_sequences`, `_owe`)
     queue_compiled = True
+    # and the frame kernels called through their entry points (`_kernels.direct`) rather than their
+    # dispatchers, which type all 19-30 arguments on every call; False: the dispatchers
+    direct_calls = True
 
     def __init__(self, params: MemoryParams | None = None, seed: int = 0):
         params = MemoryParams() if params is None else params
@@ -182,6 +187,8 @@ class Memory:
         self._owed_head = 0
         self._saved_k = (np.empty(0), np.empty(0))  # scratch of the compiled replay (_recurrence_buffers)
         self._kept_slots = None  # _region_slots' last slots for new regions, while none is free
+        # the frame kernels' entry points for this memory's argument types (`_direct_call`)
+        self._direct: dict = {}
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -256,20 +263,24 @@ class Memory:
             if v is not None and (isinstance(v, bool) or is_complex(v) or not isinstance(v, (int, float, np.number))
                                   or not math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
-        return unit_norm(f), p
+        # a fresh C-contiguous array, as the fast path's: the frame kernels' entry points take that type
+        return np.array(unit_norm(f), order="C"), p
 
     def _fast_frame(self, features, position):
         """The common frame (float64 arrays of the right shapes, finite, features neither huge nor
         tiny) checked and scaled in a few operations: (unit features, position), exactly what the
         full checks return, or None for anything else (the full checks then decide)."""
-        if (type(features) is not np.ndarray or features.dtype != np.float64 or features.ndim != 1
-                or type(position) is not np.ndarray or position.dtype != np.float64 or position.shape != (2,)
+        if (type(features) is not np.ndarray or features.dtype is not _F64 or features.ndim != 1
+                or type(position) is not np.ndarray or position.dtype is not _F64 or position.shape != (2,)
                 or features.size != self.n_features):
             return None
-        peak = float(np.abs(features).max())  # NaN when any value is NaN
+        # NaN for any NaN; compiled (one pass, no temporary) where the kernels are loaded, for a
+        # C-contiguous writeable array (the type it is loaded for)
+        k = _irkm._kernels
+        peak = k.peak_abs(features) if k is not None and features.flags.carray else float(np.abs(features).max())
         if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
             return None
-        x, y = float(position[0]), float(position[1])
+        x, y = position.tolist()
         if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M):  # False for NaN
             return None
         return features / math.sqrt(float(features.dot(features))), position
@@ -731,24 +742,32 @@ class Memory:
         ep, sm = self.episodic, self.semantic
         e_new, s_new = ep.new_slot(), sm.new_slot()
         e_prev, s_prev = ep.prev_winner_, sm.prev_winner_
+        scale = ep.position_scale_m
         if not fold:
-            out = _irkm._kernels.frame(
-                f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
-                e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-                ep._zero, ep._mirror, ep._bound, sm._bound)
-            xy = np.array([out[16], out[17]]) * ep.position_scale_m  # as EpisodicLayer.positions
+            args = (f, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
+                    e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
+                    ep._zero, ep._mirror, ep._bound, sm._bound)
+            call = self._direct.get("frame")
+            if call is None:
+                call = self._direct_call("frame", args)
+            out = call(*args)
+            xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
             return (ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14],
                     out[15], xy, False)
         new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
         saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
-        out = _irkm._kernels.frame_replay(
-            f, float(pose[0]), float(pose[1]), ep.position_scale_m, z, self.params.label_margin, ep._input,
-            e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-            ep._zero, ep._mirror, ep._bound, sm._bound,
-            self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
-            -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion, new_slots)
+        args = (f, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
+                e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
+                ep._zero, ep._mirror, ep._bound, sm._bound,
+                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
+                -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion,
+                new_slots)
+        call = self._direct.get("frame_replay")
+        if call is None:
+            call = self._direct_call("frame_replay", args)
+        out = call(*args)
         res, sres = ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True)
-        xy = np.array([out[16], out[17]]) * ep.position_scale_m  # as EpisodicLayer.positions
+        xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
         end, used0 = out[31], out[33]
         if end == self._owed_head:  # the live step filled an edge row: the replay follows the widening
             return res, sres, out[14], out[15], xy, False
@@ -759,6 +778,24 @@ class Memory:
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
         return res, sres, out[14], out[15], xy, True
+
+    def _direct_call(self, name: str, args: tuple):
+        """`_kernels.direct` for the frame kernel `name` on these arguments (the first frame's),
+        kept for this memory's later frames: their argument types are the same (the layers' arrays
+        keep their dtypes and layouts, the features come fresh from `_check_frame`). Where
+        `direct_calls` is off, the dispatcher itself."""
+        fn = getattr(_irkm._kernels, name)
+        if not self.direct_calls:
+            return fn
+        call = _irkm._kernels.direct(fn, args)
+        if call is not fn:  # (none compiled for these types yet: the dispatcher compiles it now)
+            self._direct[name] = call
+        return call
+
+    def __getstate__(self):  # (copy, pickle) the entry points are this process's machine code
+        state = self.__dict__.copy()
+        state["_direct"] = {}
+        return state
 
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool, region_col: int | None = None,
@@ -775,8 +812,8 @@ class Memory:
             pose=pose,
             confidence=float(confidence),
             localized=bool(localized),
-            episodic_node=int(ep.ids_[e]),
-            semantic_node=int(sm.ids_[s]),
+            episodic_node=ep.ids_.item(e),
+            semantic_node=sm.ids_.item(s),
             label=region if own < 0 else self.labels_.name(own),
             region_label=region,
             position=ep.positions(e) if place_xy is None else place_xy,  # a new array already
