@@ -519,6 +519,28 @@ def count_label(labels, slot, label, phi_plus, phi_minus):
 
 
 @njit(cache=True)
+def prune_scan(alive, deg, pending, n):
+    """One pass of `IRKM.prune` over the slots below n: whether a live one has no edge (Eq. 11
+    then needs the regularity statistics), and the live ones judged glitches (pending -2),
+    ascending."""
+    lone = False
+    k = 0
+    for j in range(n):
+        if alive[j]:
+            if deg[j] == 0:
+                lone = True
+            if pending[j] == -2:
+                k += 1
+    out = np.empty(k, np.int64)
+    k = 0
+    for j in range(n):
+        if alive[j] and pending[j] == -2:
+            out[k] = j
+            k += 1
+    return lone, out
+
+
+@njit(cache=True)
 def peak_abs(f):
     """max |f_i| of a 1-D float64 array, NaN if one is NaN (`np.abs(f).max()` in one pass, no
     temporary): `Memory._fast_frame`'s test that features are neither huge nor tiny."""
@@ -986,6 +1008,8 @@ def direct(dispatcher, args: tuple):
     pass the same types each time (`Memory` keeps its arrays' dtypes and layouts, and gives the
     frame kernels a fresh C-contiguous float64 feature vector; `tests/test_realtime.py` checks
     every call of a stream against the kept types)."""
+    if not hasattr(dispatcher, "typeof_pyval"):  # (a wrapper put in its place: a benchmark's timer)
+        return dispatcher
     sig = tuple(dispatcher.typeof_pyval(a) for a in args)
     compiled = dispatcher.overloads.get(sig)
     return dispatcher if compiled is None else compiled.entry_point

@@ -801,6 +801,10 @@ class IRKM:
         departure, docs/model-choices.md) one-frame glitches: nodes inserted for a live input of
         activity below `glitch_activity` after which the very next live input went back to where
         the robot was (see `_judge_glitch`). Returns the removed ids."""
+        if self._compiled:  # one compiled pass where no live node lacks an edge (nearly every batch)
+            lone, glitches = _kernels.prune_scan(self.alive_, self.deg_, self.pending_, self.high_)
+            if not lone:
+                return [self.remove(s) for s in (glitches.tolist() if self.params.prune_glitches else ())]
         live = self.live_slots()
         doomed = set()
         lone = live[self.deg_[live] == 0]

@@ -270,8 +270,8 @@ class Memory:
         """The common frame (float64 arrays of the right shapes, finite, features neither huge nor
         tiny) checked and scaled in a few operations: (unit features, position), exactly what the
         full checks return, or None for anything else (the full checks then decide)."""
-        if (type(features) is not np.ndarray or features.dtype is not _F64 or features.ndim != 1
-                or type(position) is not np.ndarray or position.dtype is not _F64 or position.shape != (2,)
+        if (type(features) is not np.ndarray or features.dtype != _F64 or features.ndim != 1
+                or type(position) is not np.ndarray or position.dtype != _F64 or position.shape != (2,)
                 or features.size != self.n_features):
             return None
         # NaN for any NaN; compiled (one pass, no temporary) where the kernels are loaded, for a
@@ -796,6 +796,10 @@ class Memory:
         state = self.__dict__.copy()
         state["_direct"] = {}
         return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.__dict__.setdefault("_direct", {})  # (a memory pickled before the entry points)
 
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool, region_col: int | None = None,
