@@ -4,10 +4,12 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from topomem.features import RandomCNN, laser_features
 from topomem.sim import Camera, Laser, Odometry, GridPlanner, build_office, cast_rays, tour, wall_follow, wander
 from topomem.sim.motion import apply_alignment, read_places_lst
+from topomem.sim.sensors import cast_rays_numpy
 from topomem.sim.world import World, load_ros_map
 
 from conftest import DATA  # noqa: E402
@@ -21,6 +23,31 @@ def box_world():
     occ[0, :] = occ[-1, :] = True
     occ[:, 0] = occ[:, -1] = True
     return World(occ, 0.05, np.zeros(2))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**16), res_kind=st.sampled_from(["float", "float64", "float32", "int"]),
+       shape=st.sampled_from([(1,), (7,), (3, 5)]), max_range=st.sampled_from([0.3, 2.0, 20.0, 1e3]))
+def test_compiled_ray_casting_is_the_array_version_bit_for_bit(seed, res_kind, shape, max_range):
+    """`cast_rays` traces each ray on its own in compiled code; `cast_rays_numpy` steps all rays
+    together. On random grids (walls, pillars, open edges), from inside and outside the grid, with
+    the resolution a Python float, an int or a NumPy scalar (which changes the type the clearance
+    steps are taken in), every distance is the same float."""
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(5, 60)), int(rng.integers(5, 60))
+    occ = rng.random((h, w)) < rng.choice([0.0, 0.02, 0.2])
+    if rng.random() < 0.5:
+        occ[0, :] = occ[-1, :] = True
+    res = {"float": float(rng.choice([0.05, 0.1, 0.25])), "float64": np.float64(0.05), "float32": np.float32(0.1),
+           "int": 1}[res_kind]
+    world = World(occ, res, rng.normal(0.0, 2.0, 2))
+    size = np.array([w, h]) * float(res)
+    origin = world.origin + rng.uniform(-0.2, 1.2, 2) * size
+    angles = rng.uniform(-4.0, 4.0, shape)
+    got = cast_rays(world, origin, angles, max_range)
+    want = cast_rays_numpy(world, origin, angles, max_range)
+    assert got.shape == want.shape == shape
+    assert got.tobytes() == want.tobytes()
 
 
 def test_ray_casting_known_distances():

@@ -19,9 +19,64 @@ from .world import World
 CONDITIONS = ("cloudy", "sunny", "night")
 
 
+try:  # the sphere tracing compiled, one ray at a time, where numba is there
+    from numba import njit as _njit
+
+    _jit = _njit(cache=True)
+except ImportError:  # pragma: no cover - numba is a dependency; the NumPy version stands alone
+    _jit = None
+
+
 def cast_rays(world: World, origin: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
     """Distance (m) from `origin` along each absolute angle (rad) to the first occupied cell,
-    capped at max_range."""
+    capped at max_range.
+
+    Compiled (`_trace`) where numba is there and the world's clearance is float32 or float64;
+    `cast_rays_numpy` otherwise, the reference it matches bit for bit: every ray takes the same
+    IEEE operations in the same types (tests/test_sim.py)."""
+    res = world.resolution
+    eps = 0.5 * res
+    clearance = world.clearance
+    ct = np.result_type(clearance.dtype, eps)  # the type the array version's clearance steps take
+    if _trace is None or ct not in (np.float32, np.float64):
+        return cast_rays_numpy(world, origin, angles, max_range)
+    angles = np.asarray(angles)
+    h, w = world.occupied.shape
+    out = np.empty(angles.size)
+    _trace(np.ascontiguousarray(clearance, dtype=ct).ravel(), h, w, float(origin[0]), float(origin[1]),
+           float(world.origin[0]), float(world.origin[1]), float(res), ct.type(eps),
+           np.ascontiguousarray(np.cos(angles).ravel()), np.ascontiguousarray(np.sin(angles).ravel()),
+           float(max_range), out)
+    return out.reshape(angles.shape)
+
+
+def _trace_rays(clearance, h, w, ox, oy, gx, gy, res, eps, dx, dy, max_range, out):
+    """`cast_rays_numpy`'s steps for each ray on its own: the cell under the ray's point, its
+    clearance (0 outside the grid), a hit below eps, else a step of max(clearance - eps, eps) in
+    the clearance's type, added to the float64 distance; at most 200 steps; the distance capped."""
+    for i in range(dx.size):
+        t = 0.0
+        ex, ey = dx[i], dy[i]
+        for _ in range(200):
+            col = int(np.floor((ox + t * ex - gx) / res))
+            row = h - 1 - int(np.floor((oy + t * ey - gy) / res))
+            if not (row >= 0 and row < h and col >= 0 and col < w):
+                break  # a hit: the array version steps by 0.0
+            step = clearance[row * w + col]
+            if step < eps:
+                break
+            s = step - eps
+            t += np.float64(s if (s >= eps or s != s) else eps)  # np.maximum(s, eps), NaN kept
+            if t >= max_range:
+                break
+        out[i] = t if (t <= max_range or t != t) else max_range  # np.minimum(t, max_range)
+
+
+_trace = None if _jit is None else _jit(_trace_rays)
+
+
+def cast_rays_numpy(world: World, origin: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
+    """`cast_rays` on NumPy arrays, all rays of a frame stepping together (the reference)."""
     ox, oy = float(origin[0]), float(origin[1])
     h, w = world.occupied.shape
     gx, gy = float(world.origin[0]), float(world.origin[1])
