@@ -46,10 +46,11 @@ class EpisodicLayer(IRKM):
         # forgetting (MemoryParams.forget): passages in a row on which the place was expected and
         # did not win (see `Memory._forget_step`)
         self.misses_ = np.zeros(self.state_.shape[0], dtype=np.int64)
-        # The last frame at the current place: x, y, heading (rad), time (s), odometer (m).
-        self.anchor_: np.ndarray | None = None
+        # The frame that entered the current place: x, y, heading (rad), time (s), odometer (m);
+        # and the last frame's x, y, heading, time. Tuples of floats: a frame replaces them whole.
+        self.anchor_: tuple[float, ...] | None = None
         self.odometer_m_ = 0.0
-        self.last_pose_: np.ndarray | None = None
+        self.last_pose_: tuple[float, ...] | None = None
 
     def label_inserts(self, best: int, label: int, activity: float) -> bool:
         """`LayerParams.rho_label`: a labelled input whose winner names another label makes a place
@@ -142,14 +143,12 @@ class EpisodicLayer(IRKM):
         last = self.last_pose_
         if last is not None:
             self.odometer_m_ += math.hypot(x - last[0], y - last[1])
-            last[0], last[1], last[2], last[3] = x, y, heading, time
-        else:
-            self.last_pose_ = np.array([x, y, heading, time])
+        self.last_pose_ = (x, y, heading, time)
         if prev == winner and self.anchor_ is not None:
             return  # still at the same place: the anchor stays
-        here = np.array([x, y, heading, time, self.odometer_m_])
+        here = (x, y, heading, time, self.odometer_m_)
         if prev >= 0 and prev != winner and self.anchor_ is not None:
-            a = self.anchor_.tolist()  # (floats: the same IEEE operations as on the array's elements)
+            a = self.anchor_
             rx, ry, turn = relative_pose_values(a, (x, y, heading))
             add = (1.0, time - a[3], self.odometer_m_ - a[4], rx, ry, math.sin(turn), math.cos(turn))
             key = (prev, winner)
@@ -340,5 +339,5 @@ class EpisodicLayer(IRKM):
             self.misses_[:n] = arrays["misses"]
         motion = arrays["motion"]
         self.odometer_m_ = float(motion[0])
-        self.anchor_ = None if np.isnan(motion[1]) else motion[1:6].copy()
-        self.last_pose_ = None if np.isnan(motion[6]) else motion[6:10].copy()
+        self.anchor_ = None if np.isnan(motion[1]) else tuple(motion[1:6].tolist())
+        self.last_pose_ = None if np.isnan(motion[6]) else tuple(motion[6:10].tolist())

@@ -60,12 +60,13 @@ class Estimate:
     region_label: str | None = None  # the SMN winner's label (SPEC 5's SMN accuracy; region behaviours)
 
     @classmethod
-    def _made(cls, **fields) -> "Estimate":
+    def _made(cls, fields: dict) -> "Estimate":
         """The memory's own construction, once a frame, of fields it has just made (every field
-        given): the same frozen object as `Estimate(**fields)` without the frozen dataclass's
-        setattr per field (about 1.4 us of a frame's 50)."""
+        given, as a dict the estimate then owns): the same frozen object as `Estimate(**fields)`
+        without the frozen dataclass's setattr per field (about 1.4 us of a frame's 50), nor a
+        copy of the dict (0.6 us more)."""
         est = object.__new__(cls)
-        est.__dict__.update(fields)
+        object.__setattr__(est, "__dict__", fields)
         return est
 
 
@@ -812,19 +813,19 @@ class Memory:
         # through it, a room renamed since) the region decides
         if own is None:
             own = ep.agreed_label(e, self.params.label_margin)
-        return Estimate._made(
-            pose=pose,
-            confidence=float(confidence),
-            localized=bool(localized),
-            episodic_node=ep.ids_.item(e),
-            semantic_node=sm.ids_.item(s),
-            label=region if own < 0 else self.labels_.name(own),
-            region_label=region,
-            position=ep.positions(e) if place_xy is None else place_xy,  # a new array already
-            activity=ea,
-            semantic_activity=sa,
-            inserted=inserted,
-        )
+        return Estimate._made({
+            "pose": pose,
+            "confidence": float(confidence),
+            "localized": bool(localized),
+            "episodic_node": ep.ids_.item(e),
+            "semantic_node": sm.ids_.item(s),
+            "label": region if own < 0 else self.labels_.name(own),
+            "region_label": region,
+            "position": ep.positions(e) if place_xy is None else place_xy,  # a new array already
+            "activity": ea,
+            "semantic_activity": sa,
+            "inserted": inserted,
+        })
 
     # ------------------------------------------------------------ consolidation
     def replay_starts(self) -> list[int]:
