@@ -936,12 +936,13 @@ def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone,
 
 
 @njit(cache=True)
-def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror, e_bound,
-          s_bound):
+def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
+          e_bound, s_bound):
     """A live frame through both layers (E and S: their `LayerRef`s) in one call, as
     `Memory.observe` steps them one after the
     other when nothing moves a place in between (recorded pose, or no loop closure): the EPMN input
-    x = [f ; (px, py) / scale] (`EpisodicLayer.encode`, written into `x`), its step
+    x = [f / norm ; (px, py) / scale] (`EpisodicLayer.encode` of the unit features f / norm, written
+    into `x`: the same IEEE division as NumPy's `f / norm`), its step
     (`learn_step`, label, insertion and temporal test on), then the SMN's step on the EPMN winner's
     weight with the same label, then the SMN winner's label (`label_of`) and the EPMN winner's
     agreed label (`agreed_label` with `margin`), which the estimate names. The caller keeps the
@@ -951,7 +952,7 @@ def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_pr
     the EPMN winner's two stored position columns (for the estimate's position)."""
     nf = f.size
     for k in range(nf):
-        x[k] = f[k]
+        x[k] = f[k] / norm
     x[nf] = px / scale
     x[nf + 1] = py / scale
     Ef, Sf = borrowed(E), borrowed(S)
@@ -966,8 +967,9 @@ def frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_pr
 
 
 @njit(cache=True)
-def frame_replay(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-                 e_bound, s_bound, ids, slots, first, through, head, budget, saved_e, saved_s, e_ids, insert, new_slots):
+def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero,
+                 mirror, e_bound, s_bound, ids, slots, first, through, head, budget, saved_e, saved_s, e_ids, insert,
+                 new_slots):
     """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
     feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
     so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
@@ -979,8 +981,8 @@ def frame_replay(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_ne
     Returns `frame`'s 18 values (the winner's position columns last: read before the replay),
     `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
     takes, and the slots of `new_slots` the live step used (0 or 1)."""
-    out = frame(f, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror, e_bound,
-                s_bound)
+    out = frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
+                e_bound, s_bound)
     ew = out[0]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:

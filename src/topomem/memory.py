@@ -238,6 +238,9 @@ class Memory:
         return None if self.episodic is None else self.episodic.n_features
 
     def _check_frame(self, features, position, heading, time):
+        """The frame's features and position checked: (g, norm, position), the unit features
+        being g / norm. g is a C-contiguous writeable float64 array, the caller's own (then not
+        written) or a fresh one (with norm 1.0): the type the frame kernels' entry points take."""
         fast = self._fast_frame(features, position)
         if (fast is not None and (heading is None or (isinstance(heading, float) and math.isfinite(heading)))
                 and (time is None or (isinstance(time, float) and math.isfinite(time)))):
@@ -264,13 +267,13 @@ class Memory:
             if v is not None and (isinstance(v, bool) or is_complex(v) or not isinstance(v, (int, float, np.number))
                                   or not math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
-        # a fresh C-contiguous array, as the fast path's: the frame kernels' entry points take that type
-        return np.array(unit_norm(f), order="C"), p
+        return np.array(unit_norm(f), order="C"), 1.0, p
 
     def _fast_frame(self, features, position):
         """The common frame (float64 arrays of the right shapes, finite, features neither huge nor
-        tiny) checked and scaled in a few operations: (unit features, position), exactly what the
-        full checks return, or None for anything else (the full checks then decide)."""
+        tiny) checked in a few operations: (g, norm, position) as `_check_frame` gives them, the
+        unit features g / norm exactly what the full checks return; or None for anything else
+        (the full checks then decide)."""
         if (type(features) is not np.ndarray or features.dtype != _F64 or features.ndim != 1
                 or type(position) is not np.ndarray or position.dtype != _F64 or position.shape != (2,)
                 or features.size != self.n_features):
@@ -278,13 +281,17 @@ class Memory:
         # NaN for any NaN; compiled (one pass, no temporary) where the kernels are loaded, for a
         # C-contiguous writeable array (the type it is loaded for)
         k = _irkm._kernels
-        peak = k.peak_abs(features) if k is not None and features.flags.carray else float(np.abs(features).max())
+        carray = features.flags.carray
+        peak = k.peak_abs(features) if k is not None and carray else float(np.abs(features).max())
         if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
             return None
         x, y = position.tolist()
         if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M):  # False for NaN
             return None
-        return features / math.sqrt(float(features.dot(features))), position
+        norm = math.sqrt(float(features.dot(features)))
+        # (the division waits for whoever needs the unit features: the frame kernels divide as
+        # they copy them in, the same IEEE division)
+        return (features, norm, position) if carray else (features / norm, 1.0, position)
 
     def _build(self, n_features: int) -> None:
         p = self.params
@@ -311,7 +318,8 @@ class Memory:
         (topomem.scanmatch) with `odometry=True`; with or without it, its returns join the map's
         grid of laser hits at the pose the frame is learned at (topomem.scanfield), which the
         localizer weighs its hypotheses by."""
-        f, p = self._check_frame(features, position, heading, time)
+        g, norm, p = self._check_frame(features, position, heading, time)
+        f = g / norm if odometry else None  # the unit features (see below where not odometry)
         if odometry and heading is None:
             raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
         # a label this memory knows was checked when it first came (and `check` costs 1 us a frame)
@@ -327,7 +335,7 @@ class Memory:
                 q = compose(self.odo_fix_, (p[0], p[1], float(heading)))
                 p, heading = q[:2], float(q[2])
         if self.episodic is None:
-            self._build(f.size)
+            self._build(g.size)
         ep, sm = self.episodic, self.semantic
         z = -1
         if label is not None:
@@ -354,9 +362,11 @@ class Memory:
         place_xy = None
         if fused:
             quota = self._replay_quota(self.n_frames_ + 1) if fold else None
-            res, sres, region, own, place_xy, fed = self._step_layers(f, pose, z, fold, quota)
+            res, sres, region, own, place_xy, fed = self._step_layers(g, norm, pose, z, fold, quota)
             owed = owed and not fed
         else:  # f, z and the position are checked above
+            if f is None:
+                f = g / norm
             res, region, own = ep.step_checked(ep.encode(f, pose[:2]), z), None, None
         ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
         if scan is not None and self.field_ is not None:
@@ -395,7 +405,8 @@ class Memory:
         images."""
         if self.episodic is None or self.episodic.n_nodes == 0:
             raise ValueError("this memory is empty: observe frames before localizing")
-        f, p = self._check_frame(features, position, heading, None)
+        g, norm, p = self._check_frame(features, position, heading, None)
+        f = g / norm
         scan = check_laser(laser)
         if odometry:
             if heading is None:
@@ -732,7 +743,8 @@ class Memory:
                 return math.atan2(dy, dx)
         return self.last_heading_
 
-    def _step_layers(self, f: np.ndarray, pose: np.ndarray, z: int, fold: bool = False, quota: int | None = None):
+    def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool = False,
+                     quota: int | None = None):
         """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
         of the EPMN on the encoded frame, then of the SMN on its winner's weight, do); with `fold`,
         of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`quota`
@@ -745,7 +757,7 @@ class Memory:
         e_prev, s_prev = ep.prev_winner_, sm.prev_winner_
         scale = ep.position_scale_m
         if not fold:
-            args = (f, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
+            args = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
                     e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
                     ep._zero, ep._mirror, ep._bound, sm._bound)
             call = self._direct.get("frame")
@@ -757,7 +769,7 @@ class Memory:
                     out[15], xy, False)
         new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
         saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
-        args = (f, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
+        args = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
                 e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
                 ep._zero, ep._mirror, ep._bound, sm._bound,
                 self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
