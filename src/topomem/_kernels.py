@@ -1008,7 +1008,7 @@ def direct(dispatcher, args: tuple):
     for the entry point with the same arguments (docs/benchmarks.md, tenth pass). The entry point
     unboxes its arguments as the types it was compiled for and checks none of them: a caller must
     pass the same types each time (`Memory` keeps its arrays' dtypes and layouts, and gives the
-    frame kernels a fresh C-contiguous float64 feature vector; `tests/test_realtime.py` checks
+    frame kernels a C-contiguous writeable float64 feature vector; `tests/test_realtime.py` checks
     every call of a stream against the kept types)."""
     if not hasattr(dispatcher, "typeof_pyval"):  # (a wrapper put in its place: a benchmark's timer)
         return dispatcher

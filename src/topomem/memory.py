@@ -795,7 +795,7 @@ class Memory:
     def _direct_call(self, name: str, args: tuple):
         """`_kernels.direct` for the frame kernel `name` on these arguments (the first frame's),
         kept for this memory's later frames: their argument types are the same (the layers' arrays
-        keep their dtypes and layouts, the features come fresh from `_check_frame`). Where
+        keep their dtypes and layouts, `_check_frame` gives C-contiguous writeable features). Where
         `direct_calls` is off, the dispatcher itself."""
         fn = getattr(_irkm._kernels, name)
         if not self.direct_calls:
