@@ -756,29 +756,21 @@ class Memory:
         e_new, s_new = ep.new_slot(), sm.new_slot()
         e_prev, s_prev = ep.prev_winner_, sm.prev_winner_
         scale = ep.position_scale_m
+        if fold:  # (before the layers' refs are taken: room for the new regions may grow the SMN)
+            new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
+            saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
+        live = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
+                e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
+                ep._zero, ep._mirror, ep._bound, sm._bound)
         if not fold:
-            args = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
-                    e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-                    ep._zero, ep._mirror, ep._bound, sm._bound)
-            call = self._direct.get("frame")
-            if call is None:
-                call = self._direct_call("frame", args)
-            out = call(*args)
+            out = self._kernel_call("frame", live)
             xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
             return (ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14],
                     out[15], xy, False)
-        new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
-        saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
-        args = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
-                e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-                ep._zero, ep._mirror, ep._bound, sm._bound,
-                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
-                -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion,
-                new_slots)
-        call = self._direct.get("frame_replay")
-        if call is None:
-            call = self._direct_call("frame_replay", args)
-        out = call(*args)
+        out = self._kernel_call("frame_replay", live + (
+            self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
+            -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion,
+            new_slots))
         res, sres = ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True)
         xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
         end, used0 = out[31], out[33]
@@ -791,6 +783,14 @@ class Memory:
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
         return res, sres, out[14], out[15], xy, True
+
+    def _kernel_call(self, name: str, args: tuple):
+        """The frame kernel `name` called on `args`, through the entry point kept for this memory
+        (`_direct_call`)."""
+        call = self._direct.get(name)
+        if call is None:
+            call = self._direct_call(name, args)
+        return call(*args)
 
     def _direct_call(self, name: str, args: tuple):
         """`_kernels.direct` for the frame kernel `name` on these arguments (the first frame's),
