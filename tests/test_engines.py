@@ -364,6 +364,7 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
     rng = np.random.default_rng(11)
     skipped = 0
     settled = 0  # queries far from every node whose fallback computed only the blocks nearest them
+    passed = 0  # queries where the row test (IRKM.row_test) computed fewer rows than the block test
     for trial in range(30):
         nf = int(rng.integers(1, 40))
         ctx = int(rng.choice([0, nf, nf + 2]))
@@ -378,21 +379,46 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
                 x[nf:] += 1000.0  # far from every node: the fallback
             prev = int(rng.choice(net.live_slots())) if ctx else -1
             out = []
-            for on in (False, True):
+            for on, row_test in ((False, False), (True, False), (True, True)):
                 kern = net.kernel_.copy()
                 r = k_.scan(x, prev, p.beta, net.dim, net.context_dims, net._norm_weights, net._low_cols, net._hi_cols,
                             net.state_, net.low_, net.lown_, net.hi_, net.alive_, kern, net.high_, net._q, net._qlow,
-                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, k_.BOUND_T, on, net._tarr, net._skip)
+                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, k_.BOUND_T, on, net._tarr,
+                            net._skip, row_test)
                 out.append((r, kern))
-            (r0, k0), (r1, k1) = out
-            assert r0[:3] == r1[:3]
-            assert np.array_equal(k0, k1)
+            (r0, k0), (r1, k1), (r2, k2) = out
+            assert r0[:3] == r1[:3] == r2[:3]
+            assert np.array_equal(k0, k1) and np.array_equal(k0, k2)
             skipped += r1[3] < r0[3]
             settled += k % 5 == 0 and r1[3] < r0[3]
+            passed += r2[3] < r1[3]
     assert skipped > 100  # positions up to 30 m apart: the bound prunes most queries
     # a query 1000 units from every node has none below the bound: the fallback computes blocks
     # nearest first and stops once the rest lie beyond the second's T, not all of them
     assert settled > 60
+    # the slots are in random order of position, so blocks below the bound hold rows beyond it,
+    # which the row test passes over
+    assert passed > 100
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 300), st.sampled_from(["float32", "float64"]), st.integers(0, 2**31 - 1))
+def test_four_rows_anywhere_sum_as_a_block_of_four(width, dtype, seed):
+    """`_kernels._dot4_rows` (the row test's dot products, four rows from anywhere) gives each row
+    the sum `_dot4` gives it in its own block, in whichever of the four places the row is: the
+    row test's exactness rests on it."""
+    from topomem import irkm
+
+    assert irkm._load_kernels()
+    k_ = irkm._kernels
+    rng = np.random.default_rng(seed)
+    low = rng.normal(0, 0.1, (16, width)).astype(dtype)
+    q = rng.normal(0, 0.1, width).astype(dtype)
+    zero = np.dtype(dtype).type(0.0)
+    block = np.concatenate([k_._dot4(low, q, j, zero) for j in range(0, 16, 4)])
+    for _ in range(20):
+        rows = rng.integers(0, 16, 4)
+        assert list(k_._dot4_rows(low, q, *rows, zero)) == [block[j] for j in rows]
 
 
 def test_stale_box_is_caught():

@@ -55,6 +55,23 @@ def _dot4(low, qlow, j, zero):
 
 
 @njit(cache=True, fastmath=_FASTMATH)
+def _dot4_rows(low, qlow, j0, j1, j2, j3, zero):
+    """`_dot4` on four rows anywhere (the same loop over the same operands: each row's sum is the
+    one `_dot4` gives it, in whichever of the four places it is; tests/test_engines.py checks)."""
+    s0 = zero
+    s1 = zero
+    s2 = zero
+    s3 = zero
+    for i in range(low.shape[1]):
+        v = qlow[i]
+        s0 += low[j0, i] * v
+        s1 += low[j1, i] * v
+        s2 += low[j2, i] * v
+        s3 += low[j3, i] * v
+    return s0, s1, s2, s3
+
+
+@njit(cache=True, fastmath=_FASTMATH)
 def _dot1(low, qlow, j, zero):
     s = zero
     for i in range(low.shape[1]):
@@ -133,6 +150,17 @@ def _rank(j, t, best, second, t_best, t_second):
 
 
 @njit(cache=True)
+def _rank_any(j, t, best, second, t_best, t_second):
+    """`_rank` for rows met in any order: by T, then by slot (what `_rank` gives rows met in
+    ascending order: the lowest slot on ties), so the best two do not depend on the order."""
+    if t < t_best or (t == t_best and j < best):
+        return j, best, t, t_best
+    if t < t_second or (t == t_second and j < second):
+        return best, j, t_best, t
+    return best, second, t_best, t_second
+
+
+@njit(cache=True)
 def _select(n, alive, tarr, skip):
     """Winner and second by T over rows [0, n) in ascending order (strict <: the lowest slot on
     ties), rows of skipped blocks left out."""
@@ -195,8 +223,45 @@ def _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, 
 
 
 @njit(cache=True, fastmath=_FASTMATH)
+def _high_sum(j, hi, q, hi_cols, alpha):
+    """The high columns' part of row j's distance, sum of alpha (w - q)^2, in `_energy`'s order."""
+    s = 0.0
+    for i in range(hi_cols.size):
+        k = hi_cols[i]
+        e = hi[j, i] - q[k]
+        s += alpha[k] * e * e
+    return s
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _gathered(low, qlow, rows, m, zero, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t, tarr, best,
+              second, t_best, t_second, rank):
+    """T (into `tarr`) and K(t) of the m <= 4 live rows listed in `rows`, their dot products in one
+    `_dot4_rows` pass (a short list padded with its first row), ranked (`_rank_any`) with `rank`."""
+    j0 = rows[0]
+    j1 = rows[1] if m > 1 else j0
+    j2 = rows[2] if m > 2 else j0
+    j3 = rows[3] if m > 3 else j0
+    d0, d1, d2, d3 = _dot4_rows(low, qlow, j0, j1, j2, j3, zero)
+    for r in range(m):
+        j = rows[r]
+        dot = d0 if r == 0 else (d1 if r == 1 else (d2 if r == 2 else d3))
+        t = _energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
+        tarr[j] = t
+        if rank:
+            best, second, t_best, t_second = _rank_any(j, t, best, second, t_best, t_second)
+    return best, second, t_best, t_second
+
+
+# The row test's margin: a row's T is at least its high columns' sum times c_in (the low columns'
+# part and the recursion are >= 0); both are computed in floating point, so a row is passed over
+# only where that lower bound, shrunk by a relative 1e-9 (far above their rounding), reaches the bound.
+_LB_SHRINK = 1.0 - 1e-9
+
+
+@njit(cache=True, fastmath=_FASTMATH)
 def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, n, q, qlow,
-         zero, c_in, c_rec, scratch, box, zero_t, use_bound, tarr, skip):
+         zero, c_in, c_rec, scratch, box, zero_t, use_bound, tarr, skip, row_test):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`, K(t) = 0.0
     where T >= `zero_t` (BOUND_T: no later energy can tell) except for the winner, whose K is its
     activity. Returns (best, second, T_best, rows computed); second is -1 when fewer than two
@@ -207,7 +272,15 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     puts every node's T at or above `zero_t` is not computed: its K(t) is written as 0.0, as the
     full pass would, and it cannot be winner or second unless fewer than two computed nodes lie
     below the bound (then the skipped blocks are computed nearest bound first until the rest
-    cannot hold the best two, `_settle`): bit for bit the pass without the bound."""
+    cannot hold the best two, `_settle`): bit for bit the pass without the bound.
+
+    With `row_test` too, within a block below the bound, a live row whose own high columns put its T at or above
+    `zero_t` is passed over too (its K(t) is 0.0 and it cannot be winner or second, unless the rows
+    computed do not settle the best two: then it is computed after all, before `_settle`). The
+    rows computed of such a block take their dot products four at a time with those of other such
+    blocks (`_dot4_rows`, the sums of `_dot4`); a block with no such row, or the last one if [0, n)
+    cuts it short, is computed whole as without the test. Rows are ranked in the order met by T
+    then slot (`_rank_any`), the order of the pass over all slots."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -246,6 +319,11 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     second = -1
     t_best = np.inf
     t_second = np.inf
+    buf = np.empty(4 if row_test else 0, dtype=np.int64)  # rows waiting for their dot products
+    nbuf = 0
+    passed = np.empty(4 * nb if row_test else 0, dtype=np.int64)  # live rows passed over by their own bound
+    npassed = 0
+    min_row = np.inf  # their least bound
     for g in range(ng):
         b0 = g * GROUP
         b1 = min(b0 + GROUP, nb)
@@ -264,16 +342,64 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 if lb < min_skip:
                     min_skip = lb
                 continue
-            _dot_block(low, qlow, b, n, zero, scratch)
             end = min(4 * b + 4, n)
-            rows += end - 4 * b
-            for j in range(4 * b, end):  # ascending, as the pass over all slots
+            out = 0  # live rows whose own bound puts them at or beyond it (their bound kept in tarr)
+            for j in range(4 * b, end if row_test else 4 * b):
+                if alive[j]:
+                    lbj = _high_sum(j, hi, q, hi_cols, alpha) * c_in
+                    tarr[j] = lbj
+                    if lbj * _LB_SHRINK >= zero_t:
+                        out += 1
+            if out == 0 or end < 4 * b + 4:  # the whole block, as the pass without the row test
+                _dot_block(low, qlow, b, n, zero, scratch)
+                rows += end - 4 * b
+                for j in range(4 * b, end):
+                    if not alive[j]:
+                        kernel[j] = 0.0
+                    else:
+                        t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
+                        tarr[j] = t
+                        if row_test:  # (rows of other blocks may be ranked after these)
+                            best, second, t_best, t_second = _rank_any(j, t, best, second, t_best, t_second)
+                        else:
+                            best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
+                continue
+            for j in range(4 * b, end):
                 if not alive[j]:
                     kernel[j] = 0.0
+                elif tarr[j] * _LB_SHRINK >= zero_t:
+                    passed[npassed] = j
+                    npassed += 1
+                    if tarr[j] < min_row:
+                        min_row = tarr[j]
                 else:
-                    t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
-                    tarr[j] = t
-                    best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
+                    buf[nbuf] = j
+                    nbuf += 1
+                    rows += 1
+                    if nbuf == 4:
+                        best, second, t_best, t_second = _gathered(low, qlow, buf, 4, zero, qn, lown, hi, q, hi_cols,
+                                                                   alpha, c_in, c_rec, kernel, zero_t, tarr, best,
+                                                                   second, t_best, t_second, True)
+                        nbuf = 0
+    if nbuf > 0:
+        best, second, t_best, t_second = _gathered(low, qlow, buf, nbuf, zero, qn, lown, hi, q, hi_cols, alpha, c_in,
+                                                   c_rec, kernel, zero_t, tarr, best, second, t_best, t_second, True)
+    if npassed > 0:
+        if second < 0 or t_second >= min(min_row, min_skip):
+            # the rows computed do not settle the best two: the rows passed over are computed
+            # too (their K(t-1) is still in `kernel`), and all the rows of the blocks below the
+            # bound ranked in slot order, as the pass without the row test would have them
+            for i in range(0, npassed, 4):  # (never in a block that [0, n) cuts short: those are whole)
+                m = min(4, npassed - i)
+                for r in range(m):
+                    buf[r] = passed[i + r]
+                _gathered(low, qlow, buf, m, zero, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t, tarr,
+                          best, second, t_best, t_second, False)
+            rows += npassed
+            best, second, t_best, t_second = _select(n, alive, tarr, skip)
+        else:
+            for i in range(npassed):
+                kernel[passed[i]] = 0.0
     if min_skip < np.inf and (second < 0 or t_second >= min_skip):
         # the nodes below the bound do not settle the best two: compute skipped blocks nearest
         # bound first, until every block left has a bound above the second's T (none of its nodes
@@ -590,8 +716,8 @@ def agreed_label(labels, slot, margin):
 # ----------------------------------------------------------------- the whole step of a layer
 # Positions in the float parameter array of `learn_step` (IRKM._step_params writes it).
 (P_BETA, P_C_IN, P_C_REC, P_ZERO_T, P_RHO_A, P_RHO_R, P_GAMMA_B, P_GAMMA_N, P_TAU_B, P_TAU_N, P_LAM, P_PSI,
- P_PHI_PLUS, P_PHI_MINUS, P_GLITCH, P_A_MAX, P_RHO_LABEL) = range(17)
-N_PARAMS = 17
+ P_PHI_PLUS, P_PHI_MINUS, P_GLITCH, P_A_MAX, P_RHO_LABEL, P_ROW_TEST) = range(18)
+N_PARAMS = 18
 
 
 @njit(cache=True)
@@ -620,7 +746,7 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
     the edge arrays has no free entry left (the caller widens them)."""
     best, second, t_best, rows = scan(x, prev, pf[P_BETA], dim, nctx, alpha, low_cols, hi_cols, state, low, lown,
                                       hi, alive, kernel, n, q, qlow, zero, pf[P_C_IN], pf[P_C_REC], scratch, box,
-                                      pf[P_ZERO_T], use_bound, tarr, skip)
+                                      pf[P_ZERO_T], use_bound, tarr, skip, pf[P_ROW_TEST] > 0.0)
     activity = kernel[best]
     if not learn:
         return best, best, second, activity, False, rows, False
@@ -937,7 +1063,7 @@ def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone,
 
 @njit(cache=True)
 def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-          e_bound, s_bound):
+          e_bound, s_bound, view, heading):
     """A live frame through both layers (E and S: their `LayerRef`s) in one call, as
     `Memory.observe` steps them one after the
     other when nothing moves a place in between (recorded pose, or no loop closure): the EPMN input
@@ -945,8 +1071,10 @@ def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new
     into `x`: the same IEEE division as NumPy's `f / norm`), its step
     (`learn_step`, label, insertion and temporal test on), then the SMN's step on the EPMN winner's
     weight with the same label, then the SMN winner's label (`label_of`) and the EPMN winner's
-    agreed label (`agreed_label` with `margin`), which the estimate names. The caller keeps the
-    Python-side indexes of both layers, as after each `learn_step`.
+    agreed label (`agreed_label` with `margin`), which the estimate names; and the EPMN winner's
+    viewing direction seen at `heading` (`EpisodicLayer.see`'s running mean in `view`, its
+    operations; the caller writes a new place's birth). The caller keeps the Python-side indexes
+    of both layers, as after each `learn_step`.
 
     Returns the EPMN step's 7 values, the SMN step's 7, the region's label and the place's, and
     the EPMN winner's two stored position columns (for the estimate's position)."""
@@ -963,13 +1091,24 @@ def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new
                                                zero, mirror, s_bound)
     region = label_of(Sf[14], sw)
     own = agreed_label(Ef[14], ew, margin)
+    c = np.cos(heading)
+    s = np.sin(heading)
+    if ei:
+        view[ew, 0] = c
+        view[ew, 1] = s
+    else:
+        g = Ef[0][P_GAMMA_B]
+        vx = view[ew, 0]
+        vy = view[ew, 1]
+        view[ew, 0] = vx + g * (c - vx)
+        view[ew, 1] = vy + g * (s - vy)
     return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own, state[ew, dim - 2], state[ew, dim - 1]
 
 
 @njit(cache=True)
 def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero,
-                 mirror, e_bound, s_bound, ids, slots, first, through, head, budget, saved_e, saved_s, e_ids, insert,
-                 new_slots):
+                 mirror, e_bound, s_bound, view, heading, ids, slots, first, through, head, budget, saved_e, saved_s,
+                 e_ids, insert, new_slots):
     """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
     feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
     so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
@@ -982,7 +1121,7 @@ def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E
     `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
     takes, and the slots of `new_slots` the live step used (0 or 1)."""
     out = frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-                e_bound, s_bound)
+                e_bound, s_bound, view, heading)
     ew = out[0]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:

@@ -108,17 +108,22 @@ class EpisodicLayer(IRKM):
 
     def see(self, slot: int, heading: float, frame: int, inserted: bool) -> None:
         """Record that `slot` won a frame seen at `heading` (rad): a running mean of the viewing
-        direction (rate gamma_b; a new place takes the frame's), and its birth frame."""
+        direction (rate gamma_b; a new place takes the frame's), and its birth frame. (The compiled
+        frame, `_kernels.frame`, writes the direction itself; then only `born` is left.)"""
         c, s = math.cos(heading), math.sin(heading)
         view = self.view_
         if inserted:
             view[slot, 0], view[slot, 1] = c, s
-            self.born_[slot] = frame
-            self.born_m_[slot] = self.odometer_m_
+            self.born(slot, frame)
         else:  # the same IEEE operations as on the 2-vector, element by element
             g = self.params.gamma_b
             vx, vy = float(view[slot, 0]), float(view[slot, 1])
             view[slot, 0], view[slot, 1] = vx + g * (c - vx), vy + g * (s - vy)
+
+    def born(self, slot: int, frame: int) -> None:
+        """A new place at `slot`: the frame and the odometer reading it was made at."""
+        self.born_[slot] = frame
+        self.born_m_[slot] = self.odometer_m_
 
     def _ensure_capacity(self, n: int) -> None:
         cap = self.state_.shape[0]

@@ -139,6 +139,10 @@ class IRKM:
     # numba32: skip the blocks of slots that the position bound proves have K = 0 (bit-exact;
     # False computes every slot, for the tests that compare the two)
     position_bound = True
+    # ... and, within a block below the bound, passes over each row that its own position puts beyond
+    # it (`_kernels.scan`'s row_test): where slots are reused in any order, so that a block of four
+    # holds nodes far apart (the semantic layer's); read when the step parameters are built
+    row_test = False
 
     def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,
                  low_dims: int = 0, engine: str | None = None):
@@ -521,6 +525,7 @@ class IRKM:
             pf[k.P_PHI_PLUS], pf[k.P_PHI_MINUS], pf[k.P_GLITCH] = p.phi_plus, p.phi_minus, p.glitch_activity
             pf[k.P_A_MAX] = p.a_max
             pf[k.P_RHO_LABEL] = p.rho_label if self._label_test else 0.0
+            pf[k.P_ROW_TEST] = 1.0 if self.row_test else 0.0
             self._pf, self._pf_for = pf, p
         return self._pf
 

@@ -281,8 +281,8 @@ class Memory:
         # NaN for any NaN; compiled (one pass, no temporary) where the kernels are loaded, for a
         # C-contiguous writeable array (the type it is loaded for)
         k = _irkm._kernels
-        carray = features.flags.carray
-        peak = k.peak_abs(features) if k is not None and carray else float(np.abs(features).max())
+        carray = features.flags.carray  # (then typed as the entry point was taken for: float64, 1-D, C)
+        peak = self._kernel_call("peak_abs", (features,)) if k is not None and carray else float(np.abs(features).max())
         if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
             return None
         x, y = position.tolist()
@@ -343,14 +343,16 @@ class Memory:
             ep.ensure_label_columns(z + 1)
             sm.ensure_label_columns(z + 1)
         t = self._frame_time(time)
-        h = self._frame_heading(p, heading)
+        x, y = p.tolist()  # (p: two float64s)
+        h = self._frame_heading(x, y, heading)
         if odometry:
-            pose, conf, ok = self._dead_reckon(f, np.array([p[0], p[1], h]), scan)
+            pose, conf, ok = self._dead_reckon(f, np.array((x, y, h)), scan)
             # a correction by old laser hits moved the odometry too (so that the pose graph's links,
             # which are odometry, agree with where the places are learned)
             p, h = self.last_odometry_[:2].copy(), float(self.last_odometry_[2])
+            x, y = p.tolist()
         else:
-            pose, conf, ok = np.array([p[0], p[1], h]), 1.0, True
+            pose, conf, ok = np.array((x, y, h)), 1.0, True
         prev = ep.prev_winner_
         closing = odometry and self.params.localizer.loop_closure
         # both layers in one compiled call where nothing moves a place between their steps
@@ -368,14 +370,17 @@ class Memory:
             if f is None:
                 f = g / norm
             res, region, own = ep.step_checked(ep.encode(f, pose[:2]), z), None, None
-        ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
+        if not fused:  # (the compiled frame wrote the viewing direction)
+            ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
+        elif res.inserted:
+            ep.born(res.winner, self.n_frames_)
         if scan is not None and self.field_ is not None:
             lp = self.params.localizer
             self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
         # the driven action is measured in the odometry's own frame: increments are what it is good at
-        ep.record_motion(prev, res.winner, float(p[0]), float(p[1]), h, t)
+        ep.record_motion(prev, res.winner, x, y, h, t)
         if closing:
-            self._close_loops(f, prev, res.winner, res.inserted, pose, np.array([p[0], p[1], h]))
+            self._close_loops(f, prev, res.winner, res.inserted, pose, np.array((x, y, h)))
         if not fused:
             sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
         self.n_frames_ += 1
@@ -732,13 +737,14 @@ class Memory:
             return 0.0
         return self.last_time_ + self.params.frame_interval_s
 
-    def _frame_heading(self, p: np.ndarray, heading) -> float:
+    def _frame_heading(self, x: float, y: float, heading) -> float:
         if heading is not None:
             return float(heading)
         # No compass: take the direction of motion, and keep the last one while standing still.
         last = self.last_position_
         if last is not None:
-            dx, dy = float(p[0]) - float(last[0]), float(p[1]) - float(last[1])  # (p - last, as floats)
+            lx, ly = last.tolist()
+            dx, dy = x - lx, y - ly  # (p - last, as floats)
             if math.hypot(dx, dy) > 1e-3:
                 return math.atan2(dy, dx)
         return self.last_heading_
@@ -761,7 +767,7 @@ class Memory:
             saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
         live = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
                 e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-                ep._zero, ep._mirror, ep._bound, sm._bound)
+                ep._zero, ep._mirror, ep._bound, sm._bound, ep.view_, float(pose[2]))
         if not fold:
             out = self._kernel_call("frame", live)
             xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions

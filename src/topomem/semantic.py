@@ -16,6 +16,9 @@ class SemanticLayer(IRKM):
     """Regions over EPMN weights. Inputs are EPMN winner weights; labels are V column indices."""
 
     _semantic = True  # the compiled step applies may_insert and rate_factor below
+    # a region's slot is the smallest free one when it is made, wherever it lies: the position bound
+    # tests each row of a block (IRKM.row_test)
+    row_test = True
 
     def may_insert(self, best: int, label: int) -> bool:
         return label < 0 or self.label_of(best) != label
