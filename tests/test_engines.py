@@ -377,6 +377,8 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
             x = net.weights_[int(rng.choice(net.live_slots()))] + rng.normal(0, 0.3, net.dim)
             if k % 5 == 0:
                 x[nf:] += 1000.0  # far from every node: the fallback
+            elif k % 5 == 1:  # anywhere on the map: often no node near, though blocks and groups span it
+                x[nf:nf + 2] = rng.uniform(-200.0, 200.0, 2)
             prev = int(rng.choice(net.live_slots())) if ctx else -1
             out = []
             for on, row_test in ((False, False), (True, False), (True, True)):

@@ -336,7 +336,9 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 min_skip = lb
             continue
         for b in range(b0, b1):
-            lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
+            # (with the row test, each row is tested: a block's box, which spans rows far apart
+            # there, is not)
+            lb = 0.0 if row_test else _block_bound(box, b, q, hi_cols, alpha, c_in)
             skip[b] = lb >= zero_t
             if skip[b]:
                 if lb < min_skip:
@@ -386,20 +388,30 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                                                    c_rec, kernel, zero_t, tarr, best, second, t_best, t_second, True)
     if npassed > 0:
         if second < 0 or t_second >= min(min_row, min_skip):
-            # the rows computed do not settle the best two: the rows passed over are computed
-            # too (their K(t-1) is still in `kernel`), and all the rows of the blocks below the
-            # bound ranked in slot order, as the pass without the row test would have them
-            for i in range(0, npassed, 4):  # (never in a block that [0, n) cuts short: those are whole)
+            # the rows computed do not settle the best two: the rows passed over are computed too,
+            # nearest bound first, four at a time (their K(t-1) is still in `kernel`), until the
+            # next one's bound exceeds the second's T (the rest lie beyond it, ties included)
+            lbs = np.empty(npassed)
+            for i in range(npassed):
+                lbs[i] = tarr[passed[i]]
+            order = np.argsort(lbs)
+            i = 0
+            while i < npassed and (second < 0 or lbs[order[i]] <= t_second):
                 m = min(4, npassed - i)
                 for r in range(m):
-                    buf[r] = passed[i + r]
-                _gathered(low, qlow, buf, m, zero, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t, tarr,
-                          best, second, t_best, t_second, False)
-            rows += npassed
-            best, second, t_best, t_second = _select(n, alive, tarr, skip)
+                    buf[r] = passed[order[i + r]]
+                best, second, t_best, t_second = _gathered(low, qlow, buf, m, zero, qn, lown, hi, q, hi_cols, alpha,
+                                                           c_in, c_rec, kernel, zero_t, tarr, best, second, t_best,
+                                                           t_second, True)
+                rows += m
+                i += m
+            for r in range(i, npassed):  # (T >= their bound >= zero_t: K(t) = 0)
+                kernel[passed[order[r]]] = 0.0
+                tarr[passed[order[r]]] = np.inf
         else:
             for i in range(npassed):
                 kernel[passed[i]] = 0.0
+                tarr[passed[i]] = np.inf
     if min_skip < np.inf and (second < 0 or t_second >= min_skip):
         # the nodes below the bound do not settle the best two: compute skipped blocks nearest
         # bound first, until every block left has a bound above the second's T (none of its nodes

@@ -326,8 +326,9 @@ class Memory:
         known = self.labels_.index(label) if type(label) is str else -1
         if known < 0:
             LabelSet.check(label)
-        check_time_order(self.last_time_, time)
-        scan = check_laser(laser)
+        if time is not None:
+            check_time_order(self.last_time_, time)
+        scan = None if laser is None else check_laser(laser)
         if odometry:
             p, heading = self._scan_corrected(p, heading, scan)
             self.raw_odometry_ = np.array([p[0], p[1], float(heading)])
@@ -340,8 +341,9 @@ class Memory:
         z = -1
         if label is not None:
             z = known if known >= 0 else self.labels_.add(label)
-            ep.ensure_label_columns(z + 1)
-            sm.ensure_label_columns(z + 1)
+            if z >= ep.labels_.shape[1] or z >= sm.labels_.shape[1]:
+                ep.ensure_label_columns(z + 1)
+                sm.ensure_label_columns(z + 1)
         t = self._frame_time(time)
         x, y = p.tolist()  # (p: two float64s)
         h = self._frame_heading(x, y, heading)
