@@ -756,9 +756,10 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
 
     Returns (winner, best, second, activity, inserted, rows computed, full); `full` says a row of
     the edge arrays has no free entry left (the caller widens them)."""
+    row_test = temporal and pf[P_ROW_TEST] > 0.0  # (a live input: replay walks its sequences place by place)
     best, second, t_best, rows = scan(x, prev, pf[P_BETA], dim, nctx, alpha, low_cols, hi_cols, state, low, lown,
                                       hi, alive, kernel, n, q, qlow, zero, pf[P_C_IN], pf[P_C_REC], scratch, box,
-                                      pf[P_ZERO_T], use_bound, tarr, skip, pf[P_ROW_TEST] > 0.0)
+                                      pf[P_ZERO_T], use_bound, tarr, skip, row_test)
     activity = kernel[best]
     if not learn:
         return best, best, second, activity, False, rows, False
