@@ -274,13 +274,16 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     below the bound (then the skipped blocks are computed nearest bound first until the rest
     cannot hold the best two, `_settle`): bit for bit the pass without the bound.
 
-    With `row_test` too, within a block below the bound, a live row whose own high columns put its T at or above
-    `zero_t` is passed over too (its K(t) is 0.0 and it cannot be winner or second, unless the rows
-    computed do not settle the best two: then it is computed after all, before `_settle`). The
-    rows computed of such a block take their dot products four at a time with those of other such
-    blocks (`_dot4_rows`, the sums of `_dot4`); a block with no such row, or the last one if [0, n)
-    cuts it short, is computed whole as without the test. Rows are ranked in the order met by T
-    then slot (`_rank_any`), the order of the pass over all slots."""
+    With `row_test` (live inputs of a layer whose slots are reused in any order, so that a block's
+    box spans rows far apart: `IRKM.row_test`), the blocks' own boxes are not tested (the groups'
+    still are): each live row's own high columns bound its T instead, and a row whose bound
+    reaches `zero_t` is passed over. Its K(t) is 0.0 and it cannot be winner or second, unless the
+    rows computed do not settle the best two; then the rows passed over are computed nearest bound
+    first until the rest lie beyond the second's T. The other rows of a block with rows passed
+    over take their dot products four at a time with those of other such blocks (`_dot4_rows`:
+    `_dot4`'s sums); a block without, or the last one if [0, n) cuts it short, is computed whole.
+    Rows are then ranked by T and then slot (`_rank_any`), which is the full pass's order
+    whatever the order they are met in."""
     for k in range(dim):
         q[k] = x[k]
     for k in range(nctx):
@@ -319,7 +322,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     second = -1
     t_best = np.inf
     t_second = np.inf
-    buf = np.empty(4 if row_test else 0, dtype=np.int64)  # rows waiting for their dot products
+    buf = np.empty(4 if row_test else 0, dtype=np.int64)  # (row_test) rows waiting for their dot products
     nbuf = 0
     passed = np.empty(4 * nb if row_test else 0, dtype=np.int64)  # live rows passed over by their own bound
     npassed = 0

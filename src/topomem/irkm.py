@@ -139,9 +139,10 @@ class IRKM:
     # numba32: skip the blocks of slots that the position bound proves have K = 0 (bit-exact;
     # False computes every slot, for the tests that compare the two)
     position_bound = True
-    # ... and, within a block below the bound, passes over each row that its own position puts beyond
-    # it (`_kernels.scan`'s row_test): where slots are reused in any order, so that a block of four
-    # holds nodes far apart (the semantic layer's); read when the step parameters are built
+    # ... and, for live inputs, bounds each row by its own position instead of each block by its box
+    # (`_kernels.scan`'s row_test; bit-exact too): where slots are reused in any order, so that a
+    # block of four holds nodes far apart (the semantic layer's); read when the step parameters are
+    # built
     row_test = False
 
     def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,

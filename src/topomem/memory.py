@@ -754,7 +754,8 @@ class Memory:
     def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool = False,
                      quota: int | None = None):
         """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
-        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do); with `fold`,
+        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do, and the EPMN
+        winner's viewing direction, `EpisodicLayer.see`, at the pose's heading); with `fold`,
         of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`quota`
         inputs, None: all), as `_replay_some` would after the frame. Returns (EPMN StepResult, SMN
         StepResult, the SMN winner's label column, the EPMN winner's agreed label column, the EPMN
@@ -793,8 +794,8 @@ class Memory:
         return res, sres, out[14], out[15], xy, True
 
     def _kernel_call(self, name: str, args: tuple):
-        """The frame kernel `name` called on `args`, through the entry point kept for this memory
-        (`_direct_call`)."""
+        """The compiled kernel `name` (a frame kernel, or the features' peak) called on `args`, through
+        the entry point kept for this memory (`_direct_call`)."""
         call = self._direct.get(name)
         if call is None:
             call = self._direct_call(name, args)

@@ -16,8 +16,8 @@ class SemanticLayer(IRKM):
     """Regions over EPMN weights. Inputs are EPMN winner weights; labels are V column indices."""
 
     _semantic = True  # the compiled step applies may_insert and rate_factor below
-    # a region's slot is the smallest free one when it is made, wherever it lies: the position bound
-    # tests each row of a block (IRKM.row_test)
+    # a region's slot is the smallest free one when it is made, wherever it lies: the live pass bounds
+    # each row by its own position (IRKM.row_test; measured in docs/benchmarks.md, eleventh pass)
     row_test = True
 
     def may_insert(self, best: int, label: int) -> bool:
