@@ -39,25 +39,10 @@ GROUP = BOX_GROUP
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _dot4(low, qlow, j, zero):
-    """low[j + r] . qlow for r < 4 in one pass (each query load serves four rows)."""
-    s0 = zero
-    s1 = zero
-    s2 = zero
-    s3 = zero
-    for i in range(low.shape[1]):
-        v = qlow[i]
-        s0 += low[j, i] * v
-        s1 += low[j + 1, i] * v
-        s2 += low[j + 2, i] * v
-        s3 += low[j + 3, i] * v
-    return s0, s1, s2, s3
-
-
-@njit(cache=True, fastmath=_FASTMATH)
 def _dot4_rows(low, qlow, j0, j1, j2, j3, zero):
-    """`_dot4` on four rows anywhere (the same loop over the same operands: each row's sum is the
-    one `_dot4` gives it, in whichever of the four places it is; tests/test_engines.py checks)."""
+    """low[j] . qlow for the four rows j0..j3, anywhere, in one pass (each query load serves four
+    rows). Each row's sum is the same in whichever of the four places it is (tests/test_engines.py
+    checks), so a row gathered with any three others sums as in its own block (`_dot4`)."""
     s0 = zero
     s1 = zero
     s2 = zero
@@ -69,6 +54,12 @@ def _dot4_rows(low, qlow, j0, j1, j2, j3, zero):
         s2 += low[j2, i] * v
         s3 += low[j3, i] * v
     return s0, s1, s2, s3
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _dot4(low, qlow, j, zero):
+    """low[j + r] . qlow for r < 4: the block of four rows from j (`_dot4_rows`)."""
+    return _dot4_rows(low, qlow, j, j + 1, j + 2, j + 3, zero)
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -364,10 +355,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                     else:
                         t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
                         tarr[j] = t
-                        if row_test:  # (rows of other blocks may be ranked after these)
-                            best, second, t_best, t_second = _rank_any(j, t, best, second, t_best, t_second)
-                        else:
-                            best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
+                        best, second, t_best, t_second = _rank_any(j, t, best, second, t_best, t_second)
                 continue
             for j in range(4 * b, end):
                 if not alive[j]:

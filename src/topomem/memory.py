@@ -802,7 +802,7 @@ class Memory:
         return call(*args)
 
     def _direct_call(self, name: str, args: tuple):
-        """`_kernels.direct` for the frame kernel `name` on these arguments (the first frame's),
+        """`_kernels.direct` for the compiled kernel `name` on these arguments (the first frame's),
         kept for this memory's later frames: their argument types are the same (the layers' arrays
         keep their dtypes and layouts, `_check_frame` gives C-contiguous writeable features). Where
         `direct_calls` is off, the dispatcher itself."""
