@@ -20,7 +20,7 @@ from numba import njit, types
 from numba.experimental import structref
 from numba.extending import intrinsic
 
-from . import _edges
+from . import _edges, _rows
 from .irkm import BOX_GROUP
 
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
@@ -887,6 +887,38 @@ def borrowed(L):
             _borrow(L.box), _borrow(L.q), _borrow(L.qlow), _borrow(L.scratch), _borrow(L.tarr), _borrow(L.skip))
 
 
+# A layer's directed pairs (`_rows.Pairs`: the temporal counts, the driven links) in one object, as
+# the LayerRef holds its step's arrays.
+PAIRS_FIELDS = ("out", "vals", "deg", "src", "sdeg", "best", "inc")
+
+
+@structref.register
+class PairsRefType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class PairsRef(structref.StructRefProxy):
+    """A `_rows.Pairs`' arrays (in `PAIRS_FIELDS` order) as one object of compiled code."""
+
+
+structref.define_proxy(PairsRef, PairsRefType, list(PAIRS_FIELDS))
+
+
+@njit(cache=True)
+def pairs_ref(out, vals, deg, src, sdeg, best, inc):
+    """The `PairsRef` of these arrays."""
+    return PairsRef(out, vals, deg, src, sdeg, best, inc)
+
+
+@njit(cache=True)
+def pairs_fields(R):
+    """A `PairsRef`'s arrays, borrowed (`_borrow`), in `PAIRS_FIELDS` order: the arguments of
+    `_rows.count` before (prev, cur)."""
+    return (_borrow(R.out), _borrow(R.vals), _borrow(R.deg), _borrow(R.src), _borrow(R.sdeg), _borrow(R.best),
+            _borrow(R.inc))
+
+
 @njit(cache=True)
 def step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, L, zero, mirror, use_bound):
     """`learn_step` on the layer that `L` (a `LayerRef`) holds."""
@@ -1067,7 +1099,7 @@ def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone,
 
 @njit(cache=True)
 def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-          e_bound, s_bound, view, heading):
+          e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer):
     """A live frame through both layers (E and S: their `LayerRef`s) in one call, as
     `Memory.observe` steps them one after the
     other when nothing moves a place in between (recorded pose, or no loop closure): the EPMN input
@@ -1075,13 +1107,18 @@ def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new
     into `x`: the same IEEE division as NumPy's `f / norm`), its step
     (`learn_step`, label, insertion and temporal test on), then the SMN's step on the EPMN winner's
     weight with the same label, then the SMN winner's label (`label_of`) and the EPMN winner's
-    agreed label (`agreed_label` with `margin`), which the estimate names; and the EPMN winner's
+    agreed label (`agreed_label` with `margin`), which the estimate names; the EPMN winner's
     viewing direction seen at `heading` (`EpisodicLayer.see`'s running mean in `view`, its
-    operations; the caller writes a new place's birth). The caller keeps the Python-side indexes
-    of both layers, as after each `learn_step`.
+    operations; the caller writes a new place's birth); both layers' temporal counts (Eq. 12, in
+    ET and ST: their `trans_` as `PairsRef`s, `_rows.count`); and the EPMN's driven link (ED, its
+    `drives_`, and `anchor`: `_rows.drive` at the odometry pose (mx, my, mh), time t and the
+    odometer reading after this frame). The caller keeps the Python-side indexes of both layers,
+    as after each `learn_step` (the temporal count done), and widens the pairs' rows where one
+    filled.
 
-    Returns the EPMN step's 7 values, the SMN step's 7, the region's label and the place's, and
-    the EPMN winner's two stored position columns (for the estimate's position)."""
+    Returns the EPMN step's 7 values, the SMN step's 7, the region's label and the place's, the
+    EPMN winner's two stored position columns (for the estimate's position), and whether a row of
+    pairs filled."""
     nf = f.size
     for k in range(nf):
         x[k] = f[k] / norm
@@ -1106,13 +1143,18 @@ def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new
         vy = view[ew, 1]
         view[ew, 0] = vx + g * (c - vx)
         view[ew, 1] = vy + g * (s - vy)
-    return ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own, state[ew, dim - 2], state[ew, dim - 1]
+    filled = _rows.count(*pairs_fields(ET), e_prev, ew)
+    filled |= _rows.count(*pairs_fields(ST), s_prev, sw)
+    D = pairs_fields(ED)
+    filled |= _rows.drive(D[0], D[1], D[2], D[3], D[4], D[6], anchor, e_prev, ew, mx, my, mh, t, odometer)
+    return (ew, eb, es, ea, ei, er, efull, sw, sb, ss, sa, si, sr, sfull, region, own, state[ew, dim - 2],
+            state[ew, dim - 1], filled)
 
 
 @njit(cache=True)
 def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero,
-                 mirror, e_bound, s_bound, view, heading, ids, slots, first, through, head, budget, saved_e, saved_s,
-                 e_ids, insert, new_slots):
+                 mirror, e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer, ids, slots, first,
+                 through, head, budget, saved_e, saved_s, e_ids, insert, new_slots):
     """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
     feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
     so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
@@ -1121,11 +1163,11 @@ def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E
     must widen first. The EPMN winner's stored position (its two position columns) is read before
     the replay, which may move it, for the frame's estimate.
 
-    Returns `frame`'s 18 values (the winner's position columns last: read before the replay),
+    Returns `frame`'s 19 values (the winner's position columns: read before the replay),
     `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
     takes, and the slots of `new_slots` the live step used (0 or 1)."""
     out = frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-                e_bound, s_bound, view, heading)
+                e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer)
     ew = out[0]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:

@@ -11,9 +11,8 @@ import math
 
 import numpy as np
 
+from . import _rows, threads
 from . import irkm as _irkm
-from . import threads
-from .geometry import relative_pose_values
 from .irkm import IRKM
 from .params import LayerParams
 
@@ -35,9 +34,9 @@ class EpisodicLayer(IRKM):
         self.n_features = int(n_features)
         self.position_scale_m = float(position_scale_m)
         self._input = np.zeros(dim)  # a live frame's encoded input, written by _kernels.frame
-        self.links_: dict[tuple[int, int], np.ndarray] = {}
-        self.links_from_: dict[int, set[int]] = {}  # m -> {n}, for removal
-        self.links_to_: dict[int, set[int]] = {}
+        # the driven links m -> n, each with the running sums of LINK_FIELDS, as arrays (`_rows`;
+        # `links_` reads them as {(m, n): sums}, `links_from_` and `links_to_` as slot sets)
+        self.drives_ = _rows.Pairs(self.state_.shape[0], len(LINK_FIELDS))
         # per slot: the mean viewing direction (cos, sin) of the frames the place won, and the
         # frame count at which it was made (the localizer does not take the newest as evidence)
         self.view_ = np.zeros((self.state_.shape[0], 2))
@@ -46,11 +45,38 @@ class EpisodicLayer(IRKM):
         # forgetting (MemoryParams.forget): passages in a row on which the place was expected and
         # did not win (see `Memory._forget_step`)
         self.misses_ = np.zeros(self.state_.shape[0], dtype=np.int64)
-        # The frame that entered the current place: x, y, heading (rad), time (s), odometer (m);
-        # and the last frame's x, y, heading, time. Tuples of floats: a frame replaces them whole.
-        self.anchor_: tuple[float, ...] | None = None
+        # The frame that entered the current place (`anchor_`): x, y, heading (rad), time (s),
+        # odometer (m), in an array that the compiled frame writes (`_rows.ANCHOR_FIELDS`, the last
+        # 1.0 where there is one); and the last frame's x, y, heading, time (a tuple of floats: a
+        # frame replaces it whole).
+        self.anchor = np.zeros(len(_rows.ANCHOR_FIELDS))
         self.odometer_m_ = 0.0
         self.last_pose_: tuple[float, ...] | None = None
+
+    @property
+    def links_(self) -> _rows.PairView:
+        """The driven links as {(m, n): the running sums of LINK_FIELDS} (read-only)."""
+        return _rows.PairView(self.drives_)
+
+    @property
+    def links_from_(self) -> _rows.SlotSets:
+        """{m: the slots n of the links m -> n} (read-only)."""
+        return _rows.SlotSets(self.drives_, incoming=False)
+
+    @property
+    def links_to_(self) -> _rows.SlotSets:
+        """{n: the slots m of the links m -> n} (read-only)."""
+        return _rows.SlotSets(self.drives_, incoming=True)
+
+    def drives_ref(self):
+        """The driven links' arrays (`drives_`) as one `_kernels.PairsRef`, for the compiled frame."""
+        return self.drives_.ref(_irkm._kernels.pairs_ref)
+
+    @property
+    def anchor_(self) -> tuple[float, ...] | None:
+        """The frame that entered the current place (x, y, heading, time, odometer), or None."""
+        a = self.anchor.tolist()
+        return tuple(a[:-1]) if a[-1] else None
 
     def label_inserts(self, best: int, label: int, activity: float) -> bool:
         """`LayerParams.rho_label`: a labelled input whose winner names another label makes a place
@@ -139,48 +165,40 @@ class EpisodicLayer(IRKM):
             misses = np.zeros(new, dtype=np.int64)
             misses[:cap] = self.misses_
             self.view_, self.born_, self.born_m_, self.misses_ = view, born, born_m, misses
+            self.drives_.grow(new)
 
     # ------------------------------------------------------------ procedural links
     def record_motion(self, prev: int, winner: int, x: float, y: float, heading: float, time: float) -> None:
         """Accumulate the action of a transition prev -> winner, measured from the frame that
         entered prev (the first frame at prev since the robot came there) to this frame, the first
-        at winner."""
+        at winner (`_rows.drive`, which the compiled frame calls itself: `odometer_after`, then
+        `moved` around it)."""
+        odometer = self.odometer_after(x, y)
+        if _rows.drive(*self.drives_.fields()[:5], self.drives_.inc, self.anchor, prev, winner, x, y, heading, time,
+                       odometer):
+            self.drives_.keep_room()
+        self.moved(x, y, heading, time, odometer)
+
+    def odometer_after(self, x: float, y: float) -> float:
+        """The odometer (m) once the robot is at (x, y): the straight line from the last frame's
+        position added (math.hypot: the compiled kernels' hypot may differ in the last bit)."""
         last = self.last_pose_
-        if last is not None:
-            self.odometer_m_ += math.hypot(x - last[0], y - last[1])
+        return self.odometer_m_ if last is None else self.odometer_m_ + math.hypot(x - last[0], y - last[1])
+
+    def moved(self, x: float, y: float, heading: float, time: float, odometer: float) -> None:
+        """This frame's pose is the last one, and the odometer reads `odometer`."""
+        self.odometer_m_ = odometer
         self.last_pose_ = (x, y, heading, time)
-        if prev == winner and self.anchor_ is not None:
-            return  # still at the same place: the anchor stays
-        here = (x, y, heading, time, self.odometer_m_)
-        if prev >= 0 and prev != winner and self.anchor_ is not None:
-            a = self.anchor_
-            rx, ry, turn = relative_pose_values(a, (x, y, heading))
-            add = (1.0, time - a[3], self.odometer_m_ - a[4], rx, ry, math.sin(turn), math.cos(turn))
-            key = (prev, winner)
-            stats = self.links_.get(key)
-            if stats is None:  # zeros plus the first action (0.0 + v: a -0.0 becomes 0.0, as it would)
-                self.links_[key] = np.array([0.0 + v for v in add])
-                self.links_from_.setdefault(prev, set()).add(winner)
-                self.links_to_.setdefault(winner, set()).add(prev)
-            else:
-                stats += add
-            self.anchor_ = here
-            return
-        # the anchor is the frame that entered the current place: a link then holds the whole
-        # motion from entering m to entering n, and the links along a route compose to its drive
-        # (anchored at the last frame at m, a link missed the motion inside m: docs/navigation.md)
-        if self.anchor_ is None or prev != winner:
-            self.anchor_ = here
 
     def break_motion(self) -> None:
         """Forget the anchor so that the next transition is not taken as a drivable action."""
-        self.anchor_ = None
+        self.anchor[:] = 0.0
         self.last_pose_ = None
 
     def link_action(self, m: int, n: int) -> dict[str, float] | None:
         """Mean action of link m -> n (slots): turn (rad), distance (m), duration (s), speed (m/s),
         dx, dy (m, in the robot frame on entering m), count; None if the robot never went m -> n."""
-        stats = self.links_.get((m, n))
+        stats = self.drives_.get(m, n)
         if stats is None:
             return None
         k = stats[_COUNT]
@@ -205,39 +223,26 @@ class EpisodicLayer(IRKM):
         O(links of old)."""
         self.take_transitions(old, new, skip)
         skip = set(skip) | {old, new}
-        for n in list(self.links_from_.get(old, ())):
-            stats = self.links_.pop((old, n))
-            self.links_to_[n].discard(old)
+        d = self.drives_
+        for n in d.targets(old):
+            stats = d.pop(old, n)
             if n not in skip:
-                self._add_link(new, n, stats)
-        self.links_from_.pop(old, None)
-        for m in list(self.links_to_.get(old, ())):
-            stats = self.links_.pop((m, old))
-            self.links_from_[m].discard(old)
+                d.add(new, n, stats)
+        for m in d.sources(old):
+            stats = d.pop(m, old)
             if m not in skip:
-                self._add_link(m, new, stats)
-        self.links_to_.pop(old, None)
-
-    def _add_link(self, m: int, n: int, stats: np.ndarray) -> None:
-        have = self.links_.get((m, n))
-        if have is None:
-            self.links_[(m, n)] = stats
-            self.links_from_.setdefault(m, set()).add(n)
-            self.links_to_.setdefault(n, set()).add(m)
-        else:
-            have += stats
+                d.add(m, new, stats)
 
     def on_remove(self, slot: int) -> None:
         self.view_[slot] = 0.0
         self.born_[slot] = 0
         self.born_m_[slot] = 0.0
         self.misses_[slot] = 0
-        for n in self.links_from_.pop(slot, set()):
-            self.links_.pop((slot, n), None)
-            self.links_to_[n].discard(slot)
-        for m in self.links_to_.pop(slot, set()):
-            self.links_.pop((m, slot), None)
-            self.links_from_[m].discard(slot)
+        d = self.drives_
+        for n in d.targets(slot):
+            d.pop(slot, n)
+        for m in d.sources(slot):
+            d.pop(m, slot)
 
     # ------------------------------------------------------------ forgetting
     def sq_distances(self, xy) -> np.ndarray:
@@ -281,12 +286,12 @@ class EpisodicLayer(IRKM):
         each one's length appended to `lengths`. Returns (flat, lengths)."""
         flat = [] if flat is None else flat
         lengths = [] if lengths is None else lengths
-        succ = self.succ_.get  # (`successor`, without a call a step)
+        succ = self.succ_slots_
         for u in starts:
             n0 = len(flat)
             flat.append(u)
             for _ in range(depth):
-                u = succ(u, -1)
+                u = int(succ[u])
                 if u < 0:
                     break
                 flat.append(u)
@@ -296,9 +301,11 @@ class EpisodicLayer(IRKM):
     def check_consistency(self) -> None:
         super().check_consistency()
         live = set(self.id_to_slot_.values())
+        d = self.drives_
         for m, n in self.links_:
             assert m in live and n in live, f"procedural link {m}->{n} to a dead node"
-            assert n in self.links_from_[m] and m in self.links_to_[n], "link index inconsistent"
+            assert m in d.sources(n), "link index inconsistent"
+        assert len(d) == int(d.sdeg.sum()), "link index lists another number of links"
 
     def get_state(self):
         arrays, meta = super().get_state()
@@ -321,12 +328,8 @@ class EpisodicLayer(IRKM):
 
     def set_state(self, arrays, meta):
         super().set_state(arrays, meta)
-        self.links_, self.links_from_, self.links_to_ = {}, {}, {}
-        for row in arrays["links"]:
-            m, n = int(row[0]), int(row[1])
-            self.links_[(m, n)] = row[2:].copy()
-            self.links_from_.setdefault(m, set()).add(n)
-            self.links_to_.setdefault(n, set()).add(m)
+        links = arrays["links"]
+        self.drives_.load(links[:, 0], links[:, 1], links[:, 2:])
         n = self.high_
         if "view" in arrays:  # maps written before the localizer have no viewing directions
             if arrays["view"].shape != (n, 2) or arrays["born"].shape != (n,):
@@ -344,5 +347,8 @@ class EpisodicLayer(IRKM):
             self.misses_[:n] = arrays["misses"]
         motion = arrays["motion"]
         self.odometer_m_ = float(motion[0])
-        self.anchor_ = None if np.isnan(motion[1]) else tuple(motion[1:6].tolist())
+        self.anchor[:] = 0.0
+        if not np.isnan(motion[1]):
+            self.anchor[:5] = motion[1:6]
+            self.anchor[5] = 1.0
         self.last_pose_ = None if np.isnan(motion[6]) else tuple(motion[6:10].tolist())

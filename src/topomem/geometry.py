@@ -10,11 +10,23 @@ from pathlib import Path
 
 import numpy as np
 
+try:  # the scalar helpers below are plain Python, and compiled inline where a kernel calls them
+    from numba.extending import register_jitable as _jitable
+except ImportError:
+    def _jitable(f):
+        return f
+
+
+@_jitable
+def wrap_float(a: float) -> float:
+    """One angle (rad, a float) folded into [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
 
 def wrap_angle(a):
     """Angle(s) in radians folded into [-pi, pi); scalars stay scalars."""
     if isinstance(a, (float, int)):
-        return (a + math.pi) % (2.0 * math.pi) - math.pi
+        return wrap_float(a)
     return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
@@ -35,9 +47,16 @@ def relative_pose(a, b) -> np.ndarray:
 
 def relative_pose_values(a, b) -> tuple[float, float, float]:
     """`relative_pose` as three floats (no array: a frame's procedural link takes them one by one)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    ddx, ddy = b[0] - a[0], b[1] - a[1]
-    return c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(float(b[2] - a[2]))
+    return relative_xyt(a[0], a[1], a[2], b[0], b[1], b[2])
+
+
+@_jitable
+def relative_xyt(ax, ay, ah, bx, by, bh):
+    """`relative_pose` from the pose (ax, ay, ah) to (bx, by, bh), as three floats (what the
+    compiled frame's driven link calls, `_rows.drive`)."""
+    c, s = math.cos(ah), math.sin(ah)
+    ddx, ddy = bx - ax, by - ay
+    return c * ddx + s * ddy, -s * ddx + c * ddy, wrap_float(float(bh - ah))
 
 
 def compose(pose, rel) -> np.ndarray:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _edges, threads
+from . import _edges, _rows, threads
 from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
@@ -184,11 +184,9 @@ class IRKM:
         self.age_ = np.zeros((cap, _INITIAL_DEGREE), dtype=np.int64)
         self.deg_ = np.zeros(cap, dtype=np.int64)
         self._edge_view = EdgeView(self)
-        self.next_: dict[int, dict[int, float]] = {}  # temporal counts P[m, n], by row
-        self.prev_of_: dict[int, set[int]] = {}  # column index of P, for removal
-        self.succ_: dict[int, int] = {}  # Eq. 13's argmax of each non-empty row of P, kept as P changes
-        # the same successors by slot (-1: an empty row), for the compiled replay queue
-        self.succ_slots_ = np.full(cap, -1, dtype=np.int64)
+        # the temporal counts P[m, n] (Eq. 12) as arrays (`_rows`; `next_` reads them as
+        # {m: {n: count}}), with Eq. 13's argmax of each row kept as P changes (`succ_slots_`)
+        self.trans_ = _rows.Pairs(cap, 1, best=True)
         self.id_to_slot_: dict[int, int] = {}
         self.free_: list[int] = []  # heap of reusable slots
         self.high_ = 0  # slots [0, high_) have ever been used
@@ -254,6 +252,16 @@ class IRKM:
     def edges_(self) -> EdgeView:
         """The edges as {slot: {neighbour slot: age}} (a read-only view of the edge arrays)."""
         return self._edge_view
+
+    @property
+    def next_(self) -> Mapping:
+        """The temporal counts P (Eq. 12) as {m: {n: count}}, the rows with a count (read-only)."""
+        return _rows.RowView(self.trans_)
+
+    @property
+    def succ_slots_(self) -> np.ndarray:
+        """Eq. 13's argmax_n P[m, n] of every slot m (the lowest slot on ties; -1: an empty row)."""
+        return self.trans_.best
 
     def neighbours(self, slot: int) -> np.ndarray:
         """Slots joined to `slot` by an edge (a copy, in no particular order)."""
@@ -333,7 +341,7 @@ class IRKM:
         self.nbr_ = grow(self.nbr_, -1)
         self.age_ = grow(self.age_, 0)
         self.deg_ = grow(self.deg_, 0)
-        self.succ_slots_ = grow(self.succ_slots_, -1)
+        self.trans_.grow(new)
         self._scratch = np.zeros(new)
         box = _empty_boxes(new, self._hi_cols.size)
         blocks, groups = cap // 4, box_rows(cap) - cap // 4
@@ -635,6 +643,10 @@ class IRKM:
                 self._ref, self._ref_for = _kernels.layer_ref(*args), args
         return self._ref
 
+    def pairs_ref(self):
+        """The temporal counts' arrays (`trans_`) as one `_kernels.PairsRef`, for the compiled frame."""
+        return self.trans_.ref(_kernels.pairs_ref)
+
     def _fresh_kernel_args(self) -> tuple:
         low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
         return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
@@ -642,10 +654,11 @@ class IRKM:
                 self.labels_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
                 self._scratch, self._tarr, self._skip)
 
-    def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool) -> StepResult:
+    def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool, counted: bool = False) -> StepResult:
         """The Python side of a compiled step that `prev` won before: `out` is `learn_step`'s
         (winner, best, second, activity, inserted, rows, full); the counters, a new node's id and
-        slot, wider edge rows when one filled, the temporal count, the last winner."""
+        slot, wider edge rows when one filled, the temporal count (unless `counted`: the compiled
+        frame counted it), the last winner."""
         winner, best, second, activity, inserted, rows, full = out
         replayed = 0 if temporal else 1
         counts = self._scan_counts
@@ -659,7 +672,7 @@ class IRKM:
             self.adopt_new_slot(winner)
         if full:
             self._ensure_degree(self.nbr_.shape[1] + 1)
-        if temporal:
+        if temporal and not counted:
             self._count_transition(prev, winner)
         self.prev_winner_ = winner
         return StepResult(winner, best, second, activity, inserted)
@@ -732,24 +745,10 @@ class IRKM:
         np.maximum(row, 0.0, out=row)
 
     def _count_transition(self, prev: int, cur: int) -> None:
-        if prev < 0 or prev == cur:
-            return
-        row = self.next_.get(prev)
-        if row is None:
-            row = self.next_[prev] = {}
-        v = row.get(cur, 0.0) + 1.0
-        row[cur] = v
-        came = self.prev_of_.get(cur)
-        if came is None:
-            self.prev_of_[cur] = {prev}
-        else:
-            came.add(prev)
-        # counts only grow here: the argmax moves to cur once cur's count passes it (or ties it
-        # from a lower slot)
-        s = self.succ_.get(prev, -1)
-        if s < 0 or s == cur or v > row[s] or (v == row[s] and cur < s):
-            self.succ_[prev] = cur
-            self.succ_slots_[prev] = cur
+        """Eq. 12's count of prev -> cur and its row's kept argmax (`_rows.count`)."""
+        t = self.trans_
+        if _rows.count(*t.fields(), prev, cur):
+            t.keep_room()
 
     def take_transitions(self, old: int, new: int, skip=()) -> None:
         """Move the temporal counts of slot `old` to slot `new` (m -> old becomes m -> new, old -> n
@@ -757,49 +756,20 @@ class IRKM:
         two and to the slots in `skip` go; the kept successors (Eq. 13) of the rows touched are
         taken again. O(transitions of old)."""
         skip = set(skip) | {old, new}
-        touched = {new}
-        for n, c in self.next_.pop(old, {}).items():
-            self.prev_of_[n].discard(old)
+        t = self.trans_
+        for n in t.targets(old):
+            c = t.pop(old, n)
             if n not in skip:
-                row = self.next_.setdefault(new, {})
-                row[n] = row.get(n, 0.0) + c
-                self.prev_of_.setdefault(n, set()).add(new)
-        self._set_successor(old, -1)
-        for m in self.prev_of_.pop(old, set()):
-            c = self.next_[m].pop(old)
-            touched.add(m)
+                t.add(new, n, c)
+        for m in t.sources(old):
+            c = t.pop(m, old)
             if m not in skip:
-                self.next_[m][new] = self.next_[m].get(new, 0.0) + c
-                self.prev_of_.setdefault(new, set()).add(m)
-            elif not self.next_[m]:
-                del self.next_[m]
-        for m in touched:
-            self._set_successor(m, self._argmax_row(m))
+                t.add(m, new, c)
 
     def successor(self, slot: int) -> int:
         """Eq. 13: argmax_n P[slot, n] (the lowest slot on ties), or -1 for an empty row."""
-        return self.succ_.get(slot, -1)
-
-    def _set_successor(self, slot: int, s: int) -> None:
-        """Slot's kept successor (Eq. 13) is s (-1: its row of P is empty), in both forms."""
-        if s < 0:
-            self.succ_.pop(slot, None)
-        else:
-            self.succ_[slot] = s
-        self.succ_slots_[slot] = s
-
-    def _successors_by_slot(self) -> np.ndarray:
-        """`succ_` as an array over the slots (-1: an empty row), as `succ_slots_` keeps it."""
-        by_slot = np.full(self.state_.shape[0], -1, dtype=np.int64)
-        by_slot[list(self.succ_)] = list(self.succ_.values())
-        return by_slot
-
-    def _argmax_row(self, slot: int) -> int:
-        """Eq. 13 from the row itself (where a count was taken away)."""
-        row = self.next_.get(slot)
-        if not row:
-            return -1
-        return max(row.items(), key=lambda kv: (kv[1], -kv[0]))[0]
+        best = self.trans_.best
+        return int(best[slot]) if 0 <= slot < best.size else -1
 
     # ----------------------------------------------------------------- removal
     def prune(self) -> list[int]:
@@ -826,16 +796,11 @@ class IRKM:
         """Remove one node and every reference to it. Returns its id."""
         for n in self.neighbours(slot).tolist():
             self.disconnect(slot, n)
-        for n in self.next_.pop(slot, {}):
-            self.prev_of_[n].discard(slot)
-        self._set_successor(slot, -1)
-        for m in self.prev_of_.pop(slot, set()):
-            self.next_[m].pop(slot, None)
-            if not self.next_[m]:
-                del self.next_[m]
-                self._set_successor(m, -1)
-            elif self.succ_[m] == slot:
-                self._set_successor(m, self._argmax_row(m))
+        t = self.trans_
+        for n in t.targets(slot):
+            t.pop(slot, n)
+        for m in t.sources(slot):
+            t.pop(m, slot)
         node_id = int(self.ids_[slot])
         del self.id_to_slot_[node_id]
         self.ids_[slot] = -1
@@ -870,13 +835,14 @@ class IRKM:
             for b, age in row.items():
                 assert b in live and b != a, f"dangling or self edge {a}-{b}"
                 assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
-        assert self.succ_ == {m: self._argmax_row(m) for m in self.next_}, "kept successors differ from P's argmax"
-        assert np.array_equal(self.succ_slots_, self._successors_by_slot()), \
-            "successors by slot differ from the kept successors"
+        t = self.trans_
+        for m in range(t.deg.shape[0]):
+            assert t.best[m] == t._argmax(m), f"kept successor of slot {m} differs from P's argmax"
         for m, row in self.next_.items():
             assert m in live, f"temporal row of dead slot {m}"
             for n in row:
-                assert n in live and m in self.prev_of_.get(n, ()), f"temporal {m}->{n} inconsistent"
+                assert n in live and m in t.sources(n), f"temporal {m}->{n} inconsistent"
+        assert len(t) == int(t.sdeg.sum()), "temporal index lists another number of pairs"
         assert not set(self.free_) & live, "free slot is alive"
         r = self.regularity_[list(live)]
         lo = 1.0 - 1.0 / self.params.lam
@@ -978,12 +944,8 @@ class IRKM:
             _edges.connect(self.nbr_, self.age_, self.deg_, a, b)
             i, j = _edges.find(self.nbr_, self.deg_, a, b), _edges.find(self.nbr_, self.deg_, b, a)
             self.age_[a, i] = self.age_[b, j] = age
-        self.next_, self.prev_of_ = {}, {}
-        for m, n_, c in arrays["temporal"].tolist():
-            self.next_.setdefault(int(m), {})[int(n_)] = c
-            self.prev_of_.setdefault(int(n_), set()).add(int(m))
-        self.succ_ = {m: self._argmax_row(m) for m in self.next_}
-        self.succ_slots_ = self._successors_by_slot()
+        temporal = arrays["temporal"]
+        self.trans_.load(temporal[:, 0], temporal[:, 1], temporal[:, 2])
         self.free_ = [int(s) for s in arrays["free"]]
         heapq.heapify(self.free_)
         self.next_id_ = int(meta["next_id"])

@@ -364,23 +364,25 @@ class Memory:
         owed = self._owed_head < self._owed_ids.size
         fold = self.fold_replay and fused and owed and not self.params.forget.enabled
         place_xy = None
-        if fused:
+        # the driven action is measured in the odometry's own frame: increments are what it is good at
+        if fused:  # (the compiled frame also counts the transitions and takes the driven link)
             quota = self._replay_quota(self.n_frames_ + 1) if fold else None
-            res, sres, region, own, place_xy, fed = self._step_layers(g, norm, pose, z, fold, quota)
+            odometer = ep.odometer_after(x, y)
+            res, sres, region, own, place_xy, fed = self._step_layers(g, norm, pose, z, fold, quota,
+                                                                      (x, y, h, t, odometer))
             owed = owed and not fed
+            if res.inserted:  # (the compiled frame wrote the viewing direction)
+                ep.born(res.winner, self.n_frames_)
+            ep.moved(x, y, h, t, odometer)
         else:  # f, z and the position are checked above
             if f is None:
                 f = g / norm
             res, region, own = ep.step_checked(ep.encode(f, pose[:2]), z), None, None
-        if not fused:  # (the compiled frame wrote the viewing direction)
             ep.see(res.winner, float(pose[2]), self.n_frames_, res.inserted)
-        elif res.inserted:
-            ep.born(res.winner, self.n_frames_)
+            ep.record_motion(prev, res.winner, x, y, h, t)
         if scan is not None and self.field_ is not None:
             lp = self.params.localizer
             self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
-        # the driven action is measured in the odometry's own frame: increments are what it is good at
-        ep.record_motion(prev, res.winner, x, y, h, t)
         if closing:
             self._close_loops(f, prev, res.winner, res.inserted, pose, np.array((x, y, h)))
         if not fused:
@@ -538,8 +540,8 @@ class Memory:
                 last, last_xy = self.streak_last_
                 # a revisit follows the places in the order the map knows: the same place, one it
                 # is joined to, or its temporal successor; aliased views elsewhere seldom do
-                follows = (match == last or ep.has_edge(last, match) or match in ep.next_.get(last, ())
-                           or last in ep.next_.get(match, ()))
+                follows = (match == last or ep.has_edge(last, match) or ep.trans_.get(last, match) is not None
+                           or ep.trans_.get(match, last) is not None)
                 consistent = follows and abs(math.dist(xy, last_xy) - math.hypot(*inc[:2])) <= lp.closure_spacing_m
             self.streak_ = self.streak_ + 1 if consistent else 1
             self.streak_last_ = (match, xy.copy())
@@ -751,11 +753,13 @@ class Memory:
                 return math.atan2(dy, dx)
         return self.last_heading_
 
-    def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool = False,
-                     quota: int | None = None):
+    def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool, quota: int | None,
+                     motion: tuple):
         """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
-        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do, and the EPMN
-        winner's viewing direction, `EpisodicLayer.see`, at the pose's heading); with `fold`,
+        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do, the EPMN
+        winner's viewing direction, `EpisodicLayer.see`, at the pose's heading, and the driven
+        link, `EpisodicLayer.record_motion`, at `motion`: the odometry's x, y, heading, the time and
+        the odometer after this frame, which the caller then records, `EpisodicLayer.moved`); with `fold`,
         of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`quota`
         inputs, None: all), as `_replay_some` would after the frame. Returns (EPMN StepResult, SMN
         StepResult, the SMN winner's label column, the EPMN winner's agreed label column, the EPMN
@@ -770,28 +774,39 @@ class Memory:
             saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
         live = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
                 e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-                ep._zero, ep._mirror, ep._bound, sm._bound, ep.view_, float(pose[2]))
+                ep._zero, ep._mirror, ep._bound, sm._bound, ep.view_, float(pose[2]), ep.pairs_ref(), sm.pairs_ref(),
+                ep.drives_ref(), ep.anchor) + motion
         if not fold:
             out = self._kernel_call("frame", live)
+            if out[18]:
+                self._pairs_room()
             xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
-            return (ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True), out[14],
-                    out[15], xy, False)
+            return (ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True),
+                    out[14], out[15], xy, False)
         out = self._kernel_call("frame_replay", live + (
             self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
             -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion,
             new_slots))
-        res, sres = ep.stepped(e_prev, out[:7], True, True), sm.stepped(s_prev, out[7:14], True, True)
+        if out[18]:
+            self._pairs_room()
+        res, sres = ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True)
         xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
-        end, used0 = out[31], out[33]
+        end, used0 = out[32], out[34]
         if end == self._owed_head:  # the live step filled an edge row: the replay follows the widening
             return res, sres, out[14], out[15], xy, False
         n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
-        i, e_prev, s_prev = self._replayed(out[18:31], new_slots, used0)
+        i, e_prev, s_prev = self._replayed(out[19:32], new_slots, used0)
         if i < end:
             self._replay_from(i, end, e_prev, s_prev, False, saved_e, saved_s, n_e0, n_s0)
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
         return res, sres, out[14], out[15], xy, True
+
+    def _pairs_room(self) -> None:
+        """A free entry again in every row of the layers' pairs (the compiled frame filled one)."""
+        self.episodic.trans_.keep_room()
+        self.semantic.trans_.keep_room()
+        self.episodic.drives_.keep_room()
 
     def _kernel_call(self, name: str, args: tuple):
         """The compiled kernel `name` (a frame kernel, or the features' peak) called on `args`, through
