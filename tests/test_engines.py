@@ -628,6 +628,30 @@ def test_kept_kernel_arguments_follow_the_arrays_and_a_stale_one_is_caught():
         ep.check_consistency()
 
 
+def test_the_kept_frame_object_follows_the_arrays_and_a_stale_one_is_caught():
+    """`Memory._frame_ref` (both layers and their pairs in one compiled object) is rebuilt when a
+    layer drops its kept arguments or a pair index its compiled object (growth), and holds the
+    arrays the layers hold; an array it holds replaced behind its back (a planted bug) fails
+    `check_consistency`."""
+    frames = wide_stream(5, 300, 8, 1.0, 0.3)
+    with engine("numba32"):
+        mem = Memory()
+        for f, p, z in zip(*frames):
+            mem.observe(f, p, label=z)
+        mem.check_consistency()
+        first = mem._frame_ref()
+        ep = mem.episodic
+        ep._ensure_capacity(ep.state_.shape[0] + 1)  # grown: the arguments dropped, so the frame object goes
+        assert mem._frame_ref() is not first
+        mem.check_consistency()
+        kept = mem._frame_ref()
+        ep.drives_.keep_room()  # nothing full: nothing replaced, the same object
+        assert mem._frame_ref() is kept
+        ep.drives_.out = ep.drives_.out.copy()  # the planted bug: replaced without dropping the compiled object
+        with pytest.raises(AssertionError, match="kept frame object"):
+            mem.check_consistency()
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30_000), k=st.integers(0, 40),
        live_share=st.floats(0.05, 1.0), skew=st.integers(0, 3))

@@ -1097,9 +1097,58 @@ def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone,
     return o_ids[:m].copy(), o_slots[:m].copy(), o_first[:m].copy(), o_through[:m].copy(), m - keep
 
 
+# What a live frame's call takes of both layers that only an array's replacement changes, in one
+# object (`FrameRef`): their `LayerRef`s (E, S), the temporal counts' and the driven links' `PairsRef`s
+# (ET, ST, ED), the EPMN's input buffer, viewing directions (views) and motion anchor. A call from Python
+# unboxes each object argument on its own (about 0.2 us a structure): one instead of eight.
+FRAME_FIELDS = ("E", "S", "ET", "ST", "ED", "x", "views", "anchor")
+
+
+@structref.register
+class FrameRefType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class FrameRef(structref.StructRefProxy):
+    """A memory's frame arguments (in `FRAME_FIELDS` order) as one object of compiled code."""
+
+
+structref.define_proxy(FrameRef, FrameRefType, list(FRAME_FIELDS))
+
+
 @njit(cache=True)
-def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-          e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer):
+def frame_ref(E, S, ET, ST, ED, x, views, anchor):
+    """The `FrameRef` of these objects and arrays."""
+    return FrameRef(E, S, ET, ST, ED, x, views, anchor)
+
+
+@njit(cache=True)
+def pairs_arrays(R):
+    """A `PairsRef`'s arrays in `PAIRS_FIELDS` order, for Python (the pairs' own objects)."""
+    return R.out, R.vals, R.deg, R.src, R.sdeg, R.best, R.inc
+
+
+@njit(cache=True)
+def frame_arrays(F):
+    """What a `FrameRef` holds, for Python: both layers' `fields`, the three pairs' `pairs_arrays`,
+    then x, views and anchor (`Memory.check_consistency` compares them with the memory's)."""
+    return (fields(F.E), fields(F.S), pairs_arrays(F.ET), pairs_arrays(F.ST), pairs_arrays(F.ED), F.x, F.views,
+            F.anchor)
+
+
+@njit(cache=True)
+def frame(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s_new, s_prev, s_n, zero, mirror, e_bound,
+          s_bound, heading, mx, my, mh, t, odometer):
+    """`_frame` on the layers and arrays that F (a `FrameRef`) holds."""
+    return _frame(f, norm, px, py, scale, label, margin, _borrow(F.x), e_new, e_prev, e_n, F.E, s_new, s_prev, s_n,
+                  F.S, zero, mirror, e_bound, s_bound, _borrow(F.views), heading, F.ET, F.ST, F.ED, _borrow(F.anchor),
+                  mx, my, mh, t, odometer)
+
+
+@njit(cache=True)
+def _frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
+           e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer):
     """A live frame through both layers (E and S: their `LayerRef`s) in one call, as
     `Memory.observe` steps them one after the
     other when nothing moves a place in between (recorded pose, or no loop closure): the EPMN input
@@ -1152,9 +1201,9 @@ def frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new
 
 
 @njit(cache=True)
-def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero,
-                 mirror, e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer, ids, slots, first,
-                 through, head, budget, saved_e, saved_s, e_ids, insert, new_slots):
+def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s_new, s_prev, s_n, zero, mirror,
+                 e_bound, s_bound, heading, mx, my, mh, t, odometer, ids, slots, first, through, head, budget, saved_e,
+                 saved_s, e_ids, insert, new_slots):
     """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
     feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
     so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
@@ -1166,8 +1215,10 @@ def frame_replay(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E
     Returns `frame`'s 19 values (the winner's position columns: read before the replay),
     `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
     takes, and the slots of `new_slots` the live step used (0 or 1)."""
-    out = frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_new, s_prev, s_n, S, zero, mirror,
-                e_bound, s_bound, view, heading, ET, ST, ED, anchor, mx, my, mh, t, odometer)
+    E, S = F.E, F.S
+    out = _frame(f, norm, px, py, scale, label, margin, _borrow(F.x), e_new, e_prev, e_n, E, s_new, s_prev, s_n, S,
+                 zero, mirror, e_bound, s_bound, _borrow(F.views), heading, F.ET, F.ST, F.ED, _borrow(F.anchor), mx, my,
+                 mh, t, odometer)
     ew = out[0]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:

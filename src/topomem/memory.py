@@ -190,6 +190,7 @@ class Memory:
         self._kept_slots = None  # _region_slots' last slots for new regions, while none is free
         # the frame kernels' entry points for this memory's argument types (`_direct_call`)
         self._direct: dict = {}
+        self._frame_kept = None  # _frame_ref's object, and what it was built from
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -772,10 +773,9 @@ class Memory:
         if fold:  # (before the layers' refs are taken: room for the new regions may grow the SMN)
             new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
             saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
-        live = (g, norm, float(pose[0]), float(pose[1]), scale, z, self.params.label_margin, ep._input,
-                e_new, e_prev, ep.high_, ep.kernel_ref(), s_new, s_prev, sm.high_, sm.kernel_ref(),
-                ep._zero, ep._mirror, ep._bound, sm._bound, ep.view_, float(pose[2]), ep.pairs_ref(), sm.pairs_ref(),
-                ep.drives_ref(), ep.anchor) + motion
+        px, py, heading = pose.tolist()
+        live = (self._frame_ref(), g, norm, px, py, scale, z, self.params.label_margin, e_new, e_prev, ep.high_, s_new,
+                s_prev, sm.high_, ep._zero, ep._mirror, ep._bound, sm._bound, heading) + motion
         if not fold:
             out = self._kernel_call("frame", live)
             if out[18]:
@@ -801,6 +801,36 @@ class Memory:
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
         return res, sres, out[14], out[15], xy, True
+
+    def _frame_ref(self):
+        """The `_kernels.FrameRef` the frame kernels take: both layers' `kernel_ref`, their temporal
+        counts' and the EPMN's driven links' `PairsRef`s, the EPMN's input buffer, viewing
+        directions and anchor. Kept while the layers keep their `kernel_args` tuples and their
+        pairs their compiled objects (a replaced array drops one of them; `check_consistency`
+        checks that the kept object holds the layers' arrays)."""
+        ep, sm = self.episodic, self.semantic
+        k = self._frame_kept
+        if (k is None or ep._args is not k[0] or sm._args is not k[1] or ep.trans_._ref is not k[2]
+                or sm.trans_._ref is not k[3] or ep.drives_._ref is not k[4]):
+            E, S = ep.kernel_ref(), sm.kernel_ref()
+            ET, ST, ED = ep.pairs_ref(), sm.pairs_ref(), ep.drives_ref()
+            F = _irkm._kernels.frame_ref(E, S, ET, ST, ED, ep._input, ep.view_, ep.anchor)
+            k = self._frame_kept = (ep._args, sm._args, ET, ST, ED, F)
+        return k[5]
+
+    def _check_frame_ref(self) -> None:
+        """The kept `FrameRef`, where the next frame would take it, holds the layers' own arrays."""
+        ep, sm = self.episodic, self.semantic
+        k = self._frame_kept
+        if (k is None or ep._args is not k[0] or sm._args is not k[1] or ep.trans_._ref is not k[2]
+                or sm.trans_._ref is not k[3] or ep.drives_._ref is not k[4]):
+            return
+        e, s, et, st, ed, x, view, anchor = _irkm._kernels.frame_arrays(k[5])
+        mine = (ep._fresh_kernel_args(), sm._fresh_kernel_args(), ep.trans_.fields(), sm.trans_.fields(),
+                ep.drives_.fields())
+        for held, have in zip((e, s, et, st, ed), mine):
+            assert all(a is b for a, b in zip(held, have) if isinstance(b, np.ndarray)), "kept frame object holds other arrays"
+        assert x is ep._input and view is ep.view_ and anchor is ep.anchor, "kept frame object holds other arrays"
 
     def _pairs_room(self) -> None:
         """A free entry again in every row of the layers' pairs (the compiled frame filled one)."""
@@ -832,11 +862,13 @@ class Memory:
     def __getstate__(self):  # (copy, pickle) the entry points are this process's machine code
         state = self.__dict__.copy()
         state["_direct"] = {}
+        state["_frame_kept"] = None
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         self.__dict__.setdefault("_direct", {})  # (a memory pickled before the entry points)
+        self._frame_kept = None
 
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool, region_col: int | None = None,
@@ -1523,6 +1555,7 @@ class Memory:
             self.semantic.check_consistency()
             live = self.episodic.id_to_slot_
             assert all(a in live and b in live and a < b for a, b in self.blocked_), "blocked pair of a removed place"
+            self._check_frame_ref()
         owed = (self._owed_ids, self._owed_slots, self._owed_first, self._owed_through)
         assert len({a.size for a in owed}) == 1 and 0 <= self._owed_head <= self._owed_ids.size, "owed replay arrays disagree"
         assert self._owed_head == self._owed_ids.size or self._owed_first[self._owed_head], "owed replay starts mid-sequence"
