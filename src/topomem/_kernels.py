@@ -21,6 +21,7 @@ from numba.experimental import structref
 from numba.extending import intrinsic
 
 from . import _edges, _rows
+from ._schedule import replay_quota
 from .irkm import BOX_GROUP
 
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
@@ -962,8 +963,8 @@ def owed_end(ids, slots, first, i, budget, e_ids, e_alive, e_n):
 
 
 @njit(cache=True)
-def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s0, e_ids, insert, new_slots, used,
-           e_prev, s_prev, e_n, s_n, E, S, zero, mirror, e_bound, s_bound):
+def replay(ids, slots, first, through, start, i, end, save, saved_e, saved_s, n_e0, n_s0, e_ids, insert, new_slots,
+           used, e_prev, s_prev, e_n, s_n, E, S, zero, mirror, e_bound, s_bound):
     """Owed replay inputs i .. end-1 through both layers (E and S: their `LayerRef`s), as
     `Memory._feed` feeds them one by one.
     Input j is EPMN node `ids[j]`, queued at slot `slots[j]`; it is skipped where that slot no
@@ -972,10 +973,11 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
     winner's weight (elsewhere the node's own) goes to the SMN with the node's label (insertion as
     `insert`; a new region takes `new_slots[used]`, the next free slot).
 
-    The live recurrence is kept across the replay: with `save` (the first call of a replay) both
-    layers' K of their first n_e0 and n_s0 slots go into `saved_e` and `saved_s`, and once i
-    reaches `end` they are put back (nodes added since keep theirs); the caller keeps the previous
-    winners.
+    The live recurrence is kept across the replay of inputs start .. end-1: with `save` (the first
+    call of a replay, i == start) both layers' K of their first n_e0 and n_s0 slots go into
+    `saved_e` and `saved_s`, and once i reaches `end` they are put back (nodes added since keep
+    theirs); the EPMN's only where one of those inputs goes through it (else no step writes its K);
+    the caller keeps the previous winners.
 
     Stops after the input that leaves an edge row full, and before an input when every slot of
     `new_slots` has been taken (the caller reserves more, and calls again from the returned i).
@@ -985,9 +987,15 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
     Ef, Sf = borrowed(E), borrowed(S)
     e_kernel, e_alive, e_state, e_labels, e_dim = Ef[11], Ef[10], Ef[6], Ef[14], Ef[1]
     s_kernel, s_alive = Sf[11], Sf[10]
+    e_touched = False
+    for j in range(start, end):
+        if through[j]:
+            e_touched = True
+            break
     if save:
-        for j in range(n_e0):
-            saved_e[j] = e_kernel[j]
+        if e_touched:
+            for j in range(n_e0):
+                saved_e[j] = e_kernel[j]
         for j in range(n_s0):
             saved_s[j] = s_kernel[j]
     learned = 0
@@ -1032,8 +1040,9 @@ def replay(ids, slots, first, through, i, end, save, saved_e, saved_s, n_e0, n_s
         learned += 1
         full = f1 or f2
     if i >= end:
-        for j in range(n_e0):
-            e_kernel[j] = saved_e[j]
+        if e_touched:
+            for j in range(n_e0):
+                e_kernel[j] = saved_e[j]
         for j in range(n_s0):
             s_kernel[j] = saved_s[j]
     return i, e_prev, s_prev, e_n, s_n, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full
@@ -1202,10 +1211,12 @@ def _frame(f, norm, px, py, scale, label, margin, x, e_new, e_prev, e_n, E, s_ne
 
 @njit(cache=True)
 def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s_new, s_prev, s_n, zero, mirror,
-                 e_bound, s_bound, heading, mx, my, mh, t, odometer, ids, slots, first, through, head, budget, saved_e,
-                 saved_s, e_ids, insert, new_slots):
+                 e_bound, s_bound, heading, mx, my, mh, t, odometer, ids, slots, first, through, head, frames, batch,
+                 cap, saved_e, saved_s, e_ids, insert, new_slots):
     """`frame`, then this frame's share of the owed replay in the same call, as `Memory.observe`
-    feeds it after the frame (`owed_end` from `head` within `budget`, then `replay` with `save`),
+    feeds it after the frame (`owed_end` from `head` within this frame's quota, `_schedule.replay_quota` of
+    `frames` (this one counted), the mini-batch size `batch` and `cap`, MemoryParams.replay_budget;
+    then `replay` with `save`),
     so that a frame that replays pays one call. `new_slots[0]` is `s_new`: the regions the replay
     makes take the slots after it when the live step made one there. The replay is left to the
     caller (none done: the returned end is `head`) when the live step filled an edge row, which
@@ -1228,8 +1239,10 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
     used0 = 1 if out[11] else 0
     if out[6] or out[13]:
         return out + (head, ew, out[7], e_n, s_n, used0, 0, 0, 0, 0, 0, 0, False) + (head, 0, used0)
-    end, fed = owed_end(ids, slots, first, head, budget, e_ids, E.alive, e_n)
-    r = replay(ids, slots, first, through, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots, used0,
+    end, fed = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive,
+                        e_n)
+    r = replay(ids, slots, first, through, head, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots,
+               used0,
                ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
     return out + r + (end, fed, used0)
 

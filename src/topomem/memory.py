@@ -19,6 +19,7 @@ from .geometry import beam_angles, compose, relative_pose, wrap_angle
 from .labels import LabelSet
 from .localize import Candidates, Localizer
 from .scanfield import HitGrid, scan_points
+from ._schedule import replay_quota
 from .params import MemoryParams
 from .posegraph import PlaceGraph
 from .scanmatch import scan_odometry
@@ -187,7 +188,7 @@ class Memory:
         self._owed_through = np.zeros(0, dtype=np.bool_)
         self._owed_head = 0
         self._saved_k = (np.empty(0), np.empty(0))  # scratch of the compiled replay (_recurrence_buffers)
-        self._kept_slots = None  # _region_slots' last slots for new regions, while none is free
+        self._kept_slots = None  # _region_slots' last slots for new regions, and what they were taken from
         # the frame kernels' entry points for this memory's argument types (`_direct_call`)
         self._direct: dict = {}
         self._frame_kept = None  # _frame_ref's object, and what it was built from
@@ -367,10 +368,8 @@ class Memory:
         place_xy = None
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         if fused:  # (the compiled frame also counts the transitions and takes the driven link)
-            quota = self._replay_quota(self.n_frames_ + 1) if fold else None
             odometer = ep.odometer_after(x, y)
-            res, sres, region, own, place_xy, fed = self._step_layers(g, norm, pose, z, fold, quota,
-                                                                      (x, y, h, t, odometer))
+            res, sres, region, own, place_xy, fed = self._step_layers(g, norm, pose, z, fold, (x, y, h, t, odometer))
             owed = owed and not fed
             if res.inserted:  # (the compiled frame wrote the viewing direction)
                 ep.born(res.winner, self.n_frames_)
@@ -754,14 +753,13 @@ class Memory:
                 return math.atan2(dy, dx)
         return self.last_heading_
 
-    def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool, quota: int | None,
-                     motion: tuple):
+    def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool, motion: tuple):
         """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
         of the EPMN on the encoded frame, then of the SMN on its winner's weight, do, the EPMN
         winner's viewing direction, `EpisodicLayer.see`, at the pose's heading, and the driven
         link, `EpisodicLayer.record_motion`, at `motion`: the odometry's x, y, heading, the time and
         the odometer after this frame, which the caller then records, `EpisodicLayer.moved`); with `fold`,
-        of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`quota`
+        of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`_replay_quota`
         inputs, None: all), as `_replay_some` would after the frame. Returns (EPMN StepResult, SMN
         StepResult, the SMN winner's label column, the EPMN winner's agreed label column, the EPMN
         winner's position before the replay or None, whether this frame's replay was fed); the two
@@ -772,7 +770,9 @@ class Memory:
         scale = ep.position_scale_m
         if fold:  # (before the layers' refs are taken: room for the new regions may grow the SMN)
             new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
-            saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
+            saved_e, saved_s = self._saved_k
+            if saved_e.size <= ep.high_ or saved_s.size <= sm.high_:
+                saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
         px, py, heading = pose.tolist()
         live = (self._frame_ref(), g, norm, px, py, scale, z, self.params.label_margin, e_new, e_prev, ep.high_, s_new,
                 s_prev, sm.high_, ep._zero, ep._mirror, ep._bound, sm._bound, heading) + motion
@@ -783,10 +783,10 @@ class Memory:
             xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
             return (ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True),
                     out[14], out[15], xy, False)
+        p = self.params
         out = self._kernel_call("frame_replay", live + (
-            self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head,
-            -1 if quota is None else quota, saved_e, saved_s, ep.ids_, self.params.replay_semantic_insertion,
-            new_slots))
+            self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head, self.n_frames_ + 1,
+            p.batch_size, p.replay_budget, saved_e, saved_s, ep.ids_, p.replay_semantic_insertion, new_slots))
         if out[18]:
             self._pairs_room()
         res, sres = ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True)
@@ -797,7 +797,7 @@ class Memory:
         n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
         i, e_prev, s_prev = self._replayed(out[19:32], new_slots, used0)
         if i < end:
-            self._replay_from(i, end, e_prev, s_prev, False, saved_e, saved_s, n_e0, n_s0)
+            self._replay_from(self._owed_head, i, end, e_prev, s_prev, False, saved_e, saved_s, n_e0, n_s0)
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
         return res, sres, out[14], out[15], xy, True
@@ -1008,17 +1008,12 @@ class Memory:
         self._owe(ids, slots, [len(seq) for seq, _ in keep], [a for _, a in keep])
 
     def _replay_quota(self, frames: int | None = None) -> int | None:
-        """Replay inputs for this frame: what is owed spread over the frames left in this mini-batch
-        (all of it on its last frame), capped at replay_budget when that is > 0. `frames`: the
-        frames learned once this one is counted (default: n_frames_, counted already)."""
-        done = (self.n_frames_ if frames is None else frames) % self.params.batch_size  # (this frame included)
-        if done == 0:  # the mini-batch ends on this frame
-            return None
-        left = self.params.batch_size - done + 1
-        owed = self._owed_ids.size - self._owed_head
-        quota = -(-owed // left)
-        budget = self.params.replay_budget
-        return min(quota, budget) if budget > 0 else quota
+        """Replay inputs for this frame (`_schedule.replay_quota`; None: all that is owed).
+        `frames`: the frames learned once this one is counted (default: n_frames_, counted already)."""
+        p = self.params
+        q = replay_quota(self.n_frames_ if frames is None else frames, p.batch_size,
+                         self._owed_ids.size - self._owed_head, p.replay_budget)
+        return None if q < 0 else q
 
     def _replay_some(self, budget: int | None) -> int:
         """Feed whole pending sequences, oldest first, up to `budget` inputs (at least one sequence;
@@ -1116,7 +1111,7 @@ class Memory:
                                            ep.alive_, ep.high_)
         e_live, s_live = ep.prev_winner_, sm.prev_winner_
         saved_e, saved_s = self._recurrence_buffers(ep.high_, sm.high_)
-        self._replay_from(i, end, e_live, s_live, True, saved_e, saved_s, ep.high_, sm.high_)
+        self._replay_from(i, i, end, e_live, s_live, True, saved_e, saved_s, ep.high_, sm.high_)
         self._owed_head = end
         ep.prev_winner_, sm.prev_winner_ = e_live, s_live
         return fed
@@ -1125,22 +1120,26 @@ class Memory:
         """The next n slots new regions may take, in the order IRKM._new_node would take them (the
         free ones, ascending, then the unused ones), with room for them."""
         sm = self.semantic
+        # the last frame's, while no region was made or removed (read-only to the kernels)
+        kept = self._kept_slots
+        if kept is not None and kept[0] == sm.high_ and kept[1] == n and kept[2] == sm.free_ and kept[3] <= sm.state_.shape[0]:
+            return kept[4]
         if sm.free_:
             free = sorted(sm.free_)[:n]
             slots = np.array(free + list(range(sm.high_, sm.high_ + n - len(free))), dtype=np.int64)
-        else:  # (the common case: no region was removed)
-            kept = self._kept_slots  # the last frame's, while no region was made (read-only to the kernels)
-            if kept is not None and kept[0] == sm.high_ and kept.size == n and kept[-1] < sm.state_.shape[0]:
-                return kept
-            slots = self._kept_slots = np.arange(sm.high_, sm.high_ + n, dtype=np.int64)
-        sm._ensure_capacity(int(slots[-1]) + 1)  # ascending: free slots lie below high_
+        else:  # (no region was removed)
+            slots = np.arange(sm.high_, sm.high_ + n, dtype=np.int64)
+        need = int(slots[-1]) + 1
+        sm._ensure_capacity(need)  # ascending: free slots lie below high_
+        self._kept_slots = (sm.high_, n, list(sm.free_), need, slots)
         return slots
 
-    def _replay_from(self, i: int, end: int, e_prev: int, s_prev: int, save: bool, saved_e: np.ndarray,
+    def _replay_from(self, start: int, i: int, end: int, e_prev: int, s_prev: int, save: bool, saved_e: np.ndarray,
                      saved_s: np.ndarray, n_e0: int, n_s0: int) -> None:
-        """Owed inputs i .. end-1 in calls of `_kernels.replay`, from the previous winners given
-        (`save`: this is the replay's first call, which keeps the live recurrence of the layers'
-        first n_e0 and n_s0 slots in `saved_e` and `saved_s`; the last call puts it back)."""
+        """Owed inputs i .. end-1 of the replay of start .. end-1 in calls of `_kernels.replay`, from
+        the previous winners given (`save`: this is the replay's first call, i == start, which keeps
+        the live recurrence of the layers' first n_e0 and n_s0 slots in `saved_e` and `saved_s`;
+        the last call puts it back)."""
         ep, sm = self.episodic, self.semantic
         k = _irkm._kernels
         insert = self.params.replay_semantic_insertion
@@ -1148,7 +1147,7 @@ class Memory:
             # a few slots at a time: replay seldom adds a region, and reserved rows are memory kept
             new_slots = self._region_slots(REPLAY_SLOTS)
             out = k.replay(
-                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, i, end, save, saved_e, saved_s,
+                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, start, i, end, save, saved_e, saved_s,
                 n_e0, n_s0, ep.ids_, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_, ep.kernel_ref(),
                 sm.kernel_ref(), ep._zero, ep._mirror, ep._bound, sm._bound)
             save = False
