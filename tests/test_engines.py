@@ -700,18 +700,18 @@ def test_a_copied_memory_learns_into_arrays_of_its_own():
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 9), nl=st.integers(1, 40), winner_first=st.booleans())
+@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 19), nl=st.integers(1, 40), winner_first=st.booleans())
 def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, winner_first):
-    """`_kernels.adapt` on the float32-mirror layout writes four rows in one pass over the
-    columns (`_adapt4`, the last two or three rows in one more pass padded with rate-0 copies, a last
-    one alone in `_adapt1`), so that their norm sums run side by side. Against Eq. 9
+    """`_kernels.adapt` on the float32-mirror layout writes each row's values and norm terms in
+    one pass, then sums the norms of up to eight rows side by side (`_adapt_rows`, `_norms8`: a
+    group of fewer repeats its last row; 19 rows make three groups). Against Eq. 9
     and 10 done row by row in Python floats, in `adapt`'s original order (the update of each
     column, then the norm of the row and of its mirror, summed column by column): every state
     value, norm, mirror entry, regularity and block box the same, bit for bit."""
     from topomem import _kernels
     from topomem.irkm import _empty_boxes
     rng = np.random.default_rng(seed)
-    n, width = 24, nl + 2
+    n, width = 32, nl + 2
     state = rng.normal(size=(n, width)) * np.r_[np.ones(nl), [30.0, 30.0]]
     alpha = np.r_[np.full(nl, 0.7), [0.3, 0.3]]
     reg = rng.uniform(0.2, 1.0, n)

@@ -505,11 +505,9 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
     values); a block's box is recomputed with each of its rows, so the last one leaves it exact.
 
     With the float32 mirror of a prefix of low columns (the numba32 layout without context
-    columns), four rows are written in one pass over the columns (`_adapt4`; the last two or three
-    in one more, padded; a last one alone, `_adapt1`), each row's two norms in that pass, and the
-    boxes after. Each sum keeps its own order, so every value is the one the row alone gives; the
-    sums (chains of dependent adds) run side by side instead of one after another, and a pass
-    takes about the time of one chain whether it writes one row or four."""
+    columns), `_adapt_rows`: the rows written one after another, each row's terms of its norms
+    kept, then the norms of up to eight rows summed side by side; then the boxes. Each sum keeps
+    its own order, so every value is the one the row alone gives."""
     width = state.shape[1]
     m = slots.size
     rates = np.empty(m)  # (each row's rate from its own regularity before its update: rows are distinct)
@@ -518,23 +516,7 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
     nl = low_cols.size
     fused = mirror and nl > 0 and low_cols[nl - 1] == nl - 1 and hi_cols.size == width - nl
     if fused:
-        i = 0
-        while i + 4 <= m:
-            _adapt4(state, slots[i], slots[i + 1], slots[i + 2], slots[i + 3], rates[i], rates[i + 1], rates[i + 2],
-                    rates[i + 3], q, alpha, nl, sqnorm, low, lown, hi)
-            i += 4
-        # the last two or three rows in one more pass (a pass costs its sums' chain, however few
-        # rows), the first padded with copies of itself at rate 0 written before it: a pass reads a
-        # column of its four rows before it writes them, so a copy writes back the old value and
-        # norms, and the row's own writes, which come after, are the ones that stay
-        if m - i == 3:
-            _adapt4(state, slots[i], slots[i], slots[i + 1], slots[i + 2], 0.0, rates[i], rates[i + 1], rates[i + 2],
-                    q, alpha, nl, sqnorm, low, lown, hi)
-        elif m - i == 2:
-            _adapt4(state, slots[i], slots[i], slots[i], slots[i + 1], 0.0, 0.0, rates[i], rates[i + 1], q, alpha,
-                    nl, sqnorm, low, lown, hi)
-        elif m - i == 1:
-            _adapt1(state, slots[i], rates[i], q, alpha, nl, sqnorm, low, lown, hi)
+        _adapt_rows(state, slots, rates, q, alpha, nl, sqnorm, low, lown, hi)
         for i in range(m):  # the boxes of the rows' blocks, from their final columns
             box_block(hi, alive, slots[i] >> 2, slots[i], box)
     else:
@@ -559,83 +541,81 @@ def adapt(state, regularity, slots, q, gamma_b, gamma_n, factor, tau_b, tau_n, l
 
 
 @njit(cache=True)
-def _adapt1(state, j, r, q, alpha, nl, sqnorm, low, lown, hi):
-    """`_adapt4` for one row: its norm and its mirror's norm summed in the same pass."""
-    s = 0.0
-    for k in range(nl):
-        v = state[j, k] + r * (q[k] - state[j, k])
-        state[j, k] = v
-        low[j, k] = v
-        s += alpha[k] * v * v
-    lown[j] = s  # (the mirror's terms are the row's first nl, in the same order)
-    for k in range(nl, state.shape[1]):
-        v = state[j, k] + r * (q[k] - state[j, k])
-        state[j, k] = v
-        hi[j, k - nl] = v
-        s += alpha[k] * v * v
-    sqnorm[j] = s
+def _adapt_rows(state, slots, rates, q, alpha, nl, sqnorm, low, lown, hi):
+    """Eq. 9 on the rows `slots` (rates `rates`): the low columns (a prefix of nl) also into the
+    float32 mirror, the rest into the compact high columns; each row's norm (sqnorm) and its
+    mirror's (lown, the same first nl terms) summed in column order, as `refresh` and
+    `_mirror_rows` sum them.
 
-
-@njit(cache=True, inline="always")
-def _eq9_4(state, j0, j1, j2, j3, r0, r1, r2, r3, x, k):
-    """Eq. 9 on column k of rows j0..j3 (rates r0..r3, input value x): the new values, written."""
-    v0 = state[j0, k] + r0 * (x - state[j0, k])
-    v1 = state[j1, k] + r1 * (x - state[j1, k])
-    v2 = state[j2, k] + r2 * (x - state[j2, k])
-    v3 = state[j3, k] + r3 * (x - state[j3, k])
-    state[j0, k] = v0
-    state[j1, k] = v1
-    state[j2, k] = v2
-    state[j3, k] = v3
-    return v0, v1, v2, v3
+    A row's new values and its terms alpha * v * v are written in one pass over its columns,
+    which has no chain of dependent adds (the compiler may take several columns at once); the
+    sums, which are such chains, then run eight rows side by side (`_norms8`; a group of fewer
+    rows repeats its last one): a group takes the time of one chain."""
+    m = slots.size
+    width = state.shape[1]
+    terms = np.empty((m, width))
+    for i in range(m):
+        j = slots[i]
+        r = rates[i]
+        row = state[j]
+        term = terms[i]
+        for k in range(width):
+            v = row[k] + r * (q[k] - row[k])
+            row[k] = v
+            term[k] = alpha[k] * v * v
+        mirror = low[j]
+        for k in range(nl):
+            mirror[k] = row[k]
+        high = hi[j]
+        for k in range(nl, width):
+            high[k - nl] = row[k]
+    for i in range(0, m, 8):
+        _norms8(terms, slots, i, min(i + 8, m), nl, sqnorm, lown)
 
 
 @njit(cache=True)
-def _adapt4(state, j0, j1, j2, j3, r0, r1, r2, r3, q, alpha, nl, sqnorm, low, lown, hi):
-    """Eq. 9 on rows j0..j3 (rates r0..r3) in one pass over the columns: the low ones (a prefix
-    of nl) also into the float32 mirror and its norm, the rest into the compact high columns.
-    Every sum adds its terms in column order, as `adapt`'s and `_mirror_rows`' loops do."""
-    s0 = 0.0
-    s1 = 0.0
-    s2 = 0.0
-    s3 = 0.0
+def _norms8(terms, slots, i0, i1, nl, sqnorm, lown):
+    """The norms of rows i0 .. i1-1 of `terms` (at most eight; a missing one repeats the last):
+    each row's sum of its first nl terms into lown and of all of them into sqnorm, in column
+    order, the eight chains side by side."""
+    last = i1 - 1
+    a0, a1, a2, a3 = i0, min(i0 + 1, last), min(i0 + 2, last), min(i0 + 3, last)
+    a4, a5, a6, a7 = min(i0 + 4, last), min(i0 + 5, last), min(i0 + 6, last), min(i0 + 7, last)
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
     for k in range(nl):
-        a = alpha[k]
-        x = q[k]
-        v0, v1, v2, v3 = _eq9_4(state, j0, j1, j2, j3, r0, r1, r2, r3, x, k)
-        low[j0, k] = v0
-        low[j1, k] = v1
-        low[j2, k] = v2
-        low[j3, k] = v3
-        s0 += a * v0 * v0
-        s1 += a * v1 * v1
-        s2 += a * v2 * v2
-        s3 += a * v3 * v3
-    # the mirror's norm: the same terms in the same order, so the row's sum so far
-    l0 = s0
-    l1 = s1
-    l2 = s2
-    l3 = s3
-    for k in range(nl, state.shape[1]):
-        a = alpha[k]
-        x = q[k]
-        v0, v1, v2, v3 = _eq9_4(state, j0, j1, j2, j3, r0, r1, r2, r3, x, k)
-        hi[j0, k - nl] = v0
-        hi[j1, k - nl] = v1
-        hi[j2, k - nl] = v2
-        hi[j3, k - nl] = v3
-        s0 += a * v0 * v0
-        s1 += a * v1 * v1
-        s2 += a * v2 * v2
-        s3 += a * v3 * v3
-    sqnorm[j0] = s0
-    sqnorm[j1] = s1
-    sqnorm[j2] = s2
-    sqnorm[j3] = s3
-    lown[j0] = l0
-    lown[j1] = l1
-    lown[j2] = l2
-    lown[j3] = l3
+        s0 += terms[a0, k]
+        s1 += terms[a1, k]
+        s2 += terms[a2, k]
+        s3 += terms[a3, k]
+        s4 += terms[a4, k]
+        s5 += terms[a5, k]
+        s6 += terms[a6, k]
+        s7 += terms[a7, k]
+    lown[slots[a7]] = s7  # (a repeated row writes its value again: the last write is the same)
+    lown[slots[a6]] = s6
+    lown[slots[a5]] = s5
+    lown[slots[a4]] = s4
+    lown[slots[a3]] = s3
+    lown[slots[a2]] = s2
+    lown[slots[a1]] = s1
+    lown[slots[a0]] = s0
+    for k in range(nl, terms.shape[1]):
+        s0 += terms[a0, k]
+        s1 += terms[a1, k]
+        s2 += terms[a2, k]
+        s3 += terms[a3, k]
+        s4 += terms[a4, k]
+        s5 += terms[a5, k]
+        s6 += terms[a6, k]
+        s7 += terms[a7, k]
+    sqnorm[slots[a7]] = s7
+    sqnorm[slots[a6]] = s6
+    sqnorm[slots[a5]] = s5
+    sqnorm[slots[a4]] = s4
+    sqnorm[slots[a3]] = s3
+    sqnorm[slots[a2]] = s2
+    sqnorm[slots[a1]] = s1
+    sqnorm[slots[a0]] = s0
 
 
 @njit(cache=True)
