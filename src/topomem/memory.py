@@ -839,7 +839,7 @@ class Memory:
         self.episodic.drives_.keep_room()
 
     def _kernel_call(self, name: str, args: tuple):
-        """The compiled kernel `name` (a frame kernel, or the features' peak) called on `args`, through
+        """The compiled kernel `name` (a frame kernel, the features' peak, the replay queue) called on `args`, through
         the entry point kept for this memory (`_direct_call`)."""
         call = self._direct.get(name)
         if call is None:
@@ -942,9 +942,9 @@ class Memory:
             self.recent_ = []
             if ep.n_nodes < 2:
                 return
-            out = _irkm._kernels.queue_owed(
+            out = self._kernel_call("queue_owed", (
                 recent, ep.alive_, ep.succ_slots_, ep.ids_, depth, drawn, drawn_depth, drawn_alone, self._owed_ids,
-                self._owed_slots, self._owed_first, self._owed_through, self._owed_head)
+                self._owed_slots, self._owed_first, self._owed_through, self._owed_head))
             if out[4]:
                 self._owed_ids, self._owed_slots, self._owed_first, self._owed_through = out[:4]
                 self._owed_head = 0
