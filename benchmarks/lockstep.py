@@ -2,7 +2,7 @@
 Freiburg seq1-3 stream of `stream.py` fed to a memory of each tree in lockstep.
 
 Run: python benchmarks/lockstep.py A_SRC B_SRC [--chunk N] [--data ../shared/data] [--cache FILE]
-     python benchmarks/lockstep.py A_SRC B_SRC --step jump|drive [--frames N]
+     python benchmarks/lockstep.py A_SRC B_SRC --step jump|drive [--frames N] [--unlabelled]
   A_SRC, B_SRC  the `src` folders of two checkouts (e.g. a `git worktree` of the baseline, and src)
   --chunk N     frames per chunk (default 200): the ratio is the median over chunks of B's time
                 over A's
@@ -10,7 +10,8 @@ Run: python benchmarks/lockstep.py A_SRC B_SRC [--chunk N] [--data ../shared/dat
                 only a file this script wrote: pickle runs code)
   --step R      instead: `step.py`'s labelled 2,000-place case with replay off, its timed frames
                 revisiting the sweep as R says (jump or drive); prints both trees' median and the
-                median over frames of B's time over A's (wall clock, as step.py times)
+                median over frames of B's time over A's (wall clock, as step.py times);
+                with --unlabelled, the unlabelled case (its SMN as large as the EPMN)
 
 On this machine the speed drifts by up to 1.8x within minutes, so two trees timed one after the
 other differ by more than most changes do. Here each frame goes to both memories, alternately
@@ -47,8 +48,8 @@ def import_tree(src: Path, name: str, into: Path):
     return importlib.import_module(name)
 
 
-def step_case(trees, revisit: str, n_frames: int) -> dict:
-    """`step.run_case(2000, "off", True, ...)` for two trees in lockstep: the same map built in
+def step_case(trees, revisit: str, n_frames: int, labelled: bool = True) -> dict:
+    """`step.run_case(2000, "off", labelled, ...)` for two trees in lockstep: the same map built in
     each, then every timed frame to both, alternately first."""
     import step
     rng = np.random.default_rng(0)
@@ -58,7 +59,7 @@ def step_case(trees, revisit: str, n_frames: int) -> dict:
     for t in trees:
         m, i = t.Memory(t.MemoryParams(replay="off")), 0
         while m.n_frames_ == 0 or m.episodic.n_nodes < 2000:
-            m.observe(step.features_at(path[i], proj), path[i], label=step.room(path[i]))
+            m.observe(step.features_at(path[i], proj), path[i], label=step.room(path[i]) if labelled else None)
             i += 1
         mems.append(m)
     path = path[:i]
@@ -68,7 +69,7 @@ def step_case(trees, revisit: str, n_frames: int) -> dict:
         at = rng.integers(0, len(path), n_frames)
     revisits = path[at] + rng.normal(0, 0.02, (n_frames, 2))
     feats = [step.features_at(p, proj) for p in revisits]
-    labels = [step.room(p) for p in revisits]
+    labels = [step.room(p) if labelled else None for p in revisits]
     times = np.zeros((2, n_frames))
     for k in range(n_frames):
         for i in ((0, 1) if k % 2 == 0 else (1, 0)):
@@ -78,7 +79,7 @@ def step_case(trees, revisit: str, n_frames: int) -> dict:
     if not np.array_equal(mems[0].episodic.weights_[: mems[0].episodic.high_],
                           mems[1].episodic.weights_[: mems[1].episodic.high_]):
         raise SystemExit("the two trees learned different maps: lockstep compares exact changes only")
-    return {"revisit": revisit, "nodes": mems[0].episodic.n_nodes, "a_median_us": round(float(np.median(times[0])) / 1e3, 1),
+    return {"revisit": revisit, "labelled": labelled, "nodes": mems[0].episodic.n_nodes, "a_median_us": round(float(np.median(times[0])) / 1e3, 1),
             "b_median_us": round(float(np.median(times[1])) / 1e3, 1),
             "b_over_a": round(float(np.median(times[1] / times[0])), 4)}
 
@@ -92,6 +93,7 @@ def main() -> None:
     ap.add_argument("--cache", type=Path)
     ap.add_argument("--step", choices=("jump", "drive"))
     ap.add_argument("--frames", type=int, default=4000, help="timed frames of --step")
+    ap.add_argument("--unlabelled", action="store_true", help="--step on the unlabelled case")
     a = ap.parse_args()
     if a.chunk < 1 or a.frames < 1:
         raise SystemExit("--chunk and --frames must be at least 1")
@@ -99,7 +101,7 @@ def main() -> None:
         tmp = Path(tempfile.mkdtemp(prefix="topomem-lockstep-"))
         sys.path.insert(0, str(tmp))
         trees = import_tree(a.a.resolve(), "tma", tmp), import_tree(a.b.resolve(), "tmb", tmp)
-        print(json.dumps(step_case(trees, a.step, a.frames)))
+        print(json.dumps(step_case(trees, a.step, a.frames, not a.unlabelled)))
         shutil.rmtree(tmp, ignore_errors=True)
         return
     if a.cache is not None and a.cache.is_file():
