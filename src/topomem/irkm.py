@@ -9,7 +9,9 @@ them as {slot: {neighbour: age}}).
 Two engines run the step. "numba" and "numba32" (the default when numba imports) run the whole
 step in one compiled call (`_kernels.learn_step`: the fused pass for distances, kernel recursion,
 winner and second, then edges, insertion, Eq. 9-10 and the label counts; the GWR edges are arrays,
-`_edges`), and Python keeps only the ids, the free slots and the temporal counts; "numba32" reads
+`_edges`), and Python keeps only the ids and the free slots; the temporal counts live in arrays too
+(`trans_`, `_rows.Pairs`; `next_` reads them as {m: {n: count}}), counted by the compiled frame
+(`_kernels.frame`) or by `_rows.count` after a step; "numba32" reads
 the feature columns from a float32 copy. "numpy" is the
 reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
 Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. The compiled
