@@ -267,9 +267,9 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     cannot hold the best two, `_settle`): bit for bit the pass without the bound.
 
     With `row_test` (live inputs of a layer whose slots are reused in any order, so that a block's
-    box spans rows far apart: `IRKM.row_test`), the blocks' own boxes are not tested (the groups'
-    still are): each live row's own high columns bound its T instead, and a row whose bound
-    reaches `zero_t` is passed over. Its K(t) is 0.0 and it cannot be winner or second, unless the
+    box may span rows far apart: `IRKM.row_test`), each live row of a block its box does not skip
+    has its T bounded by its own high columns too, and a row whose bound reaches `zero_t` is
+    passed over. Its K(t) is 0.0 and it cannot be winner or second, unless the
     rows computed do not settle the best two; then the rows passed over are computed nearest bound
     first until the rest lie beyond the second's T. The other rows of a block with rows passed
     over take their dot products four at a time with those of other such blocks (`_dot4_rows`:
@@ -331,9 +331,9 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
                 min_skip = lb
             continue
         for b in range(b0, b1):
-            # (with the row test, each row is tested: a block's box, which spans rows far apart
-            # there, is not)
-            lb = 0.0 if row_test else _block_bound(box, b, q, hi_cols, alpha, c_in)
+            # (with the row test, each row of a block its box keeps is tested too: a box may span
+            # rows far apart there, or be as tight as the rows, where the regions follow the path)
+            lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
             skip[b] = lb >= zero_t
             if skip[b]:
                 if lb < min_skip:

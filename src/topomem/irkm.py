@@ -141,7 +141,7 @@ class IRKM:
     # numba32: skip the blocks of slots that the position bound proves have K = 0 (bit-exact;
     # False computes every slot, for the tests that compare the two)
     position_bound = True
-    # ... and, for live inputs, bounds each row by its own position instead of each block by its box
+    # ... and, for live inputs, also bounds each row of a block its box keeps by its own position
     # (`_kernels.scan`'s row_test; bit-exact too): where slots are reused in any order, so that a
     # block of four holds nodes far apart (the semantic layer's); read when the step parameters are
     # built
