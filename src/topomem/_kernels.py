@@ -805,10 +805,17 @@ LAYER_FIELDS = ("pf", "dim", "nctx", "alpha", "low_cols", "hi_cols", "state", "l
                 "reg", "sqnorm", "labels", "pending", "nbr", "age", "deg", "box", "q", "qlow", "scratch", "tarr", "skip")
 
 
-@structref.register
-class LayerRefType(types.StructRef):
+class _StructType(types.StructRef):
+    """A structref type whose fields take their values' non-literal types (a field set from a
+    constant is typed as the constant's type, not as that value)."""
+
     def preprocess_fields(self, fields):
         return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+@structref.register
+class LayerRefType(_StructType):
+    pass
 
 
 class LayerRef(structref.StructRefProxy):
@@ -874,9 +881,8 @@ PAIRS_FIELDS = ("out", "vals", "deg", "src", "sdeg", "best", "inc")
 
 
 @structref.register
-class PairsRefType(types.StructRef):
-    def preprocess_fields(self, fields):
-        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+class PairsRefType(_StructType):
+    pass
 
 
 class PairsRef(structref.StructRefProxy):
@@ -1094,9 +1100,8 @@ FRAME_FIELDS = ("E", "S", "ET", "ST", "ED", "x", "views", "anchor")
 
 
 @structref.register
-class FrameRefType(types.StructRef):
-    def preprocess_fields(self, fields):
-        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+class FrameRefType(_StructType):
+    pass
 
 
 class FrameRef(structref.StructRefProxy):
@@ -1206,10 +1211,9 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
     Returns `frame`'s 19 values (the winner's position columns: read before the replay),
     `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
     takes, and the slots of `new_slots` the live step used (0 or 1)."""
+    out = frame(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s_new, s_prev, s_n, zero, mirror, e_bound,
+                s_bound, heading, mx, my, mh, t, odometer)
     E, S = F.E, F.S
-    out = _frame(f, norm, px, py, scale, label, margin, _borrow(F.x), e_new, e_prev, e_n, E, s_new, s_prev, s_n, S,
-                 zero, mirror, e_bound, s_bound, _borrow(F.views), heading, F.ET, F.ST, F.ED, _borrow(F.anchor), mx, my,
-                 mh, t, odometer)
     ew = out[0]
     # the used ranges after the live step (a node made at the next unused slot extends them)
     if out[4] and e_new >= e_n:
@@ -1222,8 +1226,7 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
     end, fed = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive,
                         e_n)
     r = replay(ids, slots, first, through, head, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots,
-               used0,
-               ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
+               used0, ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
     return out + r + (end, fed, used0)
 
 

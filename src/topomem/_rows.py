@@ -31,6 +31,7 @@ except ImportError:  # the NumPy engine works without numba
     def _jit(f):
         return f
 
+from ._edges import find  # (index of n in row m, or -1: the same search as an edge row's)
 from .geometry import relative_xyt
 
 _INITIAL_WIDTH = 4  # entries per row; doubles when a row fills
@@ -38,15 +39,6 @@ _INITIAL_WIDTH = 4  # entries per row; doubles when a row fills
 # The anchor of the driven links (`drive`): the frame that entered the current place.
 ANCHOR_FIELDS = ("x", "y", "heading", "time", "odometer_m", "set")
 _AX, _AY, _AH, _AT, _AODO, _ASET = range(len(ANCHOR_FIELDS))
-
-
-@_jit
-def find(out, deg, m, n):
-    """Index of n in row m, or -1."""
-    for i in range(deg[m]):
-        if out[m, i] == n:
-            return i
-    return -1
 
 
 @_jit

@@ -819,13 +819,12 @@ class Memory:
         return k[5]
 
     def _check_frame_ref(self) -> None:
-        """The kept `FrameRef`, where the next frame would take it, holds the layers' own arrays."""
-        ep, sm = self.episodic, self.semantic
-        k = self._frame_kept
-        if (k is None or ep._args is not k[0] or sm._args is not k[1] or ep.trans_._ref is not k[2]
-                or sm.trans_._ref is not k[3] or ep.drives_._ref is not k[4]):
+        """The `FrameRef` the next frame takes (`_frame_ref`: the kept one, or one built again)
+        holds the layers' own arrays. Only where the frame kernels have run (one is kept)."""
+        if self._frame_kept is None:
             return
-        e, s, et, st, ed, x, view, anchor = _irkm._kernels.frame_arrays(k[5])
+        ep, sm = self.episodic, self.semantic
+        e, s, et, st, ed, x, view, anchor = _irkm._kernels.frame_arrays(self._frame_ref())
         mine = (ep._fresh_kernel_args(), sm._fresh_kernel_args(), ep.trans_.fields(), sm.trans_.fields(),
                 ep.drives_.fields())
         for held, have in zip((e, s, et, st, ed), mine):
