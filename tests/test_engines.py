@@ -423,6 +423,36 @@ def test_four_rows_anywhere_sum_as_a_block_of_four(width, dtype, seed):
         assert list(k_._dot4_rows(low, q, *rows, zero)) == [block[j] for j in rows]
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(-3, 3))
+def test_the_two_column_block_bound_is_the_general_one(seed, exponent):
+    """`_kernels._block_bound2` (the pass's box test where the high columns are the two positions)
+    gives the value `_block_bound` gives, bit for bit, for queries inside, beside, on the edge of
+    and away from boxes, empty boxes and boxes of one point: the pass skips on it."""
+    from topomem import irkm
+
+    assert irkm._load_kernels()
+    k_ = irkm._kernels
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** exponent
+    box = np.sort(rng.normal(0, scale, (64, 2, 2)), axis=2).transpose(0, 2, 1).reshape(64, 4)  # lo0 lo1 up0 up1
+    box[:8] = box[:8, [2, 3, 0, 1]]  # empty boxes: min > max
+    box[8:16, 2:] = box[8:16, :2]  # one point
+    hi_cols = np.array([5, 6])
+    alpha = np.ones(7)
+    alpha[5:] = rng.uniform(0.01, 2.0, 2)
+    c_in = float(rng.uniform(0.1, 2.0))
+    for _ in range(20):
+        q = rng.normal(0, 2 * scale, 7)
+        if rng.random() < 0.3:  # on an edge of one of the boxes
+            b = int(rng.integers(0, 64))
+            q[5], q[6] = box[b, int(rng.integers(0, 2)) * 2], box[b, 1 + int(rng.integers(0, 2)) * 2]
+        for b in range(64):
+            want = k_._block_bound(box, b, q, hi_cols, alpha, c_in)
+            got = k_._block_bound2(box, b, q[5], q[6], alpha[5], alpha[6], c_in)
+            assert got == want or (np.isinf(got) and np.isinf(want)), (b, got, want)
+
+
 def test_stale_box_is_caught():
     """A planted bug: a place moved without its box following. The bounded pass then skips it
     where it now lies and picks another place, which the comparison with the full pass shows (so

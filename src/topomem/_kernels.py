@@ -132,6 +132,25 @@ def _block_bound(box, b, q, hi_cols, alpha, c_in):
 
 
 @njit(cache=True)
+def _block_bound2(box, b, v0, v1, a0, a1, c_in):
+    """`_block_bound` where there are two high columns (the positions), the query's values v0, v1
+    and their weights a0, a1 given: the same operations in the same order, so the same value, with
+    no index loads and no branches on where the query lies (0.5 us of a 2,000-place pass)."""
+    lo0 = box[b, 0]
+    lo1 = box[b, 1]
+    up0 = box[b, 2]
+    up1 = box[b, 3]
+    if lo0 > up0 or lo1 > up1:
+        return np.inf
+    g0 = max(lo0 - v0, v0 - up0, 0.0)  # (lo - v, v - up or 0: at most one of them is positive)
+    g1 = max(lo1 - v1, v1 - up1, 0.0)
+    s = 0.0
+    s += a0 * g0 * g0
+    s += a1 * g1 * g1
+    return s * c_in
+
+
+@njit(cache=True)
 def _rank(j, t, best, second, t_best, t_second):
     """Row j of energy t into the best two so far (strict <: the lowest slot on ties)."""
     if t < t_best:
@@ -319,10 +338,17 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     passed = np.empty(4 * nb if row_test else 0, dtype=np.int64)  # live rows passed over by their own bound
     npassed = 0
     min_row = np.inf  # their least bound
+    two = hi_cols.size == 2  # (the positions: `_block_bound2`)
+    k0 = hi_cols[0] if two else 0
+    k1 = hi_cols[1] if two else 0
+    v0, v1, a0, a1 = q[k0], q[k1], alpha[k0], alpha[k1]
     for g in range(ng):
         b0 = g * GROUP
         b1 = min(b0 + GROUP, nb)
-        lb = _block_bound(box, nblk + g, q, hi_cols, alpha, c_in)
+        if two:
+            lb = _block_bound2(box, nblk + g, v0, v1, a0, a1, c_in)
+        else:
+            lb = _block_bound(box, nblk + g, q, hi_cols, alpha, c_in)
         gskip[g] = lb >= zero_t
         if gskip[g]:  # every block of the group lies at or beyond the bound (each block's >= the group's)
             for b in range(b0, b1):
@@ -333,7 +359,10 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         for b in range(b0, b1):
             # (with the row test, each row of a block its box keeps is tested too: a box may span
             # rows far apart there, or be as tight as the rows, where the regions follow the path)
-            lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
+            if two:
+                lb = _block_bound2(box, b, v0, v1, a0, a1, c_in)
+            else:
+                lb = _block_bound(box, b, q, hi_cols, alpha, c_in)
             skip[b] = lb >= zero_t
             if skip[b]:
                 if lb < min_skip:

@@ -860,20 +860,23 @@ class IRKM:
                     "kept kernel object holds other arrays"
 
     def _check_boxes(self) -> None:
-        """Every block's box holds its live slots' high columns, and every group's box the union
-        of its blocks' (what the bounded pass may skip on)."""
+        """Every block's box is the box of its live slots' high columns, and every group's box the
+        union of its blocks' (what the bounded pass may skip on; `_kernels.box_block` keeps a group's
+        box from its old value, so it must be exact, not merely hold them)."""
         h, blocks = self._hi_cols.size, self.state_.shape[0] // 4
         box = self.box_
         assert box.shape[0] == box_rows(self.state_.shape[0]), "box array of the wrong size"
-        for b in range((self.high_ + 3) // 4):
+        for b in range(blocks):
             rows = [j for j in range(4 * b, 4 * b + 4) if j < self.high_ and self.alive_[j]]
             if rows:
-                assert np.all(box[b, :h] <= self.hi_[rows].min(0)) and np.all(box[b, h:] >= self.hi_[rows].max(0)), \
-                    f"block {b}'s box misses a live slot"
+                assert np.array_equal(box[b, :h], self.hi_[rows].min(0)) and np.array_equal(box[b, h:], self.hi_[rows].max(0)), \
+                    f"block {b}'s box is not the box of its live slots"
+            else:
+                assert np.all(box[b, :h] > box[b, h:]), f"block {b} has no live slot but a box"
         for g in range(box.shape[0] - blocks):
             part = box[g * BOX_GROUP: min((g + 1) * BOX_GROUP, blocks)]
-            assert np.all(box[blocks + g, :h] <= part[:, :h].min(0)) and np.all(box[blocks + g, h:] >= part[:, h:].max(0)), \
-                f"group {g}'s box misses one of its blocks"
+            assert np.array_equal(box[blocks + g, :h], part[:, :h].min(0)) and np.array_equal(box[blocks + g, h:], part[:, h:].max(0)), \
+                f"group {g}'s box is not the union of its blocks'"
 
     # ----------------------------------------------------------------- persistence
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
