@@ -746,7 +746,7 @@ def _judge_glitch(prev, best, second, pending, nbr, deg):
 @njit(cache=True)
 def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, pf, dim, nctx, alpha, low_cols,
                hi_cols, state, low, lown, hi, alive, kernel, regularity, sqnorm, labels, pending, nbr, age, deg, box,
-               q, qlow, scratch, tarr, skip, zero, mirror, use_bound):
+               q, qlow, scratch, tarr, skip, counts, zero, mirror, use_bound):
     """One input through a layer, every array operation of `IRKM._step` in one call: the pass
     (`scan`), then with `learn` the glitch test, edge ageing, the insertion test (with `semantic`,
     the SMN's label test, Eq. 16's psi when the label is right; with pf[P_RHO_LABEL] > 0 the
@@ -755,15 +755,22 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
     Python-side indexes (ids, free slots, temporal counts) and guarantees a free entry in every
     edge row and room for `new_slot`.
 
+    Counts into `counts` (`IRKM._counts`): the input learned [0], the rows the pass computed
+    [1] (live: `temporal`) or [2] (replayed), the slots it covered [3] or [4].
+
     Returns (winner, best, second, activity, inserted, rows computed, full); `full` says a row of
     the edge arrays has no free entry left (the caller widens them)."""
     row_test = temporal and pf[P_ROW_TEST] > 0.0  # (a live input: replay walks its sequences place by place)
     best, second, t_best, rows = scan(x, prev, pf[P_BETA], dim, nctx, alpha, low_cols, hi_cols, state, low, lown,
                                       hi, alive, kernel, n, q, qlow, zero, pf[P_C_IN], pf[P_C_REC], scratch, box,
                                       pf[P_ZERO_T], use_bound, tarr, skip, row_test)
+    replayed = 0 if temporal else 1
+    counts[1 + replayed] += rows
+    counts[3 + replayed] += n
     activity = kernel[best]
     if not learn:
         return best, best, second, activity, False, rows, False
+    counts[0] += 1
     if temporal:
         _judge_glitch(prev, best, second, pending, nbr, deg)
     a_max = pf[P_A_MAX]
@@ -826,12 +833,13 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
 
 
 # ----------------------------------------------------------------- a layer's arguments in one object
-# `learn_step` takes a layer's parameters and arrays as 25 arguments. numba unboxes every array
+# `learn_step` takes a layer's parameters and arrays as 26 arguments. numba unboxes every array
 # argument of a call from Python on its own (about 0.1 us each): a frame's call with both layers'
-# cost 7 us before any work. A `LayerRef` holds the same 25 (the same arrays, not copies), built
+# cost 7 us before any work. A `LayerRef` holds the same 26 (the same arrays, not copies), built
 # once per `IRKM.kernel_args` tuple, so that a call passes each layer as one argument.
 LAYER_FIELDS = ("pf", "dim", "nctx", "alpha", "low_cols", "hi_cols", "state", "low", "lown", "hi", "alive", "kernel",
-                "reg", "sqnorm", "labels", "pending", "nbr", "age", "deg", "box", "q", "qlow", "scratch", "tarr", "skip")
+                "reg", "sqnorm", "labels", "pending", "nbr", "age", "deg", "box", "q", "qlow", "scratch", "tarr", "skip",
+                "counts")
 
 
 class _StructType(types.StructRef):
@@ -856,20 +864,20 @@ structref.define_proxy(LayerRef, LayerRefType, list(LAYER_FIELDS))
 
 @njit(cache=True)
 def layer_ref(pf, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, reg, sqnorm, labels,
-              pending, nbr, age, deg, box, q, qlow, scratch, tarr, skip):
+              pending, nbr, age, deg, box, q, qlow, scratch, tarr, skip, counts):
     """The `LayerRef` of these kernel arguments."""
     return LayerRef(pf, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, reg, sqnorm, labels,
-                    pending, nbr, age, deg, box, q, qlow, scratch, tarr, skip)
+                    pending, nbr, age, deg, box, q, qlow, scratch, tarr, skip, counts)
 
 
 @njit(cache=True)
 def fields(L):
-    """A `LayerRef`'s 25 fields as a tuple, in `LAYER_FIELDS` order, for `learn_step(..., *fields, ...)`.
+    """A `LayerRef`'s 26 fields as a tuple, in `LAYER_FIELDS` order, for `learn_step(..., *fields, ...)`.
     The kernels read it once per call: every read of an array field counts a reference up and down
     again (measured: 4.7 % of a default frame when each step read them). From Python, the arrays
     come back as the layer's own objects (`IRKM.check_consistency` compares them)."""
     return (L.pf, L.dim, L.nctx, L.alpha, L.low_cols, L.hi_cols, L.state, L.low, L.lown, L.hi, L.alive, L.kernel, L.reg,
-            L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip)
+            L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip, L.counts)
 
 
 @intrinsic
@@ -901,7 +909,8 @@ def borrowed(L):
     return (_borrow(L.pf), L.dim, L.nctx, _borrow(L.alpha), _borrow(L.low_cols), _borrow(L.hi_cols), _borrow(L.state),
             _borrow(L.low), _borrow(L.lown), _borrow(L.hi), _borrow(L.alive), _borrow(L.kernel), _borrow(L.reg),
             _borrow(L.sqnorm), _borrow(L.labels), _borrow(L.pending), _borrow(L.nbr), _borrow(L.age), _borrow(L.deg),
-            _borrow(L.box), _borrow(L.q), _borrow(L.qlow), _borrow(L.scratch), _borrow(L.tarr), _borrow(L.skip))
+            _borrow(L.box), _borrow(L.q), _borrow(L.qlow), _borrow(L.scratch), _borrow(L.tarr), _borrow(L.skip),
+            _borrow(L.counts))
 
 
 # A layer's directed pairs (`_rows.Pairs`: the temporal counts, the driven links) in one object, as
@@ -996,9 +1005,8 @@ def replay(ids, slots, first, through, start, i, end, save, saved_e, saved_s, n_
 
     Stops after the input that leaves an edge row full, and before an input when every slot of
     `new_slots` has been taken (the caller reserves more, and calls again from the returned i).
-    Returns (next i, EPMN previous winner, SMN previous winner, EPMN slots in use, SMN slots in use,
-    new regions so far, inputs learned by the SMN, by the EPMN, EPMN rows computed, EPMN slots
-    covered, SMN rows, SMN slots, full)."""
+    Returns (next i, EPMN previous winner, SMN previous winner, new regions so far, full); the
+    steps count themselves (`learn_step`'s `counts`)."""
     Ef, Sf = borrowed(E), borrowed(S)
     e_kernel, e_alive, e_state, e_labels, e_dim = Ef[11], Ef[10], Ef[6], Ef[14], Ef[1]
     s_kernel, s_alive = Sf[11], Sf[10]
@@ -1013,12 +1021,6 @@ def replay(ids, slots, first, through, start, i, end, save, saved_e, saved_s, n_
                 saved_e[j] = e_kernel[j]
         for j in range(n_s0):
             saved_s[j] = s_kernel[j]
-    learned = 0
-    e_learned = 0
-    e_rows = 0
-    e_cover = 0
-    s_rows = 0
-    s_cover = 0
     full = False
     while i < end and not full and used < new_slots.size:
         if first[i]:
@@ -1036,23 +1038,17 @@ def replay(ids, slots, first, through, start, i, end, save, saved_e, saved_s, n_
         w = u
         f1 = False
         if through[i - 1]:
-            w, _, _, _, _, rows, f1 = learn_step(e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n,
-                                                 *Ef, zero, mirror, e_bound)
+            w, _, _, _, _, _, f1 = learn_step(e_state[u, :e_dim], -1, True, False, False, False, -1, e_prev, e_n,
+                                              *Ef, zero, mirror, e_bound)
             e_prev = w
-            e_rows += rows
-            e_cover += e_n
-            e_learned += 1
         slot = new_slots[used]
-        r, _, _, _, ins, rows, f2 = learn_step(e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n,
-                                               *Sf, zero, mirror, s_bound)
-        s_rows += rows
-        s_cover += s_n
+        r, _, _, _, ins, _, f2 = learn_step(e_state[w, :e_dim], z, True, insert, False, True, slot, s_prev, s_n,
+                                            *Sf, zero, mirror, s_bound)
         if ins:
             used += 1
             if slot >= s_n:
                 s_n = slot + 1
         s_prev = r
-        learned += 1
         full = f1 or f2
     if i >= end:
         if e_touched:
@@ -1060,7 +1056,7 @@ def replay(ids, slots, first, through, start, i, end, save, saved_e, saved_s, n_
                 e_kernel[j] = saved_e[j]
         for j in range(n_s0):
             s_kernel[j] = saved_s[j]
-    return i, e_prev, s_prev, e_n, s_n, used, learned, e_learned, e_rows, e_cover, s_rows, s_cover, full
+    return i, e_prev, s_prev, used, full
 
 
 @njit(cache=True)
@@ -1238,8 +1234,8 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
     the replay, which may move it, for the frame's estimate.
 
     Returns `frame`'s 19 values (the winner's position columns: read before the replay),
-    `replay`'s 13 values (from `head` when none was done), the replay's end, the live inputs it
-    takes, and the slots of `new_slots` the live step used (0 or 1)."""
+    `replay`'s 5 values (from `head` when none was done), the replay's end and the slots of
+    `new_slots` the live step used (0 or 1)."""
     out = frame(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s_new, s_prev, s_n, zero, mirror, e_bound,
                 s_bound, heading, mx, my, mh, t, odometer)
     E, S = F.E, F.S
@@ -1251,12 +1247,12 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
         s_n = s_new + 1
     used0 = 1 if out[11] else 0
     if out[6] or out[13]:
-        return out + (head, ew, out[7], e_n, s_n, used0, 0, 0, 0, 0, 0, 0, False) + (head, 0, used0)
-    end, fed = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive,
+        return out + (head, ew, out[7], used0, False) + (head, used0)
+    end, _ = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive,
                         e_n)
     r = replay(ids, slots, first, through, head, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots,
                used0, ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
-    return out + r + (end, fed, used0)
+    return out + r + (end, used0)
 
 
 def direct(dispatcher, args: tuple):

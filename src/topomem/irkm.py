@@ -194,7 +194,11 @@ class IRKM:
         self.high_ = 0  # slots [0, high_) have ever been used
         self.next_id_ = 0
         self.prev_winner_ = -1  # slot that won the previous step (-1: none, context is 0)
-        self.n_seen_ = 0  # inputs learned; the first two become nodes
+        # the inputs learned (n_seen_: the first two become nodes), then the slots the compiled
+        # passes computed, for live inputs and replayed ones, and the slots they covered (computed
+        # or skipped by the position bound), live and replayed (diagnostics, not saved): counted
+        # by the compiled step itself
+        self._counts = np.zeros(5, dtype=np.int64)
         # compiled engines: which columns go through the expansion (low) and which are summed
         # as differences in float64 (high); numba32 mirrors the low columns in float32
         self._compiled = engine != "numpy"
@@ -219,24 +223,30 @@ class IRKM:
         self.box_ = _empty_boxes(cap, self._hi_cols.size)
         self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
         self._skip = np.zeros(cap // 4, dtype=bool)
-        # slots the compiled passes computed and slots they covered, for live inputs [0] and
-        # replayed ones [1] (diagnostics, not saved)
-        self._scan_counts = [0, 0, 0, 0]  # rows live, rows replayed, slots live, slots replayed
         self._pf, self._pf_for = None, None  # the compiled step's float parameters, and for which params
         self._args = None  # kernel_args, kept until an array is replaced (_ensure_capacity and the like)
         self._ref, self._ref_for = None, None  # kernel_ref, and the kernel_args tuple it holds
 
     # ----------------------------------------------------------------- views
     @property
+    def n_seen_(self) -> int:
+        """Inputs learned (the first two become nodes)."""
+        return int(self._counts[0])
+
+    @n_seen_.setter
+    def n_seen_(self, value: int) -> None:
+        self._counts[0] = value
+
+    @property
     def scan_rows_(self) -> np.ndarray:
         """Slots the compiled passes computed, for live inputs [0] and replayed ones [1]."""
-        return np.array(self._scan_counts[:2], dtype=np.int64)
+        return self._counts[1:3].copy()
 
     @property
     def scan_slots_(self) -> np.ndarray:
         """Slots the compiled passes covered (computed or skipped by the position bound), live [0]
         and replayed [1]."""
-        return np.array(self._scan_counts[2:], dtype=np.int64)
+        return self._counts[3:5].copy()
 
     @property
     def weights_(self) -> np.ndarray:
@@ -636,7 +646,7 @@ class IRKM:
 
     def kernel_ref(self):
         """`kernel_args` as one `_kernels.LayerRef` (the same arrays), which the compiled calls from
-        Python take in their place: one argument to unbox instead of 25. Built again only when
+        Python take in their place: one argument to unbox instead of 26. Built again only when
         `kernel_args` is."""
         a = self._ref_for
         if a is not self._args or self._stale(a):
@@ -654,22 +664,17 @@ class IRKM:
         return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
                 self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.regularity_, self.sqnorm_,
                 self.labels_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
-                self._scratch, self._tarr, self._skip)
+                self._scratch, self._tarr, self._skip, self._counts)
 
     def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool, counted: bool = False) -> StepResult:
         """The Python side of a compiled step that `prev` won before: `out` is `learn_step`'s
-        (winner, best, second, activity, inserted, rows, full); the counters, a new node's id and
-        slot, wider edge rows when one filled, the temporal count (unless `counted`: the compiled
-        frame counted it), the last winner."""
+        (winner, best, second, activity, inserted, rows, full); a new node's id and slot, wider
+        edge rows when one filled, the temporal count (unless `counted`: the compiled frame counted
+        it), the last winner. (The step counted itself: `_counts`.)"""
         winner, best, second, activity, inserted, rows, full = out
-        replayed = 0 if temporal else 1
-        counts = self._scan_counts
-        counts[replayed] += rows
-        counts[2 + replayed] += self.high_
         if not learn:
             self.prev_winner_ = best
             return StepResult(best, best, second, activity, False)
-        self.n_seen_ += 1
         if inserted:
             self.adopt_new_slot(winner)
         if full:
