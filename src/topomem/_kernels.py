@@ -440,13 +440,25 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
         rows += _settle(low, qlow, n, zero, scratch, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t,
                         alive, tarr, skip, gskip, box, nb, best, second, t_best, t_second)
         best, second, t_best, t_second = _select(n, alive, tarr, skip)
-    for g in range(ng):  # (slices: a third of the time of the same stores one by one)
+    # K = 0 on the skipped blocks, one slice per run of them (slices: a third of the time of the
+    # same stores one by one, and a run of skipped blocks or groups is one slice)
+    run = -1  # the first block of the current run of skipped blocks
+    for g in range(ng):
+        b0 = g * GROUP
+        b1 = min(b0 + GROUP, nb)
         if gskip[g]:
-            kernel[4 * GROUP * g:min(4 * GROUP * (g + 1), n)] = 0.0
+            if run < 0:
+                run = b0
             continue
-        for b in range(g * GROUP, min(g * GROUP + GROUP, nb)):
+        for b in range(b0, b1):
             if skip[b]:
-                kernel[4 * b:min(4 * b + 4, n)] = 0.0
+                if run < 0:
+                    run = b
+            elif run >= 0:
+                kernel[4 * run:4 * b] = 0.0
+                run = -1
+    if run >= 0:
+        kernel[4 * run:n] = 0.0
     if best >= 0:
         kernel[best] = np.exp(-t_best)
     return best, second, t_best, rows
