@@ -21,6 +21,7 @@ from numba.experimental import structref
 from numba.extending import intrinsic
 
 from . import _edges, _rows
+from ._exp import exp as _exp
 from ._schedule import replay_quota
 from .irkm import BOX_GROUP
 
@@ -186,12 +187,12 @@ def _select(n, alive, tarr, skip):
     return best, second, t_best, t_second
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t):
     """T_j (`_energy`), and K_j(t) written over K_j(t-1), which no other row reads: exp(-T_j), or
     0.0 from `zero_t` on."""
     t = _energy(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel)
-    kernel[j] = np.exp(-t) if t < zero_t else 0.0
+    kernel[j] = _exp(-t) if t < zero_t else 0.0
     return t
 
 
@@ -321,7 +322,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
             t = _energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
             best, second, t_best, t_second = _rank(j, t, best, second, t_best, t_second)
         if best >= 0:  # the winner's K is its activity: exact, however small
-            kernel[best] = np.exp(-t_best)
+            kernel[best] = _exp(-t_best)
         return best, second, t_best, n
     nb = (n + 3) // 4
     nblk = alive.size // 4
@@ -460,7 +461,7 @@ def scan(x, prev, beta, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, h
     if run >= 0:
         kernel[4 * run:n] = 0.0
     if best >= 0:
-        kernel[best] = np.exp(-t_best)
+        kernel[best] = _exp(-t_best)
     return best, second, t_best, rows
 
 

@@ -1,0 +1,102 @@
+"""The kernels' inline exp (topomem._exp) against the C library's, value for value."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+_exp = pytest.importorskip("topomem._exp")
+from numba import njit  # noqa: E402
+
+
+@njit(cache=True)
+def _library(xs):
+    """The C library's exp of each value, as the compiled kernels called it (np.exp in nopython
+    code lowers to the library's `exp`)."""
+    out = np.empty(xs.size)
+    for i in range(xs.size):
+        out[i] = np.exp(xs[i])
+    return out
+
+
+@njit(cache=True)
+def _inline(xs):
+    out = np.empty(xs.size)
+    for i in range(xs.size):
+        out[i] = _exp.exp(xs[i])
+    return out
+
+
+def _same(xs):
+    xs = np.ascontiguousarray(xs, dtype=np.float64)
+    a, b = _inline(xs), _library(xs)
+    bad = np.flatnonzero(~((a == b) & (np.signbit(a) == np.signbit(b)) | (np.isnan(a) & np.isnan(b))))
+    assert bad.size == 0, f"{bad.size} of {xs.size} differ, first at x = {xs[bad[0]]!r}: {a[bad[0]]!r} vs {b[bad[0]]!r}"
+
+
+def test_the_kernels_range_is_the_librarys_exp_bit_for_bit():
+    """K = exp(-T) for T in [0, 40) (kernels.BOUND_T), a million random T, and the winner's K at
+    any T: the same bits as the library's exp, and as CPython's math.exp on a sample."""
+    rng = np.random.default_rng(7)
+    _same(-rng.uniform(0.0, 40.0, 1_000_000))
+    _same(-rng.exponential(3.0, 200_000))
+    _same(-rng.uniform(40.0, 2000.0, 50_000))  # (the winner's activity; 512 and on: the library's)
+    xs = -rng.uniform(0.0, 40.0, 2_000)
+    assert _inline(xs).tolist() == [math.exp(x) for x in xs]
+
+
+def test_every_edge_of_the_reduction_and_the_special_arguments():
+    """Arguments next to the points where k = round(x N / ln2) changes (half-way between two
+    multiples of ln2 / N, and a few ulps either side), next to 2^-54 (below it exp is 1 + x) and
+    512 (the library's special cases), zero of both signs, inf, -inf and NaN."""
+    k = np.arange(0, int(600 * 128 / math.log(2)) + 2)
+    mid = -(k + 0.5) * math.log(2) / 128
+    xs = [mid, np.nextafter(mid, 0.0), np.nextafter(mid, -np.inf), -k * math.log(2) / 128]
+    for e in (1e-15, 1e-12, 1e-9):
+        xs += [mid * (1 + e), mid * (1 - e)]
+    xs = np.concatenate(xs)
+    _same(np.concatenate([xs, -xs[np.abs(xs) < 700]]))
+    edges = [2.0 ** -54, 512.0, 709.782712893384, 745.1332191019412]
+    near = [v * (1 + d * 2.0 ** -52) for v in edges for d in range(-3, 4)]
+    _same(np.array(near + [-v for v in near] + [0.0, -0.0, 5e-324, -5e-324, np.inf, -np.inf, np.nan, 1e-300, -1e-300]))
+    _same(-np.logspace(-320, 0, 20_000))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-745.2, 709.8, allow_nan=False))
+def test_any_argument_is_the_librarys_exp(x):
+    _same(np.array([x]))
+
+
+def test_a_wrong_table_entry_or_constant_is_caught():
+    """Planted bugs: one table entry's correction t_j dropped (s_j alone), and the cubic
+    coefficient off by one part in 10^9; the comparison above must see each. (An ulp of t_j or of
+    a coefficient changes no result: they enter far below the last bit.)"""
+    rng = np.random.default_rng(3)
+    xs = -rng.uniform(0.0, 40.0, 200_000)
+
+    @njit
+    def variant(xs, t, c3):
+        out = np.empty(xs.size)
+        for i in range(xs.size):
+            x = xs[i]
+            kd = _exp.fma(x, _exp._INVLN2N, _exp._SHIFT)
+            ki = np.float64(kd).view(np.uint64)
+            kd = kd - _exp._SHIFT
+            r = _exp.fma(kd, _exp._NEGLN2LON, _exp.fma(kd, _exp._NEGLN2HIN, x))
+            j = ki % np.uint64(128)
+            sbits = _exp._BITS[j] + (ki << np.uint64(45))
+            r2 = r * r
+            tmp = _exp.fma(r2 * r2, _exp.fma(r, _exp._C5, _exp._C4), _exp.fma(r2, _exp.fma(r, c3, _exp._C2), t[j] + r))
+            s = np.uint64(sbits).view(np.float64)
+            out[i] = _exp.fma(s, tmp, s)
+        return out
+
+    want = _library(xs)
+    assert np.array_equal(variant(xs, _exp._TAILS, _exp._C3), want)  # the harness itself is the function
+    dropped = _exp._TAILS.copy()
+    dropped[37] = 0.0
+    assert not np.array_equal(variant(xs, dropped, _exp._C3), want)
+    assert not np.array_equal(variant(xs, _exp._TAILS, _exp._C3 * (1 + 1e-9)), want)
