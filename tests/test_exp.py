@@ -10,6 +10,12 @@ from hypothesis import strategies as st
 _exp = pytest.importorskip("topomem._exp")
 from numba import njit  # noqa: E402
 
+# The library this algorithm is (glibc from 2.28 on); elsewhere the library's exp may round
+# differently, and only the accuracy test below applies.
+_libc, _version = __import__("platform").libc_ver()
+_GLIBC = _libc == "glibc" and tuple(int(v) for v in _version.split(".")[:2]) >= (2, 28)
+library_exp = pytest.mark.skipif(not _GLIBC, reason="the C library is not glibc >= 2.28, whose exp this is")
+
 
 @njit(cache=True)
 def _library(xs):
@@ -36,6 +42,7 @@ def _same(xs):
     assert bad.size == 0, f"{bad.size} of {xs.size} differ, first at x = {xs[bad[0]]!r}: {a[bad[0]]!r} vs {b[bad[0]]!r}"
 
 
+@library_exp
 def test_the_kernels_range_is_the_librarys_exp_bit_for_bit():
     """K = exp(-T) for T in [0, 40) (kernels.BOUND_T), a million random T, and the winner's K at
     any T: the same bits as the library's exp, and as CPython's math.exp on a sample."""
@@ -47,6 +54,7 @@ def test_the_kernels_range_is_the_librarys_exp_bit_for_bit():
     assert _inline(xs).tolist() == [math.exp(x) for x in xs]
 
 
+@library_exp
 def test_every_edge_of_the_reduction_and_the_special_arguments():
     """Arguments next to the points where k = round(x N / ln2) changes (half-way between two
     multiples of ln2 / N, and a few ulps either side), next to 2^-54 (below it exp is 1 + x) and
@@ -64,12 +72,14 @@ def test_every_edge_of_the_reduction_and_the_special_arguments():
     _same(-np.logspace(-320, 0, 20_000))
 
 
+@library_exp
 @settings(max_examples=200, deadline=None)
 @given(st.floats(-745.2, 709.8, allow_nan=False))
 def test_any_argument_is_the_librarys_exp(x):
     _same(np.array([x]))
 
 
+@library_exp
 def test_a_wrong_table_entry_or_constant_is_caught():
     """Planted bugs: one table entry's correction t_j dropped (s_j alone), and the cubic
     coefficient off by one part in 10^9; the comparison above must see each. (An ulp of t_j or of
@@ -100,3 +110,19 @@ def test_a_wrong_table_entry_or_constant_is_caught():
     dropped[37] = 0.0
     assert not np.array_equal(variant(xs, dropped, _exp._C3), want)
     assert not np.array_equal(variant(xs, _exp._TAILS, _exp._C3 * (1 + 1e-9)), want)
+
+
+def test_within_half_an_ulp_and_a_little_of_the_true_value():
+    """On any platform: against e^x in 50-digit decimal arithmetic, within 0.51 ulp (the
+    algorithm's bound is 0.509), over the kernels' range."""
+    from decimal import Decimal, localcontext
+
+    rng = np.random.default_rng(11)
+    xs = np.concatenate([-rng.uniform(0.0, 40.0, 3000), rng.uniform(-700.0, 700.0, 1000)])
+    got = _inline(xs)
+    with localcontext() as ctx:
+        ctx.prec = 50
+        for x, y in zip(xs.tolist(), got.tolist()):
+            true = Decimal(x).exp()
+            ulp = Decimal(math.ulp(float(true)))
+            assert abs(Decimal(y) - true) <= Decimal("0.51") * ulp, x
