@@ -1247,8 +1247,9 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
     the replay, which may move it, for the frame's estimate.
 
     Returns `frame`'s 19 values (the winner's position columns: read before the replay),
-    `replay`'s 5 values (from `head` when none was done), the replay's end and the slots of
-    `new_slots` the live step used (0 or 1)."""
+    `replay`'s 5 values (from `head` when none was done), the replay's end, the slots of
+    `new_slots` the live step used (0 or 1), and whether the replay is done with nothing left to
+    the caller (it fed every input to the end, made no region and filled no edge row)."""
     out = frame(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s_new, s_prev, s_n, zero, mirror, e_bound,
                 s_bound, heading, mx, my, mh, t, odometer)
     E, S = F.E, F.S
@@ -1260,12 +1261,12 @@ def frame_replay(F, f, norm, px, py, scale, label, margin, e_new, e_prev, e_n, s
         s_n = s_new + 1
     used0 = 1 if out[11] else 0
     if out[6] or out[13]:
-        return out + (head, ew, out[7], used0, False) + (head, used0)
+        return out + (head, ew, out[7], used0, False) + (head, used0, False)
     end, _ = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive,
                         e_n)
     r = replay(ids, slots, first, through, head, head, end, True, saved_e, saved_s, e_n, s_n, e_ids, insert, new_slots,
                used0, ew, out[7], e_n, s_n, E, S, zero, mirror, e_bound, s_bound)
-    return out + r + (end, used0)
+    return out + r + (end, used0, r[0] == end and r[3] == used0 and not r[4])
 
 
 def direct(dispatcher, args: tuple):

@@ -792,7 +792,11 @@ class Memory:
             self._pairs_room()
         res, sres = ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True)
         xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
-        end, used0 = out[24], out[25]
+        end = out[24]
+        if out[26]:  # (the common case: the replay fed its inputs to the end, nothing to adopt or widen)
+            self._owed_head = end
+            return res, sres, out[14], out[15], xy, True
+        used0 = out[25]
         if end == self._owed_head:  # the live step filled an edge row: the replay follows the widening
             return res, sres, out[14], out[15], xy, False
         n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
