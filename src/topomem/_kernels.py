@@ -40,7 +40,7 @@ BOUND_T = 40.0
 GROUP = BOX_GROUP
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _dot4_rows(low, qlow, j0, j1, j2, j3, zero):
     """low[j] . qlow for the four rows j0..j3, anywhere, in one pass (each query load serves four
     rows). Each row's sum is the same in whichever of the four places it is (tests/test_engines.py
@@ -72,7 +72,7 @@ def _dot1(low, qlow, j, zero):
     return s
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _dot_block(low, qlow, b, n, zero, out):
     """out[j] = low[j] . qlow for the rows of block b (rows 4b..4b+3 below n). A block of four whole
     rows takes the four-row pass, the tail rows of [0, n) one at a time, so that a row's sum is
