@@ -80,36 +80,36 @@ def test_any_argument_is_the_librarys_exp(x):
 
 
 @library_exp
-def test_a_wrong_table_entry_or_constant_is_caught():
+def test_a_wrong_table_entry_or_constant_is_caught(monkeypatch):
     """Planted bugs: one table entry's correction t_j dropped (s_j alone), and the cubic
     coefficient off by one part in 10^9; the comparison above must see each. (An ulp of t_j or of
-    a coefficient changes no result: they enter far below the last bit.)"""
+    a coefficient changes no result: they enter far below the last bit.) Each is `_exp.exp`
+    compiled afresh with the module's value replaced (a compiled function takes its globals as
+    they are when it compiles)."""
     rng = np.random.default_rng(3)
     xs = -rng.uniform(0.0, 40.0, 200_000)
-
-    @njit
-    def variant(xs, t, c3):
-        out = np.empty(xs.size)
-        for i in range(xs.size):
-            x = xs[i]
-            kd = _exp.fma(x, _exp._INVLN2N, _exp._SHIFT)
-            ki = np.float64(kd).view(np.uint64)
-            kd = kd - _exp._SHIFT
-            r = _exp.fma(kd, _exp._NEGLN2LON, _exp.fma(kd, _exp._NEGLN2HIN, x))
-            j = ki % np.uint64(128)
-            sbits = _exp._BITS[j] + (ki << np.uint64(45))
-            r2 = r * r
-            tmp = _exp.fma(r2 * r2, _exp.fma(r, _exp._C5, _exp._C4), _exp.fma(r2, _exp.fma(r, c3, _exp._C2), t[j] + r))
-            s = np.uint64(sbits).view(np.float64)
-            out[i] = _exp.fma(s, tmp, s)
-        return out
-
     want = _library(xs)
-    assert np.array_equal(variant(xs, _exp._TAILS, _exp._C3), want)  # the harness itself is the function
+
+    def compiled_with(name, value):
+        monkeypatch.setattr(_exp, name, value)
+        one = njit(_exp.exp.py_func)
+
+        @njit
+        def run(xs):
+            out = np.empty(xs.size)
+            for i in range(xs.size):
+                out[i] = one(xs[i])
+            return out
+
+        got = run(xs)
+        monkeypatch.undo()
+        return got
+
+    assert np.array_equal(compiled_with("_C3", _exp._C3), want)  # compiled afresh, unchanged: the same
     dropped = _exp._TAILS.copy()
     dropped[37] = 0.0
-    assert not np.array_equal(variant(xs, dropped, _exp._C3), want)
-    assert not np.array_equal(variant(xs, _exp._TAILS, _exp._C3 * (1 + 1e-9)), want)
+    assert not np.array_equal(compiled_with("_TAILS", dropped), want)
+    assert not np.array_equal(compiled_with("_C3", _exp._C3 * (1 + 1e-9)), want)
 
 
 def test_within_half_an_ulp_and_a_little_of_the_true_value():

@@ -866,8 +866,8 @@ class IRKM:
 
     def _check_boxes(self) -> None:
         """Every block's box is the box of its live slots' high columns, and every group's box the
-        union of its blocks' (what the bounded pass may skip on; `_kernels.box_block` keeps a group's
-        box from its old value, so it must be exact, not merely hold them)."""
+        union of its blocks' (what the bounded pass may skip on), exactly: `_kernels.box_block`
+        takes them afresh, so a box that merely holds its rows is a box that was not kept."""
         h, blocks = self._hi_cols.size, self.state_.shape[0] // 4
         box = self.box_
         assert box.shape[0] == box_rows(self.state_.shape[0]), "box array of the wrong size"

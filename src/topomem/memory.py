@@ -192,7 +192,6 @@ class Memory:
         # the frame kernels' entry points for this memory's argument types (`_direct_call`)
         self._direct: dict = {}
         self._frame_kept = None  # _frame_ref's object, and what it was built from
-        self._seeded = None  # the EPMN once both layers have learned their first two inputs (_both_seeded)
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -361,7 +360,7 @@ class Memory:
         prev = ep.prev_winner_
         closing = odometry and self.params.localizer.loop_closure
         # both layers in one compiled call where nothing moves a place between their steps
-        fused = self.fuse_layers and not closing and ep._compiled and (self._seeded is ep or self._both_seeded())
+        fused = self.fuse_layers and not closing and ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
         # this frame's share of the owed replay in the same call, where nothing the frame does
         # before the replay would read the layers after it (forgetting removes places first)
         owed = self._owed_head < self._owed_ids.size
@@ -807,16 +806,6 @@ class Memory:
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
         return res, sres, out[14], out[15], xy, True
 
-    def _both_seeded(self) -> bool:
-        """Whether both layers have learned their first two inputs (the compiled frame's steps
-        start there); kept as `_seeded`, the EPMN it was seen for, as inputs learned only grow
-        (a loaded map's layers are new ones, checked again)."""
-        ep, sm = self.episodic, self.semantic
-        if ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
-            self._seeded = ep
-            return True
-        return False
-
     def _frame_ref(self):
         """The `_kernels.FrameRef` the frame kernels take: both layers' `kernel_ref`, their temporal
         counts' and the EPMN's driven links' `PairsRef`s, the EPMN's input buffer, viewing
@@ -882,7 +871,6 @@ class Memory:
     def __setstate__(self, state):
         self.__dict__.update(state)
         self.__dict__.setdefault("_direct", {})  # (a memory pickled before the entry points)
-        self.__dict__.setdefault("_seeded", None)
         self._frame_kept = None
 
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
@@ -1172,13 +1160,13 @@ class Memory:
         """The Python side of one call of `_kernels.replay` (its 5 values `out`, from `new_slots[used0]`
         on): the new regions' ids, wider edge rows when one filled (the steps counted themselves).
         Returns (next input, EPMN previous winner, SMN previous winner)."""
-        sm = self.semantic
+        ep, sm = self.episodic, self.semantic
         i, e_prev, s_prev, used, full = out
         if used > used0:  # (seldom: replay adds few regions)
             for slot in new_slots[used0:used].tolist():
                 sm.adopt_new_slot(slot)
         if full:
-            self.episodic._ensure_degree(self.episodic.nbr_.shape[1] + 1)
+            ep._ensure_degree(ep.nbr_.shape[1] + 1)
             sm._ensure_degree(sm.nbr_.shape[1] + 1)
         return i, e_prev, s_prev
 
