@@ -684,25 +684,36 @@ def test_the_kept_frame_object_follows_the_arrays_and_a_stale_one_is_caught():
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30_000), k=st.integers(0, 40),
-       live_share=st.floats(0.05, 1.0), skew=st.integers(0, 3))
-def test_the_compiled_draw_is_numpys_choice_bit_for_bit(seed, n, k, live_share, skew):
-    """`_draw.Drawer.choice` (the replay's random starts) against `Generator.choice(live slots,
-    size=k, replace=False)` on a twin generator: the same slots in the same order, and the same
-    generator state after (the next draws agree), from any state (a half-used 32-bit word left
-    by earlier draws included) and on both of NumPy's branches (Floyd's, and the tail shuffle of
-    a population over 10,000 when k exceeds a fiftieth of it)."""
-    from topomem._draw import Drawer
+       live_share=st.floats(0.05, 1.0))
+def test_the_replay_draw_takes_distinct_live_slots_deterministically(seed, n, k, live_share):
+    """`_draw.draw_live` (the replay's random starts): k distinct slots, every one live, the same
+    slots for the same generator state, and a k beyond the live count refused."""
+    from topomem._draw import draw_live
     alive = np.random.default_rng(seed ^ 0x5EED).random(n + 3) < live_share
     pop = int(alive[:n].sum())
     k = min(k, pop)
-    mine, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
-    for g in (mine, theirs):
-        g.integers(0, 7, size=skew)  # 0-3 32-bit draws before: an odd count leaves half a word
-    want = theirs.choice(np.flatnonzero(alive[:n]), size=k, replace=False)
-    got = Drawer().choice(mine, alive, n, k)
-    assert got.dtype == want.dtype and got.tolist() == want.tolist()
-    assert mine.integers(0, 2**40, size=3).tolist() == theirs.integers(0, 2**40, size=3).tolist()
-    assert mine.random() == theirs.random()
+    got = draw_live(np.random.default_rng(seed), alive, n, k)
+    assert got.dtype == np.int64 and got.size == k and len(set(got.tolist())) == k
+    assert np.all(alive[got]) and np.all(got < n)
+    assert draw_live(np.random.default_rng(seed), alive, n, k).tolist() == got.tolist()
+    with pytest.raises(ValueError, match="cannot draw"):
+        draw_live(np.random.default_rng(seed), alive, n, pop + 1)
+
+
+def test_the_replay_draw_is_uniform_over_the_live_slots():
+    """Every live slot is drawn about equally often (chi-square over 4,000 draws of 3 of 12), and
+    a dead slot never: a planted bias (u * j in place of u * (j + 1)) fails this."""
+    from topomem._draw import draw_live
+    alive = np.ones(16, dtype=bool)
+    alive[[2, 5, 11, 14]] = False
+    rng = np.random.default_rng(7)
+    counts = np.zeros(16)
+    for _ in range(4000):
+        counts[draw_live(rng, alive, 16, 3)] += 1
+    assert counts[~alive].sum() == 0
+    expected = 4000 * 3 / 12
+    chi2 = float(((counts[alive] - expected) ** 2 / expected).sum())
+    assert chi2 < 31.3  # the 0.999 quantile of chi-square with 11 degrees of freedom
 
 
 def test_a_copied_memory_learns_into_arrays_of_its_own():

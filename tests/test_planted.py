@@ -1,6 +1,6 @@
 """Hand-derived values that catch planted bugs the rest of the suite let through (issue 8):
 the pruning threshold, pruning being called, the Gamma context and its beta, what the SMN is fed,
-the sign of recorded turns, and the rho_a insertion gate. `benchmarks/mutants.py` plants each."""
+the sign of recorded turns, and the rho_a insertion gate. `tools/mutants.py` plants each."""
 
 import math
 

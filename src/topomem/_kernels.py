@@ -15,13 +15,14 @@ expansion never cancels large numbers in single precision.
 
 from __future__ import annotations
 
+from math import exp as _exp
+
 import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 from numba.extending import intrinsic
 
 from . import _edges, _rows
-from ._exp import exp as _exp
 from ._schedule import replay_quota
 from .irkm import BOX_GROUP
 

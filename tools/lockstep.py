@@ -1,8 +1,8 @@
 """Two source trees of topomem timed against each other in one process, frame by frame: the
 Freiburg seq1-3 stream of `stream.py` fed to a memory of each tree in lockstep.
 
-Run: python benchmarks/lockstep.py A_SRC B_SRC [--chunk N] [--data ../shared/data] [--cache FILE]
-     python benchmarks/lockstep.py A_SRC B_SRC --step jump|drive [--frames N] [--unlabelled]
+Run: python tools/lockstep.py A_SRC B_SRC [--chunk N] [--data ../shared/data] [--cache FILE]
+     python tools/lockstep.py A_SRC B_SRC --step jump|drive [--frames N] [--unlabelled]
   A_SRC, B_SRC  the `src` folders of two checkouts (e.g. a `git worktree` of the baseline, and src)
   --chunk N     frames per chunk (default 200): the ratio is the median over chunks of B's time
                 over A's
@@ -17,7 +17,8 @@ On this machine the speed drifts by up to 1.8x within minutes, so two trees time
 other differ by more than most changes do. Here each frame goes to both memories, alternately
 first, and each `observe` is timed with this thread's CPU clock; the two see the same moments of
 the machine. The trees are imported as two packages (copies under /tmp named tma and tmb) and
-must compute the same map (checked at the end: the same places and weights). Both memories share
+may learn different maps (the output says whether they did, and the place counts: a change that
+moves the map also moves the work, so read the ratio beside them). Both memories share
 the caches, so the absolute figures are above a lone run's; the ratio is what to read. The same
 tree against itself gave 1.014 and 1.013 (default, off): differences within about 2 % are noise.
 """
@@ -36,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from stream import RUNS, load  # noqa: E402
 
 
@@ -76,10 +77,10 @@ def step_case(trees, revisit: str, n_frames: int, labelled: bool = True) -> dict
             t0 = time.perf_counter_ns()
             mems[i].observe(feats[k], revisits[k], label=labels[k])
             times[i, k] = time.perf_counter_ns() - t0
-    if not np.array_equal(mems[0].episodic.weights_[: mems[0].episodic.high_],
-                          mems[1].episodic.weights_[: mems[1].episodic.high_]):
-        raise SystemExit("the two trees learned different maps: lockstep compares exact changes only")
-    return {"revisit": revisit, "labelled": labelled, "nodes": mems[0].episodic.n_nodes, "a_median_us": round(float(np.median(times[0])) / 1e3, 1),
+    same = bool(np.array_equal(mems[0].episodic.weights_[: mems[0].episodic.high_],
+                               mems[1].episodic.weights_[: mems[1].episodic.high_]))
+    return {"revisit": revisit, "labelled": labelled, "same_map": same, "nodes": mems[0].episodic.n_nodes,
+            "nodes_b": mems[1].episodic.n_nodes, "a_median_us": round(float(np.median(times[0])) / 1e3, 1),
             "b_median_us": round(float(np.median(times[1])) / 1e3, 1),
             "b_over_a": round(float(np.median(times[1] / times[0])), 4)}
 
@@ -124,11 +125,11 @@ def main() -> None:
                 mems[i].observe(f, xy, heading=h, label=z)
                 times[i, k] = time.thread_time_ns() - t0
         ea, eb = mems[0].episodic, mems[1].episodic
-        if ea.n_nodes != eb.n_nodes or not np.array_equal(ea.weights_[: ea.high_], eb.weights_[: eb.high_]):
-            raise SystemExit(f"the two trees learned different maps ({sched}): lockstep compares exact changes only")
+        same = ea.n_nodes == eb.n_nodes and np.array_equal(ea.weights_[: ea.high_], eb.weights_[: eb.high_])
         n = (len(frames) - 1) // a.chunk * a.chunk  # (frame 0 loads the kernels)
         per = times[:, 1:1 + n].reshape(2, -1, a.chunk).sum(2)
-        out[sched] = {"a_us": round(times[0, 1:].mean() / 1e3, 2), "b_us": round(times[1, 1:].mean() / 1e3, 2),
+        out[sched] = {"same_map": bool(same), "nodes": (ea.n_nodes, eb.n_nodes),
+                      "a_us": round(times[0, 1:].mean() / 1e3, 2), "b_us": round(times[1, 1:].mean() / 1e3, 2),
                       "b_over_a": round(float(np.median(per[1] / per[0])), 4)}
     for t in ("a", "b"):
         out[f"default_over_off_{t}"] = round(out["default"][f"{t}_us"] / out["off"][f"{t}_us"], 3)

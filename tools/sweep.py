@@ -1,7 +1,7 @@
 """Parameter sweeps on the shared COLD runs, the protocol of `topomem map` without the files.
 
-Run: python benchmarks/sweep.py SEQ[,SEQ...] 'JSON list of parameter dicts'
-e.g. python benchmarks/sweep.py freiburg/seq1_cloudy1 '[{}, {"position_scale_m": 0.2}]'
+Run: python tools/sweep.py SEQ[,SEQ...] 'JSON list of parameter dicts'
+e.g. python tools/sweep.py freiburg/seq1_cloudy1 '[{}, {"position_scale_m": 0.2}]'
 Each dict is merged onto MemoryParams() as a --config file would be. Sensors and features are
 computed once per sequence and shared by all settings.
 """

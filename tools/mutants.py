@@ -1,6 +1,6 @@
 """Plant known bugs in a copy of topomem and report which the test suite catches.
 
-Run: python benchmarks/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old]
+Run: python tools/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old]
 
 Each mutant is one textual change to one source file, applied to a copy of src/ in a temporary
 folder; the tests then run against that copy (PYTHONPATH puts it before the installed package, and

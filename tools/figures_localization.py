@@ -1,6 +1,6 @@
 """The localization figures of docs/localization.md and the README.
 
-    python benchmarks/figures_localization.py
+    python tools/figures_localization.py
 
 docs/figures/localization_freiburg_seq1.png: Freiburg seq1 (sensor seed 1) localized against its map
 from odometry noise 1: estimate, raw odometry and truth over the map.
