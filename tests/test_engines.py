@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from topomem import Memory, MemoryParams
+from topomem import CompiledPaths, Memory, MemoryParams
 from topomem import memory as memory_module
 from topomem.irkm import IRKM, default_engine
 from topomem.params import LayerParams
@@ -165,11 +165,11 @@ def wide_stream(seed, n, dim, labelled, step_m):
     return feats, walk, labels
 
 
-def run_events(frames, params, seed, moves):
+def run_events(frames, params, seed, moves, paths=None):
     """Observe the frames; at given frames move some places (as loop closure does) or remove one,
     so that the boxes must follow insertion, adaptation, moves and removal."""
     with engine("numba32"):
-        mem = Memory(params, seed=seed)
+        mem = Memory(params, seed=seed, paths=paths)
         ests = []
         for k, (f, p, z) in enumerate(zip(*frames)):
             ests.append(mem.observe(f, p, label=z))
@@ -233,25 +233,10 @@ EVENTS = st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move",
 STREAM = dict(seed=st.integers(0, 2**16), n=st.integers(30, 160), labelled=st.sampled_from([0.0, 0.5, 1.0]))
 
 
-@contextmanager
-def memory_flag(name, on):
-    """Set one of Memory's class-level switches (`fuse_layers`, `fold_replay`, `queue_compiled`)
-    within the block."""
-    old = getattr(Memory, name)
-    setattr(Memory, name, on)
-    try:
-        yield
-    finally:
-        setattr(Memory, name, old)
-
-
 def both_ways(name, frames, params, seed, events):
-    """`run_events` with Memory's switch `name` off, then on."""
-    with memory_flag(name, False):
-        off = run_events(frames, params, seed, events)
-    with memory_flag(name, True):
-        on = run_events(frames, params, seed, events)
-    return off, on
+    """`run_events` with the compiled path `name` (`CompiledPaths`) off, then on."""
+    return (run_events(frames, params, seed, events, CompiledPaths(**{name: False})),
+            run_events(frames, params, seed, events, CompiledPaths()))
 
 
 @settings(max_examples=20, deadline=None)

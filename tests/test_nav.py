@@ -67,11 +67,13 @@ def two_corridors():
     joined the second run's first place to the first corridor ages out: two separate parts.
     The places it joins win again only in replay (the second run's first places lie between the
     corridors), so the drawn sequences go through the EPMN here (replay_random_layers "both"):
-    fed to the SMN alone, those edges never age and the corridors stay joined."""
+    fed to the SMN alone, those edges never age and the corridors stay joined. The second
+    corridor is driven twice there and back, so that enough drawn replay reaches them (once gave
+    two parts for four of six memory seeds, twice for all six)."""
     mem = Memory(dataclasses.replace(short_edge_life(), replay_random_layers="both"), seed=0)
     drive(mem, route([(0, 0), (4, 0)]), label=lambda p: "lab")
     mem.reset_context()
-    drive(mem, route([(0, 20), (4, 20), (0, 20)]), label=lambda p: "kitchen", t0=100.0)
+    drive(mem, route([(0, 20), (4, 20), (0, 20), (4, 20), (0, 20)]), label=lambda p: "kitchen", t0=100.0)
     return mem
 
 
@@ -113,7 +115,9 @@ def test_labels_nearest_place_and_last_place(loop_map):
     assert office.size and own.size
     # every office place lies in the office corner; region and own label agree on this clean map
     assert np.all(mem.place_positions(office)[:, 0] > 3.0) and np.all(mem.place_positions(office)[:, 1] > 1.5)
-    assert own.tolist() == office.tolist()  # one region per label here: the two readings agree
+    # one region per label here: the two readings agree but for a place or two at the doorway,
+    # where a place's own frames and its nearest region may fall either side of the door line
+    assert len(set(own.tolist()) ^ set(office.tolist())) <= 2
     assert all(mem.place_label(int(i)) == "office" for i in own)
     assert all(mem.region_label(int(i)) == "office" for i in office)
     assert mem.places_of("kitchen").size == 0
@@ -246,12 +250,14 @@ def test_undriven_edges_cost_more_or_are_left_out():
     undriven = [(a, b, d) for a, b, d in g.edges(data=True) if not d["driven"]]
     assert undriven and all(d["cost"] == pytest.approx(1.5 * d["straight_m"]) for *_, d in undriven)
     assert all(d["cost"] == d["length_m"] for *_, d in g.edges(data=True) if d["driven"])
-    p = plan(mem, "kitchen", start=(0.0, 0.0))
+    # the goal by the places' own labels: the corridors lie 1 m apart, so the region of the first
+    # corridor's far end may be the kitchen's, and a route to it needs no jump
+    p = plan(mem, "kitchen", start=(0.0, 0.0), by="place")
     assert p.ok and any(not s["driven"] for s in p.actions)
     jump = next(s for s in p.actions if not s["driven"])
     assert jump["dx_m"] is None and jump["count"] == 0.0 and jump["distance_m"] > 0
     assert p.cost > p.length_m  # the undriven metres were weighed at 1.5
-    strict = plan(mem, "kitchen", start=(0.0, 0.0), undriven_penalty=math.inf)
+    strict = plan(mem, "kitchen", start=(0.0, 0.0), undriven_penalty=math.inf, by="place")
     assert not strict.ok and "along driven links" in strict.reason
     assert all(d["driven"] for *_, d in place_graph(mem, math.inf).edges(data=True))
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from topomem import Memory, MemoryParams, threads
+from topomem import CompiledPaths, Memory, MemoryParams, threads
 from topomem.irkm import IRKM
 
 from test_memory import assert_same_map, loop_frame
@@ -34,10 +34,12 @@ def test_replay_is_spread_over_the_next_mini_batch():
         frames = range(10 * b, 10 * b + 10)
         total = owed[10 * b]
         assert total > 0
-        # evenly spread: every frame feeds at most ceil(owed / 10) (whole sequences may add up to
-        # one sequence's length), and the whole debt is paid within the mini-batch
+        # evenly spread: every frame feeds at most ceil(owed / 10) plus what whole sequences add
+        # (a frame stops before a sequence that would pass its quota, so the quotas left rise, and
+        # the frame that ends the mini-batch feeds what is left: up to two sequences over), and the
+        # whole debt is paid within the mini-batch
         per = math.ceil(total / 10)
-        assert max(fed[i] for i in frames) <= per + mem.params.replay_depth
+        assert max(fed[i] for i in frames) <= per + 2 * (mem.params.replay_depth + 1)
         assert sum(fed[i] for i in frames) <= total
         assert sum(fed[i] for i in frames) >= total - 2 * (mem.params.replay_depth + 1)  # pruned nodes skipped
         assert sum(1 for i in frames if fed[i] > 0) >= 5
@@ -353,8 +355,7 @@ def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(see
             return checked
 
     mem = Checked(MemoryParams(batch_size=batch, replay=replay), seed=1)
-    ref = Memory(MemoryParams(batch_size=batch, replay=replay), seed=1)
-    ref.direct_calls = False
+    ref = Memory(MemoryParams(batch_size=batch, replay=replay), seed=1, paths=CompiledPaths(direct_calls=False))
     for f, p, h, z in frames:
         a = mem.observe(f, p, heading=h, label=z)
         b = ref.observe(f, p, heading=h, label=z)

@@ -135,6 +135,27 @@ def warm_kernels() -> None:
         REPLAY_SLOTS = reserved
 
 
+@dataclass(frozen=True)
+class CompiledPaths:
+    """Which fused paths of the compiled engines a memory takes. Each is on by default; off, the
+    memory takes the plainer path the tests hold the fused one against (the same map).
+
+    fuse_layers: a live frame steps both layers in one call (`_kernels.frame`) where nothing moves
+    a place between the two steps; off, one call a layer.
+    fold_replay: the frame's share of the owed replay in that same call (`_kernels.frame_replay`);
+    off, fed after the frame in calls of its own.
+    queue_compiled: the recent schedule's replay queued at the end of a mini-batch in one compiled
+    call (`_kernels.queue_owed`); off, queued in Python.
+    direct_calls: the frame kernels called through their entry points rather than their
+    dispatchers (which type every argument on every call).
+    """
+
+    fuse_layers: bool = True
+    fold_replay: bool = True
+    queue_compiled: bool = True
+    direct_calls: bool = True
+
+
 class Memory:
     """Lifelong topological memory of places (EPMN) and labelled regions (SMN).
 
@@ -142,27 +163,18 @@ class Memory:
     construction; learned state carries a trailing underscore.
     """
 
-    # compiled engines: a live frame steps both layers in one call (`_kernels.frame`) where nothing
-    # moves a place between the two steps; False steps them one by one (the tests compare the two)
-    fuse_layers = True
-    # and the frame's share of the owed replay in the same call (`_kernels.frame_replay`); False
-    # feeds it after the frame in calls of its own (the tests and benchmarks/frame_parts.py compare)
-    fold_replay = True
-    # and the recent schedule's replay queued at the end of a mini-batch in one compiled call
-    # (`_kernels.queue_owed`); False queues it in Python (`_replay_starts`, `replay_sequences`, `_owe`)
-    queue_compiled = True
-    # and the frame kernels called through their entry points (`_kernels.direct`) rather than their
-    # dispatchers, which type all 19-30 arguments on every call; False: the dispatchers
-    direct_calls = True
-
-    def __init__(self, params: MemoryParams | None = None, seed: int = 0):
+    def __init__(self, params: MemoryParams | None = None, seed: int = 0, paths: CompiledPaths | None = None):
         params = MemoryParams() if params is None else params
         if not isinstance(params, MemoryParams):
             raise ValueError(f"params must be a MemoryParams, got {type(params).__name__}")
         params.validate()
         if not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        paths = CompiledPaths() if paths is None else paths
+        if not isinstance(paths, CompiledPaths):
+            raise ValueError(f"paths must be a CompiledPaths, got {type(paths).__name__}")
         self.params = params
+        self.paths = paths
         self.seed = int(seed)
         self.rng_ = np.random.Generator(np.random.PCG64(self.seed))
         self.labels_ = LabelSet()
@@ -353,11 +365,11 @@ class Memory:
         prev = ep.prev_winner_
         closing = odometry and self.params.localizer.loop_closure
         # both layers in one compiled call where nothing moves a place between their steps
-        fused = self.fuse_layers and not closing and ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
+        fused = self.paths.fuse_layers and not closing and ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
         # this frame's share of the owed replay in the same call, where nothing the frame does
         # before the replay would read the layers after it (forgetting removes places first)
         owed = self._owed_head < self._owed_ids.size
-        fold = self.fold_replay and fused and owed and not self.params.forget.enabled
+        fold = self.paths.fold_replay and fused and owed and not self.params.forget.enabled
         place_xy = None
         # the driven action is measured in the odometry's own frame: increments are what it is good at
         if fused:  # (the compiled frame also counts the transitions and takes the driven link)
@@ -846,9 +858,9 @@ class Memory:
         """`_kernels.direct` for the compiled kernel `name` on these arguments (the first frame's),
         kept for this memory's later frames: their argument types are the same (the layers' arrays
         keep their dtypes and layouts, `_check_frame` gives C-contiguous writeable features). Where
-        `direct_calls` is off, the dispatcher itself."""
+        `CompiledPaths.direct_calls` is off, the dispatcher itself."""
         fn = getattr(_irkm._kernels, name)
-        if not self.direct_calls:
+        if not self.paths.direct_calls:
             return fn
         call = _irkm._kernels.direct(fn, args)
         if call is not fn:  # (none compiled for these types yet: the dispatcher compiles it now)
@@ -926,12 +938,12 @@ class Memory:
     def _queue_replay(self) -> None:
         """Owe the replay of the mini-batch that just ended: its sequences join `pending_`. The
         recent schedule on the compiled engines queues them in one compiled call
-        (`_kernels.queue_owed`, with `queue_compiled`); the code below is its reference."""
+        (`_kernels.queue_owed`, with `CompiledPaths.queue_compiled`); the code below is its reference."""
         ep, p = self.episodic, self.params
         depth = p.replay_depth
         drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
         drawn_alone = p.replay_random_layers == "semantic"  # (drawn sequences feed the SMN alone)
-        if self.queue_compiled and p.replay == "recent" and ep is not None and ep._compiled:
+        if self.paths.queue_compiled and p.replay == "recent" and ep is not None and ep._compiled:
             drawn = self._drawn_starts()
             recent = np.array(self.recent_, dtype=np.int64)
             self.recent_ = []
