@@ -1277,7 +1277,7 @@ def direct(dispatcher, args: tuple):
 
     A dispatcher types every argument on each call before it picks the machine code: for `frame`'s
     19 arguments, two of them `LayerRef`s (typed in Python), that was 3.5 us a call against 1.2 us
-    for the entry point with the same arguments (docs/benchmarks.md, tenth pass). The entry point
+    for the entry point with the same arguments. The entry point
     unboxes its arguments as the types it was compiled for and checks none of them: a caller must
     pass the same types each time (`Memory` keeps its arrays' dtypes and layouts, and gives the
     frame kernels a C-contiguous writeable float64 feature vector; `tests/test_realtime.py` checks

@@ -17,7 +17,7 @@ reference: the same equations as NumPy array operations (one BLAS matrix-vector 
 Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. The compiled
 engines write K = 0 where T >= 40 (K < 2^-57 changes no later energy, `_kernels.BOUND_T`), and
 numba32 skips the blocks of slots whose positions put them there (the position bound,
-`_kernels.scan`; bit for bit the pass over all slots, docs/benchmarks.md).
+`_kernels.scan`; bit for bit the pass over all slots).
 """
 
 from __future__ import annotations

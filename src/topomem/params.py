@@ -316,13 +316,13 @@ class MemoryParams:
     replay: str = "recent"  # recent: bounded, from the last batch's winners; paper: every node; off
     replay_depth: int = 3  # K: steps after the start node
     replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
-    # steps after each drawn start (-1: replay_depth, as the recent starts); see docs/benchmarks.md
+    # steps after each drawn start (-1: replay_depth, as the recent starts)
     replay_random_depth: int = -1
     # what the drawn sequences feed: "semantic", the SMN alone, each node's weight and label (what
     # the EPMN passes on: a replayed weight wins at its own node); "both", through the EPMN's
     # learning too (SPEC 2; maps saved before this parameter load with it). The recent starts always
     # feed both layers.
-    # Measured: docs/benchmarks.md, "Issue 9, sixth pass"
+    # (measured on the five shared COLD runs: the commit history holds the tables)
     replay_random_layers: str = "semantic"
     replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time

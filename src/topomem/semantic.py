@@ -17,7 +17,7 @@ class SemanticLayer(IRKM):
 
     _semantic = True  # the compiled step applies may_insert and rate_factor below
     # a region's slot is the smallest free one when it is made, wherever it lies: the live pass bounds
-    # each row by its own position (IRKM.row_test; measured in docs/benchmarks.md, eleventh pass)
+    # each row by its own position (IRKM.row_test)
     row_test = True
 
     def may_insert(self, best: int, label: int) -> bool:
