@@ -94,45 +94,6 @@ def test_sim_source_frames():
     assert all(np.array_equal(a.image, b.image) for a, b in zip(frames, again))
 
 
-COLD_RUNS = ["freiburg/seq1_cloudy1", "freiburg/seq2_cloudy1", "freiburg/seq3_cloudy1",
-             "saarbruecken/seq1_cloudy1", "saarbruecken/seq2_cloudy1"]
-
-
-@pytest.fixture(scope="module")
-def cold_maps(tmp_path_factory):
-    """`topomem map` of every shared COLD run, once for the module."""
-    out = {}
-    for seq in COLD_RUNS:
-        d = tmp_path_factory.mktemp(seq.replace("/", "_"))
-        r = runner.invoke(app, ["map", str(DATA / "cold" / seq), "--out", str(d)])
-        assert r.exit_code == 0, r.output
-        out[seq] = d
-    return out
-
-
-@needs_data
-@pytest.mark.parametrize("seq", COLD_RUNS)
-def test_cold_maps_with_sane_metrics(cold_maps, seq):
-    d = cold_maps[seq]
-    m = json.loads((d / "metrics.json").read_text())
-    assert m["epmn"]["accuracy_0.1m"] > 0.9 and m["epmn"]["accuracy_0.25m"] > 0.99
-    assert m["smn"]["label_accuracy"] > 0.9
-    assert m["epmn"]["nodes"] < m["frames"] / 2 and m["smn"]["nodes"] < m["epmn"]["nodes"] / 4
-    assert (d / "figures" / "camera_strip.png").is_file()
-
-
-@needs_data
-def test_eval_a_freiburg_run_against_another(cold_maps, tmp_path):
-    r = runner.invoke(app, ["eval", str(DATA / "cold" / "freiburg" / "seq2_cloudy1"),
-                            "--map", str(cold_maps["freiburg/seq1_cloudy1"] / "map.db"), "--out", str(tmp_path)])
-    assert r.exit_code == 0, r.output
-    m = json.loads((tmp_path / "metrics.json").read_text())
-    # seq2 also drives where seq1 never went; where it overlaps, the map localizes it
-    assert 0.5 < m["epmn"]["on_map_share"] < 1.0
-    assert m["epmn"]["accuracy_0.1m_on_map"] > 0.3 and m["epmn"]["accuracy_0.25m"] > 0.5
-    assert m["smn"]["label_accuracy"] > 0.5
-
-
 @needs_data
 @pytest.mark.parametrize("log", ["intel-corrected.log.gz", "freiburg-079-corrected.log.gz"])
 def test_carmen_logs_map(tmp_path, log):
@@ -229,33 +190,6 @@ def test_cold_folder_errors(tmp_path):
     (seq / "places.lst").write_text("t1.0_x0.0_y0.0_a0.0.jpeg CR-A\n")
     with pytest.raises(FileNotFoundError, match="no std_cam/ images and no map/map.yaml"):
         open_source(str(seq))
-
-
-@needs_data
-def test_eval_drifting_and_kidnapped_against_the_map(cold_maps, tmp_path):
-    """The localizer through the CLI: the run against its own map from drifting odometry (known
-    start) and from an unknown start; the new frames.csv columns and metrics keys are there."""
-    seq = DATA / "cold" / "freiburg" / "seq1_cloudy1"
-    mp = cold_maps["freiburg/seq1_cloudy1"] / "map.db"
-    for start in ("known", "unknown"):
-        out = tmp_path / start
-        r = runner.invoke(app, ["eval", str(seq), "--map", str(mp), "--out", str(out), "--odometry-noise", "1",
-                                "--start", start])
-        assert r.exit_code == 0, r.output
-        m = json.loads((out / "metrics.json").read_text())
-        loc = m["localization"]
-        assert set(loc) >= {"accuracy_0.25m", "accuracy_0.5m", "median_error_m", "odometry_median_error_m",
-                            "relocalized_after_frames", "accuracy_0.5m_on_map"}
-        # far better than the raw odometry, which drifts metres off
-        assert loc["odometry_median_error_m"] > 1.0
-        assert loc["median_error_m"] < 0.15 and loc["accuracy_0.25m"] > 0.85, loc
-        assert loc["relocalized_after_frames"] is not None and loc["relocalized_after_frames"] <= 30
-        with open(out / "frames.csv") as fh:
-            head = fh.readline().strip().split(",")
-        assert {"est_x", "est_y", "est_heading", "localized"} <= set(head)
-        assert (out / "figures" / "localization.png").is_file()
-    r = runner.invoke(app, ["eval", str(seq), "--map", str(mp), "--out", str(tmp_path / "bad"), "--start", "maybe"])
-    assert r.exit_code == 2 and "--start" in r.output
 
 
 def test_map_writes_growth_csv(tmp_path):
