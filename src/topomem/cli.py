@@ -138,14 +138,16 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
-         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known") -> dict:
+         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
+         camera: str = "easy") -> dict:
     from .datasets import open_source
     from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
     from .plots import figure_localization, figure_run
 
     try:
-        source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics)
+        source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics,
+                             camera=camera)
     except (FileNotFoundError, ValueError, ImportError) as e:
         _fail(str(e))
     learning = mem is None
@@ -187,6 +189,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         # learning: sensors, features and both layers; eval: sensors, features and localization
         "timing": {**timing(learned.ms_per_frame), **memory_timing(learned)} if learned else metrics["timing"],
         "condition": condition,
+        "camera": camera,
         "odometry_noise": odometry_noise,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
         "reference_topomap_nodes": source.info.get("reference_nodes"),
@@ -273,16 +276,27 @@ LABEL_TOPIC = typer.Option(None, help="bag topic of std_msgs/String place labels
 
 
 FORCE = typer.Option(False, "--force", help="replace a map.db already in --out")
+CAMERA = typer.Option("easy", "--camera", help="simulated camera: easy, hard (rooms of a type alike, people, "
+                      "exposure drift, blur) or blind (one fixed image); docs/vision.md")
+
+
+def _check_camera(camera: str) -> None:
+    from .sim.sensors import CAMERA_MODES
+
+    if camera not in CAMERA_MODES:
+        _fail(f"--camera must be one of {', '.join(CAMERA_MODES)}, got {camera!r}")
 
 
 @app.command()
 def demo(out: str = typer.Option("topomem-demo", help="output folder"),
          seed: int = typer.Option(0, help="seed of the office, sensors and memory"),
-         force: bool = FORCE) -> None:
+         camera: str = CAMERA, force: bool = FORCE) -> None:
     """The built-in office, end to end: map it, score it, write map.db, metrics.json, frames.csv, figures."""
     _check_common(seed, 0.0, "auto")
+    _check_camera(camera)
     path = _prepare_out(out, force)
-    _print_table(_run_into(path, "sim:office:laps=2", path, MemoryParams(), seed, "cloudy", 0.0, "auto"))
+    _print_table(_run_into(path, "sim:office:laps=2", path, MemoryParams(), seed, "cloudy", 0.0, "auto",
+                           camera=camera))
     stdout.print(f"wrote {out}/map.db, metrics.json, frames.csv, figures/")
 
 
@@ -295,14 +309,16 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-            seed: int = typer.Option(0, help="seed"), force: bool = FORCE) -> None:
+            seed: int = typer.Option(0, help="seed"), camera: str = CAMERA, force: bool = FORCE) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
     _check_common(seed, odometry_noise, features)
+    _check_camera(camera)
     params = _load_params(config)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     path = _prepare_out(out, force)
-    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics))
+    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics,
+                           camera=camera))
 
 
 @app.command("eval")
@@ -316,17 +332,19 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
                                        "is moved by a seeded random rigid transform and only the images can place it"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-             seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start")) -> None:
+             seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start"),
+             camera: str = CAMERA) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
     _check_common(seed, odometry_noise, features)
+    _check_camera(camera)
     if start not in ("known", "unknown"):
         _fail(f"unknown --start {start!r}: use known or unknown")
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     mem = _load_map(map_file)
     path = _prepare_out(out, writes_map=False)
     _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
-                           topics=topics, start=start))
+                           topics=topics, start=start, camera=camera))
 
 
 @app.command()
@@ -462,7 +480,8 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
                        behaviours: Optional[Path] = typer.Option(None, help="JSON or YAML table: region label -> behaviour"),
                        radius: float = typer.Option(0.1, help="the robot's radius, m: closer to a wall is a collision"),
                        as_json: bool = typer.Option(False, "--json", help="print the result as JSON on stdout"),
-                       out: Optional[str] = typer.Option(None, help="folder for routes.png (planned and driven routes)")) -> None:
+                       out: Optional[str] = typer.Option(None, help="folder for routes.png (planned and driven routes)"),
+                       camera: str = CAMERA) -> None:
     """Learn WORLD from its exploration run, then drive N seeded tasks closed loop: success_rate,
     length_ratio, collisions, replans, ms_per_step."""
     from .nav.behaviours import BehaviourTable
@@ -471,6 +490,7 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
     if not 1 <= tasks <= MAX_TASKS:
         _fail(f"--tasks must be 1..{MAX_TASKS}, got {tasks}")
     _check_common(seed, odometry_noise, "auto")
+    _check_camera(camera)
     if not (math.isfinite(radius) and 0.0 < radius <= 1.0):
         _fail(f"--radius must be a number of metres in (0, 1], got {radius}")
     if out is not None and not out.strip():
@@ -484,7 +504,7 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
     try:
         with Progress(console=console, transient=True) as bar:
             t = bar.add_task(f"learning {world}", total=None)
-            learned = learn_world(world)
+            learned = learn_world(world, camera=camera)
             bar.update(t, visible=False)
             t = bar.add_task(f"driving {tasks} tasks", total=tasks)
             result, outcomes, learned = navigate_bench(world, tasks, seed=seed, odometry_noise=odometry_noise,
@@ -524,7 +544,7 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
              features: str = typer.Option("camera", help="camera (rendered images, random CNN) or cheap (a stand-in)"),
              resume: bool = typer.Option(False, "--resume", help="continue the run saved in --out from its last lap"),
              as_json: bool = typer.Option(False, "--json", help='print {"laps": [...], "change": {...}} on stdout'),
-             force: bool = FORCE) -> None:
+             camera: str = CAMERA, force: bool = FORCE) -> None:
     """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
     from .lifelong import Lifelong, figure_laps
 
@@ -532,6 +552,7 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
     for c in conds:
         _check_condition(c)
     _check_common(seed, odometry_noise, "auto")
+    _check_camera(camera)
     if resume:
         if not (Path(out) / "lifelong.json").is_file():
             _fail(f"--resume: {out} holds no lifelong.json to continue")
@@ -543,7 +564,7 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         path = _prepare_out(out, force=True)
     else:
         try:
-            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features)
+            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features, camera=camera)
         except (FileNotFoundError, ValueError) as e:
             _fail(str(e))
         path = _prepare_out(out, force)

@@ -94,6 +94,11 @@ class Rigid2D:
             raise ValueError(f"{path}: theta_rad, tx and ty must be finite (|t| <= 1e5 m)")
         return out
 
+    def inverse(self) -> "Rigid2D":
+        """The transform back: inverse().points(points(p)) == p."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Rigid2D(-self.theta, -(c * self.tx + s * self.ty), s * self.tx - c * self.ty)
+
     def points(self, xy: np.ndarray) -> np.ndarray:
         """Transform points (..., 2)."""
         xy = np.asarray(xy, float)

@@ -33,7 +33,7 @@ from .memory import Memory
 from .params import ForgetParams, MemoryParams
 from .sim.changes import Change, distance_to_segment, grid_change, office_change
 from .sim.motion import GridPlanner, drive_path
-from .sim.sensors import CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
+from .sim.sensors import CAMERA_MODES, CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
 from .sim.world import World
 
 LASER = Laser()  # the simulator's scanner
@@ -99,10 +99,16 @@ class _Place:
 
 def _open_world(spec: str):
     """(world, change function, recorded poses, recorded labels) of a WORLD argument."""
+    if spec.startswith("sim:building"):
+        from .datasets.sources import open_building
+
+        # a building's laps are --laps
+        return open_building(spec, allowed=("seed", "rooms"))[0], office_change, None, None
     if spec.startswith("sim:"):
         parts = spec.split(":")
         if len(parts) < 2 or parts[1] != "office":
-            raise ValueError(f"unknown simulated world {spec!r}: the built-in one is sim:office[:seed=N]")
+            raise ValueError(f"unknown simulated world {spec!r}: the simulated ones are sim:office[:seed=N] and "
+                             f"sim:building:seed=N[:rooms=R]")
         seed = 0
         for p in parts[2:]:
             k, _, v = p.partition("=")
@@ -124,7 +130,9 @@ def _open_world(spec: str):
 
     world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
     _, raw, labels, _ = read_places_lst(path / "places.lst")
-    poses = Rigid2D.from_align_json(path / "align.json").poses(raw)
+    align = Rigid2D.from_align_json(path / "align.json")
+    world.anchor = align.inverse()  # the camera's textures live in the lab's shared frame
+    poses = align.poses(raw)
     return world, grid_change, poses, labels
 
 
@@ -152,7 +160,8 @@ class Lifelong:
     cycling; odometry_noise: the wheel-odometry level (0: the memory gets the recorded pose);
     change_at: the lap after which the world changes (None: never); seed: sensors, odometry and
     memory; features: "camera" (rendered images through the random CNN) or "cheap"
-    (`cheap_features`); params: the memory's; forget: turn its forgetting on (`lifelong_params`;
+    (`cheap_features`); camera: the simulated camera's mode (easy, hard or blind, `sim.Camera`);
+    params: the memory's; forget: turn its forgetting on (`lifelong_params`;
     False runs the same experiment with the given parameters as they are, for comparison).
 
     Learned state: memory_ (the Memory), lap_ (laps done), frames_ (frames done), pose_ and
@@ -163,7 +172,8 @@ class Lifelong:
 
     def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
                  odometry_noise: float = 0.0, change_at: int | None = None, seed: int = 0,
-                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True):
+                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True,
+                 camera: str = "easy"):
         if isinstance(laps, bool) or not isinstance(laps, int) or not 1 <= laps <= MAX_LAPS:
             raise ValueError(f"laps must be an integer in [1, {MAX_LAPS}], got {laps!r}")
         conditions = tuple(conditions)
@@ -178,6 +188,9 @@ class Lifelong:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         if features not in ("camera", "cheap"):
             raise ValueError(f"features must be camera or cheap, got {features!r}")
+        if camera not in CAMERA_MODES:
+            raise ValueError(f"camera must be one of {', '.join(CAMERA_MODES)}, got {camera!r}")
+        self.camera = camera
         self.world = world
         self.laps = laps
         self.conditions = conditions
@@ -218,7 +231,7 @@ class Lifelong:
         if self.features == "camera":
             from .features import RandomCNN
 
-            self._camera = Camera()
+            self._camera = Camera(mode=self.camera)
             self._cnn = RandomCNN(dim=256, seed=self.seed)
 
     def _place(self, world: World, recorded, labels, goals=None) -> _Place:
@@ -233,7 +246,7 @@ class Lifelong:
     def params_dict(self) -> dict:
         return {"world": self.world, "laps": self.laps, "conditions": list(self.conditions),
                 "odometry_noise": self.odometry_noise, "change_at": self.change_at, "seed": self.seed,
-                "features": self.features, "forget": self.forget}
+                "features": self.features, "forget": self.forget, "camera": self.camera}
 
     # -------------------------------------------------------------- one lap's path
     def _drive(self, place: _Place, start: np.ndarray, goal: np.ndarray, old: _Place | None,
@@ -332,7 +345,8 @@ class Lifelong:
             return cheap_features(poses, condition, self.seed)
         out = np.empty((len(poses), self._cnn.dim))
         for k in range(0, len(poses), 32):
-            imgs = [self._camera.render(place.world, poses[i], condition, frame_rng(self.seed, self.frames_ + i, "camera"))
+            imgs = [self._camera.render(place.world, poses[i], condition, frame_rng(self.seed, self.frames_ + i, "camera"),
+                                        time_s=(self.frames_ + i) / RATE_HZ, run=self.seed)
                     for i in range(k, min(k + 32, len(poses)))]
             out[k : k + len(imgs)] = self._cnn(np.stack(imgs))
         return out
@@ -499,7 +513,7 @@ class Lifelong:
                 "change_at": self.change_at, **self.change_.to_dict(), "laps": rows}
 
     def result(self) -> dict:
-        return {"laps": list(self.rows_), "change": self.change_summary()}
+        return {"laps": list(self.rows_), "change": self.change_summary(), "camera": self.camera}
 
     # -------------------------------------------------------------- save and load
     def save(self, out: str | Path) -> None:
@@ -525,7 +539,8 @@ class Lifelong:
             state = json.loads(f.read_text())
             p = state["params"]
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
-                      p["features"], MemoryParams.from_dict(state["memory_params"]), p.get("forget", True))
+                      p["features"], MemoryParams.from_dict(state["memory_params"]), p.get("forget", True),
+                      p.get("camera", "easy"))
             run.lap_, run.frames_ = int(state["lap"]), int(state["frames"])
             run.pose_ = np.array(state["pose"], dtype=float).reshape(3)
             run.odometry_ = np.array(state["odometry"], dtype=float).reshape(3)

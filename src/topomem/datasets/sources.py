@@ -2,6 +2,8 @@
 
     sim:office                 the built-in office, one tour of every room
     sim:office:laps=10:seed=3  options after colons
+    sim:building:seed=1000     a procedural building (sim/building.py): seed required; rooms=R
+                               (4..60), laps=L, speed=S as for sim:office
     path/to/cold/seq1_cloudy1  a COLD folder (places.lst; std_cam/ images if present, else the
                                map/ and align.json drive the simulated sensors)
     path/to/log.gz             a CARMEN log (FLASER with corrected poses, ODOM as odometry)
@@ -23,7 +25,9 @@ from ..checks import check_pose_line
 from ..frame import Frame, action_at
 from ..geometry import wrap_angle
 from ..sim import Camera, Odometry, build_office, tour
+from ..sim.building import building_tour
 from ..sim.motion import Rigid2D, read_places_lst
+from ..sim.sensors import CAMERA_MODES, _blind_image
 from ..sim.stream import simulate
 from ..sim.world import World, load_ros_map
 
@@ -54,33 +58,91 @@ def _parse_options(parts: list[str]) -> dict[str, str]:
 MAX_LAPS = 1000
 
 
-def _sim_options(opts: dict[str, str], seed: int) -> tuple[int, int, float]:
+def _sim_options(opts: dict[str, str], seed: int, what: str = "sim:office") -> tuple[int, int, float]:
     """laps (1..MAX_LAPS), seed (>= 0) and speed (m/s, 0.05..2: the robot must move, and the
-    planner's 0.1 m grid at 5 Hz needs at most 2 m/s) of sim:office."""
+    planner's 0.1 m grid at 5 Hz needs at most 2 m/s) of sim:office (or sim:building)."""
     try:
         laps = int(opts.get("laps", 1))
         wseed = int(opts.get("seed", seed))
         speed = float(opts.get("speed", 0.3))
     except ValueError as e:
-        raise ValueError(f"bad sim:office option: {e} (laps and seed are integers, speed is m/s)") from None
+        raise ValueError(f"bad {what} option: {e} (laps and seed are integers, speed is m/s)") from None
     if not 1 <= laps <= MAX_LAPS:
-        raise ValueError(f"sim:office laps must be 1..{MAX_LAPS}, got {laps}")
+        raise ValueError(f"{what} laps must be 1..{MAX_LAPS}, got {laps}")
     if wseed < 0:
-        raise ValueError(f"sim:office seed must be >= 0, got {wseed}")
+        raise ValueError(f"{what} seed must be >= 0, got {wseed}")
     if not (math.isfinite(speed) and 0.05 <= speed <= 2.0):
-        raise ValueError(f"sim:office speed must be 0.05..2 m/s, got {speed}")
+        raise ValueError(f"{what} speed must be 0.05..2 m/s, got {speed}")
     return laps, wseed, speed
 
 
+def open_building(spec: str, seed: int = 0, allowed=("seed", "rooms", "laps", "speed")):
+    """sim:building:seed=N[:rooms=R][:laps=L][:speed=S] -> (World, laps, seed, speed); ValueError
+    naming a bad or unknown option."""
+    from ..sim.building import MAX_ROOMS, MIN_ROOMS, build_building
+
+    parts = spec.split(":")
+    if parts[:2] != ["sim", "building"]:
+        raise ValueError(f"not a procedural building: {spec!r} (expected sim:building:seed=N)")
+    opts = _parse_options(parts[2:])
+    unknown = set(opts) - set(allowed)
+    if unknown:
+        raise ValueError(f"unknown sim:building option(s) {sorted(unknown)}; known: {', '.join(allowed)}")
+    if "seed" not in opts:
+        raise ValueError("sim:building needs seed=N (N >= 1000 for reported figures, below 1000 for development)")
+    laps, wseed, speed = _sim_options(opts, seed, "sim:building")
+    try:
+        rooms = int(opts["rooms"]) if "rooms" in opts else None
+    except ValueError:
+        raise ValueError(f"sim:building rooms must be an integer, got {opts['rooms']!r}") from None
+    if rooms is not None and not MIN_ROOMS <= rooms <= MAX_ROOMS:
+        raise ValueError(f"sim:building rooms must be {MIN_ROOMS}..{MAX_ROOMS}, got {rooms}")
+    return build_building(wseed, rooms), laps, wseed, speed
+
+
 def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.0, seed: int = 0,
-                topics: dict[str, str | None] | None = None) -> Source:
+                topics: dict[str, str | None] | None = None, camera: str = "easy") -> Source:
     """Open `spec` (see the module doc). `topics` chooses a bag's topics (odom_topic, image_topic,
-    scan_topic, label_topic). Raises FileNotFoundError or ValueError naming the problem."""
+    scan_topic, label_topic). `camera` is the simulated camera's mode (easy, hard, blind; see
+    `sim.Camera`); a source with recorded images takes easy (its images) or blind (one fixed
+    image instead). Raises FileNotFoundError or ValueError naming the problem."""
+    if camera not in CAMERA_MODES:
+        raise ValueError(f"unknown camera {camera!r}: use {', '.join(CAMERA_MODES)}")
+    source = _open(spec, condition, odometry_noise, seed, topics, Camera(mode=camera))
+    source.info["camera"] = camera
+    if camera != "easy" and source.kind not in ("sim", "cold"):
+        if camera == "hard":
+            raise ValueError(f"--camera hard is the simulated camera; {spec} has recorded sensors (use easy or blind)")
+        source.frames = _blinded(source.frames)
+    return source
+
+
+def _blinded(frames: Callable[[], Iterator[Frame]]) -> Callable[[], Iterator[Frame]]:
+    """A recorded source's frames with the blind camera's one image in place of each image."""
+    import dataclasses
+
+    def gen():
+        for fr in frames():
+            img = None if fr.image is None else _blind_image(*fr.image.shape[:2])
+            yield dataclasses.replace(fr, image=img)
+
+    return gen
+
+
+def _open(spec: str, condition: str, odometry_noise: float, seed: int, topics, cam: Camera) -> Source:
     odometry = Odometry.level(odometry_noise) if odometry_noise else Odometry()
+    if spec.startswith("sim:building"):
+        world, laps, wseed, speed = open_building(spec, seed)
+        times, poses = building_tour(world, laps=laps, seed=wseed, speed_mps=speed)
+        return Source(spec, "sim", len(poses),
+                      lambda: simulate(world, times, poses, None, camera=cam, odometry=odometry, condition=condition,
+                                       seed=seed),
+                      world, {"condition": condition, "rooms": sum(r.label != "corridor" for r in world.rooms)})
     if spec.startswith("sim:"):
         parts = spec.split(":")
         if parts[1] != "office":
-            raise ValueError(f"unknown simulated world {parts[1]!r}: the built-in one is sim:office")
+            raise ValueError(f"unknown simulated world {parts[1]!r}: the simulated ones are sim:office and "
+                             f"sim:building:seed=N")
         opts = _parse_options(parts[2:])
         unknown = set(opts) - {"laps", "seed", "speed"}
         if unknown:
@@ -89,13 +151,14 @@ def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.
         world = build_office(wseed)
         times, poses = tour(world, laps=laps, seed=wseed, speed_mps=speed)
         return Source(spec, "sim", len(poses),
-                      lambda: simulate(world, times, poses, None, odometry=odometry, condition=condition, seed=seed),
+                      lambda: simulate(world, times, poses, None, camera=cam, odometry=odometry, condition=condition,
+                                       seed=seed),
                       world, {"condition": condition})
     path = Path(spec)
     if not path.exists():
         raise FileNotFoundError(f"source not found: {spec}")
     if path.is_dir() and (path / "places.lst").is_file():
-        return _cold(path, condition, odometry, seed)
+        return _cold(path, condition, odometry, seed, cam)
     if path.is_dir() and (path / "metadata.yaml").is_file() or path.suffix == ".bag":
         from .rosbag import open_rosbag
 
@@ -108,7 +171,7 @@ def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.
 
 
 # ----------------------------------------------------------------- COLD
-def _cold(path: Path, condition: str, odometry: Odometry, seed: int) -> Source:
+def _cold(path: Path, condition: str, odometry: Odometry, seed: int, sim_camera: Camera = Camera()) -> Source:
     times, raw, labels, names = read_places_lst(path / "places.lst")
     images = path / "std_cam"
     name = f"{path.parent.name}/{path.name}"
@@ -138,10 +201,11 @@ def _cold(path: Path, condition: str, odometry: Odometry, seed: int) -> Source:
     # differs), so that a map of one run can localize another; the sensors are simulated in this
     # run's map frame, and figures are drawn there through `to_world`.
     align = Rigid2D.from_align_json(path / "align.json")
+    world.anchor = align.inverse()  # the camera's textures live in the lab's shared frame
     t = times - times[0]
     return Source(name, "cold", len(t),
-                  lambda: simulate(world, t, align.poses(raw), labels, odometry=odometry, condition=condition,
-                                   seed=seed, frame_poses=raw),
+                  lambda: simulate(world, t, align.poses(raw), labels, camera=sim_camera, odometry=odometry,
+                                   condition=condition, seed=seed, frame_poses=raw),
                   world, {"condition": condition, "reference_nodes": _reference_nodes(path)}, to_world=align.points)
 
 

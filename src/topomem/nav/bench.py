@@ -36,6 +36,7 @@ class LearnedWorld:
     explored: np.ndarray  # the exploration run's true poses (N x 3), for start poses and scoring
     labels: list  # their labels
     _tree: object = None
+    camera: str = "easy"  # the simulated camera's mode (sim.Camera), for the tasks' robot too
 
     def true_label(self, xy) -> str | None:
         """The ground-truth label at a point (scoring only): the room polygon's label where the
@@ -53,9 +54,11 @@ class LearnedWorld:
         return self.labels[int(i)] if d <= 1.0 else None
 
 
-def learn_world(spec: str, seed: int = 0, progress=None) -> LearnedWorld:
-    """Learn `spec` (sim:office[:seed=K] or a COLD folder with map/ and align.json) from its
-    exploration run. FileNotFoundError / ValueError name what is wrong."""
+def learn_world(spec: str, seed: int = 0, progress=None, camera: str = "easy") -> LearnedWorld:
+    """Learn `spec` (sim:office[:seed=K], sim:building:seed=N or a COLD folder with map/ and
+    align.json) from its exploration run, seen through the camera mode `camera`.
+    FileNotFoundError / ValueError name what is wrong."""
+    from ..sim.sensors import CAMERA_MODES, Camera
     from ..datasets import open_source
     from ..datasets.sources import Source
     from ..memory import Memory
@@ -64,8 +67,10 @@ def learn_world(spec: str, seed: int = 0, progress=None) -> LearnedWorld:
     from ..sim.stream import simulate
     from ..sim.world import load_ros_map
 
+    if camera not in CAMERA_MODES:
+        raise ValueError(f"unknown camera {camera!r}: use {', '.join(CAMERA_MODES)}")
     if spec.startswith("sim:"):
-        source = open_source(spec, seed=seed)
+        source = open_source(spec, seed=seed, camera=camera)
     else:
         path = Path(spec)
         if not (path / "places.lst").is_file():
@@ -75,17 +80,19 @@ def learn_world(spec: str, seed: int = 0, progress=None) -> LearnedWorld:
                 raise FileNotFoundError(f"COLD folder {spec} has no {need}: navigation needs its map")
         times, raw, labels, _ = read_places_lst(path / "places.lst")
         world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
-        poses = Rigid2D.from_align_json(path / "align.json").poses(raw)
+        align = Rigid2D.from_align_json(path / "align.json")
+        world.anchor = align.inverse()  # the camera's textures live in the lab's shared frame
+        poses = align.poses(raw)
         # the robot drives in the map's frame, so the memory learns there too
         t = times - times[0]
         source = Source(f"{path.parent.name}/{path.name}", "cold", len(t),
-                        lambda: simulate(world, t, poses, labels, seed=seed), world, {})
+                        lambda: simulate(world, t, poses, labels, camera=Camera(mode=camera), seed=seed), world, {})
     mem = Memory(seed=seed)
     featurizer = Featurizer("auto", seed=mem.seed)
     learned = learn_pass(mem, source, featurizer, False, progress=progress)
     explored = np.array([r.pose for r in learned.records])
     labels = [r.label for r in learned.records]
-    return LearnedWorld(source.name, mem, source.world, featurizer, explored, labels)
+    return LearnedWorld(source.name, mem, source.world, featurizer, explored, labels, camera=camera)
 
 
 @dataclass
@@ -181,12 +188,13 @@ def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int
     import copy
 
     from ..sim.robot import Robot
-    from ..sim.sensors import Laser, Odometry
+    from ..sim.sensors import Camera, Laser, Odometry
 
     world = w.world
     odo = Odometry.level(odometry_noise) if odometry_noise else Odometry()
     laser = Laser()
-    robot = Robot(world, task.start, laser=laser, odometry=odo, seed=seed, radius_m=radius_m)
+    robot = Robot(world, task.start, camera=Camera(mode=w.camera), laser=laser, odometry=odo, seed=seed,
+                  radius_m=radius_m)
     ctl = Controller(copy.deepcopy(w.memory), {"kind": "label", "label": task.goal}, w.featurizer, behaviours=behaviours,
                      radius_m=radius_m, rate_hz=RATE_HZ, laser_angles=laser.angles, laser_max_m=laser.max_range_m)
     ctl.start()
@@ -248,9 +256,10 @@ def summarize(outcomes: list[Outcome]) -> dict:
 
 def navigate_bench(spec: str, tasks: int, seed: int = 0, odometry_noise: float = 0.0, radius_m: float = 0.1,
                    behaviours: BehaviourTable | None = None, world: LearnedWorld | None = None,
-                   progress=None) -> tuple[dict, list[Outcome], LearnedWorld]:
-    """Learn `spec` (or reuse `world`), run `tasks` seeded tasks; (summary, outcomes, world)."""
-    w = world or learn_world(spec, seed=0)
+                   progress=None, camera: str = "easy") -> tuple[dict, list[Outcome], LearnedWorld]:
+    """Learn `spec` through camera mode `camera` (or reuse `world`, which keeps its own), run
+    `tasks` seeded tasks; (summary, outcomes, world)."""
+    w = world or learn_world(spec, seed=0, camera=camera)
     outcomes = []
     for k, task in enumerate(make_tasks(w, tasks, seed, radius_m)):
         outcomes.append(run_task(w, task, odometry_noise, seed=seed * 1000 + k + 1, radius_m=radius_m,
@@ -258,7 +267,8 @@ def navigate_bench(spec: str, tasks: int, seed: int = 0, odometry_noise: float =
         if progress:
             progress(1)
     out = summarize(outcomes)
-    out.update({"world": w.name, "seed": seed, "odometry_noise": odometry_noise, "radius_m": radius_m})
+    out.update({"world": w.name, "seed": seed, "odometry_noise": odometry_noise, "radius_m": radius_m,
+                "camera": w.camera})
     return out, outcomes, w
 
 

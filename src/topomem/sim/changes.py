@@ -34,7 +34,7 @@ class Change:
 
 def _copy(world: World, occupied: np.ndarray, rooms: list[Room] | None = None, name: str | None = None) -> World:
     return World(occupied, world.resolution, world.origin.copy(),
-                 copy.deepcopy(world.rooms) if rooms is None else rooms, name=name or world.name)
+                 copy.deepcopy(world.rooms) if rooms is None else rooms, name=name or world.name, anchor=world.anchor)
 
 
 def _cells_near(world: World, seg, half_width: float) -> np.ndarray:

@@ -133,7 +133,8 @@ class Robot:
         return Frame(
             index=i, time=float(self.time_), pose=pose.copy(), odometry=self.odometry_.copy(), turn_rad=turn,
             speed_mps=speed,
-            image=self.camera.render(self.world, pose, self.condition, frame_rng(self.seed, i, "camera"))
+            image=self.camera.render(self.world, pose, self.condition, frame_rng(self.seed, i, "camera"),
+                                     time_s=float(self.time_), run=self.seed)
             if self.camera else None,
             laser=self.laser.scan(self.world, pose, frame_rng(self.seed, i, "laser")) if self.laser else None,
             label=self.world.label_at(pose[:2]),

@@ -28,7 +28,8 @@ def simulate(world: World, times: np.ndarray, poses: np.ndarray, labels: Sequenc
         label = labels[i] if labels is not None else world.label_at(render[:2])
         yield Frame(
             index=i, time=float(times[i]), pose=pose.copy(), odometry=odo[i].copy(), turn_rad=turn, speed_mps=speed,
-            image=camera.render(world, render, condition, frame_rng(seed, i, "camera")) if camera else None,
+            image=camera.render(world, render, condition, frame_rng(seed, i, "camera"), time_s=float(times[i]), run=seed)
+            if camera else None,
             laser=laser.scan(world, render, frame_rng(seed, i, "laser")) if laser else None,
             label=label,
         )

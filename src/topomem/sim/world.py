@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,23 @@ import yaml
 from matplotlib.path import Path as Polygon
 from PIL import Image
 from scipy.ndimage import distance_transform_edt
+
+
+_SUFFIX = re.compile(r"-[A-Z]$")  # COLD's lab suffix, "CR-A"
+_RUN = re.compile(r"^\d+-(?=.*-\d+$)")  # a COLD room id's run prefix, "1-CR-1"
+
+
+def room_type(label: str | None) -> str:
+    """The kind of a room, from its label: COLD's lab suffix and run prefix, a room's number and
+    the digits after a type's letters go ("CR-A" -> "CR", "2PO1-A" -> "2PO", "1-CR-1" -> "CR",
+    "office-3" -> "office"); "kitchen", "meeting-room" stay. None -> ""."""
+    if not label:
+        return ""
+    t = _RUN.sub("", label.strip())
+    t = _SUFFIX.sub("", t)
+    t = re.sub(r"-\d+$", "", t)  # a room's number, "office-3", "CR-1"
+    t = re.sub(r"(?<=[A-Za-z])\d+$", "", t)  # "2PO1" -> "2PO"
+    return t or label
 
 
 @dataclass
@@ -40,6 +58,9 @@ class World:
     origin: np.ndarray
     rooms: list[Room] = field(default_factory=list)
     name: str = "world"
+    # where the camera's textures are keyed: a rigid transform (geometry.Rigid2D) from this grid's
+    # frame to the building's shared frame (a COLD lab's places.lst frame); None: the grid's own
+    anchor: object = None
 
     def __post_init__(self):
         self.occupied = np.ascontiguousarray(self.occupied, dtype=bool)
@@ -85,7 +106,8 @@ class World:
     def copy(self) -> "World":
         """An independent copy (its grid can change without touching this one)."""
         rooms = [Room(r.label, r.name, r.outline.copy()) for r in self.rooms]
-        return World(self.occupied.copy(), self.resolution, self.origin.copy(), rooms, name=self.name)
+        return World(self.occupied.copy(), self.resolution, self.origin.copy(), rooms, name=self.name,
+                     anchor=self.anchor)
 
     def set_occupied(self, mask: np.ndarray, occupied: bool = True) -> int:
         """Mark the cells of a boolean grid mask occupied (or free); the distance field is
@@ -170,10 +192,18 @@ class World:
         return None if i < 0 else self.rooms[i].label
 
     def room_code(self, idx: np.ndarray) -> np.ndarray:
-        """A stable integer per room (from its name), -1 -> 0; drives wall appearance."""
+        """A stable integer per room (from its per-run name), -1 -> 0."""
         if not hasattr(self, "_codes"):
             self._codes = np.array([zlib.crc32(r.name.encode()) for r in self.rooms] + [0], dtype=np.int64)
         return self._codes[idx]
+
+    def room_type_code(self, idx: np.ndarray) -> np.ndarray:
+        """A stable integer per room from its type (`room_type` of its label), -1 -> 0: what the
+        camera's wall colours are keyed to, so that rooms of one type in any run share it."""
+        if getattr(self, "_type_codes", None) is None or len(self._type_codes) != len(self.rooms) + 1:
+            self._type_codes = np.array([zlib.crc32(room_type(r.label).encode()) for r in self.rooms] + [0],
+                                        dtype=np.int64)
+        return self._type_codes[idx]
 
 
 # -------------------------------------------------------------------- readers
