@@ -90,3 +90,21 @@ def test_source_opens_a_building():
         open_source("sim:building:seed=1:size=3")
     with pytest.raises(ValueError, match="camera"):
         open_source("sim:building:seed=1", camera="foggy")
+
+
+def test_map_command_on_a_building_saves_the_camera(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from topomem.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["map", "sim:building:seed=5:rooms=4", "--camera", "blind", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["camera"] == "blind" and m["frames"] > 100 and m["source"] == "sim:building:seed=5:rooms=4"
+    r = runner.invoke(app, ["map", "sim:building:seed=5:rooms=4", "--camera", "foggy", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "--camera must be one of easy, hard, blind" in r.output
+    assert not (tmp_path / "x").exists()
