@@ -63,8 +63,16 @@ MAX_ODOMETRY_NOISE = 100.0
 INCOMPLETE = "INCOMPLETE"  # present while a command writes its output folder
 
 
-def _check_common(seed: int, odometry_noise: float, features: str) -> None:
+def _check_common(seed: int, odometry_noise: float, features: str, sensors: str | None = None) -> None:
     """Options shared by map and eval, checked before anything runs."""
+    from .sensing import SENSORS, check_features
+
+    if sensors is not None and sensors not in SENSORS:
+        _fail(f"--sensors must be one of {', '.join(SENSORS)}, got {sensors!r}")
+    try:
+        check_features(sensors, features)
+    except ValueError as e:
+        _fail(str(e))
     if seed < 0:
         _fail(f"--seed must be an integer >= 0, got {seed}")
     if not (math.isfinite(odometry_noise) and 0 <= odometry_noise <= MAX_ODOMETRY_NOISE):
@@ -138,7 +146,8 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
-         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known") -> dict:
+         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
+         sensors: str | None = None) -> dict:
     from .datasets import open_source
     from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
@@ -148,6 +157,10 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics)
     except (FileNotFoundError, ValueError, ImportError) as e:
         _fail(str(e))
+    from .sensing import with_sensors
+
+    # --sensors camera: the frames lose their scans before anything reads them
+    source, sensor_use = with_sensors(source, sensors)
     learning = mem is None
     mem = mem or Memory(params, seed=seed)
     # the CNN weights belong to the map: a run localized against it must see through the same ones
@@ -188,6 +201,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "timing": {**timing(learned.ms_per_frame), **memory_timing(learned)} if learned else metrics["timing"],
         "condition": condition,
         "odometry_noise": odometry_noise,
+        "sensors": sensor_use.name or sensors,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
         "reference_topomap_nodes": source.info.get("reference_nodes"),
         "params": mem.params.to_dict(),
@@ -273,6 +287,8 @@ LABEL_TOPIC = typer.Option(None, help="bag topic of std_msgs/String place labels
 
 
 FORCE = typer.Option(False, "--force", help="replace a map.db already in --out")
+SENSORS_OPT = typer.Option(None, "--sensors", help="camera or camera+laser: what reaches the memory "
+                           "(camera: no scan odometry, no laser field, no laser features; default: what the source has)")
 
 
 @app.command()
@@ -295,14 +311,16 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-            seed: int = typer.Option(0, help="seed"), force: bool = FORCE) -> None:
+            seed: int = typer.Option(0, help="seed"), force: bool = FORCE,
+            sensors: Optional[str] = SENSORS_OPT) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
-    _check_common(seed, odometry_noise, features)
+    _check_common(seed, odometry_noise, features, sensors)
     params = _load_params(config)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     path = _prepare_out(out, force)
-    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics))
+    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics,
+                           sensors=sensors))
 
 
 @app.command("eval")
@@ -316,17 +334,18 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
                                        "is moved by a seeded random rigid transform and only the images can place it"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-             seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start")) -> None:
+             seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start"),
+             sensors: Optional[str] = SENSORS_OPT) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
-    _check_common(seed, odometry_noise, features)
+    _check_common(seed, odometry_noise, features, sensors)
     if start not in ("known", "unknown"):
         _fail(f"unknown --start {start!r}: use known or unknown")
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     mem = _load_map(map_file)
     path = _prepare_out(out, writes_map=False)
     _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
-                           topics=topics, start=start))
+                           topics=topics, start=start, sensors=sensors))
 
 
 @app.command()
@@ -462,7 +481,8 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
                        behaviours: Optional[Path] = typer.Option(None, help="JSON or YAML table: region label -> behaviour"),
                        radius: float = typer.Option(0.1, help="the robot's radius, m: closer to a wall is a collision"),
                        as_json: bool = typer.Option(False, "--json", help="print the result as JSON on stdout"),
-                       out: Optional[str] = typer.Option(None, help="folder for routes.png (planned and driven routes)")) -> None:
+                       out: Optional[str] = typer.Option(None, help="folder for routes.png (planned and driven routes)"),
+                       sensors: Optional[str] = SENSORS_OPT) -> None:
     """Learn WORLD from its exploration run, then drive N seeded tasks closed loop: success_rate,
     length_ratio, collisions, replans, ms_per_step."""
     from .nav.behaviours import BehaviourTable
@@ -470,7 +490,7 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
 
     if not 1 <= tasks <= MAX_TASKS:
         _fail(f"--tasks must be 1..{MAX_TASKS}, got {tasks}")
-    _check_common(seed, odometry_noise, "auto")
+    _check_common(seed, odometry_noise, "auto", sensors)
     if not (math.isfinite(radius) and 0.0 < radius <= 1.0):
         _fail(f"--radius must be a number of metres in (0, 1], got {radius}")
     if out is not None and not out.strip():
@@ -484,12 +504,12 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
     try:
         with Progress(console=console, transient=True) as bar:
             t = bar.add_task(f"learning {world}", total=None)
-            learned = learn_world(world)
+            learned = learn_world(world, sensors=sensors)
             bar.update(t, visible=False)
             t = bar.add_task(f"driving {tasks} tasks", total=tasks)
             result, outcomes, learned = navigate_bench(world, tasks, seed=seed, odometry_noise=odometry_noise,
                                                        radius_m=radius, behaviours=table, world=learned,
-                                                       progress=lambda k: bar.advance(t, k))
+                                                       progress=lambda k: bar.advance(t, k), sensors=sensors)
     except (FileNotFoundError, ValueError) as e:
         _fail(str(e))
     if out is not None:
@@ -524,14 +544,14 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
              features: str = typer.Option("camera", help="camera (rendered images, random CNN) or cheap (a stand-in)"),
              resume: bool = typer.Option(False, "--resume", help="continue the run saved in --out from its last lap"),
              as_json: bool = typer.Option(False, "--json", help='print {"laps": [...], "change": {...}} on stdout'),
-             force: bool = FORCE) -> None:
+             force: bool = FORCE, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
     from .lifelong import Lifelong, figure_laps
 
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
         _check_condition(c)
-    _check_common(seed, odometry_noise, "auto")
+    _check_common(seed, odometry_noise, "auto", sensors)
     if resume:
         if not (Path(out) / "lifelong.json").is_file():
             _fail(f"--resume: {out} holds no lifelong.json to continue")
@@ -543,7 +563,7 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         path = _prepare_out(out, force=True)
     else:
         try:
-            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features)
+            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features, sensors=sensors)
         except (FileNotFoundError, ValueError) as e:
             _fail(str(e))
         path = _prepare_out(out, force)

@@ -163,7 +163,8 @@ class Lifelong:
 
     def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
                  odometry_noise: float = 0.0, change_at: int | None = None, seed: int = 0,
-                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True):
+                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True,
+                 sensors: str | None = None):
         if isinstance(laps, bool) or not isinstance(laps, int) or not 1 <= laps <= MAX_LAPS:
             raise ValueError(f"laps must be an integer in [1, {MAX_LAPS}], got {laps!r}")
         conditions = tuple(conditions)
@@ -185,6 +186,10 @@ class Lifelong:
         self.change_at = change_at
         self.seed = seed
         self.features = features
+        from .sensing import check_sensors
+
+        # camera: no scan reaches the memory (the simulator has both: the default is camera+laser)
+        self.sensors = check_sensors(sensors) or "camera+laser"
         if not isinstance(forget, bool):
             raise ValueError(f"forget must be true or false, got {forget!r}")
         self.forget = forget
@@ -233,7 +238,7 @@ class Lifelong:
     def params_dict(self) -> dict:
         return {"world": self.world, "laps": self.laps, "conditions": list(self.conditions),
                 "odometry_noise": self.odometry_noise, "change_at": self.change_at, "seed": self.seed,
-                "features": self.features, "forget": self.forget}
+                "features": self.features, "forget": self.forget, "sensors": self.sensors}
 
     # -------------------------------------------------------------- one lap's path
     def _drive(self, place: _Place, start: np.ndarray, goal: np.ndarray, old: _Place | None,
@@ -384,7 +389,8 @@ class Lifelong:
             for i in range(n):
                 src = odo[i] if use_odo else poses[i]
                 # the laser corrects drifting odometry (scan odometry); the recorded pose needs none
-                scan = LASER.scan(place.world, poses[i], frame_rng(self.seed, self.frames_ + i, "laser")) if use_odo else None
+                scan = (LASER.scan(place.world, poses[i], frame_rng(self.seed, self.frames_ + i, "laser"))
+                        if use_odo and self.sensors != "camera" else None)
                 t0 = time.perf_counter()
                 est = mem.observe(feats[i], src[:2], heading=float(src[2]), label=labels[i],
                                   time=(self.frames_ + i) / RATE_HZ, odometry=use_odo, laser=scan)
@@ -525,7 +531,8 @@ class Lifelong:
             state = json.loads(f.read_text())
             p = state["params"]
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
-                      p["features"], MemoryParams.from_dict(state["memory_params"]), p.get("forget", True))
+                      p["features"], MemoryParams.from_dict(state["memory_params"]), p.get("forget", True),
+                      p.get("sensors"))
             run.lap_, run.frames_ = int(state["lap"]), int(state["frames"])
             run.pose_ = np.array(state["pose"], dtype=float).reshape(3)
             run.odometry_ = np.array(state["odometry"], dtype=float).reshape(3)

@@ -36,6 +36,7 @@ class LearnedWorld:
     explored: np.ndarray  # the exploration run's true poses (N x 3), for start poses and scoring
     labels: list  # their labels
     _tree: object = None
+    sensors: str | None = None  # what reached the memory while learning (topomem.sensing)
 
     def true_label(self, xy) -> str | None:
         """The ground-truth label at a point (scoring only): the room polygon's label where the
@@ -53,9 +54,11 @@ class LearnedWorld:
         return self.labels[int(i)] if d <= 1.0 else None
 
 
-def learn_world(spec: str, seed: int = 0, progress=None) -> LearnedWorld:
+def learn_world(spec: str, seed: int = 0, progress=None, sensors: str | None = None) -> LearnedWorld:
     """Learn `spec` (sim:office[:seed=K] or a COLD folder with map/ and align.json) from its
-    exploration run. FileNotFoundError / ValueError name what is wrong."""
+    exploration run. `sensors`: camera keeps every scan from the memory (topomem.sensing).
+    FileNotFoundError / ValueError name what is wrong."""
+    from ..sensing import with_sensors
     from ..datasets import open_source
     from ..datasets.sources import Source
     from ..memory import Memory
@@ -80,12 +83,13 @@ def learn_world(spec: str, seed: int = 0, progress=None) -> LearnedWorld:
         t = times - times[0]
         source = Source(f"{path.parent.name}/{path.name}", "cold", len(t),
                         lambda: simulate(world, t, poses, labels, seed=seed), world, {})
+    source, use = with_sensors(source, sensors)
     mem = Memory(seed=seed)
     featurizer = Featurizer("auto", seed=mem.seed)
     learned = learn_pass(mem, source, featurizer, False, progress=progress)
     explored = np.array([r.pose for r in learned.records])
     labels = [r.label for r in learned.records]
-    return LearnedWorld(source.name, mem, source.world, featurizer, explored, labels)
+    return LearnedWorld(source.name, mem, source.world, featurizer, explored, labels, sensors=use.name or sensors)
 
 
 @dataclass
@@ -173,11 +177,14 @@ def _grid(world, radius_m):
 
 def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int = 0, radius_m: float = 0.1,
              behaviours: BehaviourTable | None = None, max_steps: int | None = None, change=None,
-             keep_images: bool = False) -> Outcome:
+             keep_images: bool = False, sensors: str | None = None) -> Outcome:
     """Drive one task closed loop. `change(robot, step)` may alter the world while the robot
     runs (e.g. block a corridor at some step). The controller sees frames without their true
     pose and label. It drives on a copy of the memory (localizing moves its recurrent context
-    and the localizer's random state), so a task's result does not depend on the tasks before."""
+    and the localizer's random state), so a task's result does not depend on the tasks before.
+    `sensors` (default: the world's, as learned): camera hands the memory no scan; the controller's
+    own check of the way ahead still reads the range sensor (it keeps the body off walls; it never
+    places the robot on the map)."""
     import copy
 
     from ..sim.robot import Robot
@@ -188,7 +195,8 @@ def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int
     laser = Laser()
     robot = Robot(world, task.start, laser=laser, odometry=odo, seed=seed, radius_m=radius_m)
     ctl = Controller(copy.deepcopy(w.memory), {"kind": "label", "label": task.goal}, w.featurizer, behaviours=behaviours,
-                     radius_m=radius_m, rate_hz=RATE_HZ, laser_angles=laser.angles, laser_max_m=laser.max_range_m)
+                     radius_m=radius_m, rate_hz=RATE_HZ, laser_angles=laser.angles, laser_max_m=laser.max_range_m,
+                     memory_laser=(sensors or w.sensors) != "camera")
     ctl.start()
     if max_steps is None:
         max_steps = int(RATE_HZ * 240)
@@ -248,17 +256,19 @@ def summarize(outcomes: list[Outcome]) -> dict:
 
 def navigate_bench(spec: str, tasks: int, seed: int = 0, odometry_noise: float = 0.0, radius_m: float = 0.1,
                    behaviours: BehaviourTable | None = None, world: LearnedWorld | None = None,
-                   progress=None) -> tuple[dict, list[Outcome], LearnedWorld]:
-    """Learn `spec` (or reuse `world`), run `tasks` seeded tasks; (summary, outcomes, world)."""
-    w = world or learn_world(spec, seed=0)
+                   progress=None, sensors: str | None = None) -> tuple[dict, list[Outcome], LearnedWorld]:
+    """Learn `spec` (or reuse `world`), run `tasks` seeded tasks; (summary, outcomes, world).
+    `sensors`: camera keeps every scan from the memory, learning and driving."""
+    w = world or learn_world(spec, seed=0, sensors=sensors)
     outcomes = []
     for k, task in enumerate(make_tasks(w, tasks, seed, radius_m)):
         outcomes.append(run_task(w, task, odometry_noise, seed=seed * 1000 + k + 1, radius_m=radius_m,
-                                 behaviours=behaviours))
+                                 behaviours=behaviours, sensors=sensors))
         if progress:
             progress(1)
     out = summarize(outcomes)
-    out.update({"world": w.name, "seed": seed, "odometry_noise": odometry_noise, "radius_m": radius_m})
+    out.update({"world": w.name, "seed": seed, "odometry_noise": odometry_noise, "radius_m": radius_m,
+                "sensors": sensors or w.sensors})
     return out, outcomes, w
 
 

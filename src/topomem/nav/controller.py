@@ -68,7 +68,9 @@ class Controller:
     featurizer: frame -> features as the map was learned (`metrics.Featurizer` with the map's
     seed). behaviours: a `BehaviourTable` (default: corridors fast with wall following, rooms
     slow with obstacle avoidance). radius_m: the body. rate_hz: the frame rate (for the turn
-    rate). laser_angles: beam angles relative to the heading (rad); laser_max_m: the range."""
+    rate). laser_angles: beam angles relative to the heading (rad); laser_max_m: the range.
+    memory_laser: whether the scans reach the memory (False: camera and wheels alone place the robot;
+    the laser still checks the way ahead)."""
 
     def __init__(self, memory, goal, featurizer, behaviours: BehaviourTable | None = None, radius_m: float = 0.1,
                  rate_hz: float = 5.0, laser_angles: np.ndarray | None = None, laser_max_m: float = 10.0,
@@ -76,7 +78,7 @@ class Controller:
                  goal_depth_m: float = 1.2, max_turn_rps: float = 1.2,
                  undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
                  lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8,
-                 cooldown_s: float = 10.0):
+                 cooldown_s: float = 10.0, memory_laser: bool = True):
         self.memory = memory
         self.goal = _as_goal(goal)
         self.featurizer = featurizer
@@ -100,6 +102,7 @@ class Controller:
         self.block_tol_m = block_tol_m
         self.block_points = block_points
         self.cooldown_s = cooldown_s
+        self.memory_laser = bool(memory_laser)  # False: the memory never sees a scan (--sensors camera)
         # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
         self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
         self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
@@ -292,7 +295,9 @@ class Controller:
         mem = self.memory
         f = self.featurizer.batch([frame])[0]
         odo = frame.odometry
-        est = mem.localize(f, odo[:2], float(odo[2]), odometry=True, laser=frame.laser)  # scan odometry
+        # scan odometry and the laser field; with memory_laser off the camera and wheels alone
+        est = mem.localize(f, odo[:2], float(odo[2]), odometry=True,
+                           laser=frame.laser if self.memory_laser else None)
         self.estimate_ = est
         pose = np.asarray(est.pose, float)
         beh = self.behaviours(est.region_label)  # region behaviours: the semantic winner
