@@ -597,6 +597,93 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         stdout.print(f"wrote {out}/laps.csv, frames.csv, result.json, map.db, figures/lifelong.png")
 
 
+# ------------------------------------------------------------------ bench (issue 26)
+@app.command()
+def bench(worlds: list[str] = typer.Argument(..., help="worlds: sim:office:seed=N, sim:building:seed=N, or seed "
+                                             "ranges such as sim:building:seed=1000-1019"),
+          camera: Optional[str] = typer.Option(None, "--camera", help="simulated camera: easy, hard or blind "
+                                               "(default: the source's)"),
+          sensors: Optional[str] = SENSORS_OPT,
+          odometry_noise: float = typer.Option(1.0, help="wheel-odometry drift level of the localization runs and "
+                                               "the navigation tasks"),
+          tasks: int = typer.Option(10, "--tasks", help="navigation tasks per world (0: none)"),
+          starts: int = typer.Option(10, "--starts", help="unknown starts per world"),
+          jobs: int = typer.Option(1, "--jobs", help="worlds run at once (joblib processes)"),
+          scheduler: Optional[str] = typer.Option(None, "--scheduler", help="address of a Dask scheduler "
+                                                  "(tcp://host:port): the worlds run on its cluster"),
+          blind_row: bool = typer.Option(False, "--blind-row", help="run every world again with the blind camera "
+                                         "(the control row)"),
+          max_frames: Optional[int] = typer.Option(None, help="score only the first N frames of each run (small benches)"),
+          nav_steps: Optional[int] = typer.Option(None, help="step budget of a navigation task (default 1200)"),
+          as_json: bool = typer.Option(False, "--json", help="print rows and summary as JSON on stdout"),
+          out: Optional[str] = typer.Option(None, help="folder for worlds.csv and bench.json")) -> None:
+    """Per world: the paper protocol, localization (same run, unknown starts, a second run) and
+    navigation; one row a world and a summary (docs/vision.md)."""
+    from .bench import BenchConfig, run_bench, write_outputs
+
+    _check_common(0, odometry_noise, "auto", sensors)
+    if camera is not None and camera not in ("easy", "hard", "blind"):
+        _fail(f"--camera must be one of easy, hard, blind, got {camera!r}")
+    if not 1 <= jobs <= 256:
+        _fail(f"--jobs must be 1..256, got {jobs}")
+    if out is not None and not out.strip():
+        _fail("--out is empty: give an output folder")
+    cfg = BenchConfig(camera=camera, sensors=sensors, odometry_noise=odometry_noise, tasks=tasks, starts=starts,
+                      max_frames=max_frames, nav_steps=nav_steps)
+    try:
+        cfg.validate()
+        from .bench import expand_worlds
+
+        n = len(expand_worlds(worlds)) * (2 if blind_row else 1)
+        with Progress(console=console, transient=True) as bar:
+            t = bar.add_task(f"bench: {n} worlds", total=n)
+            result = run_bench(worlds, cfg, jobs=jobs, scheduler=scheduler, blind_row=blind_row,
+                               progress=lambda k: bar.advance(t, k))
+    except (FileNotFoundError, ValueError) as e:
+        _fail(str(e))
+    if out is not None:
+        try:
+            write_outputs(result, out)
+        except OSError as e:
+            _fail(f"cannot write to --out {out}: {e.strerror or e}")
+    if as_json:
+        stdout.print_json(json.dumps(result))
+        return
+    _print_bench(result)
+    if out is not None:
+        stdout.print(f"wrote {out}/worlds.csv, {out}/bench.json")
+
+
+def _print_bench(result: dict) -> None:
+    def pct(v):
+        return "n/a" if v is None else f"{100 * v:.1f}"
+
+    t = Table(title="topomem bench (percent; false = reported localized while > 0.5 m off)")
+    for c in ("world", "camera", "EPMN 0.1m", "SMN", "track 0.25m", "reloc<=30", "reloc false", "run2 0.5m",
+              "run2 false", "nav ok", "length", "coll."):
+        t.add_column(c, justify="left" if c in ("world", "camera") else "right")
+    for r in result["rows"]:
+        lr = r["nav_length_ratio"]
+        t.add_row(r["world"], r["camera"], pct(r["epmn_accuracy_0.1m"]), pct(r["smn_label_accuracy"]),
+                  pct(r["track_accuracy_0.25m"]), pct(r["reloc_within_30"]), pct(r["reloc_false_localized"]),
+                  pct(r["run2_accuracy_0.5m_on_map"]), pct(r["run2_false_localized"]), pct(r["nav_success"]),
+                  "n/a" if lr is None else f"{lr:.2f}", "n/a" if r["nav_collisions"] is None else str(r["nav_collisions"]))
+    for cam, s in result["summary"].items():
+        m = s["mean"]
+        lr = m["nav_length_ratio"]
+        t.add_row(f"mean of {s['worlds']}", cam, pct(m["epmn_accuracy_0.1m"]), pct(m["smn_label_accuracy"]),
+                  pct(m["track_accuracy_0.25m"]), pct(m["reloc_within_30"]), pct(m["reloc_false_localized"]),
+                  pct(m["run2_accuracy_0.5m_on_map"]), pct(m["run2_false_localized"]), pct(m["nav_success"]),
+                  "n/a" if lr is None else f"{lr:.2f}",
+                  "n/a" if m["nav_collisions"] is None else f"{m['nav_collisions']:.1f}")
+    stdout.print(t)
+    for cam, s in result["summary"].items():
+        w = s["worst"]
+        parts = [f"{k} {w[k]['world']} ({w[k]['value']:.3f})" for k in ("reloc_within_30", "nav_success",
+                                                                         "epmn_accuracy_0.1m") if k in w]
+        stdout.print(f"worst world ({cam}): " + "; ".join(parts))
+
+
 def main() -> None:  # pragma: no cover
     app()
 
