@@ -796,7 +796,9 @@ def test_a_rival_cluster_keeps_an_aliased_belief_from_counting_as_localized():
     wrong = {}
     for share in (1.0, LocalizerParams().rival_share):
         p = MemoryParams()
-        mem = learned(poses, feats, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, rival_share=share)))
+        # (the camera-only tests off: they alone would keep this belief from counting as localized)
+        mem = learned(poses, feats, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, rival_share=share,
+                                                                                          camera_checks=False)))
         mem.reset_context()
         mem.relocalize(None)
         ests = [mem.localize(corridor_features(x, y, distinct=x > 8), o[:2], o[2], odometry=True)

@@ -21,7 +21,10 @@ The belief is a set of weighted pose hypotheses (particles) in the map frame. Ea
 `estimate` returns the pose of the strongest cluster and its confidence: the share of belief within
 `cluster_m` of it. The estimate is `localized` only when that share is high, the belief has
 seen enough frames since its start, and (with a scan) the scan fits the map's hits there; a belief
-whose scan stops fitting is lost again.
+whose scan stops fitting is lost again. Without a scan (the camera alone) it must also look
+distinctive: the places around the estimate must look more like the images than the best place
+elsewhere (an aliased view, or a blind camera, says nothing of where the robot is), and those
+tests must have held for `hold_frames` frames in a row at an estimate that moved as the odometry did.
 
 The filter's state is a few explicit arrays (`particles_`, `weights_`, the two likelihood averages
 and its RNG), saved with the map. Nothing here reads ground truth.
@@ -88,6 +91,7 @@ class Localizer:
     frames_ : corrections applied since the one at the belief's (re)start (each after enough motion)
     moved_ : distance (m) and turn (rad) driven since the last correction
     track_, track_fit_, jump_, jump_frames_, jump_contra_ : the `track` guard (`_guard`)
+    distinct_, held_, held_pose_ : the camera-only tests (`_camera_check`)
     """
 
     def __init__(self, params, seed: int = 0):
@@ -115,6 +119,11 @@ class Localizer:
         self.jump_: np.ndarray | None = None
         self.jump_frames_ = 0
         self.jump_contra_ = 0
+        # camera only: the running distinctiveness of the estimate's view, and for how many frames
+        # in a row the tests held at an estimate moved by the odometry (that estimate, moved since)
+        self.distinct_ = 0.0
+        self.held_ = 0
+        self.held_pose_: np.ndarray | None = None
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -133,6 +142,9 @@ class Localizer:
         self.lost_ = False
         self.pose_ = np.asarray(pose, dtype=np.float64).copy()
         self._clear_track()
+        # a known start is a plausible estimate: the track guard holds it against a jump from the
+        # first frame (not only after a first lock held for track_first_frames)
+        self.track_ = self.pose_.copy()
 
     def start_unknown(self, places_xy: np.ndarray) -> None:
         """A kidnapped start: hypotheses spread over the whole map (around random places, any
@@ -157,6 +169,7 @@ class Localizer:
     def _clear_track(self) -> None:
         self.track_, self.track_fit_ = None, math.nan
         self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
+        self.distinct_, self.held_, self.held_pose_ = 0.0, 0, None
 
     # ------------------------------------------------------------ the filter
     def predict(self, delta, scanned: bool = False) -> None:
@@ -176,6 +189,8 @@ class Localizer:
             self.track_ = compose(self.track_, (dx, dy, dth))
         if self.jump_ is not None:
             self.jump_ = compose(self.jump_, (dx, dy, dth))
+        if self.held_pose_ is not None:
+            self.held_pose_ = compose(self.held_pose_, (dx, dy, dth))
 
     def correct(self, cand: Candidates | None, scan: np.ndarray | None = None, field=None) -> None:
         """Weigh the hypotheses by the appearance of the places near them and, with `scan` (the
@@ -353,10 +368,38 @@ class Localizer:
             # or a wrong lock), so the next frames redraw hypotheses as after an unknown start
             self.lost_ = True
         self.pose_ = np.array([xy[0], xy[1], heading])
+        if self.laser_ is None and self.params.camera_checks:  # the camera alone
+            localized = self._camera_check(self.pose_, localized)
         out = self.pose_
         if pr.track:
             out, localized = self._guard(self.pose_, localized, place_near)
         return out.copy(), confidence, bool(localized)
+
+    def _camera_check(self, pose: np.ndarray, localized: bool) -> bool:
+        """The camera-only tests (see the module doc): distinctiveness and a run of frames."""
+        pr = self.params
+        cand = self.cand_
+        cap = 2.0  # log units: one frame's say is bounded
+        m = -cap
+        if cand is not None and len(cand.score):
+            d2 = _sq_dist(cand.xy, pose)
+            near = d2 <= pr.cluster_m**2
+            far = d2 > pr.distinct_m**2
+            if near.any():
+                best = float(cand.score[near].max())
+                m = cap if not far.any() else math.log(best / max(float(cand.score[far].max()), 1e-300))
+                m = min(cap, max(-cap, m))
+        self.distinct_ += pr.distinct_rate * (m - self.distinct_)
+        ok = localized and self.distinct_ >= pr.distinct_min
+        if not ok:
+            self.held_, self.held_pose_ = 0, None
+            return False
+        h = self.held_pose_
+        same = (h is not None and math.dist(h[:2], pose[:2]) <= pr.track_m
+                and abs(wrap_angle(float(pose[2] - h[2]))) <= pr.track_rad)
+        self.held_ = self.held_ + 1 if same else 1
+        self.held_pose_ = pose.copy()
+        return self.held_ >= pr.hold_frames
 
     @staticmethod
     def _heaviest_cell(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
@@ -431,7 +474,9 @@ class Localizer:
                 "track": {"pose": None if self.track_ is None else [float(v) for v in self.track_],
                           "fit": self.track_fit_ if math.isfinite(self.track_fit_) else None,
                           "jump": None if self.jump_ is None else [float(v) for v in self.jump_],
-                          "jump_frames": self.jump_frames_, "jump_contra": self.jump_contra_}}
+                          "jump_frames": self.jump_frames_, "jump_contra": self.jump_contra_},
+                "camera": {"distinct": self.distinct_, "held": self.held_,
+                           "held_pose": None if self.held_pose_ is None else [float(v) for v in self.held_pose_]}}
         return arrays, meta
 
     def set_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
@@ -449,15 +494,17 @@ class Localizer:
         self.moved_ = np.array([np.inf if v is None else float(v) for v in moved]) if moved else np.full(2, np.inf)
         self.rng_.bit_generator.state = meta["rng"]
         self._clear_track()
+
+        def pose3(v):
+            if v is None:
+                return None
+            a = np.asarray(v, dtype=np.float64)
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"localizer track poses must be three finite numbers, got {v!r}")
+            return a
+
         tr = meta.get("track")  # absent from maps saved before the guard's state was: no track yet
         if tr is not None:
-            def pose3(v):
-                if v is None:
-                    return None
-                a = np.asarray(v, dtype=np.float64)
-                if a.shape != (3,) or not np.all(np.isfinite(a)):
-                    raise ValueError(f"localizer track poses must be three finite numbers, got {v!r}")
-                return a
             self.track_, self.jump_ = pose3(tr["pose"]), pose3(tr["jump"])
             self.track_fit_ = math.nan if tr["fit"] is None else float(tr["fit"])
             if tr["fit"] is not None and not (math.isfinite(self.track_fit_) and self.track_fit_ >= 0):
@@ -468,3 +515,12 @@ class Localizer:
             self.jump_frames_, self.jump_contra_ = counts
             if self.jump_frames_ < 0 or self.jump_contra_ < 0 or self.jump_contra_ > self.jump_frames_:
                 raise ValueError("localizer track frame counts must be >= 0, the contradicted ones at most all")
+        cam = meta.get("camera")  # absent from maps saved before the camera-only tests: none held yet
+        if cam is not None:
+            d, held = cam.get("distinct"), cam.get("held")
+            if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d):
+                raise ValueError(f"localizer camera distinctiveness must be a finite number, got {d!r}")
+            if isinstance(held, bool) or not isinstance(held, int) or held < 0:
+                raise ValueError(f"localizer camera held frames must be an integer >= 0, got {held!r}")
+            self.distinct_, self.held_ = float(d), held
+            self.held_pose_ = pose3(cam.get("held_pose"))

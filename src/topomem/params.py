@@ -217,6 +217,17 @@ class LocalizerParams:
     track_contra_frames: int = 20  # ... on this many of its localized frames (and the map has a place within track_m of the track)
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
+    # camera only (a frame without a scan): the estimate counts as localized only while the places
+    # around it look more like the images than any place further than distinct_m from it does (the
+    # running mean, at distinct_rate, of the log of their best scores' ratio, at least distinct_min:
+    # an aliased view, or a blind camera, is no evidence of where the robot is) ...
+    distinct_m: float = 1.0
+    distinct_min: float = 0.3
+    distinct_rate: float = 0.1
+    # ... and only once those tests have held for hold_frames frames in a row, at an estimate that
+    # moved as the odometry did (within track_m and track_rad of the last one moved by it)
+    hold_frames: int = 10
+    camera_checks: bool = True  # (False: without these tests, as with a laser)
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -241,7 +252,7 @@ class LocalizerParams:
                      "map_match_step_m", "map_match_step_rad", "track_contra_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
+        for name in ("distinct_rate", "support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
                      "rival_share",
                      "field_rand", "map_match_rand", "map_match_overlap", "field_fit_share"):
             if getattr(self, name) > 1:
