@@ -124,6 +124,7 @@ class Localizer:
         self.distinct_ = 0.0
         self.held_ = 0
         self.held_pose_: np.ndarray | None = None
+        self.held_off_ = False  # the last answer was the track, the belief being elsewhere (one frame: not saved)
 
     # ------------------------------------------------------------ starting
     def start_at(self, pose) -> None:
@@ -242,6 +243,8 @@ class Localizer:
                 self._inject_by_laser(cand, m, scan, field)
             else:
                 self._inject(cand, m)
+        if scan is None and pr.camera_checks and pr.track_keep > 0 and self.held_off_ and self.track_ is not None:
+            self._keep_track(int(round(pr.track_keep * pr.n_particles)))
 
     def _laser_likelihood(self, scan: np.ndarray, field, poses: np.ndarray | None = None) -> np.ndarray:
         """exp(field_weight * the mean over the beams of log p(beam)), p the likelihood field's
@@ -277,6 +280,18 @@ class Localizer:
         # tracks the robot: only a sequence of frames can make it win
         iw = pr.inject_weight if self.lost_ else pr.inject_weight_tracking
         self.weights_[slots] = iw / pr.n_particles
+        self.weights_ /= self.weights_.sum()
+
+    def _keep_track(self, m: int) -> None:
+        """Replace the m weakest hypotheses by poses around the track, at the mean weight."""
+        if m < 1:
+            return
+        pr = self.params
+        n = pr.n_particles
+        slots = np.argpartition(self.weights_, m - 1)[:m] if m < n else np.arange(n)
+        self.particles_[slots, :2] = self.track_[:2] + pr.inject_sigma_m * self.rng_.standard_normal((slots.size, 2))
+        self.particles_[slots, 2] = wrap_angle(self.track_[2] + pr.inject_sigma_rad * self.rng_.standard_normal(slots.size))
+        self.weights_[slots] = 1.0 / n
         self.weights_ /= self.weights_.sum()
 
     def _inject_by_laser(self, cand: Candidates, m: int, scan: np.ndarray, field) -> None:
@@ -371,8 +386,10 @@ class Localizer:
         if self.laser_ is None and self.params.camera_checks:  # the camera alone
             localized = self._camera_check(self.pose_, localized)
         out = self.pose_
+        self.held_off_ = False
         if pr.track:
             out, localized = self._guard(self.pose_, localized, place_near)
+            self.held_off_ = out is self.track_
         return out.copy(), confidence, bool(localized)
 
     def _camera_check(self, pose: np.ndarray, localized: bool) -> bool:

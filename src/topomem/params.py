@@ -228,6 +228,10 @@ class LocalizerParams:
     # moved as the odometry did (within track_m and track_rad of the last one moved by it)
     hold_frames: int = 10
     camera_checks: bool = True  # (False: without these tests, as with a laser)
+    # camera only, while the track guard holds the track against a belief gone elsewhere: this share
+    # of the hypotheses is redrawn around the track at the mean weight every frame, so that the belief
+    # can come back to it where the views there are recognized again (0: none)
+    track_keep: float = 0.2
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -252,7 +256,7 @@ class LocalizerParams:
                      "map_match_step_m", "map_match_step_rad", "track_contra_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("distinct_rate", "support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
+        for name in ("track_keep", "distinct_rate", "support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
                      "rival_share",
                      "field_rand", "map_match_rand", "map_match_overlap", "field_fit_share"):
             if getattr(self, name) > 1:
