@@ -91,7 +91,7 @@ def test_cli_lifelong_json_and_files(tmp_path):
                             "night,cloudy", "--out", str(out), "--json"])
     assert r.exit_code == 0, r.output
     data = json.loads(r.stdout)
-    assert set(data) == {"laps", "change"} and data["change"] is None
+    assert set(data) == {"laps", "change", "camera"} and data["change"] is None and data["camera"] == "easy"
     assert [row["condition"] for row in data["laps"]] == ["night", "cloudy"]
     assert list(data["laps"][0]) == LAP_COLUMNS
     rows = read_csv(out / "laps.csv")
