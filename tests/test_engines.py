@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from topomem import Memory, MemoryParams
+from topomem import _vcounts
 from topomem import memory as memory_module
 from topomem.irkm import IRKM, default_engine
 from topomem.params import LayerParams
@@ -648,11 +649,11 @@ def test_kept_kernel_arguments_follow_the_arrays_and_a_stale_one_is_caught():
             mem.observe(f, p, label=z)
     for layer in (mem.episodic, mem.semantic):
         args = layer.kernel_args()
-        assert args[6] is layer.state_ and args[16] is layer.nbr_ and args[14] is layer.labels_
+        assert args[6] is layer.state_ and args[16] is layer.nbr_ and args[14] is layer.vcounts_
         layer.check_consistency()
     ep = mem.episodic
-    ep.ensure_label_columns(ep.labels_.shape[1] + 1)  # replaced: a new array, the kept tuple dropped
-    assert ep.kernel_args()[14] is ep.labels_
+    ep.replace_vcounts(_vcounts.widened(ep.vcounts_, 2 * _vcounts.entries(ep.vcounts_)))  # wider label rows: a new array
+    assert ep.kernel_args()[14] is ep.vcounts_
     ep.kernel_ = ep.kernel_.copy()  # the planted bug: replaced without dropping the kept tuple
     with pytest.raises(AssertionError, match="stale"):
         ep.check_consistency()

@@ -20,7 +20,7 @@ from numba import njit, types
 from numba.experimental import structref
 from numba.extending import intrinsic
 
-from . import _edges, _rows
+from . import _edges, _rows, _vcounts
 from ._exp import exp as _exp
 from ._schedule import replay_quota
 from .irkm import BOX_GROUP
@@ -660,14 +660,11 @@ def _norms8(terms, slots, i0, i1, nl, sqnorm, lown):
     sqnorm[slots[a0]] = s0
 
 
-@njit(cache=True)
-def count_label(labels, slot, label, phi_plus, phi_minus):
-    """Eq. 19-21 on one row of V: reward the label, penalise the others, clamp at 0."""
-    for k in range(labels.shape[1]):
-        v = labels[slot, k] - phi_minus
-        if k == label:
-            v += phi_minus + phi_plus
-        labels[slot, k] = v if v > 0.0 else 0.0
+# V's operations on the sparse label counts (`_vcounts`, compiled there): the same functions
+# the NumPy engine calls
+count_label = _vcounts.count
+label_of = _vcounts.label_of
+agreed_label = _vcounts.agreed_label
 
 
 @njit(cache=True)
@@ -706,39 +703,6 @@ def peak_abs(f):
     return m
 
 
-@njit(cache=True)
-def label_of(labels, slot):
-    """argmax_l V[slot, l] (first on ties), or -1 for a row of zeros."""
-    best = -1
-    v = 0.0
-    for k in range(labels.shape[1]):
-        if labels[slot, k] > v:
-            v = labels[slot, k]
-            best = k
-    return best
-
-
-@njit(cache=True)
-def agreed_label(labels, slot, margin):
-    """`label_of`, or -1 unless the top count leads the next one by at least `margin` of itself
-    (IRKM.agreed_label)."""
-    best = label_of(labels, slot)
-    if best < 0:
-        return -1
-    top = labels[slot, best]
-    first = -np.inf
-    second = -np.inf
-    for k in range(labels.shape[1]):
-        v = labels[slot, k]
-        if v > first:
-            second = first
-            first = v
-        elif v > second:
-            second = v
-    if labels.shape[1] < 2:
-        second = 0.0
-    return best if top - second >= margin * top else -1
-
 # ----------------------------------------------------------------- the whole step of a layer
 # Positions in the float parameter array of `learn_step` (IRKM._step_params writes it).
 (P_BETA, P_C_IN, P_C_REC, P_ZERO_T, P_RHO_A, P_RHO_R, P_GAMMA_B, P_GAMMA_N, P_TAU_B, P_TAU_N, P_LAM, P_PSI,
@@ -772,7 +736,8 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
     [1] (live: `temporal`) or [2] (replayed), the slots it covered [3] or [4].
 
     Returns (winner, best, second, activity, inserted, rows computed, full); `full` says a row of
-    the edge arrays has no free entry left (the caller widens them)."""
+    the edge arrays or of the label counts (`_vcounts`) has no free entry left (the caller widens
+    them: `IRKM._widen`)."""
     row_test = temporal and pf[P_ROW_TEST] > 0.0  # (a live input: replay walks its sequences place by place)
     best, second, t_best, rows = scan(x, prev, pf[P_BETA], dim, nctx, alpha, low_cols, hi_cols, state, low, lown,
                                       hi, alive, kernel, n, q, qlow, zero, pf[P_C_IN], pf[P_C_REC], scratch, box,
@@ -813,8 +778,7 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
         kernel[w] = activity
         regularity[w] = 1.0
         alive[w] = True
-        for k in range(labels.shape[1]):
-            labels[w, k] = 0.0
+        _vcounts.clear(labels, w)
         glitch = temporal and activity < pf[P_GLITCH] and prev >= 0
         pending[w] = prev if glitch else -1
         deg[w] = 0
@@ -822,7 +786,7 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
         _edges.connect(nbr, age, deg, w, second)
         _edges.disconnect(nbr, age, deg, best, second)
         if label >= 0:
-            labels[w, label] = 1.0
+            _vcounts.set_one(labels, w, label)
         winner = w
     else:
         winner = best
@@ -841,7 +805,8 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
     if stale:
         _edges.drop_old(nbr, age, deg, best, a_max)
     room = nbr.shape[1]
-    full = deg[best] >= room or deg[winner] >= room or (second >= 0 and deg[second] >= room)
+    full = deg[best] >= room or deg[winner] >= room or (second >= 0 and deg[second] >= room) \
+        or _vcounts.full(labels, winner)
     return winner, best, second, activity, inserted, rows, full
 
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _edges, _rows, threads
+from . import _edges, _rows, _vcounts, threads
 from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
@@ -177,7 +177,10 @@ class IRKM:
         # (>= 0) until the next live input decides: -2 a glitch (the input went straight back to
         # that slot's neighbourhood), -1 a place (and every node that needs no such test)
         self.pending_ = np.full(cap, -1, dtype=np.int64)
-        self.labels_ = np.zeros((cap, max(n_labels, 4)))  # V[j, l]
+        # V[j, l], sparse: each node's nonzero counts (`_vcounts`; `labels_` reads it as the dense V)
+        self.vcounts_ = _vcounts.empty(cap)
+        self._n_label_cols = max(n_labels, 4)  # the columns of V (grown by doubling as labels appear)
+        self._labels_view = _vcounts.DenseView(self)
         self._norm_weights = np.concatenate((np.full(self.dim, params.alpha1), np.full(self.context_dims, params.alpha2)))
         self._c_input = 1.0 / (2.0 * params.sigma_i2)
         self._c_recursion = 1.0 / params.sigma2
@@ -288,7 +291,28 @@ class IRKM:
 
     @property
     def n_label_columns(self) -> int:
-        return self.labels_.shape[1]
+        return self._n_label_cols
+
+    @property
+    def labels_(self) -> _vcounts.DenseView:
+        """The label counts V read (and written) as a dense matrix, a row per slot and a column per
+        label: dense copies of the rows asked for (the counts themselves are `vcounts_`)."""
+        return self._labels_view
+
+    def replace_vcounts(self, v: np.ndarray) -> None:
+        """Put a new array of sparse label counts in place (a wider one, or loaded)."""
+        self.vcounts_ = v
+        self._args = None
+
+    def _widen(self) -> None:
+        """After a step that said a row is full: room again in every row of the edge arrays and
+        of the label counts (whichever filled)."""
+        if np.any(self.deg_ >= self.nbr_.shape[1]):
+            self._ensure_degree(self.nbr_.shape[1] + 1)
+        v = self.vcounts_
+        k = _vcounts.entries(v)
+        if np.any(v[:, 0] >= k):
+            self.replace_vcounts(_vcounts.widened(v, 2 * k))
 
     def live_slots(self) -> np.ndarray:
         """Slots of the live nodes, ascending."""
@@ -302,29 +326,26 @@ class IRKM:
 
     def label_of(self, slot: int) -> int:
         """argmax_l V[slot, l], or -1 when the node has no label counts."""
-        if self._compiled:
-            return _kernels.label_of(self.labels_, slot)
-        row = self.labels_[slot]
-        if not row.any():
-            return -1
-        return int(np.argmax(row))
+        return int(_vcounts.label_of(self.vcounts_, slot))
 
     def agreed_label(self, slot: int, margin: float) -> int:
         """`label_of(slot)` where the node's counts agree on it: the top count leads the next by at
         least `margin` times itself; -1 otherwise (split counts, or none)."""
-        if self._compiled:
-            return _kernels.agreed_label(self.labels_, slot, margin)
-        own = self.label_of(slot)
-        if own < 0:
-            return -1
-        row = self.labels_[slot]
-        second = float(np.partition(row, -2)[-2]) if row.size > 1 else 0.0
-        return own if row[own] - second >= margin * row[own] else -1
+        return int(_vcounts.agreed_label(self.vcounts_, slot, margin))
 
     def labels_of(self, slots: np.ndarray) -> np.ndarray:
-        rows = self.labels_[slots]
-        out = np.argmax(rows, axis=1)
-        out[~rows.any(axis=1)] = -1
+        """`label_of` of each of `slots` (vectorized over the sparse rows)."""
+        v = self.vcounts_
+        k = _vcounts.entries(v)
+        sub = v[np.asarray(slots, dtype=np.int64)]
+        n = sub[:, 0].astype(np.int64)
+        held = np.arange(k)[None, :] < n[:, None]
+        vals = np.where(held, sub[:, 1 + k:], -np.inf)
+        top = vals.max(axis=1) if k else np.full(sub.shape[0], -np.inf)
+        cols = np.where(held & (vals == top[:, None]), sub[:, 1: 1 + k], np.inf)
+        out = np.full(sub.shape[0], -1, dtype=np.int64)
+        some = n > 0
+        out[some] = cols[some].min(axis=1).astype(np.int64)
         return out
 
     # ----------------------------------------------------------------- growth
@@ -346,7 +367,7 @@ class IRKM:
         self.alive_ = grow(self.alive_, False)
         self.ids_ = grow(self.ids_, -1)
         self.pending_ = grow(self.pending_, -1)
-        self.labels_ = grow(self.labels_, 0.0)
+        self.vcounts_ = grow(self.vcounts_, 0.0)
         self.low_ = grow(self.low_, 0.0)
         self.lown_ = grow(self.lown_, 0.0)
         self.hi_ = grow(self.hi_, 0.0)
@@ -384,14 +405,9 @@ class IRKM:
             self._ensure_degree(width + 1)
 
     def ensure_label_columns(self, n: int) -> None:
-        cols = self.labels_.shape[1]
-        if n <= cols:
-            return
-        new = _doubled(cols, n)
-        grown = np.zeros((self.labels_.shape[0], new))
-        grown[:, :cols] = self.labels_
-        self.labels_ = grown
-        self._args = None
+        """Columns of V for n labels (doubling); the sparse counts need no room for them."""
+        if n > self._n_label_cols:
+            self._n_label_cols = _doubled(self._n_label_cols, n)
 
     def _sqnorms(self, rows: np.ndarray) -> np.ndarray:
         """alpha1 |w|^2 + alpha2 |c|^2 per row, each row summed on its own (a matrix-vector
@@ -420,7 +436,7 @@ class IRKM:
         self.kernel_[slot] = kernel
         self.regularity_[slot] = 1.0
         self.alive_[slot] = True
-        self.labels_[slot] = 0.0
+        _vcounts.clear(self.vcounts_, slot)
         self.ids_[slot] = self.next_id_
         self.pending_[slot] = anchor
         self.id_to_slot_[self.next_id_] = slot
@@ -491,8 +507,8 @@ class IRKM:
             raise ValueError(f"layer input must be a float array of shape ({self.dim},), got {type(x).__name__} {shape}")
         if not np.isfinite(x).all():
             raise ValueError("layer input contains NaN or inf")
-        if isinstance(label, bool) or not isinstance(label, (int, np.integer)) or not -1 <= label < self.labels_.shape[1]:
-            raise ValueError(f"label must be -1 or a column of V in [0, {self.labels_.shape[1]}), got {label!r}")
+        if isinstance(label, bool) or not isinstance(label, (int, np.integer)) or not -1 <= label < self._n_label_cols:
+            raise ValueError(f"label must be -1 or a column of V in [0, {self._n_label_cols}), got {label!r}")
 
     def may_insert(self, best: int, label: int) -> bool:
         """Extra insertion gate; the semantic layer adds its label test here."""
@@ -587,7 +603,8 @@ class IRKM:
             self.connect(winner, second)
             self.disconnect(best, second)
             if label >= 0:
-                self.labels_[winner, label] = 1.0
+                _vcounts.set_one(self.vcounts_, winner, label)
+                self._widen()
         else:
             winner = best
             if second >= 0:
@@ -637,7 +654,7 @@ class IRKM:
         (the per-slot arrays, the edge arrays, the label counts), so that a replacement that forgot
         to drop the tuple is seen here."""
         return (args is None or self._pf_for is not self.params or args[0] is not self._pf
-                or args[6] is not self.state_ or args[16] is not self.nbr_ or args[14] is not self.labels_)
+                or args[6] is not self.state_ or args[16] is not self.nbr_ or args[14] is not self.vcounts_)
 
     def __getstate__(self):  # (copy, pickle) a copy builds its own kernel_ref: the compiled object holds these arrays
         state = self.__dict__.copy()
@@ -663,7 +680,7 @@ class IRKM:
         low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
         return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
                 self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.regularity_, self.sqnorm_,
-                self.labels_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
+                self.vcounts_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
                 self._scratch, self._tarr, self._skip, self._counts)
 
     def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool, counted: bool = False) -> StepResult:
@@ -678,7 +695,7 @@ class IRKM:
         if inserted:
             self.adopt_new_slot(winner)
         if full:
-            self._ensure_degree(self.nbr_.shape[1] + 1)
+            self._widen()
         if temporal and not counted:
             self._count_transition(prev, winner)
         self.prev_winner_ = winner
@@ -714,7 +731,8 @@ class IRKM:
         context = self.global_context()
         slot = self._new_node(x, context, 1.0)
         if label >= 0:
-            self.labels_[slot, label] = 1.0
+            _vcounts.set_one(self.vcounts_, slot, label)
+            self._widen()
         if self.n_seen_ == 1:
             other = int(self.live_slots()[0])
             self.connect(slot, other)
@@ -744,12 +762,11 @@ class IRKM:
         self.regularity_[slots] = r + taus * (p.lam * (1.0 - r) - 1.0)
 
     def _count_label(self, slot: int, label: int) -> None:
-        """Eq. 19-21: reward the input's label, penalise the others, clamp at 0."""
+        """Eq. 19-21: reward the input's label, penalise the others, clamp at 0 (`_vcounts.count`)."""
         p = self.params
-        row = self.labels_[slot]
-        row -= p.phi_minus
-        row[label] += p.phi_minus + p.phi_plus
-        np.maximum(row, 0.0, out=row)
+        _vcounts.count(self.vcounts_, slot, label, p.phi_plus, p.phi_minus)
+        if _vcounts.full(self.vcounts_, slot):
+            self._widen()
 
     def _count_transition(self, prev: int, cur: int) -> None:
         """Eq. 12's count of prev -> cur and its row's kept argmax (`_rows.count`)."""
@@ -815,7 +832,7 @@ class IRKM:
         self.pending_[self.pending_ == slot] = -1  # a node waiting on this one as its anchor
         self.alive_[slot] = False
         self.kernel_[slot] = 0.0
-        self.labels_[slot] = 0.0
+        _vcounts.clear(self.vcounts_, slot)
         self.state_[slot] = 0.0
         self.sqnorm_[slot] = np.inf
         self.regularity_[slot] = 1.0
@@ -903,7 +920,7 @@ class IRKM:
             "alive": self.alive_[:n].copy(),
             "ids": self.ids_[:n].copy(),
             "pending": self.pending_[:n].copy(),
-            "labels": self.labels_[:n].copy(),
+            "label_counts": _vcounts.triplets(self.vcounts_, n),  # (slot, column, count) of every count > 0
             "edges": np.array(edges, dtype=np.int64).reshape(-1, 3),
             "temporal": np.array(temporal, dtype=np.float64).reshape(-1, 3),
             "free": np.array(sorted(self.free_), dtype=np.int64),
@@ -923,7 +940,13 @@ class IRKM:
         if arrays["state"].shape != (n, self.dim + self.context_dims):
             raise ValueError(f"layer state has shape {arrays['state'].shape}, expected {(n, self.dim + self.context_dims)}")
         self._ensure_capacity(max(n, 1))
-        self.ensure_label_columns(arrays["labels"].shape[1])
+        if "labels" in arrays:  # a map saved with dense counts
+            self.ensure_label_columns(arrays["labels"].shape[1])
+            self.replace_vcounts(_vcounts.from_dense(arrays["labels"], self.state_.shape[0]))
+        else:
+            counts = arrays["label_counts"]
+            self.ensure_label_columns(int(counts[:, 1].max()) + 1 if counts.size else 1)
+            self.replace_vcounts(_vcounts.from_triplets(counts, self.state_.shape[0]))
         self.high_ = n
         self.state_[:n] = arrays["state"]
         self.kernel_[:n] = arrays["kernel"]
@@ -932,7 +955,6 @@ class IRKM:
         self.ids_[:n] = arrays["ids"]
         # maps saved before confirmation existed: every node counts as confirmed
         self.pending_[:n] = arrays["pending"] if "pending" in arrays else -1
-        self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
         self._refresh_norm(np.arange(n))
         self.sqnorm_[:n][~self.alive_[:n]] = np.inf
         if self._bound:  # the boxes of the live slots only

@@ -172,7 +172,9 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
     width = lm["dim"] + lm["context_dims"]
     expect = {
         "state": ((n, width), np.float64), "kernel": ((n,), np.float64), "regularity": ((n,), np.float64),
-        "alive": ((n,), np.bool_), "ids": ((n,), np.int64), "labels": ((n, None), np.float64),
+        "alive": ((n,), np.bool_), "ids": ((n,), np.int64),
+        # the label counts: (slot, column, count) rows, or the dense V of maps saved before them
+        **({"labels": ((n, None), np.float64)} if "labels" in arr else {"label_counts": ((None, 3), np.float64)}),
         "edges": ((None, 3), np.int64), "temporal": ((None, 3), np.float64), "free": ((None,), np.int64),
     }
     if name == "episodic":
@@ -192,15 +194,19 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
     _check_shapes(arr, expect, f"{name}/")
     if n < 0:
         _fail(f"{name} layer has a negative node count")
-    for key in ("state", "kernel", "regularity", "labels") + tuple(k for k in ("view", "born_m") if k in arr):
+    lab = "labels" if "labels" in arr else "label_counts"
+    for key in ("state", "kernel", "regularity", lab) + tuple(k for k in ("view", "born_m") if k in arr):
         if not np.all(np.isfinite(arr[key])):
             _fail(f"{name}/{key} holds NaN or inf")
     if np.any((arr["kernel"] < 0) | (arr["kernel"] > 1)) or np.any((arr["regularity"] < 0) | (arr["regularity"] > 1)):
         _fail(f"{name} kernel or regularity values lie outside [0, 1]")
-    if np.any(arr["labels"] < 0):
-        _fail(f"{name}/labels holds negative counts")
-    if arr["labels"].shape[1] > n_label_names and np.any(arr["labels"][:, n_label_names:]):
-        _fail(f"{name}/labels counts a label the map does not name")
+    if lab == "labels":
+        if np.any(arr["labels"] < 0):
+            _fail(f"{name}/labels holds negative counts")
+        if arr["labels"].shape[1] > n_label_names and np.any(arr["labels"][:, n_label_names:]):
+            _fail(f"{name}/labels counts a label the map does not name")
+    else:
+        _check_label_counts(name, arr["label_counts"], arr["alive"], n, n_label_names)
     alive, ids = arr["alive"], arr["ids"]
     live_ids = ids[alive]
     if np.any(live_ids < 0) or np.any(live_ids >= lm["next_id"]) or np.unique(live_ids).size != live_ids.size:
@@ -239,6 +245,24 @@ def check_layer(name: str, arr: dict[str, np.ndarray], lm: dict, n_label_names: 
         _fail(f"{name} prev_winner {pw} is not a node")
     if lm["n_seen"] < 0 or lm["next_id"] < 0:
         _fail(f"{name} counters must be >= 0")
+
+
+def _check_label_counts(name: str, c: np.ndarray, alive: np.ndarray, n: int, n_label_names: int) -> None:
+    """(slot, column, count) rows: whole slots of live nodes, whole columns of named labels,
+    counts > 0, each slot and column once, sorted."""
+    if not c.size:
+        return
+    slots, cols = c[:, 0], c[:, 1]
+    if np.any(slots != np.floor(slots)) or np.any(slots < 0) or np.any(slots >= n) \
+            or not np.all(alive[slots.astype(np.int64)]):
+        _fail(f"{name}/label_counts refers to a node that does not exist")
+    if np.any(cols != np.floor(cols)) or np.any(cols < 0) or np.any(cols >= n_label_names):
+        _fail(f"{name}/label_counts counts a label the map does not name")
+    if not np.all(c[:, 2] > 0):
+        _fail(f"{name}/label_counts holds counts that are not > 0")
+    key = slots * max(n_label_names, 1) + cols
+    if np.any(np.diff(key) <= 0):
+        _fail(f"{name}/label_counts must list each node's label once, sorted")
 
 
 def check_localizer(arr: dict[str, np.ndarray], n_particles: int) -> None:

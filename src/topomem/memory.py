@@ -343,7 +343,7 @@ class Memory:
         z = -1
         if label is not None:
             z = known if known >= 0 else self.labels_.add(label)
-            if z >= ep.labels_.shape[1] or z >= sm.labels_.shape[1]:
+            if z >= ep.n_label_columns or z >= sm.n_label_columns:
                 ep.ensure_label_columns(z + 1)
                 sm.ensure_label_columns(z + 1)
         t = self._frame_time(time)
@@ -1166,8 +1166,8 @@ class Memory:
             for slot in new_slots[used0:used].tolist():
                 sm.adopt_new_slot(slot)
         if full:
-            ep._ensure_degree(ep.nbr_.shape[1] + 1)
-            sm._ensure_degree(sm.nbr_.shape[1] + 1)
+            ep._widen()
+            sm._widen()
         return i, e_prev, s_prev
 
     def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:

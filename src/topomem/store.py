@@ -440,6 +440,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
         mem._build(int(layers["episodic"]["n_features"]))
         for name, layer in (("episodic", mem.episodic), ("semantic", mem.semantic)):
             layer.set_state(split[name], layers[name])
+            layer.ensure_label_columns(len(meta["labels"]))
         if any(s >= mem.episodic.high_ for s in mem.recent_):
             raise ValueError("meta 'recent' names a slot beyond the map")
         ep = mem.episodic
