@@ -135,8 +135,8 @@ def test_a_map_with_dense_counts_still_loads_and_continues_the_same(tmp_path, mo
     mem.save(new)
     get_state = IRKM.get_state
 
-    def dense_state(self):
-        arrays, meta = get_state(self)
+    def dense_state(self, copy=True):
+        arrays, meta = get_state(self, copy)
         del arrays["label_counts"]
         arrays["labels"] = np.asarray(self.labels_)[: self.high_].copy()
         return arrays, meta

@@ -170,6 +170,17 @@ class Pairs:
     def n_sums(self) -> int:
         return self.vals.shape[2]
 
+    def table(self, n: int) -> np.ndarray:
+        """The pairs of rows [0, n) as float64 rows (m, n, sums...), sorted by m then n: whole-array
+        operations, no Python object per pair (what a map file stores)."""
+        deg = self.deg[:n]
+        m, i = np.nonzero(np.arange(self.out.shape[1])[None, :] < deg[:, None])
+        out = np.empty((m.size, 2 + self.n_sums))
+        out[:, 0] = m
+        out[:, 1] = self.out[m, i]
+        out[:, 2:] = self.vals[m, i]
+        return out[np.lexsort((out[:, 1], out[:, 0]))]
+
     def fields(self) -> tuple:
         """The arrays in the order the functions above take them (out, vals, deg, src, sdeg,
         best, inc)."""

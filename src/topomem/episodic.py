@@ -307,20 +307,18 @@ class EpisodicLayer(IRKM):
             assert m in d.sources(n), "link index inconsistent"
         assert len(d) == int(d.sdeg.sum()), "link index lists another number of links"
 
-    def get_state(self):
-        arrays, meta = super().get_state()
-        keys = sorted(self.links_)
-        arrays["links"] = np.array(
-            [[m, n, *self.links_[(m, n)]] for m, n in keys], dtype=np.float64
-        ).reshape(-1, 2 + len(LINK_FIELDS))
+    def get_state(self, copy: bool = True):
+        arrays, meta = super().get_state(copy)
+        arrays["links"] = self.drives_.table(self.high_).reshape(-1, 2 + len(LINK_FIELDS))
         arrays["motion"] = np.array(
             [self.odometer_m_]
             + (list(self.anchor_) if self.anchor_ is not None else [np.nan] * 5)
             + (list(self.last_pose_) if self.last_pose_ is not None else [np.nan] * 4)
         )
-        arrays["view"] = self.view_[: self.high_].copy()
-        arrays["born"] = self.born_[: self.high_].copy()
-        arrays["born_m"] = self.born_m_[: self.high_].copy()
+        take = (lambda a: a[: self.high_].copy()) if copy else (lambda a: a[: self.high_])
+        arrays["view"] = take(self.view_)
+        arrays["born"] = take(self.born_)
+        arrays["born_m"] = take(self.born_m_)
         if self.misses_[: self.high_].any():  # maps that never forgot keep the layout they had
             arrays["misses"] = self.misses_[: self.high_].copy()
         meta.update(n_features=self.n_features, position_scale_m=self.position_scale_m)

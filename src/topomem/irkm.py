@@ -901,28 +901,33 @@ class IRKM:
                 f"group {g}'s box is not the union of its blocks'"
 
     # ----------------------------------------------------------------- persistence
-    def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
-        """Everything learned and carried, as arrays plus JSON-able scalars."""
-        n = self.high_
-        # sorted: the saved state does not depend on the order in which dicts were filled
-        live = self.live_slots()
-        deg = self.deg_[live]
-        rows = np.repeat(live, deg)
-        cols = np.concatenate([self.nbr_[a, :d] for a, d in zip(live.tolist(), deg.tolist())]) if live.size else rows
-        ages = np.concatenate([self.age_[a, :d] for a, d in zip(live.tolist(), deg.tolist())]) if live.size else rows
+    def edge_table(self) -> np.ndarray:
+        """The edges once each as int64 rows (a, b, age), slot a < slot b, sorted (so that the saved
+        state does not depend on the order in which rows were filled)."""
+        deg = self.deg_[: self.high_]
+        rows, i = np.nonzero(np.arange(self.nbr_.shape[1])[None, :] < deg[:, None])
+        cols, ages = self.nbr_[rows, i], self.age_[rows, i]
         keep = rows < cols
-        edges = sorted(zip(rows[keep].tolist(), cols[keep].tolist(), ages[keep].tolist()))
-        temporal = sorted((m, n_, c) for m, row in self.next_.items() for n_, c in row.items())
+        edges = np.column_stack((rows[keep], cols[keep], ages[keep])).astype(np.int64).reshape(-1, 3)
+        return edges[np.lexsort((edges[:, 1], edges[:, 0]))]
+
+    def get_state(self, copy: bool = True) -> tuple[dict[str, np.ndarray], dict]:
+        """Everything learned and carried, as arrays plus JSON-able scalars; with copy=False the
+        per-slot arrays are views of the layer's own (a save that writes them at once), the rest
+        fresh. Whole-array operations: no Python object per node, edge or count."""
+        n = self.high_
+        edges = self.edge_table()
+        take = (lambda a: a[:n].copy()) if copy else (lambda a: a[:n])
         arrays = {
-            "state": self.state_[:n].copy(),
-            "kernel": self.kernel_[:n].copy(),
-            "regularity": self.regularity_[:n].copy(),
-            "alive": self.alive_[:n].copy(),
-            "ids": self.ids_[:n].copy(),
-            "pending": self.pending_[:n].copy(),
+            "state": take(self.state_),
+            "kernel": take(self.kernel_),
+            "regularity": take(self.regularity_),
+            "alive": take(self.alive_),
+            "ids": take(self.ids_),
+            "pending": take(self.pending_),
             "label_counts": _vcounts.triplets(self.vcounts_, n),  # (slot, column, count) of every count > 0
-            "edges": np.array(edges, dtype=np.int64).reshape(-1, 3),
-            "temporal": np.array(temporal, dtype=np.float64).reshape(-1, 3),
+            "edges": edges,
+            "temporal": self.trans_.table(n),
             "free": np.array(sorted(self.free_), dtype=np.int64),
         }
         meta = {

@@ -39,18 +39,25 @@ def _is_num(v: Any) -> bool:
 
 def decode_array(name: str, dtype: Any, shape: Any, data: Any) -> np.ndarray:
     """One row of the arrays table as an array, after checking dtype, shape and size."""
+    dt = array_layout(name, dtype, shape, len(data) if isinstance(data, bytes) else None)
+    a = np.frombuffer(data, dtype=dt).reshape(shape)
+    return a.astype(DTYPES[dtype])  # native byte order, a private copy
+
+
+def array_layout(name: str, dtype: Any, shape: Any, nbytes: int | None) -> np.dtype:
+    """The stored (little-endian) dtype of a row of the arrays table that holds `nbytes` bytes
+    (None: a value that is no BLOB), after checking dtype, shape and size."""
     if not isinstance(dtype, str) or dtype not in DTYPES:
         _fail(f"array {name!r} has dtype {dtype!r}; a map holds only {sorted(DTYPES)}")
     if not (isinstance(shape, list) and len(shape) <= 2 and all(_is_int(s) and s >= 0 for s in shape)):
         _fail(f"array {name!r} has a bad shape {shape!r}")
-    if not isinstance(data, bytes):
+    if nbytes is None:
         _fail(f"array {name!r} holds no bytes")
     dt = np.dtype(DTYPES[dtype]).newbyteorder("<") if dtype != "|b1" else np.dtype(np.bool_)
     want = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
-    if want != len(data):
-        _fail(f"array {name!r} has shape {shape} ({want} bytes) but holds {len(data)} bytes")
-    a = np.frombuffer(data, dtype=dt).reshape(shape)
-    return a.astype(DTYPES[dtype])  # native byte order, a private copy
+    if want != nbytes:
+        _fail(f"array {name!r} has shape {shape} ({want} bytes) but holds {nbytes} bytes")
+    return dt
 
 
 META_TYPES = {

@@ -4,7 +4,9 @@ Tables: `meta` (key -> JSON: format version, parameters, RNG state, labels, coun
 `arrays` (every learned array as raw little-endian bytes with dtype and shape), and two tables
 written for people and other tools only: `nodes` and `edges` of both layers.
 A save writes a temporary file beside the target and renames it over the target, so a crash
-mid-save leaves the previous file whole.
+mid-save leaves the previous file whole. Arrays go to and from the file in chunks of CHUNK bytes
+(SQLite's incremental BLOB I/O), straight from and into the arrays themselves: a save holds no
+copy of an array, a load no copy of the file (memory: the arrays, plus a chunk).
 """
 
 from __future__ import annotations
@@ -22,15 +24,24 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .mapcheck import MapContentError, check_layer, check_localizer, check_meta, decode_array
+from .mapcheck import DTYPES, MapContentError, array_layout, check_layer, check_localizer, check_meta
 from .params import MemoryParams
 
 FORMAT_VERSION = 1
 MAGIC = "topomem-map"
+CHUNK = 1 << 22  # bytes per BLOB read or write
 
 
 class MapFileError(ValueError):
     """A map file that cannot be read: missing, corrupt, truncated, or from a newer topomem."""
+
+
+def _bytes_of(a: np.ndarray) -> memoryview:
+    """An array's bytes, little-endian, C order, as a flat memoryview: of the array itself where it
+    is already so (every array a memory keeps, on a little-endian machine), no copy."""
+    a = np.ascontiguousarray(a)
+    a = a.astype(a.dtype.newbyteorder("<"), copy=False)
+    return memoryview(a.reshape(-1).view(np.uint8))
 
 
 def _checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
@@ -40,11 +51,14 @@ def _checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
         a = arrays[key]
         h.update(key.encode())
         h.update(str(a.dtype).encode() + str(a.shape).encode())
-        h.update(np.ascontiguousarray(a).tobytes())
+        a = np.ascontiguousarray(a)
+        h.update(memoryview(a.reshape(-1).view(np.uint8)))  # its bytes in memory order, not copied
     return h.hexdigest()
 
 
-def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
+def _collect(memory, copy: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
+    """The meta and the arrays a map file holds; with copy=False the layers' per-slot arrays are
+    views of the memory's own (for a save, which only reads them)."""
     meta = {
         "magic": MAGIC,
         "format_version": FORMAT_VERSION,
@@ -93,7 +107,7 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
         arrays["localizer/hit_sectors"] = memory.field_.get_sectors()
     if memory.episodic is not None:
         for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
-            arr, lmeta = layer.get_state()
+            arr, lmeta = layer.get_state(copy)
             meta["layers"][name] = lmeta
             for k, v in arr.items():
                 arrays[f"{name}/{k}"] = v
@@ -181,7 +195,7 @@ def save_memory(memory, path: Path) -> None:
     path = Path(path)
     target = _save_target(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    meta, arrays = _collect(memory)
+    meta, arrays = _collect(memory, copy=False)
     checksum = _checksum(meta, arrays)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
@@ -203,10 +217,7 @@ def save_memory(memory, path: Path) -> None:
             con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
             con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(checksum),))
             for k, a in arrays.items():
-                a = np.ascontiguousarray(a)
-                le = a.astype(a.dtype.newbyteorder("<"), copy=False)
-                con.execute("INSERT INTO arrays VALUES (?, ?, ?, ?)",
-                            (k, le.dtype.str, json.dumps(list(a.shape)), le.tobytes()))
+                _write_array(con, k, a)
             _write_readable(con, memory)
         con.close()
         con = None
@@ -225,6 +236,18 @@ def save_memory(memory, path: Path) -> None:
         raise
 
 
+def _write_array(con: sqlite3.Connection, name: str, a: np.ndarray) -> None:
+    """One row of the arrays table: a BLOB of the array's size, then its bytes chunk by chunk."""
+    data = _bytes_of(a)
+    dtype = a.dtype.newbyteorder("<").str
+    cur = con.execute("INSERT INTO arrays VALUES (?, ?, ?, zeroblob(?))",
+                      (name, dtype, json.dumps(list(a.shape)), data.nbytes))
+    if data.nbytes:
+        with con.blobopen("arrays", "data", cur.lastrowid) as blob:
+            for i in range(0, data.nbytes, CHUNK):
+                blob.write(data[i:i + CHUNK])
+
+
 def _fsync_dir(folder: Path) -> None:
     try:
         fd = os.open(folder, os.O_RDONLY)
@@ -239,18 +262,32 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def _write_readable(con: sqlite3.Connection, memory) -> None:
+    """The `nodes` and `edges` tables (for people and other tools): per layer its live nodes (id,
+    x, y in metres, label, regularity) and its GWR edges once each (a < b by id, with their age),
+    from the layers' arrays block by block."""
     con.execute("CREATE TABLE nodes (layer TEXT, id INTEGER, x REAL, y REAL, label TEXT, regularity REAL)")
     con.execute("CREATE TABLE edges (layer TEXT, a INTEGER, b INTEGER, age INTEGER)")
-    for layer in ("episodic", "semantic"):
-        g = memory.to_networkx(layer)
-        con.executemany(
-            "INSERT INTO nodes VALUES (?, ?, ?, ?, ?, ?)",
-            [(layer, n, d["x"], d["y"], d["label"], d["regularity"]) for n, d in g.nodes(data=True)],
-        )
-        rows = [(layer, a, b, d.get("age")) for a, b, d in g.edges(data=True) if d.get("age") is not None]
-        if layer == "episodic":
-            rows = [r for r in rows if r[1] < r[2]]
-        con.executemany("INSERT INTO edges VALUES (?, ?, ?, ?)", rows)
+    if memory.episodic is None:
+        return
+    names = list(memory.labels_.names)
+    nf, scale = memory.episodic.n_features, memory.params.position_scale_m
+    for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
+        live = layer.live_slots()
+        for b in range(0, live.size, 8192):
+            s = live[b:b + 8192]
+            xy = layer.state_[s, nf:nf + 2] * scale
+            labs = layer.labels_of(s).tolist()
+            con.executemany("INSERT INTO nodes VALUES (?, ?, ?, ?, ?, ?)", zip(
+                [name] * s.size, layer.ids_[s].tolist(), xy[:, 0].tolist(), xy[:, 1].tolist(),
+                [None if z < 0 else names[z] for z in labs], layer.regularity_[s].tolist()))
+        edges = layer.edge_table()
+        ids = layer.ids_
+        for b in range(0, len(edges), 8192):
+            e = edges[b:b + 8192]
+            a, c = ids[e[:, 0]], ids[e[:, 1]]
+            lo, hi = np.minimum(a, c), np.maximum(a, c)
+            con.executemany("INSERT INTO edges VALUES (?, ?, ?, ?)",
+                            zip([name] * len(e), lo.tolist(), hi.tolist(), e[:, 2].tolist()))
 
 
 # The two tables load reads, exactly as save creates them: a crafted file cannot swap in a view,
@@ -287,8 +324,10 @@ def _check_schema(con: sqlite3.Connection) -> None:
             raise MapContentError(f"its {name!r} table is not the one topomem writes: {kinds[name][1]!r}")
 
 
-def _read_tables(path: Path) -> tuple[dict, list]:
-    """The meta and arrays tables, read with bounded effort and memory."""
+def _read_tables(path: Path) -> tuple[sqlite3.Connection, dict, list]:
+    """The meta table and the arrays table's rows without their data (rowid, name, dtype, shape,
+    BLOB size or None), read with bounded effort and memory; and the connection, open (the
+    caller reads the BLOBs, `_read_array`, and closes it)."""
     size = path.stat().st_size
     con = sqlite3.connect(_uri(path), uri=True)
     steps = [0]
@@ -303,17 +342,35 @@ def _read_tables(path: Path) -> tuple[dict, list]:
     try:
         _check_schema(con)
         meta_rows = con.execute("SELECT key, value FROM meta LIMIT ?", (MAX_ROWS + 1,)).fetchall()
-        raw = con.execute("SELECT name, dtype, shape, data FROM arrays LIMIT ?", (MAX_ROWS + 1,)).fetchall()
-    finally:
+        raw = con.execute("SELECT rowid, name, dtype, shape, CASE typeof(data) WHEN 'blob' THEN length(data) END "
+                          "FROM arrays LIMIT ?", (MAX_ROWS + 1,)).fetchall()
+        if len(meta_rows) > MAX_ROWS or len(raw) > MAX_ROWS:
+            raise MapContentError("its tables hold more rows than a topomem map has")
+        meta = {}
+        for k, v in meta_rows:
+            if not isinstance(k, str) or not isinstance(v, str):
+                raise MapContentError("its meta table holds a value that is not text")
+            meta[k] = json.loads(v)
+    except BaseException:
         con.close()
-    if len(meta_rows) > MAX_ROWS or len(raw) > MAX_ROWS:
-        raise MapContentError("its tables hold more rows than a topomem map has")
-    meta = {}
-    for k, v in meta_rows:
-        if not isinstance(k, str) or not isinstance(v, str):
-            raise MapContentError("its meta table holds a value that is not text")
-        meta[k] = json.loads(v)
-    return meta, raw
+        raise
+    return con, meta, raw
+
+
+def _read_array(con: sqlite3.Connection, rowid: int, name: str, dtype, shape, nbytes) -> np.ndarray:
+    """One array of the arrays table, checked (`array_layout`), read chunk by chunk into an array
+    of its own (native byte order)."""
+    dt = array_layout(name, dtype, shape, nbytes)
+    buf = np.empty(nbytes, dtype=np.uint8)
+    if nbytes:
+        with con.blobopen("arrays", "data", rowid, readonly=True) as blob:
+            for i in range(0, nbytes, CHUNK):
+                part = blob.read(CHUNK)
+                if len(part) != min(CHUNK, nbytes - i):
+                    raise MapContentError(f"array {name!r} ends early")
+                buf[i:i + len(part)] = np.frombuffer(part, dtype=np.uint8)
+    a = buf.view(dt).reshape(shape)
+    return a.astype(DTYPES[dtype], copy=False)  # native byte order (a copy only on a big-endian machine)
 
 
 def load_memory(path: Path):
@@ -326,13 +383,21 @@ def load_memory(path: Path):
     if not path.is_file():
         raise MapFileError(f"{path} is not a regular file")
     try:
-        meta, raw = _read_tables(path)
+        con, meta, raw = _read_tables(path)
     except sqlite3.Error as e:
         raise MapFileError(f"{path} is not a readable topomem map (corrupt or truncated SQLite file: {e})") from None
     except (json.JSONDecodeError, RecursionError, UnicodeError) as e:
         raise MapFileError(f"{path} has a corrupt meta table: {e}") from None
     except MapContentError as e:
         raise MapFileError(f"{path} is not a topomem map: {e}") from None
+    try:
+        return _load_checked(path, con, meta, raw)
+    finally:
+        con.close()
+
+
+def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list):
+    """`load_memory` once the tables are open: the checks, the arrays, the memory."""
     if meta.get("magic") != MAGIC:
         raise MapFileError(f"{path} is an SQLite file but not a topomem map")
     version = meta.get("format_version")
@@ -343,10 +408,13 @@ def load_memory(path: Path):
     try:
         params = check_meta(meta)
         arrays: dict[str, np.ndarray] = {}
-        for name, dtype, shape, data in raw:
+        for rowid, name, dtype, shape, nbytes in raw:
             if not isinstance(name, str) or not isinstance(shape, str):
                 raise MapContentError("its arrays table holds a name or shape that is not text")
-            arrays[name] = decode_array(name, dtype, json.loads(shape), data)
+            try:
+                arrays[name] = _read_array(con, rowid, name, dtype, json.loads(shape), nbytes)
+            except sqlite3.Error as e:
+                raise MapFileError(f"{path} is not a readable topomem map (corrupt or truncated SQLite file: {e})") from None
         layers = meta["layers"]
         split = {}
         for name in ("episodic", "semantic"):
