@@ -738,7 +738,8 @@ def learn_step(x, label, learn, insert, temporal, semantic, new_slot, prev, n, p
     Returns (winner, best, second, activity, inserted, rows computed, full); `full` says a row of
     the edge arrays or of the label counts (`_vcounts`) has no free entry left (the caller widens
     them: `IRKM._widen`)."""
-    row_test = temporal and pf[P_ROW_TEST] > 0.0  # (a live input: replay walks its sequences place by place)
+    # the row test: pf[P_ROW_TEST] 1 for live inputs, 2 for replayed ones too (IRKM.replay_row_test)
+    row_test = pf[P_ROW_TEST] >= (1.0 if temporal else 2.0)
     best, second, t_best, rows = scan(x, prev, pf[P_BETA], dim, nctx, alpha, low_cols, hi_cols, state, low, lown,
                                       hi, alive, kernel, n, q, qlow, zero, pf[P_C_IN], pf[P_C_REC], scratch, box,
                                       pf[P_ZERO_T], use_bound, tarr, skip, row_test)

@@ -146,6 +146,10 @@ class IRKM:
     # block of four holds nodes far apart (the semantic layer's); read when the step parameters are
     # built
     row_test = False
+    # ... and the row test for replayed inputs too (a replay starts its sequences at places all
+    # over the map, whose regions' blocks span rows far apart as much as the live input's do;
+    # bit-exact as well; False: live inputs only, for the tests that compare the two)
+    replay_row_test = True
 
     def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,
                  low_dims: int = 0, engine: str | None = None):
@@ -562,7 +566,7 @@ class IRKM:
             pf[k.P_PHI_PLUS], pf[k.P_PHI_MINUS], pf[k.P_GLITCH] = p.phi_plus, p.phi_minus, p.glitch_activity
             pf[k.P_A_MAX] = p.a_max
             pf[k.P_RHO_LABEL] = p.rho_label if self._label_test else 0.0
-            pf[k.P_ROW_TEST] = 1.0 if self.row_test else 0.0
+            pf[k.P_ROW_TEST] = (2.0 if self.replay_row_test else 1.0) if self.row_test else 0.0
             self._pf, self._pf_for = pf, p
         return self._pf
 
