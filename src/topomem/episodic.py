@@ -245,6 +245,52 @@ class EpisodicLayer(IRKM):
             d.pop(m, slot)
 
     # ------------------------------------------------------------ forgetting
+    def slots_within(self, lo, hi) -> np.ndarray:
+        """The live slots whose stored position lies in the rectangle [lo, hi] (metres, inclusive),
+        ascending. On the numba32 engine a spatial index: the position bound's boxes (`box_`, kept
+        exact by every step) of groups of 64 slots, then of blocks of four, then the rows; else
+        one pass over the positions."""
+        n, s = self.high_, self.position_scale_m
+        if n == 0:
+            return np.zeros(0, dtype=np.int64)
+        qlo = np.asarray(lo, dtype=float) / s
+        qhi = np.asarray(hi, dtype=float) / s
+        if self._bound and self._hi_cols.size == 2 and self._hi_cols[0] == self.n_features:
+            box, nblk = self.box_, self.state_.shape[0] // 4
+            nb = (n + 3) // 4
+            ng = (nb + _irkm.BOX_GROUP - 1) // _irkm.BOX_GROUP
+
+            def meets(rows):
+                return (rows[:, 0] <= qhi[0]) & (rows[:, 2] >= qlo[0]) & (rows[:, 1] <= qhi[1]) & (rows[:, 3] >= qlo[1])
+
+            groups = np.flatnonzero(meets(box[nblk: nblk + ng]))
+            blocks = (groups[:, None] * _irkm.BOX_GROUP + np.arange(_irkm.BOX_GROUP)).ravel()
+            blocks = blocks[blocks < nb]
+            blocks = blocks[meets(box[blocks])]
+            slots = (blocks[:, None] * 4 + np.arange(4)).ravel()
+            slots = slots[slots < n]
+            pos = self.hi_[slots]
+        else:
+            slots = np.arange(n)
+            pos = self.state_[:n, self.n_features: self.dim]
+        keep = self.alive_[slots] & (pos[:, 0] >= qlo[0]) & (pos[:, 0] <= qhi[0]) & (pos[:, 1] >= qlo[1]) \
+            & (pos[:, 1] <= qhi[1])
+        return slots[keep]
+
+    def appearance_of(self, features: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """`appearance` of the given live slots only (the same cosine, over their rows)."""
+        nf = self.n_features
+        w = self.state_[slots, :nf]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (w @ features) / np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w), 1e-12))
+
+    def sq_distances_of(self, xy, slots: np.ndarray) -> np.ndarray:
+        """`sq_distances` of the given slots only."""
+        s = self.position_scale_m
+        dx = self.state_[slots, self.n_features] * s - float(xy[0])
+        dy = self.state_[slots, self.n_features + 1] * s - float(xy[1])
+        return dx * dx + dy * dy
+
     def sq_distances(self, xy) -> np.ndarray:
         """Squared distance (m^2) from `xy` (metres) to the stored position of every slot
         [0, high_), free slots included (a new array). Column by column: the same values as

@@ -644,6 +644,10 @@ class Memory:
         ep = self.episodic
         if ep is None or ep.n_nodes == 0:
             return False
+        if 0 <= self.params.localizer.index_min_places <= ep.n_nodes:  # the spatial index (slots_within)
+            x, y = float(xy[0]), float(xy[1])
+            s = ep.slots_within((x - radius_m, y - radius_m), (x + radius_m, y + radius_m))
+            return bool(s.size) and bool(np.any(ep.sq_distances_of(xy, s) <= radius_m**2))
         d2 = ep.sq_distances(xy)
         return bool(np.any((d2 <= radius_m**2) & ep.alive_[: ep.high_]))
 
@@ -717,6 +721,11 @@ class Memory:
         if ep is None or ep.n_nodes == 0:
             return None
         lp = self.params.localizer
+        if near is not None and not extra and 0 <= lp.index_min_places <= ep.n_nodes \
+                and self.localizer_.frames_ % lp.global_every != 0:
+            cand = self._indexed_candidates(f, near)
+            if cand is not None:
+                return cand
         cos = ep.appearance(f)
         k = min(lp.candidates, cos.size)
         top = np.argpartition(-cos, k - 1)[:k]
@@ -733,6 +742,32 @@ class Memory:
             return None
         # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
         return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
+
+    def _indexed_candidates(self, f: np.ndarray, near: np.ndarray) -> Candidates | None:
+        """`_candidates` of a tracking belief on a large map (LocalizerParams.index_min_places)
+        from a spatial index over the places (`EpisodicLayer.slots_within`): the places within
+        index_radius_m of the box of the hypotheses, the best-looking of them and the nearest to
+        the estimate `near`; appearance computed for those only. None when no place is there (the
+        caller offers every place)."""
+        ep, lp = self.episodic, self.params.localizer
+        pts = self.localizer_.particles_
+        r = lp.index_radius_m
+        slots = ep.slots_within(pts[:, :2].min(0) - r, pts[:, :2].max(0) + r)
+        if slots.size == 0:
+            return None
+        cos = ep.appearance_of(f, slots)
+        k = min(lp.candidates, slots.size)
+        top = np.argpartition(-cos, k - 1)[:k]
+        if lp.local_candidates:
+            xy = ep.positions(slots)
+            d2 = (xy[:, 0] - float(near[0])) ** 2 + (xy[:, 1] - float(near[1])) ** 2
+            m = min(lp.local_candidates, d2.size)
+            top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
+        top = top[np.isfinite(cos[top])]
+        if top.size == 0:
+            return None
+        s = slots[top]
+        return Candidates(ep.positions(s), ep.view_[s], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
 
     def _frame_time(self, time) -> float:
         if time is not None:

@@ -217,6 +217,13 @@ class LocalizerParams:
     track_contra_frames: int = 20  # ... on this many of its localized frames (and the map has a place within track_m of the track)
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
+    # maps of at least this many places (-1: none) offer a tracking belief the places within
+    # index_radius_m of its hypotheses (a spatial index over the places), not every place: the
+    # appearance of those only, and every global_every-th corrected frame the best-looking places
+    # anywhere too (a wrong lock can still be left for a place far away); docs/scale.md
+    index_min_places: int = 5000
+    index_radius_m: float = 1.5
+    global_every: int = 10
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -225,7 +232,9 @@ class LocalizerParams:
                 if not isinstance(v, bool):
                     raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
             elif isinstance(d, int):
-                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings", "field_tracking_poses",
+                if f.name == "index_min_places" and v == -1 and not isinstance(v, bool):
+                    continue
+                low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "global_every", "field_beams", "field_headings", "field_tracking_poses",
                                          "map_match_beams", "track_contra_frames") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
