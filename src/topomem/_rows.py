@@ -268,8 +268,7 @@ class Pairs:
             else:
                 self.src[r, pos] = cols[order]
         if self.keeps_best:
-            for m in np.flatnonzero(self.deg).tolist():
-                self.best[m] = self._argmax(m)
+            self.best = self.argmax_all()
 
     def pop(self, m: int, n: int) -> np.ndarray | None:
         """Remove the pair m -> n; its sums (a new array), or None if there was none. Where the
@@ -282,6 +281,37 @@ class Pairs:
         if self.keeps_best:
             self.best[m] = self._argmax(m)
         return sums
+
+    def argmax_all(self) -> np.ndarray:
+        """`_argmax` of every row at once (whole-array operations)."""
+        held = np.arange(self.out.shape[1])[None, :] < self.deg[:, None]
+        v = np.where(held, self.vals[:, :, 0], -np.inf)
+        top = v.max(axis=1) if v.shape[1] else np.full(v.shape[0], -np.inf)
+        slots = np.where(held & (v == top[:, None]), self.out, np.iinfo(np.int64).max)
+        best = slots.min(axis=1) if slots.shape[1] else np.zeros(v.shape[0], dtype=np.int64)
+        best[self.deg == 0] = -1
+        return best.astype(np.int64)
+
+    def pair_arrays(self, incoming: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Every pair m -> n as two arrays (m, n): read from the rows of `out`, or (incoming) from
+        those of `src`."""
+        table, deg = (self.src, self.sdeg) if incoming else (self.out, self.deg)
+        r, i = np.nonzero(np.arange(table.shape[1])[None, :] < deg[:, None])
+        c = table[r, i]
+        return (c, r) if incoming else (r, c)
+
+    def consistent(self, alive: np.ndarray) -> tuple[bool, bool]:
+        """Whether every pair joins live slots of `alive`, and whether `out` and `src` list the
+        same pairs (whole-array operations)."""
+        n = alive.size
+        m, t = self.pair_arrays()
+        ok = bool(np.all((m < n) & (t >= 0) & (t < n)))
+        ok = ok and bool(alive[m].all() and alive[t].all())
+        sm, st = self.pair_arrays(incoming=True)
+        same = ok and m.size == sm.size and bool(np.all((sm >= 0) & (sm < n) & (st < n)))
+        if same:
+            same = bool(np.array_equal(np.sort(m * n + t), np.sort(sm * n + st)))
+        return ok, same
 
     def _argmax(self, m: int) -> int:
         """The slot of row m's largest first sum, the lowest slot on ties; -1 for an empty row."""

@@ -346,11 +346,10 @@ class EpisodicLayer(IRKM):
 
     def check_consistency(self) -> None:
         super().check_consistency()
-        live = set(self.id_to_slot_.values())
         d = self.drives_
-        for m, n in self.links_:
-            assert m in live and n in live, f"procedural link {m}->{n} to a dead node"
-            assert m in d.sources(n), "link index inconsistent"
+        joined, same = d.consistent(self.alive_[: self.high_])
+        assert joined, "procedural link to a dead node"
+        assert same, "link index inconsistent"
         assert len(d) == int(d.sdeg.sum()), "link index lists another number of links"
 
     def get_state(self, copy: bool = True):

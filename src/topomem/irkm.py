@@ -854,25 +854,35 @@ class IRKM:
     # ----------------------------------------------------------------- checks
     def check_consistency(self) -> None:
         """Raise AssertionError if any index structure disagrees with the live set."""
-        live = set(int(s) for s in self.live_slots())
-        assert live == set(self.id_to_slot_.values()), "id map and live set differ"
-        dead = ~self.alive_[: self.high_]
-        assert not self.deg_[: self.high_][dead].any(), "a dead slot has edges"
-        for a, row in self.edges_.items():
-            assert len(row) == self.deg_[a], f"slot {a} lists a neighbour twice"
-            for b, age in row.items():
-                assert b in live and b != a, f"dangling or self edge {a}-{b}"
-                assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
+        # (whole-array operations: a map of 100,000 places is checked in well under a second)
+        n = self.high_
+        slots = self.live_slots()
+        ids = np.fromiter(self.id_to_slot_.values(), dtype=np.int64, count=len(self.id_to_slot_))
+        assert np.array_equal(np.sort(ids), slots), "id map and live set differ"
+        alive = self.alive_[:n]
+        dead = ~alive
+        assert not self.deg_[:n][dead].any(), "a dead slot has edges"
+        deg = self.deg_[:n]
+        a, i = np.nonzero(np.arange(self.nbr_.shape[1])[None, :] < deg[:, None])
+        b, age = self.nbr_[a, i], self.age_[a, i]
+        bad = (b < 0) | (b >= n) | (b == a)
+        bad[~bad] = ~alive[b[~bad]]
+        assert not bad.any(), f"dangling or self edge {a[bad][:1]}-{b[bad][:1]}"
+        key = a * n + b
+        order = np.argsort(key, kind="stable")
+        assert np.unique(key).size == key.size, f"slot {a[order][np.flatnonzero(np.diff(key[order]) == 0)][:1]} lists a neighbour twice"
+        back = np.argsort(b * n + a, kind="stable")  # the same edges seen from their other end
+        assert np.array_equal(key[order], (b * n + a)[back]) and np.array_equal(age[order], age[back]), \
+            "asymmetric edge"
         t = self.trans_
-        for m in range(t.deg.shape[0]):
-            assert t.best[m] == t._argmax(m), f"kept successor of slot {m} differs from P's argmax"
-        for m, row in self.next_.items():
-            assert m in live, f"temporal row of dead slot {m}"
-            for n in row:
-                assert n in live and m in t.sources(n), f"temporal {m}->{n} inconsistent"
+        assert np.array_equal(t.best, t.argmax_all()), "kept successor of a slot differs from P's argmax"
+        joined, same = t.consistent(alive)
+        assert joined, "temporal pair of a dead slot"
+        assert same, "temporal index inconsistent"
         assert len(t) == int(t.sdeg.sum()), "temporal index lists another number of pairs"
-        assert not set(self.free_) & live, "free slot is alive"
-        r = self.regularity_[list(live)]
+        free = np.asarray(self.free_, dtype=np.int64)
+        assert not (free.size and alive[free[free < n]].any()), "free slot is alive"
+        r = self.regularity_[slots]
         lo = 1.0 - 1.0 / self.params.lam
         assert np.all(r <= 1.0 + 1e-12) and np.all(r >= lo - 1e-9), "regularity out of range"
         if self._bound:
@@ -892,17 +902,24 @@ class IRKM:
         h, blocks = self._hi_cols.size, self.state_.shape[0] // 4
         box = self.box_
         assert box.shape[0] == box_rows(self.state_.shape[0]), "box array of the wrong size"
-        for b in range(blocks):
-            rows = [j for j in range(4 * b, 4 * b + 4) if j < self.high_ and self.alive_[j]]
-            if rows:
-                assert np.array_equal(box[b, :h], self.hi_[rows].min(0)) and np.array_equal(box[b, h:], self.hi_[rows].max(0)), \
-                    f"block {b}'s box is not the box of its live slots"
-            else:
-                assert np.all(box[b, :h] > box[b, h:]), f"block {b} has no live slot but a box"
-        for g in range(box.shape[0] - blocks):
-            part = box[g * BOX_GROUP: min((g + 1) * BOX_GROUP, blocks)]
-            assert np.array_equal(box[blocks + g, :h], part[:, :h].min(0)) and np.array_equal(box[blocks + g, h:], part[:, h:].max(0)), \
-                f"group {g}'s box is not the union of its blocks'"
+        # every block's box from its live rows, whole-array (free and unused rows: inf / -inf)
+        live = self.alive_.copy()
+        live[self.high_:] = False
+        lo = np.where(live[:, None], self.hi_, np.inf).reshape(blocks, 4, h).min(1)
+        hi = np.where(live[:, None], self.hi_, -np.inf).reshape(blocks, 4, h).max(1)
+        some = live.reshape(blocks, 4).any(1)
+        good = np.all(box[:blocks, :h] == lo, 1) & np.all(box[:blocks, h:] == hi, 1)
+        bad = np.flatnonzero(some & ~good)
+        assert not bad.size, f"block {bad[:1]}'s box is not the box of its live slots"
+        bad = np.flatnonzero(~some & ~np.all(box[:blocks, :h] > box[:blocks, h:], 1))
+        assert not bad.size, f"block {bad[:1]} has no live slot but a box"
+        groups = box.shape[0] - blocks
+        pad = groups * BOX_GROUP - blocks
+        part_lo = np.concatenate((box[:blocks, :h], np.full((pad, h), np.inf))).reshape(groups, BOX_GROUP, h).min(1)
+        part_hi = np.concatenate((box[:blocks, h:], np.full((pad, h), -np.inf))).reshape(groups, BOX_GROUP, h).max(1)
+        good = np.all(box[blocks:, :h] == part_lo, 1) & np.all(box[blocks:, h:] == part_hi, 1)
+        bad = np.flatnonzero(~good)
+        assert not bad.size, f"group {bad[:1]}'s box is not the union of its blocks'"
 
     # ----------------------------------------------------------------- persistence
     def edge_table(self) -> np.ndarray:
@@ -974,17 +991,29 @@ class IRKM:
         self.nbr_[:] = -1
         self.age_[:] = 0
         self.deg_[:] = 0
-        if edges.size:
-            counts = np.bincount(edges[:, :2].ravel(), minlength=n)
+        if edges.size:  # (whole-array operations: the rows as connecting the edges one by one fills them)
+            a, b, age = edges[:, 0], edges[:, 1], edges[:, 2]
+            bad = (a < 0) | (a >= n) | (b < 0) | (b >= n) | (a == b)
+            if not bad.any():
+                bad = ~(self.alive_[a] & self.alive_[b])
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise ValueError(f"layer edge {a[k]}-{b[k]} does not join two different live nodes")
+            key = np.minimum(a, b) * n + np.maximum(a, b)
+            order = np.argsort(key, kind="stable")
+            twice = np.flatnonzero(np.diff(key[order]) == 0)
+            if twice.size:
+                k = int(order[twice[0] + 1])
+                raise ValueError(f"layer edge {a[k]}-{b[k]} is listed twice")
+            counts = np.bincount(np.concatenate((a, b)), minlength=n)
             self._ensure_degree(int(counts.max()) + 1)
-        for a, b, age in edges.tolist():
-            if not (0 <= a < n and 0 <= b < n and a != b and self.alive_[a] and self.alive_[b]):
-                raise ValueError(f"layer edge {a}-{b} does not join two different live nodes")
-            if _edges.has(self.nbr_, self.deg_, a, b):
-                raise ValueError(f"layer edge {a}-{b} is listed twice")
-            _edges.connect(self.nbr_, self.age_, self.deg_, a, b)
-            i, j = _edges.find(self.nbr_, self.deg_, a, b), _edges.find(self.nbr_, self.deg_, b, a)
-            self.age_[a, i] = self.age_[b, j] = age
+            rows, cols, ages = np.concatenate((a, b)), np.concatenate((b, a)), np.concatenate((age, age))
+            order = np.lexsort((cols, rows))
+            r = rows[order]
+            pos = np.arange(r.size) - np.searchsorted(r, r)
+            self.nbr_[r, pos] = cols[order]
+            self.age_[r, pos] = ages[order]
+            self.deg_[:n] = counts[:n]
         temporal = arrays["temporal"]
         self.trans_.load(temporal[:, 0], temporal[:, 1], temporal[:, 2])
         self.free_ = [int(s) for s in arrays["free"]]
