@@ -1,7 +1,8 @@
 """Place labels: the open-ended vocabulary behind the columns of the label matrix V (SPEC 4).
 
-V itself lives in each layer (`IRKM.labels_`): a row per node, a column per label, grown as new
-labels appear. This class maps the user's strings to those columns and back.
+V itself lives in each layer, stored sparsely (`IRKM.vcounts_`: per node its nonzero counts,
+`_vcounts`; `IRKM.labels_` reads it as the dense matrix, a row per node and a column per label).
+This class maps the user's strings to those columns and back.
 """
 
 from __future__ import annotations
