@@ -245,6 +245,52 @@ class EpisodicLayer(IRKM):
             d.pop(m, slot)
 
     # ------------------------------------------------------------ forgetting
+    def slots_within(self, lo, hi) -> np.ndarray:
+        """The live slots whose stored position lies in the rectangle [lo, hi] (metres, inclusive),
+        ascending. On the numba32 engine a spatial index: the position bound's boxes (`box_`, kept
+        exact by every step) of groups of 64 slots, then of blocks of four, then the rows; else
+        one pass over the positions."""
+        n, s = self.high_, self.position_scale_m
+        if n == 0:
+            return np.zeros(0, dtype=np.int64)
+        qlo = np.asarray(lo, dtype=float) / s
+        qhi = np.asarray(hi, dtype=float) / s
+        if self._bound and self._hi_cols.size == 2 and self._hi_cols[0] == self.n_features:
+            box, nblk = self.box_, self.state_.shape[0] // 4
+            nb = (n + 3) // 4
+            ng = (nb + _irkm.BOX_GROUP - 1) // _irkm.BOX_GROUP
+
+            def meets(rows):
+                return (rows[:, 0] <= qhi[0]) & (rows[:, 2] >= qlo[0]) & (rows[:, 1] <= qhi[1]) & (rows[:, 3] >= qlo[1])
+
+            groups = np.flatnonzero(meets(box[nblk: nblk + ng]))
+            blocks = (groups[:, None] * _irkm.BOX_GROUP + np.arange(_irkm.BOX_GROUP)).ravel()
+            blocks = blocks[blocks < nb]
+            blocks = blocks[meets(box[blocks])]
+            slots = (blocks[:, None] * 4 + np.arange(4)).ravel()
+            slots = slots[slots < n]
+            pos = self.hi_[slots]
+        else:
+            slots = np.arange(n)
+            pos = self.state_[:n, self.n_features: self.dim]
+        keep = self.alive_[slots] & (pos[:, 0] >= qlo[0]) & (pos[:, 0] <= qhi[0]) & (pos[:, 1] >= qlo[1]) \
+            & (pos[:, 1] <= qhi[1])
+        return slots[keep]
+
+    def appearance_of(self, features: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """`appearance` of the given live slots only (the same cosine, over their rows)."""
+        nf = self.n_features
+        w = self.state_[slots, :nf]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (w @ features) / np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w), 1e-12))
+
+    def sq_distances_of(self, xy, slots: np.ndarray) -> np.ndarray:
+        """`sq_distances` of the given slots only."""
+        s = self.position_scale_m
+        dx = self.state_[slots, self.n_features] * s - float(xy[0])
+        dy = self.state_[slots, self.n_features + 1] * s - float(xy[1])
+        return dx * dx + dy * dy
+
     def sq_distances(self, xy) -> np.ndarray:
         """Squared distance (m^2) from `xy` (metres) to the stored position of every slot
         [0, high_), free slots included (a new array). Column by column: the same values as
@@ -300,27 +346,24 @@ class EpisodicLayer(IRKM):
 
     def check_consistency(self) -> None:
         super().check_consistency()
-        live = set(self.id_to_slot_.values())
         d = self.drives_
-        for m, n in self.links_:
-            assert m in live and n in live, f"procedural link {m}->{n} to a dead node"
-            assert m in d.sources(n), "link index inconsistent"
+        joined, same = d.consistent(self.alive_[: self.high_])
+        assert joined, "procedural link to a dead node"
+        assert same, "link index inconsistent"
         assert len(d) == int(d.sdeg.sum()), "link index lists another number of links"
 
-    def get_state(self):
-        arrays, meta = super().get_state()
-        keys = sorted(self.links_)
-        arrays["links"] = np.array(
-            [[m, n, *self.links_[(m, n)]] for m, n in keys], dtype=np.float64
-        ).reshape(-1, 2 + len(LINK_FIELDS))
+    def get_state(self, copy: bool = True):
+        arrays, meta = super().get_state(copy)
+        arrays["links"] = self.drives_.table(self.high_).reshape(-1, 2 + len(LINK_FIELDS))
         arrays["motion"] = np.array(
             [self.odometer_m_]
             + (list(self.anchor_) if self.anchor_ is not None else [np.nan] * 5)
             + (list(self.last_pose_) if self.last_pose_ is not None else [np.nan] * 4)
         )
-        arrays["view"] = self.view_[: self.high_].copy()
-        arrays["born"] = self.born_[: self.high_].copy()
-        arrays["born_m"] = self.born_m_[: self.high_].copy()
+        take = (lambda a: a[: self.high_].copy()) if copy else (lambda a: a[: self.high_])
+        arrays["view"] = take(self.view_)
+        arrays["born"] = take(self.born_)
+        arrays["born_m"] = take(self.born_m_)
         if self.misses_[: self.high_].any():  # maps that never forgot keep the layout they had
             arrays["misses"] = self.misses_[: self.high_].copy()
         meta.update(n_features=self.n_features, position_scale_m=self.position_scale_m)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _edges, _rows, threads
+from . import _edges, _rows, _vcounts, threads
 from .params import LayerParams
 
 _INITIAL_CAPACITY = 64
@@ -146,6 +146,10 @@ class IRKM:
     # block of four holds nodes far apart (the semantic layer's); read when the step parameters are
     # built
     row_test = False
+    # ... and the row test for replayed inputs too (a replay starts its sequences at places all
+    # over the map, whose regions' blocks span rows far apart as much as the live input's do;
+    # bit-exact as well; False: live inputs only, for the tests that compare the two)
+    replay_row_test = True
 
     def __init__(self, params: LayerParams, dim: int, context_dims: int, n_labels: int = 0,
                  low_dims: int = 0, engine: str | None = None):
@@ -177,7 +181,10 @@ class IRKM:
         # (>= 0) until the next live input decides: -2 a glitch (the input went straight back to
         # that slot's neighbourhood), -1 a place (and every node that needs no such test)
         self.pending_ = np.full(cap, -1, dtype=np.int64)
-        self.labels_ = np.zeros((cap, max(n_labels, 4)))  # V[j, l]
+        # V[j, l], sparse: each node's nonzero counts (`_vcounts`; `labels_` reads it as the dense V)
+        self.vcounts_ = _vcounts.empty(cap)
+        self._n_label_cols = max(n_labels, 4)  # the columns of V (grown by doubling as labels appear)
+        self._labels_view = _vcounts.DenseView(self)
         self._norm_weights = np.concatenate((np.full(self.dim, params.alpha1), np.full(self.context_dims, params.alpha2)))
         self._c_input = 1.0 / (2.0 * params.sigma_i2)
         self._c_recursion = 1.0 / params.sigma2
@@ -288,7 +295,28 @@ class IRKM:
 
     @property
     def n_label_columns(self) -> int:
-        return self.labels_.shape[1]
+        return self._n_label_cols
+
+    @property
+    def labels_(self) -> _vcounts.DenseView:
+        """The label counts V read (and written) as a dense matrix, a row per slot and a column per
+        label: dense copies of the rows asked for (the counts themselves are `vcounts_`)."""
+        return self._labels_view
+
+    def replace_vcounts(self, v: np.ndarray) -> None:
+        """Put a new array of sparse label counts in place (a wider one, or loaded)."""
+        self.vcounts_ = v
+        self._args = None
+
+    def _widen(self) -> None:
+        """After a step that said a row is full: room again in every row of the edge arrays and
+        of the label counts (whichever filled)."""
+        if np.any(self.deg_ >= self.nbr_.shape[1]):
+            self._ensure_degree(self.nbr_.shape[1] + 1)
+        v = self.vcounts_
+        k = _vcounts.entries(v)
+        if np.any(v[:, 0] >= k):
+            self.replace_vcounts(_vcounts.widened(v, 2 * k))
 
     def live_slots(self) -> np.ndarray:
         """Slots of the live nodes, ascending."""
@@ -302,29 +330,26 @@ class IRKM:
 
     def label_of(self, slot: int) -> int:
         """argmax_l V[slot, l], or -1 when the node has no label counts."""
-        if self._compiled:
-            return _kernels.label_of(self.labels_, slot)
-        row = self.labels_[slot]
-        if not row.any():
-            return -1
-        return int(np.argmax(row))
+        return int(_vcounts.label_of(self.vcounts_, slot))
 
     def agreed_label(self, slot: int, margin: float) -> int:
         """`label_of(slot)` where the node's counts agree on it: the top count leads the next by at
         least `margin` times itself; -1 otherwise (split counts, or none)."""
-        if self._compiled:
-            return _kernels.agreed_label(self.labels_, slot, margin)
-        own = self.label_of(slot)
-        if own < 0:
-            return -1
-        row = self.labels_[slot]
-        second = float(np.partition(row, -2)[-2]) if row.size > 1 else 0.0
-        return own if row[own] - second >= margin * row[own] else -1
+        return int(_vcounts.agreed_label(self.vcounts_, slot, margin))
 
     def labels_of(self, slots: np.ndarray) -> np.ndarray:
-        rows = self.labels_[slots]
-        out = np.argmax(rows, axis=1)
-        out[~rows.any(axis=1)] = -1
+        """`label_of` of each of `slots` (vectorized over the sparse rows)."""
+        v = self.vcounts_
+        k = _vcounts.entries(v)
+        sub = v[np.asarray(slots, dtype=np.int64)]
+        n = sub[:, 0].astype(np.int64)
+        held = np.arange(k)[None, :] < n[:, None]
+        vals = np.where(held, sub[:, 1 + k:], -np.inf)
+        top = vals.max(axis=1) if k else np.full(sub.shape[0], -np.inf)
+        cols = np.where(held & (vals == top[:, None]), sub[:, 1: 1 + k], np.inf)
+        out = np.full(sub.shape[0], -1, dtype=np.int64)
+        some = n > 0
+        out[some] = cols[some].min(axis=1).astype(np.int64)
         return out
 
     # ----------------------------------------------------------------- growth
@@ -346,7 +371,7 @@ class IRKM:
         self.alive_ = grow(self.alive_, False)
         self.ids_ = grow(self.ids_, -1)
         self.pending_ = grow(self.pending_, -1)
-        self.labels_ = grow(self.labels_, 0.0)
+        self.vcounts_ = grow(self.vcounts_, 0.0)
         self.low_ = grow(self.low_, 0.0)
         self.lown_ = grow(self.lown_, 0.0)
         self.hi_ = grow(self.hi_, 0.0)
@@ -384,14 +409,9 @@ class IRKM:
             self._ensure_degree(width + 1)
 
     def ensure_label_columns(self, n: int) -> None:
-        cols = self.labels_.shape[1]
-        if n <= cols:
-            return
-        new = _doubled(cols, n)
-        grown = np.zeros((self.labels_.shape[0], new))
-        grown[:, :cols] = self.labels_
-        self.labels_ = grown
-        self._args = None
+        """Columns of V for n labels (doubling); the sparse counts need no room for them."""
+        if n > self._n_label_cols:
+            self._n_label_cols = _doubled(self._n_label_cols, n)
 
     def _sqnorms(self, rows: np.ndarray) -> np.ndarray:
         """alpha1 |w|^2 + alpha2 |c|^2 per row, each row summed on its own (a matrix-vector
@@ -420,7 +440,7 @@ class IRKM:
         self.kernel_[slot] = kernel
         self.regularity_[slot] = 1.0
         self.alive_[slot] = True
-        self.labels_[slot] = 0.0
+        _vcounts.clear(self.vcounts_, slot)
         self.ids_[slot] = self.next_id_
         self.pending_[slot] = anchor
         self.id_to_slot_[self.next_id_] = slot
@@ -491,8 +511,8 @@ class IRKM:
             raise ValueError(f"layer input must be a float array of shape ({self.dim},), got {type(x).__name__} {shape}")
         if not np.isfinite(x).all():
             raise ValueError("layer input contains NaN or inf")
-        if isinstance(label, bool) or not isinstance(label, (int, np.integer)) or not -1 <= label < self.labels_.shape[1]:
-            raise ValueError(f"label must be -1 or a column of V in [0, {self.labels_.shape[1]}), got {label!r}")
+        if isinstance(label, bool) or not isinstance(label, (int, np.integer)) or not -1 <= label < self._n_label_cols:
+            raise ValueError(f"label must be -1 or a column of V in [0, {self._n_label_cols}), got {label!r}")
 
     def may_insert(self, best: int, label: int) -> bool:
         """Extra insertion gate; the semantic layer adds its label test here."""
@@ -546,7 +566,7 @@ class IRKM:
             pf[k.P_PHI_PLUS], pf[k.P_PHI_MINUS], pf[k.P_GLITCH] = p.phi_plus, p.phi_minus, p.glitch_activity
             pf[k.P_A_MAX] = p.a_max
             pf[k.P_RHO_LABEL] = p.rho_label if self._label_test else 0.0
-            pf[k.P_ROW_TEST] = 1.0 if self.row_test else 0.0
+            pf[k.P_ROW_TEST] = (2.0 if self.replay_row_test else 1.0) if self.row_test else 0.0
             self._pf, self._pf_for = pf, p
         return self._pf
 
@@ -587,7 +607,8 @@ class IRKM:
             self.connect(winner, second)
             self.disconnect(best, second)
             if label >= 0:
-                self.labels_[winner, label] = 1.0
+                _vcounts.set_one(self.vcounts_, winner, label)
+                self._widen()
         else:
             winner = best
             if second >= 0:
@@ -637,7 +658,7 @@ class IRKM:
         (the per-slot arrays, the edge arrays, the label counts), so that a replacement that forgot
         to drop the tuple is seen here."""
         return (args is None or self._pf_for is not self.params or args[0] is not self._pf
-                or args[6] is not self.state_ or args[16] is not self.nbr_ or args[14] is not self.labels_)
+                or args[6] is not self.state_ or args[16] is not self.nbr_ or args[14] is not self.vcounts_)
 
     def __getstate__(self):  # (copy, pickle) a copy builds its own kernel_ref: the compiled object holds these arrays
         state = self.__dict__.copy()
@@ -663,7 +684,7 @@ class IRKM:
         low, lown = (self.low_, self.lown_) if self._mirror else (self.state_, self.sqnorm_)
         return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
                 self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.regularity_, self.sqnorm_,
-                self.labels_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
+                self.vcounts_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
                 self._scratch, self._tarr, self._skip, self._counts)
 
     def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool, counted: bool = False) -> StepResult:
@@ -678,7 +699,7 @@ class IRKM:
         if inserted:
             self.adopt_new_slot(winner)
         if full:
-            self._ensure_degree(self.nbr_.shape[1] + 1)
+            self._widen()
         if temporal and not counted:
             self._count_transition(prev, winner)
         self.prev_winner_ = winner
@@ -714,7 +735,8 @@ class IRKM:
         context = self.global_context()
         slot = self._new_node(x, context, 1.0)
         if label >= 0:
-            self.labels_[slot, label] = 1.0
+            _vcounts.set_one(self.vcounts_, slot, label)
+            self._widen()
         if self.n_seen_ == 1:
             other = int(self.live_slots()[0])
             self.connect(slot, other)
@@ -744,12 +766,11 @@ class IRKM:
         self.regularity_[slots] = r + taus * (p.lam * (1.0 - r) - 1.0)
 
     def _count_label(self, slot: int, label: int) -> None:
-        """Eq. 19-21: reward the input's label, penalise the others, clamp at 0."""
+        """Eq. 19-21: reward the input's label, penalise the others, clamp at 0 (`_vcounts.count`)."""
         p = self.params
-        row = self.labels_[slot]
-        row -= p.phi_minus
-        row[label] += p.phi_minus + p.phi_plus
-        np.maximum(row, 0.0, out=row)
+        _vcounts.count(self.vcounts_, slot, label, p.phi_plus, p.phi_minus)
+        if _vcounts.full(self.vcounts_, slot):
+            self._widen()
 
     def _count_transition(self, prev: int, cur: int) -> None:
         """Eq. 12's count of prev -> cur and its row's kept argmax (`_rows.count`)."""
@@ -815,7 +836,7 @@ class IRKM:
         self.pending_[self.pending_ == slot] = -1  # a node waiting on this one as its anchor
         self.alive_[slot] = False
         self.kernel_[slot] = 0.0
-        self.labels_[slot] = 0.0
+        _vcounts.clear(self.vcounts_, slot)
         self.state_[slot] = 0.0
         self.sqnorm_[slot] = np.inf
         self.regularity_[slot] = 1.0
@@ -833,25 +854,35 @@ class IRKM:
     # ----------------------------------------------------------------- checks
     def check_consistency(self) -> None:
         """Raise AssertionError if any index structure disagrees with the live set."""
-        live = set(int(s) for s in self.live_slots())
-        assert live == set(self.id_to_slot_.values()), "id map and live set differ"
-        dead = ~self.alive_[: self.high_]
-        assert not self.deg_[: self.high_][dead].any(), "a dead slot has edges"
-        for a, row in self.edges_.items():
-            assert len(row) == self.deg_[a], f"slot {a} lists a neighbour twice"
-            for b, age in row.items():
-                assert b in live and b != a, f"dangling or self edge {a}-{b}"
-                assert self.edges_[b].get(a) == age, f"asymmetric edge {a}-{b}"
+        # (whole-array operations: a map of 100,000 places is checked in well under a second)
+        n = self.high_
+        slots = self.live_slots()
+        ids = np.fromiter(self.id_to_slot_.values(), dtype=np.int64, count=len(self.id_to_slot_))
+        assert np.array_equal(np.sort(ids), slots), "id map and live set differ"
+        alive = self.alive_[:n]
+        dead = ~alive
+        assert not self.deg_[:n][dead].any(), "a dead slot has edges"
+        deg = self.deg_[:n]
+        a, i = np.nonzero(np.arange(self.nbr_.shape[1])[None, :] < deg[:, None])
+        b, age = self.nbr_[a, i], self.age_[a, i]
+        bad = (b < 0) | (b >= n) | (b == a)
+        bad[~bad] = ~alive[b[~bad]]
+        assert not bad.any(), f"dangling or self edge {a[bad][:1]}-{b[bad][:1]}"
+        key = a * n + b
+        order = np.argsort(key, kind="stable")
+        assert np.unique(key).size == key.size, f"slot {a[order][np.flatnonzero(np.diff(key[order]) == 0)][:1]} lists a neighbour twice"
+        back = np.argsort(b * n + a, kind="stable")  # the same edges seen from their other end
+        assert np.array_equal(key[order], (b * n + a)[back]) and np.array_equal(age[order], age[back]), \
+            "asymmetric edge"
         t = self.trans_
-        for m in range(t.deg.shape[0]):
-            assert t.best[m] == t._argmax(m), f"kept successor of slot {m} differs from P's argmax"
-        for m, row in self.next_.items():
-            assert m in live, f"temporal row of dead slot {m}"
-            for n in row:
-                assert n in live and m in t.sources(n), f"temporal {m}->{n} inconsistent"
+        assert np.array_equal(t.best, t.argmax_all()), "kept successor of a slot differs from P's argmax"
+        joined, same = t.consistent(alive)
+        assert joined, "temporal pair of a dead slot"
+        assert same, "temporal index inconsistent"
         assert len(t) == int(t.sdeg.sum()), "temporal index lists another number of pairs"
-        assert not set(self.free_) & live, "free slot is alive"
-        r = self.regularity_[list(live)]
+        free = np.asarray(self.free_, dtype=np.int64)
+        assert not (free.size and alive[free[free < n]].any()), "free slot is alive"
+        r = self.regularity_[slots]
         lo = 1.0 - 1.0 / self.params.lam
         assert np.all(r <= 1.0 + 1e-12) and np.all(r >= lo - 1e-9), "regularity out of range"
         if self._bound:
@@ -871,41 +902,53 @@ class IRKM:
         h, blocks = self._hi_cols.size, self.state_.shape[0] // 4
         box = self.box_
         assert box.shape[0] == box_rows(self.state_.shape[0]), "box array of the wrong size"
-        for b in range(blocks):
-            rows = [j for j in range(4 * b, 4 * b + 4) if j < self.high_ and self.alive_[j]]
-            if rows:
-                assert np.array_equal(box[b, :h], self.hi_[rows].min(0)) and np.array_equal(box[b, h:], self.hi_[rows].max(0)), \
-                    f"block {b}'s box is not the box of its live slots"
-            else:
-                assert np.all(box[b, :h] > box[b, h:]), f"block {b} has no live slot but a box"
-        for g in range(box.shape[0] - blocks):
-            part = box[g * BOX_GROUP: min((g + 1) * BOX_GROUP, blocks)]
-            assert np.array_equal(box[blocks + g, :h], part[:, :h].min(0)) and np.array_equal(box[blocks + g, h:], part[:, h:].max(0)), \
-                f"group {g}'s box is not the union of its blocks'"
+        # every block's box from its live rows, whole-array (free and unused rows: inf / -inf)
+        live = self.alive_.copy()
+        live[self.high_:] = False
+        lo = np.where(live[:, None], self.hi_, np.inf).reshape(blocks, 4, h).min(1)
+        hi = np.where(live[:, None], self.hi_, -np.inf).reshape(blocks, 4, h).max(1)
+        some = live.reshape(blocks, 4).any(1)
+        good = np.all(box[:blocks, :h] == lo, 1) & np.all(box[:blocks, h:] == hi, 1)
+        bad = np.flatnonzero(some & ~good)
+        assert not bad.size, f"block {bad[:1]}'s box is not the box of its live slots"
+        bad = np.flatnonzero(~some & ~np.all(box[:blocks, :h] > box[:blocks, h:], 1))
+        assert not bad.size, f"block {bad[:1]} has no live slot but a box"
+        groups = box.shape[0] - blocks
+        pad = groups * BOX_GROUP - blocks
+        part_lo = np.concatenate((box[:blocks, :h], np.full((pad, h), np.inf))).reshape(groups, BOX_GROUP, h).min(1)
+        part_hi = np.concatenate((box[:blocks, h:], np.full((pad, h), -np.inf))).reshape(groups, BOX_GROUP, h).max(1)
+        good = np.all(box[blocks:, :h] == part_lo, 1) & np.all(box[blocks:, h:] == part_hi, 1)
+        bad = np.flatnonzero(~good)
+        assert not bad.size, f"group {bad[:1]}'s box is not the union of its blocks'"
 
     # ----------------------------------------------------------------- persistence
-    def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
-        """Everything learned and carried, as arrays plus JSON-able scalars."""
-        n = self.high_
-        # sorted: the saved state does not depend on the order in which dicts were filled
-        live = self.live_slots()
-        deg = self.deg_[live]
-        rows = np.repeat(live, deg)
-        cols = np.concatenate([self.nbr_[a, :d] for a, d in zip(live.tolist(), deg.tolist())]) if live.size else rows
-        ages = np.concatenate([self.age_[a, :d] for a, d in zip(live.tolist(), deg.tolist())]) if live.size else rows
+    def edge_table(self) -> np.ndarray:
+        """The edges once each as int64 rows (a, b, age), slot a < slot b, sorted (so that the saved
+        state does not depend on the order in which rows were filled)."""
+        deg = self.deg_[: self.high_]
+        rows, i = np.nonzero(np.arange(self.nbr_.shape[1])[None, :] < deg[:, None])
+        cols, ages = self.nbr_[rows, i], self.age_[rows, i]
         keep = rows < cols
-        edges = sorted(zip(rows[keep].tolist(), cols[keep].tolist(), ages[keep].tolist()))
-        temporal = sorted((m, n_, c) for m, row in self.next_.items() for n_, c in row.items())
+        edges = np.column_stack((rows[keep], cols[keep], ages[keep])).astype(np.int64).reshape(-1, 3)
+        return edges[np.lexsort((edges[:, 1], edges[:, 0]))]
+
+    def get_state(self, copy: bool = True) -> tuple[dict[str, np.ndarray], dict]:
+        """Everything learned and carried, as arrays plus JSON-able scalars; with copy=False the
+        per-slot arrays are views of the layer's own (a save that writes them at once), the rest
+        fresh. Whole-array operations: no Python object per node, edge or count."""
+        n = self.high_
+        edges = self.edge_table()
+        take = (lambda a: a[:n].copy()) if copy else (lambda a: a[:n])
         arrays = {
-            "state": self.state_[:n].copy(),
-            "kernel": self.kernel_[:n].copy(),
-            "regularity": self.regularity_[:n].copy(),
-            "alive": self.alive_[:n].copy(),
-            "ids": self.ids_[:n].copy(),
-            "pending": self.pending_[:n].copy(),
-            "labels": self.labels_[:n].copy(),
-            "edges": np.array(edges, dtype=np.int64).reshape(-1, 3),
-            "temporal": np.array(temporal, dtype=np.float64).reshape(-1, 3),
+            "state": take(self.state_),
+            "kernel": take(self.kernel_),
+            "regularity": take(self.regularity_),
+            "alive": take(self.alive_),
+            "ids": take(self.ids_),
+            "pending": take(self.pending_),
+            "label_counts": _vcounts.triplets(self.vcounts_, n),  # (slot, column, count) of every count > 0
+            "edges": edges,
+            "temporal": self.trans_.table(n),
             "free": np.array(sorted(self.free_), dtype=np.int64),
         }
         meta = {
@@ -923,7 +966,13 @@ class IRKM:
         if arrays["state"].shape != (n, self.dim + self.context_dims):
             raise ValueError(f"layer state has shape {arrays['state'].shape}, expected {(n, self.dim + self.context_dims)}")
         self._ensure_capacity(max(n, 1))
-        self.ensure_label_columns(arrays["labels"].shape[1])
+        if "labels" in arrays:  # a map saved with dense counts
+            self.ensure_label_columns(arrays["labels"].shape[1])
+            self.replace_vcounts(_vcounts.from_dense(arrays["labels"], self.state_.shape[0]))
+        else:
+            counts = arrays["label_counts"]
+            self.ensure_label_columns(int(counts[:, 1].max()) + 1 if counts.size else 1)
+            self.replace_vcounts(_vcounts.from_triplets(counts, self.state_.shape[0]))
         self.high_ = n
         self.state_[:n] = arrays["state"]
         self.kernel_[:n] = arrays["kernel"]
@@ -932,7 +981,6 @@ class IRKM:
         self.ids_[:n] = arrays["ids"]
         # maps saved before confirmation existed: every node counts as confirmed
         self.pending_[:n] = arrays["pending"] if "pending" in arrays else -1
-        self.labels_[:n, : arrays["labels"].shape[1]] = arrays["labels"]
         self._refresh_norm(np.arange(n))
         self.sqnorm_[:n][~self.alive_[:n]] = np.inf
         if self._bound:  # the boxes of the live slots only
@@ -943,17 +991,29 @@ class IRKM:
         self.nbr_[:] = -1
         self.age_[:] = 0
         self.deg_[:] = 0
-        if edges.size:
-            counts = np.bincount(edges[:, :2].ravel(), minlength=n)
+        if edges.size:  # (whole-array operations: the rows as connecting the edges one by one fills them)
+            a, b, age = edges[:, 0], edges[:, 1], edges[:, 2]
+            bad = (a < 0) | (a >= n) | (b < 0) | (b >= n) | (a == b)
+            if not bad.any():
+                bad = ~(self.alive_[a] & self.alive_[b])
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise ValueError(f"layer edge {a[k]}-{b[k]} does not join two different live nodes")
+            key = np.minimum(a, b) * n + np.maximum(a, b)
+            order = np.argsort(key, kind="stable")
+            twice = np.flatnonzero(np.diff(key[order]) == 0)
+            if twice.size:
+                k = int(order[twice[0] + 1])
+                raise ValueError(f"layer edge {a[k]}-{b[k]} is listed twice")
+            counts = np.bincount(np.concatenate((a, b)), minlength=n)
             self._ensure_degree(int(counts.max()) + 1)
-        for a, b, age in edges.tolist():
-            if not (0 <= a < n and 0 <= b < n and a != b and self.alive_[a] and self.alive_[b]):
-                raise ValueError(f"layer edge {a}-{b} does not join two different live nodes")
-            if _edges.has(self.nbr_, self.deg_, a, b):
-                raise ValueError(f"layer edge {a}-{b} is listed twice")
-            _edges.connect(self.nbr_, self.age_, self.deg_, a, b)
-            i, j = _edges.find(self.nbr_, self.deg_, a, b), _edges.find(self.nbr_, self.deg_, b, a)
-            self.age_[a, i] = self.age_[b, j] = age
+            rows, cols, ages = np.concatenate((a, b)), np.concatenate((b, a)), np.concatenate((age, age))
+            order = np.lexsort((cols, rows))
+            r = rows[order]
+            pos = np.arange(r.size) - np.searchsorted(r, r)
+            self.nbr_[r, pos] = cols[order]
+            self.age_[r, pos] = ages[order]
+            self.deg_[:n] = counts[:n]
         temporal = arrays["temporal"]
         self.trans_.load(temporal[:, 0], temporal[:, 1], temporal[:, 2])
         self.free_ = [int(s) for s in arrays["free"]]
