@@ -1,7 +1,10 @@
 """Regenerate docs/results.md: the paper's protocol on the shared COLD runs and laser logs.
 
-Run: python benchmarks/results.py [--data ../shared/data] [--out out/results] [--quick]
---quick runs only the paper protocol and the laser logs. Two runs go at a time (two cores).
+Run: python benchmarks/results.py [--data ../shared/data] [--out out/results] [--quick | --vision]
+--quick runs only the paper protocol and the laser logs. --vision runs only the vision tables (the
+paper protocol with a blind camera beside the camera, and camera-only localization of another run
+of the same lab from an unknown start, camera and blind) and writes them between the file's vision
+markers, keeping the rest. Two runs go at a time (two cores).
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ CROSS = [("freiburg", "seq1_cloudy1", "seq2_cloudy1"), ("freiburg", "seq1_cloudy
          ("freiburg", "seq2_cloudy1", "seq1_cloudy1"), ("saarbruecken", "seq1_cloudy1", "seq2_cloudy1"),
          ("saarbruecken", "seq2_cloudy1", "seq1_cloudy1")]
 LOGS = ("intel-corrected.log.gz", "freiburg-079-corrected.log.gz")
+# camera-only cross-run localization: (lab, the map's run, the run localized on it)
+VISION_CROSS = [("freiburg", "seq1_cloudy1", "seq2_cloudy1"), ("saarbruecken", "seq2_cloudy1", "seq1_cloudy1")]
+VIS_BEGIN, VIS_END = "<!-- vision:begin -->", "<!-- vision:end -->"
 
 HEAD = ("| run | frames | EPMN nodes | reference topomap nodes | TQE EPMN | TQE SMN | acc EPMN 0.1 m % | "
         "acc EPMN 0.25 m % | acc SMN % | SMN nodes | paper EPMN / SMN % | ms/frame |\n|" + "---|" * 12)
@@ -106,13 +112,69 @@ def reading(data: Path, quick: bool) -> list[str]:
     return out
 
 
+def vision(data: Path, out: Path) -> list[str]:
+    """The vision tables: what the images add (docs/vision.md). Blind: one fixed image a frame."""
+    cold = lambda s: str(data / "cold" / s)
+    jobs = {}
+    for cam in ("easy", "blind"):
+        for s in PAPER:
+            jobs[f"map:{cam}:{s}"] = ["map", cold(s), "--camera", cam, "--out", str(out / "vision" / cam / s)]
+    with ThreadPoolExecutor(2) as pool:
+        done = dict(zip(jobs, pool.map(run, jobs.values())))
+    ejobs = {}
+    for cam in ("easy", "blind"):
+        for lab, m_, r_ in VISION_CROSS:
+            ejobs[f"cross:{cam}:{lab}/{r_}:{m_}"] = [
+                "eval", cold(f"{lab}/{r_}"), "--map", str(out / "vision" / cam / f"{lab}/{m_}" / "map.db"),
+                "--camera", cam, "--sensors", "camera", "--odometry-noise", "1", "--start", "unknown",
+                "--out", str(out / "vision" / "cross" / cam / lab / f"{r_}_on_{m_}")]
+    with ThreadPoolExecutor(2) as pool:
+        evals = dict(zip(ejobs, pool.map(run, ejobs.values())))
+    L = [VIS_BEGIN, "## What the images add: the same runs with a blind camera (`--vision`)", "",
+         "Blind: one fixed image on every frame (`--camera blind`), everything else the same. The paper",
+         "protocol feeds the recorded position with every frame, so its figures stand without vision;",
+         "the camera's share is the gap to the blind row.", "",
+         "| run | camera | EPMN nodes | acc EPMN 0.1 m % | acc SMN % | SMN nodes |", "|---|---|---|---|---|---|"]
+    for s in PAPER:
+        for cam in ("easy", "blind"):
+            m = done[f"map:{cam}:{s}"]
+            L.append(f"| {s} | {cam} | {m['epmn']['nodes']} | {pct(m['epmn']['accuracy_0.1m'])} | "
+                     f"{pct(m['smn']['label_accuracy'])} | {m['smn']['nodes']} |")
+    L += ["", "Camera only (`--sensors camera`: no scan reaches the memory), another run of the same lab",
+          "localized on the map from an unknown start with odometry noise 1 (target: >= 80 % of on-map",
+          "frames within 0.5 m). False: frames reported localized while more than 0.5 m off.", "",
+          "| run on map | camera | on-map frames within 0.5 m % | median m | localized % | false localized % | "
+          "relocalized after frames |", "|---|---|---|---|---|---|---|"]
+    for lab, m_, r_ in VISION_CROSS:
+        for cam in ("easy", "blind"):
+            loc = evals[f"cross:{cam}:{lab}/{r_}:{m_}"]["localization"]
+            med = loc.get("median_error_m")
+            L.append(f"| {lab}/{r_} on {lab}/{m_} | {cam} | {pct(loc.get('accuracy_0.5m_on_map'))} | "
+                     f"{'n/a' if med is None else f'{med:.2f}'} | {pct(loc.get('localized_share'))} | "
+                     f"{pct(loc.get('false_localized_share'))} | {loc.get('relocalized_after_frames')} |")
+    return L + [VIS_END]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
     ap.add_argument("--out", default="out/results")
     ap.add_argument("--quick", action="store_true", help="paper protocol and laser logs only")
+    ap.add_argument("--vision", action="store_true", help="only the blind and camera-only tables")
     a = ap.parse_args()
     data, out = Path(a.data), Path(a.out)
+    if a.vision:
+        doc = Path("docs/results.md")
+        old = doc.read_text()
+        table = "\n".join(vision(data, out))
+        if VIS_BEGIN in old and VIS_END in old:
+            new = old[: old.index(VIS_BEGIN)] + table + old[old.index(VIS_END) + len(VIS_END):]
+        else:  # before the reading notes
+            at = old.index("## Reading") if "## Reading" in old else len(old)
+            new = old[:at] + table + "\n\n" + old[at:]
+        doc.write_text(new)
+        print(table)
+        return
     cold = lambda s: str(data / "cold" / s)
     jobs: dict[str, list[str]] = {}
     sections = [("paper", []), ("sunny", ["--condition", "sunny"]), ("night", ["--condition", "night"]),
@@ -172,10 +234,11 @@ def main() -> None:
         L += [row_eval(n, mp, m) for k, (n, mp, m) in evals.items() if k.startswith("cross:")]
     L += ["", "## Laser logs (CARMEN; laser features; corrected pose as position; no labels)", "", HEAD]
     L += [row(log, done[f"log:{log}"]) for log in LOGS]
-    # the localization tables come from benchmarks/localization.py; keep them
+    # the localization tables come from benchmarks/localization.py, the vision tables from --vision; keep them
     old = Path("docs/results.md").read_text() if Path("docs/results.md").is_file() else ""
-    if LOC_BEGIN in old and LOC_END in old:
-        L += ["", old[old.index(LOC_BEGIN): old.index(LOC_END) + len(LOC_END)]]
+    for begin, end in ((LOC_BEGIN, LOC_END), (VIS_BEGIN, VIS_END)):
+        if begin in old and end in old:
+            L += ["", old[old.index(begin): old.index(end) + len(end)]]
     L += ["", "## Reading", ""] + reading(data, a.quick)
     Path("docs/results.md").write_text("\n".join(L) + "\n")
     print("\n".join(L))

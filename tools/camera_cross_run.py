@@ -1,6 +1,6 @@
 """How much of the camera's appearance two runs of one COLD lab share.
 
-    python benchmarks/camera_cross_run.py [--lab /work/shared/data/cold/freiburg] [--runs seq1_cloudy1 seq2_cloudy1]
+    python tools/camera_cross_run.py [--lab /work/shared/data/cold/freiburg] [--runs seq1_cloudy1 seq2_cloudy1]
 
 For every 25th pose of the first run (in the lab's places.lst frame), the pose is put into each
 run's map through its align.json and the wall texture of every image column is computed in both

@@ -1,7 +1,7 @@
 """The figures of docs/vision.md: what the three cameras see along a procedural building's tour,
 and the building with the map learned in it.
 
-    python benchmarks/vision_figures.py --seed 1000 --out docs/figures \
+    python tools/vision_figures.py --seed 1000 --out docs/figures \
         [--map /tmp/b1000-hard/map.db]   # the map of `topomem map sim:building:seed=1000 --camera hard`
 
 Writes vision_cameras.png (rows: easy, hard, hard in a second run (people and furniture moved),
