@@ -37,7 +37,7 @@ def messages(ts, with_image=True):
             twist=TWC(twist=Tw(linear=V3(x=0.25, y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=0.0)), covariance=np.zeros(36)))
         out.append(("/odom", "nav_msgs/msg/Odometry", ns, odo))
         ranges = (2.0 + np.sin(np.arange(180) / 15.0 + 0.05 * i)).astype(np.float32)
-        ranges[5] = np.inf  # no return: read as max range
+        ranges[5] = np.inf  # no return
         scan = T["sensor_msgs/msg/LaserScan"](
             header=hdr, angle_min=-math.pi / 2, angle_max=math.pi / 2, angle_increment=math.pi / 180,
             time_increment=0.0, scan_time=0.2, range_min=0.05, range_max=10.0, ranges=ranges,
@@ -92,7 +92,7 @@ def test_bag_frames(tmp_path, version):
     # bgr8 -> rgb: the bag's blue plane (40 in frame 10) lands in channel 2, its red band in channel 0
     assert np.all(f.image[..., 2] == 40) and np.all(f.image[:, -1, 0] == 200) and np.all(f.image[:, 0, 0] == 0)
     assert f.pose[:2] == pytest.approx([0.5, 0.0], abs=1e-6) and f.pose[2] == pytest.approx(0.1, abs=1e-6)
-    assert f.laser.shape == (180,) and f.laser[5] == 10.0
+    assert f.laser.shape == (180,) and f.laser[5] == np.inf and src.info["laser_fov_deg"] == pytest.approx(180)
     assert [fr.label for fr in frames[28:32]] == ["room0", "room0", "room1", "room1"]
     assert frames[5].speed_mps == pytest.approx(0.25, rel=1e-3)
 

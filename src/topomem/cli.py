@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -138,22 +139,36 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
-         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known") -> dict:
+         features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
+         odometry: str = "recorded") -> dict:
     from .datasets import open_source
     from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
     from .plots import figure_localization, figure_run
 
+    topics = {k: v for k, v in (topics or {}).items() if v is not None}
+    if mem is not None:  # a bag's scans are resampled to the map's field of view
+        topics["laser_fov_deg"] = mem.params.localizer.laser_fov_deg
     try:
         source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics)
     except (FileNotFoundError, ValueError, ImportError) as e:
         _fail(str(e))
+    bag_only = sorted(k for k in ("truth", "odom_frame", "base_frame") if k in topics)
+    if source.kind != "rosbag" and bag_only:
+        _fail(f"--{bag_only[0].replace('_', '-')} applies to ROS bags; {source.name} is a {source.kind} source")
     learning = mem is None
+    fov = source.info.get("laser_fov_deg")
+    if learning and fov is not None and fov != params.localizer.laser_fov_deg:
+        # the bag's own scan geometry (docs/ros.md); the map keeps it for later runs
+        params = dataclasses.replace(params, localizer=dataclasses.replace(params.localizer, laser_fov_deg=fov))
+    has_truth = source.kind != "rosbag" or source.info.get("ground_truth") is not None
+    # a bag with separate truth, its odometry recorded: the odometry is fed as the trusted pose
+    trusted = odometry == "recorded" and source.kind == "rosbag" and has_truth
     mem = mem or Memory(params, seed=seed)
     # the CNN weights belong to the map: a run localized against it must see through the same ones
     featurizer = Featurizer(features, seed=mem.seed)
     # the localizer runs whenever the odometry is not the recorded pose
-    use_odo = odometry_noise > 0 or start == "unknown"
+    use_odo = odometry_noise > 0 or start == "unknown" or odometry == "wheel"
     out.mkdir(parents=True, exist_ok=True)
     learned = None
     # streaming: growth.csv and frames.csv get their rows as the frames are made
@@ -163,13 +178,13 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
             if learning:
                 task = bar.add_task(f"learning {source.name}", total=source.n_frames)
                 learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k),
-                                     growth=lambda i, e, s: growth.write((i, e, s)))
+                                     growth=lambda i, e, s: growth.write((i, e, s)), trusted_odometry=trusted)
                 growth.close()
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
             metrics, _ = inference_pass(mem, source, learned, featurizer, use_odo, truth,
                                         progress=lambda k: bar.advance(task, k), start=start, seed=seed,
-                                        rows_csv=out / "frames.csv")
+                                        rows_csv=out / "frames.csv", trusted_odometry=trusted)
     except ValueError as e:
         _fail(str(e))
     finally:
@@ -189,6 +204,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "condition": condition,
         "odometry_noise": odometry_noise,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
+        "odometry": odometry,
+        "ground_truth": _truth_of(source),
         "reference_topomap_nodes": source.info.get("reference_nodes"),
         "params": mem.params.to_dict(),
         "seed": seed,
@@ -196,6 +213,10 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     }
     if truth is not None:
         result["epmn"]["map_ate_m"] = map_ate(mem, truth)
+    if trusted:
+        result["scored_against"] = "ground truth (the recorded pose fed as trusted)"
+    if not has_truth:
+        _without_truth(result, mem)
     if learning:
         mem.save(out / "map.db")
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
@@ -215,6 +236,35 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
                             title=f"{source.name}: odometry noise {odometry_noise}, start {start}",
                             to_world=source.to_world)
     return result
+
+
+def _truth_of(source) -> str | None:
+    """Where the scores' ground truth comes from (None: the source has none)."""
+    if source.kind == "rosbag":
+        return source.info.get("ground_truth")
+    return {"sim": "the simulator's true pose", "carmen": "the log's corrected poses (FLASER)"}.get(
+        source.kind, "the dataset's poses")
+
+
+_NEED_TRUTH = ("position_error_m", "accuracy_0.1m_on_map", "on_map_share", "place_within_0.1m_share", "map_ate_m")
+_LOC_NEED_TRUTH = ("accuracy_0.25m", "accuracy_0.5m", "median_error_m", "odometry_median_error_m",
+                   "relocalized_after_frames", "false_localized_share", "accuracy_0.5m_on_map")
+
+
+def _without_truth(result: dict, mem: Memory) -> None:
+    """No ground truth: no position score (it would be the input against itself); what can be
+    known without it stays: share localized, loop closures, scan matches, labels."""
+    e = result["epmn"]
+    for k in list(e):
+        if k in _NEED_TRUTH or k.startswith("accuracy_0"):
+            e[k] = None
+    loc = result["localization"]
+    for k in _LOC_NEED_TRUTH:
+        if k in loc:
+            loc[k] = None
+    loc["loop_closures"] = int(mem.n_closures_)
+    loc["scan_corrections"] = int(mem.n_hit_matches_)
+    result["scored_against"] = "nothing: the source has no ground truth (give --truth TOPIC or FILE.tum)"
 
 
 def _check_condition(condition: str) -> None:
@@ -243,7 +293,7 @@ def _print_table(result: dict) -> None:
     t.add_column("accuracy", justify="right")
     e, s = result["epmn"], result["smn"]
     t.add_row("EPMN places", str(e["nodes"]), str(e["edges"]), f"{e['tqe']:.4f}",
-              f"{100 * e['accuracy_0.1m']:.1f} % within 0.1 m")
+              "n/a (no ground truth)" if e["accuracy_0.1m"] is None else f"{100 * e['accuracy_0.1m']:.1f} % within 0.1 m")
     acc = "n/a (no labels)" if s["label_accuracy"] is None else f"{100 * s['label_accuracy']:.1f} % labels"
     t.add_row("SMN regions", str(s["nodes"]), str(s["edges"]), f"{s['tqe']:.4f}", acc)
     stdout.print(t)
@@ -251,7 +301,12 @@ def _print_table(result: dict) -> None:
         stdout.print(f"on the map (a place within 0.5 m): {100 * e['on_map_share']:.1f} % of frames, "
                                    f"{100 * e['accuracy_0.1m_on_map']:.1f} % of those within 0.1 m")
     loc = result.get("localization")
-    if loc and result.get("odometry_noise", 0) > 0 or (loc and loc.get("start") == "unknown"):
+    if loc and result.get("ground_truth") is None:
+        stdout.print(f"no ground truth: {100 * loc['localized_share']:.1f} % of frames localized, "
+                     f"{loc.get('loop_closures', 0)} loop closures, {loc.get('scan_corrections', 0)} corrections by "
+                     f"old laser hits (give --truth TOPIC or FILE.tum to score)")
+    elif loc and (result.get("odometry_noise", 0) > 0 or result.get("odometry") == "wheel") or \
+            (loc and loc.get("start") == "unknown"):
         rel = loc["relocalized_after_frames"]
         stdout.print(f"localization: {100 * loc['accuracy_0.25m']:.1f} % within 0.25 m, median {loc['median_error_m']:.3f} m "
                      f"(raw odometry {loc['odometry_median_error_m']:.2f} m); "
@@ -270,6 +325,17 @@ ODOM_TOPIC = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: t
 IMAGE_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage")
 SCAN_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/LaserScan")
 LABEL_TOPIC = typer.Option(None, help="bag topic of std_msgs/String place labels")
+ODOM_FRAME = typer.Option(None, metavar="FRAME", help="odometry from /tf: the odom frame (default: found on /tf)")
+BASE_FRAME = typer.Option(None, metavar="FRAME", help="odometry from /tf: the robot's base frame (default: found)")
+TRUTH = typer.Option(None, metavar="TOPIC|FILE.tum", help="ground truth for the scores: a bag's pose or odometry "
+                     "topic, or a TUM file (scoring only, never fed to the memory)")
+ODOMETRY = typer.Option("recorded", metavar="recorded|wheel", help="recorded: the pose is trusted (the paper's "
+                        "protocol); wheel: it is the robot's drifting odometry, corrected by the localizer")
+
+
+def _check_odometry(odometry: str) -> None:
+    if odometry not in ("recorded", "wheel"):
+        _fail(f"--odometry must be recorded or wheel, got {odometry!r}")
 
 
 FORCE = typer.Option(False, "--force", help="replace a map.db already in --out")
@@ -295,14 +361,19 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
+            odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
+            truth: Optional[str] = TRUTH, odometry: str = ODOMETRY,
             seed: int = typer.Option(0, help="seed"), force: bool = FORCE) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
+    _check_odometry(odometry)
     _check_common(seed, odometry_noise, features)
     params = _load_params(config)
-    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
+    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic,
+                  odom_frame=odom_frame, base_frame=base_frame, truth=truth)
     path = _prepare_out(out, force)
-    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics))
+    _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics,
+                           odometry=odometry))
 
 
 @app.command("eval")
@@ -316,17 +387,21 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
                                        "is moved by a seeded random rigid transform and only the images can place it"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
+             odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
+             truth: Optional[str] = TRUTH, odometry: str = ODOMETRY,
              seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start")) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
+    _check_odometry(odometry)
     _check_common(seed, odometry_noise, features)
     if start not in ("known", "unknown"):
         _fail(f"unknown --start {start!r}: use known or unknown")
-    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
+    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic,
+                  odom_frame=odom_frame, base_frame=base_frame, truth=truth)
     mem = _load_map(map_file)
     path = _prepare_out(out, writes_map=False)
     _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
-                           topics=topics, start=start))
+                           topics=topics, start=start, odometry=odometry))
 
 
 @app.command()

@@ -198,8 +198,10 @@ def _chunks(it, n):
         yield buf
 
 
-def _inputs(frame: Frame, use_odometry: bool):
-    p = frame.odometry if use_odometry else frame.pose
+def _inputs(frame: Frame, use_odometry: bool, trusted_odometry: bool = False):
+    """The pose fed to the memory: the odometry when it drifts, else the recorded pose (a source
+    whose `pose` is separate ground truth feeds its recorded odometry as the trusted pose)."""
+    p = frame.odometry if (use_odometry or trusted_odometry) else frame.pose
     return p[:2], float(p[2])
 
 
@@ -212,7 +214,7 @@ def unknown_start_transform(seed: int) -> Rigid2D:
 
 
 def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry: bool = False,
-               progress=None, growth=None) -> Pass:
+               progress=None, growth=None, trusted_odometry: bool = False) -> Pass:
     """Feed every frame once (learning). Time per frame includes sensors and features.
     `growth(frame, episodic_nodes, semantic_nodes)` is called after every frame (the CLI streams
     it to growth.csv); nothing per frame is kept in memory (`Pass`)."""
@@ -226,7 +228,7 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
             if fr.image is not None and fr.index % every == 0 and len(out.snapshots) < 8:
                 out.snapshots.append((fr.index, fr.image, fr.label))
             t1 = time.perf_counter()
-            pos, heading = _inputs(fr, use_odometry)
+            pos, heading = _inputs(fr, use_odometry, trusted_odometry)
             t2 = time.perf_counter()
             # the laser always goes in: it corrects odometry, and its hits are the localizer's field
             est = mem.observe(fv, pos, heading=heading, label=fr.label, time=fr.time, odometry=use_odometry,
@@ -262,7 +264,7 @@ def node_truth(learned: Pass) -> dict[int, np.ndarray]:
 def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
                    use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
                    progress=None, start: str = "known", seed: int = 0,
-                   rows_csv: str | Path | None = None) -> tuple[dict, list[dict] | None]:
+                   rows_csv: str | Path | None = None, trusted_odometry: bool = False) -> tuple[dict, list[dict] | None]:
     """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
 
     With `rows_csv` the rows are streamed to that CSV file as they are made (a header, then one
@@ -278,7 +280,10 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     With `use_odometry` the memory's localizer places every frame from the odometry increments and
     the images. `start="unknown"` first moves the odometry by a seeded random rigid transform and
     starts the belief uniform over the map (a kidnapped robot); "known" starts at the first
-    odometry pose, which is the true one."""
+    odometry pose, which is the true one.
+
+    `trusted_odometry`: the frames' `pose` is ground truth from elsewhere and their `odometry` the
+    recorded pose, fed as trusted (the paper's protocol on a bag with --truth)."""
     if start not in ("known", "unknown"):
         raise ValueError(f"start must be 'known' or 'unknown', got {start!r}")
     mem.reset_context()
@@ -293,7 +298,7 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     ms = TimeStats()
     try:
         _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms,
-                      stream.write if stream is not None else (lambda row: None))
+                      stream.write if stream is not None else (lambda row: None), trusted_odometry)
     finally:
         if stream is not None:
             stream.close()
@@ -338,7 +343,8 @@ class CsvStream:
             self._fh.close()
 
 
-def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit) -> None:
+def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
+                  trusted_odometry: bool = False) -> None:
     """The frozen map's estimate of every frame, as a row: kept in `rows` (None: not kept) and
     handed to `emit`; `ms` gets each frame's time."""
     ep, sm = mem.episodic, mem.semantic
@@ -354,14 +360,14 @@ def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progr
             if use_odometry:
                 pos, heading = odo_in[k, :2], float(odo_in[k, 2])
             else:
-                pos, heading = _inputs(fr, False)
+                pos, heading = _inputs(fr, False, trusted_odometry)
             est = mem.localize(fv, pos, heading, odometry=use_odometry, laser=fr.laser if use_odometry else None)
             eslot = ep.slot(est.episodic_node)
             sslot = sm.slot(est.semantic_node)
             x = ep.encode(fv / (np.linalg.norm(fv) or 1.0), est.pose[:2])
             w = ep.weights_[eslot]
             node_pos = est.position if truth is None else truth.get(est.episodic_node, est.position)
-            ref = fr.pose[:2] if (truth is not None or use_odometry) else pos
+            ref = fr.pose[:2] if (truth is not None or use_odometry or trusted_odometry) else pos
             row = {
                 "index": fr.index, "time": fr.time,
                 "true_x": fr.pose[0], "true_y": fr.pose[1], "true_heading": fr.pose[2],
