@@ -59,7 +59,7 @@ def robot(storage, n=N, odometry="tf", image="compressed", scan360=True, stamps=
         out.append(("/scan", "sensor_msgs/msg/LaserScan", ns + delay_ns + 1000,
                     m.scan(st, "laser", r, amin, inc, 0.05, 10.0)))
         img = np.zeros((24, 32, 3), np.uint8)
-        img[..., 0] = 4 * i
+        img[..., 0] = (4 * i) % 256
         img[:, 16:, 1] = 200
         if image == "compressed":
             out.append(("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", ns + delay_ns + 2000,

@@ -147,6 +147,11 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     from .plots import figure_localization, figure_run
 
     topics = {k: v for k, v in (topics or {}).items() if v is not None}
+    world_note = None
+    if mem is not None and source_spec.startswith("sim:"):
+        source_spec, world_note = _map_world(source_spec, mem)
+        if world_note:
+            console.print(world_note, soft_wrap=True, highlight=False, markup=False)
     if mem is not None:  # a bag's scans are resampled to the map's field of view
         topics["laser_fov_deg"] = mem.params.localizer.laser_fov_deg
     try:
@@ -164,7 +169,9 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     has_truth = source.kind != "rosbag" or source.info.get("ground_truth") is not None
     # a bag with separate truth, its odometry recorded: the odometry is fed as the trusted pose
     trusted = odometry == "recorded" and source.kind == "rosbag" and has_truth
-    mem = mem or Memory(params, seed=seed)
+    if learning:
+        mem = Memory(params, seed=seed)
+        mem.world_ = _world_of(source_spec, source.kind, seed)
     # the CNN weights belong to the map: a run localized against it must see through the same ones
     featurizer = Featurizer(features, seed=mem.seed)
     # the localizer runs whenever the odometry is not the recorded pose
@@ -206,6 +213,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "scored_against": "ground truth node positions" if use_odo else "input positions",
         "odometry": odometry,
         "ground_truth": _truth_of(source),
+        "world": {"source": source_spec, "from_map": world_note is not None},
         "reference_topomap_nodes": source.info.get("reference_nodes"),
         "params": mem.params.to_dict(),
         "seed": seed,
@@ -217,6 +225,14 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         result["scored_against"] = "ground truth (the recorded pose fed as trusted)"
     if not has_truth:
         _without_truth(result, mem)
+    from .export import ape_rmse, read_frames_csv, write_tum
+
+    ftimes, est_traj, true_traj = read_frames_csv(out / "frames.csv")
+    write_tum(out / "trajectory.tum", ftimes, est_traj)  # for evo_ape / evo_rpe
+    if has_truth:
+        write_tum(out / "truth.tum", ftimes, true_traj)
+        if len(ftimes) >= 3:  # evo_ape tum truth.tum trajectory.tum -a reports the same rmse
+            result["localization"]["ape_rmse_m"] = ape_rmse(est_traj, true_traj)
     if learning:
         mem.save(out / "map.db")
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
@@ -236,6 +252,35 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
                             title=f"{source.name}: odometry noise {odometry_noise}, start {start}",
                             to_world=source.to_world)
     return result
+
+
+def _world_of(spec: str, kind: str, seed: int) -> dict:
+    """What a map remembers of where it was learned: the source, and for a simulated world its
+    name and seed (a `seed=` option, else --seed, as sources.open_source builds it)."""
+    out = {"source": spec, "kind": kind}
+    if spec.startswith("sim:"):
+        parts = spec.split(":")
+        opts = dict(p.split("=", 1) for p in parts[2:] if "=" in p)
+        out["world"] = parts[1]
+        try:
+            out["world_seed"] = int(opts.get("seed", seed))
+        except ValueError:
+            pass
+    return out
+
+
+def _map_world(spec: str, mem: Memory) -> tuple[str, str | None]:
+    """A `sim:` source to localize against `mem`: the map's own world (its seed) unless the
+    spec names a seed; and the line that says so (None when nothing was changed)."""
+    w = mem.world_ or {}
+    parts = spec.split(":")
+    if any(p.strip().startswith("seed=") for p in parts[2:]):
+        return spec, None
+    if w.get("kind") != "sim" or w.get("world") != parts[1] or not isinstance(w.get("world_seed"), int):
+        return spec, None
+    ws = w["world_seed"]
+    return (f"{spec}:seed={ws}", f"note: {spec} is localized in the map's world ({parts[1]} seed {ws}); "
+            f"give {spec}:seed=N for another")
 
 
 def _truth_of(source) -> str | None:
@@ -418,6 +463,29 @@ def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
             c.print(f"pose graph: {len(mem.graph_.initial_)} places, {len(mem.graph_.factors_)} factors, "
                     f"{mem.n_closures_} loop closures")
     c.print_json(json.dumps(mem.params.to_dict()))
+
+
+@app.command()
+def export(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db, or the run folder holding it"),
+           fmt: str = typer.Option(..., "--format", metavar="tum|kitti|graphml|map_server",
+                                   help="tum / kitti: the run's estimated trajectory and the true one where known "
+                                   "(for evo); graphml: both layers; map_server: the laser hit grid as YAML + PGM"),
+           out: str = typer.Option(..., metavar="PATH", help="a folder (tum, kitti, map_server) or a .graphml file")) -> None:
+    """Write a map or its run in the field's formats (docs/ros.md)."""
+    from .export import FORMATS, export as do_export
+    from .store import MapFileError
+
+    if fmt not in FORMATS:
+        _fail(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if not out.strip():
+        _fail("--out is empty: give a path")
+    try:
+        files = do_export(map_file, fmt, out)
+    except (FileNotFoundError, ValueError, MapFileError) as e:
+        _fail(str(e))
+    except OSError as e:
+        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+    stdout.print("wrote " + ", ".join(str(f) for f in files))
 
 
 @app.command()

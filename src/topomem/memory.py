@@ -206,6 +206,9 @@ class Memory:
         lp = params.localizer
         self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
         self.n_closures_ = 0
+        # where the map was learned (the CLI sets it: source spec, world seed), so that a later run
+        # of a simulated world localizes in the same one; None: not recorded
+        self.world_: dict | None = None
         self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
         self.odo_fix_: np.ndarray | None = None  # their correction of the odometry: fixed = fix o odometry
         self.raw_odometry_: np.ndarray | None = None  # the last frame's odometry before the fix

@@ -68,6 +68,8 @@ def _collect(memory) -> tuple[dict, dict[str, np.ndarray]]:
     larr, lmeta = memory.localizer_.get_state()
     meta["localizer"] = lmeta
     meta["closures"] = memory.n_closures_
+    if getattr(memory, "world_", None) is not None:
+        meta["world"] = memory.world_
     if memory.n_hit_matches_:  # absent from maps that never matched old laser hits
         meta["hit_matches"] = memory.n_hit_matches_
     meta["mapping"] = {"pose": memory.map_pose_.tolist(), "streak": memory.streak_,
@@ -384,6 +386,11 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
     for name in meta["labels"]:
         mem.labels_.add(name)
     mem.n_frames_ = meta["n_frames"]
+    world = meta.get("world")
+    if world is not None and not (isinstance(world, dict) and len(world) <= 16 and all(
+            isinstance(k, str) and (v is None or isinstance(v, (str, int, float))) for k, v in world.items())):
+        raise ValueError("meta 'world' must map names to strings or numbers")
+    mem.world_ = world
     mem.recent_ = list(meta["recent"])
     mem.last_time_ = meta["last_time"]
     mem.last_position_ = None if meta["last_position"] is None else np.array(meta["last_position"], float)
