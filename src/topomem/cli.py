@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import sys
@@ -21,9 +22,62 @@ from .memory import Memory
 from .params import MemoryParams
 
 app = typer.Typer(add_completion=False, help="topomem: a lifelong topological memory for mobile robots.",
+                  rich_markup_mode=None,
                   no_args_is_help=True)
 console = Console(stderr=True, emoji=False)
 stdout = Console(emoji=False, soft_wrap=True)
+log = logging.getLogger("topomem")
+
+
+def _help_metavariables() -> None:
+    """Help with SOURCE-style metavariables (an option's metavar, else its name in capitals) and
+    flags without a value placeholder, instead of typer's `<str>` / `<bool>` type names."""
+    from typer import core
+
+    arg, opt = getattr(core, "TyperArgument", None), getattr(core, "TyperOption", None)
+    if arg is None or opt is None or not hasattr(opt, "display_type_rich"):
+        return
+    arg.display_type_rich = lambda self, ctx: None
+    arg.display_name_raw = property(lambda self: self.metavar or (self.name or "").upper())
+    arg._usage_display_name = lambda self: (self.display_name_raw if self.required else f"[{self.display_name_raw}]") \
+        + ("..." if self.nargs != 1 else "")
+
+    def option_type(self, ctx):
+        if self.metavar is not None:
+            return self.metavar
+        if self.is_flag or self.count:
+            return None
+        return (self.name or "").upper()
+
+    opt.display_type_rich = option_type
+
+
+_help_metavariables()
+
+
+def _version(value: bool) -> None:
+    if value:
+        stdout.print(f"topomem {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _global(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                         help="print the version and exit"),
+            verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="more messages (-vv: debugging)"),
+            quiet: bool = typer.Option(False, "--quiet", "-q", help="errors only")) -> None:
+    """topomem: a lifelong topological memory for mobile robots."""
+    level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    logger = logging.getLogger("topomem")
+    logger.setLevel(level)
+    if not any(getattr(h, "_topomem", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._topomem = True
+        logger.addHandler(handler)
+    for h in logger.handlers:
+        if getattr(h, "_topomem", False):
+            h.stream = sys.stderr  # the stream of this invocation (a test runner swaps it)
 
 
 def _fail(msg: str) -> None:
@@ -151,7 +205,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     if mem is not None and source_spec.startswith("sim:"):
         source_spec, world_note = _map_world(source_spec, mem)
         if world_note:
-            console.print(world_note, soft_wrap=True, highlight=False, markup=False)
+            log.warning(world_note)
     if mem is not None:  # a bag's scans are resampled to the map's field of view
         topics["laser_fov_deg"] = mem.params.localizer.laser_fov_deg
     try:
@@ -450,19 +504,28 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
 
 
 @app.command()
-def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
-    """What a map file holds."""
+def info(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db"),
+         params: bool = typer.Option(False, "--params", help="also print every parameter (JSON)")) -> None:
+    """What a map file holds, in a few lines (--params adds the parameters)."""
     mem = _load_map(map_file, allow_empty=True)
     c = stdout
-    c.print(f"map {map_file}: {mem.n_frames_} frames learned, seed {mem.seed}, labels {mem.label_names()}")
+    labels = mem.label_names()
+    shown = ", ".join(labels[:8]) + (f", ... ({len(labels)} in all)" if len(labels) > 8 else "")
+    c.print(f"map {map_file}: {mem.n_frames_} frames learned, seed {mem.seed}, labels: {shown or 'none'}",
+            highlight=False)
+    w = mem.world_
+    if w:
+        c.print(f"learned from {w.get('source')}" + (f" (world {w['world']} seed {w['world_seed']})"
+                                                      if "world_seed" in w else ""), highlight=False)
     if mem.episodic is not None:
         c.print(f"EPMN: {mem.episodic.n_nodes} places, {mem.episodic.n_edges} edges, "
-                f"{len(mem.episodic.links_)} driven links, {mem.episodic.n_features} features")
-        c.print(f"SMN: {mem.semantic.n_nodes} regions, {mem.semantic.n_edges} edges")
+                f"{len(mem.episodic.links_)} driven links, {mem.episodic.n_features} features", highlight=False)
+        c.print(f"SMN: {mem.semantic.n_nodes} regions, {mem.semantic.n_edges} edges", highlight=False)
         if mem.graph_.factors_:
             c.print(f"pose graph: {len(mem.graph_.initial_)} places, {len(mem.graph_.factors_)} factors, "
-                    f"{mem.n_closures_} loop closures")
-    c.print_json(json.dumps(mem.params.to_dict()))
+                    f"{mem.n_closures_} loop closures", highlight=False)
+    if params:
+        c.print_json(json.dumps(mem.params.to_dict()))
 
 
 @app.command()

@@ -22,6 +22,7 @@ One frame per message of the main sensor (the camera if the bag has one, else th
 from __future__ import annotations
 
 import io
+import logging
 import math
 from pathlib import Path
 
@@ -40,6 +41,7 @@ POSE = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceSt
         "geometry_msgs/msg/TransformStamped")
 ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3}
 NONE = "none"  # --image-topic none / --scan-topic none: leave that sensor out
+log = logging.getLogger("topomem.rosbag")
 HOLD_S = 0.5  # a frame up to this long past the odometry's (or truth's) ends takes the end value
 
 
@@ -527,4 +529,7 @@ def open_rosbag(path: Path, odom_topic: str | None = None, image_topic: str | No
             "start_time": float(ft[0]), "dropped_frames": int(main_t.size - idx.size)}
     if laser_info:
         info.update(laser_info)
+    log.info("%s: %d frames from %s; odometry %s; laser %s%s; truth %s; times from %s", path.name, len(idx), main,
+             odo_desc, scan, f" ({laser_info['laser_fov_deg']:g} degrees, {laser_info['laser_beams']} beams, mount "
+             f"{laser_info['laser_mount']})" if laser_info else "", truth, info["time"])
     return Source(path.name, "rosbag", len(idx), frames, None, info)
