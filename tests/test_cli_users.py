@@ -4,6 +4,7 @@ flags without a value placeholder in help, info short with --params for the para
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from topomem import __version__
@@ -56,3 +57,21 @@ def test_verbose_and_quiet_through_logging(tmp_path):
     assert r.exit_code == 0 and "45 frames from" not in r.output
     r = runner.invoke(app, ["-q", "map", str(tmp_path / "b"), "--out", str(tmp_path / "o3")])
     assert r.exit_code == 0 and "45 frames from" not in r.output
+
+
+def test_carmen_wheel_odometry(tmp_path):
+    """--odometry wheel on a CARMEN log feeds its ODOM lines and scores against the corrected poses."""
+    from test_cli import write_carmen
+
+    write_carmen(tmp_path / "run.log", n=60)
+    r = runner.invoke(app, ["map", str(tmp_path / "run.log"), "--out", str(tmp_path / "w"), "--odometry", "wheel"])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "w" / "metrics.json").read_text())
+    assert m["odometry"] == "wheel" and m["ground_truth"].startswith("the log's corrected poses")
+    assert m["scored_against"] == "ground truth node positions"
+    loc = m["localization"]
+    # ODOM lags the corrected pose by 0.01 m in x and 0.02 m in y: the raw odometry is that far off
+    assert loc["odometry_median_error_m"] == pytest.approx(np.hypot(0.01, 0.02) + 0.0, abs=0.03)
+    assert (tmp_path / "w" / "truth.tum").is_file() and (tmp_path / "w" / "trajectory.tum").is_file()
+    r = runner.invoke(app, ["map", str(tmp_path / "run.log"), "--out", str(tmp_path / "r")])
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["odometry"] == "recorded"
