@@ -264,3 +264,16 @@ def test_cli_truth_and_no_truth(tmp_path):
     assert r.exit_code == 2 and "--truth applies to ROS bags" in r.output
     r = CliRunner().invoke(app, ["map", str(tmp_path / "b"), "--out", str(tmp_path / "q"), "--odometry", "slam"])
     assert r.exit_code == 2 and "--odometry must be recorded or wheel" in r.output
+
+
+def test_eval_resamples_to_the_maps_field_of_view(tmp_path):
+    """A 180-degree bag read for a map learned with a 360-degree laser: the scans take the map's
+    layout, the back half no return; a 360-degree bag read for a 180-degree map keeps the front."""
+    write_messages(tmp_path / "f", robot("sqlite3", n=3, scan360=False), "sqlite3")
+    f = next(iter(open_source(str(tmp_path / "f"), topics={"laser_fov_deg": 360.0}).frames()))
+    assert f.laser.size == 360 and np.all(np.isinf(f.laser[:90])) and np.all(np.isinf(f.laser[270:]))
+    assert np.all(np.isfinite(f.laser[94:270]))
+    write_messages(tmp_path / "c", robot("sqlite3", n=3, scan360=True), "sqlite3")
+    src = open_source(str(tmp_path / "c"), topics={"laser_fov_deg": 180.0})
+    f = next(iter(src.frames()))
+    assert src.info["laser_fov_deg"] == 180.0 and f.laser.size == 180 and np.all(f.laser == pytest.approx(3.0))
