@@ -194,7 +194,7 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
-         odometry: str = "recorded") -> dict:
+         odometry: str = "recorded", rrd: str | None = None) -> dict:
     from .datasets import open_source
     from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
@@ -216,6 +216,16 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     if source.kind != "rosbag" and bag_only:
         _fail(f"--{bag_only[0].replace('_', '-')} applies to ROS bags; {source.name} is a {source.kind} source")
     learning = mem is None
+    recorder = None
+    if rrd is not None:
+        from .view import Recorder
+
+        try:
+            recorder = Recorder(rrd, name=source.name)
+        except ImportError as e:
+            _fail(str(e))
+        except (RuntimeError, OSError) as e:  # rerun reports a file it cannot create as RuntimeError
+            _fail(f"cannot write --rrd {rrd}: {e}")
     fov = source.info.get("laser_fov_deg")
     if learning and fov is not None and fov != params.localizer.laser_fov_deg:
         # the bag's own scan geometry (docs/ros.md); the map keeps it for later runs
@@ -245,7 +255,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
             truth = node_truth(learned) if (learned and use_odo) else None
             metrics, _ = inference_pass(mem, source, learned, featurizer, use_odo, truth,
                                         progress=lambda k: bar.advance(task, k), start=start, seed=seed,
-                                        rows_csv=out / "frames.csv", trusted_odometry=trusted)
+                                        rows_csv=out / "frames.csv", trusted_odometry=trusted,
+                                        on_row=None if recorder is None else (lambda row: recorder.frame(row, mem)))
     except ValueError as e:
         _fail(str(e))
     finally:
@@ -283,6 +294,10 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
 
     ftimes, est_traj, true_traj = read_frames_csv(out / "frames.csv")
     write_tum(out / "trajectory.tum", ftimes, est_traj)  # for evo_ape / evo_rpe
+    if recorder is not None:
+        for index, image, _ in (learned.snapshots if learned else []):
+            recorder.snapshot(index, image)
+        recorder.finish(mem)
     if has_truth:
         write_tum(out / "truth.tum", ftimes, true_traj)
         if len(ftimes) >= 3:  # evo_ape tum truth.tum trajectory.tum -a reports the same rmse
@@ -428,13 +443,16 @@ ODOM_FRAME = typer.Option(None, metavar="FRAME", help="odometry from /tf: the od
 BASE_FRAME = typer.Option(None, metavar="FRAME", help="odometry from /tf: the robot's base frame (default: found)")
 TRUTH = typer.Option(None, metavar="TOPIC|FILE.tum", help="ground truth for the scores: a bag's pose or odometry "
                      "topic, or a TUM file (scoring only, never fed to the memory)")
+RRD = typer.Option(None, metavar="FILE.rrd", help="record the run for the rerun viewer (needs the view extra)")
 ODOMETRY = typer.Option("recorded", metavar="recorded|wheel", help="recorded: the pose is trusted (the paper's "
                         "protocol); wheel: it is the robot's drifting odometry, corrected by the localizer")
 
 
-def _check_odometry(odometry: str) -> None:
+def _check_odometry(odometry: str, rrd: Optional[str] = None) -> None:
     if odometry not in ("recorded", "wheel"):
         _fail(f"--odometry must be recorded or wheel, got {odometry!r}")
+    if rrd is not None and (not rrd.strip() or not Path(rrd).resolve().parent.is_dir() or Path(rrd).is_dir()):
+        _fail(f"--rrd {rrd!r}: give a file in an existing folder")
 
 
 FORCE = typer.Option(False, "--force", help="replace a map.db already in --out")
@@ -461,18 +479,18 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
             odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
-            truth: Optional[str] = TRUTH, odometry: str = ODOMETRY,
+            truth: Optional[str] = TRUTH, odometry: str = ODOMETRY, rrd: Optional[str] = RRD,
             seed: int = typer.Option(0, help="seed"), force: bool = FORCE) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
-    _check_odometry(odometry)
+    _check_odometry(odometry, rrd)
     _check_common(seed, odometry_noise, features)
     params = _load_params(config)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic,
                   odom_frame=odom_frame, base_frame=base_frame, truth=truth)
     path = _prepare_out(out, force)
     _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics,
-                           odometry=odometry))
+                           odometry=odometry, rrd=rrd))
 
 
 @app.command("eval")
@@ -487,11 +505,11 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
              odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
-             truth: Optional[str] = TRUTH, odometry: str = ODOMETRY,
+             truth: Optional[str] = TRUTH, odometry: str = ODOMETRY, rrd: Optional[str] = RRD,
              seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start")) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
-    _check_odometry(odometry)
+    _check_odometry(odometry, rrd)
     _check_common(seed, odometry_noise, features)
     if start not in ("known", "unknown"):
         _fail(f"unknown --start {start!r}: use known or unknown")
@@ -500,7 +518,7 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
     mem = _load_map(map_file)
     path = _prepare_out(out, writes_map=False)
     _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
-                           topics=topics, start=start, odometry=odometry))
+                           topics=topics, start=start, odometry=odometry, rrd=rrd))
 
 
 @app.command()

@@ -264,7 +264,8 @@ def node_truth(learned: Pass) -> dict[int, np.ndarray]:
 def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
                    use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
                    progress=None, start: str = "known", seed: int = 0,
-                   rows_csv: str | Path | None = None, trusted_odometry: bool = False) -> tuple[dict, list[dict] | None]:
+                   rows_csv: str | Path | None = None, trusted_odometry: bool = False,
+                   on_row=None) -> tuple[dict, list[dict] | None]:
     """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
 
     With `rows_csv` the rows are streamed to that CSV file as they are made (a header, then one
@@ -283,7 +284,8 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     odometry pose, which is the true one.
 
     `trusted_odometry`: the frames' `pose` is ground truth from elsewhere and their `odometry` the
-    recorded pose, fed as trusted (the paper's protocol on a bag with --truth)."""
+    recorded pose, fed as trusted (the paper's protocol on a bag with --truth). `on_row(row)` is
+    called after every frame (a recording for the viewer)."""
     if start not in ("known", "unknown"):
         raise ValueError(f"start must be 'known' or 'unknown', got {start!r}")
     mem.reset_context()
@@ -297,8 +299,10 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     frames_iter = iter(learned.records) if learned is not None else source.frames()
     ms = TimeStats()
     try:
-        _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms,
-                      stream.write if stream is not None else (lambda row: None), trusted_odometry)
+        write = stream.write if stream is not None else (lambda row: None)
+        emit = write if on_row is None else (lambda row: (write(row), on_row(row)))
+        _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
+                      trusted_odometry)
     finally:
         if stream is not None:
             stream.close()
