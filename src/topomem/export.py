@@ -160,6 +160,9 @@ def write_graphml(mem, path: str | Path) -> Path:
     import networkx as nx
 
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder: give a file name such as {path / 'map.graphml'}")
+    path.parent.mkdir(parents=True, exist_ok=True)
     nx.write_graphml(memory_graph(mem), path)
     return path
 
