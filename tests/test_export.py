@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 pytest.importorskip("rosbags")
 
 from topomem.cli import app  # noqa: E402
-from topomem.export import ape_rmse, memory_graph, read_trajectories  # noqa: E402
+from topomem.export import ape_rmse, memory_graph, read_trajectories, write_tum  # noqa: E402
 from topomem.memory import Memory  # noqa: E402
 from topomem.sim.world import load_ros_map  # noqa: E402
 
@@ -64,14 +64,24 @@ def test_map_writes_trajectories(run):
 def test_evo_ape_matches(run, tmp_path):
     r = CliRunner().invoke(app, ["export", str(run / "map.db"), "--format", "tum", "--out", str(tmp_path / "tum")])
     assert r.exit_code == 0, r.output
-    p = subprocess.run(["evo_ape", "tum", str(tmp_path / "tum" / "truth.tum"), str(tmp_path / "tum" / "trajectory.tum"),
-                        "-a"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    m = json.loads((run / "metrics.json").read_text())
+    rmse = evo_rmse(tmp_path / "tum" / "truth.tum", tmp_path / "tum" / "trajectory.tum", tmp_path)
+    assert rmse == pytest.approx(m["localization"]["ape_rmse_m"], abs=1e-3)
+    # another estimate (a wobble a rigid alignment cannot take out): evo and topomem agree on it too
+    t, est, truth = read_trajectories(run)
+    wobbly = truth + np.column_stack([0.2 * np.sin(np.arange(len(t)) / 3.0), np.zeros(len(t)), np.zeros(len(t))])
+    write_tum(tmp_path / "wobbly.tum", t, wobbly)
+    other = evo_rmse(tmp_path / "tum" / "truth.tum", tmp_path / "wobbly.tum", tmp_path)
+    assert other == pytest.approx(ape_rmse(wobbly, truth), abs=1e-3) and abs(other - rmse) > 0.05
+
+
+def evo_rmse(ref, est, cwd) -> float:
+    p = subprocess.run(["evo_ape", "tum", str(ref), str(est), "-a"], capture_output=True, text=True, cwd=cwd,
+                       timeout=300)
     assert p.returncode == 0, p.stderr
     rmse = [float(line.split()[1]) for line in p.stdout.splitlines() if line.strip().startswith("rmse")]
-    m = json.loads((run / "metrics.json").read_text())
-    assert len(rmse) == 1 and rmse[0] == pytest.approx(m["localization"]["ape_rmse_m"], abs=1e-3)
-    # a planted bug: the truth shifted by 0.1 m in time order would change the figure
-    assert m["localization"]["ape_rmse_m"] > 0
+    assert len(rmse) == 1
+    return rmse[0]
 
 
 def test_kitti(run, tmp_path):
@@ -117,11 +127,10 @@ def test_map_server_round_trip(run, tmp_path):
     cells = mem.field_.cells()
     centres = (cells + 0.5) * res
     assert world.resolution == pytest.approx(res)
-    # every hit cell is occupied in the loaded map; no other cell is; the robot's path is free
+    # every hit cell is occupied in the loaded map and no other cell is; the robot's path is free
     rows, cols, inside = world.cells(centres)
     assert inside.all() and world.occupied[rows, cols].all()
-    assert world.occupied.sum() - len(np.unique(rows * 100_000 + cols)) == \
-        world.occupied.size - (~world.occupied).sum() - len(np.unique(rows * 100_000 + cols))
+    assert world.occupied.sum() == len(np.unique(rows * 100_000 + cols)) == len(cells)
     pgm = (tmp_path / "ms" / "map.pgm").read_bytes()
     assert pgm.startswith(b"P5\n") and pgm.count(b"\x00") >= len(cells)
     path = np.array([true_pose(i)[:2] for i in range(N)])
