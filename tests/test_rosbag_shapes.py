@@ -258,6 +258,7 @@ def test_cli_truth_and_no_truth(tmp_path):
     assert m["ground_truth"] is None and m["odometry"] == "wheel" and m["scored_against"].startswith("nothing")
     assert m["localization"]["median_error_m"] is None and m["epmn"]["accuracy_0.1m"] is None
     assert 0.0 <= m["localization"]["localized_share"] <= 1.0 and m["localization"]["loop_closures"] >= 0
+    assert 0.0 <= m["localization"]["confidence_median"] <= 1.0
     assert m["params"]["localizer"]["laser_fov_deg"] == 360.0
     assert "no ground truth" in r.output
     r = CliRunner().invoke(app, ["map", "sim:office", "--out", str(tmp_path / "p"), "--truth", "/gt"])

@@ -290,6 +290,8 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         result["scored_against"] = "ground truth (the recorded pose fed as trusted)"
     if not has_truth:
         _without_truth(result, mem)
+        conf = read_columns(out / "frames.csv", ("confidence",))["confidence"]
+        result["localization"]["confidence_median"] = float(np.median(conf)) if conf.size else None
     from .export import ape_rmse, read_frames_csv, write_tum
 
     ftimes, est_traj, true_traj = read_frames_csv(out / "frames.csv")
