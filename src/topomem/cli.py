@@ -230,6 +230,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     if learning and fov is not None and fov != params.localizer.laser_fov_deg:
         # the bag's own scan geometry (docs/ros.md); the map keeps it for later runs
         params = dataclasses.replace(params, localizer=dataclasses.replace(params.localizer, laser_fov_deg=fov))
+        log.info("laser_fov_deg %g: the bag's own scans (the map keeps it)", fov)
     has_truth = source.kind != "rosbag" or source.info.get("ground_truth") is not None
     # a bag with separate truth, its odometry recorded: the odometry is fed as the trusted pose
     trusted = odometry == "recorded" and source.kind == "rosbag" and has_truth
