@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
 import math
 import os
 import sys
@@ -20,9 +22,62 @@ from .memory import Memory
 from .params import MemoryParams
 
 app = typer.Typer(add_completion=False, help="topomem: a lifelong topological memory for mobile robots.",
+                  rich_markup_mode=None,
                   no_args_is_help=True)
 console = Console(stderr=True, emoji=False)
 stdout = Console(emoji=False, soft_wrap=True)
+log = logging.getLogger("topomem")
+
+
+def _help_metavariables() -> None:
+    """Help with SOURCE-style metavariables (an option's metavar, else its name in capitals) and
+    flags without a value placeholder, instead of typer's `<str>` / `<bool>` type names."""
+    from typer import core
+
+    arg, opt = getattr(core, "TyperArgument", None), getattr(core, "TyperOption", None)
+    if arg is None or opt is None or not hasattr(opt, "display_type_rich"):
+        return
+    arg.display_type_rich = lambda self, ctx: None
+    arg.display_name_raw = property(lambda self: self.metavar or (self.name or "").upper())
+    arg._usage_display_name = lambda self: (self.display_name_raw if self.required else f"[{self.display_name_raw}]") \
+        + ("..." if self.nargs != 1 else "")
+
+    def option_type(self, ctx):
+        if self.metavar is not None:
+            return self.metavar
+        if self.is_flag or self.count:
+            return None
+        return (self.name or "").upper()
+
+    opt.display_type_rich = option_type
+
+
+_help_metavariables()
+
+
+def _version(value: bool) -> None:
+    if value:
+        stdout.print(f"topomem {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _global(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                         help="print the version and exit"),
+            verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="more messages (-vv: debugging)"),
+            quiet: bool = typer.Option(False, "--quiet", "-q", help="errors only")) -> None:
+    """topomem: a lifelong topological memory for mobile robots."""
+    level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    logger = logging.getLogger("topomem")
+    logger.setLevel(level)
+    if not any(getattr(h, "_topomem", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._topomem = True
+        logger.addHandler(handler)
+    for h in logger.handlers:
+        if getattr(h, "_topomem", False):
+            h.stream = sys.stderr  # the stream of this invocation (a test runner swaps it)
 
 
 def _fail(msg: str) -> None:
@@ -147,27 +202,59 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
-         camera: str = "easy", sensors: str | None = None) -> dict:
+         camera: str = "easy", sensors: str | None = None, odometry: str = "recorded",
+         rrd: str | None = None) -> dict:
     from .datasets import open_source
     from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
     from .plots import figure_localization, figure_run
 
+    topics = {k: v for k, v in (topics or {}).items() if v is not None}
+    world_note = None
+    if mem is not None and source_spec.startswith("sim:"):
+        source_spec, world_note = _map_world(source_spec, mem)
+        if world_note:
+            log.warning(world_note)
+    if mem is not None:  # a bag's scans are resampled to the map's field of view
+        topics["laser_fov_deg"] = mem.params.localizer.laser_fov_deg
     try:
         source = open_source(source_spec, condition=condition, odometry_noise=odometry_noise, seed=seed, topics=topics,
                              camera=camera)
     except (FileNotFoundError, ValueError, ImportError) as e:
         _fail(str(e))
+    bag_only = sorted(k for k in ("truth", "odom_frame", "base_frame") if k in topics)
+    if source.kind != "rosbag" and bag_only:
+        _fail(f"--{bag_only[0].replace('_', '-')} applies to ROS bags; {source.name} is a {source.kind} source")
     from .sensing import with_sensors
 
     # --sensors camera: the frames lose their scans before anything reads them
     source, sensor_use = with_sensors(source, sensors)
     learning = mem is None
-    mem = mem or Memory(params, seed=seed)
+    recorder = None
+    if rrd is not None:
+        from .view import Recorder
+
+        try:
+            recorder = Recorder(rrd, name=source.name)
+        except ImportError as e:
+            _fail(str(e))
+        except (RuntimeError, OSError) as e:  # rerun reports a file it cannot create as RuntimeError
+            _fail(f"cannot write --rrd {rrd}: {e}")
+    fov = source.info.get("laser_fov_deg")
+    if learning and fov is not None and fov != params.localizer.laser_fov_deg:
+        # the bag's own scan geometry (docs/ros.md); the map keeps it for later runs
+        params = dataclasses.replace(params, localizer=dataclasses.replace(params.localizer, laser_fov_deg=fov))
+        log.info("laser_fov_deg %g: the bag's own scans (the map keeps it)", fov)
+    has_truth = source.kind != "rosbag" or source.info.get("ground_truth") is not None
+    # a bag with separate truth, its odometry recorded: the odometry is fed as the trusted pose
+    trusted = odometry == "recorded" and source.kind == "rosbag" and has_truth
+    if learning:
+        mem = Memory(params, seed=seed)
+        mem.world_ = _world_of(source_spec, source.kind, seed)
     # the CNN weights belong to the map: a run localized against it must see through the same ones
     featurizer = Featurizer(features, seed=mem.seed)
     # the localizer runs whenever the odometry is not the recorded pose
-    use_odo = odometry_noise > 0 or start == "unknown"
+    use_odo = odometry_noise > 0 or start == "unknown" or odometry == "wheel"
     out.mkdir(parents=True, exist_ok=True)
     learned = None
     # streaming: growth.csv and frames.csv get their rows as the frames are made
@@ -177,13 +264,14 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
             if learning:
                 task = bar.add_task(f"learning {source.name}", total=source.n_frames)
                 learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k),
-                                     growth=lambda i, e, s: growth.write((i, e, s)))
+                                     growth=lambda i, e, s: growth.write((i, e, s)), trusted_odometry=trusted)
                 growth.close()
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
             metrics, _ = inference_pass(mem, source, learned, featurizer, use_odo, truth,
                                         progress=lambda k: bar.advance(task, k), start=start, seed=seed,
-                                        rows_csv=out / "frames.csv")
+                                        rows_csv=out / "frames.csv", trusted_odometry=trusted,
+                                        on_row=None if recorder is None else (lambda row: recorder.frame(row, mem)))
     except ValueError as e:
         _fail(str(e))
     finally:
@@ -205,6 +293,9 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "odometry_noise": odometry_noise,
         "sensors": sensor_use.name or sensors,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
+        "odometry": odometry,
+        "ground_truth": _truth_of(source),
+        "world": {"source": source_spec, "from_map": world_note is not None},
         "reference_topomap_nodes": source.info.get("reference_nodes"),
         "params": mem.params.to_dict(),
         "seed": seed,
@@ -212,6 +303,24 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     }
     if truth is not None:
         result["epmn"]["map_ate_m"] = map_ate(mem, truth)
+    if trusted:
+        result["scored_against"] = "ground truth (the recorded pose fed as trusted)"
+    if not has_truth:
+        _without_truth(result, mem)
+        conf = read_columns(out / "frames.csv", ("confidence",))["confidence"]
+        result["localization"]["confidence_median"] = float(np.median(conf)) if conf.size else None
+    from .export import ape_rmse, read_frames_csv, write_tum
+
+    ftimes, est_traj, true_traj = read_frames_csv(out / "frames.csv")
+    write_tum(out / "trajectory.tum", ftimes, est_traj)  # for evo_ape / evo_rpe
+    if recorder is not None:
+        for index, image, _ in (learned.snapshots if learned else []):
+            recorder.snapshot(index, image)
+        recorder.finish(mem)
+    if has_truth:
+        write_tum(out / "truth.tum", ftimes, true_traj)
+        if len(ftimes) >= 3:  # evo_ape tum truth.tum trajectory.tum -a reports the same rmse
+            result["localization"]["ape_rmse_m"] = ape_rmse(est_traj, true_traj)
     if learning:
         mem.save(out / "map.db")
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
@@ -231,6 +340,64 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
                             title=f"{source.name}: odometry noise {odometry_noise}, start {start}",
                             to_world=source.to_world)
     return result
+
+
+def _world_of(spec: str, kind: str, seed: int) -> dict:
+    """What a map remembers of where it was learned: the source, and for a simulated world its
+    name and seed (a `seed=` option, else --seed, as sources.open_source builds it)."""
+    out = {"source": spec, "kind": kind}
+    if spec.startswith("sim:"):
+        parts = spec.split(":")
+        opts = dict(p.split("=", 1) for p in parts[2:] if "=" in p)
+        out["world"] = parts[1]
+        try:
+            out["world_seed"] = int(opts.get("seed", seed))
+        except ValueError:
+            pass
+    return out
+
+
+def _map_world(spec: str, mem: Memory) -> tuple[str, str | None]:
+    """A `sim:` source to localize against `mem`: the map's own world (its seed) unless the
+    spec names a seed; and the line that says so (None when nothing was changed)."""
+    w = mem.world_ or {}
+    parts = spec.split(":")
+    if any(p.strip().startswith("seed=") for p in parts[2:]):
+        return spec, None
+    if w.get("kind") != "sim" or w.get("world") != parts[1] or not isinstance(w.get("world_seed"), int):
+        return spec, None
+    ws = w["world_seed"]
+    return (f"{spec}:seed={ws}", f"note: {spec} is localized in the map's world ({parts[1]} seed {ws}); "
+            f"give {spec}:seed=N for another")
+
+
+def _truth_of(source) -> str | None:
+    """Where the scores' ground truth comes from (None: the source has none)."""
+    if source.kind == "rosbag":
+        return source.info.get("ground_truth")
+    return {"sim": "the simulator's true pose", "carmen": "the log's corrected poses (FLASER)"}.get(
+        source.kind, "the dataset's poses")
+
+
+_NEED_TRUTH = ("position_error_m", "accuracy_0.1m_on_map", "on_map_share", "place_within_0.1m_share", "map_ate_m")
+_LOC_NEED_TRUTH = ("accuracy_0.25m", "accuracy_0.5m", "median_error_m", "odometry_median_error_m",
+                   "relocalized_after_frames", "false_localized_share", "accuracy_0.5m_on_map")
+
+
+def _without_truth(result: dict, mem: Memory) -> None:
+    """No ground truth: no position score (it would be the input against itself); what can be
+    known without it stays: share localized, loop closures, scan matches, labels."""
+    e = result["epmn"]
+    for k in list(e):
+        if k in _NEED_TRUTH or k.startswith("accuracy_0"):
+            e[k] = None
+    loc = result["localization"]
+    for k in _LOC_NEED_TRUTH:
+        if k in loc:
+            loc[k] = None
+    loc["loop_closures"] = int(mem.n_closures_)
+    loc["scan_corrections"] = int(mem.n_hit_matches_)
+    result["scored_against"] = "nothing: the source has no ground truth (give --truth TOPIC or FILE.tum)"
 
 
 def _check_condition(condition: str) -> None:
@@ -259,7 +426,7 @@ def _print_table(result: dict) -> None:
     t.add_column("accuracy", justify="right")
     e, s = result["epmn"], result["smn"]
     t.add_row("EPMN places", str(e["nodes"]), str(e["edges"]), f"{e['tqe']:.4f}",
-              f"{100 * e['accuracy_0.1m']:.1f} % within 0.1 m")
+              "n/a (no ground truth)" if e["accuracy_0.1m"] is None else f"{100 * e['accuracy_0.1m']:.1f} % within 0.1 m")
     acc = "n/a (no labels)" if s["label_accuracy"] is None else f"{100 * s['label_accuracy']:.1f} % labels"
     t.add_row("SMN regions", str(s["nodes"]), str(s["edges"]), f"{s['tqe']:.4f}", acc)
     stdout.print(t)
@@ -267,7 +434,12 @@ def _print_table(result: dict) -> None:
         stdout.print(f"on the map (a place within 0.5 m): {100 * e['on_map_share']:.1f} % of frames, "
                                    f"{100 * e['accuracy_0.1m_on_map']:.1f} % of those within 0.1 m")
     loc = result.get("localization")
-    if loc and result.get("odometry_noise", 0) > 0 or (loc and loc.get("start") == "unknown"):
+    if loc and result.get("ground_truth") is None:
+        stdout.print(f"no ground truth: {100 * loc['localized_share']:.1f} % of frames localized, "
+                     f"{loc.get('loop_closures', 0)} loop closures, {loc.get('scan_corrections', 0)} corrections by "
+                     f"old laser hits (give --truth TOPIC or FILE.tum to score)")
+    elif loc and (result.get("odometry_noise", 0) > 0 or result.get("odometry") == "wheel") or \
+            (loc and loc.get("start") == "unknown"):
         rel = loc["relocalized_after_frames"]
         stdout.print(f"localization: {100 * loc['accuracy_0.25m']:.1f} % within 0.25 m, median {loc['median_error_m']:.3f} m "
                      f"(raw odometry {loc['odometry_median_error_m']:.2f} m); "
@@ -286,6 +458,20 @@ ODOM_TOPIC = typer.Option(None, help="bag topic of nav_msgs/Odometry (default: t
 IMAGE_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/Image or CompressedImage")
 SCAN_TOPIC = typer.Option(None, help="bag topic of sensor_msgs/LaserScan")
 LABEL_TOPIC = typer.Option(None, help="bag topic of std_msgs/String place labels")
+ODOM_FRAME = typer.Option(None, metavar="FRAME", help="odometry from /tf: the odom frame (default: found on /tf)")
+BASE_FRAME = typer.Option(None, metavar="FRAME", help="odometry from /tf: the robot's base frame (default: found)")
+TRUTH = typer.Option(None, metavar="TOPIC|FILE.tum", help="ground truth for the scores: a bag's pose or odometry "
+                     "topic, or a TUM file (scoring only, never fed to the memory)")
+RRD = typer.Option(None, metavar="FILE.rrd", help="record the run for the rerun viewer (needs the view extra)")
+ODOMETRY = typer.Option("recorded", metavar="recorded|wheel", help="recorded: the pose is trusted (the paper's "
+                        "protocol); wheel: it is the robot's drifting odometry, corrected by the localizer")
+
+
+def _check_odometry(odometry: str, rrd: Optional[str] = None) -> None:
+    if odometry not in ("recorded", "wheel"):
+        _fail(f"--odometry must be recorded or wheel, got {odometry!r}")
+    if rrd is not None and (not rrd.strip() or not Path(rrd).resolve().parent.is_dir() or Path(rrd).is_dir()):
+        _fail(f"--rrd {rrd!r}: give a file in an existing folder")
 
 
 FORCE = typer.Option(False, "--force", help="replace a map.db already in --out")
@@ -326,17 +512,21 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
+            odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
+            truth: Optional[str] = TRUTH, odometry: str = ODOMETRY, rrd: Optional[str] = RRD,
             seed: int = typer.Option(0, help="seed"), camera: str = CAMERA, force: bool = FORCE,
             sensors: Optional[str] = SENSORS_OPT) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
+    _check_odometry(odometry, rrd)
     _check_common(seed, odometry_noise, features, sensors)
     _check_camera(camera)
     params = _load_params(config)
-    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
+    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic,
+                  odom_frame=odom_frame, base_frame=base_frame, truth=truth)
     path = _prepare_out(out, force)
     _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics,
-                           camera=camera, sensors=sensors))
+                           camera=camera, sensors=sensors, odometry=odometry, rrd=rrd))
 
 
 @app.command("eval")
@@ -350,35 +540,71 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
                                        "is moved by a seeded random rigid transform and only the images can place it"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
+             odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
+             truth: Optional[str] = TRUTH, odometry: str = ODOMETRY, rrd: Optional[str] = RRD,
              seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start"),
              camera: str = CAMERA, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
+    _check_odometry(odometry, rrd)
     _check_common(seed, odometry_noise, features, sensors)
     _check_camera(camera)
     if start not in ("known", "unknown"):
         _fail(f"unknown --start {start!r}: use known or unknown")
-    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
+    topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic,
+                  odom_frame=odom_frame, base_frame=base_frame, truth=truth)
     mem = _load_map(map_file)
     path = _prepare_out(out, writes_map=False)
     _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
-                           topics=topics, start=start, camera=camera, sensors=sensors))
+                           topics=topics, start=start, camera=camera, sensors=sensors, odometry=odometry, rrd=rrd))
 
 
 @app.command()
-def info(map_file: Path = typer.Argument(..., help="a map.db")) -> None:
-    """What a map file holds."""
+def info(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db"),
+         params: bool = typer.Option(False, "--params", help="also print every parameter (JSON)")) -> None:
+    """What a map file holds, in a few lines (--params adds the parameters)."""
     mem = _load_map(map_file, allow_empty=True)
     c = stdout
-    c.print(f"map {map_file}: {mem.n_frames_} frames learned, seed {mem.seed}, labels {mem.label_names()}")
+    labels = mem.label_names()
+    shown = ", ".join(labels[:8]) + (f", ... ({len(labels)} in all)" if len(labels) > 8 else "")
+    c.print(f"map {map_file}: {mem.n_frames_} frames learned, seed {mem.seed}, labels: {shown or 'none'}",
+            highlight=False)
+    w = mem.world_
+    if w:
+        c.print(f"learned from {w.get('source')}" + (f" (world {w['world']} seed {w['world_seed']})"
+                                                      if "world_seed" in w else ""), highlight=False)
     if mem.episodic is not None:
         c.print(f"EPMN: {mem.episodic.n_nodes} places, {mem.episodic.n_edges} edges, "
-                f"{len(mem.episodic.links_)} driven links, {mem.episodic.n_features} features")
-        c.print(f"SMN: {mem.semantic.n_nodes} regions, {mem.semantic.n_edges} edges")
+                f"{len(mem.episodic.links_)} driven links, {mem.episodic.n_features} features", highlight=False)
+        c.print(f"SMN: {mem.semantic.n_nodes} regions, {mem.semantic.n_edges} edges", highlight=False)
         if mem.graph_.factors_:
             c.print(f"pose graph: {len(mem.graph_.initial_)} places, {len(mem.graph_.factors_)} factors, "
-                    f"{mem.n_closures_} loop closures")
-    c.print_json(json.dumps(mem.params.to_dict()))
+                    f"{mem.n_closures_} loop closures", highlight=False)
+    if params:
+        c.print_json(json.dumps(mem.params.to_dict()))
+
+
+@app.command()
+def export(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db, or the run folder holding it"),
+           fmt: str = typer.Option(..., "--format", metavar="tum|kitti|graphml|map_server",
+                                   help="tum / kitti: the run's estimated trajectory and the true one where known "
+                                   "(for evo); graphml: both layers; map_server: the laser hit grid as YAML + PGM"),
+           out: str = typer.Option(..., metavar="PATH", help="a folder (tum, kitti, map_server) or a .graphml file")) -> None:
+    """Write a map or its run in the field's formats (docs/ros.md)."""
+    from .export import FORMATS, export as do_export
+    from .store import MapFileError
+
+    if fmt not in FORMATS:
+        _fail(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if not out.strip():
+        _fail("--out is empty: give a path")
+    try:
+        files = do_export(map_file, fmt, out)
+    except (FileNotFoundError, ValueError, MapFileError) as e:
+        _fail(str(e))
+    except OSError as e:
+        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+    stdout.print("wrote " + ", ".join(str(f) for f in files))
 
 
 @app.command()

@@ -109,7 +109,8 @@ def open_source(spec: str, condition: str = "cloudy", odometry_noise: float = 0.
     if camera not in CAMERA_MODES:
         raise ValueError(f"unknown camera {camera!r}: use {', '.join(CAMERA_MODES)}")
     source = _open(spec, condition, odometry_noise, seed, topics, Camera(mode=camera))
-    source.info["camera"] = camera
+    # a bag's info["camera"] names its camera topic (None: no camera); the mode goes beside it
+    source.info["camera_mode" if source.kind == "rosbag" else "camera"] = camera
     if camera != "easy" and source.kind not in ("sim", "cold"):
         if camera == "hard":
             raise ValueError(f"--camera hard is the simulated camera; {spec} has recorded sensors (use easy or blind)")
