@@ -514,7 +514,8 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
 
 # ------------------------------------------------------------------ lifelong (issue 11)
 @app.command()
-def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a COLD folder (its map along its trajectory)"),
+def lifelong(ctx: typer.Context,
+             world: str = typer.Argument(..., help="sim:office[:seed=N], or a COLD folder (its map along its trajectory)"),
              laps: int = typer.Option(..., help="laps to tour"),
              conditions: str = typer.Option("cloudy,sunny,night", help="the light, one a lap, cycling (comma-separated)"),
              odometry_noise: float = typer.Option(0.0, help="wheel-odometry drift level (0: the recorded pose)"),
@@ -526,29 +527,81 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
              as_json: bool = typer.Option(False, "--json", help='print {"laps": [...], "change": {...}} on stdout'),
              force: bool = FORCE) -> None:
     """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
+    from contextlib import ExitStack
+
+    from .folderlock import FolderLocked, folder_lock
     from .lifelong import Lifelong, figure_laps
 
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
         _check_condition(c)
     _check_common(seed, odometry_noise, "auto")
-    if resume:
-        if not (Path(out) / "lifelong.json").is_file():
-            _fail(f"--resume: {out} holds no lifelong.json to continue")
+    if not out.strip():
+        _fail("--out is empty: give an output folder")
+    held = ExitStack()
+
+    def lock() -> None:
         try:
-            run = Lifelong.load(out)
-            run.extend(laps)
-        except (FileNotFoundError, ValueError) as e:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            held.enter_context(folder_lock(out))
+        except FolderLocked as e:
             _fail(str(e))
-        path = _prepare_out(out, force=True)
-    else:
-        try:
-            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features)
-        except (FileNotFoundError, ValueError) as e:
-            _fail(str(e))
-        path = _prepare_out(out, force)
-        for name in ("laps.csv", "frames.csv", "lifelong.json"):
-            (path / name).unlink(missing_ok=True)
+        except OSError as e:
+            _fail(f"cannot write to --out {out}: {e.strerror or e}")
+
+    with held:
+        if resume:
+            if not ((Path(out) / "lifelong.json").is_file() or (Path(out) / "map.db").is_file()):
+                _fail(f"--resume: {out} holds no lifelong.json to continue")
+            lock()
+            try:
+                run = Lifelong.load(out)
+            except (FileNotFoundError, ValueError) as e:
+                _fail(str(e))
+            given = dict(world=world, seed=seed, conditions=list(conds), odometry_noise=float(odometry_noise),
+                         change_at=change_at, features=features)
+            _check_resumed(run.params_dict(), given, _given_options(ctx))
+            try:
+                run.extend(laps)
+            except ValueError as e:
+                _fail(str(e))
+            path = _prepare_out(out, force=True)
+        else:
+            try:
+                run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features)
+            except (FileNotFoundError, ValueError) as e:
+                _fail(str(e))
+            lock()
+            path = _prepare_out(out, force)
+            for name in ("laps.csv", "frames.csv", "lifelong.json"):
+                (path / name).unlink(missing_ok=True)
+        _lifelong_laps(run, path, out, world, as_json, figure_laps)
+
+
+def _given_options(ctx) -> set[str]:
+    """The options the user gave on the command line (not left at their defaults)."""
+    # (compared by name: typer may carry its own copy of click's ParameterSource)
+    return {name for name in ctx.params
+            if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") not in ("DEFAULT", "DEFAULT_MAP")}
+
+
+def _check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
+    """--resume continues the saved run as it was: WORLD, and every run option given, must be the saved one."""
+    flags = {"world": "WORLD", "seed": "--seed", "conditions": "--conditions", "odometry_noise": "--odometry-noise",
+             "change_at": "--change-at", "features": "--features"}
+    for key, flag in flags.items():
+        if key != "world" and key not in explicit:
+            continue
+        if given[key] != saved[key]:
+            shown = ",".join(saved[key]) if key == "conditions" else saved[key]
+            _fail(f"--resume: {flag} differs from the saved run's ({shown}); resume with the saved run's "
+                  f"options, or start a new run in another folder")
+
+
+def _lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps) -> None:
+    import sqlite3
+
+    from .folderlock import FolderLocked
 
     def show(row: dict) -> None:
         lab = "n/a" if row["label_accuracy"] is None else f"{100 * row['label_accuracy']:.1f} %"
@@ -560,8 +613,12 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         result = run.run(path, on_lap=show)
         (path / "result.json").write_text(json.dumps(result, indent=1))
         figure_laps(result["laps"], path / "figures" / "lifelong.png", title=f"{world}: {run.lap_} laps")
+    except FolderLocked as e:
+        _fail(str(e))
     except OSError as e:
-        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+        _fail(f"cannot write {e.filename or out}: {e.strerror or e} (the last lap saved is kept: --resume continues)")
+    except sqlite3.Error as e:
+        _fail(f"cannot write {path / 'map.db'}: {e} (the last lap saved is kept: --resume continues)")
     except ValueError as e:
         _fail(str(e))
     _finish_out(path)

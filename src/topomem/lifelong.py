@@ -145,6 +145,135 @@ def _frozen_labels(mem: Memory, feats, poses: np.ndarray) -> list[str | None]:
         return [mem.localize(f, p[:2], heading=float(p[2])).label for f, p in zip(feats, poses)]
 
 
+# -------------------------------------------------------------- the run's state on disk
+RUN_KEY = "lifelong"  # the meta entry of map.db that holds the run's state
+MAX_STATE_BYTES = 256 << 20  # lifelong.json larger than this is not a run's state
+_PARAM_TYPES = {"world": (str,), "laps": (int,), "conditions": (list,), "odometry_noise": (int, float),
+                "change_at": (int, type(None)), "seed": (int,), "features": (str,), "forget": (bool,)}
+_STATE_KEYS = {"params", "memory_params", "lap", "frames", "pose", "odometry", "rows", "change_rows", "truth"}
+_CHANGE_KEYS = {"lap", "new_room_frames", "new_room_label_accuracy", "new_room_label_accuracy_learning",
+                "stale_places", "blocked_links", "bumps", "places_forgotten"}
+_COUNT_COLUMNS = ("episodic_nodes", "semantic_nodes", "episodic_edges", "semantic_edges", "memory_bytes")
+_SHARE_COLUMNS = ("accuracy_0.1m", "accuracy_0.25m", "label_accuracy", "label_accuracy_learning")
+
+
+def _int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _share(v, optional: bool = True) -> bool:
+    return (v is None and optional) or (_num(v) and 0.0 <= v <= 1.0)
+
+
+def check_state(state, where: str) -> dict:
+    """A run's saved state (lifelong.json or map.db's copy) checked for keys, types, ranges and
+    the agreement of its parts; returns it, or raises ValueError naming `where` and the fault.
+    Values are named by their key, never echoed (they are untrusted)."""
+    def bad(msg: str):
+        raise ValueError(f"{where} is damaged: {msg}")
+
+    if not isinstance(state, dict) or set(state) != _STATE_KEYS:
+        bad(f"expected an object with keys {sorted(_STATE_KEYS)}")
+    p = state["params"]
+    if not isinstance(p, dict) or set(p) - {"forget"} != set(_PARAM_TYPES) - {"forget"}:
+        bad(f"'params' must be an object with keys {sorted(_PARAM_TYPES)}")
+    p.setdefault("forget", True)  # (runs saved before it was kept forgot)
+    for k, types in _PARAM_TYPES.items():
+        if not isinstance(p[k], types) or (bool not in types and isinstance(p[k], bool)):
+            bad(f"params '{k}' has the wrong type ({type(p[k]).__name__})")
+    if not all(isinstance(c, str) for c in p["conditions"]):
+        bad("params 'conditions' must be a list of names")
+    if not isinstance(state["memory_params"], dict):
+        bad("'memory_params' must be an object")
+    lap, frames = state["lap"], state["frames"]
+    if not (_int(lap) and 1 <= lap <= MAX_LAPS):
+        bad(f"'lap' must be a whole number in [1, {MAX_LAPS}]")
+    if not (_int(frames) and lap <= frames <= 10**12):
+        bad("'frames' must be a whole number of at least one a lap")
+    for k in ("pose", "odometry"):
+        v = state[k]
+        if not (isinstance(v, list) and len(v) == 3 and all(_num(x) and abs(x) <= 1e6 for x in v)):
+            bad(f"'{k}' must be three finite numbers")
+    rows = state["rows"]
+    if not (isinstance(rows, list) and len(rows) == lap):
+        bad("'rows' must be a list of one row per lap done")
+    for i, r in enumerate(rows):
+        if not (isinstance(r, dict) and set(r) == set(LAP_COLUMNS)):
+            bad(f"'rows' entry {i} must be an object with the laps.csv columns")
+        if r["lap"] != i + 1 or not _int(r["lap"]) or r["condition"] not in CONDITIONS:
+            bad(f"'rows' entry {i} has a wrong lap or condition")
+        if not all(_int(r[c]) and r[c] >= 0 for c in _COUNT_COLUMNS):
+            bad(f"'rows' entry {i} has a count that is not a whole number >= 0")
+        if not all(_share(r[c], optional=c.startswith("label")) for c in _SHARE_COLUMNS):
+            bad(f"'rows' entry {i} has an accuracy outside [0, 1]")
+        if not all(_num(r[c]) and r[c] >= 0 for c in ("ms_per_frame_median", "ms_per_frame_p99")):
+            bad(f"'rows' entry {i} has a time that is not a finite number >= 0")
+    ch = state["change_rows"]
+    if not (isinstance(ch, list) and len(ch) <= lap):
+        bad("'change_rows' must be a list of at most one row per lap")
+    for i, r in enumerate(ch):
+        if not (isinstance(r, dict) and set(r) == _CHANGE_KEYS and _int(r["lap"]) and 1 <= r["lap"] <= lap
+                and all(_int(r[c]) and r[c] >= 0 for c in _CHANGE_KEYS if c.startswith(("new_room_f", "stale", "blocked",
+                                                                                      "bumps", "places")))
+                and _share(r["new_room_label_accuracy"]) and _share(r["new_room_label_accuracy_learning"])):
+            bad(f"'change_rows' entry {i} is malformed")
+    truth = state["truth"]
+    if not isinstance(truth, list):
+        bad("'truth' must be a list")
+    ids = set()
+    for t in truth:
+        if not (isinstance(t, list) and len(t) == 4 and _int(t[0]) and t[0] >= 0 and _num(t[1]) and _num(t[2])
+                and _int(t[3]) and t[3] >= 0 and t[0] not in ids):
+            bad("'truth' must be distinct [place id, sum x, sum y, count] entries")
+        ids.add(t[0])
+    return state
+
+
+def _no_constant(name: str):
+    raise ValueError(f"it holds {name}, which is not a JSON number")
+
+
+def _read_state_file(f: Path) -> dict:
+    """lifelong.json, size-capped, strict JSON (no NaN or Infinity), checked."""
+    try:
+        size = f.stat().st_size
+        if size > MAX_STATE_BYTES:
+            raise ValueError(f"{f} is {size} bytes, more than a run's state ({MAX_STATE_BYTES})")
+        state = json.loads(f.read_bytes(), parse_constant=_no_constant)
+    except (ValueError, RecursionError, UnicodeError) as e:
+        raise ValueError(f"{f} is damaged: {' '.join(str(e).split())[:200]}") from None
+    return check_state(state, str(f))
+
+
+def _write_durably(path: Path, text: str) -> None:
+    """`text` into `path` by a synced temporary of a unique name and a rename, then the folder synced."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    try:
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
 class Lifelong:
     """The lifelong experiment. Parameters in __init__; `run(out)` runs (or continues) the laps.
 
@@ -348,9 +477,18 @@ class Lifelong:
         out = None if out is None else Path(out)
         if self.memory_ is None:
             self.memory_ = Memory(self.params, seed=self.seed)
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
+        if out is None:
+            return self._run_laps(None, on_lap, on_frame, stop_after)
+        from .folderlock import folder_lock
+
+        out.mkdir(parents=True, exist_ok=True)
+        with folder_lock(out):  # one writer per folder (FolderLocked for a second one)
             self._rewrite_laps(out)
+            if self.lap_ > 0:  # a copy a kill left a lap behind map.db's is brought up to date
+                _write_durably(out / "lifelong.json", json.dumps(self.state_dict(), indent=1))
+            return self._run_laps(out, on_lap, on_frame, stop_after)
+
+    def _run_laps(self, out, on_lap, on_frame, stop_after) -> dict:
         done = 0
         while self.lap_ < self.laps and (stop_after is None or done < stop_after):
             self._run_lap(out, on_frame)
@@ -502,38 +640,76 @@ class Lifelong:
         return {"laps": list(self.rows_), "change": self.change_summary()}
 
     # -------------------------------------------------------------- save and load
+    def state_dict(self) -> dict:
+        """This run's parameters and state after its last lap (what resuming needs besides the map)."""
+        return {"params": self.params_dict(), "memory_params": self.params.to_dict(), "lap": self.lap_,
+                "frames": self.frames_, "pose": self.pose_.tolist(), "odometry": self.odometry_.tolist(),
+                "rows": self.rows_, "change_rows": self.change_rows_,
+                "truth": [[k, *v] for k, v in sorted(self.truth_.items())]}
+
     def save(self, out: str | Path) -> None:
-        """map.db (the memory) and lifelong.json (this run's parameters and state) into `out`."""
+        """The lap's commit: map.db with this run's state inside its meta table (one atomic, synced
+        replace: the map and the run's state can never disagree), then lifelong.json, a readable
+        copy of the state (synced and renamed too; a resume trusts map.db's copy)."""
+        from .store import save_memory
+
         out = Path(out)
-        self.memory_.save(out / "map.db")
-        state = {"params": self.params_dict(), "memory_params": self.params.to_dict(), "lap": self.lap_,
-                 "frames": self.frames_, "pose": self.pose_.tolist(), "odometry": self.odometry_.tolist(),
-                 "rows": self.rows_, "change_rows": self.change_rows_,
-                 "truth": [[k, *v] for k, v in sorted(self.truth_.items())]}
-        tmp = out / "lifelong.json.tmp"
-        tmp.write_text(json.dumps(state, indent=1))
-        tmp.replace(out / "lifelong.json")
+        state = self.state_dict()
+        save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})
+        _write_durably(out / "lifelong.json", json.dumps(state, indent=1))
 
     @classmethod
     def load(cls, out: str | Path) -> "Lifelong":
-        """The run saved in `out`, ready to continue with `run(out)`."""
+        """The run saved in `out`, ready to continue with `run(out)`. Everything is checked before
+        anything in `out` changes; a damaged or mismatched state raises ValueError naming it.
+
+        The state is map.db's own copy (written in the map's commit); lifelong.json must agree with
+        it or lag behind it by the laps a kill between the two writes lost. A map saved before the
+        state went into map.db is resumed from lifelong.json, which must then match its frames."""
+        from .store import load_memory
+
         out = Path(out)
-        f = out / "lifelong.json"
-        if not f.is_file():
-            raise FileNotFoundError(f"{out} holds no lifelong.json: not a lifelong run's folder")
+        f, db = out / "lifelong.json", out / "map.db"
+        if not f.is_file() and not db.is_file():
+            raise FileNotFoundError(f"{out} holds no lifelong.json and no map.db: not a lifelong run's folder")
+        copy = _read_state_file(f) if f.is_file() else None
+        if not db.is_file():
+            raise ValueError(f"{out} holds lifelong.json but no map.db: the run's map is missing")
+        extra: dict = {}
+        mem = load_memory(db, extra=extra)
+        if RUN_KEY in extra:
+            state = check_state(extra[RUN_KEY], f"{db}'s run state")
+            if copy is not None and copy["params"] != state["params"]:
+                raise ValueError(f"{f} and {db} belong to different runs (their parameters differ)")
+            if copy is not None and copy["lap"] > state["lap"]:
+                raise ValueError(f"{f} says lap {copy['lap']} but {db} holds lap {state['lap']}: "
+                                 "the files are of different runs")
+        elif copy is None:
+            raise ValueError(f"{db} holds no lifelong run state and {out} has no lifelong.json")
+        else:
+            state = copy
+        p = state["params"]
         try:
-            state = json.loads(f.read_text())
-            p = state["params"]
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
-                      p["features"], MemoryParams.from_dict(state["memory_params"]), p.get("forget", True))
-            run.lap_, run.frames_ = int(state["lap"]), int(state["frames"])
-            run.pose_ = np.array(state["pose"], dtype=float).reshape(3)
-            run.odometry_ = np.array(state["odometry"], dtype=float).reshape(3)
-            run.rows_, run.change_rows_ = list(state["rows"]), list(state["change_rows"])
-            run.truth_ = {int(k): [float(x), float(y), int(c)] for k, x, y, c in state["truth"]}
-        except (ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"{f} is damaged: {e}") from None
-        run.memory_ = Memory.load(out / "map.db")
+                      p["features"], MemoryParams.from_dict(state["memory_params"]), p["forget"])
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"the run state in {out} is damaged: {e}") from None
+        if run.params.to_dict() != mem.params.to_dict():
+            raise ValueError(f"the run state in {out} names memory parameters other than map.db's")
+        if state["frames"] != mem.n_frames_:
+            raise ValueError(f"the run state in {out} says lap {state['lap']} ({state['frames']} frames) but map.db "
+                             f"has learned {mem.n_frames_} frames: the files are of different laps or runs")
+        if state["lap"] > run.laps:
+            raise ValueError(f"the run state in {out} says lap {state['lap']} of a run of {run.laps} laps")
+        run.lap_, run.frames_ = state["lap"], state["frames"]
+        run.pose_ = np.array(state["pose"], dtype=float)
+        run.odometry_ = np.array(state["odometry"], dtype=float)
+        run.rows_, run.change_rows_ = [dict(r) for r in state["rows"]], [dict(r) for r in state["change_rows"]]
+        run.truth_ = {k: [float(x), float(y), c] for k, x, y, c in state["truth"]}
+        live = set(mem.place_ids().tolist())
+        if not set(run.truth_) <= live:
+            raise ValueError(f"the run state in {out} scores places map.db does not hold")
+        run.memory_ = mem
         return run
 
     def extend(self, laps: int) -> None:

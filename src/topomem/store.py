@@ -27,6 +27,7 @@ from .params import MemoryParams
 
 FORMAT_VERSION = 1
 MAGIC = "topomem-map"
+EXTRA_KEYS = ("lifelong",)  # meta entries saved beside the memory (`save_memory(extra=...)`)
 
 
 class MapFileError(ValueError):
@@ -172,8 +173,9 @@ def clean_stale_temporaries(target: Path) -> list[Path]:
     return removed
 
 
-def save_memory(memory, path: Path) -> None:
-    """Write `memory` to `path` (atomic replace).
+def save_memory(memory, path: Path, extra: dict | None = None) -> None:
+    """Write `memory` to `path` (atomic replace); `extra` (key -> JSON value, keys in EXTRA_KEYS)
+    goes into the meta table in the same commit (a lifelong run's state beside its map).
 
     The map is written to a temporary file of a unique name (`.NAME.tmp-PID-RANDOM`) beside the
     target, synced, and renamed over it; a symlink is written through to its target; the file
@@ -182,6 +184,10 @@ def save_memory(memory, path: Path) -> None:
     target = _save_target(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     meta, arrays = _collect(memory)
+    for k, v in (extra or {}).items():
+        if k not in EXTRA_KEYS:
+            raise ValueError(f"{k!r} is not a meta entry a map may carry besides the memory")
+        meta[k] = v
     checksum = _checksum(meta, arrays)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
@@ -316,8 +322,9 @@ def _read_tables(path: Path) -> tuple[dict, list]:
     return meta, raw
 
 
-def load_memory(path: Path):
-    """Read a map file; raises MapFileError naming what is wrong. The file is untrusted: its
+def load_memory(path: Path, extra: dict | None = None):
+    """Read a map file; raises MapFileError naming what is wrong. With `extra` (a dict), the
+    EXTRA_KEYS entries the file holds are put into it (checked by the checksum, not in content). The file is untrusted: its
     schema is checked before anything is read, what is read is bounded by the file's size, and
     every key, shape and index is checked before a Memory is built from it."""
     path = Path(path)
@@ -373,6 +380,8 @@ def load_memory(path: Path):
         mem.check_consistency()
     except (ValueError, TypeError, KeyError, IndexError, AssertionError) as e:
         raise MapFileError(f"{path} is damaged: its state is inconsistent ({e})") from None
+    if extra is not None:
+        extra.update({k: meta[k] for k in EXTRA_KEYS if k in meta})
     return mem
 
 
