@@ -16,6 +16,7 @@ MAX_POSITION_M = 1e5
 # Headings may be unwrapped by a logger; beyond this many radians it is not a heading.
 MAX_HEADING_RAD = 1e4
 MAX_LABEL_CHARS = 1000
+MAX_FEATURES = 65_536  # feature length a memory is built on at most (its layers' rows are allocated for it)
 
 
 def is_complex(v) -> bool:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import MAX_FEATURES  # feature length a map may declare (layers are allocated for it before any row)
 from .episodic import LINK_FIELDS
 from .params import MemoryParams
 
@@ -46,7 +47,7 @@ def decode_array(name: str, dtype: Any, shape: Any, data: Any) -> np.ndarray:
     if not isinstance(data, bytes):
         _fail(f"array {name!r} holds no bytes")
     dt = np.dtype(DTYPES[dtype]).newbyteorder("<") if dtype != "|b1" else np.dtype(np.bool_)
-    want = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+    want = math.prod(shape) * dt.itemsize  # Python integers: a shape of 2^64 cannot overflow
     if want != len(data):
         _fail(f"array {name!r} has shape {shape} ({want} bytes) but holds {len(data)} bytes")
     a = np.frombuffer(data, dtype=dt).reshape(shape)
@@ -265,3 +266,158 @@ def check_localizer(arr: dict[str, np.ndarray], n_particles: int) -> None:
         _fail("localizer/weights must be >= 0 and sum to 1")
     if arr["graph/solved"].shape[0] != arr["graph/initial"].shape[0]:
         _fail("graph/solved and graph/initial differ in length")
+
+
+# ------------------------------------------------------------------ every value, before use
+MAX_FRAMES = 2**53  # frame counters: exact in a float, far beyond any robot's life at 100 Hz
+MAX_COORD_M = 1e6  # poses the model keeps (map frame and odometry); inputs are bounded at 1e5 m
+MAX_HEADING = 1e6  # radians: headings are kept unwrapped by some parts, but finite and bounded
+
+
+def _num_list(v: Any, n: int, bound: float = MAX_COORD_M) -> bool:
+    return isinstance(v, list) and len(v) == n and all(_is_num(x) and abs(x) <= bound for x in v)
+
+
+def _pose(v: Any) -> bool:
+    return _num_list(v, 3) and abs(v[2]) <= MAX_HEADING
+
+
+def _count(v: Any, low: int = 0, high: int = MAX_FRAMES) -> bool:
+    return _is_int(v) and low <= v <= high
+
+
+def _rng(v: Any, what: str) -> None:
+    if not (isinstance(v, dict) and isinstance(v.get("bit_generator"), str) and isinstance(v.get("state"), dict)):
+        _fail(f"{what} is inconsistent: a generator state has 'bit_generator' and 'state'")
+    if v["bit_generator"] != "PCG64":
+        _fail(f"{what} is inconsistent: it names a generator other than PCG64")
+    st = v["state"]
+    if not all(_count(st.get(k), 0, 2**128 - 1) for k in ("state", "inc")):
+        _fail(f"{what} holds a state that is not two 128-bit integers")
+    if not (_count(v.get("has_uint32", 0), 0, 1) and _count(v.get("uinteger", 0), 0, 2**32 - 1)):
+        _fail(f"{what} holds a malformed cached draw")
+
+
+def check_values(meta: dict, arr: dict[str, np.ndarray], params: MemoryParams) -> None:
+    """Every value of the meta table that `load` puts into the model, after `check_meta`: type,
+    range and agreement, so that a file whose checksum is right but whose content is wrong (NaN
+    in a pose, "no" for a flag, a counter of 10^300) raises here, not in the next `observe`.
+    Values are named by their key, never echoed."""
+    if not _count(meta["n_frames"]):
+        _fail(f"meta 'n_frames' must be a whole number in [0, 2^53]")
+    if not abs(meta["last_heading"]) <= MAX_HEADING:
+        _fail("meta 'last_heading' is out of range")
+    lt = meta["last_time"]
+    if lt is not None and not abs(lt) <= 1e12:
+        _fail("meta 'last_time' is out of range")
+    lp = meta["last_position"]
+    if lp is not None and not _num_list(lp, 2):
+        _fail("meta 'last_position' is out of range")
+    _rng(meta["rng"], "meta 'rng'")
+    if len(meta["labels"]) > params.max_labels:
+        _fail(f"meta 'labels' holds more labels than its max_labels ({params.max_labels})")
+    layers = meta["layers"]
+    if layers:
+        nf = layers["episodic"]["n_features"]
+        if nf > MAX_FEATURES:
+            _fail(f"meta 'n_features' exceeds {MAX_FEATURES}")
+        for name in ("episodic", "semantic"):
+            if not _count(layers[name]["n_seen"], 0, MAX_FRAMES):
+                _fail(f"meta layer {name!r} 'n_seen' is out of range")
+        motion = arr.get("episodic/motion")
+        if motion is not None and not np.all(np.isfinite(motion)):
+            _fail("episodic/motion holds NaN or inf")
+        born = arr.get("episodic/born")
+        alive = arr.get("episodic/alive")
+        if born is not None and alive is not None and born.shape == alive.shape and born[alive].size and \
+                (born[alive].min() < 0 or born[alive].max() > meta["n_frames"]):
+            _fail("episodic/born names a frame outside [0, n_frames]")
+    if "localizer" not in meta:
+        return
+    for key in ("last_odometry", "start", "localizer", "closures", "mapping"):
+        if key not in meta:
+            _fail(f"meta table lacks {key!r}")
+    lo = meta["last_odometry"]
+    if lo is not None and not _pose(lo):
+        _fail("meta 'last_odometry' must be three finite numbers in range, or null")
+    start = meta["start"]
+    if not (start in ("odometry", "unknown") or _pose(start) or _num_list(start, 2)):
+        _fail("meta 'start' must be a start kind or a pose")
+    if not _count(meta["closures"]) or not _count(meta.get("hit_matches", 0)):
+        _fail("meta 'closures' and 'hit_matches' must be whole numbers >= 0")
+    _check_localizer_meta(meta["localizer"])
+    _check_mapping(meta["mapping"])
+
+
+def _check_localizer_meta(lm: Any) -> None:
+    if not isinstance(lm, dict):
+        _fail("meta 'localizer' must be an object")
+    need = ("w_slow", "w_fast", "frames", "lost", "support", "rng")
+    lacking = [k for k in need if k not in lm]
+    if lacking:
+        _fail(f"meta 'localizer' lacks {lacking}")
+    for k in ("w_slow", "w_fast", "support"):
+        if not (_is_num(lm[k]) and 0 <= lm[k] <= 1e300):
+            _fail(f"meta 'localizer' {k!r} must be a finite number >= 0")
+    if not _count(lm["frames"]):
+        _fail("meta 'localizer' 'frames' must be a whole number >= 0")
+    if not isinstance(lm["lost"], bool):
+        _fail("meta 'localizer' 'lost' must be true or false")
+    fit = lm.get("fit")
+    if fit is not None and not (_is_num(fit) and fit >= 0):
+        _fail("meta 'localizer' 'fit' must be a finite number >= 0 or null")
+    moved = lm.get("moved")
+    if moved is not None and not (isinstance(moved, list) and len(moved) == 2
+                                  and all(m is None or (_is_num(m) and m >= 0) for m in moved)):
+        _fail("meta 'localizer' 'moved' must be two distances >= 0 (or null)")
+    _rng(lm["rng"], "meta 'localizer' 'rng'")
+    tr = lm.get("track")
+    if tr is not None:
+        keys = {"pose", "fit", "jump", "jump_frames", "jump_contra"}
+        if not (isinstance(tr, dict) and set(tr) == keys):
+            _fail(f"meta 'localizer' 'track' must be an object with keys {sorted(keys)}")
+        if not all(tr[k] is None or _pose(tr[k]) for k in ("pose", "jump")):
+            _fail("meta 'localizer' track poses must be three finite numbers or null")
+        if not (_count(tr["jump_frames"]) and _count(tr["jump_contra"])):
+            _fail("meta 'localizer' track frame counts must be whole numbers >= 0")
+
+
+def _check_mapping(mp: Any) -> None:
+    if not isinstance(mp, dict):
+        _fail("meta 'mapping' must be an object")
+    for k in ("pose", "streak", "streak_last", "since_match_m", "last_vouched"):
+        if k not in mp:
+            _fail(f"meta 'mapping' lacks {k!r}")
+    if not _pose(mp["pose"]):
+        _fail("meta 'mapping' 'pose' must be three finite numbers in range")
+    if not _count(mp["streak"]):
+        _fail("meta 'mapping' 'streak' must be a whole number >= 0")
+    sl = mp["streak_last"]
+    if sl is not None and not (isinstance(sl, list) and len(sl) == 2 and _count(sl[0], -1, MAX_ID) and _num_list(sl[1], 2)):
+        _fail("meta 'mapping' 'streak_last' must be [place id, [x, y]] or null")
+    if not (_is_num(mp["since_match_m"]) and 0 <= mp["since_match_m"] <= 1e12):
+        _fail("meta 'mapping' 'since_match_m' must be a finite distance >= 0")
+    if not _count(mp.get("pinned", -1), -1, MAX_ID):
+        _fail("meta 'mapping' 'pinned' must be a place id or -1")
+    fix = mp.get("odometry_fix")
+    if fix is not None and not _pose(fix):
+        _fail("meta 'mapping' 'odometry_fix' must be three finite numbers or null")
+    lv = mp["last_vouched"]
+    if lv is not None and not (isinstance(lv, list) and len(lv) in (2, 3) and _count(lv[0], -1, MAX_ID) and _pose(lv[1])
+                               and (len(lv) == 2 or (_is_num(lv[2]) and abs(lv[2]) <= MAX_HEADING))):
+        _fail("meta 'mapping' 'last_vouched' must be [place id, pose, heading] or null")
+    bf = mp.get("bank_frames", [])
+    if not (isinstance(bf, list) and all(isinstance(r, list) and len(r) == 4 and _count(r[0]) and _pose(r[1:])
+                                         for r in bf)):
+        _fail("meta 'mapping' 'bank_frames' must be [frame, x, y, heading] rows")
+
+
+def check_history(arr: dict[str, np.ndarray], params: MemoryParams) -> None:
+    """The pose graph's update history: each update ran 1 iteration or the parameters'
+    closure_iterations (what save writes), so replaying it on load costs what learning did."""
+    b = arr.get("graph/batches")
+    if b is None or b.ndim != 2 or b.shape[1] != 4 or not len(b):
+        return
+    it = b[:, 2]
+    if np.any((it != 1) & (it != params.localizer.closure_iterations)):
+        _fail("pose graph update history is malformed: an update ran neither 1 iteration nor closure_iterations")

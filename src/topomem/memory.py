@@ -10,7 +10,8 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from .checks import MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
+from ._sync import lock_of, serialized
+from .checks import MAX_FEATURES, MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
 from . import irkm as _irkm
 from ._draw import Drawer
 from . import threads
@@ -306,6 +307,7 @@ class Memory:
             warm_kernels()
 
     # ------------------------------------------------------------ frames
+    @serialized
     def observe(self, features, position, heading=None, label=None, time=None, odometry: bool = False,
                 laser=None) -> Estimate:
         """Learn one frame: features (any length, scaled to unit norm), position (x, y) metres,
@@ -328,6 +330,11 @@ class Memory:
         known = self.labels_.index(label) if type(label) is str else -1
         if known < 0:
             LabelSet.check(label)
+            if label is not None and len(self.labels_) >= self.params.max_labels:
+                raise ValueError(f"this memory already holds {len(self.labels_)} distinct labels, its max_labels: "
+                                 "a new label is refused (is a frame id or time part of the labels?)")
+        if self.episodic is None and g.size > MAX_FEATURES:
+            raise ValueError(f"features have length {g.size}; at most {MAX_FEATURES}")
         if time is not None:
             check_time_order(self.last_time_, time)
         scan = None if laser is None else check_laser(laser)
@@ -407,6 +414,7 @@ class Memory:
             self.prune()
         return est
 
+    @serialized
     def localize(self, features, position, heading=None, odometry: bool = False, laser=None) -> Estimate:
         """The estimate for a frame without learning; the recurrent context keeps running.
         With `odometry=True` the position and heading are odometry (see `observe`, also for
@@ -429,6 +437,7 @@ class Memory:
         sres = sm.step(ep.weights_[res.winner].copy(), learn=False)
         return self._estimate(res.winner, res.activity, sres.winner, sres.activity, False, pose, conf, ok)
 
+    @serialized
     def reset_context(self) -> None:
         """Start the recurrence afresh (C = 0, every K = 1), as for a new run. A run fed as
         odometry then starts where its first odometry pose says (its frame is the map frame);
@@ -448,6 +457,7 @@ class Memory:
             self.scan_.reset()
             self.scan_revisits_seen_ = self.scan_.revisits_
 
+    @serialized
     def relocalize(self, pose=None) -> None:
         """Restart the belief over the robot's pose. With `pose` (x, y, heading in the map frame)
         the next odometry frame is taken to be there; with None the robot may be anywhere on the
@@ -1285,6 +1295,7 @@ class Memory:
         if self.last_vouched_ is not None and self.last_vouched_[0] not in self.graph_:
             self.last_vouched_ = None
 
+    @serialized
     def blocked_ahead(self, range_m: float | None = None) -> dict:
         """The robot met a wall `range_m` straight ahead (a bumper or the laser's range; default
         params.forget.range_m) where the map may have a way. Every GWR edge and driven link whose
@@ -1532,6 +1543,12 @@ class Memory:
         return g
 
     # ------------------------------------------------------------ files
+    def locked(self):
+        """`with memory.locked():` -- hold this memory's lock (the one `observe` and `save` take),
+        to read it consistently while another thread feeds it (topomem._sync)."""
+        return lock_of(self)
+
+    @serialized
     def save(self, path: str | Path) -> None:
         """Write the whole memory to one SQLite map file, atomically."""
         from .store import save_memory

@@ -22,6 +22,29 @@ REPLAY_RANDOM_LAYERS = ("semantic", "both")
 MAX_REPLAY_DEPTH = 100
 MAX_REPLAY_RANDOM = 1000
 MAX_BATCH_SIZE = 100_000
+# Upper bounds of the integer parameters (a config or map file is untrusted input: 10^9 particles
+# must be refused, not allocated); every integer parameter not named here is bounded by MAX_INT_PARAM.
+MAX_INT_PARAM = 10**9
+INT_BOUNDS = {"n_particles": 100_000, "candidates": 10_000, "local_candidates": 10_000, "lost_candidates": 10_000,
+              "closure_iterations": 100, "field_beams": 100_000, "field_headings": 36_000,
+              "field_tracking_poses": 100_000, "map_match_beams": 100_000, "a_max": 1_000_000, "threads": 1024,
+              "max_labels": 100_000}
+
+
+MAX_FLOAT_PARAM = 1e6  # every number parameter (metres, seconds, weights) at most this in size
+
+
+def _check_bounds(obj: Any, cls_name: str) -> None:
+    """Every integer field of `obj` at most its bound (INT_BOUNDS, else MAX_INT_PARAM), every
+    float field finite and at most MAX_FLOAT_PARAM in size (1e300 metres overflowed a square)."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, float) and not (math.isfinite(v) and abs(v) <= MAX_FLOAT_PARAM):
+            raise ValueError(f"{cls_name}.{f.name} must be a finite number of size at most {MAX_FLOAT_PARAM:g}")
+        if isinstance(v, int) and not isinstance(v, bool):
+            top = INT_BOUNDS.get(f.name, MAX_INT_PARAM)
+            if v > top:
+                raise ValueError(f"{cls_name}.{f.name} must be at most {top}, got {v}")
 
 
 def _check_types(obj: Any, cls_name: str) -> None:
@@ -105,6 +128,7 @@ class LayerParams:
             raise ValueError(f"LayerParams.a_max must be an integer >= 1, got {self.a_max!r}")
         if self.context not in CONTEXT_MODES:
             raise ValueError(f"LayerParams.context must be one of {CONTEXT_MODES}, got {self.context!r}")
+        _check_bounds(self, "LayerParams")
 
 
 @dataclass(frozen=True)
@@ -229,8 +253,12 @@ class LocalizerParams:
                                          "map_match_beams", "track_contra_frames") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
                     raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
+                if v > INT_BOUNDS.get(f.name, MAX_INT_PARAM):
+                    raise ValueError(f"LocalizerParams.{f.name} must be at most {INT_BOUNDS.get(f.name, MAX_INT_PARAM)}, got {v}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
+            elif isinstance(v, float) and not abs(v) <= MAX_FLOAT_PARAM:
+                raise ValueError(f"LocalizerParams.{f.name} must be a finite number of size at most {MAX_FLOAT_PARAM:g}")
         if not 0 < self.laser_fov_deg <= 360:
             raise ValueError(f"LocalizerParams.laser_fov_deg must be in (0, 360], got {self.laser_fov_deg!r}")
         for name in ("laser_max_range_m", "scan_keyframe_m", "scan_keyframe_rad"):
@@ -284,6 +312,7 @@ class ForgetParams:
 
     def validate(self) -> None:
         _check_types(self, "ForgetParams")
+        _check_bounds(self, "ForgetParams")
         for name in ("radius_m", "range_m", "wall_band_m", "contact_width_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -333,6 +362,9 @@ class MemoryParams:
     replay_budget: int = 0
     # BLAS threads the memory may use outside its compiled step; 0: TOPOMEM_THREADS, else 1
     threads: int = 0
+    # distinct labels a memory keeps at most (each adds a column of counts to both layers); a frame
+    # with a new label beyond it is refused with a ValueError (docs/robustness.md)
+    max_labels: int = 1000
     forget: ForgetParams = field(default_factory=ForgetParams)
     # Estimate.label is the winning place's own label when its count leads the next label's by at
     # least this share of it, else the region's (docs/lifelong.md; 0: the place's whenever it has one, 1: only
@@ -392,6 +424,9 @@ class MemoryParams:
             raise ValueError(f"MemoryParams.label_margin must lie in [0, 1], got {self.label_margin!r}")
         if not (math.isfinite(self.frame_interval_s) and self.frame_interval_s > 0):
             raise ValueError(f"MemoryParams.frame_interval_s must be > 0 seconds, got {self.frame_interval_s!r}")
+        if self.max_labels < 1:
+            raise ValueError(f"MemoryParams.max_labels must be an integer >= 1, got {self.max_labels!r}")
+        _check_bounds(self, "MemoryParams")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .mapcheck import MapContentError, check_layer, check_localizer, check_meta, decode_array
+from .mapcheck import (MapContentError, check_history, check_layer, check_localizer, check_meta, check_values,
+                       decode_array)
 from .params import MemoryParams
 
 FORMAT_VERSION = 1
@@ -340,6 +341,8 @@ def load_memory(path: Path, extra: dict | None = None):
         raise MapFileError(f"{path} has a corrupt meta table: {e}") from None
     except MapContentError as e:
         raise MapFileError(f"{path} is not a topomem map: {e}") from None
+    except (OSError, MemoryError) as e:
+        raise MapFileError(f"{path} cannot be read: {type(e).__name__} {getattr(e, 'strerror', '') or ''}".strip()) from None
     if meta.get("magic") != MAGIC:
         raise MapFileError(f"{path} is an SQLite file but not a topomem map")
     version = meta.get("format_version")
@@ -364,6 +367,8 @@ def load_memory(path: Path, extra: dict | None = None):
         split["localizer"] = {k: v for k, v in arrays.items() if k.startswith(("localizer/", "graph/"))}
         if "localizer" in meta:
             check_localizer(split["localizer"], params.localizer.n_particles)
+            check_history(split["localizer"], params)
+        check_values(meta, arrays, params)
         stray = [k for k in arrays if not k.startswith(("episodic/", "semantic/", "localizer/", "graph/"))] + \
             ([k for k in arrays if not k.startswith(("localizer/", "graph/"))] if not layers else [])
         if stray:
@@ -372,14 +377,18 @@ def load_memory(path: Path, extra: dict | None = None):
         raise MapFileError(f"{path} is damaged: {e}") from None
     except (json.JSONDecodeError, RecursionError) as e:
         raise MapFileError(f"{path} holds a damaged array shape: {e}") from None
+    except (OverflowError, MemoryError, ValueError, TypeError) as e:
+        raise MapFileError(f"{path} is damaged: a value is out of range ({type(e).__name__})") from None
     checksum = meta.pop("checksum", None)
     if checksum != _checksum(meta, arrays):
         raise MapFileError(f"{path} fails its checksum: the file is corrupt or truncated")
     try:
         mem = _build_memory(meta, params, split)
         mem.check_consistency()
-    except (ValueError, TypeError, KeyError, IndexError, AssertionError) as e:
-        raise MapFileError(f"{path} is damaged: its state is inconsistent ({e})") from None
+    except (ValueError, TypeError, KeyError, IndexError, AssertionError, OverflowError, RuntimeError) as e:
+        raise MapFileError(f"{path} is damaged: its state is inconsistent ({' '.join(str(e).split())[:300]})") from None
+    except MemoryError:
+        raise MapFileError(f"{path} is damaged: building it would take more memory than there is") from None
     if extra is not None:
         extra.update({k: meta[k] for k in EXTRA_KEYS if k in meta})
     return mem
