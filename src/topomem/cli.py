@@ -34,18 +34,16 @@ def _fail(msg: str) -> None:
 
 
 def _load_params(config: Optional[Path]) -> MemoryParams:
-    import yaml
+    from .untrusted import load_tree
 
     if config is None:
         return MemoryParams()
     if not config.is_file():
         _fail(f"config file not found: {config}")
-    try:
-        text = config.read_text()
-        data = json.loads(text) if config.suffix == ".json" else yaml.safe_load(text)
-    except (ValueError, yaml.YAMLError, OSError) as e:
-        _fail(f"bad config {config}: not valid {'JSON' if config.suffix == '.json' else 'YAML'}: "
-              + " ".join(str(e).split()))
+    try:  # size, depth, aliases and key types bounded (topomem.untrusted)
+        data = load_tree(config, "config")
+    except (ValueError, FileNotFoundError) as e:
+        _fail(f"bad config {config}: {str(e).removeprefix(str(config) + ': ')}")
     if isinstance(data, dict) and "params" in data:
         data = data["params"]
     if not isinstance(data, dict):

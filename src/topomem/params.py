@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .untrusted import show
+
 CONTEXT_MODES = ("all", "features", "none")
 REPLAY_SCHEDULES = ("recent", "paper", "off")
 # which layers the recent schedule's drawn sequences feed (MemoryParams.replay_random_layers)
@@ -47,6 +49,12 @@ def _check_bounds(obj: Any, cls_name: str) -> None:
                 raise ValueError(f"{cls_name}.{f.name} must be at most {top}, got {v}")
 
 
+def _names(keys) -> str:
+    """Unknown parameter names for a message: sorted, at most five, each shortened."""
+    keys = sorted(keys)
+    return "[" + ", ".join(show(k) for k in keys[:5]) + (f", ... ({len(keys)} in all)" if len(keys) > 5 else "") + "]"
+
+
 def _check_types(obj: Any, cls_name: str) -> None:
     """Strict types: a bool is not a number here ("alpha1": true), a string is not a bool
     ("prune": "no" would be truthy), and an int field takes no float."""
@@ -68,7 +76,7 @@ def _check_types(obj: Any, cls_name: str) -> None:
         else:
             continue
         if not ok:
-            raise ValueError(f"{cls_name}.{f.name} must be {want}, got {type(v).__name__} {v!r}")
+            raise ValueError(f"{cls_name}.{f.name} must be {want}, got {type(v).__name__} {show(v)}")
 
 
 @dataclass(frozen=True)
@@ -111,11 +119,11 @@ class LayerParams:
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"LayerParams.{name} must be a positive finite number, got {v!r}")
+                raise ValueError(f"LayerParams.{name} must be a positive finite number, got {show(v)}")
         for name in unit + ("rho_r", "phi_plus", "phi_minus", "r_e"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"LayerParams.{name} must be a finite number >= 0, got {v!r}")
+                raise ValueError(f"LayerParams.{name} must be a finite number >= 0, got {show(v)}")
         for name in unit:
             if getattr(self, name) > 1:
                 raise ValueError(f"LayerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
@@ -247,16 +255,16 @@ class LocalizerParams:
             v, d = getattr(self, f.name), f.default
             if isinstance(d, bool):
                 if not isinstance(v, bool):
-                    raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
+                    raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {show(v)}")
             elif isinstance(d, int):
                 low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "field_beams", "field_headings", "field_tracking_poses",
                                          "map_match_beams", "track_contra_frames") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
+                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {show(v)}")
                 if v > INT_BOUNDS.get(f.name, MAX_INT_PARAM):
                     raise ValueError(f"LocalizerParams.{f.name} must be at most {INT_BOUNDS.get(f.name, MAX_INT_PARAM)}, got {v}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
+                raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {show(v)}")
             elif isinstance(v, float) and not abs(v) <= MAX_FLOAT_PARAM:
                 raise ValueError(f"LocalizerParams.{f.name} must be a finite number of size at most {MAX_FLOAT_PARAM:g}")
         if not 0 < self.laser_fov_deg <= 360:
@@ -316,7 +324,7 @@ class ForgetParams:
         for name in ("radius_m", "range_m", "wall_band_m", "contact_width_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {v!r}")
+                raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {show(v)}")
         if not (math.isfinite(self.wall_depth_m) and self.wall_depth_m >= 0):
             raise ValueError(f"ForgetParams.wall_depth_m must be a finite number >= 0 metres, got {self.wall_depth_m!r}")
         if self.misses < 1:
@@ -402,7 +410,7 @@ class MemoryParams:
         for name in ("replay_depth", "replay_random"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
-                raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {v!r}")
+                raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {show(v)}")
         if isinstance(self.replay_random_depth, bool) or not isinstance(self.replay_random_depth, int) \
                 or not -1 <= self.replay_random_depth <= MAX_REPLAY_DEPTH:
             raise ValueError(f"MemoryParams.replay_random_depth must be an integer in [-1, {MAX_REPLAY_DEPTH}] "
@@ -436,10 +444,15 @@ class MemoryParams:
         if not isinstance(d, dict):
             raise ValueError(f"memory parameters must be a mapping of names to values, got {type(d).__name__}")
         d = dict(d)
+        for sub in [d] + [d[k] for k in ("episodic", "semantic", "localizer", "forget") if isinstance(d.get(k), dict)]:
+            if not all(isinstance(k, str) for k in sub):
+                raise ValueError("memory parameter names must be text (a key of another type was given)")
+        if "localizer" in d and not isinstance(d["localizer"], dict):
+            raise ValueError(f"localizer parameters must be a mapping, got {type(d['localizer']).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"unknown memory parameter(s): {sorted(unknown)}")
+            raise ValueError(f"unknown memory parameter(s): {_names(unknown)}")
         layer_fields = {f.name for f in dataclasses.fields(LayerParams)}
         for key in ("episodic", "semantic"):
             if key in d:
@@ -448,14 +461,14 @@ class MemoryParams:
                 sub = dict(d[key])
                 bad = set(sub) - layer_fields
                 if bad:
-                    raise ValueError(f"unknown {key} layer parameter(s): {sorted(bad)}")
+                    raise ValueError(f"unknown {key} layer parameter(s): {_names(bad)}")
                 base = getattr(cls(), key)
                 d[key] = dataclasses.replace(base, **sub)
         if "localizer" in d:
             sub = dict(d["localizer"])
             bad = set(sub) - {f.name for f in dataclasses.fields(LocalizerParams)}
             if bad:
-                raise ValueError(f"unknown localizer parameter(s): {sorted(bad)}")
+                raise ValueError(f"unknown localizer parameter(s): {_names(bad)}")
             d["localizer"] = LocalizerParams(**sub)
         if "forget" in d:
             if not isinstance(d["forget"], dict):
@@ -463,6 +476,6 @@ class MemoryParams:
             sub = dict(d["forget"])
             bad = set(sub) - {f.name for f in dataclasses.fields(ForgetParams)}
             if bad:
-                raise ValueError(f"unknown forget parameter(s): {sorted(bad)}")
+                raise ValueError(f"unknown forget parameter(s): {_names(bad)}")
             d["forget"] = ForgetParams(**sub)
         return cls(**d)

@@ -20,11 +20,12 @@ A user's table is JSON or YAML (`BehaviourTable.load`)::
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from fnmatch import fnmatchcase
 from pathlib import Path
+
+from ..untrusted import show
 
 MAX_SPEED_MPS = 1.5
 FIELDS = {"speed_mps": "m/s, in (0, 1.5]", "lookahead_m": "m, in [0.2, 3]",
@@ -68,7 +69,7 @@ class BehaviourTable:
         rules = [(str(p), str(n)) for p, n in rules]
         for p, n in rules:
             if n not in behaviours:
-                raise ValueError(f"region {p!r} names behaviour {n!r}, which the table does not define "
+                raise ValueError(f"region {show(p)} names behaviour {show(n)}, which the table does not define "
                                  f"(defined: {', '.join(sorted(behaviours)) or 'none'})")
         if not any(p == "*" for p, _ in rules):
             raise ValueError('a behaviour table needs a default: a region "*" for labels no other pattern matches')
@@ -95,7 +96,8 @@ class BehaviourTable:
             raise ValueError(f"{where}: expected a mapping with 'behaviours' and 'regions', got {type(data).__name__}")
         unknown = set(data) - {"behaviours", "regions"}
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}; expected 'behaviours' and 'regions'")
+            raise ValueError(f"{where}: unknown key(s) {', '.join(show(k) for k in sorted(map(str, unknown))[:5])}; "
+                             "expected 'behaviours' and 'regions'")
         if "regions" not in data:
             raise ValueError(f"{where}: 'regions' is missing: a mapping of label patterns to behaviour names")
         defined = data.get("behaviours") or {}
@@ -109,7 +111,7 @@ class BehaviourTable:
             raise ValueError(f"{where}: 'regions' must be a non-empty mapping of label patterns to behaviour names")
         for p, n in regions.items():
             if not isinstance(n, str):
-                raise ValueError(f"{where}: region {p!r} must name a behaviour (a string), got {n!r}")
+                raise ValueError(f"{where}: region {show(p)} must name a behaviour (a string), got {show(n)}")
         try:
             return cls(behaviours, list(regions.items()))
         except ValueError as e:
@@ -118,37 +120,31 @@ class BehaviourTable:
     @classmethod
     def load(cls, path: str | Path) -> "BehaviourTable":
         """Read a table from a .json file or a YAML file (any other suffix)."""
-        import yaml
+        from ..untrusted import load_tree
 
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"behaviour table not found: {path}")
-        try:
-            text = path.read_text()
-            data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
-        except (ValueError, yaml.YAMLError, OSError, UnicodeDecodeError) as e:
-            kind = "JSON" if path.suffix == ".json" else "YAML"
-            raise ValueError(f"{path}: not valid {kind}: {' '.join(str(e).split())}") from None
-        return cls.from_dict(data, where=str(path))
+        path = Path(path)  # size, depth, aliases and key types bounded (topomem.untrusted)
+        return cls.from_dict(load_tree(path, "behaviour table"), where=str(path))
 
 
 def _behaviour(name: str, spec, where: str) -> Behaviour:
     if not isinstance(spec, dict):
-        raise ValueError(f"{where}: behaviour {name!r} must be a mapping of {', '.join(FIELDS)}")
+        raise ValueError(f"{where}: behaviour {show(name)} must be a mapping of {', '.join(FIELDS)}")
     unknown = set(spec) - set(FIELDS)
     if unknown:
-        raise ValueError(f"{where}: behaviour {name!r} has unknown key(s) {sorted(unknown)}; known: {', '.join(FIELDS)}")
+        raise ValueError(f"{where}: behaviour {show(name)} has unknown key(s) "
+                         f"{', '.join(show(k) for k in sorted(map(str, unknown))[:5])}; known: {', '.join(FIELDS)}")
     missing = [f for f in FIELDS if f not in spec]
     if missing:
-        raise ValueError(f"{where}: behaviour {name!r} lacks {', '.join(missing)}")
+        raise ValueError(f"{where}: behaviour {show(name)} lacks {', '.join(missing)}")
     vals = {}
     for f, lo, hi, lo_open in (("speed_mps", 0.0, MAX_SPEED_MPS, True), ("lookahead_m", 0.2, 3.0, False),
                                ("clearance_m", 0.0, 1.0, False)):
         v = spec[f]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                 or v > hi or v < lo or (lo_open and v == lo):
-            raise ValueError(f"{where}: behaviour {name!r}: {f} must be {FIELDS[f]}, got {v!r}")
+            raise ValueError(f"{where}: behaviour {show(name)}: {f} must be {FIELDS[f]}, got {show(v)}")
         vals[f] = float(v)
     if not isinstance(spec["wall_following"], bool):
-        raise ValueError(f"{where}: behaviour {name!r}: wall_following must be true or false, got {spec['wall_following']!r}")
+        raise ValueError(f"{where}: behaviour {show(name)}: wall_following must be true or false, "
+                         f"got {show(spec['wall_following'])}")
     return Behaviour(name, wall_following=spec["wall_following"], **vals)
