@@ -122,11 +122,15 @@ def _undo_untouched(path: Path) -> None:
 
 def _run_into(out: Path, *args, **kwargs) -> dict:
     """`_run`, with file-system errors as one-line errors; the folder stays INCOMPLETE on failure."""
+    import sqlite3
+
     try:
         try:
             result = _run(*args, **kwargs)
         except OSError as e:
-            _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+            _fail(f"cannot write {e.filename or out}: {e.strerror or e} (a map.db already there is kept)")
+        except sqlite3.Error as e:  # (a full disk while the map is written: the old map.db stays)
+            _fail(f"cannot write {out / 'map.db'}: {e} (a map.db already there is kept)")
     except BaseException:
         _undo_untouched(out)
         raise

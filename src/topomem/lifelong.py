@@ -233,6 +233,11 @@ def check_state(state, where: str) -> dict:
     return state
 
 
+def _same_run(p: dict) -> dict:
+    """A run's parameters but the planned laps (--resume --laps N extends a run)."""
+    return {k: v for k, v in p.items() if k != "laps"}
+
+
 def _no_constant(name: str):
     raise ValueError(f"it holds {name}, which is not a JSON number")
 
@@ -327,6 +332,7 @@ class Lifelong:
         self.rows_: list[dict] = []
         self.change_rows_: list[dict] = []
         self.truth_: dict[int, list] = {}  # scoring only: place id -> sum of true x, y of its frames, count
+        self._copy_lap: int | None = None  # the lap lifelong.json holds, where it was read
         self._setup()
 
     # -------------------------------------------------------------- set-up
@@ -484,8 +490,10 @@ class Lifelong:
         out.mkdir(parents=True, exist_ok=True)
         with folder_lock(out):  # one writer per folder (FolderLocked for a second one)
             self._rewrite_laps(out)
-            if self.lap_ > 0:  # a copy a kill left a lap behind map.db's is brought up to date
+            if self.lap_ > 0 and self._copy_lap != self.lap_:
+                # a copy a kill left a lap behind map.db's (or none) is brought up to date
                 _write_durably(out / "lifelong.json", json.dumps(self.state_dict(), indent=1))
+                self._copy_lap = self.lap_
             return self._run_laps(out, on_lap, on_frame, stop_after)
 
     def _run_laps(self, out, on_lap, on_frame, stop_after) -> dict:
@@ -495,6 +503,7 @@ class Lifelong:
             done += 1
             if out is not None:
                 self.save(out)
+                self._append_lap_row(out)
             if on_lap:
                 on_lap(self.rows_[-1])
         return self.result()
@@ -590,13 +599,16 @@ class Lifelong:
         self.frames_ += n
         self.lap_ = lap
         self.rows_.append(row)
-        if out is not None:
-            new = not (out / "laps.csv").exists()
-            with open(out / "laps.csv", "a", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=LAP_COLUMNS)
-                if new:
-                    w.writeheader()
-                w.writerow(row)
+
+    def _append_lap_row(self, out: Path) -> None:
+        """The last lap's row into laps.csv, once the lap is committed (a failed save leaves
+        laps.csv as it was; a resume rewrites it from the committed state anyway)."""
+        new = not (out / "laps.csv").exists()
+        with open(out / "laps.csv", "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=LAP_COLUMNS)
+            if new:
+                w.writeheader()
+            w.writerow(self.rows_[-1])
 
     def _rewrite_laps(self, out: Path) -> None:
         """laps.csv as the saved state knows it (a lap cut short by an interrupt is dropped),
@@ -657,6 +669,7 @@ class Lifelong:
         state = self.state_dict()
         save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})
         _write_durably(out / "lifelong.json", json.dumps(state, indent=1))
+        self._copy_lap = self.lap_
 
     @classmethod
     def load(cls, out: str | Path) -> "Lifelong":
@@ -679,7 +692,7 @@ class Lifelong:
         mem = load_memory(db, extra=extra)
         if RUN_KEY in extra:
             state = check_state(extra[RUN_KEY], f"{db}'s run state")
-            if copy is not None and copy["params"] != state["params"]:
+            if copy is not None and _same_run(copy["params"]) != _same_run(state["params"]):
                 raise ValueError(f"{f} and {db} belong to different runs (their parameters differ)")
             if copy is not None and copy["lap"] > state["lap"]:
                 raise ValueError(f"{f} says lap {copy['lap']} but {db} holds lap {state['lap']}: "
@@ -710,6 +723,7 @@ class Lifelong:
         if not set(run.truth_) <= live:
             raise ValueError(f"the run state in {out} scores places map.db does not hold")
         run.memory_ = mem
+        run._copy_lap = None if copy is None else copy["lap"]
         return run
 
     def extend(self, laps: int) -> None:

@@ -325,8 +325,11 @@ def check_values(meta: dict, arr: dict[str, np.ndarray], params: MemoryParams) -
             if not _count(layers[name]["n_seen"], 0, MAX_FRAMES):
                 _fail(f"meta layer {name!r} 'n_seen' is out of range")
         motion = arr.get("episodic/motion")
-        if motion is not None and not np.all(np.isfinite(motion)):
-            _fail("episodic/motion holds NaN or inf")
+        if motion is not None and motion.shape == (10,):
+            # the odometer, then the anchor (5) and the last pose (4), each all NaN (none) or all finite
+            blocks_ok = all(np.all(np.isnan(m)) or np.all(np.isfinite(m)) for m in (motion[1:6], motion[6:10]))
+            if not (math.isfinite(motion[0]) and motion[0] >= 0 and blocks_ok and np.all(np.abs(motion[np.isfinite(motion)]) <= 1e12)):
+                _fail("episodic/motion holds NaN or inf where a value belongs (odometer, anchor or last pose)")
         born = arr.get("episodic/born")
         alive = arr.get("episodic/alive")
         if born is not None and alive is not None and born.shape == alive.shape and born[alive].size and \
