@@ -398,7 +398,9 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
              undriven_penalty: float = typer.Option(1.5, help="cost per metre of a GWR edge the robot never drove, "
                                                     "relative to a driven metre (>= 1; inf leaves them out)"),
              by: str = typer.Option("region", help="the places of a label: region (their SMN region's label) "
-                                    "or place (their own)")) -> None:
+                                    "or place (their own)"),
+             max_offset: float = typer.Option(2.0, "--max-offset", help="metres a --from or --to position may lie "
+                                              "from the nearest place of the map (beyond: no route)")) -> None:
     """Plan a route on a saved map to a label, a position or a place. Exit 1 when there is no route."""
     from .nav import plan as make_plan
 
@@ -414,10 +416,12 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
         _fail(f"--by must be region or place, got {by!r}")
     if math.isnan(undriven_penalty) or undriven_penalty < 1.0:
         _fail(f"--undriven-penalty must be a number >= 1 (inf leaves undriven edges out), got {undriven_penalty}")
+    if math.isnan(max_offset) or max_offset < 0:
+        _fail(f"--max-offset must be a distance >= 0 in metres, got {max_offset}")
     mem = _load_map(map_file)
     start = _navigation_start(mem, from_)
     try:
-        result = make_plan(mem, goal, start=start, undriven_penalty=undriven_penalty, by=by)
+        result = make_plan(mem, goal, start=start, undriven_penalty=undriven_penalty, by=by, max_offset_m=max_offset)
     except ValueError as e:
         _fail(str(e))
     d = result.to_dict()
@@ -436,6 +440,10 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
             else:
                 how = f"never driven: face {math.degrees(a['bearing_rad']):+.0f} deg (map), straight"
             stdout.print(f"  {a['from']} -> {a['to']}  {a['distance_m']:.2f} m  {how}")
+    if not as_json:
+        for what, off in (("start", result.start_offset_m), ("goal", result.goal_offset_m)):
+            if off is not None:
+                stdout.print(f"the {what} position lies {off:.2f} m from its place")
     if out is not None:
         from .plots import figure_route
 

@@ -20,6 +20,9 @@ import numpy as np
 from ..geometry import wrap_angle
 
 DEFAULT_UNDRIVEN_PENALTY = 1.5  # cost of a never-driven GWR edge per metre of straight line
+# a start or goal given as a position must lie within this of a place of the map (metres): beyond
+# it the nearest place is no answer ("from 1000,1000 on a 20 m map: already there")
+DEFAULT_MAX_OFFSET_M = 2.0
 
 _NODE = re.compile(r"^node:\s*(\S+)$")
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
@@ -48,6 +51,8 @@ class Plan:
     cost: float = 0.0
     reached_label: str | None = None
     reason: str | None = None
+    start_offset_m: float | None = None  # how far the start position lies from its place (None: a place was given)
+    goal_offset_m: float | None = None  # how far the goal position lies from its place (None: not a position)
 
     def to_dict(self) -> dict:
         """JSON-able: path, actions, length_m, goal, ok, reason and the rest."""
@@ -77,9 +82,20 @@ def parse_goal(text: str) -> dict:
     m = _XY.match(t)
     if m:
         return _position_goal(float(m.group(1)), float(m.group(2)))
+    parts = t.split(",")
+    if len(parts) == 2 and all(_is_float(q) for q in parts):  # nan,1 or inf,0: a position, malformed
+        return _position_goal(float(parts[0]), float(parts[1]))
     if "," in t and re.fullmatch(r"[\s\d.eE+,-]+", t):
         raise ValueError(f"a position goal is two numbers X,Y in metres, got {t!r}")
     return {"kind": "label", "label": t}
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _position_goal(x: float, y: float) -> dict:
@@ -169,8 +185,23 @@ def _check_penalty(p) -> None:
         raise ValueError(f"undriven_penalty must be a number >= 1 (inf leaves undriven edges out), got {p!r}")
 
 
-def _start_place(mem, start) -> tuple[int | None, str | None]:
-    """(place id, None) or (None, why there is no start). ValueError for a malformed start."""
+def _offset(mem, place: int, xy) -> float:
+    return float(np.linalg.norm(mem.place_position(place) - np.asarray(xy, dtype=np.float64)))
+
+
+def _start_place(mem, start) -> tuple[int | None, str | None, float | None]:
+    """(place id, None, offset) or (None, why there is no start, None); offset: metres from a start
+    position to its place (None for a place). ValueError for a malformed start."""
+    s, why = _start_id(mem, start)
+    if s is None or isinstance(start, (int, np.integer)) or start is None:
+        return s, why, None
+    from ..memory import Estimate
+
+    xy = start.pose[:2] if isinstance(start, Estimate) else start
+    return s, why, _offset(mem, s, xy)
+
+
+def _start_id(mem, start) -> tuple[int | None, str | None]:
     from ..memory import Estimate
 
     ids = set(mem.place_ids().tolist())
@@ -201,7 +232,7 @@ def _start_place(mem, start) -> tuple[int | None, str | None]:
 
 
 def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, by: str = "region",
-         avoid=(), graph: nx.Graph | None = None) -> Plan:
+         avoid=(), graph: nx.Graph | None = None, max_offset_m: float = DEFAULT_MAX_OFFSET_M) -> Plan:
     """The cheapest route on `mem` from `start` to the goal `to`.
 
     to: a label (the nearest by route of the places that carry it, see `Memory.places_of` and
@@ -221,20 +252,33 @@ def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY
     avoid: edges (pairs of place ids) to leave out (see `place_graph`); graph: a `place_graph`
     of this memory built already (then `undriven_penalty` and `avoid` are its own).
 
-    An unknown label, a place id not in the map, a goal in another part of the map or an empty map
-    give ok=False with a reason; a malformed goal, start or penalty raises ValueError."""
+    max_offset_m: a start or goal position farther than this from every place of the map gives
+    ok=False (the plan reports both distances, start_offset_m and goal_offset_m, either way).
+
+    An unknown label, a place id not in the map, a goal in another part of the map, a start or goal
+    off the map, or an empty map give ok=False with a reason; a malformed goal, start, penalty or
+    max_offset_m raises ValueError."""
     goal = _as_goal(to)
     _check_penalty(undriven_penalty)
+    if isinstance(max_offset_m, bool) or not isinstance(max_offset_m, (int, float, np.number)) \
+            or math.isnan(max_offset_m) or max_offset_m < 0:
+        raise ValueError("max_offset_m must be a distance >= 0 in metres (inf: any)")
     if by not in ("region", "place"):
         raise ValueError(f"by must be 'region' or 'place', got {by!r}")
     if mem.episodic is None or mem.episodic.n_nodes == 0:
         return Plan(False, goal, reason="the map is empty: it has no places")
-    s, why = _start_place(mem, start)
+    s, why, start_off = _start_place(mem, start)
     if s is None:
         return Plan(False, goal, reason=why)
     targets, why = _targets(mem, goal, by)
+    goal_off = goal.get("offset_m")
+    offsets = dict(start_offset_m=start_off, goal_offset_m=goal_off)
     if not targets:
-        return Plan(False, goal, start=s, reason=why)
+        return Plan(False, goal, start=s, reason=why, **offsets)
+    for what, off in (("start", start_off), ("goal", goal_off)):
+        if off is not None and off > max_offset_m:
+            return Plan(False, goal, start=s, reason=f"the {what} lies {off:.2f} m from the nearest place of the map, "
+                        f"more than max_offset_m {max_offset_m:g} m: it is not on this map", **offsets)
     g = place_graph(mem, undriven_penalty, avoid) if graph is None else graph
     try:
         cost, route = nx.multi_source_dijkstra(g, set(targets), target=s, weight="cost")
@@ -243,12 +287,12 @@ def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY
                 f"any of the {len(targets)} places of label {goal['label']!r}")
         extra = "" if math.isfinite(undriven_penalty) else " along driven links"
         return Plan(False, goal, start=s, reason=f"no route from place {s} to {what}{extra}: "
-                    "they lie in parts of the map that are not joined")
+                    "they lie in parts of the map that are not joined", **offsets)
     path = [int(p) for p in reversed(route)]
     actions = [_action(mem, g, a, b) for a, b in zip(path[:-1], path[1:])]
     length = float(sum(g[a][b]["length_m"] for a, b in zip(path[:-1], path[1:])))
     return Plan(True, goal, start=s, goal_place=path[-1], path=path, actions=actions, length_m=length,
-                cost=float(cost), reached_label=mem.region_label(path[-1]))
+                cost=float(cost), reached_label=mem.region_label(path[-1]), **offsets)
 
 
 def _targets(mem, goal: dict, by: str) -> tuple[list[int], str | None]:
