@@ -2,7 +2,8 @@
 
 Run: python benchmarks/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old]
 
-Each mutant is one textual change to one source file, applied to a copy of src/ in a temporary
+Each mutant is one textual change to one source file (with, optionally, the test files that guard
+that part, which then run alone for it; `--only TEXT` runs the mutants whose name holds TEXT, `--own` those with their own tests), applied to a copy of src/ in a temporary
 folder; the tests then run against that copy (PYTHONPATH puts it before the installed package, and
 the script checks that the copy is what the tests imported). A mutant is caught when the tests
 fail. The unmutated copy runs first and must pass. `--old` restricts the run to the test files
@@ -44,6 +45,54 @@ MUTANTS = {
         "irkm.py", "and activity < p.rho_a", "and activity <= p.rho_a"),
     "one-frame glitches never judged": (
         "irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
+    # issue 29 (the fourth element: the test files that guard the part; run alone for speed)
+    "lifelong state not in the map's commit": (
+        "lifelong.py", 'save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})',
+        'save_memory(self.memory_, out / "map.db")', ["tests/test_lifelong_commit.py"]),
+    "folder lock shared, not exclusive": (
+        "folderlock.py", "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)",
+        ["tests/test_lifelong_commit.py"]),
+    "resume ignores its options": (
+        "cli.py", "            _check_resumed(run.params_dict(), given, _given_options(ctx))\n", "",
+        ["tests/test_lifelong_commit.py"]),
+    "lifelong.json taken unchecked": (
+        "lifelong.py", "copy = _read_state_file(f) if f.is_file() else None",
+        "copy = json.loads(f.read_text()) if f.is_file() else None", ["tests/test_lifelong_commit.py"]),
+    "lap row written before the commit": (
+        "lifelong.py", "                self.save(out)\n                self._append_lap_row(out)\n",
+        "                self._append_lap_row(out)\n                self.save(out)\n", ["tests/test_diskfull.py"]),
+    "episodic/motion not checked": (
+        "mapcheck.py", "if not (math.isfinite(motion[0]) and motion[0] >= 0 and blocks_ok", "if not (True",
+        ["tests/test_mapvalues.py"]),
+    "localizer 'lost' taken as truthy": (
+        "mapcheck.py", 'if not isinstance(lm["lost"], bool):', "if False:", ["tests/test_mapvalues.py"]),
+    "mapping pose unchecked": (
+        "mapcheck.py", 'if not _pose(mp["pose"]):', "if False:", ["tests/test_mapvalues.py"]),
+    "pose graph history iterations unchecked": (
+        "mapcheck.py", "if np.any((it != 1) & (it != params.localizer.closure_iterations)):", "if False:",
+        ["tests/test_mapvalues.py"]),
+    "integer parameters unbounded above": (
+        "params.py", "            if v > top:", "            if False:", ["tests/test_mapvalues.py"]),
+    "YAML aliases allowed": (
+        "untrusted.py", "if self.check_event(yaml.AliasEvent):", "if False:", ["tests/test_untrusted.py"]),
+    "keys of any type allowed": (
+        "untrusted.py", "if not isinstance(k, str):", "if False:", ["tests/test_untrusted.py"]),
+    "untrusted values echoed": (
+        "untrusted.py", "return repr(v) if len(v) <= SHOWN_CHARS else", "return repr(v) if True else",
+        ["tests/test_untrusted.py"]),
+    "map's sqlite errors not caught": (
+        "cli.py", "except sqlite3.Error as e:  # (a full disk", "except ZeroDivisionError as e:  # (a full disk",
+        ["tests/test_diskfull.py"]),
+    "position off the map accepted": (
+        "nav/planner.py", "if off is not None and off > max_offset_m:", "if False:", ["tests/test_nav_offsets.py"]),
+    "nan,1 taken as a label": (
+        "nav/planner.py", "if len(parts) == 2 and all(_is_float(q) for q in parts):", "if False:",
+        ["tests/test_nav_offsets.py"]),
+    "labels unbounded": (
+        "memory.py", "if label is not None and len(self.labels_) >= self.params.max_labels:", "if False:",
+        ["tests/test_threads_labels.py"]),
+    "save not under the memory's lock": (
+        "memory.py", "    @serialized\n    def save(self", "    def save(self", ["tests/test_threads_labels.py"]),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
@@ -59,7 +108,7 @@ def plant(tmp: Path, name: str | None) -> None:
     shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     if name is None:
         return
-    fname, old, new = MUTANTS[name]
+    fname, old, new = MUTANTS[name][:3]
     f = src / "topomem" / fname
     text = f.read_text()
     if text.count(old) != 1:
@@ -85,27 +134,32 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tests", help="test files to run (default: the fast suite)")
     ap.add_argument("--old", action="store_true", help="only the tests that existed before issue 8")
+    ap.add_argument("--only", help="only the mutants whose name contains this text")
+    ap.add_argument("--own", action="store_true", help="only the mutants that name their own test files")
     args = ap.parse_args()
     tests = args.tests.split() if args.tests else (OLD_TESTS if args.old else NEW_TESTS)
     tests = [t for t in tests if (ROOT / t).exists()]
+    own = {name: m[3] for name, m in MUTANTS.items() if len(m) > 3}
+    names = [n for n in MUTANTS if (not args.only or args.only in n) and (not args.own or n in own)]
     with tempfile.TemporaryDirectory(prefix="topomem-mutants-") as d:
         tmp = Path(d)
         plant(tmp, None)
-        code, _, secs = run_tests(tmp, tests)
+        every = tests + sorted({t for n in names for t in own.get(n, []) if t not in tests})
+        code, _, secs = run_tests(tmp, every)
         if code != 0:
             print(f"the unmutated copy fails the tests (exit {code}): fix the suite first")
             return 2
-        print(f"tests: {' '.join(tests)} (unmutated: pass, {secs:.0f} s)")
+        print(f"tests: {' '.join(every)} (unmutated: pass, {secs:.0f} s)")
         caught = 0
-        for name in MUTANTS:
+        for name in names:
             plant(tmp, name)
-            code, first, secs = run_tests(tmp, tests)
+            code, first, secs = run_tests(tmp, own.get(name, tests))
             ok = code == 1
             caught += ok
             verdict = f"caught by {first}" if ok else ("SURVIVED" if code == 0 else f"error (exit {code})")
             print(f"  {name:<50} {verdict}")
-        print(f"{caught} of {len(MUTANTS)} mutants caught")
-    return 0 if caught == len(MUTANTS) else 1
+        print(f"{caught} of {len(names)} mutants caught")
+    return 0 if caught == len(names) else 1
 
 
 if __name__ == "__main__":
