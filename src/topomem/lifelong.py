@@ -202,13 +202,14 @@ def check_state(state, where: str) -> dict:
     if not (isinstance(rows, list) and len(rows) == lap):
         bad("'rows' must be a list of one row per lap done")
     for i, r in enumerate(rows):
-        if not (isinstance(r, dict) and set(r) == set(LAP_COLUMNS)):
+        # (rows of runs saved before label_accuracy_learning was kept lack it)
+        if not (isinstance(r, dict) and set(LAP_COLUMNS) - {"label_accuracy_learning"} <= set(r) <= set(LAP_COLUMNS)):
             bad(f"'rows' entry {i} must be an object with the laps.csv columns")
         if r["lap"] != i + 1 or not _int(r["lap"]) or r["condition"] not in CONDITIONS:
             bad(f"'rows' entry {i} has a wrong lap or condition")
         if not all(_int(r[c]) and r[c] >= 0 for c in _COUNT_COLUMNS):
             bad(f"'rows' entry {i} has a count that is not a whole number >= 0")
-        if not all(_share(r[c], optional=c.startswith("label")) for c in _SHARE_COLUMNS):
+        if not all(_share(r.get(c), optional=c.startswith("label")) for c in _SHARE_COLUMNS):
             bad(f"'rows' entry {i} has an accuracy outside [0, 1]")
         if not all(_num(r[c]) and r[c] >= 0 for c in ("ms_per_frame_median", "ms_per_frame_p99")):
             bad(f"'rows' entry {i} has a time that is not a finite number >= 0")
