@@ -91,6 +91,9 @@ MUTANTS = {
     "labels unbounded": (
         "memory.py", "if label is not None and len(self.labels_) >= self.params.max_labels:", "if False:",
         ["tests/test_threads_labels.py"]),
+    "map signature not verified": (
+        "store.py", "if signing_key is not None and not verify(signature, checksum, signing_key):", "if False:",
+        ["tests/test_signing.py"]),
     "save not under the memory's lock": (
         "memory.py", "    @serialized\n    def save(self", "    def save(self", ["tests/test_threads_labels.py"]),
 }

@@ -25,6 +25,15 @@ console = Console(stderr=True, emoji=False)
 stdout = Console(emoji=False, soft_wrap=True)
 
 
+@app.callback()
+def _options(key: Optional[str] = typer.Option(None, "--key", help="sign the maps written and refuse maps not "
+                                              "signed with this key (default: $TOPOMEM_MAP_KEY; none: no signatures)")) -> None:
+    """topomem: a lifelong topological memory for mobile robots."""
+    from .signing import set_default_key
+
+    set_default_key(key)
+
+
 def _fail(msg: str) -> None:
     from rich.markup import escape
 

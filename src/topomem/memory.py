@@ -1549,18 +1549,20 @@ class Memory:
         return lock_of(self)
 
     @serialized
-    def save(self, path: str | Path) -> None:
-        """Write the whole memory to one SQLite map file, atomically."""
+    def save(self, path: str | Path, key: str | bytes | None = None) -> None:
+        """Write the whole memory to one SQLite map file, atomically (signed with `key`, else
+        TOPOMEM_MAP_KEY, if either is set: topomem.signing)."""
         from .store import save_memory
 
-        save_memory(self, Path(path))
+        save_memory(self, Path(path), key=key)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Memory":
-        """Read a map file written by `save`; continuing it equals an uninterrupted run."""
+    def load(cls, path: str | Path, key: str | bytes | None = None) -> "Memory":
+        """Read a map file written by `save`; continuing it equals an uninterrupted run. With a
+        key (`key`, else TOPOMEM_MAP_KEY) the map must carry a signature made with it."""
         from .store import load_memory
 
-        return load_memory(Path(path))
+        return load_memory(Path(path), key=key)
 
     def check_consistency(self) -> None:
         if self.episodic is not None:

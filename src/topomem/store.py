@@ -25,6 +25,7 @@ from . import __version__
 from .mapcheck import (MapContentError, check_history, check_layer, check_localizer, check_meta, check_values,
                        decode_array)
 from .params import MemoryParams
+from .signing import map_key, sign, verify
 
 FORMAT_VERSION = 1
 MAGIC = "topomem-map"
@@ -174,7 +175,7 @@ def clean_stale_temporaries(target: Path) -> list[Path]:
     return removed
 
 
-def save_memory(memory, path: Path, extra: dict | None = None) -> None:
+def save_memory(memory, path: Path, extra: dict | None = None, key: str | bytes | None = None) -> None:
     """Write `memory` to `path` (atomic replace); `extra` (key -> JSON value, keys in EXTRA_KEYS)
     goes into the meta table in the same commit (a lifelong run's state beside its map).
 
@@ -190,6 +191,7 @@ def save_memory(memory, path: Path, extra: dict | None = None) -> None:
             raise ValueError(f"{k!r} is not a meta entry a map may carry besides the memory")
         meta[k] = v
     checksum = _checksum(meta, arrays)
+    signing_key = map_key(key)  # (topomem.signing: a keyed signature when a key is in force)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
     except FileNotFoundError:
@@ -209,6 +211,8 @@ def save_memory(memory, path: Path, extra: dict | None = None) -> None:
             )
             con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
             con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(checksum),))
+            if signing_key is not None:
+                con.execute("INSERT INTO meta VALUES ('signature', ?)", (json.dumps(sign(checksum, signing_key)),))
             for k, a in arrays.items():
                 a = np.ascontiguousarray(a)
                 le = a.astype(a.dtype.newbyteorder("<"), copy=False)
@@ -323,7 +327,7 @@ def _read_tables(path: Path) -> tuple[dict, list]:
     return meta, raw
 
 
-def load_memory(path: Path, extra: dict | None = None):
+def load_memory(path: Path, extra: dict | None = None, key: str | bytes | None = None):
     """Read a map file; raises MapFileError naming what is wrong. With `extra` (a dict), the
     EXTRA_KEYS entries the file holds are put into it (checked by the checksum, not in content). The file is untrusted: its
     schema is checked before anything is read, what is read is bounded by the file's size, and
@@ -380,8 +384,15 @@ def load_memory(path: Path, extra: dict | None = None):
     except (OverflowError, MemoryError, ValueError, TypeError) as e:
         raise MapFileError(f"{path} is damaged: a value is out of range ({type(e).__name__})") from None
     checksum = meta.pop("checksum", None)
+    signature = meta.pop("signature", None)
     if checksum != _checksum(meta, arrays):
         raise MapFileError(f"{path} fails its checksum: the file is corrupt or truncated")
+    signing_key = map_key(key)
+    if signing_key is not None and signature is None:
+        raise MapFileError(f"{path} is not signed, and a map key is set (TOPOMEM_MAP_KEY or --key): refusing it")
+    if signing_key is not None and not verify(signature, checksum, signing_key):
+        raise MapFileError(f"{path} has a signature that does not match the map key: written with another key, "
+                           "or changed since it was signed")
     try:
         mem = _build_memory(meta, params, split)
         mem.check_consistency()
