@@ -71,3 +71,6 @@ def test_the_key_from_the_environment_and_the_command_line(tmp_path, monkeypatch
     monkeypatch.delenv(ENV)
     r = runner.invoke(app, ["--key", "from-env", "info", str(tmp_path / "m.db")])
     assert r.exit_code == 0, r.output
+    from topomem.signing import map_key
+
+    assert map_key() is None  # --key held for that command only

@@ -33,7 +33,7 @@ from .memory import Memory
 from .params import ForgetParams, MemoryParams
 from .sim.changes import Change, distance_to_segment, grid_change, office_change
 from .sim.motion import GridPlanner, drive_path
-from .sim.sensors import CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
+from .sim.sensors import CAMERA_MODES, CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
 from .sim.world import World
 
 LASER = Laser()  # the simulator's scanner
@@ -99,10 +99,16 @@ class _Place:
 
 def _open_world(spec: str):
     """(world, change function, recorded poses, recorded labels) of a WORLD argument."""
+    if spec.startswith("sim:building"):
+        from .datasets.sources import open_building
+
+        # a building's laps are --laps
+        return open_building(spec, allowed=("seed", "rooms"))[0], office_change, None, None
     if spec.startswith("sim:"):
         parts = spec.split(":")
         if len(parts) < 2 or parts[1] != "office":
-            raise ValueError(f"unknown simulated world {spec!r}: the built-in one is sim:office[:seed=N]")
+            raise ValueError(f"unknown simulated world {spec!r}: the simulated ones are sim:office[:seed=N] and "
+                             f"sim:building:seed=N[:rooms=R]")
         seed = 0
         for p in parts[2:]:
             k, _, v = p.partition("=")
@@ -124,7 +130,9 @@ def _open_world(spec: str):
 
     world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
     _, raw, labels, _ = read_places_lst(path / "places.lst")
-    poses = Rigid2D.from_align_json(path / "align.json").poses(raw)
+    align = Rigid2D.from_align_json(path / "align.json")
+    world.anchor = align.inverse()  # the camera's textures live in the lab's shared frame
+    poses = align.poses(raw)
     return world, grid_change, poses, labels
 
 
@@ -149,7 +157,10 @@ def _frozen_labels(mem: Memory, feats, poses: np.ndarray) -> list[str | None]:
 RUN_KEY = "lifelong"  # the meta entry of map.db that holds the run's state
 MAX_STATE_BYTES = 256 << 20  # lifelong.json larger than this is not a run's state
 _PARAM_TYPES = {"world": (str,), "laps": (int,), "conditions": (list,), "odometry_noise": (int, float),
-                "change_at": (int, type(None)), "seed": (int,), "features": (str,), "forget": (bool,)}
+                "change_at": (int, type(None)), "seed": (int,), "features": (str,), "forget": (bool,),
+                "camera": (str,), "sensors": (str, type(None))}
+# keys a run saved by an older topomem may lack, with the values it ran with
+_PARAM_DEFAULTS = {"forget": True, "camera": "easy", "sensors": None}
 _STATE_KEYS = {"params", "memory_params", "lap", "frames", "pose", "odometry", "rows", "change_rows", "truth"}
 _CHANGE_KEYS = {"lap", "new_room_frames", "new_room_label_accuracy", "new_room_label_accuracy_learning",
                 "stale_places", "blocked_links", "bumps", "places_forgotten"}
@@ -179,9 +190,11 @@ def check_state(state, where: str) -> dict:
     if not isinstance(state, dict) or set(state) != _STATE_KEYS:
         bad(f"expected an object with keys {sorted(_STATE_KEYS)}")
     p = state["params"]
-    if not isinstance(p, dict) or set(p) - {"forget"} != set(_PARAM_TYPES) - {"forget"}:
+    if not isinstance(p, dict) or set(p) - set(_PARAM_DEFAULTS) != set(_PARAM_TYPES) - set(_PARAM_DEFAULTS) \
+            or not set(p) <= set(_PARAM_TYPES):
         bad(f"'params' must be an object with keys {sorted(_PARAM_TYPES)}")
-    p.setdefault("forget", True)  # (runs saved before it was kept forgot)
+    for k, v in _PARAM_DEFAULTS.items():  # (runs saved before these were kept)
+        p.setdefault(k, v)
     for k, types in _PARAM_TYPES.items():
         if not isinstance(p[k], types) or (bool not in types and isinstance(p[k], bool)):
             bad(f"params '{k}' has the wrong type ({type(p[k]).__name__})")
@@ -287,7 +300,8 @@ class Lifelong:
     cycling; odometry_noise: the wheel-odometry level (0: the memory gets the recorded pose);
     change_at: the lap after which the world changes (None: never); seed: sensors, odometry and
     memory; features: "camera" (rendered images through the random CNN) or "cheap"
-    (`cheap_features`); params: the memory's; forget: turn its forgetting on (`lifelong_params`;
+    (`cheap_features`); camera: the simulated camera's mode (easy, hard or blind, `sim.Camera`);
+    params: the memory's; forget: turn its forgetting on (`lifelong_params`;
     False runs the same experiment with the given parameters as they are, for comparison).
 
     Learned state: memory_ (the Memory), lap_ (laps done), frames_ (frames done), pose_ and
@@ -298,7 +312,8 @@ class Lifelong:
 
     def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
                  odometry_noise: float = 0.0, change_at: int | None = None, seed: int = 0,
-                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True):
+                 features: str = "camera", params: MemoryParams | None = None, forget: bool = True,
+                 camera: str = "easy", sensors: str | None = None):
         if isinstance(laps, bool) or not isinstance(laps, int) or not 1 <= laps <= MAX_LAPS:
             raise ValueError(f"laps must be an integer in [1, {MAX_LAPS}], got {laps!r}")
         conditions = tuple(conditions)
@@ -313,6 +328,9 @@ class Lifelong:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         if features not in ("camera", "cheap"):
             raise ValueError(f"features must be camera or cheap, got {features!r}")
+        if camera not in CAMERA_MODES:
+            raise ValueError(f"camera must be one of {', '.join(CAMERA_MODES)}, got {camera!r}")
+        self.camera = camera
         self.world = world
         self.laps = laps
         self.conditions = conditions
@@ -320,6 +338,10 @@ class Lifelong:
         self.change_at = change_at
         self.seed = seed
         self.features = features
+        from .sensing import check_sensors
+
+        # camera: no scan reaches the memory (the simulator has both: the default is camera+laser)
+        self.sensors = check_sensors(sensors) or "camera+laser"
         if not isinstance(forget, bool):
             raise ValueError(f"forget must be true or false, got {forget!r}")
         self.forget = forget
@@ -354,7 +376,7 @@ class Lifelong:
         if self.features == "camera":
             from .features import RandomCNN
 
-            self._camera = Camera()
+            self._camera = Camera(mode=self.camera)
             self._cnn = RandomCNN(dim=256, seed=self.seed)
 
     def _place(self, world: World, recorded, labels, goals=None) -> _Place:
@@ -369,7 +391,8 @@ class Lifelong:
     def params_dict(self) -> dict:
         return {"world": self.world, "laps": self.laps, "conditions": list(self.conditions),
                 "odometry_noise": self.odometry_noise, "change_at": self.change_at, "seed": self.seed,
-                "features": self.features, "forget": self.forget}
+                "features": self.features, "forget": self.forget, "camera": self.camera,
+                "sensors": self.sensors}
 
     # -------------------------------------------------------------- one lap's path
     def _drive(self, place: _Place, start: np.ndarray, goal: np.ndarray, old: _Place | None,
@@ -468,7 +491,8 @@ class Lifelong:
             return cheap_features(poses, condition, self.seed)
         out = np.empty((len(poses), self._cnn.dim))
         for k in range(0, len(poses), 32):
-            imgs = [self._camera.render(place.world, poses[i], condition, frame_rng(self.seed, self.frames_ + i, "camera"))
+            imgs = [self._camera.render(place.world, poses[i], condition, frame_rng(self.seed, self.frames_ + i, "camera"),
+                                        time_s=(self.frames_ + i) / RATE_HZ, run=self.seed)
                     for i in range(k, min(k + 32, len(poses)))]
             out[k : k + len(imgs)] = self._cnn(np.stack(imgs))
         return out
@@ -532,7 +556,8 @@ class Lifelong:
             for i in range(n):
                 src = odo[i] if use_odo else poses[i]
                 # the laser corrects drifting odometry (scan odometry); the recorded pose needs none
-                scan = LASER.scan(place.world, poses[i], frame_rng(self.seed, self.frames_ + i, "laser")) if use_odo else None
+                scan = (LASER.scan(place.world, poses[i], frame_rng(self.seed, self.frames_ + i, "laser"))
+                        if use_odo and self.sensors != "camera" else None)
                 t0 = time.perf_counter()
                 est = mem.observe(feats[i], src[:2], heading=float(src[2]), label=labels[i],
                                   time=(self.frames_ + i) / RATE_HZ, odometry=use_odo, laser=scan)
@@ -650,7 +675,7 @@ class Lifelong:
                 "change_at": self.change_at, **self.change_.to_dict(), "laps": rows}
 
     def result(self) -> dict:
-        return {"laps": list(self.rows_), "change": self.change_summary()}
+        return {"laps": list(self.rows_), "change": self.change_summary(), "camera": self.camera}
 
     # -------------------------------------------------------------- save and load
     def state_dict(self) -> dict:
@@ -705,7 +730,8 @@ class Lifelong:
         p = state["params"]
         try:
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
-                      p["features"], MemoryParams.from_dict(state["memory_params"]), p["forget"])
+                      p["features"], MemoryParams.from_dict(state["memory_params"]), p["forget"],
+                      p["camera"], p["sensors"])
         except (ValueError, TypeError) as e:
             raise ValueError(f"the run state in {out} is damaged: {e}") from None
         if run.params.to_dict() != mem.params.to_dict():

@@ -249,6 +249,21 @@ class LocalizerParams:
     track_contra_frames: int = 20  # ... on this many of its localized frames (and the map has a place within track_m of the track)
     lost_candidates: int = 32  # while lost (an unknown start), this many random places join the candidates
     scan_motion_scale: float = 0.5  # the belief's motion noise for a scan-matched increment, times the wheels'
+    # camera only (a frame without a scan): the estimate counts as localized only while the places
+    # around it look more like the images than any place further than distinct_m from it does (the
+    # running mean, at distinct_rate, of the log of their best scores' ratio, at least distinct_min:
+    # an aliased view, or a blind camera, is no evidence of where the robot is) ...
+    distinct_m: float = 1.0
+    distinct_min: float = 0.3
+    distinct_rate: float = 0.1
+    # ... and only once those tests have held for hold_frames frames in a row, at an estimate that
+    # moved as the odometry did (within track_m and track_rad of the last one moved by it)
+    hold_frames: int = 10
+    camera_checks: bool = True  # (False: without these tests, as with a laser)
+    # camera only, while the track guard holds the track against a belief gone elsewhere: this share
+    # of the hypotheses is redrawn around the track at the mean weight every frame, so that the belief
+    # can come back to it where the views there are recognized again (0: none)
+    track_keep: float = 0.2
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -277,7 +292,7 @@ class LocalizerParams:
                      "map_match_step_m", "map_match_step_rad", "track_contra_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
+        for name in ("track_keep", "distinct_rate", "support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
                      "rival_share",
                      "field_rand", "map_match_rand", "map_match_overlap", "field_fit_share"):
             if getattr(self, name) > 1:
@@ -353,13 +368,13 @@ class MemoryParams:
     replay: str = "recent"  # recent: bounded, from the last batch's winners; paper: every node; off
     replay_depth: int = 3  # K: steps after the start node
     replay_random: int = 10  # recent schedule: extra start nodes drawn with the seeded RNG (measured)
-    # steps after each drawn start (-1: replay_depth, as the recent starts); see docs/benchmarks.md
+    # steps after each drawn start (-1: replay_depth, as the recent starts)
     replay_random_depth: int = -1
     # what the drawn sequences feed: "semantic", the SMN alone, each node's weight and label (what
     # the EPMN passes on: a replayed weight wins at its own node); "both", through the EPMN's
     # learning too (SPEC 2; maps saved before this parameter load with it). The recent starts always
     # feed both layers.
-    # Measured: docs/benchmarks.md, "Issue 9, sixth pass"
+    # (measured on the five shared COLD runs: the commit history holds the tables)
     replay_random_layers: str = "semantic"
     replay_semantic_insertion: bool = True  # replay may add regions to the SMN (label-gated; measured)
     frame_interval_s: float = 0.2  # assumed time between frames when observe() gets no time

@@ -1,6 +1,6 @@
 """Plant known bugs in a copy of topomem and report which the test suite catches.
 
-Run: python benchmarks/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old]
+Run: python tools/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old]
 
 Each mutant is one textual change to one source file (with, optionally, the test files that guard
 that part, which then run alone for it; `--only TEXT` runs the mutants whose name holds TEXT, `--own` those with their own tests), applied to a copy of src/ in a temporary
