@@ -56,7 +56,7 @@ LIFELONG_RHO_LABEL = 1.0  # the EPMN's label test in the lifelong memory (docs/l
 
 def lifelong_params(base: MemoryParams | None = None) -> MemoryParams:
     """The memory of the lifelong experiment: the given (default) parameters with forgetting on,
-    the old-hit matching of mapping off, and the EPMN's label test (`LayerParams.rho_label`) at LIFELONG_RHO_LABEL unless the given
+    the old-hit matching and the loop closure of mapping off, and the EPMN's label test (`LayerParams.rho_label`) at LIFELONG_RHO_LABEL unless the given
     parameters set one: a frame whose place names another room makes a place of its own, so
     places end at door lines and a room put to a new use gets places under its new name."""
     base = MemoryParams() if base is None else base
@@ -66,7 +66,11 @@ def lifelong_params(base: MemoryParams | None = None) -> MemoryParams:
     # no matching against old laser hits (LocalizerParams.map_match) over many laps: with it and the
     # label test together the noise-1 office grew again after lap 18 (747 -> 795 places by lap 26,
     # docs/lifelong.md "Fourth session"); hits laid laps ago are also what a changed building makes stale
-    loc = dataclasses.replace(base.localizer, map_match=False)
+    # no loop closure either: closures that come late (the first at lap 22 of the noise-1 office)
+    # re-solve the pose graph and move places that had settled; accuracy within 0.1 m then sank from
+    # 0.963 (laps 11-20) to 0.806 (laps 91-100) and the regions and map bytes grew 1.20 x and 1.40 x
+    # from lap 20 to 100; without: 0.950 and 0.955, 1.05 x and 1.05 x (docs/lifelong.md)
+    loc = dataclasses.replace(base.localizer, map_match=False, loop_closure=False)
     return dataclasses.replace(base, episodic=ep, localizer=loc, forget=dataclasses.replace(base.forget, enabled=True))
 
 
