@@ -80,6 +80,17 @@ def _global(version: bool = typer.Option(False, "--version", callback=_version, 
             h.stream = sys.stderr  # the stream of this invocation (a test runner swaps it)
 
 
+@app.callback()
+def _options(ctx: typer.Context,
+             key: Optional[str] = typer.Option(None, "--key", help="sign the maps written and refuse maps not "
+                                              "signed with this key (default: $TOPOMEM_MAP_KEY; none: no signatures)")) -> None:
+    """topomem: a lifelong topological memory for mobile robots."""
+    from .signing import set_default_key
+
+    set_default_key(key)
+    ctx.call_on_close(lambda: set_default_key(None))  # for this command only (several may run in one process)
+
+
 def _fail(msg: str) -> None:
     from rich.markup import escape
 
@@ -89,18 +100,16 @@ def _fail(msg: str) -> None:
 
 
 def _load_params(config: Optional[Path]) -> MemoryParams:
-    import yaml
+    from .untrusted import load_tree
 
     if config is None:
         return MemoryParams()
     if not config.is_file():
         _fail(f"config file not found: {config}")
-    try:
-        text = config.read_text()
-        data = json.loads(text) if config.suffix == ".json" else yaml.safe_load(text)
-    except (ValueError, yaml.YAMLError, OSError) as e:
-        _fail(f"bad config {config}: not valid {'JSON' if config.suffix == '.json' else 'YAML'}: "
-              + " ".join(str(e).split()))
+    try:  # size, depth, aliases and key types bounded (topomem.untrusted)
+        data = load_tree(config, "config")
+    except (ValueError, FileNotFoundError) as e:
+        _fail(f"bad config {config}: {str(e).removeprefix(str(config) + ': ')}")
     if isinstance(data, dict) and "params" in data:
         data = data["params"]
     if not isinstance(data, dict):
@@ -187,11 +196,15 @@ def _undo_untouched(path: Path) -> None:
 
 def _run_into(out: Path, *args, **kwargs) -> dict:
     """`_run`, with file-system errors as one-line errors; the folder stays INCOMPLETE on failure."""
+    import sqlite3
+
     try:
         try:
             result = _run(*args, **kwargs)
         except OSError as e:
-            _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+            _fail(f"cannot write {e.filename or out}: {e.strerror or e} (a map.db already there is kept)")
+        except sqlite3.Error as e:  # (a full disk while the map is written: the old map.db stays)
+            _fail(f"cannot write {out / 'map.db'}: {e} (a map.db already there is kept)")
     except BaseException:
         _undo_untouched(out)
         raise
@@ -658,7 +671,9 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
              undriven_penalty: float = typer.Option(1.5, help="cost per metre of a GWR edge the robot never drove, "
                                                     "relative to a driven metre (>= 1; inf leaves them out)"),
              by: str = typer.Option("region", help="the places of a label: region (their SMN region's label) "
-                                    "or place (their own)")) -> None:
+                                    "or place (their own)"),
+             max_offset: float = typer.Option(2.0, "--max-offset", help="metres a --from or --to position may lie "
+                                              "from the nearest place of the map (beyond: no route)")) -> None:
     """Plan a route on a saved map to a label, a position or a place. Exit 1 when there is no route."""
     from .nav import plan as make_plan
 
@@ -674,10 +689,12 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
         _fail(f"--by must be region or place, got {by!r}")
     if math.isnan(undriven_penalty) or undriven_penalty < 1.0:
         _fail(f"--undriven-penalty must be a number >= 1 (inf leaves undriven edges out), got {undriven_penalty}")
+    if math.isnan(max_offset) or max_offset < 0:
+        _fail(f"--max-offset must be a distance >= 0 in metres, got {max_offset}")
     mem = _load_map(map_file)
     start = _navigation_start(mem, from_)
     try:
-        result = make_plan(mem, goal, start=start, undriven_penalty=undriven_penalty, by=by)
+        result = make_plan(mem, goal, start=start, undriven_penalty=undriven_penalty, by=by, max_offset_m=max_offset)
     except ValueError as e:
         _fail(str(e))
     d = result.to_dict()
@@ -696,6 +713,10 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
             else:
                 how = f"never driven: face {math.degrees(a['bearing_rad']):+.0f} deg (map), straight"
             stdout.print(f"  {a['from']} -> {a['to']}  {a['distance_m']:.2f} m  {how}")
+    if not as_json:
+        for what, off in (("start", result.start_offset_m), ("goal", result.goal_offset_m)):
+            if off is not None:
+                stdout.print(f"the {what} position lies {off:.2f} m from its place")
     if out is not None:
         from .plots import figure_route
 
@@ -778,7 +799,8 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
 
 # ------------------------------------------------------------------ lifelong (issue 11)
 @app.command()
-def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a COLD folder (its map along its trajectory)"),
+def lifelong(ctx: typer.Context,
+             world: str = typer.Argument(..., help="sim:office[:seed=N], or a COLD folder (its map along its trajectory)"),
              laps: int = typer.Option(..., help="laps to tour"),
              conditions: str = typer.Option("cloudy,sunny,night", help="the light, one a lap, cycling (comma-separated)"),
              odometry_noise: float = typer.Option(0.0, help="wheel-odometry drift level (0: the recorded pose)"),
@@ -790,6 +812,9 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
              as_json: bool = typer.Option(False, "--json", help='print {"laps": [...], "change": {...}} on stdout'),
              camera: str = CAMERA, force: bool = FORCE, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
+    from contextlib import ExitStack
+
+    from .folderlock import FolderLocked, folder_lock
     from .lifelong import Lifelong, figure_laps
 
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
@@ -797,24 +822,76 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         _check_condition(c)
     _check_common(seed, odometry_noise, "auto", sensors)
     _check_camera(camera)
-    if resume:
-        if not (Path(out) / "lifelong.json").is_file():
-            _fail(f"--resume: {out} holds no lifelong.json to continue")
+    if not out.strip():
+        _fail("--out is empty: give an output folder")
+    held = ExitStack()
+
+    def lock() -> None:
         try:
-            run = Lifelong.load(out)
-            run.extend(laps)
-        except (FileNotFoundError, ValueError) as e:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            held.enter_context(folder_lock(out))
+        except FolderLocked as e:
             _fail(str(e))
-        path = _prepare_out(out, force=True)
-    else:
-        try:
-            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features, camera=camera,
-                           sensors=sensors)
-        except (FileNotFoundError, ValueError) as e:
-            _fail(str(e))
-        path = _prepare_out(out, force)
-        for name in ("laps.csv", "frames.csv", "lifelong.json"):
-            (path / name).unlink(missing_ok=True)
+        except OSError as e:
+            _fail(f"cannot write to --out {out}: {e.strerror or e}")
+
+    with held:
+        if resume:
+            if not ((Path(out) / "lifelong.json").is_file() or (Path(out) / "map.db").is_file()):
+                _fail(f"--resume: {out} holds no lifelong.json to continue")
+            lock()
+            try:
+                run = Lifelong.load(out)
+            except (FileNotFoundError, ValueError) as e:
+                _fail(str(e))
+            from .sensing import check_sensors
+
+            given = dict(world=world, seed=seed, conditions=list(conds), odometry_noise=float(odometry_noise),
+                         change_at=change_at, features=features, camera=camera,
+                         sensors=check_sensors(sensors) or "camera+laser")
+            _check_resumed(run.params_dict(), given, _given_options(ctx))
+            try:
+                run.extend(laps)
+            except ValueError as e:
+                _fail(str(e))
+            path = _prepare_out(out, force=True)
+        else:
+            try:
+                run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features, camera=camera,
+                               sensors=sensors)
+            except (FileNotFoundError, ValueError) as e:
+                _fail(str(e))
+            lock()
+            path = _prepare_out(out, force)
+            for name in ("laps.csv", "frames.csv", "lifelong.json"):
+                (path / name).unlink(missing_ok=True)
+        _lifelong_laps(run, path, out, world, as_json, figure_laps)
+
+
+def _given_options(ctx) -> set[str]:
+    """The options the user gave on the command line (not left at their defaults)."""
+    # (compared by name: typer may carry its own copy of click's ParameterSource)
+    return {name for name in ctx.params
+            if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") not in ("DEFAULT", "DEFAULT_MAP")}
+
+
+def _check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
+    """--resume continues the saved run as it was: WORLD, and every run option given, must be the saved one."""
+    flags = {"world": "WORLD", "seed": "--seed", "conditions": "--conditions", "odometry_noise": "--odometry-noise",
+             "change_at": "--change-at", "features": "--features", "camera": "--camera", "sensors": "--sensors"}
+    for key, flag in flags.items():
+        if key != "world" and key not in explicit:
+            continue
+        if given[key] != saved[key]:
+            shown = ",".join(saved[key]) if key == "conditions" else saved[key]
+            _fail(f"--resume: {flag} differs from the saved run's ({shown}); resume with the saved run's "
+                  f"options, or start a new run in another folder")
+
+
+def _lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps) -> None:
+    import sqlite3
+
+    from .folderlock import FolderLocked
 
     def show(row: dict) -> None:
         lab = "n/a" if row["label_accuracy"] is None else f"{100 * row['label_accuracy']:.1f} %"
@@ -826,8 +903,12 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         result = run.run(path, on_lap=show)
         (path / "result.json").write_text(json.dumps(result, indent=1))
         figure_laps(result["laps"], path / "figures" / "lifelong.png", title=f"{world}: {run.lap_} laps")
+    except FolderLocked as e:
+        _fail(str(e))
     except OSError as e:
-        _fail(f"cannot write {e.filename or out}: {e.strerror or e}")
+        _fail(f"cannot write {e.filename or out}: {e.strerror or e} (the last lap saved is kept: --resume continues)")
+    except sqlite3.Error as e:
+        _fail(f"cannot write {path / 'map.db'}: {e} (the last lap saved is kept: --resume continues)")
     except ValueError as e:
         _fail(str(e))
     _finish_out(path)

@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .untrusted import show
+
 CONTEXT_MODES = ("all", "features", "none")
 REPLAY_SCHEDULES = ("recent", "paper", "off")
 # which layers the recent schedule's drawn sequences feed (MemoryParams.replay_random_layers)
@@ -22,6 +24,35 @@ REPLAY_RANDOM_LAYERS = ("semantic", "both")
 MAX_REPLAY_DEPTH = 100
 MAX_REPLAY_RANDOM = 1000
 MAX_BATCH_SIZE = 100_000
+# Upper bounds of the integer parameters (a config or map file is untrusted input: 10^9 particles
+# must be refused, not allocated); every integer parameter not named here is bounded by MAX_INT_PARAM.
+MAX_INT_PARAM = 10**9
+INT_BOUNDS = {"n_particles": 100_000, "candidates": 10_000, "local_candidates": 10_000, "lost_candidates": 10_000,
+              "closure_iterations": 100, "field_beams": 100_000, "field_headings": 36_000,
+              "field_tracking_poses": 100_000, "map_match_beams": 100_000, "a_max": 1_000_000, "threads": 1024,
+              "max_labels": 100_000}
+
+
+MAX_FLOAT_PARAM = 1e6  # every number parameter (metres, seconds, weights) at most this in size
+
+
+def _check_bounds(obj: Any, cls_name: str) -> None:
+    """Every integer field of `obj` at most its bound (INT_BOUNDS, else MAX_INT_PARAM), every
+    float field finite and at most MAX_FLOAT_PARAM in size (1e300 metres overflowed a square)."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, float) and not (math.isfinite(v) and abs(v) <= MAX_FLOAT_PARAM):
+            raise ValueError(f"{cls_name}.{f.name} must be a finite number of size at most {MAX_FLOAT_PARAM:g}")
+        if isinstance(v, int) and not isinstance(v, bool):
+            top = INT_BOUNDS.get(f.name, MAX_INT_PARAM)
+            if v > top:
+                raise ValueError(f"{cls_name}.{f.name} must be at most {top}, got {v}")
+
+
+def _names(keys) -> str:
+    """Unknown parameter names for a message: sorted, at most five, each shortened."""
+    keys = sorted(keys)
+    return "[" + ", ".join(show(k) for k in keys[:5]) + (f", ... ({len(keys)} in all)" if len(keys) > 5 else "") + "]"
 
 
 def _check_types(obj: Any, cls_name: str) -> None:
@@ -45,7 +76,7 @@ def _check_types(obj: Any, cls_name: str) -> None:
         else:
             continue
         if not ok:
-            raise ValueError(f"{cls_name}.{f.name} must be {want}, got {type(v).__name__} {v!r}")
+            raise ValueError(f"{cls_name}.{f.name} must be {want}, got {type(v).__name__} {show(v)}")
 
 
 @dataclass(frozen=True)
@@ -88,11 +119,11 @@ class LayerParams:
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"LayerParams.{name} must be a positive finite number, got {v!r}")
+                raise ValueError(f"LayerParams.{name} must be a positive finite number, got {show(v)}")
         for name in unit + ("rho_r", "phi_plus", "phi_minus", "r_e"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"LayerParams.{name} must be a finite number >= 0, got {v!r}")
+                raise ValueError(f"LayerParams.{name} must be a finite number >= 0, got {show(v)}")
         for name in unit:
             if getattr(self, name) > 1:
                 raise ValueError(f"LayerParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
@@ -105,6 +136,7 @@ class LayerParams:
             raise ValueError(f"LayerParams.a_max must be an integer >= 1, got {self.a_max!r}")
         if self.context not in CONTEXT_MODES:
             raise ValueError(f"LayerParams.context must be one of {CONTEXT_MODES}, got {self.context!r}")
+        _check_bounds(self, "LayerParams")
 
 
 @dataclass(frozen=True)
@@ -245,16 +277,20 @@ class LocalizerParams:
             v, d = getattr(self, f.name), f.default
             if isinstance(d, bool):
                 if not isinstance(v, bool):
-                    raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {v!r}")
+                    raise ValueError(f"LocalizerParams.{f.name} must be true or false, got {show(v)}")
             elif isinstance(d, int):
                 if f.name == "index_min_places" and v == -1 and not isinstance(v, bool):
                     continue
                 low = 1 if f.name in ("n_particles", "candidates", "closure_iterations", "global_every", "field_beams", "field_headings", "field_tracking_poses",
                                          "map_match_beams", "track_contra_frames") else 0
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {v!r}")
+                    raise ValueError(f"LocalizerParams.{f.name} must be an integer >= {low}, got {show(v)}")
+                if v > INT_BOUNDS.get(f.name, MAX_INT_PARAM):
+                    raise ValueError(f"LocalizerParams.{f.name} must be at most {INT_BOUNDS.get(f.name, MAX_INT_PARAM)}, got {v}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {v!r}")
+                raise ValueError(f"LocalizerParams.{f.name} must be a finite number >= 0, got {show(v)}")
+            elif isinstance(v, float) and not abs(v) <= MAX_FLOAT_PARAM:
+                raise ValueError(f"LocalizerParams.{f.name} must be a finite number of size at most {MAX_FLOAT_PARAM:g}")
         if not 0 < self.laser_fov_deg <= 360:
             raise ValueError(f"LocalizerParams.laser_fov_deg must be in (0, 360], got {self.laser_fov_deg!r}")
         for name in ("laser_max_range_m", "scan_keyframe_m", "scan_keyframe_rad"):
@@ -308,10 +344,11 @@ class ForgetParams:
 
     def validate(self) -> None:
         _check_types(self, "ForgetParams")
+        _check_bounds(self, "ForgetParams")
         for name in ("radius_m", "range_m", "wall_band_m", "contact_width_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {v!r}")
+                raise ValueError(f"ForgetParams.{name} must be a finite number > 0 metres, got {show(v)}")
         if not (math.isfinite(self.wall_depth_m) and self.wall_depth_m >= 0):
             raise ValueError(f"ForgetParams.wall_depth_m must be a finite number >= 0 metres, got {self.wall_depth_m!r}")
         if self.misses < 1:
@@ -357,6 +394,9 @@ class MemoryParams:
     replay_budget: int = 0
     # BLAS threads the memory may use outside its compiled step; 0: TOPOMEM_THREADS, else 1
     threads: int = 0
+    # distinct labels a memory keeps at most (each adds a column of counts to both layers); a frame
+    # with a new label beyond it is refused with a ValueError (docs/robustness.md)
+    max_labels: int = 1000
     forget: ForgetParams = field(default_factory=ForgetParams)
     # Estimate.label is the winning place's own label when its count leads the next label's by at
     # least this share of it, else the region's (docs/lifelong.md; 0: the place's whenever it has one, 1: only
@@ -394,7 +434,7 @@ class MemoryParams:
         for name in ("replay_depth", "replay_random"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
-                raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {v!r}")
+                raise ValueError(f"MemoryParams.{name} must be an integer >= 0, got {show(v)}")
         if isinstance(self.replay_random_depth, bool) or not isinstance(self.replay_random_depth, int) \
                 or not -1 <= self.replay_random_depth <= MAX_REPLAY_DEPTH:
             raise ValueError(f"MemoryParams.replay_random_depth must be an integer in [-1, {MAX_REPLAY_DEPTH}] "
@@ -416,6 +456,9 @@ class MemoryParams:
             raise ValueError(f"MemoryParams.label_margin must lie in [0, 1], got {self.label_margin!r}")
         if not (math.isfinite(self.frame_interval_s) and self.frame_interval_s > 0):
             raise ValueError(f"MemoryParams.frame_interval_s must be > 0 seconds, got {self.frame_interval_s!r}")
+        if self.max_labels < 1:
+            raise ValueError(f"MemoryParams.max_labels must be an integer >= 1, got {self.max_labels!r}")
+        _check_bounds(self, "MemoryParams")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -425,10 +468,15 @@ class MemoryParams:
         if not isinstance(d, dict):
             raise ValueError(f"memory parameters must be a mapping of names to values, got {type(d).__name__}")
         d = dict(d)
+        for sub in [d] + [d[k] for k in ("episodic", "semantic", "localizer", "forget") if isinstance(d.get(k), dict)]:
+            if not all(isinstance(k, str) for k in sub):
+                raise ValueError("memory parameter names must be text (a key of another type was given)")
+        if "localizer" in d and not isinstance(d["localizer"], dict):
+            raise ValueError(f"localizer parameters must be a mapping, got {type(d['localizer']).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"unknown memory parameter(s): {sorted(unknown)}")
+            raise ValueError(f"unknown memory parameter(s): {_names(unknown)}")
         layer_fields = {f.name for f in dataclasses.fields(LayerParams)}
         for key in ("episodic", "semantic"):
             if key in d:
@@ -437,14 +485,14 @@ class MemoryParams:
                 sub = dict(d[key])
                 bad = set(sub) - layer_fields
                 if bad:
-                    raise ValueError(f"unknown {key} layer parameter(s): {sorted(bad)}")
+                    raise ValueError(f"unknown {key} layer parameter(s): {_names(bad)}")
                 base = getattr(cls(), key)
                 d[key] = dataclasses.replace(base, **sub)
         if "localizer" in d:
             sub = dict(d["localizer"])
             bad = set(sub) - {f.name for f in dataclasses.fields(LocalizerParams)}
             if bad:
-                raise ValueError(f"unknown localizer parameter(s): {sorted(bad)}")
+                raise ValueError(f"unknown localizer parameter(s): {_names(bad)}")
             d["localizer"] = LocalizerParams(**sub)
         if "forget" in d:
             if not isinstance(d["forget"], dict):
@@ -452,6 +500,6 @@ class MemoryParams:
             sub = dict(d["forget"])
             bad = set(sub) - {f.name for f in dataclasses.fields(ForgetParams)}
             if bad:
-                raise ValueError(f"unknown forget parameter(s): {sorted(bad)}")
+                raise ValueError(f"unknown forget parameter(s): {_names(bad)}")
             d["forget"] = ForgetParams(**sub)
         return cls(**d)

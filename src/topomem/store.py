@@ -24,12 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .mapcheck import DTYPES, MapContentError, array_layout, check_layer, check_localizer, check_meta
+from .mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer,
+                       check_meta, check_values)
 from .params import MemoryParams
+from .signing import map_key, sign, verify
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: label counts as sparse rows, arrays in chunks (version 1 maps still load)
 MAGIC = "topomem-map"
 CHUNK = 1 << 22  # bytes per BLOB read or write
+EXTRA_KEYS = ("lifelong",)  # meta entries saved beside the memory (`save_memory(extra=...)`)
 
 
 class MapFileError(ValueError):
@@ -188,8 +191,9 @@ def clean_stale_temporaries(target: Path) -> list[Path]:
     return removed
 
 
-def save_memory(memory, path: Path) -> None:
-    """Write `memory` to `path` (atomic replace).
+def save_memory(memory, path: Path, extra: dict | None = None, key: str | bytes | None = None) -> None:
+    """Write `memory` to `path` (atomic replace); `extra` (key -> JSON value, keys in EXTRA_KEYS)
+    goes into the meta table in the same commit (a lifelong run's state beside its map).
 
     The map is written to a temporary file of a unique name (`.NAME.tmp-PID-RANDOM`) beside the
     target, synced, and renamed over it; a symlink is written through to its target; the file
@@ -198,7 +202,12 @@ def save_memory(memory, path: Path) -> None:
     target = _save_target(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     meta, arrays = _collect(memory, copy=False)
+    for k, v in (extra or {}).items():
+        if k not in EXTRA_KEYS:
+            raise ValueError(f"{k!r} is not a meta entry a map may carry besides the memory")
+        meta[k] = v
     checksum = _checksum(meta, arrays)
+    signing_key = map_key(key)  # (topomem.signing: a keyed signature when a key is in force)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
     except FileNotFoundError:
@@ -218,6 +227,8 @@ def save_memory(memory, path: Path) -> None:
             )
             con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
             con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(checksum),))
+            if signing_key is not None:
+                con.execute("INSERT INTO meta VALUES ('signature', ?)", (json.dumps(sign(checksum, signing_key)),))
             for k, a in arrays.items():
                 _write_array(con, k, a)
             _write_readable(con, memory)
@@ -375,8 +386,9 @@ def _read_array(con: sqlite3.Connection, rowid: int, name: str, dtype, shape, nb
     return a.astype(DTYPES[dtype], copy=False)  # native byte order (a copy only on a big-endian machine)
 
 
-def load_memory(path: Path):
-    """Read a map file; raises MapFileError naming what is wrong. The file is untrusted: its
+def load_memory(path: Path, extra: dict | None = None, key: str | bytes | None = None):
+    """Read a map file; raises MapFileError naming what is wrong. With `extra` (a dict), the
+    EXTRA_KEYS entries the file holds are put into it (checked by the checksum, not in content). The file is untrusted: its
     schema is checked before anything is read, what is read is bounded by the file's size, and
     every key, shape and index is checked before a Memory is built from it."""
     path = Path(path)
@@ -392,13 +404,18 @@ def load_memory(path: Path):
         raise MapFileError(f"{path} has a corrupt meta table: {e}") from None
     except MapContentError as e:
         raise MapFileError(f"{path} is not a topomem map: {e}") from None
+    except (OSError, MemoryError) as e:
+        raise MapFileError(f"{path} cannot be read: {type(e).__name__} {getattr(e, 'strerror', '') or ''}".strip()) from None
     try:
-        return _load_checked(path, con, meta, raw)
+        return _load_checked(path, con, meta, raw, extra, key)
+    except OSError as e:
+        raise MapFileError(f"{path} cannot be read: {type(e).__name__} {getattr(e, 'strerror', '') or ''}".strip()) from None
     finally:
         con.close()
 
 
-def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list):
+def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list, extra: dict | None,
+                  key: str | bytes | None):
     """`load_memory` once the tables are open: the checks, the arrays, the memory."""
     if meta.get("magic") != MAGIC:
         raise MapFileError(f"{path} is an SQLite file but not a topomem map")
@@ -427,6 +444,8 @@ def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list):
         split["localizer"] = {k: v for k, v in arrays.items() if k.startswith(("localizer/", "graph/"))}
         if "localizer" in meta:
             check_localizer(split["localizer"], params.localizer.n_particles)
+            check_history(split["localizer"], params)
+        check_values(meta, arrays, params)
         stray = [k for k in arrays if not k.startswith(("episodic/", "semantic/", "localizer/", "graph/"))] + \
             ([k for k in arrays if not k.startswith(("localizer/", "graph/"))] if not layers else [])
         if stray:
@@ -435,14 +454,27 @@ def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list):
         raise MapFileError(f"{path} is damaged: {e}") from None
     except (json.JSONDecodeError, RecursionError) as e:
         raise MapFileError(f"{path} holds a damaged array shape: {e}") from None
+    except (OverflowError, MemoryError, ValueError, TypeError) as e:
+        raise MapFileError(f"{path} is damaged: a value is out of range ({type(e).__name__})") from None
     checksum = meta.pop("checksum", None)
+    signature = meta.pop("signature", None)
     if checksum != _checksum(meta, arrays):
         raise MapFileError(f"{path} fails its checksum: the file is corrupt or truncated")
+    signing_key = map_key(key)
+    if signing_key is not None and signature is None:
+        raise MapFileError(f"{path} is not signed, and a map key is set (TOPOMEM_MAP_KEY or --key): refusing it")
+    if signing_key is not None and not verify(signature, checksum, signing_key):
+        raise MapFileError(f"{path} has a signature that does not match the map key: written with another key, "
+                           "or changed since it was signed")
     try:
         mem = _build_memory(meta, params, split)
         mem.check_consistency()
-    except (ValueError, TypeError, KeyError, IndexError, AssertionError) as e:
-        raise MapFileError(f"{path} is damaged: its state is inconsistent ({e})") from None
+    except (ValueError, TypeError, KeyError, IndexError, AssertionError, OverflowError, RuntimeError) as e:
+        raise MapFileError(f"{path} is damaged: its state is inconsistent ({' '.join(str(e).split())[:300]})") from None
+    except MemoryError:
+        raise MapFileError(f"{path} is damaged: building it would take more memory than there is") from None
+    if extra is not None:
+        extra.update({k: meta[k] for k in EXTRA_KEYS if k in meta})
     return mem
 
 
