@@ -26,6 +26,9 @@ from numba import njit
 
 from .geometry import beam_angles, compose, relative_pose, wrap_angle
 
+# a pose a saved state may hold: metres and radians (inputs are bounded at 1e5 m; a map keeps up to 1e6)
+POSE_BOUND = 1e6
+
 
 @njit(cache=True)
 def _scan_points(ranges, angles, max_range, px, py, ok):
@@ -262,8 +265,8 @@ class ScanOdometry:
             if v is None:
                 return None
             a = np.array(v, dtype=float)
-            if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise ValueError(f"scan odometry {name} must be three finite numbers")
+            if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.all(np.abs(a) <= POSE_BOUND):
+                raise ValueError(f"scan odometry {name} must be three finite numbers within {POSE_BOUND:g}")
             return a
         try:
             p, last, kp = pose(state["pose"], "pose"), pose(state["last_odometry"], "last_odometry"), \
@@ -282,7 +285,7 @@ class ScanOdometry:
             raise ValueError(f"scan odometry state is damaged: {e}") from None
         if (kp is None) != (kr is None) or (p is None) != (last is None) or min(matched, fallbacks, frames, revisits) < 0:
             raise ValueError("scan odometry state is inconsistent")
-        if not (len(bp) == len(bf) == len(br)) or not np.all(np.isfinite(bp)) or any(r.size < 3 for r in br):
+        if not (len(bp) == len(bf) == len(br)) or not np.all(np.abs(bp) <= POSE_BOUND) or any(r.size < 3 for r in br):
             raise ValueError("scan odometry bank is inconsistent (poses, frames and scans must match)")
         self.reset()
         self.pose_, self._last_odo, self.matched_, self.fallbacks_ = p, last, matched, fallbacks
