@@ -1,6 +1,6 @@
 """Plant known bugs in a copy of topomem and report which the test suite catches.
 
-Run: python tools/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old]
+Run: python tools/mutants.py [--tests "tests/test_equations.py tests/test_planted.py ..."] [--old] [--only TEXT]
 
 Each mutant is one textual change to one source file, applied to a copy of src/ in a temporary
 folder; the tests then run against that copy (PYTHONPATH puts it before the installed package, and
@@ -44,31 +44,56 @@ MUTANTS = {
         "irkm.py", "and activity < p.rho_a", "and activity <= p.rho_a"),
     "one-frame glitches never judged": (
         "irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
+    # --- the parts around the model (issue 28): at least three in each, caught by tests/test_parts_*.py
+    # tracker (localize.py)
+    "tracker: sideways increment's sign flipped": (
+        "localize.py", "dy + s_t * noise[:, 1]", "-dy + s_t * noise[:, 1]"),
+    "tracker: estimate's heading from atan2(cos, sin)": (
+        "localize.py", "heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))",
+        "heading = math.atan2(float(wi @ np.cos(src[:, 2])), float(wi @ np.sin(src[:, 2])))"),
+    "tracker: a place's view agreement sign flipped": (
+        "localize.py", "facing = u @ hv.T - cand.strength[None, :]", "facing = -(u @ hv.T) - cand.strength[None, :]"),
+    "tracker: corrections never counted (never settles)": (
+        "localize.py", "            self.frames_ += 1\n", "            pass\n"),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
 
-def plant(tmp: Path, name: str | None) -> None:
+def plant(tmp: Path, name: str | None) -> Path:
+    """The copy of src/ with mutant `name` (None: none) planted; returns the numba cache folder
+    its tests use. The copy keeps the files' times (copy2), so numba's cache of an unchanged file
+    stays valid from one mutant to the next and only the mutated file's kernels compile again.
+    A mutated file whose functions other files' kernels compile inline (numba's cache checks only
+    a kernel's own file) gets a cache of its own, empty."""
     src = tmp / "src"
     if src.exists():
         shutil.rmtree(src)
     shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    shared = tmp / "numba-cache"
     if name is None:
-        return
+        return shared
     fname, old, new = MUTANTS[name]
     f = src / "topomem" / fname
     text = f.read_text()
     if text.count(old) != 1:
         raise SystemExit(f"mutant {name!r}: the text to replace occurs {text.count(old)} times in {fname}; update this script")
     f.write_text(text.replace(old, new))
+    if "jit" not in text:
+        return shared
+    own = tmp / "numba-own"
+    if own.exists():
+        shutil.rmtree(own)
+    return own
 
 
-def run_tests(tmp: Path, tests: list[str]) -> tuple[int, str, float]:
+def run_tests(tmp: Path, tests: list[str], cache: Path | None = None) -> tuple[int, str, float]:
     env = dict(os.environ, PYTHONPATH=str(tmp / "src"), PYTHONDONTWRITEBYTECODE="1")
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache)
     env.pop("CI", None)
     check = subprocess.run([sys.executable, "-c", "import topomem; print(topomem.__file__)"], env=env,
                            capture_output=True, text=True, cwd=ROOT)
@@ -85,27 +110,29 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tests", help="test files to run (default: the fast suite)")
     ap.add_argument("--old", action="store_true", help="only the tests that existed before issue 8")
+    ap.add_argument("--only", help="only the mutants whose name contains this text (e.g. 'planner:')")
     args = ap.parse_args()
     tests = args.tests.split() if args.tests else (OLD_TESTS if args.old else NEW_TESTS)
     tests = [t for t in tests if (ROOT / t).exists()]
+    names = [n for n in MUTANTS if args.only is None or args.only in n]
     with tempfile.TemporaryDirectory(prefix="topomem-mutants-") as d:
         tmp = Path(d)
-        plant(tmp, None)
-        code, _, secs = run_tests(tmp, tests)
+        cache = plant(tmp, None)
+        code, _, secs = run_tests(tmp, tests, cache)
         if code != 0:
             print(f"the unmutated copy fails the tests (exit {code}): fix the suite first")
             return 2
-        print(f"tests: {' '.join(tests)} (unmutated: pass, {secs:.0f} s)")
+        print(f"tests: {' '.join(tests)} (unmutated: pass, {secs:.0f} s)", flush=True)
         caught = 0
-        for name in MUTANTS:
-            plant(tmp, name)
-            code, first, secs = run_tests(tmp, tests)
+        for name in names:
+            cache = plant(tmp, name)
+            code, first, secs = run_tests(tmp, tests, cache)
             ok = code == 1
             caught += ok
             verdict = f"caught by {first}" if ok else ("SURVIVED" if code == 0 else f"error (exit {code})")
-            print(f"  {name:<50} {verdict}")
-        print(f"{caught} of {len(MUTANTS)} mutants caught")
-    return 0 if caught == len(MUTANTS) else 1
+            print(f"  {name:<50} {verdict} ({secs:.0f} s)", flush=True)
+        print(f"{caught} of {len(names)} mutants caught")
+    return 0 if caught == len(names) else 1
 
 
 if __name__ == "__main__":
