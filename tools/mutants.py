@@ -55,10 +55,19 @@ MUTANTS = {
         "localize.py", "facing = u @ hv.T - cand.strength[None, :]", "facing = -(u @ hv.T) - cand.strength[None, :]"),
     "tracker: corrections never counted (never settles)": (
         "localize.py", "            self.frames_ += 1\n", "            pass\n"),
+    # planner (nav/planner.py)
+    "planner: driven links looked up in drive order": (
+        "nav/planner.py", "driven.setdefault((min(a, b), max(a, b)), [])", "driven.setdefault((a, b), [])"),
+    "planner: a reversed drive keeps its turn": (
+        "nav/planner.py", '"turn_rad": wrap_angle(-t)}', '"turn_rad": wrap_angle(t)}'),
+    "planner: drives both ways summed, not averaged": (
+        "nav/planner.py", "length = float(np.mean(d))", "length = float(np.sum(d))"),
+    "planner: undriven edges cost no penalty": (
+        "nav/planner.py", "cost=s * undriven_penalty)", "cost=s)"),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
