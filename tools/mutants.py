@@ -64,10 +64,21 @@ MUTANTS = {
         "nav/planner.py", "length = float(np.mean(d))", "length = float(np.sum(d))"),
     "planner: undriven edges cost no penalty": (
         "nav/planner.py", "cost=s * undriven_penalty)", "cost=s)"),
+    # map odometry and scan matching (scanmatch.py, memory.py _dead_reckon)
+    "scan matching: new keyframe at the wheels' pose": (
+        "scanmatch.py", "self._keyframe(scan, self.pose_)", "self._keyframe(scan, self._last_odo)"),
+    "scan matching: keyframe moves on while it is near": (
+        "scanmatch.py", "if math.hypot(inc[0], inc[1]) > self.keyframe_m or", "if math.hypot(inc[0], inc[1]) < self.keyframe_m or"),
+    "dead reckoning: increment taken backwards": (
+        "memory.py", "inc = relative_pose(self.last_odometry_, odo)", "inc = relative_pose(odo, self.last_odometry_)"),
+    "dead reckoning: increment added in the map frame": (
+        "memory.py", "self.map_pose_ = compose(self.map_pose_, inc)", "self.map_pose_ = self.map_pose_ + inc"),
+    "dead reckoning: distance since a match not counted": (
+        "memory.py", "            self.since_match_m_ += math.hypot(inc[0], inc[1])\n", ""),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
@@ -91,12 +102,25 @@ def plant(tmp: Path, name: str | None) -> Path:
     if text.count(old) != 1:
         raise SystemExit(f"mutant {name!r}: the text to replace occurs {text.count(old)} times in {fname}; update this script")
     f.write_text(text.replace(old, new))
-    if "jit" not in text:
+    if not _inlined_elsewhere(src / "topomem", f):
         return shared
     own = tmp / "numba-own"
     if own.exists():
         shutil.rmtree(own)
     return own
+
+
+def _inlined_elsewhere(package: Path, f: Path) -> bool:
+    """Whether another module's compiled kernels may hold code of `f` (they import from it)."""
+    if "jit" not in f.read_text():
+        return False
+    stem = f.stem
+    for g in package.rglob("*.py"):
+        if g != f:
+            t = g.read_text()
+            if "jit" in t and (f"from .{stem} import" in t or f"from ..{stem} import" in t or f"import {stem}" in t):
+                return True
+    return False
 
 
 def run_tests(tmp: Path, tests: list[str], cache: Path | None = None) -> tuple[int, str, float]:
