@@ -75,10 +75,22 @@ MUTANTS = {
         "memory.py", "self.map_pose_ = compose(self.map_pose_, inc)", "self.map_pose_ = self.map_pose_ + inc"),
     "dead reckoning: distance since a match not counted": (
         "memory.py", "            self.since_match_m_ += math.hypot(inc[0], inc[1])\n", ""),
+    # loop closure and the pose graph (posegraph.py, memory.py _close_loops)
+    "pose graph: link noise does not grow with the distance": (
+        "posegraph.py", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m * distance", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m"),
+    "pose graph: forgetting anchors the removed places": (
+        "posegraph.py", "for i in sorted(lost - gone):", "for i in sorted(lost & gone):"),
+    "pose graph: residual composes the motion first": (
+        "posegraph.py", "p = compose(pose_a, rel)", "p = compose(rel, pose_a)"),
+    "loop closure: an old place seen again never vouched for": (
+        "memory.py", "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames or seen):",
+        "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames):"),
+    "loop closure: link factor driven backwards": (
+        "memory.py", "drive = relative_pose(lodo, odo)", "drive = relative_pose(odo, lodo)"),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
