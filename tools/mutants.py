@@ -87,10 +87,19 @@ MUTANTS = {
         "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames):"),
     "loop closure: link factor driven backwards": (
         "memory.py", "drive = relative_pose(lodo, odo)", "drive = relative_pose(odo, lodo)"),
+    # forgetting (memory.py _forget_step, forget_places, _hand_over)
+    "forgetting: a win never clears the misses": (
+        "memory.py", "        ep.misses_[winner] = 0\n", ""),
+    "forgetting: removed one miss early": (
+        "memory.py", "if ep.misses_[old] >= fp.misses and old not in doomed:", "if ep.misses_[old] >= fp.misses - 1 and old not in doomed:"),
+    "forgetting: a passage won is not reset for the next": (
+        "memory.py", "self.expected_, self.expected_won_ = jid, False", "self.expected_ = jid"),
+    "forgetting: removed places stay in the blocked links": (
+        "memory.py", "            self.blocked_ = {p for p in self.blocked_ if pid not in p}\n", ""),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_parts_forget.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
