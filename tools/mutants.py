@@ -96,10 +96,23 @@ MUTANTS = {
         "memory.py", "self.expected_, self.expected_won_ = jid, False", "self.expected_ = jid"),
     "forgetting: removed places stay in the blocked links": (
         "memory.py", "            self.blocked_ = {p for p in self.blocked_ if pid not in p}\n", ""),
+    # replay queue (memory.py _queue_replay, _owe, _replay_some; _schedule.py)
+    "replay queue: quota spread over one frame fewer": (
+        "_schedule.py", "left = batch_size - done + 1", "left = batch_size - done"),
+    "replay queue: sequences marked at their ends": (
+        "memory.py", "first_a[np.cumsum(n_seq) - n_seq] = True", "first_a[np.cumsum(n_seq) - 1] = True"),
+    "replay queue: a budget below a sequence feeds none": (
+        "memory.py", "if budget is not None and fed > 0 and fed + (q - pos) > budget:",
+        "if budget is not None and fed >= 0 and fed + (q - pos) > budget:"),
+    "replay queue: drawn sequences at the recent depth": (
+        "memory.py", "ep.replay_sequences(drawn, drawn_depth, flat, lengths)", "ep.replay_sequences(drawn, depth, flat, lengths)"),
+    "replay queue: which layers a sequence feeds inverted": (
+        "memory.py", "through_a = np.repeat(~np.array(alone, dtype=np.bool_), n_seq)",
+        "through_a = np.repeat(np.array(alone, dtype=np.bool_), n_seq)"),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_parts_forget.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_parts_forget.py", "tests/test_parts_replay.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
