@@ -109,10 +109,22 @@ MUTANTS = {
     "replay queue: which layers a sequence feeds inverted": (
         "memory.py", "through_a = np.repeat(~np.array(alone, dtype=np.bool_), n_seq)",
         "through_a = np.repeat(np.array(alone, dtype=np.bool_), n_seq)"),
+    # store (store.py)
+    "store: distance since a match saved, not loaded": (
+        "store.py", '            mem.since_match_m_ = float(mp["since_match_m"])\n', ""),
+    "store: map pose loaded as float32": (
+        "store.py", 'mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)',
+        'mem.map_pose_ = np.array(mp["pose"], dtype=np.float32).reshape(3)'),
+    "store: localizer and pose graph arrays not checked": (
+        "store.py", '            check_localizer(split["localizer"], params.localizer.n_particles)\n', "            pass\n"),
+    "store: whether the expected place won, not loaded": (
+        "store.py", '        mem.expected_won_ = bool(fg["expected_won"])\n', ""),
+    "store: the place the pose was pinned to, not loaded": (
+        "store.py", '            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)\n', ""),
 }
 
 # the fast test files (no shared data needed); test_cli's data tests add minutes and catch nothing more
-NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_parts_forget.py", "tests/test_parts_replay.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
+NEW_TESTS = ["tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py", "tests/test_parts_posegraph.py", "tests/test_parts_forget.py", "tests/test_parts_replay.py", "tests/test_parts_store.py", "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
              "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
 
