@@ -64,13 +64,12 @@ def fresh():
 
 @pytest.fixture(scope="module")
 def run():
-    """The uninterrupted run's estimates from CUT on, and a map file saved at CUT."""
+    """The memory at CUT, and its last estimate."""
     mem = fresh()
     for i in range(CUT):
         last = step(mem, i)
     mem.blocked_ahead(0.5)  # a way found blocked (and any place in the wall forgotten)
-    mem.last_confidence = last.confidence
-    return mem
+    return mem, last
 
 
 def contents(path):
@@ -82,13 +81,15 @@ def contents(path):
 
 
 def test_the_memory_saved_uses_every_part(run):
+    run, last = run
     assert run.n_closures_ >= 1
     assert run.pending_ and run.blocked_links().size
     assert len(run.label_names()) == 2
-    assert run.last_confidence < 1.0  # driven on since the last match: the distance is saved too
+    assert last.confidence < 1.0  # driven on since the last match: the distance is saved too
 
 
 def test_save_load_save_gives_the_same_file_field_by_field(run, tmp_path):
+    run, _ = run
     run.save(tmp_path / "a.db")
     Memory.load(tmp_path / "a.db").save(tmp_path / "b.db")
     (ma, aa), (mb, ab) = contents(tmp_path / "a.db"), contents(tmp_path / "b.db")
@@ -107,6 +108,7 @@ def test_save_load_save_gives_the_same_file_field_by_field(run, tmp_path):
 
 @pytest.mark.parametrize("localize", [False, True])
 def test_a_loaded_map_continues_as_the_one_never_saved(run, tmp_path, localize):
+    run, _ = run
     path = tmp_path / "m.db"
     run.save(path)
     a = Memory.load(path)
@@ -158,6 +160,7 @@ def _set_array(name, fn):
     ("graph/initial", lambda a: a.__setitem__((0, 1), np.nan)),
 ])
 def test_a_damaged_localizer_or_pose_graph_array_is_refused_by_name(run, tmp_path, name, fn):
+    run, _ = run
     path = tmp_path / "bad.db"
     run.save(path)
     _resign(path, _set_array(name, fn))
