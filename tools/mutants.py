@@ -29,7 +29,7 @@ MUTANTS = {
     "prune threshold at mean + 2 std": (
         "irkm.py", "threshold = r.mean() + r.std()", "threshold = r.mean() + 2 * r.std()"),
     "pruning never called": (
-        "memory.py", "            self.replay()\n            self.prune()\n", "            self.replay()\n"),
+        "memory.py", "                self._replay_some(None)\n            self.prune()\n", "                self._replay_some(None)\n"),
     "Gamma context not adapted": (
         "irkm.py", "rows += rates[:, None] * (np.concatenate((x, context)) - rows)",
         "rows[:, : self.dim] += rates[:, None] * (x - rows[:, : self.dim])"),
@@ -39,9 +39,9 @@ MUTANTS = {
     "SMN fed the input, not the EPMN winner's weight": (
         "memory.py", "sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)", "sres = sm.step_checked(ep.encode(f, p), z)"),
     "turn sign of recorded actions flipped": (
-        "episodic.py", "turn = wrap_angle(heading - a[2])", "turn = wrap_angle(a[2] - heading)"),
+        "_rows.py", "inc[5] = math.sin(turn)", "inc[5] = -math.sin(turn)"),
     "insertion allowed at activity == rho_a": (
-        "irkm.py", "and activity < p.rho_a", "and activity <= p.rho_a"),
+        "_kernels.py", "activity < pf[P_RHO_A]", "activity <= pf[P_RHO_A]"),
     "one-frame glitches never judged": (
         "irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
     # --- the parts around the model (issue 28): at least three in each, caught by tests/test_parts_*.py
