@@ -38,6 +38,8 @@ MUTANTS = {
         "return (1.0 - beta) * self.state_[b, : self.context_dims] + beta * self.state_[b, self.dim :]"),
     "SMN fed the input, not the EPMN winner's weight": (
         "memory.py", "sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)", "sres = sm.step_checked(ep.encode(f, p), z)"),
+    "SMN fed the input, not the EPMN winner's weight (compiled frame)": (
+        "_kernels.py", "learn_step(state[ew, :dim], label", "learn_step(x, label"),
     "turn sign of recorded actions flipped": (
         "_rows.py", "inc[5] = math.sin(turn)", "inc[5] = -math.sin(turn)"),
     "insertion allowed at activity == rho_a": (
