@@ -513,7 +513,7 @@ class Lifelong:
                 "change_at": self.change_at, **self.change_.to_dict(), "laps": rows}
 
     def result(self) -> dict:
-        return {"laps": list(self.rows_), "change": self.change_summary(), "camera": self.camera}
+        return {"laps": list(self.rows_), "change": self.change_summary()}
 
     # -------------------------------------------------------------- save and load
     def save(self, out: str | Path) -> None:
