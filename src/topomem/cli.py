@@ -63,8 +63,16 @@ MAX_ODOMETRY_NOISE = 100.0
 INCOMPLETE = "INCOMPLETE"  # present while a command writes its output folder
 
 
-def _check_common(seed: int, odometry_noise: float, features: str) -> None:
+def _check_common(seed: int, odometry_noise: float, features: str, sensors: str | None = None) -> None:
     """Options shared by map and eval, checked before anything runs."""
+    from .sensing import SENSORS, check_features
+
+    if sensors is not None and sensors not in SENSORS:
+        _fail(f"--sensors must be one of {', '.join(SENSORS)}, got {sensors!r}")
+    try:
+        check_features(sensors, features)
+    except ValueError as e:
+        _fail(str(e))
     if seed < 0:
         _fail(f"--seed must be an integer >= 0, got {seed}")
     if not (math.isfinite(odometry_noise) and 0 <= odometry_noise <= MAX_ODOMETRY_NOISE):
@@ -139,7 +147,7 @@ def _run_into(out: Path, *args, **kwargs) -> dict:
 
 def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition: str, odometry_noise: float,
          features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
-         camera: str = "easy") -> dict:
+         camera: str = "easy", sensors: str | None = None) -> dict:
     from .datasets import open_source
     from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
@@ -150,6 +158,10 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
                              camera=camera)
     except (FileNotFoundError, ValueError, ImportError) as e:
         _fail(str(e))
+    from .sensing import with_sensors
+
+    # --sensors camera: the frames lose their scans before anything reads them
+    source, sensor_use = with_sensors(source, sensors)
     learning = mem is None
     mem = mem or Memory(params, seed=seed)
     # the CNN weights belong to the map: a run localized against it must see through the same ones
@@ -191,6 +203,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         "condition": condition,
         "camera": camera,
         "odometry_noise": odometry_noise,
+        "sensors": sensor_use.name or sensors,
         "scored_against": "ground truth node positions" if use_odo else "input positions",
         "reference_topomap_nodes": source.info.get("reference_nodes"),
         "params": mem.params.to_dict(),
@@ -287,6 +300,10 @@ def _check_camera(camera: str) -> None:
         _fail(f"--camera must be one of {', '.join(CAMERA_MODES)}, got {camera!r}")
 
 
+SENSORS_OPT = typer.Option(None, "--sensors", help="camera or camera+laser: what reaches the memory "
+                           "(camera: no scan odometry, no laser field, no laser features; default: what the source has)")
+
+
 @app.command()
 def demo(out: str = typer.Option("topomem-demo", help="output folder"),
          seed: int = typer.Option(0, help="seed of the office, sensors and memory"),
@@ -309,16 +326,17 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             features: str = typer.Option("auto", help="auto, camera, laser or both"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
-            seed: int = typer.Option(0, help="seed"), camera: str = CAMERA, force: bool = FORCE) -> None:
+            seed: int = typer.Option(0, help="seed"), camera: str = CAMERA, force: bool = FORCE,
+            sensors: Optional[str] = SENSORS_OPT) -> None:
     """One learning pass over SOURCE, then the paper's scoring pass (SPEC 5)."""
     _check_condition(condition)
-    _check_common(seed, odometry_noise, features)
+    _check_common(seed, odometry_noise, features, sensors)
     _check_camera(camera)
     params = _load_params(config)
     topics = dict(odom_topic=odom_topic, image_topic=image_topic, scan_topic=scan_topic, label_topic=label_topic)
     path = _prepare_out(out, force)
     _print_table(_run_into(path, source, path, params, seed, condition, odometry_noise, features, topics=topics,
-                           camera=camera))
+                           camera=camera, sensors=sensors))
 
 
 @app.command("eval")
@@ -333,10 +351,10 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
              scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
              seed: int = typer.Option(1, help="seed of this run's sensor noise and of the unknown start"),
-             camera: str = CAMERA) -> None:
+             camera: str = CAMERA, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Localize another run against a saved map, without learning."""
     _check_condition(condition)
-    _check_common(seed, odometry_noise, features)
+    _check_common(seed, odometry_noise, features, sensors)
     _check_camera(camera)
     if start not in ("known", "unknown"):
         _fail(f"unknown --start {start!r}: use known or unknown")
@@ -344,7 +362,7 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
     mem = _load_map(map_file)
     path = _prepare_out(out, writes_map=False)
     _print_table(_run_into(path, source, path, mem.params, seed, condition, odometry_noise, features, mem=mem,
-                           topics=topics, start=start, camera=camera))
+                           topics=topics, start=start, camera=camera, sensors=sensors))
 
 
 @app.command()
@@ -481,7 +499,7 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
                        radius: float = typer.Option(0.1, help="the robot's radius, m: closer to a wall is a collision"),
                        as_json: bool = typer.Option(False, "--json", help="print the result as JSON on stdout"),
                        out: Optional[str] = typer.Option(None, help="folder for routes.png (planned and driven routes)"),
-                       camera: str = CAMERA) -> None:
+                       camera: str = CAMERA, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Learn WORLD from its exploration run, then drive N seeded tasks closed loop: success_rate,
     length_ratio, collisions, replans, ms_per_step."""
     from .nav.behaviours import BehaviourTable
@@ -489,7 +507,7 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
 
     if not 1 <= tasks <= MAX_TASKS:
         _fail(f"--tasks must be 1..{MAX_TASKS}, got {tasks}")
-    _check_common(seed, odometry_noise, "auto")
+    _check_common(seed, odometry_noise, "auto", sensors)
     _check_camera(camera)
     if not (math.isfinite(radius) and 0.0 < radius <= 1.0):
         _fail(f"--radius must be a number of metres in (0, 1], got {radius}")
@@ -504,12 +522,12 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
     try:
         with Progress(console=console, transient=True) as bar:
             t = bar.add_task(f"learning {world}", total=None)
-            learned = learn_world(world, camera=camera)
+            learned = learn_world(world, camera=camera, sensors=sensors)
             bar.update(t, visible=False)
             t = bar.add_task(f"driving {tasks} tasks", total=tasks)
             result, outcomes, learned = navigate_bench(world, tasks, seed=seed, odometry_noise=odometry_noise,
                                                        radius_m=radius, behaviours=table, world=learned,
-                                                       progress=lambda k: bar.advance(t, k))
+                                                       progress=lambda k: bar.advance(t, k), sensors=sensors)
     except (FileNotFoundError, ValueError) as e:
         _fail(str(e))
     if out is not None:
@@ -544,14 +562,14 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
              features: str = typer.Option("camera", help="camera (rendered images, random CNN) or cheap (a stand-in)"),
              resume: bool = typer.Option(False, "--resume", help="continue the run saved in --out from its last lap"),
              as_json: bool = typer.Option(False, "--json", help='print {"laps": [...], "change": {...}} on stdout'),
-             camera: str = CAMERA, force: bool = FORCE) -> None:
+             camera: str = CAMERA, force: bool = FORCE, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
     from .lifelong import Lifelong, figure_laps
 
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
         _check_condition(c)
-    _check_common(seed, odometry_noise, "auto")
+    _check_common(seed, odometry_noise, "auto", sensors)
     _check_camera(camera)
     if resume:
         if not (Path(out) / "lifelong.json").is_file():
@@ -564,7 +582,8 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
         path = _prepare_out(out, force=True)
     else:
         try:
-            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features, camera=camera)
+            run = Lifelong(world, laps, conds, odometry_noise, change_at, seed, features, camera=camera,
+                           sensors=sensors)
         except (FileNotFoundError, ValueError) as e:
             _fail(str(e))
         path = _prepare_out(out, force)
@@ -596,6 +615,93 @@ def lifelong(world: str = typer.Argument(..., help="sim:office[:seed=N], or a CO
                          f"{ch['laps_to_learn_new_room']} laps; {ch['stale_places_left']} stale places left; "
                          f"forgotten in {ch['laps_to_forget']} laps")
         stdout.print(f"wrote {out}/laps.csv, frames.csv, result.json, map.db, figures/lifelong.png")
+
+
+# ------------------------------------------------------------------ bench (issue 26)
+@app.command()
+def bench(worlds: list[str] = typer.Argument(..., help="worlds: sim:office:seed=N, sim:building:seed=N, or seed "
+                                             "ranges such as sim:building:seed=1000-1019"),
+          camera: Optional[str] = typer.Option(None, "--camera", help="simulated camera: easy, hard or blind "
+                                               "(default: the source's)"),
+          sensors: Optional[str] = SENSORS_OPT,
+          odometry_noise: float = typer.Option(1.0, help="wheel-odometry drift level of the localization runs and "
+                                               "the navigation tasks"),
+          tasks: int = typer.Option(10, "--tasks", help="navigation tasks per world (0: none)"),
+          starts: int = typer.Option(10, "--starts", help="unknown starts per world"),
+          jobs: int = typer.Option(1, "--jobs", help="worlds run at once (joblib processes)"),
+          scheduler: Optional[str] = typer.Option(None, "--scheduler", help="address of a Dask scheduler "
+                                                  "(tcp://host:port): the worlds run on its cluster"),
+          blind_row: bool = typer.Option(False, "--blind-row", help="run every world again with the blind camera "
+                                         "(the control row)"),
+          max_frames: Optional[int] = typer.Option(None, help="score only the first N frames of each run (small benches)"),
+          nav_steps: Optional[int] = typer.Option(None, help="step budget of a navigation task (default 1200)"),
+          as_json: bool = typer.Option(False, "--json", help="print rows and summary as JSON on stdout"),
+          out: Optional[str] = typer.Option(None, help="folder for worlds.csv and bench.json")) -> None:
+    """Per world: the paper protocol, localization (same run, unknown starts, a second run) and
+    navigation; one row a world and a summary (docs/vision.md)."""
+    from .bench import BenchConfig, run_bench, write_outputs
+
+    _check_common(0, odometry_noise, "auto", sensors)
+    if camera is not None and camera not in ("easy", "hard", "blind"):
+        _fail(f"--camera must be one of easy, hard, blind, got {camera!r}")
+    if not 1 <= jobs <= 256:
+        _fail(f"--jobs must be 1..256, got {jobs}")
+    if out is not None and not out.strip():
+        _fail("--out is empty: give an output folder")
+    cfg = BenchConfig(camera=camera, sensors=sensors, odometry_noise=odometry_noise, tasks=tasks, starts=starts,
+                      max_frames=max_frames, nav_steps=nav_steps)
+    try:
+        cfg.validate()
+        from .bench import expand_worlds
+
+        n = len(expand_worlds(worlds)) * (2 if blind_row else 1)
+        with Progress(console=console, transient=True) as bar:
+            t = bar.add_task(f"bench: {n} worlds", total=n)
+            result = run_bench(worlds, cfg, jobs=jobs, scheduler=scheduler, blind_row=blind_row,
+                               progress=lambda k: bar.advance(t, k))
+    except (FileNotFoundError, ValueError) as e:
+        _fail(str(e))
+    if out is not None:
+        try:
+            write_outputs(result, out)
+        except OSError as e:
+            _fail(f"cannot write to --out {out}: {e.strerror or e}")
+    if as_json:
+        stdout.print_json(json.dumps(result))
+        return
+    _print_bench(result)
+    if out is not None:
+        stdout.print(f"wrote {out}/worlds.csv, {out}/bench.json")
+
+
+def _print_bench(result: dict) -> None:
+    def pct(v):
+        return "n/a" if v is None else f"{100 * v:.1f}"
+
+    t = Table(title="topomem bench (percent; false = reported localized while > 0.5 m off)")
+    for c in ("world", "camera", "EPMN 0.1m", "SMN", "track 0.25m", "reloc<=30", "reloc false", "run2 0.5m",
+              "run2 false", "nav ok", "length", "coll."):
+        t.add_column(c, justify="left" if c in ("world", "camera") else "right")
+    for r in result["rows"]:
+        lr = r["nav_length_ratio"]
+        t.add_row(r["world"], r["camera"], pct(r["epmn_accuracy_0.1m"]), pct(r["smn_label_accuracy"]),
+                  pct(r["track_accuracy_0.25m"]), pct(r["reloc_within_30"]), pct(r["reloc_false_localized"]),
+                  pct(r["run2_accuracy_0.5m_on_map"]), pct(r["run2_false_localized"]), pct(r["nav_success"]),
+                  "n/a" if lr is None else f"{lr:.2f}", "n/a" if r["nav_collisions"] is None else str(r["nav_collisions"]))
+    for cam, s in result["summary"].items():
+        m = s["mean"]
+        lr = m["nav_length_ratio"]
+        t.add_row(f"mean of {s['worlds']}", cam, pct(m["epmn_accuracy_0.1m"]), pct(m["smn_label_accuracy"]),
+                  pct(m["track_accuracy_0.25m"]), pct(m["reloc_within_30"]), pct(m["reloc_false_localized"]),
+                  pct(m["run2_accuracy_0.5m_on_map"]), pct(m["run2_false_localized"]), pct(m["nav_success"]),
+                  "n/a" if lr is None else f"{lr:.2f}",
+                  "n/a" if m["nav_collisions"] is None else f"{m['nav_collisions']:.1f}")
+    stdout.print(t)
+    for cam, s in result["summary"].items():
+        w = s["worst"]
+        parts = [f"{k} {w[k]['world']} ({w[k]['value']:.3f})" for k in ("reloc_within_30", "nav_success",
+                                                                         "epmn_accuracy_0.1m") if k in w]
+        stdout.print(f"worst world ({cam}): " + "; ".join(parts))
 
 
 def main() -> None:  # pragma: no cover
