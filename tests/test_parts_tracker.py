@@ -12,8 +12,10 @@ from topomem.params import LocalizerParams
 
 
 def tracker(**kw):
-    # the track guard holds a jump back for dozens of frames: these tests look at the belief itself
-    return Localizer(LocalizerParams(track=False, **kw), seed=3)
+    # the track guard holds a jump back for dozens of frames, and without a laser the camera-only
+    # tests (a distinctive view held for hold_frames, tests/test_localize_camera.py) hold `localized`
+    # back: these tests look at the belief itself
+    return Localizer(LocalizerParams(track=False, camera_checks=False, **kw), seed=3)
 
 
 def seen(xy, heading=None, score=None):

@@ -62,11 +62,16 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def _global(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+def _global(ctx: typer.Context,
+            version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                          help="print the version and exit"),
             verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="more messages (-vv: debugging)"),
-            quiet: bool = typer.Option(False, "--quiet", "-q", help="errors only")) -> None:
+            quiet: bool = typer.Option(False, "--quiet", "-q", help="errors only"),
+            key: Optional[str] = typer.Option(None, "--key", help="sign the maps written and refuse maps not "
+                                              "signed with this key (default: $TOPOMEM_MAP_KEY; none: no signatures)")) -> None:
     """topomem: a lifelong topological memory for mobile robots."""
+    from .signing import set_default_key
+
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logger = logging.getLogger("topomem")
     logger.setLevel(level)
@@ -78,15 +83,6 @@ def _global(version: bool = typer.Option(False, "--version", callback=_version, 
     for h in logger.handlers:
         if getattr(h, "_topomem", False):
             h.stream = sys.stderr  # the stream of this invocation (a test runner swaps it)
-
-
-@app.callback()
-def _options(ctx: typer.Context,
-             key: Optional[str] = typer.Option(None, "--key", help="sign the maps written and refuse maps not "
-                                              "signed with this key (default: $TOPOMEM_MAP_KEY; none: no signatures)")) -> None:
-    """topomem: a lifelong topological memory for mobile robots."""
-    from .signing import set_default_key
-
     set_default_key(key)
     ctx.call_on_close(lambda: set_default_key(None))  # for this command only (several may run in one process)
 
