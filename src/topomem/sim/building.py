@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .motion import GridPlanner, drive_path
+from .motion import GridPlanner, drive_route
 from .world import Room, World
 
 RES = 0.05  # m per cell
@@ -256,15 +256,4 @@ def building_tour(world: World, laps: int = 1, seed: int = 0, speed_mps: float =
             raise ValueError(f"{world.name}: room {world.rooms[nxt].name} is not reachable")
         order.append(nxt)
         left.remove(nxt)
-    route = [goals[i] for i in order] + [goals[first]]
-    legs = [planner.path(a, b) for a, b in zip(route, route[1:])]
-    pieces, heading = [], 0.0
-    for _ in range(laps):
-        for leg in legs:
-            if pieces:
-                leg = np.vstack((pieces[-1][-1, :2], leg))
-            piece = drive_path(world, leg, start_heading=heading, speed_mps=speed_mps, rate_hz=rate_hz)
-            heading = piece[-1, 2]
-            pieces.append(piece if not len(pieces) else piece[1:])
-    poses = np.vstack(pieces)
-    return np.arange(len(poses)) / rate_hz, poses
+    return drive_route(world, planner, [goals[i] for i in order] + [goals[first]], laps, speed_mps, rate_hz)

@@ -281,7 +281,12 @@ def tour(world: World, laps: int = 1, seed: int = 0, speed_mps: float = 0.3, rat
     if rng.random() < 0.5:
         order = order[::-1]
     route = [goals[i] for i in order]
-    route = route + [route[0]]
+    return drive_route(world, planner, route + [route[0]], laps, speed_mps, rate_hz)
+
+
+def drive_route(world, planner, route, laps: int, speed_mps: float, rate_hz: float):
+    """(times, poses) of driving the planner's paths between consecutive points of `route`, `laps`
+    times over, each leg starting where the last one ended."""
     legs = [planner.path(a, b) for a, b in zip(route, route[1:])]
     pieces, heading = [], 0.0
     for _ in range(laps):
