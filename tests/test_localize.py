@@ -12,6 +12,7 @@ from topomem.datasets.sources import Source
 from topomem.frame import Frame
 from topomem.geometry import Rigid2D, align_rigid, relative_pose, wrap_angle
 from topomem.metrics import Featurizer, inference_pass, learn_pass, map_ate, relocalized_after
+from conftest import drifting_odometry
 
 
 def corridor_features(x, y, distinct=False):
@@ -107,20 +108,6 @@ def test_kidnapped_robot_relocalizes_and_says_so_while_lost():
         assert r is not None and r <= 30, (trial, r)
         # reported localized means right
         assert all(e <= 0.5 for e, ok in zip(err, loc) if ok)
-
-
-def drifting_odometry(truth, rad_per_m=0.03, seed=0):
-    """Odometry that turns too much, a little per metre: positions drift off the truth."""
-    out = np.empty_like(truth)
-    out[0] = truth[0]
-    for i in range(1, len(truth)):
-        inc = relative_pose(truth[i - 1], truth[i])
-        d = math.hypot(inc[0], inc[1])
-        c, s = math.cos(out[i - 1, 2]), math.sin(out[i - 1, 2])
-        out[i, 0] = out[i - 1, 0] + c * inc[0] - s * inc[1]
-        out[i, 1] = out[i - 1, 1] + s * inc[0] + c * inc[1]
-        out[i, 2] = wrap_angle(out[i - 1, 2] + inc[2] + rad_per_m * d)
-    return out
 
 
 def map_after(truth, odo, params):

@@ -12,6 +12,7 @@ from topomem import Memory, MemoryParams
 from topomem.geometry import relative_pose, wrap_angle
 from topomem.params import LocalizerParams
 from topomem.posegraph import PlaceGraph
+from conftest import drifting_odometry as drifting, look
 
 
 def solved(g):
@@ -75,24 +76,6 @@ def test_forgetting_a_place_of_a_chain_keeps_the_places_on_either_side_where_the
 def circle(n, radius, laps):
     a = 2 * math.pi * (np.arange(int(n * laps)) / n)
     return np.column_stack([radius * np.cos(a), radius * np.sin(a), wrap_angle(a + math.pi / 2)])
-
-
-def look(p):
-    k = np.arange(1, 7)
-    return np.concatenate([np.sin(k * p[0] / 1.5), np.cos(k * p[1] / 1.5), np.sin(k * (p[0] + p[1]) / 2.0)])
-
-
-def drifting(truth, rad_per_m=0.03):
-    out = np.empty_like(truth)
-    out[0] = truth[0]
-    for i in range(1, len(truth)):
-        inc = relative_pose(truth[i - 1], truth[i])
-        d = math.hypot(inc[0], inc[1])
-        c, s = math.cos(out[i - 1, 2]), math.sin(out[i - 1, 2])
-        out[i, 0] = out[i - 1, 0] + c * inc[0] - s * inc[1]
-        out[i, 1] = out[i - 1, 1] + s * inc[0] + c * inc[1]
-        out[i, 2] = wrap_angle(out[i - 1, 2] + inc[2] + rad_per_m * d)
-    return out
 
 
 def place_error(truth, odo, closure):
