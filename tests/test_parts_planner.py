@@ -8,20 +8,7 @@ import pytest
 
 from topomem import Memory
 from topomem.nav import place_graph, plan, playback
-
-
-def route(corners, step=0.1):
-    pts = []
-    for a, b in zip(corners[:-1], corners[1:]):
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        n = max(1, int(round(np.linalg.norm(b - a) / step)))
-        pts += [a + (b - a) * k / n for k in range(n)]
-    return np.array(pts + [np.asarray(corners[-1], float)])
-
-
-def look(p):
-    k = np.arange(1, 9)
-    return np.concatenate([np.sin(0.7 * p[0] * k), np.cos(0.7 * p[1] * k), np.sin(0.5 * (p[0] + p[1]) * k + 0.5)])
+from test_nav import features as look, route
 
 
 def headings(pts):

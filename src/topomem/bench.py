@@ -162,7 +162,7 @@ def _with_odometry(records: list, noise: float, seed: int) -> list:
 def bench_world(spec: str, cfg: BenchConfig) -> dict:
     """One world's row (COLUMNS)."""
     from .memory import Memory
-    from .metrics import Featurizer, inference_pass, learn_pass, relocalized_after, unknown_start_transform
+    from .metrics import Featurizer, chunks, inference_pass, learn_pass, relocalized_after, unknown_start_transform
     from .nav.bench import LearnedWorld, make_tasks, run_task, summarize
 
     cfg.validate()
@@ -210,7 +210,7 @@ def bench_world(spec: str, cfg: BenchConfig) -> dict:
     row["reloc_localized_share"] = said / total if total else None
     # a second run of the world: other sensor noise and people, an unknown start
     src2, _ = _open(spec, cfg, cfg.run2_seed, cfg.odometry_noise)
-    frames2 = [dataclasses.replace(f, image=None, features=fv) for chunk in _batches(src2.frames(), 32)
+    frames2 = [dataclasses.replace(f, image=None, features=fv) for chunk in chunks(src2.frames(), 32)
                for f, fv in zip(chunk, featurizer.batch(chunk))]
     r2 = _localize(mem, frames2, featurizer, unknown_start_transform(cfg.run2_seed), nodes)
     row["run2_frames"] = len(frames2)
@@ -230,17 +230,6 @@ def bench_world(spec: str, cfg: BenchConfig) -> dict:
         row.update({"nav_tasks": 0, "nav_success": None, "nav_length_ratio": None, "nav_collisions": None})
     row["seconds"] = time.perf_counter() - t0
     return {k: _plain(row.get(k)) for k in COLUMNS}
-
-
-def _batches(it, n):
-    buf = []
-    for x in it:
-        buf.append(x)
-        if len(buf) == n:
-            yield buf
-            buf = []
-    if buf:
-        yield buf
 
 
 def _plain(v):

@@ -181,7 +181,7 @@ class Pass:
         s[2] += 1
 
 
-def _chunks(it, n):
+def chunks(it, n):
     buf = []
     try:
         for x in it:
@@ -221,7 +221,7 @@ def learn_pass(mem: Memory, source: Source, featurizer: Featurizer, use_odometry
     out = Pass()
     every = max(1, source.n_frames // 8)
     t0 = time.perf_counter()
-    for chunk in _chunks(source.frames(), 32):
+    for chunk in chunks(source.frames(), 32):
         feats = featurizer.batch(chunk)
         t_sense = (time.perf_counter() - t0) / len(chunk)  # simulation or decoding, and features
         for fr, fv in zip(chunk, feats):
@@ -353,7 +353,7 @@ def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progr
     handed to `emit`; `ms` gets each frame's time."""
     ep, sm = mem.episodic, mem.semantic
     t0 = time.perf_counter()
-    for chunk in _chunks(frames_iter, 32):
+    for chunk in chunks(frames_iter, 32):
         feats = featurizer.batch(chunk)  # the learning pass's records carry their features
         t_sense = (time.perf_counter() - t0) / len(chunk)
         odo_in = np.array([f.odometry for f in chunk]) if use_odometry else None
