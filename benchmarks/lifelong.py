@@ -1,5 +1,5 @@
 """A long lifelong run: the built-in office toured lap after lap with forgetting on, up to a
-million frames, features cheap (`topomem.lifelong.cheap_features`: no camera rendering), the
+million frames, features cheap (`topomem.eval.lifelong.cheap_features`: no camera rendering), the
 light cycling. Reports the resident memory (RSS, from /proc/self/statm) and the time per frame of
 Memory.observe at checkpoints (default 10k, 100k and 1M frames), plus the map's size there.
 
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from topomem.lifelong import Lifelong
+from topomem.eval.lifelong import Lifelong
 
 WINDOW = 10_000
 

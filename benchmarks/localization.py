@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from topomem import Memory, MemoryParams
-from topomem.datasets import open_source
-from topomem.datasets.sources import Source
-from topomem.metrics import Featurizer, inference_pass, learn_pass, map_ate, node_truth
+from topomem.io.datasets import open_source
+from topomem.io.datasets.sources import Source
+from topomem.eval.metrics import Featurizer, inference_pass, learn_pass, map_ate, node_truth
 from topomem.sim import Odometry
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cold"

@@ -17,8 +17,8 @@ import math
 import numpy as np
 
 from topomem import Memory
-from topomem.datasets import open_source
-from topomem.metrics import Featurizer, learn_pass
+from topomem.io.datasets import open_source
+from topomem.eval.metrics import Featurizer, learn_pass
 from topomem.nav import place_graph, plan
 
 

@@ -82,7 +82,7 @@ def reading(data: Path, quick: bool) -> list[str]:
     """Facts from the data that explain the rows (computed here, not typed in)."""
     import numpy as np
 
-    from topomem.datasets.sources import read_carmen
+    from topomem.io.datasets.sources import read_carmen
     from topomem.sim.motion import read_places_lst
 
     out = ["- The SMN's regions are 5-10 % as many as the EPMN's places; the reference topomaps",

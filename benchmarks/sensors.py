@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from topomem.features import RandomCNN
+from topomem.io.features import RandomCNN
 from topomem.sim import Camera, Laser, build_office, tour
 from topomem.sim.motion import apply_alignment, read_places_lst
 from topomem.sim.sensors import frame_rng

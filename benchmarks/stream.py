@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from topomem import Memory, MemoryParams
-from topomem.datasets import open_source
-from topomem.metrics import Featurizer
+from topomem.io.datasets import open_source
+from topomem.eval.metrics import Featurizer
 
 RUNS = "freiburg/seq1_cloudy1,freiburg/seq2_cloudy1,freiburg/seq3_cloudy1"
 SCHEDULES = {  # name: (parameters, engine); the last is the baseline of the ratios

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from topomem.geometry import relative_pose, wrap_angle
+from topomem.slam.geometry import relative_pose, wrap_angle
 
 DATA = Path(os.environ.get("TOPOMEM_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
 

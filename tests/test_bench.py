@@ -6,7 +6,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from topomem.bench import COLUMNS, BenchConfig, expand_worlds, run_bench, summarize_rows
+from topomem.eval.bench import COLUMNS, BenchConfig, expand_worlds, run_bench, summarize_rows
 from topomem.cli import app
 
 runner = CliRunner()

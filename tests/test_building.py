@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from topomem.datasets import open_source
+from topomem.io.datasets import open_source
 from topomem.sim.building import build_building, building_tour
 from topomem.sim.robot import DEFAULT_RADIUS_M
 from topomem.sim.world import room_type

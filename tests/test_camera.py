@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from topomem.geometry import Rigid2D
+from topomem.slam.geometry import Rigid2D
 from topomem.sim import Camera, build_office, tour
 from topomem.sim.sensors import CAMERA_MODES, frame_rng, scene
 from topomem.sim.world import Room, World, room_type

@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from topomem import Memory
 from topomem.cli import app
-from topomem.datasets import open_source
-from topomem.datasets.sources import read_carmen
+from topomem.io.datasets import open_source
+from topomem.io.datasets.sources import read_carmen
 
 from conftest import DATA  # noqa: E402
 
@@ -105,8 +105,8 @@ def test_carmen_logs_map(tmp_path, log):
 
 
 def _circle_source(name, n, radius, centre=(0.0, 0.0)):
-    from topomem.datasets.sources import Source
-    from topomem.frame import Frame
+    from topomem.io.datasets.sources import Source
+    from topomem.model.frame import Frame
 
     def frames():
         for i in range(n):
@@ -119,7 +119,7 @@ def _circle_source(name, n, radius, centre=(0.0, 0.0)):
 
 
 def test_eval_reports_what_lies_on_the_map():
-    from topomem.metrics import Featurizer, inference_pass, learn_pass
+    from topomem.eval.metrics import Featurizer, inference_pass, learn_pass
 
     mem = Memory()
     fz = Featurizer()
@@ -146,7 +146,7 @@ def dataclasses_replace(frame, i):
 
 
 def test_node_truth_is_the_mean_true_position_of_won_frames():
-    from topomem.metrics import Pass, node_truth
+    from topomem.eval.metrics import Pass, node_truth
 
     poses = [(0, 0), (2, 0), (5, 5), (1, 1)]
     learned = Pass()

@@ -47,7 +47,7 @@ def test_info_short_and_params(tmp_path):
 
 def test_verbose_and_quiet_through_logging(tmp_path):
     from test_rosbag_shapes import robot  # a small bag
-    from topomem.datasets.writebag import write_messages
+    from topomem.io.datasets.writebag import write_messages
 
     write_messages(tmp_path / "b", robot("sqlite3", n=45), "sqlite3")
     r = runner.invoke(app, ["-v", "map", str(tmp_path / "b"), "--out", str(tmp_path / "o")])

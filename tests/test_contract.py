@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from topomem import Memory, MemoryParams
-from topomem import store
-from topomem.episodic import EpisodicLayer
-from topomem.irkm import IRKM
+from topomem.io import store
+from topomem.model.episodic import EpisodicLayer
+from topomem.model.irkm import IRKM
 from topomem.params import LayerParams
-from topomem.semantic import SemanticLayer
+from topomem.model.semantic import SemanticLayer
 
 # defaults that let a short random stream grow, habituate and prune
 LAYER = LayerParams(rho_a=0.7, rho_r=0.3, tau_b=0.9, sigma2=5.0, context="features", a_max=20)

@@ -8,7 +8,7 @@ import sqlite3
 import pytest
 from typer.testing import CliRunner
 
-from topomem import store
+from topomem.io import store
 from topomem.cli import app
 
 from test_cli_errors import assert_one_line_error, write_carmen

@@ -19,9 +19,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from topomem import CompiledPaths, Memory, MemoryParams
-from topomem import _vcounts
+from topomem.engine import vcounts as _vcounts
 from topomem import memory as memory_module
-from topomem.irkm import IRKM, default_engine
+from topomem.model.irkm import IRKM, default_engine
 from topomem.params import LayerParams
 
 from test_memory import assert_same_map, snapshot
@@ -343,7 +343,7 @@ def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
 def test_bounded_scan_matches_the_full_pass_on_random_layers():
     """The kernel itself, on layers with dead slots, sizes not a multiple of four, K(t-1) mixed
     0 and not, queries near nodes and far from all of them."""
-    from topomem import irkm
+    from topomem.model import irkm
 
     assert irkm._load_kernels()
     k_ = irkm._kernels
@@ -395,7 +395,7 @@ def test_four_rows_anywhere_sum_as_a_block_of_four(width, dtype, seed):
     """`_kernels._dot4_rows` (the row test's dot products, four rows from anywhere) gives each row
     the sum `_dot4` gives it in its own block, in whichever of the four places the row is: the
     row test's exactness rests on it."""
-    from topomem import irkm
+    from topomem.model import irkm
 
     assert irkm._load_kernels()
     k_ = irkm._kernels
@@ -415,7 +415,7 @@ def test_the_two_column_block_bound_is_the_general_one(seed, exponent):
     """`_kernels._block_bound2` (the pass's box test where the high columns are the two positions)
     gives the value `_block_bound` gives, bit for bit, for queries inside, beside, on the edge of
     and away from boxes, empty boxes and boxes of one point: the pass skips on it."""
-    from topomem import irkm
+    from topomem.model import irkm
 
     assert irkm._load_kernels()
     k_ = irkm._kernels
@@ -443,7 +443,7 @@ def test_stale_box_is_caught():
     """A planted bug: a place moved without its box following. The bounded pass then skips it
     where it now lies and picks another place, which the comparison with the full pass shows (so
     the tests above would catch a move that skipped refresh)."""
-    from topomem import irkm
+    from topomem.model import irkm
 
     rng = np.random.default_rng(5)
     net = random_layer(rng, 200, 8, "numba32", 0)
@@ -473,8 +473,8 @@ def test_position_bound_is_bit_exact_on_a_real_run():
     from itertools import islice
 
     from conftest import DATA
-    from topomem.datasets import open_source
-    from topomem.metrics import Featurizer
+    from topomem.io.datasets import open_source
+    from topomem.eval.metrics import Featurizer
 
     src = open_source(str(DATA / "cold" / "saarbruecken" / "seq1_cloudy1"))
     frames = list(islice(src.frames(), 400))
@@ -493,7 +493,7 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
     K = exp(-T) (a threshold of 746, where exp(-T) is exactly 0.0 in float64), every estimate,
     activity, weight and saved array is the same bit for bit; only those K differ, by less than
     exp(-40). A planted threshold of 20 (K up to 2e-9 dropped) changes the activities: caught."""
-    from topomem import irkm
+    from topomem.model import irkm
 
     frames = wide_stream(8, 400, 16, 1.0, 0.3)
     params = MemoryParams(position_scale_m=0.05, replay="recent", batch_size=7)
@@ -541,7 +541,7 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
 def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, starts, dead, alone):
     import copy
 
-    import topomem.irkm as irkm_module
+    import topomem.model.irkm as irkm_module
     import topomem.memory as memory_module
     old, irkm_module._INITIAL_DEGREE = irkm_module._INITIAL_DEGREE, 4  # rows fill and widen often
     slots, memory_module.REPLAY_SLOTS = memory_module.REPLAY_SLOTS, 1  # and the region slots run out
@@ -587,7 +587,7 @@ def _replay_both_ways(seed, n, labelled, depth, starts, dead, alone):
 
 
 def test_edge_rows_widen_round_trip_and_refuse_to_overflow():
-    from topomem import _edges
+    from topomem.engine import edges as _edges
     net = IRKM(LayerParams(), 3, 0)
     for k in range(40):
         net._new_node(np.array([k, 0.0, 1.0]), np.zeros(0), 1.0)
@@ -674,7 +674,7 @@ def test_the_kept_frame_object_follows_the_arrays_and_a_stale_one_is_caught():
 def test_the_replay_draw_takes_distinct_live_slots_deterministically(seed, n, k, live_share):
     """`_draw.draw_live` (the replay's random starts): k distinct slots, every one live, the same
     slots for the same generator state, and a k beyond the live count refused."""
-    from topomem._draw import draw_live
+    from topomem.engine.draw import draw_live
     alive = np.random.default_rng(seed ^ 0x5EED).random(n + 3) < live_share
     pop = int(alive[:n].sum())
     k = min(k, pop)
@@ -689,7 +689,7 @@ def test_the_replay_draw_takes_distinct_live_slots_deterministically(seed, n, k,
 def test_the_replay_draw_is_uniform_over_the_live_slots():
     """Every live slot is drawn about equally often (chi-square over 4,000 draws of 3 of 12), and
     a dead slot never: a planted bias (u * j in place of u * (j + 1)) fails this."""
-    from topomem._draw import draw_live
+    from topomem.engine.draw import draw_live
     alive = np.ones(16, dtype=bool)
     alive[[2, 5, 11, 14]] = False
     rng = np.random.default_rng(7)
@@ -735,8 +735,8 @@ def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, wi
     and 10 done row by row in Python floats, in `adapt`'s original order (the update of each
     column, then the norm of the row and of its mirror, summed column by column): every state
     value, norm, mirror entry, regularity and block box the same, bit for bit."""
-    from topomem import _kernels
-    from topomem.irkm import _empty_boxes
+    from topomem.engine import kernels as _kernels
+    from topomem.model.irkm import _empty_boxes
     rng = np.random.default_rng(seed)
     n, width = 32, nl + 2
     state = rng.normal(size=(n, width)) * np.r_[np.ones(nl), [30.0, 30.0]]

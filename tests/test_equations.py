@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from topomem.episodic import EpisodicLayer
-from topomem.irkm import IRKM
+from topomem.model.episodic import EpisodicLayer
+from topomem.model.irkm import IRKM
 from topomem.params import LayerParams
-from topomem.semantic import SemanticLayer
+from topomem.model.semantic import SemanticLayer
 
 PAPER = LayerParams(context="all")
 

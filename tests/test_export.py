@@ -15,12 +15,12 @@ from typer.testing import CliRunner
 pytest.importorskip("rosbags")
 
 from topomem.cli import app  # noqa: E402
-from topomem.export import ape_rmse, memory_graph, read_trajectories, write_tum  # noqa: E402
+from topomem.io.export import ape_rmse, memory_graph, read_trajectories, write_tum  # noqa: E402
 from topomem.memory import Memory  # noqa: E402
 from topomem.sim.world import load_ros_map  # noqa: E402
 
 from test_rosbag_shapes import robot, true_pose  # noqa: E402
-from topomem.datasets.writebag import Messages, typestore, write_messages  # noqa: E402
+from topomem.io.datasets.writebag import Messages, typestore, write_messages  # noqa: E402
 
 N = 80
 

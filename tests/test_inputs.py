@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from topomem import Memory
-from topomem.checks import MAX_POSITION_M
-from topomem.datasets.sources import read_carmen
+from topomem.model.checks import MAX_POSITION_M
+from topomem.io.datasets.sources import read_carmen
 from topomem.sim.motion import read_places_lst
 
 

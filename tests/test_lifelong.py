@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from topomem import Memory
 from topomem.cli import app
-from topomem.lifelong import FRAME_COLUMNS, LAP_COLUMNS, Lifelong, cheap_features
+from topomem.eval.lifelong import FRAME_COLUMNS, LAP_COLUMNS, Lifelong, cheap_features
 from topomem.sim import build_office
 from topomem.sim.changes import close_doorway, doorways, office_change, open_doorway, relabel_room
 
@@ -162,7 +162,7 @@ def test_lap_labels_are_scored_on_the_frozen_map_and_the_pass_changes_nothing(un
     frame's label was counted). The frozen pass leaves every learned and carried array as it was."""
     import copy
 
-    from topomem.lifelong import _frozen_labels
+    from topomem.eval.lifelong import _frozen_labels
     from test_memory import assert_same_map
 
     _, run, result = uninterrupted

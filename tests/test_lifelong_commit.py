@@ -14,11 +14,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import topomem.lifelong as lifelong
-from topomem import store
+import topomem.eval.lifelong as lifelong
+from topomem.io import store
 from topomem.cli import app
-from topomem.folderlock import FolderLocked, folder_lock
-from topomem.lifelong import FRAME_COLUMNS, LAP_COLUMNS, Lifelong
+from topomem.io.folderlock import FolderLocked, folder_lock
+from topomem.eval.lifelong import FRAME_COLUMNS, LAP_COLUMNS, Lifelong
 
 runner = CliRunner()
 TIMING = ("ms_per_frame_median", "ms_per_frame_p99")
@@ -134,7 +134,7 @@ def test_a_second_writer_is_refused_with_one_line(tmp_path):
     out = tmp_path / "busy"
     out.mkdir()
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from topomem.folderlock import folder_lock\n"
+        [sys.executable, "-c", "import sys; from topomem.io.folderlock import folder_lock\n"
          f"with folder_lock({str(out)!r}):\n print('held', flush=True); sys.stdin.read()"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
     try:

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from topomem import Memory, MemoryParams
 from topomem.nav.planner import place_graph, plan
 from topomem.params import ForgetParams
-from topomem.posegraph import PlaceGraph
+from topomem.slam.posegraph import PlaceGraph
 from topomem.params import LocalizerParams
-from topomem.store import MapFileError
+from topomem.io.store import MapFileError
 
 
 def forgetting(**kw) -> MemoryParams:
@@ -268,7 +268,7 @@ def test_odometry_mapping_with_forgetting_keeps_the_graph_bounded():
     """From drifting odometry, with places removed as it goes (a slowly repainted loop), the pose
     graph drops their variables in batches: it keeps the live places plus at most a batch of
     removed ones, and the memory stays consistent and loadable."""
-    from topomem.geometry import compose, relative_pose
+    from topomem.slam.geometry import compose, relative_pose
 
     mem = Memory(forgetting(misses=1, confidence=0.0))
     rng = np.random.default_rng(3)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from topomem import Memory, MemoryParams
-from topomem.datasets.sources import Source
-from topomem.frame import Frame
-from topomem.geometry import Rigid2D, align_rigid, relative_pose, wrap_angle
-from topomem.metrics import Featurizer, inference_pass, learn_pass, map_ate, relocalized_after
+from topomem.io.datasets.sources import Source
+from topomem.model.frame import Frame
+from topomem.slam.geometry import Rigid2D, align_rigid, relative_pose, wrap_angle
+from topomem.eval.metrics import Featurizer, inference_pass, learn_pass, map_ate, relocalized_after
 from conftest import drifting_odometry
 
 
@@ -214,7 +214,7 @@ def test_odometry_input_needs_a_heading_and_relocalize_checks_its_pose():
 
 
 def test_loop_closure_figure_draws_both_maps(tmp_path):
-    from topomem.plots import figure_loop_closure
+    from topomem.eval.plots import figure_loop_closure
 
     truth = loop(n=120, radius=3.0, laps=1.3)
     odo = drifting_odometry(truth)
@@ -313,7 +313,7 @@ def twin_map(deep=False):
 
 
 def test_hit_grid_distances_and_state():
-    from topomem.scanfield import HitGrid
+    from topomem.slam.scanfield import HitGrid
     g = HitGrid(0.05, 0.5)
     assert not g.ready
     angles = np.array([-0.5, 0.0, 0.5])
@@ -553,7 +553,7 @@ def test_old_hits_match_only_the_walls_seen_facing_the_other_way():
 
 
 def test_hit_sectors_round_trip_and_old_maps_count_every_heading():
-    from topomem.scanfield import HitGrid
+    from topomem.slam.scanfield import HitGrid
 
     g = HitGrid()
     ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
@@ -746,7 +746,7 @@ def test_the_track_guard_state_round_trips_through_the_map_file(tmp_path):
 
 
 def test_the_track_release_settings_are_validated_and_a_damaged_track_state_refused():
-    from topomem.localize import Localizer
+    from topomem.slam.localize import Localizer
     from topomem.params import LocalizerParams
     for over, needle in (({"track_contra_frames": 0}, "track_contra_frames must be an integer >= 1"),
                          ({"track_contra_frames": 2.5}, "track_contra_frames must be an integer"),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from topomem import Memory, MemoryParams
-from topomem.geometry import Rigid2D, wrap_angle
+from topomem.slam.geometry import Rigid2D, wrap_angle
 
 ROOMS = (0.0, 12.0)  # the x of the two rooms' centres; the corridor joins them along y = 0
 

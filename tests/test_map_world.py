@@ -5,7 +5,7 @@ import pytest
 
 from topomem.cli import _map_world, _world_of
 from topomem.memory import Memory
-from topomem.store import MapFileError
+from topomem.io.store import MapFileError
 
 
 def small_memory():

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from topomem import MapFileError, Memory, MemoryParams
-from topomem.checks import MAX_FEATURES
+from topomem.model.checks import MAX_FEATURES
 
 from test_store import _edited, _resign
 

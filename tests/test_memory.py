@@ -226,7 +226,7 @@ def test_atomic_save_keeps_previous_file(tmp_path, monkeypatch):
     before = path.read_bytes()
     feed(mem, [loop_frame(i) for i in range(30, 60)], start=30)
 
-    import topomem.store as store
+    import topomem.io.store as store
 
     def crash(*a, **k):
         raise OSError("disk died mid-save")

@@ -14,9 +14,9 @@ from typer.testing import CliRunner
 
 from topomem import Memory
 from topomem.cli import app
-from topomem.geometry import wrap_angle
-from topomem.metrics import Featurizer, learn_pass
-from topomem.datasets.sources import Source
+from topomem.slam.geometry import wrap_angle
+from topomem.eval.metrics import Featurizer, learn_pass
+from topomem.io.datasets.sources import Source
 from topomem.nav.behaviours import CAREFUL, CORRIDOR, BehaviourTable
 from topomem.nav.bench import LearnedWorld, Task, run_task
 from topomem.nav.controller import Controller

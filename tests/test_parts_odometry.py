@@ -1,5 +1,5 @@
 """Map odometry on its own: the memory's dead reckoning fed routes and their mirror images, and
-the scan matcher (topomem.scanmatch.ScanOdometry) fed a drive with drifting wheels and laser
+the scan matcher (topomem.slam.scanmatch.ScanOdometry) fed a drive with drifting wheels and laser
 scans, through public methods only."""
 
 import dataclasses
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from topomem import Memory, MemoryParams
-from topomem.geometry import compose, wrap_angle
-from topomem.scanmatch import ScanOdometry
+from topomem.slam.geometry import compose, wrap_angle
+from topomem.slam.scanmatch import ScanOdometry
 from topomem.sim import Laser, Odometry, build_office, tour
 from topomem.sim.sensors import frame_rng
 

@@ -1,4 +1,4 @@
-"""Loop closure and the pose graph on their own: topomem.posegraph.PlaceGraph fed places and
+"""Loop closure and the pose graph on their own: topomem.slam.posegraph.PlaceGraph fed places and
 driven links whose noise grows with the distance driven, a place forgotten from a chain; and the
 memory closing a loop driven with drifting odometry. Public methods only."""
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from topomem import Memory, MemoryParams
-from topomem.geometry import relative_pose, wrap_angle
+from topomem.slam.geometry import relative_pose, wrap_angle
 from topomem.params import LocalizerParams
-from topomem.posegraph import PlaceGraph
+from topomem.slam.posegraph import PlaceGraph
 from conftest import drifting_odometry as drifting, look
 
 

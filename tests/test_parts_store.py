@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from topomem import MapFileError, Memory, MemoryParams
-from topomem import store
-from topomem.geometry import relative_pose, wrap_angle
+from topomem.io import store
+from topomem.slam.geometry import relative_pose, wrap_angle
 from topomem.params import ForgetParams
 from conftest import drifting_odometry as drifting, look
 

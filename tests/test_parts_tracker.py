@@ -1,4 +1,4 @@
-"""The tracker (topomem.localize.Localizer) on its own: fed odometry increments and the places a
+"""The tracker (topomem.slam.localize.Localizer) on its own: fed odometry increments and the places a
 frame offers (Candidates), through its public methods only. Fast: no map, no camera."""
 
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from topomem.geometry import compose, wrap_angle
-from topomem.localize import Candidates, Localizer
+from topomem.slam.geometry import compose, wrap_angle
+from topomem.slam.localize import Candidates, Localizer
 from topomem.params import LocalizerParams
 
 

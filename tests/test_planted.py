@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from topomem import Memory, MemoryParams
-from topomem.episodic import EpisodicLayer
-from topomem.irkm import IRKM
+from topomem.model.episodic import EpisodicLayer
+from topomem.model.irkm import IRKM
 from topomem.params import LayerParams
 
 PAPER = LayerParams(context="all")

@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from topomem import CompiledPaths, Memory, MemoryParams, threads
-from topomem.irkm import IRKM
+from topomem import CompiledPaths, Memory, MemoryParams
+from topomem.engine import threads
+from topomem.model.irkm import IRKM
 
 from test_memory import assert_same_map, loop_frame
 
@@ -249,7 +250,10 @@ _FIRST_LOADS = r'''
 import sys
 import numpy as np
 from numba.core.registry import CPUDispatcher
-from topomem import Memory, MemoryParams, _draw, _edges, _kernels
+from topomem import Memory, MemoryParams
+from topomem.engine import draw as _draw
+from topomem.engine import edges as _edges
+from topomem.engine import kernels as _kernels
 from topomem import memory as M
 
 if sys.argv[1] == "cold":  # the control: as if the kernels were warm already, so none is loaded early
@@ -314,7 +318,7 @@ def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(see
     the checks let through (lists, float32, non-contiguous and read-only arrays, zero features,
     huge and tiny values, int positions, new labels, none), every call's arguments have exactly
     those types; and the map is the one the dispatchers give."""
-    from topomem import _kernels
+    from topomem.engine import kernels as _kernels
 
     rng = np.random.default_rng(seed)
     frames = []

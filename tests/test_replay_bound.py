@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from topomem import Memory, MemoryParams
-from topomem.irkm import IRKM
-from topomem.semantic import SemanticLayer
+from topomem.model.irkm import IRKM
+from topomem.model.semantic import SemanticLayer
 
 from test_memory import assert_same_map
 

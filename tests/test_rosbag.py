@@ -11,7 +11,7 @@ pytest.importorskip("rosbags")
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from topomem.cli import app  # noqa: E402
-from topomem.datasets import open_source  # noqa: E402
+from topomem.io.datasets import open_source  # noqa: E402
 
 N = 60
 

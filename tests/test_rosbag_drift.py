@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 pytest.importorskip("rosbags")
 
 from topomem.cli import app  # noqa: E402
-from topomem.datasets import open_source  # noqa: E402
-from topomem.datasets.writebag import write_bag  # noqa: E402
+from topomem.io.datasets import open_source  # noqa: E402
+from topomem.io.datasets.writebag import write_bag  # noqa: E402
 
 SPEC = "sim:office:speed=1"
 NOISE = 1.0

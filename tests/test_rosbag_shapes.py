@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 pytest.importorskip("rosbags")
 
 from topomem.cli import app  # noqa: E402
-from topomem.datasets import open_source  # noqa: E402
-from topomem.datasets.rosbag import resample_scan, scan_layout  # noqa: E402
-from topomem.datasets.writebag import Messages, typestore, write_messages  # noqa: E402
-from topomem.geometry import beam_angles  # noqa: E402
+from topomem.io.datasets import open_source  # noqa: E402
+from topomem.io.datasets.rosbag import resample_scan, scan_layout  # noqa: E402
+from topomem.io.datasets.writebag import Messages, typestore, write_messages  # noqa: E402
+from topomem.slam.geometry import beam_angles  # noqa: E402
 
 N = 40
 STORAGES = ["ros1", "sqlite3", "mcap"]

@@ -9,8 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from topomem import Memory, MemoryParams, _rows
-from topomem.geometry import relative_pose_values, wrap_angle
+from topomem import Memory, MemoryParams
+from topomem.engine import rows as _rows
+from topomem.slam.geometry import relative_pose_values, wrap_angle
 
 SLOTS = 7  # few slots, so that rows and sources fill past the initial width (4) and pairs repeat
 

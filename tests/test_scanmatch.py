@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from topomem import MemoryParams
-from topomem.geometry import Rigid2D, wrap_angle
-from topomem.scanmatch import ScanOdometry, scan_odometry
+from topomem.slam.geometry import Rigid2D, wrap_angle
+from topomem.slam.scanmatch import ScanOdometry, scan_odometry
 from topomem.sim import Laser, Odometry, build_office, tour
 from topomem.sim.sensors import frame_rng
 
@@ -75,7 +75,7 @@ def test_a_blind_scan_falls_back_to_the_wheels(office_drive):
         so2.update(o, s)
     before = so2.pose_.copy()
     after = so2.update(wheels[300], scans[300])
-    from topomem.geometry import compose, relative_pose
+    from topomem.slam.geometry import compose, relative_pose
     np.testing.assert_allclose(after, compose(before, relative_pose(wheels[299], wheels[300])), atol=1e-12)
 
 

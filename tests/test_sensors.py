@@ -8,8 +8,8 @@ from typer.testing import CliRunner
 
 from topomem import Memory
 from topomem.cli import app
-from topomem.datasets import open_source
-from topomem.sensing import SensorUse, with_sensors
+from topomem.io.datasets import open_source
+from topomem.io.sensing import SensorUse, with_sensors
 
 runner = CliRunner()
 
@@ -31,7 +31,7 @@ def scans_seen(monkeypatch):
         seen["localize"].append(laser is not None)
         return localize(self, *a, laser=laser, **k)
 
-    import topomem.metrics as metrics
+    import topomem.eval.metrics as metrics
 
     real = metrics.laser_features
 
@@ -108,7 +108,7 @@ def test_camera_only_driving_hands_the_memory_no_scan(scans_seen):
 
 
 def test_camera_only_lifelong_passes_no_scan(tmp_path, scans_seen):
-    from topomem.lifelong import Lifelong
+    from topomem.eval.lifelong import Lifelong
 
     run = Lifelong("sim:office", 1, ("cloudy",), odometry_noise=1.0, seed=0, features="cheap", sensors="camera")
     run.run(tmp_path)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from topomem import MapFileError, Memory, store
+from topomem import MapFileError, Memory
+from topomem.io import store
 from topomem.cli import app
-from topomem.signing import ENV
+from topomem.io.signing import ENV
 
 from test_store import small_memory, state_of
 
@@ -71,6 +72,6 @@ def test_the_key_from_the_environment_and_the_command_line(tmp_path, monkeypatch
     monkeypatch.delenv(ENV)
     r = runner.invoke(app, ["--key", "from-env", "info", str(tmp_path / "m.db")])
     assert r.exit_code == 0, r.output
-    from topomem.signing import map_key
+    from topomem.io.signing import map_key
 
     assert map_key() is None  # --key held for that command only

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from topomem.features import RandomCNN, laser_features
+from topomem.io.features import RandomCNN, laser_features
 from topomem.sim import Camera, Laser, Odometry, GridPlanner, build_office, cast_rays, tour, wall_follow, wander
 from topomem.sim.motion import apply_alignment, read_places_lst
 from topomem.sim.sensors import cast_rays_numpy

@@ -10,8 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from topomem import Memory, _vcounts
-from topomem.irkm import IRKM
+from topomem import Memory
+from topomem.engine import vcounts as _vcounts
+from topomem.model.irkm import IRKM
 
 
 def dense_count(row, label, phi_plus, phi_minus):
@@ -161,7 +162,7 @@ def test_a_damaged_label_count_is_refused(tmp_path):
     import json
     import sqlite3
 
-    from topomem.store import MapFileError
+    from topomem.io.store import MapFileError
 
     mem = Memory(seed=1)
     for f, p, z in labelled_stream(1, 200, 3):

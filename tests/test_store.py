@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from topomem import MapFileError, Memory, MemoryParams
-from topomem import store
+from topomem.io import store
 
 
 def small_memory(n=40, seed=0):
@@ -298,7 +298,7 @@ def test_a_killed_save_leaves_litter_that_the_next_save_removes(tmp_path):
     path = tmp_path / "map.db"
     small_memory(20).save(path)
     script = (
-        "import os, sys, numpy as np; from topomem import Memory; import topomem.store as s\n"
+        "import os, sys, numpy as np; from topomem import Memory; import topomem.io.store as s\n"
         "m = Memory()\n"
         "for i in range(30): m.observe(np.array([1.0, i % 3, 0.5]), (0.1 * i, 0.0))\n"
         "s._write_readable = lambda *a: os._exit(9)\n"  # die mid-save, no cleanup

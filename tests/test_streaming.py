@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from topomem import Memory
-from topomem.datasets.sources import Source
-from topomem.frame import Frame
-from topomem.metrics import Featurizer, FrameSpool, Thinned, TimeStats, inference_pass, learn_pass, node_truth
+from topomem.io.datasets.sources import Source
+from topomem.model.frame import Frame
+from topomem.eval.metrics import Featurizer, FrameSpool, Thinned, TimeStats, inference_pass, learn_pass, node_truth
 
 
 def ring(n, fail_at=None):

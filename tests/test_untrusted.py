@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from topomem.cli import app
 from topomem.nav.behaviours import BehaviourTable
-from topomem.untrusted import MAX_DEPTH, MAX_FILE_BYTES, load_tree
+from topomem.io.untrusted import MAX_DEPTH, MAX_FILE_BYTES, load_tree
 
 runner = CliRunner()
 

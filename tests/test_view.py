@@ -11,13 +11,13 @@ pytest.importorskip("rosbags")
 
 from topomem.cli import app  # noqa: E402
 from topomem.memory import Memory  # noqa: E402
-from topomem.view import read_recording  # noqa: E402
+from topomem.eval.view import read_recording  # noqa: E402
 
 
 
 def test_rrd_of_a_bag_run(tmp_path):
     from test_rosbag_shapes import robot
-    from topomem.datasets.writebag import write_messages
+    from topomem.io.datasets.writebag import write_messages
 
     write_messages(tmp_path / "b", robot("sqlite3", n=50), "sqlite3")
     r = CliRunner().invoke(app, ["map", str(tmp_path / "b"), "--out", str(tmp_path / "o"), "--odometry", "wheel",
@@ -46,7 +46,7 @@ def test_rrd_of_a_bag_run(tmp_path):
 
 def test_rrd_errors(tmp_path):
     from test_rosbag_shapes import robot
-    from topomem.datasets.writebag import write_messages
+    from topomem.io.datasets.writebag import write_messages
 
     write_messages(tmp_path / "b", robot("sqlite3", n=45), "sqlite3")
     r = CliRunner().invoke(app, ["map", str(tmp_path / "b"), "--out", str(tmp_path / "o"),

@@ -15,9 +15,9 @@ import dataclasses
 from pathlib import Path
 
 from topomem import Memory, MemoryParams
-from topomem.datasets import open_source
-from topomem.metrics import Featurizer, inference_pass, learn_pass, node_truth
-from topomem.plots import figure_localization, figure_loop_closure
+from topomem.io.datasets import open_source
+from topomem.eval.metrics import Featurizer, inference_pass, learn_pass, node_truth
+from topomem.eval.plots import figure_localization, figure_loop_closure
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cold"
 OUT = Path(__file__).resolve().parents[1] / "docs" / "figures"

@@ -25,38 +25,38 @@ ROOT = Path(__file__).resolve().parents[1]
 # name: (file under src/topomem, old text, new text)
 MUTANTS = {
     "prune threshold at mean only": (
-        "irkm.py", "threshold = r.mean() + r.std()", "threshold = r.mean()"),
+        "model/irkm.py", "threshold = r.mean() + r.std()", "threshold = r.mean()"),
     "prune threshold at mean + 2 std": (
-        "irkm.py", "threshold = r.mean() + r.std()", "threshold = r.mean() + 2 * r.std()"),
+        "model/irkm.py", "threshold = r.mean() + r.std()", "threshold = r.mean() + 2 * r.std()"),
     "pruning never called": (
         "memory.py", "                self._replay_some(None)\n            self.prune()\n", "                self._replay_some(None)\n"),
     "Gamma context not adapted": (
-        "irkm.py", "rows += rates[:, None] * (np.concatenate((x, context)) - rows)",
+        "model/irkm.py", "rows += rates[:, None] * (np.concatenate((x, context)) - rows)",
         "rows[:, : self.dim] += rates[:, None] * (x - rows[:, : self.dim])"),
     "beta and 1 - beta swapped": (
-        "irkm.py", "return beta * self.state_[b, : self.context_dims] + (1.0 - beta) * self.state_[b, self.dim :]",
+        "model/irkm.py", "return beta * self.state_[b, : self.context_dims] + (1.0 - beta) * self.state_[b, self.dim :]",
         "return (1.0 - beta) * self.state_[b, : self.context_dims] + beta * self.state_[b, self.dim :]"),
     "SMN fed the input, not the EPMN winner's weight": (
         "memory.py", "sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)", "sres = sm.step_checked(ep.encode(f, p), z)"),
     "SMN fed the input, not the EPMN winner's weight (compiled frame)": (
-        "_kernels.py", "learn_step(state[ew, :dim], label", "learn_step(x, label"),
+        "engine/kernels.py", "learn_step(state[ew, :dim], label", "learn_step(x, label"),
     "turn sign of recorded actions flipped": (
-        "_rows.py", "inc[5] = math.sin(turn)", "inc[5] = -math.sin(turn)"),
+        "engine/rows.py", "inc[5] = math.sin(turn)", "inc[5] = -math.sin(turn)"),
     "insertion allowed at activity == rho_a": (
-        "_kernels.py", "activity < pf[P_RHO_A]", "activity <= pf[P_RHO_A]"),
+        "engine/kernels.py", "activity < pf[P_RHO_A]", "activity <= pf[P_RHO_A]"),
     "one-frame glitches never judged": (
-        "irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
+        "model/irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
     # --- the parts around the model (issue 28): at least three in each, caught by tests/test_parts_*.py
     # tracker (localize.py)
     "tracker: sideways increment's sign flipped": (
-        "localize.py", "dy + s_t * noise[:, 1]", "-dy + s_t * noise[:, 1]"),
+        "slam/localize.py", "dy + s_t * noise[:, 1]", "-dy + s_t * noise[:, 1]"),
     "tracker: estimate's heading from atan2(cos, sin)": (
-        "localize.py", "heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))",
+        "slam/localize.py", "heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))",
         "heading = math.atan2(float(wi @ np.cos(src[:, 2])), float(wi @ np.sin(src[:, 2])))"),
     "tracker: a place's view agreement sign flipped": (
-        "localize.py", "facing = u @ hv.T - cand.strength[None, :]", "facing = -(u @ hv.T) - cand.strength[None, :]"),
+        "slam/localize.py", "facing = u @ hv.T - cand.strength[None, :]", "facing = -(u @ hv.T) - cand.strength[None, :]"),
     "tracker: corrections never counted (never settles)": (
-        "localize.py", "            self.frames_ += 1\n", "            pass\n"),
+        "slam/localize.py", "            self.frames_ += 1\n", "            pass\n"),
     # planner (nav/planner.py)
     "planner: driven links looked up in drive order": (
         "nav/planner.py", "driven.setdefault((min(a, b), max(a, b)), [])", "driven.setdefault((a, b), [])"),
@@ -68,9 +68,9 @@ MUTANTS = {
         "nav/planner.py", "cost=s * undriven_penalty)", "cost=s)"),
     # map odometry and scan matching (scanmatch.py, memory.py _dead_reckon)
     "scan matching: new keyframe at the wheels' pose": (
-        "scanmatch.py", "self._keyframe(scan, self.pose_)", "self._keyframe(scan, self._last_odo)"),
+        "slam/scanmatch.py", "self._keyframe(scan, self.pose_)", "self._keyframe(scan, self._last_odo)"),
     "scan matching: keyframe moves on while it is near": (
-        "scanmatch.py", "if math.hypot(inc[0], inc[1]) > self.keyframe_m or", "if math.hypot(inc[0], inc[1]) < self.keyframe_m or"),
+        "slam/scanmatch.py", "if math.hypot(inc[0], inc[1]) > self.keyframe_m or", "if math.hypot(inc[0], inc[1]) < self.keyframe_m or"),
     "dead reckoning: increment taken backwards": (
         "memory.py", "inc = relative_pose(self.last_odometry_, odo)", "inc = relative_pose(odo, self.last_odometry_)"),
     "dead reckoning: increment added in the map frame": (
@@ -79,11 +79,11 @@ MUTANTS = {
         "memory.py", "            self.since_match_m_ += math.hypot(inc[0], inc[1])\n", ""),
     # loop closure and the pose graph (posegraph.py, memory.py _close_loops)
     "pose graph: link noise does not grow with the distance": (
-        "posegraph.py", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m * distance", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m"),
+        "slam/posegraph.py", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m * distance", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m"),
     "pose graph: forgetting anchors the removed places": (
-        "posegraph.py", "for i in sorted(lost - gone):", "for i in sorted(lost & gone):"),
+        "slam/posegraph.py", "for i in sorted(lost - gone):", "for i in sorted(lost & gone):"),
     "pose graph: residual composes the motion first": (
-        "posegraph.py", "p = compose(pose_a, rel)", "p = compose(rel, pose_a)"),
+        "slam/posegraph.py", "p = compose(pose_a, rel)", "p = compose(rel, pose_a)"),
     "loop closure: an old place seen again never vouched for": (
         "memory.py", "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames or seen):",
         "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames):"),
@@ -100,7 +100,7 @@ MUTANTS = {
         "memory.py", "            self.blocked_ = {p for p in self.blocked_ if pid not in p}\n", ""),
     # replay queue (memory.py _queue_replay, _owe, _replay_some; _schedule.py)
     "replay queue: quota spread over one frame fewer": (
-        "_schedule.py", "left = batch_size - done + 1", "left = batch_size - done"),
+        "engine/schedule.py", "left = batch_size - done + 1", "left = batch_size - done"),
     "replay queue: sequences marked at their ends": (
         "memory.py", "first_a[np.cumsum(n_seq) - n_seq] = True", "first_a[np.cumsum(n_seq) - 1] = True"),
     "replay queue: a budget below a sequence feeds none": (
@@ -113,50 +113,50 @@ MUTANTS = {
         "through_a = np.repeat(np.array(alone, dtype=np.bool_), n_seq)"),
     # store (store.py)
     "store: distance since a match saved, not loaded": (
-        "store.py", '            mem.since_match_m_ = float(mp["since_match_m"])\n', ""),
+        "io/store.py", '            mem.since_match_m_ = float(mp["since_match_m"])\n', ""),
     "store: map pose loaded as float32": (
-        "store.py", 'mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)',
+        "io/store.py", 'mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)',
         'mem.map_pose_ = np.array(mp["pose"], dtype=np.float32).reshape(3)'),
     "store: localizer and pose graph arrays not checked": (
-        "store.py", '            check_localizer(split["localizer"], params.localizer.n_particles)\n', "            pass\n"),
+        "io/store.py", '            check_localizer(split["localizer"], params.localizer.n_particles)\n', "            pass\n"),
     "store: whether the expected place won, not loaded": (
-        "store.py", '        mem.expected_won_ = bool(fg["expected_won"])\n', ""),
+        "io/store.py", '        mem.expected_won_ = bool(fg["expected_won"])\n', ""),
     "store: the place the pose was pinned to, not loaded": (
-        "store.py", '            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)\n', ""),
+        "io/store.py", '            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)\n', ""),
     # issue 29 (the fourth element: the test files that guard the part; run alone for speed)
     "lifelong state not in the map's commit": (
-        "lifelong.py", 'save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})',
+        "eval/lifelong.py", 'save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})',
         'save_memory(self.memory_, out / "map.db")', ["tests/test_lifelong_commit.py"]),
     "folder lock shared, not exclusive": (
-        "folderlock.py", "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)",
+        "io/folderlock.py", "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)",
         ["tests/test_lifelong_commit.py"]),
     "resume ignores its options": (
         "cli.py", "            _check_resumed(run.params_dict(), given, _given_options(ctx))\n", "",
         ["tests/test_lifelong_commit.py"]),
     "lifelong.json taken unchecked": (
-        "lifelong.py", "copy = _read_state_file(f) if f.is_file() else None",
+        "eval/lifelong.py", "copy = _read_state_file(f) if f.is_file() else None",
         "copy = json.loads(f.read_text()) if f.is_file() else None", ["tests/test_lifelong_commit.py"]),
     "lap row written before the commit": (
-        "lifelong.py", "                self.save(out)\n                self._append_lap_row(out)\n",
+        "eval/lifelong.py", "                self.save(out)\n                self._append_lap_row(out)\n",
         "                self._append_lap_row(out)\n                self.save(out)\n", ["tests/test_diskfull.py"]),
     "episodic/motion not checked": (
-        "mapcheck.py", "if not (math.isfinite(motion[0]) and motion[0] >= 0 and blocks_ok", "if not (True",
+        "io/mapcheck.py", "if not (math.isfinite(motion[0]) and motion[0] >= 0 and blocks_ok", "if not (True",
         ["tests/test_mapvalues.py"]),
     "localizer 'lost' taken as truthy": (
-        "mapcheck.py", 'if not isinstance(lm["lost"], bool):', "if False:", ["tests/test_mapvalues.py"]),
+        "io/mapcheck.py", 'if not isinstance(lm["lost"], bool):', "if False:", ["tests/test_mapvalues.py"]),
     "mapping pose unchecked": (
-        "mapcheck.py", 'if not _pose(mp["pose"]):', "if False:", ["tests/test_mapvalues.py"]),
+        "io/mapcheck.py", 'if not _pose(mp["pose"]):', "if False:", ["tests/test_mapvalues.py"]),
     "pose graph history iterations unchecked": (
-        "mapcheck.py", "if np.any((it != 1) & (it != params.localizer.closure_iterations)):", "if False:",
+        "io/mapcheck.py", "if np.any((it != 1) & (it != params.localizer.closure_iterations)):", "if False:",
         ["tests/test_mapvalues.py"]),
     "integer parameters unbounded above": (
         "params.py", "            if v > top:", "            if False:", ["tests/test_mapvalues.py"]),
     "YAML aliases allowed": (
-        "untrusted.py", "if self.check_event(yaml.AliasEvent):", "if False:", ["tests/test_untrusted.py"]),
+        "io/untrusted.py", "if self.check_event(yaml.AliasEvent):", "if False:", ["tests/test_untrusted.py"]),
     "keys of any type allowed": (
-        "untrusted.py", "if not isinstance(k, str):", "if False:", ["tests/test_untrusted.py"]),
+        "io/untrusted.py", "if not isinstance(k, str):", "if False:", ["tests/test_untrusted.py"]),
     "untrusted values echoed": (
-        "untrusted.py", "return repr(v) if len(v) <= SHOWN_CHARS else", "return repr(v) if True else",
+        "io/untrusted.py", "return repr(v) if len(v) <= SHOWN_CHARS else", "return repr(v) if True else",
         ["tests/test_untrusted.py"]),
     "map's sqlite errors not caught": (
         "cli.py", "except sqlite3.Error as e:  # (a full disk", "except ZeroDivisionError as e:  # (a full disk",
@@ -170,7 +170,7 @@ MUTANTS = {
         "memory.py", "if label is not None and len(self.labels_) >= self.params.max_labels:", "if False:",
         ["tests/test_threads_labels.py"]),
     "map signature not verified": (
-        "store.py", "if signing_key is not None and not verify(signature, checksum, signing_key):", "if False:",
+        "io/store.py", "if signing_key is not None and not verify(signature, checksum, signing_key):", "if False:",
         ["tests/test_signing.py"]),
     "save not under the memory's lock": (
         "memory.py", "    @serialized\n    def save(self", "    def save(self", ["tests/test_threads_labels.py"]),

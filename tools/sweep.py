@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 
 from topomem import Memory, MemoryParams
-from topomem.datasets import open_source
-from topomem.metrics import Featurizer, inference_pass, learn_pass
+from topomem.io.datasets import open_source
+from topomem.eval.metrics import Featurizer, inference_pass, learn_pass
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cold"
 

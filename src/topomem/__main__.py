@@ -1,3 +1,3 @@
-from .cli import app
+from topomem.cli import app
 
 app(prog_name="topomem")

@@ -17,9 +17,9 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from . import __version__
-from .memory import Memory
-from .params import MemoryParams
+from topomem import __version__
+from topomem.memory import Memory
+from topomem.params import MemoryParams
 
 app = typer.Typer(add_completion=False, help="topomem: a lifelong topological memory for mobile robots.",
                   rich_markup_mode=None,
@@ -70,7 +70,7 @@ def _global(ctx: typer.Context,
             key: Optional[str] = typer.Option(None, "--key", help="sign the maps written and refuse maps not "
                                               "signed with this key (default: $TOPOMEM_MAP_KEY; none: no signatures)")) -> None:
     """topomem: a lifelong topological memory for mobile robots."""
-    from .signing import set_default_key
+    from topomem.io.signing import set_default_key
 
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logger = logging.getLogger("topomem")
@@ -96,13 +96,13 @@ def _fail(msg: str) -> None:
 
 
 def _load_params(config: Optional[Path]) -> MemoryParams:
-    from .untrusted import load_tree
+    from topomem.io.untrusted import load_tree
 
     if config is None:
         return MemoryParams()
     if not config.is_file():
         _fail(f"config file not found: {config}")
-    try:  # size, depth, aliases and key types bounded (topomem.untrusted)
+    try:  # size, depth, aliases and key types bounded (topomem.io.untrusted)
         data = load_tree(config, "config")
     except (ValueError, FileNotFoundError) as e:
         _fail(f"bad config {config}: {str(e).removeprefix(str(config) + ': ')}")
@@ -125,7 +125,7 @@ INCOMPLETE = "INCOMPLETE"  # present while a command writes its output folder
 
 def _check_common(seed: int, odometry_noise: float, features: str, sensors: str | None = None) -> None:
     """Options shared by map and eval, checked before anything runs."""
-    from .sensing import SENSORS, check_features
+    from topomem.io.sensing import SENSORS, check_features
 
     if sensors is not None and sensors not in SENSORS:
         _fail(f"--sensors must be one of {', '.join(SENSORS)}, got {sensors!r}")
@@ -213,10 +213,10 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
          features: str, mem: Memory | None = None, topics: dict | None = None, start: str = "known",
          camera: str = "easy", sensors: str | None = None, odometry: str = "recorded",
          rrd: str | None = None) -> dict:
-    from .datasets import open_source
-    from .metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
+    from topomem.io.datasets import open_source
+    from topomem.eval.metrics import (CsvStream, Featurizer, inference_pass, learn_pass, map_ate, memory_timing, node_truth,
                           read_columns, timing)
-    from .plots import figure_localization, figure_run
+    from topomem.eval.plots import figure_localization, figure_run
 
     topics = {k: v for k, v in (topics or {}).items() if v is not None}
     world_note = None
@@ -234,14 +234,14 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     bag_only = sorted(k for k in ("truth", "odom_frame", "base_frame") if k in topics)
     if source.kind != "rosbag" and bag_only:
         _fail(f"--{bag_only[0].replace('_', '-')} applies to ROS bags; {source.name} is a {source.kind} source")
-    from .sensing import with_sensors
+    from topomem.io.sensing import with_sensors
 
     # --sensors camera: the frames lose their scans before anything reads them
     source, sensor_use = with_sensors(source, sensors)
     learning = mem is None
     recorder = None
     if rrd is not None:
-        from .view import Recorder
+        from topomem.eval.view import Recorder
 
         try:
             recorder = Recorder(rrd, name=source.name)
@@ -318,7 +318,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
         _without_truth(result, mem)
         conf = read_columns(out / "frames.csv", ("confidence",))["confidence"]
         result["localization"]["confidence_median"] = float(np.median(conf)) if conf.size else None
-    from .export import ape_rmse, read_frames_csv, write_tum
+    from topomem.io.export import ape_rmse, read_frames_csv, write_tum
 
     ftimes, est_traj, true_traj = read_frames_csv(out / "frames.csv")
     write_tum(out / "trajectory.tum", ftimes, est_traj)  # for evo_ape / evo_rpe
@@ -336,7 +336,7 @@ def _run(source_spec: str, out: Path, params: MemoryParams, seed: int, condition
     cols = read_columns(out / "frames.csv", ("true_x", "true_y", "est_x", "est_y", "odom_x", "odom_y", "localized"))
     path = np.column_stack((cols["true_x"], cols["true_y"]))
     if learned and learned.snapshots:
-        from .plots import figure_camera_strip
+        from topomem.eval.plots import figure_camera_strip
 
         (out / "figures").mkdir(parents=True, exist_ok=True)
         figure_camera_strip([s[1] for s in learned.snapshots], out / "figures" / "camera_strip.png",
@@ -415,7 +415,7 @@ def _check_condition(condition: str) -> None:
 
 
 def _load_map(map_file: Path, allow_empty: bool = False) -> Memory:
-    from .store import MapFileError
+    from topomem.io.store import MapFileError
 
     try:
         mem = Memory.load(map_file)
@@ -489,7 +489,7 @@ CAMERA = typer.Option("easy", "--camera", help="simulated camera: easy, hard (ro
 
 
 def _check_camera(camera: str) -> None:
-    from .sim.sensors import CAMERA_MODES
+    from topomem.sim.sensors import CAMERA_MODES
 
     if camera not in CAMERA_MODES:
         _fail(f"--camera must be one of {', '.join(CAMERA_MODES)}, got {camera!r}")
@@ -600,8 +600,8 @@ def export(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db, o
                                    "(for evo); graphml: both layers; map_server: the laser hit grid as YAML + PGM"),
            out: str = typer.Option(..., metavar="PATH", help="a folder (tum, kitti, map_server) or a .graphml file")) -> None:
     """Write a map or its run in the field's formats (docs/ros.md)."""
-    from .export import FORMATS, export as do_export
-    from .store import MapFileError
+    from topomem.io.export import FORMATS, export as do_export
+    from topomem.io.store import MapFileError
 
     if fmt not in FORMATS:
         _fail(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -620,7 +620,7 @@ def export(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db, o
 def plot(map_file: Path = typer.Argument(..., help="a map.db"),
          out: str = typer.Option(".", help="output folder")) -> None:
     """Draw a saved map: EPMN places and SMN regions."""
-    from .plots import figure_run
+    from topomem.eval.plots import figure_run
 
     mem = _load_map(map_file)
     if not out.strip():
@@ -637,7 +637,7 @@ def plot(map_file: Path = typer.Argument(..., help="a map.db"),
 def _navigation_start(mem: Memory, text: Optional[str]):
     """--from: X,Y (the place nearest it) or node:N; without it, the place the memory last
     recognized, or the place nearest its last known pose when that place is gone."""
-    from .nav import parse_goal
+    from topomem.nav import parse_goal
 
     if text is None:
         last = mem.last_place()
@@ -671,12 +671,12 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
              max_offset: float = typer.Option(2.0, "--max-offset", help="metres a --from or --to position may lie "
                                               "from the nearest place of the map (beyond: no route)")) -> None:
     """Plan a route on a saved map to a label, a position or a place. Exit 1 when there is no route."""
-    from .nav import plan as make_plan
+    from topomem.nav import plan as make_plan
 
     if out is not None and not out.strip():
         _fail("--out is empty: give an output folder")
     try:
-        from .nav import parse_goal
+        from topomem.nav import parse_goal
 
         goal = parse_goal(to)
     except ValueError as e:
@@ -714,7 +714,7 @@ def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
             if off is not None:
                 stdout.print(f"the {what} position lies {off:.2f} m from its place")
     if out is not None:
-        from .plots import figure_route
+        from topomem.eval.plots import figure_route
 
         try:
             Path(out).mkdir(parents=True, exist_ok=True)
@@ -745,8 +745,8 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
                        camera: str = CAMERA, sensors: Optional[str] = SENSORS_OPT) -> None:
     """Learn WORLD from its exploration run, then drive N seeded tasks closed loop: success_rate,
     length_ratio, collisions, replans, ms_per_step."""
-    from .nav.behaviours import BehaviourTable
-    from .nav.bench import learn_world, navigate_bench
+    from topomem.nav.behaviours import BehaviourTable
+    from topomem.nav.bench import learn_world, navigate_bench
 
     if not 1 <= tasks <= MAX_TASKS:
         _fail(f"--tasks must be 1..{MAX_TASKS}, got {tasks}")
@@ -774,7 +774,7 @@ def navigate_bench_cmd(world: str = typer.Argument(..., help="sim:office[:seed=K
     except (FileNotFoundError, ValueError) as e:
         _fail(str(e))
     if out is not None:
-        from .nav.figures import figure_navigation
+        from topomem.nav.figures import figure_navigation
 
         try:
             Path(out).mkdir(parents=True, exist_ok=True)
@@ -810,8 +810,8 @@ def lifelong(ctx: typer.Context,
     """Tour WORLD lap after lap, learning all the while, and score every lap (docs/lifelong.md)."""
     from contextlib import ExitStack
 
-    from .folderlock import FolderLocked, folder_lock
-    from .lifelong import Lifelong, figure_laps
+    from topomem.io.folderlock import FolderLocked, folder_lock
+    from topomem.eval.lifelong import Lifelong, figure_laps
 
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
@@ -840,7 +840,7 @@ def lifelong(ctx: typer.Context,
                 run = Lifelong.load(out)
             except (FileNotFoundError, ValueError) as e:
                 _fail(str(e))
-            from .sensing import check_sensors
+            from topomem.io.sensing import check_sensors
 
             given = dict(world=world, seed=seed, conditions=list(conds), odometry_noise=float(odometry_noise),
                          change_at=change_at, features=features, camera=camera,
@@ -887,7 +887,7 @@ def _check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
 def _lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps) -> None:
     import sqlite3
 
-    from .folderlock import FolderLocked
+    from topomem.io.folderlock import FolderLocked
 
     def show(row: dict) -> None:
         lab = "n/a" if row["label_accuracy"] is None else f"{100 * row['label_accuracy']:.1f} %"
@@ -942,7 +942,7 @@ def bench(worlds: list[str] = typer.Argument(..., help="worlds: sim:office:seed=
           out: Optional[str] = typer.Option(None, help="folder for worlds.csv and bench.json")) -> None:
     """Per world: the paper protocol, localization (same run, unknown starts, a second run) and
     navigation; one row a world and a summary (docs/vision.md)."""
-    from .bench import BenchConfig, run_bench, write_outputs
+    from topomem.eval.bench import BenchConfig, run_bench, write_outputs
 
     _check_common(0, odometry_noise, "auto", sensors)
     if camera is not None and camera not in ("easy", "hard", "blind"):
@@ -955,7 +955,7 @@ def bench(worlds: list[str] = typer.Argument(..., help="worlds: sim:office:seed=
                       max_frames=max_frames, nav_steps=nav_steps)
     try:
         cfg.validate()
-        from .bench import expand_worlds
+        from topomem.eval.bench import expand_worlds
 
         n = len(expand_worlds(worlds)) * (2 if blind_row else 1)
         with Progress(console=console, transient=True) as bar:

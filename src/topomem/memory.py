@@ -10,22 +10,22 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from ._sync import lock_of, serialized
-from .checks import MAX_FEATURES, MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
-from . import irkm as _irkm
-from ._draw import draw_live
-from . import threads
-from .episodic import EpisodicLayer
-from .geometry import beam_angles, compose, relative_pose, wrap_angle
-from .mapview import MapView
-from .labels import LabelSet
-from .localize import Candidates, Localizer
-from .scanfield import HitGrid, scan_points
-from ._schedule import replay_quota
-from .params import MemoryParams
-from .posegraph import PlaceGraph
-from .scanmatch import scan_odometry
-from .semantic import SemanticLayer
+from topomem.engine.sync import lock_of, serialized
+from topomem.model.checks import MAX_FEATURES, MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
+from topomem.model import irkm as _irkm
+from topomem.engine.draw import draw_live
+from topomem.engine import threads
+from topomem.model.episodic import EpisodicLayer
+from topomem.slam.geometry import beam_angles, compose, relative_pose, wrap_angle
+from topomem.model.mapview import MapView
+from topomem.model.labels import LabelSet
+from topomem.slam.localize import Candidates, Localizer
+from topomem.slam.scanfield import HitGrid, scan_points
+from topomem.engine.schedule import replay_quota
+from topomem.params import MemoryParams
+from topomem.slam.posegraph import PlaceGraph
+from topomem.slam.scanmatch import scan_odometry
+from topomem.model.semantic import SemanticLayer
 
 _F64 = np.dtype(np.float64)
 
@@ -327,8 +327,8 @@ class Memory:
         recognize a known place, and corrects the places since the last confident match.
         `laser` (the frame's scan ranges, metres, beams evenly spaced over
         `LocalizerParams.laser_fov_deg`) first corrects the odometry by scan matching
-        (topomem.scanmatch) with `odometry=True`; with or without it, its returns join the map's
-        grid of laser hits at the pose the frame is learned at (topomem.scanfield), which the
+        (topomem.slam.scanmatch) with `odometry=True`; with or without it, its returns join the map's
+        grid of laser hits at the pose the frame is learned at (topomem.slam.scanfield), which the
         localizer weighs its hypotheses by."""
         g, norm, p = self._check_frame(features, position, heading, time)
         f = g / norm if odometry else None  # the unit features (see below where not odometry)
@@ -1390,7 +1390,7 @@ class Memory:
     # ------------------------------------------------------------ the graph, read only (MapView)
     @property
     def view(self) -> MapView:
-        """The map as a read-only graph (`topomem.mapview.MapView`): places by id, their positions,
+        """The map as a read-only graph (`topomem.model.mapview.MapView`): places by id, their positions,
         labels and regions, edges, driven links, and `to_networkx`."""
         return MapView(self)
 
@@ -1453,14 +1453,14 @@ class Memory:
     # ------------------------------------------------------------ files
     def locked(self):
         """`with memory.locked():` -- hold this memory's lock (the one `observe` and `save` take),
-        to read it consistently while another thread feeds it (topomem._sync)."""
+        to read it consistently while another thread feeds it (topomem.engine.sync)."""
         return lock_of(self)
 
     @serialized
     def save(self, path: str | Path, key: str | bytes | None = None) -> None:
         """Write the whole memory to one SQLite map file, atomically (signed with `key`, else
-        TOPOMEM_MAP_KEY, if either is set: topomem.signing)."""
-        from .store import save_memory
+        TOPOMEM_MAP_KEY, if either is set: topomem.io.signing)."""
+        from topomem.io.store import save_memory
 
         save_memory(self, Path(path), key=key)
 
@@ -1468,7 +1468,7 @@ class Memory:
     def load(cls, path: str | Path, key: str | bytes | None = None) -> "Memory":
         """Read a map file written by `save`; continuing it equals an uninterrupted run. With a
         key (`key`, else TOPOMEM_MAP_KEY) the map must carry a signature made with it."""
-        from .store import load_memory
+        from topomem.io.store import load_memory
 
         return load_memory(Path(path), key=key)
 

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .untrusted import show
+from topomem.io.untrusted import show
 
 CONTEXT_MODES = ("all", "features", "none")
 REPLAY_SCHEDULES = ("recent", "paper", "off")
@@ -141,7 +141,7 @@ class LayerParams:
 
 @dataclass(frozen=True)
 class LocalizerParams:
-    """The belief over the robot's pose on the map (topomem.localize), used whenever the input
+    """The belief over the robot's pose on the map (topomem.slam.localize), used whenever the input
     position is odometry rather than the recorded pose. Defaults measured (docs/localization.md)."""
 
     n_particles: int = 256  # pose hypotheses

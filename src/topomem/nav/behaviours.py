@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 from fnmatch import fnmatchcase
 from pathlib import Path
 
-from ..untrusted import show
+from topomem.io.untrusted import show
 
 MAX_SPEED_MPS = 1.5
 FIELDS = {"speed_mps": "m/s, in (0, 1.5]", "lookahead_m": "m, in [0.2, 3]",
@@ -120,9 +120,9 @@ class BehaviourTable:
     @classmethod
     def load(cls, path: str | Path) -> "BehaviourTable":
         """Read a table from a .json file or a YAML file (any other suffix)."""
-        from ..untrusted import load_tree
+        from topomem.io.untrusted import load_tree
 
-        path = Path(path)  # size, depth, aliases and key types bounded (topomem.untrusted)
+        path = Path(path)  # size, depth, aliases and key types bounded (topomem.io.untrusted)
         return cls.from_dict(load_tree(path, "behaviour table"), where=str(path))
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .behaviours import BehaviourTable
-from .controller import Controller
+from topomem.nav.behaviours import BehaviourTable
+from topomem.nav.controller import Controller
 
 RATE_HZ = 5.0
 
@@ -37,7 +37,7 @@ class LearnedWorld:
     labels: list  # their labels
     _tree: object = None
     camera: str = "easy"  # the simulated camera's mode (sim.Camera), for the tasks' robot too
-    sensors: str | None = None  # what reached the memory while learning (topomem.sensing)
+    sensors: str | None = None  # what reached the memory while learning (topomem.io.sensing)
 
     def true_label(self, xy) -> str | None:
         """The ground-truth label at a point (scoring only): the room polygon's label where the
@@ -59,17 +59,17 @@ def learn_world(spec: str, seed: int = 0, progress=None, camera: str = "easy",
                 sensors: str | None = None) -> LearnedWorld:
     """Learn `spec` (sim:office[:seed=K], sim:building:seed=N or a COLD folder with map/ and
     align.json) from its exploration run, seen through the camera mode `camera`. `sensors`:
-    camera keeps every scan from the memory (topomem.sensing).
+    camera keeps every scan from the memory (topomem.io.sensing).
     FileNotFoundError / ValueError name what is wrong."""
-    from ..sensing import with_sensors
-    from ..sim.sensors import CAMERA_MODES, Camera
-    from ..datasets import open_source
-    from ..datasets.sources import Source
-    from ..memory import Memory
-    from ..metrics import Featurizer, learn_pass
-    from ..sim.motion import Rigid2D, read_places_lst
-    from ..sim.stream import simulate
-    from ..sim.world import load_ros_map
+    from topomem.io.sensing import with_sensors
+    from topomem.sim.sensors import CAMERA_MODES, Camera
+    from topomem.io.datasets import open_source
+    from topomem.io.datasets.sources import Source
+    from topomem.memory import Memory
+    from topomem.eval.metrics import Featurizer, learn_pass
+    from topomem.sim.motion import Rigid2D, read_places_lst
+    from topomem.sim.stream import simulate
+    from topomem.sim.world import load_ros_map
 
     if camera not in CAMERA_MODES:
         raise ValueError(f"unknown camera {camera!r}: use {', '.join(CAMERA_MODES)}")
@@ -175,7 +175,7 @@ _GRIDS: dict = {}
 
 
 def _grid(world, radius_m):
-    from ..sim.motion import GridPlanner
+    from topomem.sim.motion import GridPlanner
 
     key = (id(world), world.version, radius_m)
     if key not in _GRIDS:
@@ -196,8 +196,8 @@ def run_task(w: LearnedWorld, task: Task, odometry_noise: float = 0.0, seed: int
     places the robot on the map)."""
     import copy
 
-    from ..sim.robot import Robot
-    from ..sim.sensors import Camera, Laser, Odometry
+    from topomem.sim.robot import Robot
+    from topomem.sim.sensors import Camera, Laser, Odometry
 
     world = w.world
     odo = Odometry.level(odometry_noise) if odometry_noise else Odometry()

@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import wrap_angle
-from .behaviours import Behaviour, BehaviourTable
-from .planner import DEFAULT_UNDRIVEN_PENALTY, Plan, _as_goal, place_graph, plan
+from topomem.slam.geometry import wrap_angle
+from topomem.nav.behaviours import Behaviour, BehaviourTable
+from topomem.nav.planner import DEFAULT_UNDRIVEN_PENALTY, Plan, as_goal, place_graph, plan
 
 N_HEADINGS = 37  # candidate headings over the laser's front half, 5 degrees apart
 
@@ -80,13 +80,13 @@ class Controller:
                  lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8,
                  cooldown_s: float = 10.0, memory_laser: bool = True):
         self.memory = memory
-        self.goal = _as_goal(goal)
+        self.goal = as_goal(goal)
         self.featurizer = featurizer
         self.behaviours = behaviours or BehaviourTable()
         self.radius_m = radius_m
         self.rate_hz = rate_hz
         if laser_angles is None:
-            from ..sim.sensors import Laser
+            from topomem.sim.sensors import Laser
 
             laser_angles = Laser().angles
         self.laser_angles = np.asarray(laser_angles, float)

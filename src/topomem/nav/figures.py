@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .behaviours import BehaviourTable
+from topomem.nav.behaviours import BehaviourTable
 
 BEHAVIOUR_COLOURS = {"wall-following": "tab:blue", "obstacle-avoidance": "tab:orange", "doorway": "tab:green"}
 
@@ -17,12 +17,12 @@ def figure_navigation(learned, outcomes, out_file: str | Path, behaviours: Behav
     """Write a PNG: the occupancy grid, every place coloured by its region's behaviour, and for
     the first `max_tasks` tasks the routes planned (dashed, each replan) and driven (solid, true
     pose), start (circle) and stop (square; green arrived in the goal, red not)."""
-    from ..plots import _draw_world, plt
+    from topomem.eval.plots import draw_world, plt
 
     table = behaviours or BehaviourTable()
     mem = learned.memory
     fig, ax = plt.subplots(figsize=(11, 7))
-    _draw_world(ax, learned.world)
+    draw_world(ax, learned.world)
     ids = mem.place_ids()
     xy = mem.place_positions()
     names = [table(mem.region_label(int(i))).name for i in ids]

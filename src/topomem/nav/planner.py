@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 import networkx as nx
 import numpy as np
 
-from ..geometry import wrap_angle
+from topomem.slam.geometry import wrap_angle
 
 DEFAULT_UNDRIVEN_PENALTY = 1.5  # cost of a never-driven GWR edge per metre of straight line
 # a start or goal given as a position must lie within this of a place of the map (metres): beyond
@@ -104,7 +104,7 @@ def _position_goal(x: float, y: float) -> dict:
     return {"kind": "position", "position": [float(x), float(y)]}
 
 
-def _as_goal(goal) -> dict:
+def as_goal(goal) -> dict:
     """A goal from Python: a string (as `parse_goal`), an int place id, (x, y), or a goal dict.
     Always a new dict."""
     if isinstance(goal, dict):  # as parse_goal writes it
@@ -112,7 +112,7 @@ def _as_goal(goal) -> dict:
         if kind == "label":
             return {"kind": "label", "label": _label_text(goal.get("label"))}
         if kind in ("place", "position") and kind in goal:
-            return _as_goal(goal[kind])
+            return as_goal(goal[kind])
         raise ValueError(f"a goal dict has kind label, position or place and its value, got {goal!r}")
     if isinstance(goal, str):
         return parse_goal(goal)
@@ -195,14 +195,14 @@ def _start_place(mem, start) -> tuple[int | None, str | None, float | None]:
     s, why = _start_id(mem, start)
     if s is None or isinstance(start, (int, np.integer)) or start is None:
         return s, why, None
-    from ..memory import Estimate
+    from topomem.memory import Estimate
 
     xy = start.pose[:2] if isinstance(start, Estimate) else start
     return s, why, _offset(mem, s, xy)
 
 
 def _start_id(mem, start) -> tuple[int | None, str | None]:
-    from ..memory import Estimate
+    from topomem.memory import Estimate
 
     ids = set(mem.place_ids().tolist())
     if start is None:
@@ -258,7 +258,7 @@ def plan(mem, to, start=None, undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY
     An unknown label, a place id not in the map, a goal in another part of the map, a start or goal
     off the map, or an empty map give ok=False with a reason; a malformed goal, start, penalty or
     max_offset_m raises ValueError."""
-    goal = _as_goal(to)
+    goal = as_goal(to)
     _check_penalty(undriven_penalty)
     if isinstance(max_offset_m, bool) or not isinstance(max_offset_m, (int, float, np.number)) \
             or math.isnan(max_offset_m) or max_offset_m < 0:

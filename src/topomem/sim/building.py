@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from .motion import GridPlanner, drive_route
-from .world import Room, World
+from topomem.sim.motion import GridPlanner, drive_route
+from topomem.sim.world import Room, World
 
 RES = 0.05  # m per cell
 WALL = 0.1  # m

@@ -1,7 +1,7 @@
 """A changing building: whole-world variants of a World (a closed doorway, a new doorway, a room
 that changed its use). Each function returns a new World and leaves its argument untouched.
 
-The lifelong experiment (`topomem.lifelong`) swaps the world for such a variant between laps.
+The lifelong experiment (`topomem.eval.lifelong`) swaps the world for such a variant between laps.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .world import Room, World
+from topomem.sim.world import Room, World
 
 NEW_ROOM_LABEL = "new-room"
 

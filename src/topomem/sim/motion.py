@@ -18,10 +18,10 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from ..checks import check_pose_line
-from ..geometry import Rigid2D, unicycle_step, wrap_angle  # Rigid2D re-exported: the readers use it from here
-from .robot import Robot
-from .world import World
+from topomem.model.checks import check_pose_line
+from topomem.slam.geometry import Rigid2D, unicycle_step, wrap_angle  # Rigid2D re-exported: the readers use it from here
+from topomem.sim.robot import Robot
+from topomem.sim.world import World
 
 _PLACE = re.compile(r"t(?P<t>[-\d.]+)_x(?P<x>[-\d.e]+)_y(?P<y>[-\d.e]+)_a(?P<a>[-\d.e]+)\.\w+$")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .world import Room, World
+from topomem.sim.world import Room, World
 
 RES = 0.05  # m per cell
 WALL = 0.1  # m

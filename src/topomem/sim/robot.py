@@ -17,10 +17,10 @@ import math
 
 import numpy as np
 
-from ..frame import Frame
-from ..geometry import compose, unicycle_step, wrap_angle
-from .sensors import Camera, Laser, Odometry, frame_rng
-from .world import World
+from topomem.model.frame import Frame
+from topomem.slam.geometry import compose, unicycle_step, wrap_angle
+from topomem.sim.sensors import Camera, Laser, Odometry, frame_rng
+from topomem.sim.world import World
 
 DEFAULT_RADIUS_M = 0.1
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import wrap_angle
-from .world import World
+from topomem.slam.geometry import wrap_angle
+from topomem.sim.world import World
 
 CONDITIONS = ("cloudy", "sunny", "night")
 
@@ -321,7 +321,7 @@ class Camera:
         if condition not in CONDITIONS:
             raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
         if self.mode == "blind":
-            return _blind_image(self.height, self.width)
+            return blind_image(self.height, self.width)
         pose = np.asarray(pose, float)
         hits = self.wall_hits(world, pose)
         dist = hits["dist"]
@@ -364,7 +364,7 @@ class Camera:
 _BLIND: dict = {}
 
 
-def _blind_image(h: int, w: int) -> np.ndarray:
+def blind_image(h: int, w: int) -> np.ndarray:
     """The blind camera's one image: a plain grey, the same on every frame."""
     if (h, w) not in _BLIND:
         img = np.full((h, w, 3), 128, np.uint8)

@@ -6,9 +6,9 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..frame import Frame, action_at
-from .sensors import Camera, Laser, Odometry, frame_rng
-from .world import World
+from topomem.model.frame import Frame, action_at
+from topomem.sim.sensors import Camera, Laser, Odometry, frame_rng
+from topomem.sim.world import World
 
 
 def simulate(world: World, times: np.ndarray, poses: np.ndarray, labels: Sequence[str | None] | None = None,

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from .checks import MAX_FEATURES  # feature length a map may declare (layers are allocated for it before any row)
-from .episodic import LINK_FIELDS
-from .params import MemoryParams
+from topomem.model.checks import MAX_FEATURES  # feature length a map may declare (layers are allocated for it before any row)
+from topomem.model.episodic import LINK_FIELDS
+from topomem.params import MemoryParams
 
 # dtype strings a map may hold, as written by save (little-endian)
 DTYPES = {"<f8": np.float64, "<i8": np.int64, "|b1": np.bool_}

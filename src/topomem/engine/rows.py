@@ -31,8 +31,8 @@ except ImportError:  # the NumPy engine works without numba
     def _jit(f):
         return f
 
-from ._edges import find  # (index of n in row m, or -1: the same search as an edge row's)
-from .geometry import relative_xyt
+from topomem.engine.edges import find  # (index of n in row m, or -1: the same search as an edge row's)
+from topomem.slam.geometry import relative_xyt
 
 _INITIAL_WIDTH = 4  # entries per row; doubles when a row fills
 

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .geometry import beam_angles, compose, relative_pose, wrap_angle
+from topomem.slam.geometry import beam_angles, compose, relative_pose, wrap_angle
 
 # a pose a saved state may hold: metres and radians (inputs are bounded at 1e5 m; a map keeps up to 1e6)
 POSE_BOUND = 1e6

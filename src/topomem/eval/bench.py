@@ -55,7 +55,7 @@ LOWER_BETTER = {"track_false_localized", "reloc_false_localized", "run2_false_lo
 @dataclass(frozen=True)
 class BenchConfig:
     """What every world of a bench is run with. camera: the simulated camera's mode (None: the
-    source's default); sensors: topomem.sensing (None: what the source has); max_frames: score
+    source's default); sensors: topomem.io.sensing (None: what the source has); max_frames: score
     only the first this many frames of each run (None: all; for small benches); nav_steps: the
     step budget of a navigation task (None: nav.bench's)."""
 
@@ -71,7 +71,7 @@ class BenchConfig:
     nav_steps: int | None = None
 
     def validate(self) -> None:
-        from .sensing import check_sensors
+        from topomem.io.sensing import check_sensors
 
         check_sensors(self.sensors)
         if not (math.isfinite(self.odometry_noise) and 0 <= self.odometry_noise <= 100):
@@ -121,8 +121,8 @@ def expand_worlds(specs) -> list[str]:
 
 
 def _open(spec: str, cfg: BenchConfig, seed: int, odometry_noise: float = 0.0):
-    from .datasets import open_source
-    from .sensing import with_sensors
+    from topomem.io.datasets import open_source
+    from topomem.io.sensing import with_sensors
 
     source = open_source(spec, odometry_noise=odometry_noise, seed=seed, camera=cfg.camera or "easy")
     if cfg.max_frames is not None and source.n_frames > cfg.max_frames:
@@ -135,14 +135,14 @@ def _open(spec: str, cfg: BenchConfig, seed: int, odometry_noise: float = 0.0):
 def _localize(mem, frames, featurizer, move, nodes) -> dict:
     """The frozen map's estimate of each frame from odometry (moved by `move`: an unknown start),
     scored against ground truth (metrics.localization_metrics), with the per-frame errors."""
-    from .metrics import TimeStats, _columns, _score_frames, localization_metrics
+    from topomem.eval.metrics import TimeStats, row_columns, score_frames, localization_metrics
 
     mem.reset_context()
     if move is not None:
         mem.relocalize(None)
     rows: list[dict] = []
-    _score_frames(mem, iter(frames), featurizer, True, move, None, None, rows, TimeStats(), lambda r: None)
-    cols = _columns(rows)
+    score_frames(mem, iter(frames), featurizer, True, move, None, None, rows, TimeStats(), lambda r: None)
+    cols = row_columns(rows)
     out = localization_metrics(cols, nodes)
     out["error_m"] = np.hypot(cols["est_x"] - cols["true_x"], cols["est_y"] - cols["true_y"])
     out["localized"] = cols["localized"]
@@ -152,7 +152,7 @@ def _localize(mem, frames, featurizer, move, nodes) -> dict:
 def _with_odometry(records: list, noise: float, seed: int) -> list:
     """The frames with the wheel odometry a source at `noise` draws for them (sim.Odometry, seeded
     as sim.stream.simulate seeds it): the same images and scans, a drifting odometry."""
-    from .sim.sensors import Odometry
+    from topomem.sim.sensors import Odometry
 
     poses = np.array([r.pose for r in records])
     odo = (Odometry.level(noise) if noise else Odometry()).run(poses, np.random.Generator(np.random.PCG64([seed, 7])))
@@ -161,9 +161,9 @@ def _with_odometry(records: list, noise: float, seed: int) -> list:
 
 def bench_world(spec: str, cfg: BenchConfig) -> dict:
     """One world's row (COLUMNS)."""
-    from .memory import Memory
-    from .metrics import Featurizer, chunks, inference_pass, learn_pass, relocalized_after, unknown_start_transform
-    from .nav.bench import LearnedWorld, make_tasks, run_task, summarize
+    from topomem.memory import Memory
+    from topomem.eval.metrics import Featurizer, chunks, inference_pass, learn_pass, relocalized_after, unknown_start_transform
+    from topomem.nav.bench import LearnedWorld, make_tasks, run_task, summarize
 
     cfg.validate()
     t0 = time.perf_counter()

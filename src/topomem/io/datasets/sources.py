@@ -21,15 +21,15 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from ..checks import check_pose_line
-from ..frame import Frame, action_at
-from ..geometry import wrap_angle
-from ..sim import Camera, Odometry, build_office, tour
-from ..sim.building import building_tour
-from ..sim.motion import Rigid2D, read_places_lst
-from ..sim.sensors import CAMERA_MODES, _blind_image
-from ..sim.stream import simulate
-from ..sim.world import World, load_ros_map
+from topomem.model.checks import check_pose_line
+from topomem.model.frame import Frame, action_at
+from topomem.slam.geometry import wrap_angle
+from topomem.sim import Camera, Odometry, build_office, tour
+from topomem.sim.building import building_tour
+from topomem.sim.motion import Rigid2D, read_places_lst
+from topomem.sim.sensors import CAMERA_MODES, blind_image
+from topomem.sim.stream import simulate
+from topomem.sim.world import World, load_ros_map
 
 
 @dataclass
@@ -79,7 +79,7 @@ def _sim_options(opts: dict[str, str], seed: int, what: str = "sim:office") -> t
 def open_building(spec: str, seed: int = 0, allowed=("seed", "rooms", "laps", "speed")):
     """sim:building:seed=N[:rooms=R][:laps=L][:speed=S] -> (World, laps, seed, speed); ValueError
     naming a bad or unknown option."""
-    from ..sim.building import MAX_ROOMS, MIN_ROOMS, build_building
+    from topomem.sim.building import MAX_ROOMS, MIN_ROOMS, build_building
 
     parts = spec.split(":")
     if parts[:2] != ["sim", "building"]:
@@ -124,7 +124,7 @@ def _blinded(frames: Callable[[], Iterator[Frame]]) -> Callable[[], Iterator[Fra
 
     def gen():
         for fr in frames():
-            img = None if fr.image is None else _blind_image(*fr.image.shape[:2])
+            img = None if fr.image is None else blind_image(*fr.image.shape[:2])
             yield dataclasses.replace(fr, image=img)
 
     return gen
@@ -161,7 +161,7 @@ def _open(spec: str, condition: str, odometry_noise: float, seed: int, topics, c
     if path.is_dir() and (path / "places.lst").is_file():
         return _cold(path, condition, odometry, seed, cam)
     if path.is_dir() and (path / "metadata.yaml").is_file() or path.suffix == ".bag":
-        from .rosbag import open_rosbag
+        from topomem.io.datasets.rosbag import open_rosbag
 
         return open_rosbag(path, **(topics or {}))
     if path.is_file() and _looks_like_carmen(path):
@@ -304,7 +304,7 @@ def _carmen_line(parts: list[str]):
 
 
 def _check_carmen_row(where: str, kind: str, row) -> None:
-    """Absurd but parseable values are refused with file:line (SPEC bounds in topomem.checks)."""
+    """Absurd but parseable values are refused with file:line (SPEC bounds in topomem.model.checks)."""
     if kind == "ODOM":
         t, x, y, a = row
         check_pose_line(where, x, y, a, t)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import threads
-from .irkm import IRKM
+from topomem.engine import threads
+from topomem.model.irkm import IRKM
 
 
 class SemanticLayer(IRKM):

@@ -29,8 +29,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _edges, _rows, _vcounts, threads
-from .params import LayerParams
+from topomem.engine import edges as _edges
+from topomem.engine import rows as _rows
+from topomem.engine import vcounts as _vcounts
+from topomem.engine import threads
+from topomem.engine import BOX_GROUP
+from topomem.params import LayerParams
 
 _INITIAL_CAPACITY = 64
 _INITIAL_DEGREE = 8  # entries per row of the edge arrays; doubles when a row fills
@@ -44,7 +48,7 @@ def _load_kernels() -> bool:
     global _kernels
     if _kernels is None:
         try:
-            from . import _kernels as k
+            from topomem.engine import kernels as k
         except ImportError:  # the reference engine still works
             return False
         _kernels = k
@@ -111,10 +115,8 @@ def _doubled(size: int, n: int) -> int:
     return size
 
 
-# The compiled pass tests the box of a group of BOX_GROUP blocks of four slots (64 slots) before
-# the blocks' own, so that a group far from the query is skipped in one test. The box array holds
-# a row per block (capacity // 4), then a row per group.
-BOX_GROUP = 16
+# The box array holds a row per block of four slots (capacity // 4), then a row per group of
+# BOX_GROUP blocks, whose box the compiled pass tests first.
 
 
 def box_rows(capacity: int) -> int:

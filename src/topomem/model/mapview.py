@@ -13,8 +13,8 @@ import math
 import networkx as nx
 import numpy as np
 
-from .checks import check_position
-from .labels import LabelSet
+from topomem.model.checks import check_position
+from topomem.model.labels import LabelSet
 
 
 def finite_xy(x, y) -> tuple[float, float]:

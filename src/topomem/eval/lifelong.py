@@ -28,13 +28,13 @@ from typing import Callable
 
 import numpy as np
 
-from .geometry import compose, relative_pose
-from .memory import Memory
-from .params import ForgetParams, MemoryParams
-from .sim.changes import Change, distance_to_segment, grid_change, office_change
-from .sim.motion import GridPlanner, drive_path
-from .sim.sensors import CAMERA_MODES, CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
-from .sim.world import World
+from topomem.slam.geometry import compose, relative_pose
+from topomem.memory import Memory
+from topomem.params import ForgetParams, MemoryParams
+from topomem.sim.changes import Change, distance_to_segment, grid_change, office_change
+from topomem.sim.motion import GridPlanner, drive_path
+from topomem.sim.sensors import CAMERA_MODES, CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
+from topomem.sim.world import World
 
 LASER = Laser()  # the simulator's scanner
 
@@ -104,7 +104,7 @@ class _Place:
 def _open_world(spec: str):
     """(world, change function, recorded poses, recorded labels) of a WORLD argument."""
     if spec.startswith("sim:building"):
-        from .datasets.sources import open_building
+        from topomem.io.datasets.sources import open_building
 
         # a building's laps are --laps
         return open_building(spec, allowed=("seed", "rooms"))[0], office_change, None, None
@@ -119,7 +119,7 @@ def _open_world(spec: str):
             if k != "seed" or not v.isdigit():
                 raise ValueError(f"bad option {p!r} of {spec}: lifelong takes only seed=N (the laps are --laps)")
             seed = int(v)
-        from .sim.office import build_office
+        from topomem.sim.office import build_office
 
         return build_office(seed), office_change, None, None
     path = Path(spec)
@@ -128,9 +128,9 @@ def _open_world(spec: str):
     for need in ("map/map.yaml", "map/labels.json", "align.json"):
         if not (path / need).is_file():
             raise FileNotFoundError(f"COLD folder {path} has no {need}: lifelong drives its map")
-    from .geometry import Rigid2D
-    from .sim.motion import read_places_lst
-    from .sim.world import load_ros_map
+    from topomem.slam.geometry import Rigid2D
+    from topomem.sim.motion import read_places_lst
+    from topomem.sim.world import load_ros_map
 
     world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
     _, raw, labels, _ = read_places_lst(path / "places.lst")
@@ -342,7 +342,7 @@ class Lifelong:
         self.change_at = change_at
         self.seed = seed
         self.features = features
-        from .sensing import check_sensors
+        from topomem.io.sensing import check_sensors
 
         # camera: no scan reaches the memory (the simulator has both: the default is camera+laser)
         self.sensors = check_sensors(sensors) or "camera+laser"
@@ -378,7 +378,7 @@ class Lifelong:
                 names = [lab for lab, hit in zip(labels, inside.tolist()) if hit]
                 self._recorded_old = max(sorted(set(names)), key=names.count)
         if self.features == "camera":
-            from .features import RandomCNN
+            from topomem.io.features import RandomCNN
 
             self._camera = Camera(mode=self.camera)
             self._cnn = RandomCNN(dim=256, seed=self.seed)
@@ -514,7 +514,7 @@ class Lifelong:
             self.memory_ = Memory(self.params, seed=self.seed)
         if out is None:
             return self._run_laps(None, on_lap, on_frame, stop_after)
-        from .folderlock import folder_lock
+        from topomem.io.folderlock import folder_lock
 
         out.mkdir(parents=True, exist_ok=True)
         with folder_lock(out):  # one writer per folder (FolderLocked for a second one)
@@ -600,7 +600,7 @@ class Lifelong:
         finally:
             if fh is not None:
                 fh.close()
-        from .store import state_bytes
+        from topomem.io.store import state_bytes
 
         frozen = _frozen_labels(mem, feats, est_poses)
         told = [(i, lab) for i, lab in enumerate(labels) if lab is not None]
@@ -693,7 +693,7 @@ class Lifelong:
         """The lap's commit: map.db with this run's state inside its meta table (one atomic, synced
         replace: the map and the run's state can never disagree), then lifelong.json, a readable
         copy of the state (synced and renamed too; a resume trusts map.db's copy)."""
-        from .store import save_memory
+        from topomem.io.store import save_memory
 
         out = Path(out)
         state = self.state_dict()
@@ -709,7 +709,7 @@ class Lifelong:
         The state is map.db's own copy (written in the map's commit); lifelong.json must agree with
         it or lag behind it by the laps a kill between the two writes lost. A map saved before the
         state went into map.db is resumed from lifelong.json, which must then match its frames."""
-        from .store import load_memory
+        from topomem.io.store import load_memory
 
         out = Path(out)
         f, db = out / "lifelong.json", out / "map.db"

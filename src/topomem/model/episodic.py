@@ -11,10 +11,12 @@ import math
 
 import numpy as np
 
-from . import _rows, threads
-from . import irkm as _irkm
-from .irkm import IRKM
-from .params import LayerParams
+from topomem.engine import rows as _rows
+from topomem.engine import threads
+from topomem.model import irkm as _irkm
+from topomem.model.irkm import IRKM
+from topomem.engine import BOX_GROUP
+from topomem.params import LayerParams
 
 # Running sums kept per directed link m -> n.
 LINK_FIELDS = ("count", "duration_s", "distance_m", "dx_m", "dy_m", "sin_turn", "cos_turn")
@@ -258,13 +260,13 @@ class EpisodicLayer(IRKM):
         if self._bound and self._hi_cols.size == 2 and self._hi_cols[0] == self.n_features:
             box, nblk = self.box_, self.state_.shape[0] // 4
             nb = (n + 3) // 4
-            ng = (nb + _irkm.BOX_GROUP - 1) // _irkm.BOX_GROUP
+            ng = (nb + BOX_GROUP - 1) // BOX_GROUP
 
             def meets(rows):
                 return (rows[:, 0] <= qhi[0]) & (rows[:, 2] >= qlo[0]) & (rows[:, 1] <= qhi[1]) & (rows[:, 3] >= qlo[1])
 
             groups = np.flatnonzero(meets(box[nblk: nblk + ng]))
-            blocks = (groups[:, None] * _irkm.BOX_GROUP + np.arange(_irkm.BOX_GROUP)).ravel()
+            blocks = (groups[:, None] * BOX_GROUP + np.arange(BOX_GROUP)).ravel()
             blocks = blocks[blocks < nb]
             blocks = blocks[meets(box[blocks])]
             slots = (blocks[:, None] * 4 + np.arange(4)).ravel()

@@ -10,11 +10,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .memory import Memory  # noqa: E402
-from .sim.world import World  # noqa: E402
+from topomem.memory import Memory  # noqa: E402
+from topomem.sim.world import World  # noqa: E402
 
 
-def _draw_world(ax, world: World | None, rooms: bool = False) -> None:
+def draw_world(ax, world: World | None, rooms: bool = False) -> None:
     if world is None:
         return
     x0, x1, y0, y1 = world.extent
@@ -44,7 +44,7 @@ def _node_xy(g, to_world) -> tuple[list, np.ndarray]:
 
 def plot_path(ax, path: np.ndarray, world: World | None = None) -> None:
     """The robot's path (N x 2, m, in the world's frame) over the occupancy map."""
-    _draw_world(ax, world, rooms=True)
+    draw_world(ax, world, rooms=True)
     ax.plot(path[:, 0], path[:, 1], "-", color="tab:red", lw=0.8)
     ax.plot(*path[0], "go", ms=5, label="start")
     ax.set(title="path", xlabel="x (m)", ylabel="y (m)", aspect="equal")
@@ -54,7 +54,7 @@ def plot_episodic(ax, mem: Memory, world: World | None = None, to_world=_identit
     """EPMN places and edges over the occupancy map."""
     from matplotlib.collections import LineCollection
 
-    _draw_world(ax, world)
+    draw_world(ax, world)
     g = mem.to_networkx()
     ids, pts = _node_xy(g, to_world)
     row = {n: i for i, n in enumerate(ids)}
@@ -69,7 +69,7 @@ def plot_semantic(ax, mem: Memory, world: World | None = None, to_world=_identit
     """SMN regions coloured by label, with the places they hold."""
     from matplotlib.collections import LineCollection
 
-    _draw_world(ax, world)
+    draw_world(ax, world)
     g = mem.to_networkx()
     sg = mem.to_networkx("semantic")
     colours = _label_colours([d["label"] for _, d in sg.nodes(data=True)])
@@ -142,7 +142,7 @@ def figure_localization(mem: Memory, rows: list[dict], world: World | None, out_
     est = to_world(np.column_stack((rows["est_x"], rows["est_y"])))
     odo = to_world(np.column_stack((rows["odom_x"], rows["odom_y"])))
     fig, (ax, a2) = plt.subplots(1, 2, figsize=(15, 6.5), gridspec_kw={"width_ratios": [1.6, 1]})
-    _draw_world(ax, world)
+    draw_world(ax, world)
     _, places = _node_xy(mem.to_networkx(), to_world)
     if len(places):
         ax.scatter(places[:, 0], places[:, 1], s=5, c="0.6", label="places")
@@ -174,7 +174,7 @@ def figure_loop_closure(maps: list[tuple[str, Memory, dict]], world: World | Non
     position (`truth`: place id -> true (x, y), the mean true position of the frames it won)."""
     fig, axes = plt.subplots(1, len(maps), figsize=(7.5 * len(maps), 6.5), squeeze=False)
     for ax, (name, mem, truth) in zip(axes[0], maps):
-        _draw_world(ax, world)
+        draw_world(ax, world)
         g = mem.to_networkx()
         ids, pts = _node_xy(g, _identity)
         err = np.array([np.hypot(*(pts[k] - truth[i])) if i in truth else np.nan for k, i in enumerate(ids)])

@@ -1,6 +1,6 @@
 """Sensory features: a fixed random-weight CNN for images, binned log ranges for laser scans."""
 
-from .cnn import RandomCNN
-from .laser import laser_features
+from topomem.io.features.cnn import RandomCNN
+from topomem.io.features.laser import laser_features
 
 __all__ = ["RandomCNN", "laser_features"]

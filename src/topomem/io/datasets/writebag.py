@@ -1,7 +1,7 @@
 """Write frames (e.g. a simulated run) as a ROS bag in the shapes robots record, with rosbags.
 
-    from topomem.datasets import open_source
-    from topomem.datasets.writebag import write_bag
+    from topomem.io.datasets import open_source
+    from topomem.io.datasets.writebag import write_bag
     write_bag(open_source("sim:office", odometry_noise=1.0), "office.bag")
 
 The robot's odometry goes on /tf (odom -> base_footprint, with base_footprint -> base_link and

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .datasets.sources import Source
-from .features import RandomCNN, laser_features
-from .frame import Frame
-from .geometry import Rigid2D, align_rigid
-from .memory import Memory
+from topomem.io.datasets.sources import Source
+from topomem.io.features import RandomCNN, laser_features
+from topomem.model.frame import Frame
+from topomem.slam.geometry import Rigid2D, align_rigid
+from topomem.memory import Memory
 
 THRESHOLDS_M = (0.1, 0.25, 0.5)
 
@@ -301,7 +301,7 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     try:
         write = stream.write if stream is not None else (lambda row: None)
         emit = write if on_row is None else (lambda row: (write(row), on_row(row)))
-        _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
+        score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
                       trusted_odometry)
     finally:
         if stream is not None:
@@ -311,7 +311,7 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     else:
         nodes = ep.positions(ep.live_slots())
     if rows is not None or stream.rows == 0:
-        cols = _columns(rows or [])
+        cols = row_columns(rows or [])
     else:
         cols = read_columns(rows_csv, _METRIC_COLUMNS)
     metrics = summarize(mem, cols, nodes)
@@ -347,7 +347,7 @@ class CsvStream:
             self._fh.close()
 
 
-def _score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
+def score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
                   trusted_odometry: bool = False) -> None:
     """The frozen map's estimate of every frame, as a row: kept in `rows` (None: not kept) and
     handed to `emit`; `ms` gets each frame's time."""
@@ -405,7 +405,7 @@ _METRIC_COLUMNS = ("true_x", "true_y", "odom_x", "odom_y", "est_x", "est_y", "re
 _LABEL_COLUMNS = ("label", "predicted_label", "estimated_label")
 
 
-def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
+def row_columns(rows: list[dict]) -> dict[str, np.ndarray]:
     """Per-frame rows as columns: numbers as float64, `localized` as bool, the labels as int codes
     (the same label the same code in every label column, -1 for none)."""
     codes: dict[str, int] = {}
@@ -421,7 +421,7 @@ def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
 
 
 def read_columns(path: str | Path, names=_METRIC_COLUMNS) -> dict[str, np.ndarray]:
-    """Columns of a frames CSV written by `inference_pass(rows_csv=...)`, as `_columns` makes them
+    """Columns of a frames CSV written by `inference_pass(rows_csv=...)`, as `row_columns` makes them
     (the numbers as written: Python's float repr reads back exactly). Read a line at a time into
     compact arrays: about 8 bytes a frame per number column, 4 per label column."""
     from array import array

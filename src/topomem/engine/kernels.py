@@ -22,9 +22,11 @@ from numba import njit, types
 from numba.experimental import structref
 from numba.extending import intrinsic
 
-from . import _edges, _rows, _vcounts
-from ._schedule import replay_quota
-from .irkm import BOX_GROUP
+from topomem.engine import edges as _edges
+from topomem.engine import rows as _rows
+from topomem.engine import vcounts as _vcounts
+from topomem.engine.schedule import replay_quota
+from topomem.engine import BOX_GROUP
 
 # Reassociation lets LLVM vectorize the sums; inf and NaN keep their IEEE meaning.
 _FASTMATH = {"reassoc", "contract"}

@@ -7,7 +7,7 @@ This class maps the user's strings to those columns and back.
 
 from __future__ import annotations
 
-from .checks import check_label_text
+from topomem.model.checks import check_label_text
 
 
 class LabelSet:

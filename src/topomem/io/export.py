@@ -1,7 +1,7 @@
 """A map or a run in the field's formats: TUM and KITTI trajectories (for evo), GraphML (both
 layers), and the laser's hit grid as a ROS map_server map (YAML + PGM).
 
-    from topomem.export import export
+    from topomem.io.export import export
     export("run/map.db", "tum", "run/tum")          # run/tum/trajectory.tum, truth.tum
     export("run/map.db", "graphml", "map.graphml")
     export("run/map.db", "map_server", "laser_map")  # laser_map/map.yaml, map.pgm
@@ -85,7 +85,7 @@ def write_kitti(path: str | Path, poses: np.ndarray) -> Path:
 def ape_rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
     """RMS of the position error after the best rigid alignment of the estimate to the truth
     (what `evo_ape tum truth.tum trajectory.tum -a` reports as rmse)."""
-    from .geometry import align_rigid
+    from topomem.slam.geometry import align_rigid
 
     est, ref = np.asarray(estimate, float)[:, :2], np.asarray(truth, float)[:, :2]
     r, t = align_rigid(est, ref)
@@ -199,7 +199,7 @@ def write_map_server(mem, out: str | Path, margin_m: float = 1.0) -> list[Path]:
 def export(source: str | Path, fmt: str, out: str | Path) -> list[Path]:
     """`source` (a map.db, or a run folder holding one) in `fmt` (FORMATS) at `out`; returns the
     files written. FileNotFoundError / ValueError name what is missing or wrong."""
-    from .memory import Memory
+    from topomem.memory import Memory
 
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}: use {', '.join(FORMATS)}")

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import wrap_angle
+from topomem.slam.geometry import wrap_angle
 
 
 @dataclass

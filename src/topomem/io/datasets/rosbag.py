@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..frame import Frame, action_at
-from ..geometry import wrap_angle
-from ..sim.sensors import Camera
+from topomem.model.frame import Frame, action_at
+from topomem.slam.geometry import wrap_angle
+from topomem.sim.sensors import Camera
 
 ODOMETRY = ("nav_msgs/msg/Odometry",)
 IMAGE = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -345,7 +345,7 @@ def open_rosbag(path: Path, odom_topic: str | None = None, image_topic: str | No
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise ImportError("reading ROS bags needs rosbags: pip install 'topomem[ros]'") from None
-    from .sources import Source
+    from topomem.io.datasets.sources import Source
 
     cam = Camera()
     path = Path(path)

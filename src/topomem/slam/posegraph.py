@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .geometry import compose
+from topomem.slam.geometry import compose
 
 FACTOR_FIELDS = ("a", "b", "dx", "dy", "dtheta", "distance")
 BATCH_FIELDS = ("factors", "values", "iterations", "estimated")  # a row of the update history

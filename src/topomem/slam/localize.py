@@ -10,7 +10,7 @@ The belief is a set of weighted pose hypotheses (particles) in the map frame. Ea
    appearance score), and a hypothesis is as likely as the appearance of the places around it.
    Aliased places (corridors look alike) simply leave several clusters alive; the odometry between
    frames moves them apart until the sequence decides.
-   With a scan and a map that kept the laser's hits (`topomem.scanfield.HitGrid`), each
+   With a scan and a map that kept the laser's hits (`topomem.slam.scanfield.HitGrid`), each
    hypothesis is also weighed by how near the map's hits it puts the scan's returns (a likelihood
    field): the camera may be fooled by an aliased corridor, the walls seldom are.
 3. A share of the hypotheses is re-drawn at the best-looking places when the evidence says the
@@ -38,7 +38,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .geometry import compose, compose_increment, wrap_angle
+from topomem.slam.geometry import compose, compose_increment, wrap_angle
 
 
 @dataclass(frozen=True)

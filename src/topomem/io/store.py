@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer,
+from topomem import __version__
+from topomem.io.mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer,
                        check_meta, check_values)
-from .params import MemoryParams
-from .signing import map_key, sign, verify
+from topomem.params import MemoryParams
+from topomem.io.signing import map_key, sign, verify
 
 FORMAT_VERSION = 2  # 2: label counts as sparse rows, arrays in chunks (version 1 maps still load)
 MAGIC = "topomem-map"
@@ -207,7 +207,7 @@ def save_memory(memory, path: Path, extra: dict | None = None, key: str | bytes 
             raise ValueError(f"{k!r} is not a meta entry a map may carry besides the memory")
         meta[k] = v
     checksum = _checksum(meta, arrays)
-    signing_key = map_key(key)  # (topomem.signing: a keyed signature when a key is in force)
+    signing_key = map_key(key)  # (topomem.io.signing: a keyed signature when a key is in force)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
     except FileNotFoundError:
@@ -479,7 +479,7 @@ def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list, ex
 
 
 def _build_memory(meta: dict, params: MemoryParams, split: dict):
-    from .memory import Memory
+    from topomem.memory import Memory
 
     mem = Memory(params, seed=meta["seed"])
     mem.rng_.bit_generator.state = meta["rng"]
