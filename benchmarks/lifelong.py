@@ -62,7 +62,7 @@ def main() -> None:
             mem = run.memory_
             w = window if done >= WINDOW else window[1 : done + 1]
             row = {"frames": done, "rss_mb": round(rss_mb(), 1), "episodic_nodes": mem.episodic.n_nodes,
-                   "semantic_nodes": mem.semantic.n_nodes, "places_forgotten": mem.n_forgotten_,
+                   "semantic_nodes": mem.semantic.n_nodes, "places_forgotten": mem.forgetting.n_forgotten_,
                    "ms_per_frame_median": round(float(np.median(w)), 3), "ms_per_frame_mean": round(float(w.mean()), 3),
                    "cpu_ms_per_frame": round(1e3 * (time.process_time() - cpu0) / done, 3),
                    "wall_s": round(time.perf_counter() - wall0, 1)}

@@ -102,8 +102,8 @@ def run_cold(spec: str, out: dict) -> Memory:
     truth = node_truth(l2)
     metrics, _ = inference_pass(m2, src1, l2, fz, use_odometry=True, truth=truth)
     row["mapping_noise1"] = {"places": m2.episodic.n_nodes, "accuracy_0.25m": metrics["epmn"]["accuracy_0.25m"],
-                             "map_ate_m": map_ate(m2, truth), "closures": m2.n_closures_,
-                             "hit_matches": m2.n_hit_matches_,
+                             "map_ate_m": map_ate(m2, truth), "closures": m2.loops.n_closures_,
+                             "hit_matches": m2.odometry.n_hit_matches_,
                              "localization": metrics["localization"]}
     out[spec] = row
     print(spec, json.dumps(row), flush=True)
@@ -125,7 +125,7 @@ def run_office(out: dict, laps: int = 10) -> None:
     metrics, _ = inference_pass(mem, src, learned, fz, use_odometry=True, truth=truth)
     row = {"frames": len(counts), "frames_per_lap": one,
            "places_after_lap": [int(counts[min(len(counts), one * k) - 1, 0]) for k in range(1, laps + 1)],
-           "map_ate_m": map_ate(mem, truth), "closures": mem.n_closures_, "hit_matches": mem.n_hit_matches_,
+           "map_ate_m": map_ate(mem, truth), "closures": mem.loops.n_closures_, "hit_matches": mem.odometry.n_hit_matches_,
            "accuracy_0.25m": metrics["epmn"]["accuracy_0.25m"], "localization": metrics["localization"],
            "seconds": secs}
     row["ratio_last_to_lap2"] = row["places_after_lap"][-1] / row["places_after_lap"][1]

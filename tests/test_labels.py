@@ -154,7 +154,7 @@ def test_a_renamed_room_gets_places_of_its_new_name_and_loses_the_old_ones():
     assert all(e.label == "kitchen" for e in laps[3])
     names = {mem.place_label(int(i)) for i in mem.place_ids()}
     assert names == {"kitchen"}, names
-    assert mem.episodic.n_nodes <= 1.2 * before and mem.n_forgotten_ >= 0.5 * before
+    assert mem.episodic.n_nodes <= 1.2 * before and mem.forgetting.n_forgotten_ >= 0.5 * before
     mem.check_consistency()
 
 
@@ -171,7 +171,7 @@ def _drive_through_a_door(blocked_before_door=False):
             came_from = int(next(iter(mem.episodic.links_to_[mem.episodic.slot(door)])))
             came_from = int(mem.episodic.ids_[came_from])
             if blocked_before_door:  # as if the robot had found a wall between the two
-                mem.blocked_.add((min(door, came_from), max(door, came_from)))
+                mem.forgetting.blocked_.add((min(door, came_from), max(door, came_from)))
         mem.observe(view(x, 0.0), (x, 0.0), heading=0.0, label="a" if x < 3 else "b", time=0.2 * i)
     return mem, door, came_from
 
@@ -189,7 +189,7 @@ def test_a_contradicted_place_hands_its_links_to_the_place_made_for_the_frame():
 
     mem, door, came_from = _drive_through_a_door()
     assert door not in set(mem.place_ids().tolist()), "the door line's place is forgotten"
-    assert mem.n_forgotten_ >= 1
+    assert mem.forgetting.n_forgotten_ >= 1
     assert nx.is_connected(place_graph(mem, math.inf)), "the driven links keep the map in one part"
     route = plan(mem, "a", start=mem.last_place(), undriven_penalty=math.inf)
     assert route.ok, route.reason

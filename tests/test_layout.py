@@ -54,7 +54,6 @@ KNOWN: set[tuple[str, str]] = {
     ('private access', 'cli.py: ._topomem'),
     ('private access', 'cli.py: ._usage_display_name'),
     ('private access', 'engine/kernels.py: ._getvalue'),
-    ('private access', 'io/store.py: ._build'),
     ('private access', 'memory.py: ._args'),
     ('private access', 'memory.py: ._bound'),
     ('private access', 'memory.py: ._compiled'),

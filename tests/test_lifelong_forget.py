@@ -47,7 +47,7 @@ def test_repainted_half_is_forgotten_the_rest_kept():
     before = set(mem.place_ids().tolist())
     north = {i for i, xy in zip(mem.place_ids().tolist(), mem.place_positions()) if xy[1] > 0.5}
     south = {i for i, xy in zip(mem.place_ids().tolist(), mem.place_positions()) if xy[1] < -0.5}
-    assert mem.n_forgotten_ == 0, "an unchanged loop forgot places"
+    assert mem.forgetting.n_forgotten_ == 0, "an unchanged loop forgot places"
     for _ in range(6):
         for p, h in circle():
             mem.observe(view(p, paint=1.4 if p[1] > 0 else 0.0), p, heading=h)
@@ -281,7 +281,7 @@ def test_odometry_mapping_with_forgetting_keeps_the_graph_bounded():
             prev = true
             mem.observe(view(p, paint=0.5 * lap), odo[:2], heading=float(odo[2]), odometry=True)
     mem.check_consistency()
-    dead = [i for i in mem.graph_.initial_ if i not in mem.episodic.id_to_slot_]
-    assert mem.n_forgotten_ > 16 + len(dead), "no batch of removed places was dropped from the graph"
-    assert len(dead) == mem.graph_dead_ <= max(16, len(mem.graph_.initial_) // 4)
-    assert {int(r[1]) for r in mem.graph_.factors_ if r[0] == -2}, "no weak prior was left"
+    dead = [i for i in mem.loops.graph_.initial_ if i not in mem.episodic.id_to_slot_]
+    assert mem.forgetting.n_forgotten_ > 16 + len(dead), "no batch of removed places was dropped from the graph"
+    assert len(dead) == mem.loops.dead_ <= max(16, len(mem.loops.graph_.initial_) // 4)
+    assert {int(r[1]) for r in mem.loops.graph_.factors_ if r[0] == -2}, "no weak prior was left"

@@ -75,7 +75,7 @@ def test_the_pin_survives_save_and_load(tmp_path):
     out_b = []
     for k, (x, v) in enumerate(frames):
         if k == 5:
-            assert b.pinned_ >= 0  # pinned by now
+            assert b.odometry.pinned_ >= 0  # pinned by now
             b.save(tmp_path / "m.db")
             b = Memory.load(tmp_path / "m.db")
         out_b.append(b.observe(view(v), (x, 0.0), heading=0.0, time=t + 0.2 * k, odometry=True).pose)

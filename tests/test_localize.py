@@ -133,7 +133,7 @@ def test_loop_closed_after_drift_corrects_the_places():
     p = MemoryParams()
     closed, ate = map_after(truth, odo, p)
     open_, ate_open = map_after(truth, odo, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, loop_closure=False)))
-    assert closed.n_closures_ >= 1 and open_.n_closures_ == 0
+    assert closed.loops.n_closures_ >= 1 and open_.loops.n_closures_ == 0
     assert ate < 0.5 * ate_open, (ate, ate_open)
     assert ate < 0.2
     # and the second lap reuses the first lap's places instead of making a new set
@@ -194,9 +194,9 @@ def test_localizer_state_round_trips_through_the_map_file(tmp_path):
         mem.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * i, odometry=True)
     mem.save(tmp_path / "m.db")
     back = Memory.load(tmp_path / "m.db")
-    assert np.array_equal(back.localizer_.particles_, mem.localizer_.particles_)
-    assert np.array_equal(back.map_pose_, mem.map_pose_)
-    assert back.graph_.factors_ == mem.graph_.factors_
+    assert np.array_equal(back.tracker.localizer_.particles_, mem.tracker.localizer_.particles_)
+    assert np.array_equal(back.odometry.pose_, mem.odometry.pose_)
+    assert back.loops.graph_.factors_ == mem.loops.graph_.factors_
     a = [mem.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * (150 + i), odometry=True)
          for i, (p, o) in enumerate(zip(truth[150:], odo[150:]))]
     b = [back.observe(loop_features(p), o[:2], heading=o[2], time=0.2 * (150 + i), odometry=True)
@@ -248,7 +248,7 @@ def test_places_entered_facing_the_other_way_keep_the_graph_consistent():
     winners = []
     for i, (p, o) in enumerate(zip(truth, odo)):
         winners.append(mem.observe(feats(p), o[:2], heading=o[2], time=0.2 * i, odometry=True).episodic_node)
-    assert mem.n_closures_ >= 1
+    assert mem.loops.n_closures_ >= 1
     ep = mem.episodic
     ids = np.array(winners)
     keep = [i for i in np.unique(ids) if i in ep.id_to_slot_]
@@ -495,12 +495,12 @@ def test_mapping_corrects_drift_by_old_hits_on_a_corridor_driven_back():
         mem = Memory(p, seed=0)
         est = np.array([mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s).pose
                         for i, (f, o, s) in enumerate(zip(feats, odo, scans))])
-        assert mem.n_closures_ == 0  # no view was recognized: only the walls can correct it
+        assert mem.loops.n_closures_ == 0  # no view was recognized: only the walls can correct it
         # the way back once the hits there are old enough (map_match_age frames)
         late = back & (truth[:, 0] < 6.0)
         err[match] = np.hypot(*(est[late, :2] - truth[late, :2]).T)
         if match:
-            assert mem.n_hit_matches_ > 0
+            assert mem.odometry.n_hit_matches_ > 0
     assert np.median(err[False]) > 0.5  # the wheels alone are far off
     assert np.median(err[True]) < 0.5 * np.median(err[False]), (np.median(err[True]), np.median(err[False]))
     assert np.max(err[True]) < 0.4 and np.max(err[True][-20:]) < 0.2  # the last metre as near as the way out was
@@ -545,8 +545,8 @@ def test_old_hits_match_only_the_walls_seen_facing_the_other_way():
         count = np.zeros(len(truth), dtype=int)
         for i, (f, o, s) in enumerate(zip(feats, odo, scans)):
             mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s)
-            count[i] = mem.n_hit_matches_
-        assert mem.n_closures_ == 0
+            count[i] = mem.odometry.n_hit_matches_
+        assert mem.loops.n_closures_ == 0
         matched[turn] = int(np.diff(count, prepend=0)[inside].sum())
     assert matched[0.0] > 50, matched  # ungated: the same-way pass matches its own old walls
     assert matched[None] == 0, matched  # gated: it leaves them alone
@@ -603,14 +603,14 @@ def test_a_revisit_puts_the_map_pose_back_where_it_stood_to_the_scan_odometry():
         est = []
         for i, (f, o, s) in enumerate(zip(feats, odo, scans)):
             if i == int(np.argmax(last)):
-                mem.odo_fix_ = np.array([0.0, 0.3, 0.0])  # a correction made elsewhere
+                mem.odometry.fix_ = np.array([0.0, 0.3, 0.0])  # a correction made elsewhere
             est.append(mem.observe(f, o[:2], heading=o[2], time=0.2 * i, odometry=True, laser=s).pose)
         est = np.array(est)
-        assert mem.n_closures_ == 0 and mem.scan_.revisits_ > 0
+        assert mem.loops.n_closures_ == 0 and mem.odometry.scan_.revisits_ > 0
         late = last & (truth[:, 0] > 3.0)
         err[rebase] = np.median(np.hypot(*(est[late, :2] - truth[late, :2]).T))
         if rebase:
-            assert len(mem.bank_frames_) > 0
+            assert len(mem.odometry.bank_frames_) > 0
     assert err[False] > 0.25, err
     assert err[True] < 0.1, err
 
@@ -625,10 +625,10 @@ def test_the_track_holds_the_estimate_until_a_jump_has_held():
     p = mem.params
     lp = dataclasses.replace(p.localizer, track=True, track_frames=20, track_first_frames=10)
     mem.params = dataclasses.replace(p, localizer=lp)
-    mem.localizer_.params = lp
+    mem.tracker.localizer_.params = lp
     ests, truth, na = carried_off(mem, world)
     est = np.array([e.pose for e in ests])
-    assert mem.localizer_.track_ is not None
+    assert mem.tracker.localizer_.track_ is not None
     # carried off: the belief finds B, but until it has held there the answer is the track (A)
     # and never localized
     jumped = np.flatnonzero(np.abs(est[na:, 1] - 6.0) < 0.5)
@@ -647,7 +647,7 @@ def with_localizer(mem, **over):
     """The memory's localizer parameters (the defaults: the track guard on) with `over` set."""
     lp = dataclasses.replace(mem.params.localizer, **over)
     mem.params = dataclasses.replace(mem.params, localizer=lp)
-    mem.localizer_.params = lp
+    mem.tracker.localizer_.params = lp
     return lp
 
 
@@ -663,7 +663,7 @@ def test_a_carried_off_robot_is_followed_soon_because_its_track_no_longer_fits()
         lp = with_localizer(mem, **over)
         ests, truth, na = carried_off(mem, world)
         est = np.array([e.pose for e in ests])
-        assert mem.localizer_.track_ is not None
+        assert mem.tracker.localizer_.track_ is not None
         in_b = np.flatnonzero(np.abs(est[na:, 1] - 6.0) < 0.5)
         assert in_b.size, name
         found[name] = int(in_b[0])
@@ -708,7 +708,7 @@ def test_a_wrong_lock_whose_track_still_fits_is_held_for_track_frames():
         ests = []
         for k, (p, s) in enumerate(zip(run, scans_along(world, run, seed=3))):
             if k == lock:
-                mem.localizer_.particles_[:, 1] += 6.0  # the wrong lock
+                mem.tracker.localizer_.particles_[:, 1] += 6.0  # the wrong lock
             ests.append(mem.localize(corridor_features(p[0], p[1]), p[:2], p[2], odometry=True, laser=s))
         out[name] = ests
     est = np.array([e.pose for e in out["guard"]])
@@ -732,11 +732,11 @@ def test_the_track_guard_state_round_trips_through_the_map_file(tmp_path):
     cut = in_a + 15
     for p, o, s in zip(truth[:cut], odo[:cut], scans[:cut]):
         mem.localize(corridor_features(p[0], p[1]), o[:2], o[2], odometry=True, laser=s)
-    loc = mem.localizer_
+    loc = mem.tracker.localizer_
     assert loc.track_ is not None and loc.jump_ is not None and loc.jump_frames_ > 0 and loc.jump_contra_ > 0
     mem.save(tmp_path / "m.db")
     back = Memory.load(tmp_path / "m.db")
-    bl = back.localizer_
+    bl = back.tracker.localizer_
     assert np.array_equal(bl.track_, loc.track_) and np.array_equal(bl.jump_, loc.jump_)
     assert (bl.jump_frames_, bl.jump_contra_, bl.track_fit_) == (loc.jump_frames_, loc.jump_contra_, loc.track_fit_)
     for p, o, s in zip(truth[cut:], odo[cut:], scans[cut:]):

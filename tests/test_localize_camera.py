@@ -111,10 +111,10 @@ def test_the_camera_checks_state_round_trips_and_damage_is_refused(tmp_path):
     mem = learned(poses, [view(*p) for p in poses])
     truth = line(3.0, 9.0)
     run(mem, truth, [view(*p) for p in truth], start="known")
-    loc = mem.localizer_
+    loc = mem.tracker.localizer_
     assert loc.held_ > 0 and loc.distinct_ > 0
     mem.save(tmp_path / "m.db")
-    back = Memory.load(tmp_path / "m.db").localizer_
+    back = Memory.load(tmp_path / "m.db").tracker.localizer_
     assert (back.distinct_, back.held_) == (loc.distinct_, loc.held_)
     np.testing.assert_array_equal(back.held_pose_, loc.held_pose_)
     arrays, meta = loc.get_state()

@@ -208,5 +208,5 @@ def test_integer_parameters_have_upper_bounds():
 def test_a_legal_pose_graph_history_still_replays(odo_map, tmp_path):
     """The history check lets through what save writes: 1 iteration, or closure_iterations at a closure."""
     back = Memory.load(odo_map)
-    it = back.graph_.get_state()["batches"][:, 2]
-    assert set(it.tolist()) <= {1, back.params.localizer.closure_iterations} and back.n_closures_ >= 1
+    it = back.loops.graph_.get_state()["batches"][:, 2]
+    assert set(it.tolist()) <= {1, back.params.localizer.closure_iterations} and back.loops.n_closures_ >= 1

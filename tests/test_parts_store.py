@@ -65,7 +65,7 @@ def contents(path):
 
 def test_the_memory_saved_uses_every_part(run):
     run, last = run
-    assert run.n_closures_ >= 1
+    assert run.loops.n_closures_ >= 1
     assert run.pending_ and run.blocked_links().size
     assert len(run.label_names()) == 2
     assert last.confidence < 1.0  # driven on since the last match: the distance is saved too

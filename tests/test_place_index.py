@@ -65,7 +65,7 @@ def track(mem, path, proj, index_min_places):
     m = copy.deepcopy(mem)
     lp = dataclasses.replace(m.params.localizer, index_min_places=index_min_places)
     m.params = dataclasses.replace(m.params, localizer=lp)
-    m.localizer_.params = lp
+    m.tracker.localizer_.params = lp
     run = path[50:450]
     d = np.diff(run, axis=0, prepend=run[:1] - (run[1:2] - run[:1]))
     heading = np.arctan2(d[:, 1], d[:, 0])

@@ -146,10 +146,10 @@ def test_a_saved_map_continues_the_scan_odometry_exactly(office_drive, tmp_path)
     b = feed(again, 120, 240)
     np.testing.assert_array_equal(np.array(a[120:]), np.array(b))
     # a damaged keyframe is refused with a clear error
-    state = again.scan_.get_state()
+    state = again.odometry.scan_.get_state()
     state["keyframe_pose"] = [0.0, float("nan"), 0.0]
     with pytest.raises(ValueError, match="keyframe_pose"):
-        again.scan_.set_state(state)
+        again.odometry.scan_.set_state(state)
 
 
 @pytest.fixture(scope="module")

@@ -377,7 +377,7 @@ def drifting(tmp_path_factory):
 
     mem = Memory(MemoryParams(batch_size=7), seed=1)
     _observe(mem, 0, 330)
-    assert mem.n_closures_ >= 1 and len(mem.graph_.factors_) > 10
+    assert mem.loops.n_closures_ >= 1 and len(mem.loops.graph_.factors_) > 10
     path = tmp_path_factory.mktemp("drift") / "m.db"
     mem.save(path)
     return mem, path
@@ -393,9 +393,9 @@ def test_a_memory_with_a_pose_graph_copies_and_pickles_as_it_saves(drifting, tmp
 
     mem, path = drifting
     copies = [copy.deepcopy(mem), pickle.loads(pickle.dumps(mem)), Memory.load(path)]
-    closures = mem.n_closures_
+    closures = mem.loops.n_closures_
     runs = [_observe(m, 330, 1210) for m in [mem] + copies]  # a closure at frame 1200
-    assert mem.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
+    assert mem.loops.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
     assert runs[0] == runs[1] == runs[2] == runs[3]
     for m in copies:
         assert np.array_equal(m.place_ids(), mem.place_ids())
@@ -405,7 +405,7 @@ def test_a_memory_with_a_pose_graph_copies_and_pickles_as_it_saves(drifting, tmp
 
 def test_the_pose_graph_update_history_is_bounded_and_loads_fast(drifting):
     _, path = drifting
-    g = Memory.load(path).graph_
+    g = Memory.load(path).loops.graph_
     batches = g.get_state()["batches"]
     # a row per update that handed iSAM2 something new: never more than the factors and places
     assert 0 < len(batches) <= len(g.factors_) + len(g.initial_)
@@ -472,10 +472,10 @@ def test_a_map_without_the_history_still_loads_in_one_batch(drifting, tmp_path):
     old.write_bytes(path.read_bytes())
     _resign(old, None, _array_drop("graph/batches"))
     m, ref = Memory.load(old), Memory.load(path)
-    assert m.graph_.factors_ == ref.graph_.factors_ and m.graph_.initial_ == ref.graph_.initial_
+    assert m.loops.graph_.factors_ == ref.loops.graph_.factors_ and m.loops.graph_.initial_ == ref.loops.graph_.initial_
     assert np.array_equal(m.place_positions(), ref.place_positions())
-    assert m.graph_.get_state()["batches"].tolist() == [[len(m.graph_.factors_), len(m.graph_.initial_), 1, 0]]
-    assert len(ref.graph_.get_state()["batches"]) > 1
+    assert m.loops.graph_.get_state()["batches"].tolist() == [[len(m.loops.graph_.factors_), len(m.loops.graph_.initial_), 1, 0]]
+    assert len(ref.loops.graph_.get_state()["batches"]) > 1
 
 
 def test_saved_at_a_lap_and_continued_at_odometry_noise_1_equals_the_uninterrupted_run(tmp_path):
@@ -498,11 +498,11 @@ def test_saved_at_a_lap_and_continued_at_odometry_noise_1_equals_the_uninterrupt
 
     mem = Memory(MemoryParams(batch_size=7), seed=1)
     go(mem, 0, n)
-    closures = mem.n_closures_
+    closures = mem.loops.n_closures_
     mem.save(tmp_path / "lap1.db")
     back = Memory.load(tmp_path / "lap1.db")
     a, b = go(mem, n, n * laps), go(back, n, n * laps)
-    assert mem.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
+    assert mem.loops.n_closures_ > closures, "no loop closed after the save: the test would prove nothing"
     assert a == b
     assert mem.episodic.n_nodes == back.episodic.n_nodes and mem.semantic.n_nodes == back.semantic.n_nodes
     assert np.array_equal(mem.place_ids(), back.place_ids())

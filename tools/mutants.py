@@ -72,12 +72,12 @@ MUTANTS = {
     "scan matching: keyframe moves on while it is near": (
         "slam/scanmatch.py", "if math.hypot(inc[0], inc[1]) > self.keyframe_m or", "if math.hypot(inc[0], inc[1]) < self.keyframe_m or"),
     "dead reckoning: increment taken backwards": (
-        "memory.py", "inc = relative_pose(self.last_odometry_, odo)", "inc = relative_pose(odo, self.last_odometry_)"),
+        "slam/mapodometry.py", "inc = relative_pose(last, odo)", "inc = relative_pose(odo, last)"),
     "dead reckoning: increment added in the map frame": (
-        "memory.py", "self.map_pose_ = compose(self.map_pose_, inc)", "self.map_pose_ = self.map_pose_ + inc"),
+        "slam/mapodometry.py", "self.pose_ = compose(self.pose_, inc)", "self.pose_ = self.pose_ + inc"),
     "dead reckoning: distance since a match not counted": (
-        "memory.py", "            self.since_match_m_ += math.hypot(inc[0], inc[1])\n", ""),
-    # loop closure and the pose graph (posegraph.py, memory.py _close_loops)
+        "slam/mapodometry.py", "            self.since_match_m_ += math.hypot(inc[0], inc[1])\n", ""),
+    # loop closure and the pose graph (slam/posegraph.py, slam/loops.py)
     "pose graph: link noise does not grow with the distance": (
         "slam/posegraph.py", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m * distance", "s_xy = pr.link_sigma_m + pr.link_sigma_per_m"),
     "pose graph: forgetting anchors the removed places": (
@@ -85,19 +85,19 @@ MUTANTS = {
     "pose graph: residual composes the motion first": (
         "slam/posegraph.py", "p = compose(pose_a, rel)", "p = compose(rel, pose_a)"),
     "loop closure: an old place seen again never vouched for": (
-        "memory.py", "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames or seen):",
-        "if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames):"),
+        "slam/loops.py", "if not (inserted or ep.born_[winner] > n_frames - lp.young_frames or seen):",
+        "if not (inserted or ep.born_[winner] > n_frames - lp.young_frames):"),
     "loop closure: link factor driven backwards": (
-        "memory.py", "drive = relative_pose(lodo, odo)", "drive = relative_pose(odo, lodo)"),
-    # forgetting (memory.py _forget_step, forget_places, _hand_over)
+        "slam/loops.py", "drive = relative_pose(lodo, odo)", "drive = relative_pose(odo, lodo)"),
+    # forgetting (model/forgetting.py)
     "forgetting: a win never clears the misses": (
-        "memory.py", "        ep.misses_[winner] = 0\n", ""),
+        "model/forgetting.py", "        ep.misses_[winner] = 0\n", ""),
     "forgetting: removed one miss early": (
-        "memory.py", "if ep.misses_[old] >= fp.misses and old not in doomed:", "if ep.misses_[old] >= fp.misses - 1 and old not in doomed:"),
+        "model/forgetting.py", "if ep.misses_[old] >= fp.misses and old not in doomed:", "if ep.misses_[old] >= fp.misses - 1 and old not in doomed:"),
     "forgetting: a passage won is not reset for the next": (
-        "memory.py", "self.expected_, self.expected_won_ = jid, False", "self.expected_ = jid"),
+        "model/forgetting.py", "self.expected_, self.expected_won_ = jid, False", "self.expected_ = jid"),
     "forgetting: removed places stay in the blocked links": (
-        "memory.py", "            self.blocked_ = {p for p in self.blocked_ if pid not in p}\n", ""),
+        "model/forgetting.py", "        self.blocked_ = {p for p in self.blocked_ if place_id not in p}\n", ""),
     # replay queue (memory.py _queue_replay, _owe, _replay_some; _schedule.py)
     "replay queue: quota spread over one frame fewer": (
         "engine/schedule.py", "left = batch_size - done + 1", "left = batch_size - done"),
@@ -113,16 +113,16 @@ MUTANTS = {
         "through_a = np.repeat(np.array(alone, dtype=np.bool_), n_seq)"),
     # store (store.py)
     "store: distance since a match saved, not loaded": (
-        "io/store.py", '            mem.since_match_m_ = float(mp["since_match_m"])\n', ""),
+        "slam/mapodometry.py", '        self.since_match_m_ = float(mp["since_match_m"])\n', ""),
     "store: map pose loaded as float32": (
-        "io/store.py", 'mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)',
-        'mem.map_pose_ = np.array(mp["pose"], dtype=np.float32).reshape(3)'),
+        "slam/mapodometry.py", 'self.pose_ = _floats(mp["pose"], 3, "the mapping pose")',
+        'self.pose_ = _floats(mp["pose"], 3, "the mapping pose").astype(np.float32)'),
     "store: localizer and pose graph arrays not checked": (
         "io/store.py", '            check_localizer(split["localizer"], params.localizer.n_particles)\n', "            pass\n"),
     "store: whether the expected place won, not loaded": (
-        "io/store.py", '        mem.expected_won_ = bool(fg["expected_won"])\n', ""),
+        "model/forgetting.py", '        self.expected_won_ = bool(fg["expected_won"])\n', ""),
     "store: the place the pose was pinned to, not loaded": (
-        "io/store.py", '            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)\n', ""),
+        "slam/mapodometry.py", '        self.pinned_ = int(mp.get("pinned", -1))\n', ""),
     # issue 29 (the fourth element: the test files that guard the part; run alone for speed)
     "lifelong state not in the map's commit": (
         "eval/lifelong.py", 'save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})',

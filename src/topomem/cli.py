@@ -404,8 +404,8 @@ def _without_truth(result: dict, mem: Memory) -> None:
     for k in _LOC_NEED_TRUTH:
         if k in loc:
             loc[k] = None
-    loc["loop_closures"] = int(mem.n_closures_)
-    loc["scan_corrections"] = int(mem.n_hit_matches_)
+    loc["loop_closures"] = int(mem.loops.n_closures_)
+    loc["scan_corrections"] = int(mem.odometry.n_hit_matches_)
     result["scored_against"] = "nothing: the source has no ground truth (give --truth TOPIC or FILE.tum)"
 
 
@@ -586,9 +586,9 @@ def info(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db"),
         c.print(f"EPMN: {mem.episodic.n_nodes} places, {mem.episodic.n_edges} edges, "
                 f"{len(mem.episodic.links_)} driven links, {mem.episodic.n_features} features", highlight=False)
         c.print(f"SMN: {mem.semantic.n_nodes} regions, {mem.semantic.n_edges} edges", highlight=False)
-        if mem.graph_.factors_:
-            c.print(f"pose graph: {len(mem.graph_.initial_)} places, {len(mem.graph_.factors_)} factors, "
-                    f"{mem.n_closures_} loop closures", highlight=False)
+        if mem.loops.graph_.factors_:
+            c.print(f"pose graph: {len(mem.loops.graph_.initial_)} places, {len(mem.loops.graph_.factors_)} factors, "
+                    f"{mem.loops.n_closures_} loop closures", highlight=False)
     if params:
         c.print_json(json.dumps(mem.params.to_dict()))
 
@@ -643,7 +643,7 @@ def _navigation_start(mem: Memory, text: Optional[str]):
         last = mem.last_place()
         if last is not None:
             return last
-        pose = mem.map_pose_[:2] if mem.last_odometry_ is not None else mem.last_position_
+        pose = mem.odometry.pose_[:2] if mem.last_odometry_ is not None else mem.last_position_
         if pose is None:
             _fail("this map records no last pose: give --from X,Y")
         return (float(pose[0]), float(pose[1]))

@@ -7,7 +7,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-import networkx as nx
 import numpy as np
 
 from topomem.engine.sync import lock_of, serialized
@@ -16,15 +15,16 @@ from topomem.model import irkm as _irkm
 from topomem.engine.draw import draw_live
 from topomem.engine import threads
 from topomem.model.episodic import EpisodicLayer
-from topomem.slam.geometry import beam_angles, compose, relative_pose, wrap_angle
-from topomem.model.mapview import MapView
+from topomem.slam.geometry import beam_angles
+from topomem.model.forgetting import Forgetting
+from topomem.model.mapview import MapReads
 from topomem.model.labels import LabelSet
-from topomem.slam.localize import Candidates, Localizer
-from topomem.slam.scanfield import HitGrid, scan_points
+from topomem.slam.loops import LoopCloser
+from topomem.slam.mapodometry import MapOdometry
+from topomem.slam.tracking import Tracker
+from topomem.slam.scanfield import FieldState, HitGrid
 from topomem.engine.schedule import replay_quota
 from topomem.params import MemoryParams
-from topomem.slam.posegraph import PlaceGraph
-from topomem.slam.scanmatch import scan_odometry
 from topomem.model.semantic import SemanticLayer
 
 _F64 = np.dtype(np.float64)
@@ -64,35 +64,6 @@ class Estimate:
         est = object.__new__(cls)
         object.__setattr__(est, "__dict__", fields)
         return est
-
-
-def _segments_cross(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """For segments a[i]-b[i] (N x 2 each): does each cross the segment p-q? (Proper or touching
-    crossings; collinear overlaps count as crossing.)"""
-    def orient(o, x, y):
-        return (x[..., 0] - o[..., 0]) * (y[..., 1] - o[..., 1]) - (x[..., 1] - o[..., 1]) * (y[..., 0] - o[..., 0])
-
-    p_, q_ = np.broadcast_to(p, a.shape), np.broadcast_to(q, a.shape)
-    d1, d2 = orient(p_, q_, a), orient(p_, q_, b)
-    d3, d4 = orient(a, b, p_), orient(a, b, q_)
-    proper = (d1 * d2 <= 0) & (d3 * d4 <= 0)
-    # collinear pairs pass the sign test everywhere: require their bounding boxes to overlap
-    col = (d1 == 0) & (d2 == 0)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    box = np.all((np.maximum(lo, np.minimum(p, q)) <= np.minimum(hi, np.maximum(p, q))), axis=1)
-    return proper & (~col | box)
-
-
-def _correction_grid(step_m: float = 0.04, reach_m: float = 0.2, step_rad: float = 0.02,
-                     reach_rad: float = 0.08) -> np.ndarray:
-    """The small pose corrections (dx, dy, dtheta) a scan is matched over, (N, 3)."""
-    xy = np.arange(-reach_m, reach_m + 1e-9, step_m)
-    th = np.arange(-reach_rad, reach_rad + 1e-9, step_rad)
-    X, Y, T = np.meshgrid(xy, xy, th, indexing="ij")
-    return np.column_stack((X.ravel(), Y.ravel(), T.ravel()))
-
-
-_CORRECTIONS = _correction_grid()  # the grid _match_old_hits scores, made once
 
 
 _warmed = False  # warm_kernels has run in this process
@@ -157,7 +128,7 @@ class CompiledPaths:
     direct_calls: bool = True
 
 
-class Memory:
+class Memory(MapReads):
     """Lifelong topological memory of places (EPMN) and labelled regions (SMN).
 
     Feed frames with `observe` (learning) or `localize` (no learning). Parameters are fixed at
@@ -201,47 +172,20 @@ class Memory:
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
-        # odometry input (observe/localize with odometry=True): the belief over the robot's pose
-        self.localizer_ = Localizer(params.localizer, seed=self.seed)
         self.last_odometry_: np.ndarray | None = None  # the previous frame's odometry pose
         self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
-        self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
-        # the wheel odometry corrected by laser scan matching, where frames bring scans
-        self.scan_ = scan_odometry(params.localizer)
-        # the laser's hits at the poses the memory learned its frames at: the localizer's field
-        lp = params.localizer
-        self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
-        self.n_closures_ = 0
         # where the map was learned (the CLI sets it: source spec, world seed), so that a later run
         # of a simulated world localizes in the same one; None: not recorded
         self.world_: dict | None = None
-        self.n_hit_matches_ = 0  # mapping: frames whose pose the old laser hits corrected
-        self.odo_fix_: np.ndarray | None = None  # their correction of the odometry: fixed = fix o odometry
-        self.raw_odometry_: np.ndarray | None = None  # the last frame's odometry before the fix
-        # mapping: per banked scan keyframe (by the scan odometry's frame count), the map pose
-        # relative to the odometry when it was made (map pose = T o odometry; `map_match_rebase`)
-        self.bank_frames_: dict[int, np.ndarray] = {}
-        self.new_banked_: list[int] = []
-        self.scan_revisits_seen_ = 0  # the scan odometry's revisit count, and the frame it last grew
-        self.scan_revisit_frame_ = -(1 << 30)
-        # mapping from odometry: the dead-reckoned map-frame pose, the streak of frames that
-        # recognized an old place (slot and position of the last), metres since the last match
-        self.map_pose_ = np.zeros(3)
-        self.streak_ = 0
-        self.streak_last_: tuple[int, np.ndarray] | None = None
-        self.since_match_m_ = 0.0
-        self.pinned_ = -1  # id of the place the last snap pinned the pose to
-        # the last place of the pose graph the robot entered, and the odometry when it did
-        self.last_vouched_: tuple[int, np.ndarray, float] | None = None  # (id, odometry, heading offset) at entry
-        # forgetting (params.forget, docs/lifelong.md): links found blocked (place id pairs a < b),
-        # the place expected on the current passage and whether it won, the last pose estimate,
-        # places removed so far, and removed places the pose graph still holds
-        self.blocked_: set[tuple[int, int]] = set()
-        self.expected_ = -1
-        self.expected_won_ = False
-        self.forget_pose_: np.ndarray | None = None
-        self.n_forgotten_ = 0
-        self.graph_dead_ = 0
+        # the parts: the laser's hits at the poses frames were learned at (the localizer's field),
+        # the belief over the pose on the map, the mapping pose from odometry, the pose graph of
+        # places (loop closure), forgetting and blocked ways
+        lp = params.localizer
+        self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
+        self.tracker = Tracker(lp, seed=self.seed)
+        self.odometry = MapOdometry(lp, self.field_)
+        self.loops = LoopCloser(lp)
+        self.forgetting = Forgetting(params.forget)
 
     # ------------------------------------------------------------ input checks
     @property
@@ -304,7 +248,8 @@ class Memory:
         # they copy them in, the same IEEE division)
         return (features, norm, position) if carray else (features / norm, 1.0, position)
 
-    def _build(self, n_features: int) -> None:
+    def build(self, n_features: int) -> None:
+        """Make the two layers for frames of n_features (the first frame, or a map being loaded)."""
         p = self.params
         self.episodic = EpisodicLayer(p.episodic, n_features, p.position_scale_m)
         sem_dim = n_features + 2
@@ -347,13 +292,9 @@ class Memory:
             check_time_order(self.last_time_, time)
         scan = None if laser is None else check_laser(laser)
         if odometry:
-            p, heading = self._scan_corrected(p, heading, scan)
-            self.raw_odometry_ = np.array([p[0], p[1], float(heading)])
-            if self.odo_fix_ is not None:  # the old laser hits' corrections so far (_match_old_hits)
-                q = compose(self.odo_fix_, (p[0], p[1], float(heading)))
-                p, heading = q[:2], float(q[2])
+            p, heading = self.odometry.fixed(*self.odometry.scan_corrected(p, heading, scan))
         if self.episodic is None:
-            self._build(g.size)
+            self.build(g.size)
         ep, sm = self.episodic, self.semantic
         z = -1
         if label is not None:
@@ -365,7 +306,9 @@ class Memory:
         x, y = p.tolist()  # (p: two float64s)
         h = self._frame_heading(x, y, heading)
         if odometry:
-            pose, conf, ok = self._dead_reckon(f, np.array((x, y, h)), scan)
+            pose, conf, self.last_odometry_ = self.odometry.step(ep, f, np.array((x, y, h)), self.last_odometry_,
+                                                                 self.start_, self.n_frames_, scan)
+            ok = True
             # a correction by old laser hits moved the odometry too (so that the pose graph's links,
             # which are odometry, agree with where the places are learned)
             p, h = self.last_odometry_[:2].copy(), float(self.last_odometry_[2])
@@ -398,8 +341,8 @@ class Memory:
         if scan is not None and self.field_ is not None:
             lp = self.params.localizer
             self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
-        if closing:
-            self._close_loops(f, prev, res.winner, res.inserted, pose, np.array((x, y, h)))
+        if closing and self.loops.step(ep, f, (prev, res.winner, res.inserted), pose, np.array((x, y, h)), self.n_frames_):
+            self.odometry.moved_places()
         if not fused:
             sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
         self.n_frames_ += 1
@@ -407,12 +350,17 @@ class Memory:
         self.recent_.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok,
                              region, own, place_xy)
-        if self.params.forget.enabled or self.blocked_:
+        if self.forgetting.active:
             # with the EPMN's label test (LayerParams.rho_label): the place this frame's label
             # contradicted, so that a new place was made instead, takes contradiction_misses misses
             test = ep.params.rho_label > 0 and res.inserted and z >= 0 and res.best != res.winner
             own = ep.label_of(res.best) if test else -1
-            self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
+            sure = ok and conf >= self.params.forget.confidence
+            doomed = self.forgetting.step(ep, (prev, res.winner), pose, sure, res.best if own not in (-1, z) else -1)
+            if doomed:
+                self.forget_places(doomed)
+            if self.params.forget.enabled:
+                self.loops.compact(ep)
         if owed and self._owed_head < self._owed_ids.size:  # (not fed by this frame's compiled call)
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
@@ -436,8 +384,11 @@ class Memory:
         if odometry:
             if heading is None:
                 raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
-            p, heading = self._scan_corrected(p, heading, scan)
-            pose, conf, ok = self._track(f, np.array([p[0], p[1], float(heading)]), scan)
+            p, heading = self.odometry.scan_corrected(p, heading, scan)
+            odo = np.array([p[0], p[1], float(heading)])
+            pose, conf, ok = self.tracker.step(self.episodic, f, odo, self.last_odometry_, self.start_,
+                                               self.odometry.scanned, (scan, self.field_))
+            self.last_odometry_ = odo
         else:
             pose, conf, ok = np.array([p[0], p[1], 0.0 if heading is None else float(heading)]), 1.0, True
         ep, sm = self.episodic, self.semantic
@@ -457,13 +408,9 @@ class Memory:
         self.last_position_ = None
         self.last_time_ = None
         self.last_odometry_ = None
-        self.last_vouched_ = None
-        self.odo_fix_ = None  # a new run's odometry: the old corrections do not apply
-        self.bank_frames_ = {}
         self.start_ = "odometry"
-        if self.scan_ is not None:
-            self.scan_.reset()
-            self.scan_revisits_seen_ = self.scan_.revisits_
+        self.loops.new_run()
+        self.odometry.new_run()  # a new run's odometry: the old corrections do not apply
 
     @serialized
     def relocalize(self, pose=None) -> None:
@@ -478,314 +425,15 @@ class Memory:
         else:
             self.start_ = "unknown"
         self.last_odometry_ = None
-        self.last_vouched_ = None
-        self.odo_fix_ = None
-        self.bank_frames_ = {}
-        if self.scan_ is not None:
-            self.scan_.reset()
+        self.loops.new_run()
+        self.odometry.new_run(revisits=False)
         if self.episodic is not None:
             self.episodic.break_motion()
 
     # ------------------------------------------------------------ the localizer
-    def _scan_corrected(self, p: np.ndarray, heading: float, scan) -> tuple[np.ndarray, float]:
-        """The odometry pose corrected by scan matching (the wheels alone without scans, or with
-        `LocalizerParams.scan_odometry` off)."""
-        if self.scan_ is None:
-            return p, heading
-        so = self.scan_
-        banked = so.bank_frames.size
-        q = so.update((p[0], p[1], float(heading)), scan)
-        self.new_banked_ = so.bank_frames[banked:].tolist()
-        return q[:2], float(q[2])
-
-    def _dead_reckon(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
-        """Mapping from odometry: the map-frame pose is the last one moved by the odometry
-        increment, and snaps to an old place when `closure_frames` frames in a row recognize old
-        places near it (cosine >= closure_cos, within search_m, each the same place as the last,
-        joined to it or its temporal successor, spaced as the odometry moved).
-        The snap makes the next link contradict the stored positions, which closes the loop in
-        the pose graph (`_close_loops`). The particle belief is not used here: while the map is
-        being made, the places around the robot are its own odometry, and aliased views elsewhere
-        would pull it away (measured: docs/localization.md)."""
-        lp = self.params.localizer
-        if self.last_odometry_ is None:
-            self.map_pose_ = (odo if isinstance(self.start_, str) else self.start_).copy()
-            self.streak_, self.streak_last_ = 0, None
-        else:
-            inc = relative_pose(self.last_odometry_, odo)
-            self.map_pose_ = compose(self.map_pose_, inc)
-            self.since_match_m_ += math.hypot(inc[0], inc[1])
-        self.last_odometry_ = odo
-        ep = self.episodic
-        match = -1
-        best_cos = -np.inf
-        if ep is not None and ep.n_nodes and lp.loop_closure:
-            cos = ep.appearance(f)
-            cos[ep.born_[: ep.high_] > self.n_frames_ - lp.young_frames] = -np.inf
-            d2 = ep.sq_distances(self.map_pose_)
-            cos[d2 > lp.search_m**2] = -np.inf
-            j = int(np.argmax(cos))
-            best_cos = float(cos[j])
-            if cos[j] >= lp.closure_cos:
-                match = j
-        if self.scan_ is not None and self.scan_.revisits_ != self.scan_revisits_seen_:
-            self.scan_revisits_seen_, self.scan_revisit_frame_ = self.scan_.revisits_, self.n_frames_
-            t = self.bank_frames_.get(self.scan_.revisited_) if lp.map_match_rebase else None
-            if t is not None:
-                # back on a keyframe banked long ago: the robot is where it was then, so the map
-                # pose stands to the odometry as it stood then (what the old hits' corrections and
-                # snaps did since was done elsewhere, and the places here were learned then)
-                self.map_pose_ = compose(t, self.raw_odometry_)
-        # the old hits correct where nothing else can: not where the view recognizes an old place
-        # (a loop closes there) nor where the scan odometry has lately re-anchored on a banked scan
-        # (ground driven the same way: measured on the office, matching there too fought both)
-        recent = self.n_frames_ - self.scan_revisit_frame_ < lp.map_match_age
-        if lp.map_match_unanchored and self.scan_ is not None and not recent:
-            recent = self.scan_.anchored()
-        if scan is not None and best_cos < lp.closure_cos and not recent:
-            c = self._match_old_hits(scan)
-            if c is not None:
-                # the correction, relative to the pose, applies to the map pose and the odometry alike
-                self.map_pose_ = compose(self.map_pose_, c)
-                self.last_odometry_ = compose(odo, c)
-                self.odo_fix_ = compose(self.last_odometry_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
-        if match < 0:
-            self.streak_, self.streak_last_ = 0, None
-        else:
-            xy = ep.positions(match)
-            consistent = False
-            if self.streak_last_ is not None:
-                last, last_xy = self.streak_last_
-                # a revisit follows the places in the order the map knows: the same place, one it
-                # is joined to, or its temporal successor; aliased views elsewhere seldom do
-                follows = (match == last or ep.has_edge(last, match) or ep.trans_.get(last, match) is not None
-                           or ep.trans_.get(match, last) is not None)
-                consistent = follows and abs(math.dist(xy, last_xy) - math.hypot(*inc[:2])) <= lp.closure_spacing_m
-            self.streak_ = self.streak_ + 1 if consistent else 1
-            self.streak_last_ = (match, xy.copy())
-            # how far odometry can have drifted from this place since it was made bounds the jump
-            # (scan-matched odometry drifts far less than the wheels)
-            driven = ep.odometer_m_ - ep.born_m_[match]
-            scanned = self.scan_ is not None and self.scan_.scanned
-            rate = lp.closure_rate_scan if scanned else lp.closure_rate
-            plausible = math.dist(xy, self.map_pose_[:2]) <= lp.closure_base_m + rate * driven
-            if self.streak_ >= lp.closure_frames and not plausible:
-                self.streak_, self.streak_last_ = 0, None
-            elif self.streak_ >= lp.closure_frames and not (int(ep.ids_[match]) == self.pinned_
-                                                             and self.since_match_m_ < lp.repin_m):
-                # (a place the pose was pinned to on this passage already leaves it to the odometry:
-                # re-pinning on every frame the robot still recognizes it would hold the pose there
-                # while the robot drives on)
-                # wheel headings drift too: take the place's viewing direction where it has a clear
-                # one. A scan-matched heading is better than any place's view (a running mean of the
-                # directions it was seen from): measured on the office, 5 laps, taking the view made
-                # lap 5 / lap 2 = 1.108 places and map ATE 0.18 m, keeping the heading 1.018 and 0.11 m
-                v = ep.view_[match]
-                h = self.map_pose_[2]
-                if not scanned and v @ v > 0.5:
-                    h = math.atan2(v[1], v[0])
-                self.map_pose_ = np.array([xy[0], xy[1], h])
-                self.since_match_m_ = 0.0
-                self.pinned_ = int(ep.ids_[match])
-        if lp.map_match_rebase:
-            for frame in self.new_banked_:
-                self.bank_frames_[int(frame)] = compose(self.map_pose_, relative_pose(self.raw_odometry_, (0.0, 0.0, 0.0)))
-        self.new_banked_ = []
-        conf = 1.0 / (1.0 + self.since_match_m_ / 10.0)
-        return self.map_pose_.copy(), conf, True
-
-    def _match_old_hits(self, scan: np.ndarray) -> np.ndarray | None:
-        """Mapping: where the scan sees ground that frames long ago hit (the laser's hits more than
-        `map_match_age` frames old), correct the dead-reckoned pose by matching the scan against
-        them. A corridor revisited the other way shares no view with its first pass, but its walls
-        are the same walls. The correction is the mean of a posterior over a grid of small
-        corrections: the scan's fit to the old hits (the likelihood field, weight
-        `map_match_weight`) times a Gaussian prior around no correction, so a direction the walls
-        leave free (along a corridor) stays where the odometry put it."""
-        lp, g = self.params.localizer, self.field_
-        before = self.n_frames_ - lp.map_match_age
-        if g is None or not lp.map_match or before <= 0 or not g.ready:
-            return None
-        pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.map_match_beams)
-        if pts is None or pts.shape[0] < lp.map_match_beams // 2:
-            return None
-        grid = _CORRECTIONS
-        base = self.map_pose_
-        # ground driven the same way is the scan odometry's revisits' (and matching there fought
-        # them); the walls of a corridor driven back are seen from the other side of the robot
-        sectors = g.facing_away(float(base[2]), lp.map_match_turn_rad) if lp.map_match_turn_rad > 0 else None
-        poses = np.column_stack((base[0] + grid[:, 0], base[1] + grid[:, 1], base[2] + grid[:, 2]))
-        ll, _ = g.fit(poses, pts, lp.field_sigma_m, lp.map_match_rand, before, sectors)
-        # the share of the scan that old hits explain at all: new ground is no evidence
-        best = int(np.argmax(ll))
-        near = g.distance_share(poses[best], pts, 2.0 * lp.field_sigma_m, before, sectors)
-        if near < lp.map_match_overlap:
-            return None
-        logp = (lp.map_match_weight * ll - 0.5 * (grid[:, 0] ** 2 + grid[:, 1] ** 2) / lp.map_match_prior_m**2
-                - 0.5 * grid[:, 2] ** 2 / lp.map_match_prior_rad**2)
-        w = np.exp(logp - logp.max())
-        w /= w.sum()
-        d = w @ grid
-        # one frame moves the pose a little at most: drift is slow, a wrong match must not throw it
-        d[:2] *= min(1.0, lp.map_match_step_m / max(math.hypot(d[0], d[1]), 1e-12))
-        d[2] = max(-lp.map_match_step_rad, min(lp.map_match_step_rad, d[2]))
-        self.n_hit_matches_ += 1
-        # as a motion in the robot's frame at the pose
-        c, s_ = math.cos(base[2]), math.sin(base[2])
-        return np.array([c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1], d[2]])
-
-    def _track(self, f: np.ndarray, odo: np.ndarray, scan: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
-        """One frame of the belief: predict by the odometry increment, correct by appearance (and
-        by the laser's fit to the map's hits where the frame has a scan and the map has hits)."""
-        loc = self.localizer_
-        if self.last_odometry_ is None:
-            if isinstance(self.start_, str) and self.start_ == "unknown":
-                ep = self.episodic
-                loc.start_unknown(ep.positions(ep.live_slots()) if ep is not None else np.zeros((0, 2)))
-            else:
-                loc.start_at(odo if isinstance(self.start_, str) else self.start_)
-        else:
-            loc.predict(relative_pose(self.last_odometry_, odo), self.scan_ is not None and self.scan_.scanned)
-        self.last_odometry_ = odo
-        pts = field = None
-        if scan is not None and self.field_ is not None and self.field_.ready:
-            lp = self.params.localizer
-            pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.field_beams)
-            field = self.field_
-        extra = self.params.localizer.lost_candidates if (loc.lost_ and pts is not None) else 0
-        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_, extra), pts, field)
-        return loc.estimate(self._place_near)
-
-    def _place_near(self, xy, radius_m: float) -> bool:
-        """Whether the map has a place within radius_m of xy (the localizer's track guard: the map
-        knows what a robot there should see)."""
-        ep = self.episodic
-        if ep is None or ep.n_nodes == 0:
-            return False
-        if 0 <= self.params.localizer.index_min_places <= ep.n_nodes:  # the spatial index (slots_within)
-            x, y = float(xy[0]), float(xy[1])
-            s = ep.slots_within((x - radius_m, y - radius_m), (x + radius_m, y + radius_m))
-            return bool(s.size) and bool(np.any(ep.sq_distances_of(xy, s) <= radius_m**2))
-        d2 = ep.sq_distances(xy)
-        return bool(np.any((d2 <= radius_m**2) & ep.alive_[: ep.high_]))
-
     def _beam_angles(self, n: int) -> np.ndarray:
         """The bearings of a scan's n beams over `laser_fov_deg` (geometry.beam_angles)."""
         return beam_angles(n, self.params.localizer.laser_fov_deg)
-
-    def _close_loops(self, f: np.ndarray, prev: int, winner: int, inserted: bool, pose: np.ndarray,
-                     odo: np.ndarray) -> None:
-        """Keep the pose graph of places; re-solve it when a link closes a loop (contradicts the
-        stored positions by more than closure_m) and move the places by the solution.
-
-        Only a place the robot can vouch for joins the graph: one it just made, one of the current
-        stretch (younger than young_frames), or an old place whose view matches the frame (cosine
-        >= closure_cos). A drifted position alone may make an old place win; such a visit stays a
-        driven action in the EPMN but never constrains the graph. Each factor is the odometry's
-        motion from entering the last vouched place to entering this one (place to place, as the
-        variables are places), once per pair of places, so the graph grows with the map only."""
-        if winner == prev and not inserted:
-            return
-        ep, g, lp = self.episodic, self.graph_, self.params.localizer
-        w = ep.weights_[winner, : ep.n_features]
-        seen = float(w @ f) / max(float(np.linalg.norm(w)), 1e-12) >= lp.closure_cos
-        if not (inserted or ep.born_[winner] > self.n_frames_ - lp.young_frames or seen):
-            return
-        wid = int(ep.ids_[winner])
-        last = self.last_vouched_
-        if last is not None and last[0] not in g:  # its factors were dropped (see PlaceGraph.update)
-            last = None
-        closure = False
-        if not g.initial_:
-            g.add_place(wid, (*ep.positions(winner), pose[2]))
-        elif last is not None and last[0] != wid and (last[0], wid) not in g.pairs_:
-            lid, lodo, turned = last
-            if wid not in g:
-                g.add_place(wid, (*ep.positions(winner), pose[2]))
-            # A place's variable keeps the heading of the robot when it joined the graph; the robot
-            # may enter it later facing elsewhere. The factor is the robot's motion between the two
-            # entries, turned into the places' own frames by the robot's heading at each entry.
-            drive = relative_pose(lodo, odo)
-            rel = compose((0.0, 0.0, turned), drive)  # from place a's frame ...
-            rel[2] = wrap_angle(float(rel[2]) - (float(pose[2]) - g.heading(wid)))  # ... to place b's
-            g.add_link(lid, wid, rel, math.hypot(drive[0], drive[1]))
-            old = not inserted and ep.born_[winner] <= self.n_frames_ - lp.young_frames
-            if old and lid in ep.id_to_slot_:
-                a = (*ep.positions(ep.slot(lid)), g.heading(lid))
-                closure = g.residual(a, ep.positions(winner), rel) > lp.closure_m
-        if wid in g:
-            self.last_vouched_ = (wid, odo.copy(), wrap_angle(float(pose[2]) - g.heading(wid)))
-        moved = g.update(solve=closure)
-        if closure:
-            self.n_closures_ += 1
-            self.bank_frames_ = {}  # the places moved: the map poses kept at the banked keyframes are stale
-        live = [(ep.id_to_slot_[i], d) for i, d in moved.items() if i in ep.id_to_slot_]
-        if live:
-            slots = np.array([s for s, _ in live])
-            d = np.array([d for _, d in live])
-            ep.move_places(slots, ep.positions(slots) + d[:, :2])
-            # the viewing directions turn with their places
-            c, s_ = np.cos(d[:, 2]), np.sin(d[:, 2])
-            v = ep.view_[slots]
-            ep.view_[slots] = np.column_stack((c * v[:, 0] - s_ * v[:, 1], s_ * v[:, 0] + c * v[:, 1]))
-
-    def _candidates(self, f: np.ndarray, near: np.ndarray | None, extra: int = 0) -> Candidates | None:
-        """The places that look most like this frame, and the places nearest the last estimate
-        `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
-        even when aliased places elsewhere look better), and `extra` places drawn at random (a lost
-        robot with a laser: the laser can tell a place that looks only fair, and the camera alone
-        would never propose it)."""
-        ep = self.episodic
-        if ep is None or ep.n_nodes == 0:
-            return None
-        lp = self.params.localizer
-        if near is not None and not extra and 0 <= lp.index_min_places <= ep.n_nodes \
-                and self.localizer_.frames_ % lp.global_every != 0:
-            cand = self._indexed_candidates(f, near)
-            if cand is not None:
-                return cand
-        cos = ep.appearance(f)
-        k = min(lp.candidates, cos.size)
-        top = np.argpartition(-cos, k - 1)[:k]
-        if near is not None and lp.local_candidates:
-            d2 = ep.sq_distances(near)
-            d2[~np.isfinite(cos)] = np.inf
-            m = min(lp.local_candidates, d2.size)
-            top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
-        if extra:
-            live = np.flatnonzero(np.isfinite(cos))
-            top = np.union1d(top, self.localizer_.rng_.choice(live, size=min(extra, live.size), replace=False))
-        top = top[np.isfinite(cos[top])]
-        if top.size == 0:
-            return None
-        # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
-        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
-
-    def _indexed_candidates(self, f: np.ndarray, near: np.ndarray) -> Candidates | None:
-        """`_candidates` of a tracking belief on a large map (LocalizerParams.index_min_places)
-        from a spatial index over the places (`EpisodicLayer.slots_within`): the places within
-        index_radius_m of the box of the hypotheses, the best-looking of them and the nearest to
-        the estimate `near`; appearance computed for those only. None when no place is there (the
-        caller offers every place)."""
-        ep, lp = self.episodic, self.params.localizer
-        pts = self.localizer_.particles_
-        r = lp.index_radius_m
-        slots = ep.slots_within(pts[:, :2].min(0) - r, pts[:, :2].max(0) + r)
-        if slots.size == 0:
-            return None
-        cos = ep.appearance_of(f, slots)
-        k = min(lp.candidates, slots.size)
-        top = np.argpartition(-cos, k - 1)[:k]
-        if lp.local_candidates:
-            xy = ep.positions(slots)
-            d2 = (xy[:, 0] - float(near[0])) ** 2 + (xy[:, 1] - float(near[1])) ** 2
-            m = min(lp.local_candidates, d2.size)
-            top = np.union1d(top, np.argpartition(d2, m - 1)[:m])
-        top = top[np.isfinite(cos[top])]
-        if top.size == 0:
-            return None
-        s = slots[top]
-        return Candidates(ep.positions(s), ep.view_[s], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
 
     def _frame_time(self, time) -> float:
         if time is not None:
@@ -1239,103 +887,28 @@ class Memory:
             return [], []
         e = self.episodic.prune() if self.params.episodic.prune else []
         s = self.semantic.prune() if self.params.semantic.prune else []
-        self.graph_dead_ += sum(1 for i in e if i in self.graph_)  # dropped in batches (_compact_graph)
+        self.loops.forgot(e)  # (dropped from the pose graph in batches)
         return e, s
 
     # ------------------------------------------------------------ forgetting
-    def _forget_step(self, prev: int, winner: int, pose: np.ndarray, conf: float, ok: bool,
-                     contradicted: int = -1) -> None:
-        """After each learned frame (params.forget): a transition the robot drove clears the
-        block of its pair; the place expected on this frame (the nearest to the confident pose,
-        within radius_m) is judged when its passage ends: a passage it never won is a miss, and
-        `misses` misses in a row remove it. A place `contradicted` (it would have won the frame,
-        but the frame's label differs from its own and a new place was made) takes
-        `contradiction_misses` misses: a room put to a new use loses its old places as it is
-        driven through. When that removes it, the new place takes its edges and links first
-        (`_hand_over`), so that the map stays joined where it stood. O(places) vectorised work, no
-        loop over places."""
-        ep, fp = self.episodic, self.params.forget
-        ids = ep.ids_
-        wid = int(ids[winner])
-        if prev >= 0 and prev != winner and ep.alive_[prev] and self.blocked_:
-            pid = int(ids[prev])
-            self.blocked_.discard((min(pid, wid), max(pid, wid)))
-        if not fp.enabled:
-            return
-        self.forget_pose_ = np.asarray(pose, float).copy()
-        ep.misses_[winner] = 0
-        j = ep.nearest_slot(pose[:2], fp.radius_m) if ok and conf >= fp.confidence else -1
-        jid = int(ids[j]) if j >= 0 else -1
-        doomed = []
-        if contradicted >= 0 and contradicted != winner:
-            ep.misses_[contradicted] += fp.contradiction_misses
-            if ep.misses_[contradicted] >= fp.misses:
-                self._hand_over(contradicted, winner)
-                doomed.append(contradicted)
-        if jid != self.expected_:
-            old = ep.id_to_slot_.get(self.expected_)
-            if old is not None and not self.expected_won_ and old != winner:
-                ep.misses_[old] += 1
-                if ep.misses_[old] >= fp.misses and old not in doomed:
-                    doomed.append(old)
-            self.expected_, self.expected_won_ = jid, False
-        if j == winner:
-            self.expected_won_ = True
-        if doomed:
-            self.forget_places(doomed)
-        if self.graph_dead_ > max(16, len(self.graph_.initial_) // 4):
-            self._compact_graph()
-
-    def _hand_over(self, old: int, new: int) -> None:
-        """The place `new` (slot), made for a frame whose label contradicted the place `old`, takes
-        its part before `old` is removed: each GWR edge of `old` becomes an edge of `new` (age 0)
-        and each driven link to or from `old` a link of `new` (`EpisodicLayer.take_links`: the
-        drive into where `old` stood is the drive into where `new` stands now), except over a pair
-        the robot found blocked (`blocked_ahead`). Without it the places on either side of `old`
-        were joined only through it: on a route driven once (a chain of places, each a cut
-        vertex) removing a door line's place cut the map in two. O(degree of old)."""
-        ep = self.episodic
-        ids = ep.ids_
-        oid = int(ids[old])
-        edged = set(ep.neighbours(old).tolist())
-        near = edged | ep.links_from_.get(old, set()) | ep.links_to_.get(old, set())
-        walled = {n for n in near if (min(oid, int(ids[n])), max(oid, int(ids[n]))) in self.blocked_}
-        for n in sorted(edged - walled - {new}):
-            if not ep.has_edge(new, n):
-                ep.connect(new, n)
-        ep.take_links(old, new, walled)
-
     def forget_places(self, place_slots) -> list[int]:
         """Remove places (EPMN slots) and every reference to them: layer arrays and indexes,
         driven links, blocked pairs, the replay queue (by id, skipped when fed), this mini-batch's
         winners, the loop-closure streak, the expected place. The pose graph drops their
-        variables in batches (`_compact_graph`). Returns the removed ids."""
+        variables in batches (`LoopCloser.compact`). Returns the removed ids."""
         ep = self.episodic
         removed = []
         for s in sorted({int(s) for s in place_slots}):
             if not ep.alive_[s]:
                 continue
             pid = int(ep.ids_[s])
-            self.blocked_ = {p for p in self.blocked_ if pid not in p}
+            self.forgetting.forgot(pid)
+            self.odometry.forgot(s)
+            self.loops.forgot([pid])
             self.recent_ = [u for u in self.recent_ if u != s]
-            if self.streak_last_ is not None and self.streak_last_[0] == s:
-                self.streak_, self.streak_last_ = 0, None
-            if self.expected_ == pid:
-                self.expected_, self.expected_won_ = -1, False
-            if pid in self.graph_:
-                self.graph_dead_ += 1
             removed.append(ep.remove(s))
-        self.n_forgotten_ += len(removed)
+        self.forgetting.n_forgotten_ += len(removed)
         return removed
-
-    def _compact_graph(self) -> None:
-        """Drop the removed places' variables from the pose graph (one batch rebuild)."""
-        ep = self.episodic
-        dead = [i for i in self.graph_.initial_ if i not in ep.id_to_slot_]
-        self.graph_.forget(dead)
-        self.graph_dead_ = 0
-        if self.last_vouched_ is not None and self.last_vouched_[0] not in self.graph_:
-            self.last_vouched_ = None
 
     @serialized
     def blocked_ahead(self, range_m: float | None = None) -> dict:
@@ -1352,27 +925,11 @@ class Memory:
         if isinstance(r, bool) or not isinstance(r, (int, float, np.number)) or not math.isfinite(r) or r <= 0:
             raise ValueError(f"range_m must be a finite number > 0 metres, got {range_m!r}")
         ep = self.episodic
-        pose = self.forget_pose_ if self.forget_pose_ is not None else (
+        pose = self.forgetting.pose_ if self.forgetting.pose_ is not None else (
             None if self.last_position_ is None else np.array([*self.last_position_, self.last_heading_]))
         if ep is None or ep.n_nodes == 0 or pose is None:
             raise ValueError("this memory has no pose to be blocked at: observe frames first")
-        p, u = pose[:2], np.array([math.cos(pose[2]), math.sin(pose[2])])
-        across = np.array([-u[1], u[0]])
-        # the wall's face, as wide as the band the robot checks to either side
-        w0, w1 = p + r * u - fp.contact_width_m * across, p + r * u + fp.contact_width_m * across
-        pairs = ep.segment_pairs()
-        hit = np.zeros(len(pairs), dtype=bool)
-        if len(pairs):
-            hit = _segments_cross(ep.positions(pairs[:, 0]), ep.positions(pairs[:, 1]), w0, w1)
-        ids = ep.ids_
-        new = {(int(min(ids[m], ids[n])), int(max(ids[m], ids[n]))) for m, n in pairs[hit].tolist()}
-        self.blocked_ |= new
-        live = ep.live_slots()
-        rel = ep.positions(live) - p
-        along = rel @ u
-        side = np.abs(rel @ across)
-        inside = (along >= r - fp.wall_band_m) & (along <= r + fp.wall_depth_m + fp.wall_band_m) & (side <= fp.contact_width_m)
-        doomed = [int(s) for s in live[inside] if s != ep.prev_winner_]
+        new, doomed = self.forgetting.blocked_ahead(ep, pose, float(r))
         removed = self.forget_places(doomed)
         gone = set(removed)
         return {"blocked": sorted([list(pr) for pr in new if not (set(pr) & gone)]), "removed": sorted(removed)}
@@ -1380,75 +937,17 @@ class Memory:
     def blocked_links(self) -> np.ndarray:
         """Pairs of place ids (a < b, rows sorted) whose way the robot found blocked by a wall
         (`blocked_ahead`); a drive between them clears the block. A planner must not use them."""
-        arr = np.array(sorted(self.blocked_), dtype=np.int64).reshape(-1, 2)
-        return arr
+        return self.forgetting.blocked_links()
+
+    def parts(self) -> dict:
+        """The parts whose state a map file holds beside the layers' and the memory's own, by name;
+        each has `get_state() -> (arrays, meta)` in the file's layout and `set_state(arrays, meta)`."""
+        return {"tracker": self.tracker, "loops": self.loops, "odometry": self.odometry,
+                "field": FieldState(self.field_), "forgetting": self.forgetting}
 
     # ------------------------------------------------------------ queries
     def label_names(self) -> list[str]:
         return list(self.labels_.names)
-
-    # ------------------------------------------------------------ the graph, read only (MapView)
-    @property
-    def view(self) -> MapView:
-        """The map as a read-only graph (`topomem.model.mapview.MapView`): places by id, their positions,
-        labels and regions, edges, driven links, and `to_networkx`."""
-        return MapView(self)
-
-    def regions(self) -> dict[int, int]:
-        """EPMN node id -> SMN node id of the region whose weight is nearest the place's weight. See `MapView.regions`."""
-        return MapView(self).regions()
-
-    def place_ids(self) -> np.ndarray:
-        """Ids of the live places (EPMN nodes), ascending. Empty (int64) before the first frame. See `MapView.place_ids`."""
-        return MapView(self).place_ids()
-
-    def place_positions(self, place_ids=None) -> np.ndarray:
-        """Stored (x, y) in metres, map frame, of the given places (default: all, in `place_ids()` ... See `MapView.place_positions`."""
-        return MapView(self).place_positions(place_ids)
-
-    def place_position(self, place_id: int) -> np.ndarray:
-        """Stored (x, y) in metres of one place. KeyError for an id that is not (or no longer) a place. See `MapView.place_position`."""
-        return MapView(self).place_position(place_id)
-
-    def place_label(self, place_id: int) -> str | None:
-        """The place's own label: the most frequent label of the frames it won (argmax of its row ... See `MapView.place_label`."""
-        return MapView(self).place_label(place_id)
-
-    def region_label(self, place_id: int) -> str | None:
-        """The label of the place's region: the SMN node nearest the place's weight ... See `MapView.region_label`."""
-        return MapView(self).region_label(place_id)
-
-    def neighbours(self, place_id: int) -> list[int]:
-        """Ids of the places joined to `place_id` by a GWR edge or by a link the robot drove in ... See `MapView.neighbours`."""
-        return MapView(self).neighbours(place_id)
-
-    def edges(self) -> np.ndarray:
-        """The GWR edges as an E x 2 array of place ids (a < b per row, rows sorted). See `MapView.edges`."""
-        return MapView(self).edges()
-
-    def links(self) -> np.ndarray:
-        """The driven (procedural) links as an L x 2 array of directed place-id pairs ... See `MapView.links`."""
-        return MapView(self).links()
-
-    def link(self, a: int, b: int) -> dict[str, float] | None:
-        """The mean action of the robot's drives from place `a` to place `b`, None if it never ... See `MapView.link`."""
-        return MapView(self).link(a, b)
-
-    def places_of(self, label: str, by: str = "region") -> np.ndarray:
-        """Ids of the places that carry `label`, ascending; empty when none does (or the label was ... See `MapView.places_of`."""
-        return MapView(self).places_of(label, by)
-
-    def nearest_place(self, x: float, y: float) -> int:
-        """Id of the place whose stored position is nearest (x, y) metres (map frame); ties go ... See `MapView.nearest_place`."""
-        return MapView(self).nearest_place(x, y)
-
-    def last_place(self) -> int | None:
-        """Id of the place the memory last recognized (the last frame's EPMN winner), None when ... See `MapView.last_place`."""
-        return MapView(self).last_place()
-
-    def to_networkx(self, layer: str = "episodic") -> nx.DiGraph | nx.Graph:
-        """The map as a graph keyed by node id. See `MapView.to_networkx`."""
-        return MapView(self).to_networkx(layer)
 
     # ------------------------------------------------------------ files
     def locked(self):
@@ -1477,7 +976,7 @@ class Memory:
             self.episodic.check_consistency()
             self.semantic.check_consistency()
             live = self.episodic.id_to_slot_
-            assert all(a in live and b in live and a < b for a, b in self.blocked_), "blocked pair of a removed place"
+            assert all(a in live and b in live and a < b for a, b in self.forgetting.blocked_), "blocked pair of a removed place"
             self._check_frame_ref()
         owed = (self._owed_ids, self._owed_slots, self._owed_first, self._owed_through)
         assert len({a.size for a in owed}) == 1 and 0 <= self._owed_head <= self._owed_ids.size, "owed replay arrays disagree"

@@ -621,7 +621,7 @@ class Lifelong:
                                       "new_room_label_accuracy": new_named / len(new_frames) if new_frames else None,
                                       "new_room_label_accuracy_learning": new_ok / new_n if new_n else None,
                                       "stale_places": stale, "blocked_links": int(len(mem.blocked_links())),
-                                      "bumps": len(bumps), "places_forgotten": mem.n_forgotten_})
+                                      "bumps": len(bumps), "places_forgotten": mem.forgetting.n_forgotten_})
         live = set(mem.place_ids().tolist())
         self.truth_ = {k: v for k, v in self.truth_.items() if k in live}  # bounded by the map
         self.pose_ = poses[-1].copy()

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import sqlite3
 import stat
@@ -82,34 +81,16 @@ def _collect(memory, copy: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
         "layers": {},
     }
     arrays: dict[str, np.ndarray] = {}
-    larr, lmeta = memory.localizer_.get_state()
-    meta["localizer"] = lmeta
-    meta["closures"] = memory.n_closures_
     if getattr(memory, "world_", None) is not None:
         meta["world"] = memory.world_
-    if memory.n_hit_matches_:  # absent from maps that never matched old laser hits
-        meta["hit_matches"] = memory.n_hit_matches_
-    meta["mapping"] = {"pose": memory.map_pose_.tolist(), "streak": memory.streak_,
-                       "streak_last": None if memory.streak_last_ is None
-                       else [memory.streak_last_[0], memory.streak_last_[1].tolist()],
-                       "since_match_m": memory.since_match_m_, "pinned": memory.pinned_,
-                       "odometry_fix": None if memory.odo_fix_ is None else memory.odo_fix_.tolist(),
-                       "last_vouched": None if memory.last_vouched_ is None
-                       else [memory.last_vouched_[0], memory.last_vouched_[1].tolist(), memory.last_vouched_[2]]}
-    if memory.bank_frames_:  # absent from maps learned without scan odometry
-        meta["mapping"]["bank_frames"] = [[k, *map(float, v)] for k, v in sorted(memory.bank_frames_.items())]
-    if memory.scan_ is not None and memory.scan_.pose_ is not None:
-        meta["scan"] = memory.scan_.get_state()  # the scan odometry's keyframe: a run continues exactly
-    if memory.params.forget.enabled or memory.blocked_ or memory.n_forgotten_:
-        # absent from maps that never forgot: their files stay as they were
-        meta["forget"] = {"blocked": [list(p) for p in sorted(memory.blocked_)], "expected": memory.expected_,
-                          "expected_won": memory.expected_won_, "forgotten": memory.n_forgotten_,
-                          "pose": None if memory.forget_pose_ is None else memory.forget_pose_.tolist()}
-    arrays.update({f"localizer/{k}": v for k, v in larr.items()})
-    arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
-    if memory.field_ is not None and memory.field_.ready:  # absent from maps learned without a laser
-        arrays["localizer/hits"] = memory.field_.get_state()
-        arrays["localizer/hit_sectors"] = memory.field_.get_sectors()
+    for part in memory.parts().values():  # each part's state, in the file's layout
+        arr, pmeta = part.get_state()
+        arrays.update(arr)
+        for k, v in pmeta.items():  # (two parts share meta "mapping": one entry each)
+            if isinstance(v, dict) and isinstance(meta.get(k), dict):
+                meta[k].update(v)
+            else:
+                meta[k] = v
     if memory.episodic is not None:
         for name, layer in (("episodic", memory.episodic), ("semantic", memory.semantic)):
             arr, lmeta = layer.get_state(copy)
@@ -499,62 +480,27 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
         mem.last_odometry_ = None if meta["last_odometry"] is None else np.array(meta["last_odometry"], dtype=float)
         start = meta["start"]
         mem.start_ = start if isinstance(start, str) else np.array(start, dtype=float)
+        parts = mem.parts()
         try:
-            loc = split["localizer"]
-            mem.localizer_.set_state({k[len("localizer/"):]: v for k, v in loc.items() if k.startswith("localizer/")},
-                                     meta["localizer"])
-            mem.graph_.set_state({k[len("graph/"):]: v for k, v in loc.items() if k.startswith("graph/")})
-            if "localizer/hits" in loc and mem.field_ is not None:
-                mem.field_.set_state(loc["localizer/hits"], loc.get("localizer/hit_sectors"))
-            mem.n_closures_ = int(meta["closures"])
-            mem.n_hit_matches_ = int(meta.get("hit_matches", 0))
-            mp = meta["mapping"]
-            mem.map_pose_ = np.array(mp["pose"], dtype=float).reshape(3)
-            mem.streak_ = int(mp["streak"])
-            sl = mp["streak_last"]
-            mem.streak_last_ = None if sl is None else (int(sl[0]), np.array(sl[1], dtype=float).reshape(2))
-            mem.since_match_m_ = float(mp["since_match_m"])
-            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)
-            fix = mp.get("odometry_fix")  # absent from maps before old laser hits corrected the odometry
-            mem.odo_fix_ = None if fix is None else np.array(fix, dtype=float).reshape(3)
-            mem.bank_frames_ = {int(r[0]): np.array(r[1:], dtype=float).reshape(3) for r in mp.get("bank_frames", [])}
-            if not all(np.all(np.isfinite(v)) for v in mem.bank_frames_.values()):
-                raise ValueError("mapping bank_frames hold NaN or inf")
-            if mem.odo_fix_ is not None and not np.all(np.isfinite(mem.odo_fix_)):
-                raise ValueError("the odometry correction is not finite")
-            lv = mp["last_vouched"]
-            # (maps from before the entry heading was kept: the robot entered facing the place's way)
-            mem.last_vouched_ = None if lv is None else (int(lv[0]), np.array(lv[1], dtype=float).reshape(3),
-                                                         float(lv[2]) if len(lv) > 2 else 0.0)
-            if mem.last_vouched_ is not None and not math.isfinite(mem.last_vouched_[2]):
-                raise ValueError("the heading of the last vouched place is not finite")
-            if "scan" in meta and mem.scan_ is not None:
-                if not isinstance(meta["scan"], dict):
-                    raise ValueError("the scan odometry state is not a mapping")
-                mem.scan_.set_state(meta["scan"])
-                mem.scan_revisits_seen_ = mem.scan_.revisits_
+            for name in ("tracker", "loops", "odometry", "field"):
+                parts[name].set_state(split["localizer"], meta)
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"its localizer state is damaged: {e}") from None
-    fg = meta.get("forget")
-    if fg is not None:
-        mem.blocked_ = {(int(a), int(b)) for a, b in fg["blocked"]}
-        mem.expected_ = int(fg["expected"])
-        mem.expected_won_ = bool(fg["expected_won"])
-        mem.n_forgotten_ = int(fg["forgotten"])
-        mem.forget_pose_ = None if fg["pose"] is None else np.array(fg["pose"], dtype=float).reshape(3)
+    forgetting = mem.forgetting
+    forgetting.set_state({}, meta)
     layers = meta["layers"]
     if layers:
-        mem._build(int(layers["episodic"]["n_features"]))
+        mem.build(int(layers["episodic"]["n_features"]))
         for name, layer in (("episodic", mem.episodic), ("semantic", mem.semantic)):
             layer.set_state(split[name], layers[name])
             layer.ensure_label_columns(len(meta["labels"]))
         if any(s >= mem.episodic.high_ for s in mem.recent_):
             raise ValueError("meta 'recent' names a slot beyond the map")
         ep = mem.episodic
-        if any(a not in ep.id_to_slot_ or b not in ep.id_to_slot_ for a, b in mem.blocked_):
+        if any(a not in ep.id_to_slot_ or b not in ep.id_to_slot_ for a, b in forgetting.blocked_):
             raise ValueError("meta 'forget' blocks a link of a place that does not exist")
-        mem.graph_dead_ = sum(1 for i in mem.graph_.initial_ if i not in ep.id_to_slot_)
-    elif mem.recent_ or mem.blocked_:
+        mem.loops.count_dead(ep)
+    elif mem.recent_ or forgetting.blocked_:
         raise ValueError("an empty map has recent winners or blocked links")
     pending = [list(seq) for seq in meta.get("pending", [])]  # absent in maps of topomem 0.1
     # absent in maps saved before replay_random_layers: every owed sequence fed both layers then

@@ -238,3 +238,70 @@ class MapView:
             for b, age in row.items():
                 g.add_edge(int(sm.ids_[a]), int(sm.ids_[b]), age=age)
         return g
+
+
+class MapReads:
+    """The graph read methods of `Memory`, each `MapView(memory)`'s of the same name (a view is
+    made per call, so each reads the memory as it is then)."""
+
+    @property
+    def view(self) -> MapView:
+        """The map as a read-only graph (`MapView`): places by id, their positions, labels and
+        regions, edges, driven links, and `to_networkx`."""
+        return MapView(self)
+
+    def regions(self) -> dict[int, int]:
+        """EPMN node id -> SMN node id of the place's region. See `MapView.regions`."""
+        return MapView(self).regions()
+
+    def place_ids(self) -> np.ndarray:
+        """Ids of the live places, ascending. See `MapView.place_ids`."""
+        return MapView(self).place_ids()
+
+    def place_positions(self, place_ids=None) -> np.ndarray:
+        """Stored (x, y) in metres of the given places (default: all). See `MapView.place_positions`."""
+        return MapView(self).place_positions(place_ids)
+
+    def place_position(self, place_id: int) -> np.ndarray:
+        """Stored (x, y) in metres of one place. See `MapView.place_position`."""
+        return MapView(self).place_position(place_id)
+
+    def place_label(self, place_id: int) -> str | None:
+        """The place's own label. See `MapView.place_label`."""
+        return MapView(self).place_label(place_id)
+
+    def region_label(self, place_id: int) -> str | None:
+        """The label of the place's region. See `MapView.region_label`."""
+        return MapView(self).region_label(place_id)
+
+    def neighbours(self, place_id: int) -> list[int]:
+        """Ids of the places joined to `place_id` by an edge or a driven link. See `MapView.neighbours`."""
+        return MapView(self).neighbours(place_id)
+
+    def edges(self) -> np.ndarray:
+        """The GWR edges as an E x 2 array of place ids. See `MapView.edges`."""
+        return MapView(self).edges()
+
+    def links(self) -> np.ndarray:
+        """The driven links as an L x 2 array of directed place-id pairs. See `MapView.links`."""
+        return MapView(self).links()
+
+    def link(self, a: int, b: int) -> dict[str, float] | None:
+        """The mean action of the drives from place `a` to place `b`. See `MapView.link`."""
+        return MapView(self).link(a, b)
+
+    def places_of(self, label: str, by: str = "region") -> np.ndarray:
+        """Ids of the places that carry `label`. See `MapView.places_of`."""
+        return MapView(self).places_of(label, by)
+
+    def nearest_place(self, x: float, y: float) -> int:
+        """Id of the place nearest (x, y) metres. See `MapView.nearest_place`."""
+        return MapView(self).nearest_place(x, y)
+
+    def last_place(self) -> int | None:
+        """Id of the place the memory last recognized. See `MapView.last_place`."""
+        return MapView(self).last_place()
+
+    def to_networkx(self, layer: str = "episodic") -> nx.DiGraph | nx.Graph:
+        """The map as a graph keyed by node id. See `MapView.to_networkx`."""
+        return MapView(self).to_networkx(layer)

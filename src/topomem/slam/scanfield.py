@@ -296,3 +296,21 @@ def scan_points(ranges: np.ndarray, angles: np.ndarray, max_range_m: float, beam
     if not ok.any():
         return None
     return np.column_stack((r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])))
+
+
+class FieldState:
+    """A memory's `HitGrid` (or None: no laser field) as a part of its map file: arrays
+    "localizer/hits" and "localizer/hit_sectors", absent from maps learned without a laser."""
+
+    def __init__(self, grid: HitGrid | None):
+        self.grid = grid
+
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        g = self.grid
+        if g is None or not g.ready:
+            return {}, {}
+        return {"localizer/hits": g.get_state(), "localizer/hit_sectors": g.get_sectors()}, {}
+
+    def set_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        if "localizer/hits" in arrays and self.grid is not None:
+            self.grid.set_state(arrays["localizer/hits"], arrays.get("localizer/hit_sectors"))
