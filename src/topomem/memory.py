@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 
 from topomem.engine.sync import lock_of, serialized
-from topomem.model.checks import MAX_FEATURES, MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
+from topomem.model.checks import MAX_FEATURES, check_laser, check_time_order, checked_frame
 from topomem.model import irkm as _irkm
 from topomem.engine.draw import draw_live
 from topomem.engine import threads
 from topomem.model.episodic import EpisodicLayer
+from topomem.model.estimate import Estimate, estimate_of
 from topomem.slam.geometry import beam_angles
 from topomem.model.forgetting import Forgetting
 from topomem.model.mapview import MapReads
@@ -27,44 +28,12 @@ from topomem.engine.schedule import replay_quota
 from topomem.params import MemoryParams
 from topomem.model.semantic import SemanticLayer
 
-_F64 = np.dtype(np.float64)
 
 _NO_SLOTS = np.zeros(0, dtype=np.int64)
 
 
 # slots reserved for the regions a compiled replay call may add (Memory._feed_compiled)
 REPLAY_SLOTS = 16
-
-@dataclass(frozen=True)
-class Estimate:
-    """Where the memory thinks a frame is. Node ids are stable for the life of the node."""
-
-    episodic_node: int  # id of the EPMN winner (a place)
-    semantic_node: int  # id of the SMN winner (a region)
-    # what room the robot is in: the winning place's own label (V's argmax: the commonest label of
-    # the frames it won) where those frames agree on it (MemoryParams.label_margin), else its
-    # region's (a place with split or no label counts); None when neither has one. Measured better
-    # than the region's alone (docs/lifelong.md): a region straddles room borders, a place far less
-    label: str | None
-    position: np.ndarray  # the place's stored (x, y), metres
-    activity: float  # EPMN winner's activity a_b in (0, 1]
-    semantic_activity: float
-    inserted: bool  # this frame created the place
-    pose: np.ndarray  # the robot's (x, y, heading) in the map frame: the input pose, or the localizer's
-    confidence: float  # share of the belief near `pose` (1 when the input is the recorded pose)
-    localized: bool  # the memory knows where the robot is; False while it is lost
-    region_label: str | None = None  # the SMN winner's label (SPEC 5's SMN accuracy; region behaviours)
-
-    @classmethod
-    def _made(cls, fields: dict) -> "Estimate":
-        """The memory's own construction, once a frame, of fields it has just made (every field
-        given, as a dict the estimate then owns): the same frozen object as `Estimate(**fields)`
-        without the frozen dataclass's setattr per field (about 1.4 us of a frame's 50), nor a
-        copy of the dict (0.6 us more)."""
-        est = object.__new__(cls)
-        object.__setattr__(est, "__dict__", fields)
-        return est
-
 
 _warmed = False  # warm_kernels has run in this process
 
@@ -193,60 +162,12 @@ class Memory(MapReads):
         return None if self.episodic is None else self.episodic.n_features
 
     def _check_frame(self, features, position, heading, time):
-        """The frame's features and position checked: (g, norm, position), the unit features
-        being g / norm. g is a C-contiguous writeable float64 array, the caller's own (then not
-        written) or a fresh one (with norm 1.0): the type the frame kernels' entry points take."""
-        fast = self._fast_frame(features, position)
-        if (fast is not None and (heading is None or (isinstance(heading, float) and math.isfinite(heading)))
-                and (time is None or (isinstance(time, float) and math.isfinite(time)))):
-            return fast
-        f = real_array(features, "features", "a 1-D array of numbers")
-        if f.ndim != 1 or f.size == 0:
-            raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
-        if self.n_features is not None and f.size != self.n_features:
-            raise ValueError(f"features have length {f.size}, this memory was built on length {self.n_features}")
-        if not np.isfinite(f).all():
-            raise ValueError("features contain NaN or inf")
-        if is_complex(position) or (isinstance(position, (list, tuple)) and any(is_complex(v) for v in position)):
-            raise ValueError("position must be real numbers (x, y) in metres, got complex values")
-        try:
-            p = np.asarray(position, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"position must be two numbers (x, y) in metres, got {position!r}") from None
-        if p.shape != (2,):
-            raise ValueError(f"position must be two numbers (x, y) in metres, got shape {p.shape}")
-        if not np.isfinite(p).all():
-            raise ValueError("position contains NaN or inf")
-        check_position(p)
-        for name, v in (("heading", heading), ("time", time)):
-            if v is not None and (isinstance(v, bool) or is_complex(v) or not isinstance(v, (int, float, np.number))
-                                  or not math.isfinite(v)):
-                raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
-        return np.array(unit_norm(f), order="C"), 1.0, p
+        """`checks.checked_frame` for this memory (the compiled peak where the kernels are loaded)."""
+        peak = None if _irkm._kernels is None else self._peak_abs
+        return checked_frame(features, position, heading, time, self.n_features, peak)
 
-    def _fast_frame(self, features, position):
-        """The common frame (float64 arrays of the right shapes, finite, features neither huge nor
-        tiny) checked in a few operations: (g, norm, position) as `_check_frame` gives them, the
-        unit features g / norm exactly what the full checks return; or None for anything else
-        (the full checks then decide)."""
-        if (type(features) is not np.ndarray or features.dtype != _F64 or features.ndim != 1
-                or type(position) is not np.ndarray or position.dtype != _F64 or position.shape != (2,)
-                or features.size != self.n_features):
-            return None
-        # NaN for any NaN; compiled (one pass, no temporary) where the kernels are loaded, for a
-        # C-contiguous writeable array (the type it is loaded for)
-        k = _irkm._kernels
-        carray = features.flags.carray  # (then typed as the entry point was taken for: float64, 1-D, C)
-        peak = self._kernel_call("peak_abs", (features,)) if k is not None and carray else float(np.abs(features).max())
-        if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
-            return None
-        x, y = position.tolist()
-        if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M):  # False for NaN
-            return None
-        norm = math.sqrt(float(features.dot(features)))
-        # (the division waits for whoever needs the unit features: the frame kernels divide as
-        # they copy them in, the same IEEE division)
-        return (features, norm, position) if carray else (features / norm, 1.0, position)
+    def _peak_abs(self, features) -> float:
+        return self._kernel_call("peak_abs", (features,))
 
     def build(self, n_features: int) -> None:
         """Make the two layers for frames of n_features (the first frame, or a map being loaded)."""
@@ -279,13 +200,7 @@ class Memory(MapReads):
         f = g / norm if odometry else None  # the unit features (see below where not odometry)
         if odometry and heading is None:
             raise ValueError("odometry input needs a heading: the increment is taken in the robot frame")
-        # a label this memory knows was checked when it first came (and `check` costs 1 us a frame)
-        known = self.labels_.index(label) if type(label) is str else -1
-        if known < 0:
-            LabelSet.check(label)
-            if label is not None and len(self.labels_) >= self.params.max_labels:
-                raise ValueError(f"this memory already holds {len(self.labels_)} distinct labels, its max_labels: "
-                                 "a new label is refused (is a frame id or time part of the labels?)")
+        known = self.labels_.checked_index(label, self.params.max_labels)
         if self.episodic is None and g.size > MAX_FEATURES:
             raise ValueError(f"features have length {g.size}; at most {MAX_FEATURES}")
         if time is not None:
@@ -348,8 +263,7 @@ class Memory(MapReads):
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
-        est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok,
-                             region, own, place_xy)
+        est = self._estimate(res, sres, res.inserted, pose, (conf, ok), None if region is None else (region, own, place_xy))
         if self.forgetting.active:
             # with the EPMN's label test (LayerParams.rho_label): the place this frame's label
             # contradicted, so that a new place was made instead, takes contradiction_misses misses
@@ -394,7 +308,7 @@ class Memory(MapReads):
         ep, sm = self.episodic, self.semantic
         res = ep.step(ep.encode(f, pose[:2]), learn=False)
         sres = sm.step(ep.weights_[res.winner].copy(), learn=False)
-        return self._estimate(res.winner, res.activity, sres.winner, sres.activity, False, pose, conf, ok)
+        return self._estimate(res, sres, False, pose, (conf, ok))
 
     @serialized
     def reset_context(self) -> None:
@@ -574,30 +488,10 @@ class Memory(MapReads):
         self.__dict__.setdefault("_direct", {})  # (a memory pickled before the entry points)
         self._frame_kept = None
 
-    def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
-                  confidence: float, localized: bool, region_col: int | None = None,
-                  own: int | None = None, place_xy: np.ndarray | None = None) -> Estimate:
-        """The frame's estimate; `region_col` and `own` (label columns, -1 for none) and the place's
-        position `place_xy` where the compiled frame has already read them (`_step_layers`)."""
-        ep, sm = self.episodic, self.semantic
-        region = self.labels_.name(sm.label_of(s) if region_col is None else region_col)
-        # the place's own label where its frames agree on it; where they are split (a door line
-        # through it, a room renamed since) the region decides
-        if own is None:
-            own = ep.agreed_label(e, self.params.label_margin)
-        return Estimate._made({
-            "pose": pose,
-            "confidence": float(confidence),
-            "localized": bool(localized),
-            "episodic_node": ep.ids_.item(e),
-            "semantic_node": sm.ids_.item(s),
-            "label": region if own < 0 else self.labels_.name(own),
-            "region_label": region,
-            "position": ep.positions(e) if place_xy is None else place_xy,  # a new array already
-            "activity": ea,
-            "semantic_activity": sa,
-            "inserted": inserted,
-        })
+    def _estimate(self, res, sres, inserted: bool, pose: np.ndarray, judged: tuple, read: tuple | None = None) -> Estimate:
+        """`estimate.estimate_of` this memory's layers and labels."""
+        return estimate_of((self.episodic, self.semantic, self.labels_, self.params.label_margin), res, sres, inserted,
+                           pose, judged, read)
 
     # ------------------------------------------------------------ consolidation
     def replay_starts(self) -> list[int]:

@@ -135,13 +135,13 @@ def _open(spec: str, cfg: BenchConfig, seed: int, odometry_noise: float = 0.0):
 def _localize(mem, frames, featurizer, move, nodes) -> dict:
     """The frozen map's estimate of each frame from odometry (moved by `move`: an unknown start),
     scored against ground truth (metrics.localization_metrics), with the per-frame errors."""
-    from topomem.eval.metrics import TimeStats, row_columns, score_frames, localization_metrics
+    from topomem.eval.metrics import Scoring, TimeStats, localization_metrics, row_columns, score_frames
 
     mem.reset_context()
     if move is not None:
         mem.relocalize(None)
     rows: list[dict] = []
-    score_frames(mem, iter(frames), featurizer, True, move, None, None, rows, TimeStats(), lambda r: None)
+    score_frames(mem, iter(frames), featurizer, Scoring(use_odometry=True, move=move), (rows, lambda r: None, TimeStats(), None))
     cols = row_columns(rows)
     out = localization_metrics(cols, nodes)
     out["error_m"] = np.hypot(cols["est_x"] - cols["true_x"], cols["est_y"] - cols["true_y"])

@@ -262,10 +262,9 @@ def node_truth(learned: Pass) -> dict[int, np.ndarray]:
 
 
 def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer: Featurizer,
-                   use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None,
-                   progress=None, start: str = "known", seed: int = 0,
-                   rows_csv: str | Path | None = None, trusted_odometry: bool = False,
-                   on_row=None) -> tuple[dict, list[dict] | None]:
+                   use_odometry: bool = False, truth: dict[int, np.ndarray] | None = None, *,
+                   start: str = "known", seed: int = 0, trusted_odometry: bool = False,
+                   **sinks) -> tuple[dict, list[dict] | None]:
     """Frozen map, fresh recurrent start; score every frame. Returns (metrics, per-frame rows).
 
     With `rows_csv` the rows are streamed to that CSV file as they are made (a header, then one
@@ -285,7 +284,12 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
 
     `trusted_odometry`: the frames' `pose` is ground truth from elsewhere and their `odometry` the
     recorded pose, fed as trusted (the paper's protocol on a bag with --truth). `on_row(row)` is
-    called after every frame (a recording for the viewer)."""
+    called after every frame (a recording for the viewer); `progress(k)` after every k frames.
+    `sinks` are those three: rows_csv, on_row, progress."""
+    unknown = set(sinks) - {"rows_csv", "on_row", "progress"}
+    if unknown:
+        raise TypeError(f"inference_pass() got unexpected keyword arguments {sorted(unknown)}")
+    rows_csv, on_row, progress = sinks.get("rows_csv"), sinks.get("on_row"), sinks.get("progress")
     if start not in ("known", "unknown"):
         raise ValueError(f"start must be 'known' or 'unknown', got {start!r}")
     mem.reset_context()
@@ -301,8 +305,8 @@ def inference_pass(mem: Memory, source: Source, learned: Pass | None, featurizer
     try:
         write = stream.write if stream is not None else (lambda row: None)
         emit = write if on_row is None else (lambda row: (write(row), on_row(row)))
-        score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
-                      trusted_odometry)
+        score_frames(mem, frames_iter, featurizer, Scoring(use_odometry, move, truth, trusted_odometry),
+                     (rows, emit, ms, progress))
     finally:
         if stream is not None:
             stream.close()
@@ -347,10 +351,24 @@ class CsvStream:
             self._fh.close()
 
 
-def score_frames(mem, frames_iter, featurizer, use_odometry, move, truth, progress, rows, ms, emit,
-                  trusted_odometry: bool = False) -> None:
-    """The frozen map's estimate of every frame, as a row: kept in `rows` (None: not kept) and
-    handed to `emit`; `ms` gets each frame's time."""
+@dataclass(frozen=True)
+class Scoring:
+    """How `score_frames` feeds and scores frames: from odometry (moved by `move`, an unknown
+    start's transform, or None), against `truth` (node id -> true position, or None), with the
+    frames' pose trusted as ground truth from elsewhere (`trusted_odometry`)."""
+
+    use_odometry: bool = False
+    move: object = None
+    truth: dict | None = None
+    trusted_odometry: bool = False
+
+
+def score_frames(mem, frames_iter, featurizer, scoring: Scoring, sinks: tuple) -> None:
+    """The frozen map's estimate of every frame, as a row. `sinks` = (rows, emit, ms, progress):
+    each row is kept in `rows` (None: not kept) and handed to `emit(row)`; `ms` (TimeStats) gets
+    each frame's time; `progress(k)` (or None) is called after each chunk of k frames."""
+    rows, emit, ms, progress = sinks
+    use_odometry, move, truth, trusted_odometry = scoring.use_odometry, scoring.move, scoring.truth, scoring.trusted_odometry
     ep, sm = mem.episodic, mem.semantic
     t0 = time.perf_counter()
     for chunk in chunks(frames_iter, 32):

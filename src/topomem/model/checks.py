@@ -90,3 +90,65 @@ def check_laser(laser) -> np.ndarray | None:
     if r.ndim != 1 or not 3 <= r.size <= MAX_BEAMS:
         raise ValueError(f"laser must be a 1-D array of 3 to {MAX_BEAMS} ranges, got shape {r.shape}")
     return r
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _common_frame(features, position, n_features: int | None, peak_abs=None):
+    """The common frame (float64 arrays of the right shapes, finite, features neither huge nor
+    tiny) checked in a few operations, or None for anything else (the full checks then decide).
+    `peak_abs(features)`: max |f| of a C-contiguous float64 array in one compiled pass (NaN for
+    any NaN), or None for NumPy's."""
+    if (type(features) is not np.ndarray or features.dtype != _F64 or features.ndim != 1
+            or type(position) is not np.ndarray or position.dtype != _F64 or position.shape != (2,)
+            or features.size != n_features):
+        return None
+    carray = features.flags.carray
+    peak = peak_abs(features) if peak_abs is not None and carray else float(np.abs(features).max())
+    if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
+        return None
+    x, y = position.tolist()
+    if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M):  # False for NaN
+        return None
+    norm = math.sqrt(float(features.dot(features)))
+    # (the division waits for whoever needs the unit features: the frame kernels divide as they
+    # copy them in, the same IEEE division)
+    return (features, norm, position) if carray else (features / norm, 1.0, position)
+
+
+def _number_or_none(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isfinite(v))
+
+
+def checked_frame(features, position, heading, time, n_features: int | None = None, peak_abs=None):
+    """A frame's features and position checked for a memory built on `n_features` (None: not yet
+    built): (g, norm, position), the unit features being g / norm. g is a C-contiguous writeable
+    float64 array, the caller's own (then not written) or a fresh one (with norm 1.0). ValueError
+    naming what is wrong."""
+    fast = _common_frame(features, position, n_features, peak_abs)
+    if fast is not None and _number_or_none(heading) and _number_or_none(time):
+        return fast
+    f = real_array(features, "features", "a 1-D array of numbers")
+    if f.ndim != 1 or f.size == 0:
+        raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
+    if n_features is not None and f.size != n_features:
+        raise ValueError(f"features have length {f.size}, this memory was built on length {n_features}")
+    if not np.isfinite(f).all():
+        raise ValueError("features contain NaN or inf")
+    if is_complex(position) or (isinstance(position, (list, tuple)) and any(is_complex(v) for v in position)):
+        raise ValueError("position must be real numbers (x, y) in metres, got complex values")
+    try:
+        p = np.asarray(position, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"position must be two numbers (x, y) in metres, got {position!r}") from None
+    if p.shape != (2,):
+        raise ValueError(f"position must be two numbers (x, y) in metres, got shape {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError("position contains NaN or inf")
+    check_position(p)
+    for name, v in (("heading", heading), ("time", time)):
+        if v is not None and (isinstance(v, bool) or is_complex(v) or not isinstance(v, (int, float, np.number))
+                              or not math.isfinite(v)):
+            raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
+    return np.array(unit_norm(f), order="C"), 1.0, p

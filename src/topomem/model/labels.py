@@ -36,6 +36,18 @@ class LabelSet:
             raise ValueError("label must be a non-empty string")
         check_label_text(label)
 
+    def checked_index(self, label: object, max_labels: int) -> int:
+        """Column of a known label (-1 for None or a new one), after checking a new label and that
+        there is room for it among `max_labels`. (A known label was checked when it first came,
+        and `check` costs 1 us a frame.)"""
+        known = self.index(label) if type(label) is str else -1
+        if known < 0:
+            self.check(label)
+            if label is not None and len(self.names) >= max_labels:
+                raise ValueError(f"this memory already holds {len(self.names)} distinct labels, its max_labels: "
+                                 "a new label is refused (is a frame id or time part of the labels?)")
+        return known
+
     def add(self, name: str) -> int:
         """Column of `name`, creating it on first sight."""
         idx = self._index.get(name)

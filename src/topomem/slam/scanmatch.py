@@ -18,7 +18,9 @@ frame and the next scan starts a new keyframe.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -173,6 +175,41 @@ class _Keyframe(NamedTuple):
     ok: np.ndarray
 
 
+@dataclass(frozen=True)
+class ScanParams:
+    """The scan matcher's settings: the scans' geometry (fov_deg, max_range_m), when a new keyframe
+    is made (keyframe_m, keyframe_rad), the match (prior_sigma in m, m, rad; min_points,
+    iterations, window, max_match_m) and revisits of banked keyframes (revisit, revisit_frames,
+    revisit_m, revisit_points, revisit_shift_m)."""
+
+    fov_deg: float = 180.0
+    max_range_m: float = 10.0
+    keyframe_m: float = 0.4
+    keyframe_rad: float = 0.2
+    prior_sigma: tuple = (0.05, 0.05, 0.02)
+    min_points: int = 40
+    iterations: int = 8
+    window: int = 4
+    max_match_m: float = 0.25
+    revisit: bool = True
+    revisit_frames: int = 150
+    revisit_m: float = 0.6
+    revisit_points: int = 100
+    revisit_shift_m: float = 0.25
+
+    def validate(self) -> None:
+        """ValueError naming the first bad value."""
+        if not (0 < self.fov_deg <= 360):
+            raise ValueError(f"fov_deg must be in (0, 360], got {self.fov_deg!r}")
+        if not (self.max_range_m > 0):
+            raise ValueError(f"max_range_m must be > 0, got {self.max_range_m!r}")
+        if not (self.keyframe_m > 0 and self.keyframe_rad > 0):
+            raise ValueError("keyframe_m and keyframe_rad must be > 0")
+        sigma = tuple(float(v) for v in self.prior_sigma)
+        if len(sigma) != 3 or not all(v > 0 for v in sigma):
+            raise ValueError(f"prior_sigma must be three positive numbers (m, m, rad), got {self.prior_sigma!r}")
+
+
 class ScanOdometry:
     """Wheel odometry corrected by laser scan matching against keyframes (see the module doc).
 
@@ -200,34 +237,13 @@ class ScanOdometry:
         """Whether the last frame's increment was scan-matched (not the wheels')."""
         return self.matched_ > 0
 
-    def __init__(self, fov_deg: float = 180.0, max_range_m: float = 10.0, keyframe_m: float = 0.4,
-                 keyframe_rad: float = 0.2, prior_sigma=(0.05, 0.05, 0.02), min_points: int = 40,
-                 iterations: int = 8, window: int = 4, max_match_m: float = 0.25, revisit: bool = True,
-                 revisit_frames: int = 150, revisit_m: float = 0.6, revisit_points: int = 100,
-                 revisit_shift_m: float = 0.25):
-        if not (0 < fov_deg <= 360):
-            raise ValueError(f"fov_deg must be in (0, 360], got {fov_deg!r}")
-        if not (max_range_m > 0):
-            raise ValueError(f"max_range_m must be > 0, got {max_range_m!r}")
-        if not (keyframe_m > 0 and keyframe_rad > 0):
-            raise ValueError("keyframe_m and keyframe_rad must be > 0")
-        prior_sigma = tuple(float(v) for v in prior_sigma)
-        if len(prior_sigma) != 3 or not all(v > 0 for v in prior_sigma):
-            raise ValueError(f"prior_sigma must be three positive numbers (m, m, rad), got {prior_sigma!r}")
-        self.fov_deg = float(fov_deg)
-        self.max_range_m = float(max_range_m)
-        self.keyframe_m = float(keyframe_m)
-        self.keyframe_rad = float(keyframe_rad)
-        self.prior_sigma = prior_sigma
-        self.min_points = int(min_points)
-        self.iterations = int(iterations)
-        self.window = int(window)
-        self.max_match_m = float(max_match_m)
-        self.revisit = bool(revisit)
-        self.revisit_frames = int(revisit_frames)
-        self.revisit_m = float(revisit_m)
-        self.revisit_points = int(revisit_points)
-        self.revisit_shift_m = float(revisit_shift_m)
+    def __init__(self, params: ScanParams | None = None, **settings):
+        p = ScanParams(**settings) if params is None else dataclasses.replace(params, **settings)
+        p.validate()
+        for f in dataclasses.fields(ScanParams):  # (read as attributes, of the defaults' types: self.keyframe_m, ...)
+            v = getattr(p, f.name)
+            setattr(self, f.name, tuple(float(x) for x in v) if f.name == "prior_sigma" else type(f.default)(v))
+        prior_sigma = self.prior_sigma
         self._prior_w = 1.0 / np.square(np.asarray(prior_sigma))
         self._revisit_w = 1.0 / np.square(np.array([0.3, 0.3, 0.1]))
         self.reset()
@@ -428,6 +444,6 @@ def scan_odometry(params) -> ScanOdometry | None:
     """The scan matcher that `LocalizerParams` asks for, or None where it turns scan odometry off."""
     if not params.scan_odometry:
         return None
-    return ScanOdometry(fov_deg=params.laser_fov_deg, max_range_m=params.laser_max_range_m,
-                        keyframe_m=params.scan_keyframe_m, keyframe_rad=params.scan_keyframe_rad,
-                        revisit=params.scan_revisit)
+    return ScanOdometry(ScanParams(fov_deg=params.laser_fov_deg, max_range_m=params.laser_max_range_m,
+                                   keyframe_m=params.scan_keyframe_m, keyframe_rad=params.scan_keyframe_rad,
+                                   revisit=params.scan_revisit))
