@@ -103,7 +103,7 @@ class MemoryCase:
         return [obj.episodic, obj.semantic]
 
     def state(self, obj):
-        meta, arrays = store._collect(obj)
+        meta, arrays = store.map_state(obj)
         return {k: v.tobytes() + str(v.shape).encode() for k, v in arrays.items()}, repr(sorted(meta.items()))
 
     def round_trip(self, obj, tmp_path):

@@ -150,9 +150,75 @@ def all_offences() -> set[tuple[str, str]]:
     return found
 
 
+TESTS = Path(__file__).resolve().parent
+
+# tests that still reach into the package's underscore names (tests use factories or public API)
+KNOWN_TESTS: set[str] = {
+    'test_consistency_checks.py: ._bound',
+    'test_contract.py: ._new_node',
+    'test_engines.py: ._INITIAL_DEGREE',
+    'test_engines.py: ._age_edges',
+    'test_engines.py: ._block_bound',
+    'test_engines.py: ._block_bound2',
+    'test_engines.py: ._bound',
+    'test_engines.py: ._c_input',
+    'test_engines.py: ._c_recursion',
+    'test_engines.py: ._dot4',
+    'test_engines.py: ._dot4_rows',
+    'test_engines.py: ._ensure_capacity',
+    'test_engines.py: ._feed',
+    'test_engines.py: ._feed_compiled',
+    'test_engines.py: ._frame_ref',
+    'test_engines.py: ._hi_cols',
+    'test_engines.py: ._kernels',
+    'test_engines.py: ._load_kernels',
+    'test_engines.py: ._low_cols',
+    'test_engines.py: ._new_node',
+    'test_engines.py: ._norm_weights',
+    'test_engines.py: ._q',
+    'test_engines.py: ._qlow',
+    'test_engines.py: ._refresh_norm',
+    'test_engines.py: ._scratch',
+    'test_engines.py: ._skip',
+    'test_engines.py: ._tarr',
+    'test_engines.py: ._zero',
+    'test_engines.py: import _empty_boxes from topomem.model.irkm',
+    'test_equations.py: ._count_transition',
+    'test_equations.py: ._new_node',
+    'test_lifelong.py: import _frozen_labels from topomem.eval.lifelong',
+    'test_map_world.py: import _map_world from topomem.cli',
+    'test_map_world.py: import _world_of from topomem.cli',
+    'test_memory.py: ._queue_replay',
+    'test_memory.py: ._replay_starts',
+    'test_place_index.py: ._bound',
+    'test_planted.py: ._new_node',
+    'test_planted.py: ._refresh_norm',
+    'test_realtime.py: ._direct',
+    'test_realtime.py: ._fast_frame',
+    'test_realtime.py: ._new_node',
+    'test_realtime.py: ._queue_replay',
+    'test_realtime.py: ._replay_some',
+}
+
+
+def private_names_in_tests() -> set[str]:
+    """The private accesses of the test files (only that rule applies to tests)."""
+    found = set()
+    for p in sorted(TESTS.glob("test_*.py")):
+        found |= {w for r, w in offences(p.name, p.read_text()) if r == "private access"}
+    return found
+
+
 def test_no_new_offence():
     new = sorted(all_offences() - KNOWN)
     assert not new, "breaks the house rules of src/ (tests/test_layout.py):\n" + "\n".join(f"{r}: {w}" for r, w in new)
+
+
+def test_tests_reach_no_new_private_names():
+    new = sorted(private_names_in_tests() - KNOWN_TESTS)
+    assert not new, "tests reach into underscore names (use public API or a factory):\n" + "\n".join(new)
+    fixed = sorted(KNOWN_TESTS - private_names_in_tests())
+    assert not fixed, "no longer reaches into an underscore name; remove it from KNOWN_TESTS:\n" + "\n".join(fixed)
 
 
 def test_known_list_shrinks():

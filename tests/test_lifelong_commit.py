@@ -46,7 +46,7 @@ def frame_rows(out):
 
 
 def map_state(path):
-    meta, arrays = store._collect(store.load_memory(path))
+    meta, arrays = store.map_state(store.load_memory(path))
     return json.dumps(meta, sort_keys=True), {k: v.tobytes() + str(v.shape).encode() for k, v in arrays.items()}
 
 

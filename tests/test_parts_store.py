@@ -121,7 +121,7 @@ def _resign(path, edit):
     con.execute("DELETE FROM meta")
     con.execute("DELETE FROM arrays")
     con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
-    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(store._checksum(meta, decoded)),))
+    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(store.map_checksum(meta, decoded)),))
     con.executemany("INSERT INTO arrays VALUES (?, ?, ?, ?)", [(n, d, json.dumps(s), b) for n, (d, s, b) in arrays.items()])
     con.commit()
     con.close()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from topomem import LayerParams, Memory, MemoryParams
-from topomem.params import _EPISODIC_DEFAULT, _SEMANTIC_DEFAULT
+from topomem.params import EPISODIC_DEFAULTS, SEMANTIC_DEFAULTS
 
 
 def loop_frame(i, n=400, radius=4.0, phase=0.0):
@@ -23,8 +23,8 @@ def run(prune_glitches, outliers):
     distinct directions) with random features. Returns the memory, the outlier frames' node ids,
     every removed id and the share of a fresh lap localized within 0.1 m."""
     layer = dict(prune_glitches=prune_glitches)
-    mem = Memory(MemoryParams(episodic=LayerParams(**_EPISODIC_DEFAULT, **layer),
-                              semantic=LayerParams(**_SEMANTIC_DEFAULT, **layer)))
+    mem = Memory(MemoryParams(episodic=LayerParams(**EPISODIC_DEFAULTS, **layer),
+                              semantic=LayerParams(**SEMANTIC_DEFAULTS, **layer)))
     removed = []
     prune = mem.prune
 

@@ -173,8 +173,8 @@ def test_back_on_old_ground_the_banked_keyframes_take_out_the_drift(office_two_l
     assert e_rev[lap:].max() <= e_rev[:lap].max() + 0.05
     assert e_rev[lap:].max() < e_plain[lap:].max()
     # the bank holds the ground covered, not the frames: a second lap adds few keyframes
-    banked_lap1 = int((so._bank_frames <= lap).sum())
-    assert len(so._bank_frames) < 1.2 * banked_lap1
+    banked_lap1 = int((so.bank_frames <= lap).sum())
+    assert len(so.bank_frames) < 1.2 * banked_lap1
 
 
 def test_the_bank_survives_a_state_round_trip(office_two_laps):
@@ -200,8 +200,8 @@ def test_a_scanner_with_another_beam_count_starts_a_new_bank(office_drive):
     so = ScanOdometry()
     for o, s in zip(wheels[:200], scans[:200]):
         so.update(o, s)
-    assert len(so._bank) > 0
+    assert len(so.bank_beams) > 0
     for o, s in zip(wheels[200:260], scans[200:260, ::2]):  # every other beam: 90 over the same field
         p = so.update(o, s)
     assert np.all(np.isfinite(p))
-    assert all(k.ranges.size == 90 for k in so._bank)
+    assert all(n == 90 for n in so.bank_beams)

@@ -34,7 +34,7 @@ def _forge(path, edit):
     edit(meta)
     con.execute("DELETE FROM meta")
     con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
-    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(store._checksum(meta, arrays)),))
+    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(store.map_checksum(meta, arrays)),))
     con.execute("INSERT INTO meta VALUES ('signature', ?)", (json.dumps(signature),))
     con.commit()
     con.close()

@@ -29,7 +29,7 @@ def small_memory(n=40, seed=0):
 
 
 def state_of(mem):
-    meta, arrays = store._collect(mem)
+    meta, arrays = store.map_state(mem)
     return json.dumps(meta, sort_keys=True), {k: v.tobytes() + str(v.shape).encode() for k, v in arrays.items()}
 
 
@@ -106,7 +106,7 @@ def _resign(path, edit_meta=None, edit_arrays=None):
             decoded[n] = np.frombuffer(b, dtype=np.dtype(d)).reshape(s)
         except ValueError:
             decoded[n] = np.frombuffer(b, dtype=np.uint8)
-    checksum = store._checksum(meta, decoded)
+    checksum = store.map_checksum(meta, decoded)
     con.execute("DELETE FROM meta")
     con.execute("DELETE FROM arrays")
     con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])

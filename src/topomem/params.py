@@ -362,16 +362,16 @@ class ForgetParams:
 # Measured defaults (docs/model-choices.md). Table 2 needs 4 wins before a node may spawn another,
 # too slow for 0.1 m at 5 cm per frame; sigma2 = 1.4 makes even a perfect map insert forever once
 # frames lie further apart than about l_p, because the recursion remembers the previous mismatch.
-_EPISODIC_DEFAULT = dict(rho_a=0.7, rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
-_SEMANTIC_DEFAULT = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
+EPISODIC_DEFAULTS = dict(rho_a=0.7, rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
+SEMANTIC_DEFAULTS = dict(rho_r=0.3, tau_b=0.9, sigma2=5.0, context="none")
 
 
 @dataclass(frozen=True)
 class MemoryParams:
     """Both layers and how frames are encoded and replayed (SPEC sections 2 and 3)."""
 
-    episodic: LayerParams = field(default_factory=lambda: LayerParams(**_EPISODIC_DEFAULT))
-    semantic: LayerParams = field(default_factory=lambda: LayerParams(**_SEMANTIC_DEFAULT))
+    episodic: LayerParams = field(default_factory=lambda: LayerParams(**EPISODIC_DEFAULTS))
+    semantic: LayerParams = field(default_factory=lambda: LayerParams(**SEMANTIC_DEFAULTS))
     position_scale_m: float = 0.15  # l_p: metres of position offset that cost one unit of distance
     batch_size: int = 10  # frames per mini-batch (replay and pruning after each)
     replay: str = "recent"  # recent: bounded, from the last batch's winners; paper: every node; off

@@ -46,7 +46,7 @@ def _bytes_of(a: np.ndarray) -> memoryview:
     return memoryview(a.reshape(-1).view(np.uint8))
 
 
-def _checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
+def map_checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256()
     h.update(json.dumps(meta, sort_keys=True).encode())
     for key in sorted(arrays):
@@ -58,7 +58,7 @@ def _checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def _collect(memory, copy: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
+def map_state(memory, copy: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
     """The meta and the arrays a map file holds; with copy=False the layers' per-slot arrays are
     views of the memory's own (for a save, which only reads them)."""
     meta = {
@@ -102,7 +102,7 @@ def _collect(memory, copy: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
 
 def state_bytes(memory) -> int:
     """The size of what a map file stores of `memory`: its arrays' bytes plus its meta as JSON."""
-    meta, arrays = _collect(memory)
+    meta, arrays = map_state(memory)
     return int(sum(a.nbytes for a in arrays.values()) + len(json.dumps(meta)))
 
 
@@ -182,12 +182,12 @@ def save_memory(memory, path: Path, extra: dict | None = None, key: str | bytes 
     path = Path(path)
     target = _save_target(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    meta, arrays = _collect(memory, copy=False)
+    meta, arrays = map_state(memory, copy=False)
     for k, v in (extra or {}).items():
         if k not in EXTRA_KEYS:
             raise ValueError(f"{k!r} is not a meta entry a map may carry besides the memory")
         meta[k] = v
-    checksum = _checksum(meta, arrays)
+    checksum = map_checksum(meta, arrays)
     signing_key = map_key(key)  # (topomem.io.signing: a keyed signature when a key is in force)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
@@ -439,7 +439,7 @@ def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list, ex
         raise MapFileError(f"{path} is damaged: a value is out of range ({type(e).__name__})") from None
     checksum = meta.pop("checksum", None)
     signature = meta.pop("signature", None)
-    if checksum != _checksum(meta, arrays):
+    if checksum != map_checksum(meta, arrays):
         raise MapFileError(f"{path} fails its checksum: the file is corrupt or truncated")
     signing_key = map_key(key)
     if signing_key is not None and signature is None:

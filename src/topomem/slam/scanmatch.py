@@ -364,6 +364,11 @@ class ScanOdometry:
         """The frame (of this odometry's count) each banked keyframe was made at, in bank order."""
         return self._bank_frames
 
+    @property
+    def bank_beams(self) -> list[int]:
+        """The beam count of each banked keyframe's scan, in bank order."""
+        return [k.ranges.size for k in self._bank]
+
     def anchored(self) -> bool:
         """True when the bank holds a keyframe a revisit could go back to from here (within
         `revisit_m`, plus half the heading difference, facing within 0.5 rad the way the robot
