@@ -62,7 +62,7 @@ class Recorder:
         self.truth.append(t)
         rec.log("run/estimate", rr.Points2D([e], colors=[[230, 60, 40]], radii=0.12))
         rec.log("run/truth", rr.Points2D([t], colors=[[40, 160, 60]], radii=0.08))
-        loc = getattr(mem, "localizer_", None) if mem is not None else None
+        loc = mem.tracker.localizer_ if mem is not None else None
         if loc is not None and getattr(mem, "last_odometry_", None) is not None:
             p = loc.particles_
             if len(p):
