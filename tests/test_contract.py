@@ -207,7 +207,7 @@ def test_pruning_keeps_the_contract(case):
     obj = fed(case, n=200)
     layer = case.layers(obj)[0]
     w = layer.weights_[layer.live_slots()[0]] + 100.0
-    ghost = layer._new_node(w, np.zeros(layer.context_dims), 0.0)
+    ghost = layer.new_node(w, np.zeros(layer.context_dims), 0.0)
     gid = int(layer.ids_[ghost])
     r = layer.regularity_[layer.live_slots()]
     assert r.mean() + r.std() < 1.0

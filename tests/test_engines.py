@@ -20,8 +20,9 @@ from hypothesis import strategies as st
 
 from topomem import CompiledPaths, Memory, MemoryParams
 from topomem.engine import vcounts as _vcounts
-from topomem import memory as memory_module
-from topomem.model.irkm import IRKM, default_engine
+from topomem.engine.frames import FrameEngine
+from topomem.model import irkm as irkm_module
+from topomem.model.irkm import IRKM, default_engine, kernels, load_kernels
 from topomem.params import LayerParams
 
 from test_memory import assert_same_map, snapshot
@@ -94,7 +95,7 @@ def random_layer(rng, n, n_features, engine_name, context_dims):
     for _ in range(n):
         f = rng.normal(size=n_features)
         w = np.concatenate((f / np.linalg.norm(f), rng.uniform(-30, 30, 2) / 0.15))
-        net._new_node(w, w[:context_dims] + rng.normal(0, 0.05, context_dims), 1.0)
+        net.new_node(w, w[:context_dims] + rng.normal(0, 0.05, context_dims), 1.0)
     net.n_seen_ = n
     return net
 
@@ -127,7 +128,7 @@ def test_float32_engine_energies_within_tolerance(context_dims):
     # with the position bound at work: nodes up to 60 m apart (in random order, so a block of four
     # slots spans much of the square and a quarter of the blocks lies beyond 8.6 m)
     # (with position context the boxes span the contexts' positions too, and little is skipped)
-    assert f32._bound and f32.scan_rows_[0] < (0.8 if context_dims == 0 else 1.0) * f32.scan_slots_[0]
+    assert f32.use_bound and f32.scan_rows_[0] < (0.8 if context_dims == 0 else 1.0) * f32.scan_slots_[0]
 
 
 def test_engine_choice_is_checked(monkeypatch):
@@ -145,14 +146,17 @@ def test_engine_choice_is_checked(monkeypatch):
 # above _kernels.BOUND_T, where exp(-T) is exactly 0.0: with and without it, everything must be
 # the same bit for bit.
 
+BOUND = {"on": True}  # the position bound of the memories `run_events` makes (`CompiledPaths.position_bound`)
+
+
 @contextmanager
 def bound(on):
-    old = IRKM.position_bound
-    IRKM.position_bound = on
+    old = BOUND["on"]
+    BOUND["on"] = on
     try:
         yield
     finally:
-        IRKM.position_bound = old
+        BOUND["on"] = old
 
 
 def wide_stream(seed, n, dim, labelled, step_m):
@@ -169,6 +173,7 @@ def wide_stream(seed, n, dim, labelled, step_m):
 def run_events(frames, params, seed, moves, paths=None):
     """Observe the frames; at given frames move some places (as loop closure does) or remove one,
     so that the boxes must follow insertion, adaptation, moves and removal."""
+    paths = dataclasses.replace(CompiledPaths() if paths is None else paths, position_bound=BOUND["on"])
     with engine("numba32"):
         mem = Memory(params, seed=seed, paths=paths)
         ests = []
@@ -234,10 +239,11 @@ EVENTS = st.dictionaries(st.integers(0, 160), st.tuples(st.sampled_from(["move",
 STREAM = dict(seed=st.integers(0, 2**16), n=st.integers(30, 160), labelled=st.sampled_from([0.0, 0.5, 1.0]))
 
 
-def both_ways(name, frames, params, seed, events):
-    """`run_events` with the compiled path `name` (`CompiledPaths`) off, then on."""
-    return (run_events(frames, params, seed, events, CompiledPaths(**{name: False})),
-            run_events(frames, params, seed, events, CompiledPaths()))
+def both_ways(name, frames, params, seed, events, **paths):
+    """`run_events` with the compiled path `name` (`CompiledPaths`) off, then on (`paths`: the other
+    fields of both)."""
+    return (run_events(frames, params, seed, events, CompiledPaths(**{name: False}, **paths)),
+            run_events(frames, params, seed, events, CompiledPaths(**paths)))
 
 
 @settings(max_examples=20, deadline=None)
@@ -281,12 +287,7 @@ def test_the_frames_replay_in_its_own_call_is_the_replay_after_it(seed, n, label
     params = MemoryParams(replay=replay, replay_random_layers=layers, replay_semantic_insertion=insertion,
                           replay_budget=budget, batch_size=7)
     frames = wide_stream(seed, n, 12, labelled, 0.3)
-    old = memory_module.REPLAY_SLOTS
-    memory_module.REPLAY_SLOTS = reserved
-    try:
-        apart, joined = both_ways("fold_replay", frames, params, seed, events)
-    finally:
-        memory_module.REPLAY_SLOTS = old
+    apart, joined = both_ways("fold_replay", frames, params, seed, events, replay_slots=reserved)
     assert_identical(apart, joined)
     assert apart[0].pending_ == joined[0].pending_
     assert apart[0].semantic.n_seen_ == joined[0].semantic.n_seen_
@@ -343,10 +344,8 @@ def test_position_bound_skips_far_places_and_falls_back_when_all_are_far():
 def test_bounded_scan_matches_the_full_pass_on_random_layers():
     """The kernel itself, on layers with dead slots, sizes not a multiple of four, K(t-1) mixed
     0 and not, queries near nodes and far from all of them."""
-    from topomem.model import irkm
-
-    assert irkm._load_kernels()
-    k_ = irkm._kernels
+    assert load_kernels()
+    k_ = kernels()
     rng = np.random.default_rng(11)
     skipped = 0
     settled = 0  # queries far from every node whose fallback computed only the blocks nearest them
@@ -369,10 +368,10 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
             out = []
             for on, row_test in ((False, False), (True, False), (True, True)):
                 kern = net.kernel_.copy()
-                r = k_.scan(x, prev, p.beta, net.dim, net.context_dims, net._norm_weights, net._low_cols, net._hi_cols,
-                            net.state_, net.low_, net.lown_, net.hi_, net.alive_, kern, net.high_, net._q, net._qlow,
-                            net._zero, net._c_input, net._c_recursion, net._scratch, net.box_, k_.BOUND_T, on, net._tarr,
-                            net._skip, row_test)
+                args = dict(zip(k_.LAYER_FIELDS, net.kernel_args()), kernel=kern)
+                pf = args["pf"]
+                consts = (p.beta, pf[k_.P_C_IN], pf[k_.P_C_REC], k_.BOUND_T)
+                r = k_.scan(x, prev, tuple(args.values()), net.high_, net.zero, consts, on, row_test)
                 out.append((r, kern))
             (r0, k0), (r1, k1), (r2, k2) = out
             assert r0[:3] == r1[:3] == r2[:3]
@@ -395,18 +394,16 @@ def test_four_rows_anywhere_sum_as_a_block_of_four(width, dtype, seed):
     """`_kernels._dot4_rows` (the row test's dot products, four rows from anywhere) gives each row
     the sum `_dot4` gives it in its own block, in whichever of the four places the row is: the
     row test's exactness rests on it."""
-    from topomem.model import irkm
-
-    assert irkm._load_kernels()
-    k_ = irkm._kernels
+    assert load_kernels()
+    k_ = kernels()
     rng = np.random.default_rng(seed)
     low = rng.normal(0, 0.1, (16, width)).astype(dtype)
     q = rng.normal(0, 0.1, width).astype(dtype)
     zero = np.dtype(dtype).type(0.0)
-    block = np.concatenate([k_._dot4(low, q, j, zero) for j in range(0, 16, 4)])
+    block = np.concatenate([k_.dot4(low, q, j, zero) for j in range(0, 16, 4)])
     for _ in range(20):
         rows = rng.integers(0, 16, 4)
-        assert list(k_._dot4_rows(low, q, *rows, zero)) == [block[j] for j in rows]
+        assert list(k_.dot4_rows(low, q, *rows, zero)) == [block[j] for j in rows]
 
 
 @settings(max_examples=60, deadline=None)
@@ -415,10 +412,8 @@ def test_the_two_column_block_bound_is_the_general_one(seed, exponent):
     """`_kernels._block_bound2` (the pass's box test where the high columns are the two positions)
     gives the value `_block_bound` gives, bit for bit, for queries inside, beside, on the edge of
     and away from boxes, empty boxes and boxes of one point: the pass skips on it."""
-    from topomem.model import irkm
-
-    assert irkm._load_kernels()
-    k_ = irkm._kernels
+    assert load_kernels()
+    k_ = kernels()
     rng = np.random.default_rng(seed)
     scale = 10.0 ** exponent
     box = np.sort(rng.normal(0, scale, (64, 2, 2)), axis=2).transpose(0, 2, 1).reshape(64, 4)  # lo0 lo1 up0 up1
@@ -434,8 +429,8 @@ def test_the_two_column_block_bound_is_the_general_one(seed, exponent):
             b = int(rng.integers(0, 64))
             q[5], q[6] = box[b, int(rng.integers(0, 2)) * 2], box[b, 1 + int(rng.integers(0, 2)) * 2]
         for b in range(64):
-            want = k_._block_bound(box, b, q, hi_cols, alpha, c_in)
-            got = k_._block_bound2(box, b, q[5], q[6], alpha[5], alpha[6], c_in)
+            want = k_.block_bound(box, b, q, hi_cols, alpha, c_in)
+            got = k_.block_bound2(box, b, q[5], q[6], alpha[5], alpha[6], c_in)
             assert got == want or (np.isinf(got) and np.isinf(want)), (b, got, want)
 
 
@@ -443,8 +438,6 @@ def test_stale_box_is_caught():
     """A planted bug: a place moved without its box following. The bounded pass then skips it
     where it now lies and picks another place, which the comparison with the full pass shows (so
     the tests above would catch a move that skipped refresh)."""
-    from topomem.model import irkm
-
     rng = np.random.default_rng(5)
     net = random_layer(rng, 200, 8, "numba32", 0)
     j = int(net.live_slots()[10])
@@ -456,11 +449,12 @@ def test_stale_box_is_caught():
     target = net.weights_[j].copy()
     target[8:] = net.weights_[k, 8:]
     net.state_[j, : net.dim] = target
-    irkm._kernels.refresh(net.state_, np.array([j]), net._norm_weights, net._low_cols, net._hi_cols, net.sqnorm_,
-                          True, net.low_, net.lown_, net.hi_, net.alive_, np.zeros_like(net.box_))  # box not kept
+    a = dict(zip(kernels().LAYER_FIELDS, net.kernel_args()))
+    kernels().refresh(net.state_, np.array([j]), a["alpha"], a["low_cols"], a["hi_cols"], net.sqnorm_,
+                      True, net.low_, net.lown_, net.hi_, net.alive_, np.zeros_like(net.box_))  # box not kept
     kernel = net.kernel_.copy()
     stale = net.step(target, learn=False)
-    net._refresh_norm(j)  # the box follows now
+    net.refresh_norm(j)  # the box follows now
     net.kernel_[:] = kernel
     fresh = net.step(target, learn=False)
     assert fresh.best == j and stale.best != j
@@ -493,14 +487,12 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
     K = exp(-T) (a threshold of 746, where exp(-T) is exactly 0.0 in float64), every estimate,
     activity, weight and saved array is the same bit for bit; only those K differ, by less than
     exp(-40). A planted threshold of 20 (K up to 2e-9 dropped) changes the activities: caught."""
-    from topomem.model import irkm
-
     frames = wide_stream(8, 400, 16, 1.0, 0.3)
     params = MemoryParams(position_scale_m=0.05, replay="recent", batch_size=7)
-    monkeypatch.setattr(irkm._kernels, "BOUND_T", 746.0)
+    monkeypatch.setattr(kernels(), "BOUND_T", 746.0)
     with bound(False):
         exact = run_events(frames, params, 0, {})
-    monkeypatch.setattr(irkm._kernels, "BOUND_T", 40.0)
+    monkeypatch.setattr(kernels(), "BOUND_T", 40.0)
     with bound(True):
         bounded = run_events(frames, params, 0, {})
     (me, ee, le), (mb, eb, lb) = exact, bounded
@@ -522,7 +514,7 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
     assert dropped > 0  # the threshold did write some K as 0
     ep = mb.episodic
     assert ep.scan_rows_.sum() < 0.6 * ep.scan_slots_.sum()
-    monkeypatch.setattr(irkm._kernels, "BOUND_T", 20.0)
+    monkeypatch.setattr(kernels(), "BOUND_T", 20.0)
     with bound(True):
         loose = run_events(frames, params, 0, {})
     assert any(x.activity != y.activity for x, y in zip(ee + le, loose[1] + loose[2]))
@@ -539,17 +531,11 @@ def test_negligible_k_written_as_zero_changes_no_energy_and_a_looser_bound_is_ca
 @given(seed=st.integers(0, 2**16), n=st.integers(20, 160), labelled=st.floats(0, 1),
        depth=st.integers(1, 6), starts=st.integers(1, 40), dead=st.floats(0, 0.3), alone=st.floats(0, 1))
 def test_compiled_replay_feeds_as_the_reference_loop(seed, n, labelled, depth, starts, dead, alone):
-    import copy
-
-    import topomem.model.irkm as irkm_module
-    import topomem.memory as memory_module
-    old, irkm_module._INITIAL_DEGREE = irkm_module._INITIAL_DEGREE, 4  # rows fill and widen often
-    slots, memory_module.REPLAY_SLOTS = memory_module.REPLAY_SLOTS, 1  # and the region slots run out
+    old, irkm_module.INITIAL_DEGREE = irkm_module.INITIAL_DEGREE, 4  # rows fill and widen often
     try:
         _replay_both_ways(seed, n, labelled, depth, starts, dead, alone)
     finally:
-        irkm_module._INITIAL_DEGREE = old
-        memory_module.REPLAY_SLOTS = slots
+        irkm_module.INITIAL_DEGREE = old
 
 
 def _replay_both_ways(seed, n, labelled, depth, starts, dead, alone):
@@ -559,7 +545,7 @@ def _replay_both_ways(seed, n, labelled, depth, starts, dead, alone):
     params = MemoryParams(episodic=layer, semantic=layer, replay="off", batch_size=7)
     frames = wide_stream(seed, n, 8, labelled, 0.3)
     with engine("numba32"):
-        mem = Memory(params, seed=seed)
+        mem = Memory(params, seed=seed, paths=CompiledPaths(replay_slots=1))  # the region slots run out
         for f, p, z in zip(*frames):
             mem.observe(f, p, label=z)
     ep = mem.episodic
@@ -574,9 +560,9 @@ def _replay_both_ways(seed, n, labelled, depth, starts, dead, alone):
     owed = [[gone if u is None else int(ep.ids_[u]) for u in seq] for seq in seqs]
     ref, got = copy.deepcopy(mem), copy.deepcopy(mem)
     with ref.recurrence_kept():  # the compiled feed keeps the live recurrence itself
-        ref._feed(seqs, semantic)
+        FrameEngine.feed(ref.episodic, ref.semantic, seqs, semantic, params.replay_semantic_insertion)
     got.set_pending(owed, semantic)
-    assert got._feed_compiled(-1) == sum(len(seq) - seq.count(None) for seq in seqs)
+    assert got.replay() == sum(len(seq) - seq.count(None) for seq in seqs)  # (replay "off": nothing else owed)
     assert got.pending_ == []
     assert_same_map(ref, got)
     for a, b in ((ref.episodic, got.episodic), (ref.semantic, got.semantic)):
@@ -590,7 +576,7 @@ def test_edge_rows_widen_round_trip_and_refuse_to_overflow():
     from topomem.engine import edges as _edges
     net = IRKM(LayerParams(), 3, 0)
     for k in range(40):
-        net._new_node(np.array([k, 0.0, 1.0]), np.zeros(0), 1.0)
+        net.new_node(np.array([k, 0.0, 1.0]), np.zeros(0), 1.0)
     hub = 0
     for k in range(1, 40):  # one node joined to 39: far past the arrays' first width of 8
         net.connect(hub, k)
@@ -599,7 +585,7 @@ def test_edge_rows_widen_round_trip_and_refuse_to_overflow():
     assert set(net.edges_[hub]) == set(range(1, 40)) and net.edges_[6] == {0: 0, 5: 0}
     assert net.n_edges == 40 and net.has_edge(5, 6) and not net.has_edge(5, 7)
     for _ in range(3):
-        net._age_edges(hub)
+        net.age_edges(hub)
     assert all(net.edges_[k][hub] == 3 for k in range(1, 40))
     net.disconnect(hub, 7)
     net.remove(9)
@@ -645,7 +631,7 @@ def test_kept_kernel_arguments_follow_the_arrays_and_a_stale_one_is_caught():
 
 
 def test_the_kept_frame_object_follows_the_arrays_and_a_stale_one_is_caught():
-    """`Memory._frame_ref` (both layers and their pairs in one compiled object) is rebuilt when a
+    """`FrameEngine.frame_ref` (both layers and their pairs in one compiled object) is rebuilt when a
     layer drops its kept arguments or a pair index its compiled object (growth), and holds the
     arrays the layers hold; an array it holds replaced behind its back (a planted bug) fails
     `check_consistency`."""
@@ -655,14 +641,14 @@ def test_the_kept_frame_object_follows_the_arrays_and_a_stale_one_is_caught():
         for f, p, z in zip(*frames):
             mem.observe(f, p, label=z)
         mem.check_consistency()
-        first = mem._frame_ref()
-        ep = mem.episodic
-        ep._ensure_capacity(ep.state_.shape[0] + 1)  # grown: the arguments dropped, so the frame object goes
-        assert mem._frame_ref() is not first
+        ep, sm = mem.episodic, mem.semantic
+        first = mem.engine.frame_ref(ep, sm)
+        ep.ensure_capacity(ep.state_.shape[0] + 1)  # grown: the arguments dropped, so the frame object goes
+        assert mem.engine.frame_ref(ep, sm) is not first
         mem.check_consistency()
-        kept = mem._frame_ref()
+        kept = mem.engine.frame_ref(ep, sm)
         ep.drives_.keep_room()  # nothing full: nothing replaced, the same object
-        assert mem._frame_ref() is kept
+        assert mem.engine.frame_ref(ep, sm) is kept
         ep.drives_.out = ep.drives_.out.copy()  # the planted bug: replaced without dropping the compiled object
         with pytest.raises(AssertionError, match="kept frame object"):
             mem.check_consistency()
@@ -736,7 +722,7 @@ def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, wi
     column, then the norm of the row and of its mirror, summed column by column): every state
     value, norm, mirror entry, regularity and block box the same, bit for bit."""
     from topomem.engine import kernels as _kernels
-    from topomem.model.irkm import _empty_boxes
+    from topomem.model.irkm import empty_boxes
     rng = np.random.default_rng(seed)
     n, width = 32, nl + 2
     state = rng.normal(size=(n, width)) * np.r_[np.ones(nl), [30.0, 30.0]]
@@ -747,7 +733,7 @@ def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, wi
     q = rng.normal(size=width) * np.r_[np.ones(nl), [30.0, 30.0]]
     low_cols, hi_cols = np.arange(nl, dtype=np.int64), np.arange(nl, width, dtype=np.int64)
     low, lown, hi = state[:, :nl].astype(np.float32), np.zeros(n), state[:, nl:].copy()
-    sqnorm, box = np.zeros(n), _empty_boxes(n, 2)
+    sqnorm, box = np.zeros(n), empty_boxes(n, 2)
     _kernels.boxes(hi, alive, n, box)
     gb, gn, factor, tb, tn, lam = 0.3, 0.01, 1.0 if winner_first else 0.5, 0.3, 0.1, 1.05
     want = state.copy()
@@ -768,7 +754,7 @@ def test_rows_adapted_side_by_side_are_each_row_adapted_alone(seed, rows, nl, wi
         want_reg[j] = r + (tb if i == 0 else tn) * (lam * (1.0 - r) - 1.0)
     _kernels.adapt(state, reg, slots, q, gb, gn, factor, tb, tn, lam, alpha, low_cols, hi_cols, sqnorm, True, low,
                    lown, hi, alive, box)
-    want_box = _empty_boxes(n, 2)
+    want_box = empty_boxes(n, 2)
     _kernels.boxes(want[:, nl:].copy(), alive, n, want_box)
     assert np.array_equal(state, want) and np.array_equal(sqnorm, want_sq) and np.array_equal(lown, want_lown)
     assert np.array_equal(reg, want_reg) and np.array_equal(low, want[:, :nl].astype(np.float32))

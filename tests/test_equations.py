@@ -28,7 +28,7 @@ def layer_with(nodes, params=PAPER, context_dims=None, cls=IRKM):
     dim = nodes.shape[1]
     cd = dim if context_dims is None else context_dims
     net = cls(params, dim, cd)
-    slots = [net._new_node(w, np.zeros(cd), 1.0) for w in nodes]
+    slots = [net.new_node(w, np.zeros(cd), 1.0) for w in nodes]
     for a, b in zip(slots, slots[1:]):
         net.connect(a, b)
     net.n_seen_ = 2
@@ -148,12 +148,12 @@ def test_edge_ageing_and_removal():
 def test_pruning_by_mean_plus_std_keeps_structures_consistent():
     net, slots = layer_with([[float(i), 0.0] for i in range(6)])
     # two isolated nodes: one seldom fired (r high), one well trained (r low)
-    lone_hi = net._new_node(np.array([50.0, 0.0]), np.zeros(2), 1.0)
-    lone_lo = net._new_node(np.array([60.0, 0.0]), np.zeros(2), 1.0)
+    lone_hi = net.new_node(np.array([50.0, 0.0]), np.zeros(2), 1.0)
+    lone_lo = net.new_node(np.array([60.0, 0.0]), np.zeros(2), 1.0)
     net.regularity_[slots] = 0.2
     net.regularity_[lone_lo] = 0.1
-    net._count_transition(slots[0], lone_hi)
-    net._count_transition(lone_hi, slots[1])
+    net.count_transition(slots[0], lone_hi)
+    net.count_transition(lone_hi, slots[1])
     net.labels_[lone_hi, 0] = 1.0
     ids_before = {s: int(net.ids_[s]) for s in slots + [lone_lo]}
     removed = net.prune()
@@ -165,7 +165,7 @@ def test_pruning_by_mean_plus_std_keeps_structures_consistent():
     assert net.labels_[lone_hi].sum() == 0
     net.check_consistency()
     # the freed slot is reused under a fresh id
-    new = net._new_node(np.array([7.0, 0.0]), np.zeros(2), 1.0)
+    new = net.new_node(np.array([7.0, 0.0]), np.zeros(2), 1.0)
     assert new == lone_hi and net.ids_[new] == 8
     with pytest.raises(KeyError):
         net.slot(6)
@@ -189,12 +189,12 @@ def test_successor_is_the_argmax_of_p_as_counts_grow_and_nodes_go(events):
     """The successor the layer keeps (Eq. 13) equals the argmax of P's row, lowest slot on ties,
     after any mix of counted transitions and removals (which take counts away)."""
     ep = EpisodicLayer(PAPER, n_features=1, position_scale_m=1.0)
-    s = [ep._new_node(np.array([float(i), 0, 0]), np.zeros(3), 1.0) for i in range(8)]
+    s = [ep.new_node(np.array([float(i), 0, 0]), np.zeros(3), 1.0) for i in range(8)]
     for m, n, gone in events:
         if gone and ep.alive_[s[m]] and ep.n_nodes > 2:
             ep.remove(s[m])
         elif ep.alive_[s[m]] and ep.alive_[s[n]]:
-            ep._count_transition(s[m], s[n])
+            ep.count_transition(s[m], s[n])
         for slot in ep.live_slots().tolist():
             row = ep.next_.get(slot, {})
             want = min(row, key=lambda k: (-row[k], k)) if row else -1
@@ -203,10 +203,10 @@ def test_successor_is_the_argmax_of_p_as_counts_grow_and_nodes_go(events):
 
 def test_replay_sequence_follows_argmax_p():
     ep = EpisodicLayer(PAPER, n_features=1, position_scale_m=1.0)
-    s = [ep._new_node(np.array([float(i), 0, 0]), np.zeros(3), 1.0) for i in range(5)]
+    s = [ep.new_node(np.array([float(i), 0, 0]), np.zeros(3), 1.0) for i in range(5)]
     for m, n, k in [(0, 1, 3), (0, 2, 1), (1, 3, 2), (3, 4, 1), (1, 0, 1)]:
         for _ in range(k):
-            ep._count_transition(s[m], s[n])
+            ep.count_transition(s[m], s[n])
     assert ep.replay_sequence(s[0], 3) == [s[0], s[1], s[3], s[4]]
     assert ep.replay_sequence(s[0], 2) == [s[0], s[1], s[3]]
     assert ep.replay_sequence(s[4], 3) == [s[4]]  # empty row stops early

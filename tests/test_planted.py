@@ -20,7 +20,7 @@ def chain(nodes, params=PAPER, context_dims=None):
     nodes = np.asarray(nodes, float)
     cd = nodes.shape[1] if context_dims is None else context_dims
     net = IRKM(params, nodes.shape[1], cd)
-    slots = [net._new_node(w, np.zeros(cd), 1.0) for w in nodes]
+    slots = [net.new_node(w, np.zeros(cd), 1.0) for w in nodes]
     for a, b in zip(slots, slots[1:]):
         net.connect(a, b)
     net.n_seen_ = 2
@@ -33,7 +33,7 @@ def test_prune_threshold_is_mean_plus_one_std():
     # std = sqrt(0.152 - 0.0676) = 0.2905; mean + std = 0.5505, mean + 2 std = 0.8410.
     net, linked = chain([[float(i), 0.0] for i in range(7)])
     net.regularity_[linked] = [0.1] * 6 + [1.0]
-    lone = [net._new_node(np.array([50.0 + 10 * k, 0.0]), np.zeros(2), 1.0) for k in range(3)]
+    lone = [net.new_node(np.array([50.0 + 10 * k, 0.0]), np.zeros(2), 1.0) for k in range(3)]
     net.regularity_[lone] = [0.1, 0.3, 0.6]
     r = net.regularity_[net.live_slots()]
     assert r.mean() == pytest.approx(0.26) and r.std() == pytest.approx(math.sqrt(0.0844))
@@ -65,7 +65,7 @@ def test_pruning_runs_after_every_mini_batch():
         mem.observe(np.array([1.0, 0.0, 1.0]), (0.0, 0.0), time=t)
         t += 0.2
     # a spurious place, far off and without an edge, that never fired: r = 1
-    spurious = ep._new_node(ep.encode(np.array([0.0, 1.0, 0.0]), np.array([80.0, 0.0])), np.zeros(ep.context_dims), 0.0)
+    spurious = ep.new_node(ep.encode(np.array([0.0, 1.0, 0.0]), np.array([80.0, 0.0])), np.zeros(ep.context_dims), 0.0)
     sid = int(ep.ids_[spurious])
     r = ep.regularity_[ep.live_slots()]
     assert r.mean() + r.std() < 1.0  # so Eq. 11 must remove it at the next boundary
@@ -79,7 +79,7 @@ def test_pruning_runs_after_every_mini_batch():
 def test_gamma_context_uses_beta_on_the_weight_and_is_adapted():
     net, (a, b) = chain([[1.0, 0.0], [5.0, 5.0]])
     net.contexts_[a] = [0.0, 2.0]
-    net._refresh_norm(np.array([a, b]))
+    net.refresh_norm(np.array([a, b]))
     net.regularity_[a] = 0.5
     net.reset_context()
     net.prev_winner_ = a
@@ -112,8 +112,8 @@ def test_smn_learns_from_the_epmn_winner_weight_not_the_input():
 
 def test_recorded_turn_is_positive_counter_clockwise():
     ep = EpisodicLayer(PAPER, n_features=1, position_scale_m=1.0)
-    s0 = ep._new_node(np.zeros(3), np.zeros(3), 1.0)
-    s1 = ep._new_node(np.ones(3), np.zeros(3), 1.0)
+    s0 = ep.new_node(np.zeros(3), np.zeros(3), 1.0)
+    s1 = ep.new_node(np.ones(3), np.zeros(3), 1.0)
     ep.record_motion(-1, s0, 0.0, 0.0, math.pi / 2, 0.0)  # at the origin, facing +y
     # up-left to (-1, 1), turning 0.3 rad to the left (counter-clockwise), 2 s later
     ep.record_motion(s0, s1, -1.0, 1.0, math.pi / 2 + 0.3, 2.0)

@@ -100,7 +100,7 @@ def test_an_owed_input_whose_slot_a_new_place_took_is_skipped(monkeypatch, engin
     slot = ep.slot(victim)
     ep.remove(slot)
     far = ep.state_[ep.live_slots()[0], : ep.dim] + 50.0
-    ep._new_node(far, np.zeros(ep.state_.shape[1] - ep.dim), 1.0)
+    ep.new_node(far, np.zeros(ep.state_.shape[1] - ep.dim), 1.0)
     assert ep.alive_[slot] and int(ep.ids_[slot]) != victim  # the slot now holds another place
     before = ep.state_[slot].copy()
     n = sum(len(s) for s in mem.pending_)

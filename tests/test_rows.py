@@ -97,9 +97,9 @@ def test_the_driven_link_sums_what_was_driven_since_the_place_was_entered():
     anchor = np.zeros(len(_rows.ANCHOR_FIELDS))
     out, vals, deg, src, sdeg, _, inc = d.fields()
     # frames at place 0: entered at (0, 0) facing +y, then moving within it; then place 1
-    _rows.drive(out, vals, deg, src, sdeg, inc, anchor, -1, 0, 0.0, 0.0, math.pi / 2, 10.0, 0.2)
-    _rows.drive(out, vals, deg, src, sdeg, inc, anchor, 0, 0, 0.0, 0.5, math.pi / 2, 11.0, 0.7)
-    _rows.drive(out, vals, deg, src, sdeg, inc, anchor, 0, 1, -1.0, 1.0, math.pi / 2 + 0.3, 12.0, 1.7)
+    _rows.drive((out, vals, deg, src, sdeg), inc, anchor, -1, 0, (0.0, 0.0, math.pi / 2, 10.0, 0.2))
+    _rows.drive((out, vals, deg, src, sdeg), inc, anchor, 0, 0, (0.0, 0.5, math.pi / 2, 11.0, 0.7))
+    _rows.drive((out, vals, deg, src, sdeg), inc, anchor, 0, 1, (-1.0, 1.0, math.pi / 2 + 0.3, 12.0, 1.7))
     count, dur, dist, dx, dy, s, c = d.get(0, 1)
     rx, ry, turn = relative_pose_values((0.0, 0.0, math.pi / 2), (-1.0, 1.0, math.pi / 2 + 0.3))
     assert (count, dur, dist) == (1.0, 12.0 - 10.0, 1.7 - 0.2)
@@ -118,7 +118,7 @@ def test_the_compiled_driven_link_takes_the_geometry_helpers_values_bit_for_bit(
     d = _rows.Pairs(2, 7)
     anchor = np.array([ax, ay, ah, 0.0, 0.0, 1.0])
     out, vals, deg, src, sdeg, _, inc = d.fields()
-    _rows.drive(out, vals, deg, src, sdeg, inc, anchor, 0, 1, bx, by, bh, 1.0, 2.0)
+    _rows.drive((out, vals, deg, src, sdeg), inc, anchor, 0, 1, (bx, by, bh, 1.0, 2.0))
     rx, ry, turn = relative_pose_values((ax, ay, ah), (bx, by, bh))
     assert turn == wrap_angle(float(bh - ah))
     assert d.get(0, 1).tolist() == [1.0, 1.0, 2.0, rx, ry, math.sin(turn), math.cos(turn)]

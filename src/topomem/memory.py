@@ -12,8 +12,7 @@ import numpy as np
 
 from topomem.engine.sync import lock_of, serialized
 from topomem.model.checks import MAX_FEATURES, MAX_POSITION_M, check_laser, check_position, check_time_order, is_complex, real_array, unit_norm
-from topomem.model import irkm as _irkm
-from topomem.engine.draw import draw_live
+from topomem.engine.frames import FrameEngine
 from topomem.engine import threads
 from topomem.model.episodic import EpisodicLayer
 from topomem.slam.geometry import beam_angles, compose, relative_pose, wrap_angle
@@ -21,7 +20,7 @@ from topomem.model.mapview import MapView
 from topomem.model.labels import LabelSet
 from topomem.slam.localize import Candidates, Localizer
 from topomem.slam.scanfield import HitGrid, scan_points
-from topomem.engine.schedule import replay_quota
+from topomem.model.replay import ReplayQueue
 from topomem.params import MemoryParams
 from topomem.slam.posegraph import PlaceGraph
 from topomem.slam.scanmatch import scan_odometry
@@ -29,11 +28,6 @@ from topomem.model.semantic import SemanticLayer
 
 _F64 = np.dtype(np.float64)
 
-_NO_SLOTS = np.zeros(0, dtype=np.int64)
-
-
-# slots reserved for the regions a compiled replay call may add (Memory._feed_compiled)
-REPLAY_SLOTS = 16
 
 @dataclass(frozen=True)
 class Estimate:
@@ -108,32 +102,29 @@ def warm_kernels() -> None:
     first replay that goes on in a call of its own, after an edge row filled, at frame 4,365 of
     the Freiburg seq1-3 stream) stalled that frame by 30-40 ms. `Memory` calls it when it builds compiled
     layers, so the first frame pays for all of it. The user's memory is not touched."""
-    global _warmed, REPLAY_SLOTS
+    global _warmed
     if _warmed:
         return
     _warmed = True
     rng = np.random.default_rng(0)
-    reserved, REPLAY_SLOTS = REPLAY_SLOTS, 1  # so that a replay call runs out of region slots
-    try:
-        feats = rng.normal(size=(40, 8))
-        plain = Memory(MemoryParams(replay="off"))  # frames with no replay owed
-        for i in range(4):
-            plain.observe(feats[i], np.array([0.3 * i, 0.0]), label="a")
-        mem = Memory(MemoryParams(batch_size=2))
-        for i in range(24):  # labels that change often, so that replay adds regions
-            mem.observe(feats[i], np.array([0.3 * i, 0.0]), label="ab"[(i // 2) % 2])
-        mem.localize(feats[3], np.array([0.9, 0.0]))
-        for i in range(24, 40):  # odometry: the unfused step, appearance, loop closure
-            mem.observe(feats[i - 24], np.array([0.3 * (i - 24), 0.05]), heading=0.0, odometry=True,
-                        label="ab"[(i // 2) % 2])
-        ep = mem.episodic
-        live = ep.live_slots()
-        ep.move_places(live[:2], ep.positions(live[:2]) + 0.1)
-        ep.has_edge(int(live[0]), int(live[1]))
-        ep.remove(int(live[2]))
-        mem.replay()
-    finally:
-        REPLAY_SLOTS = reserved
+    feats = rng.normal(size=(40, 8))
+    plain = Memory(MemoryParams(replay="off"))  # frames with no replay owed
+    for i in range(4):
+        plain.observe(feats[i], np.array([0.3 * i, 0.0]), label="a")
+    # (one reserved region slot: a replay call runs out of them and goes on in another)
+    mem = Memory(MemoryParams(batch_size=2), paths=CompiledPaths(replay_slots=1))
+    for i in range(24):  # labels that change often, so that replay adds regions
+        mem.observe(feats[i], np.array([0.3 * i, 0.0]), label="ab"[(i // 2) % 2])
+    mem.localize(feats[3], np.array([0.9, 0.0]))
+    for i in range(24, 40):  # odometry: the unfused step, appearance, loop closure
+        mem.observe(feats[i - 24], np.array([0.3 * (i - 24), 0.05]), heading=0.0, odometry=True,
+                    label="ab"[(i // 2) % 2])
+    ep = mem.episodic
+    live = ep.live_slots()
+    ep.move_places(live[:2], ep.positions(live[:2]) + 0.1)
+    ep.has_edge(int(live[0]), int(live[1]))
+    ep.remove(int(live[2]))
+    mem.replay()
 
 
 @dataclass(frozen=True)
@@ -146,15 +137,22 @@ class CompiledPaths:
     fold_replay: the frame's share of the owed replay in that same call (`_kernels.frame_replay`);
     off, fed after the frame in calls of its own.
     queue_compiled: the recent schedule's replay queued at the end of a mini-batch in one compiled
-    call (`_kernels.queue_owed`); off, queued in Python.
+    call (`kernels.queue_owed`); off, queued in Python.
     direct_calls: the frame kernels called through their entry points rather than their
     dispatchers (which type every argument on every call).
+    replay_slots: the slots reserved for the regions one compiled replay call may add (more are
+    reserved, and the call goes on, when they run out).
+    position_bound: numba32 skips the blocks of slots the position bound puts at K = 0 (bit-exact).
+    replay_row_test: the region layer's replayed inputs bounded row by row as its live ones are.
     """
 
     fuse_layers: bool = True
     fold_replay: bool = True
     queue_compiled: bool = True
     direct_calls: bool = True
+    replay_slots: int = 16
+    position_bound: bool = True
+    replay_row_test: bool = True
 
 
 class Memory:
@@ -182,22 +180,10 @@ class Memory:
         self.episodic: EpisodicLayer | None = None
         self.semantic: SemanticLayer | None = None
         self.n_frames_ = 0
-        self.recent_: list[int] = []  # EPMN winners of the current mini-batch (slots)
-        # the replay owed (`_queue_replay`), oldest first, one entry an input from `_owed_head` on:
-        # the EPMN node's id, the slot it was queued at (an input whose slot no longer holds its
-        # id was pruned since and is skipped), True where a sequence starts, True where the input
-        # goes through the EPMN's learning (False: to the SMN alone, replay_random_layers). Read
-        # as lists through `pending_` and `pending_semantic_`.
-        self._owed_ids = np.zeros(0, dtype=np.int64)
-        self._owed_slots = np.zeros(0, dtype=np.int64)
-        self._owed_first = np.zeros(0, dtype=np.bool_)
-        self._owed_through = np.zeros(0, dtype=np.bool_)
-        self._owed_head = 0
-        self._saved_k = (np.empty(0), np.empty(0))  # scratch of the compiled replay (_recurrence_buffers)
-        self._kept_slots = None  # _region_slots' last slots for new regions, and what they were taken from
-        # the frame kernels' entry points for this memory's argument types (`_direct_call`)
-        self._direct: dict = {}
-        self._frame_kept = None  # _frame_ref's object, and what it was built from
+        # the replay owed and the current mini-batch's winners (`pending_`, `recent_`)
+        self.replay_queue = ReplayQueue()
+        # both layers stepped and the replay fed through the compiled kernels (or the reference)
+        self.engine = FrameEngine(paths.replay_slots, paths.direct_calls)
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
@@ -291,9 +277,9 @@ class Memory:
             return None
         # NaN for any NaN; compiled (one pass, no temporary) where the kernels are loaded, for a
         # C-contiguous writeable array (the type it is loaded for)
-        k = _irkm._kernels
         carray = features.flags.carray  # (then typed as the entry point was taken for: float64, 1-D, C)
-        peak = self._kernel_call("peak_abs", (features,)) if k is not None and carray else float(np.abs(features).max())
+        compiled = self.episodic.compiled and carray
+        peak = self.engine.call("peak_abs", (features,)) if compiled else float(np.abs(features).max())
         if not (1e-150 < peak < 1e150):  # where unit_norm divides by the norm, sqrt(f . f); no inf
             return None
         x, y = position.tolist()
@@ -306,12 +292,13 @@ class Memory:
 
     def _build(self, n_features: int) -> None:
         p = self.params
-        self.episodic = EpisodicLayer(p.episodic, n_features, p.position_scale_m)
+        bounds = (self.paths.position_bound, self.paths.replay_row_test)
+        self.episodic = EpisodicLayer(p.episodic, n_features, p.position_scale_m, bounds=bounds)
         sem_dim = n_features + 2
         sem_ctx = {"all": sem_dim, "features": n_features, "none": 0}[p.semantic.context]
-        self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx, low_dims=n_features)
+        self.semantic = SemanticLayer(p.semantic, sem_dim, sem_ctx, low_dims=n_features, bounds=bounds)
         self.episodic.threads = self.semantic.threads = threads.resolve(p.threads)
-        if self.episodic._compiled:
+        if self.episodic.compiled:
             warm_kernels()
 
     # ------------------------------------------------------------ frames
@@ -375,10 +362,10 @@ class Memory:
         prev = ep.prev_winner_
         closing = odometry and self.params.localizer.loop_closure
         # both layers in one compiled call where nothing moves a place between their steps
-        fused = self.paths.fuse_layers and not closing and ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
+        fused = self.paths.fuse_layers and not closing and ep.compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2
         # this frame's share of the owed replay in the same call, where nothing the frame does
         # before the replay would read the layers after it (forgetting removes places first)
-        owed = self._owed_head < self._owed_ids.size
+        owed = self.replay_queue.owing()
         fold = self.paths.fold_replay and fused and owed and not self.params.forget.enabled
         place_xy = None
         # the driven action is measured in the odometry's own frame: increments are what it is good at
@@ -404,7 +391,7 @@ class Memory:
             sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
-        self.recent_.append(res.winner)
+        self.replay_queue.recent.append(res.winner)
         est = self._estimate(res.winner, res.activity, sres.winner, sres.activity, res.inserted, pose, conf, ok,
                              region, own, place_xy)
         if self.params.forget.enabled or self.blocked_:
@@ -413,7 +400,7 @@ class Memory:
             test = ep.params.rho_label > 0 and res.inserted and z >= 0 and res.best != res.winner
             own = ep.label_of(res.best) if test else -1
             self._forget_step(prev, res.winner, pose, conf, ok, res.best if own not in (-1, z) else -1)
-        if owed and self._owed_head < self._owed_ids.size:  # (not fed by this frame's compiled call)
+        if owed and self.replay_queue.owing():  # (not fed by this frame's compiled call)
             self._replay_some(self._replay_quota())
         if self.n_frames_ % self.params.batch_size == 0:
             self._queue_replay()
@@ -807,124 +794,13 @@ class Memory:
         return self.last_heading_
 
     def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool, motion: tuple):
-        """A live frame's steps of both layers in one call of `_kernels.frame` (what `step_checked`
-        of the EPMN on the encoded frame, then of the SMN on its winner's weight, do, the EPMN
-        winner's viewing direction, `EpisodicLayer.see`, at the pose's heading, and the driven
-        link, `EpisodicLayer.record_motion`, at `motion`: the odometry's x, y, heading, the time and
-        the odometer after this frame, which the caller then records, `EpisodicLayer.moved`); with `fold`,
-        of `_kernels.frame_replay`, which also feeds this frame's share of the owed replay (`_replay_quota`
-        inputs, None: all), as `_replay_some` would after the frame. Returns (EPMN StepResult, SMN
-        StepResult, the SMN winner's label column, the EPMN winner's agreed label column, the EPMN
-        winner's position before the replay or None, whether this frame's replay was fed); the two
-        columns as `_estimate` takes them."""
-        ep, sm = self.episodic, self.semantic
-        e_new, s_new = ep.new_slot(), sm.new_slot()
-        e_prev, s_prev = ep.prev_winner_, sm.prev_winner_
-        scale = ep.position_scale_m
-        if fold:  # (before the layers' refs are taken: room for the new regions may grow the SMN)
-            new_slots = self._region_slots(REPLAY_SLOTS + 1)  # [0] is s_new
-            saved_e, saved_s = self._saved_k
-            if saved_e.size <= ep.high_ or saved_s.size <= sm.high_:
-                saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
-        px, py, heading = pose.tolist()
-        live = (self._frame_ref(), g, norm, px, py, scale, z, self.params.label_margin, e_new, e_prev, ep.high_, s_new,
-                s_prev, sm.high_, ep._zero, ep._mirror, ep._bound, sm._bound, heading) + motion
-        if not fold:
-            out = self._kernel_call("frame", live)
-            if out[18]:
-                self._pairs_room()
-            xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
-            return (ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True),
-                    out[14], out[15], xy, False)
+        """A live frame's steps of both layers in one compiled call (`FrameEngine.step_layers`), with
+        `fold` this frame's share of the owed replay too; `motion` the odometry's (x, y, heading,
+        time, odometer after this frame). Returns its `FrameSteps`."""
         p = self.params
-        out = self._kernel_call("frame_replay", live + (
-            self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, self._owed_head, self.n_frames_ + 1,
-            p.batch_size, p.replay_budget, saved_e, saved_s, ep.ids_, p.replay_semantic_insertion, new_slots))
-        if out[18]:
-            self._pairs_room()
-        res, sres = ep.stepped(e_prev, out[:7], True, True, True), sm.stepped(s_prev, out[7:14], True, True, True)
-        xy = np.array([out[16] * scale, out[17] * scale])  # as EpisodicLayer.positions
-        end = out[24]
-        if out[26]:  # (the common case: the replay fed its inputs to the end, nothing to adopt or widen)
-            self._owed_head = end
-            return res, sres, out[14], out[15], xy, True
-        used0 = out[25]
-        if end == self._owed_head:  # the live step filled an edge row: the replay follows the widening
-            return res, sres, out[14], out[15], xy, False
-        n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
-        i, e_prev, s_prev = self._replayed(out[19:24], new_slots, used0)
-        if i < end:
-            self._replay_from(self._owed_head, i, end, e_prev, s_prev, False, saved_e, saved_s, n_e0, n_s0)
-        self._owed_head = end
-        ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
-        return res, sres, out[14], out[15], xy, True
-
-    def _frame_ref(self):
-        """The `_kernels.FrameRef` the frame kernels take: both layers' `kernel_ref`, their temporal
-        counts' and the EPMN's driven links' `PairsRef`s, the EPMN's input buffer, viewing
-        directions and anchor. Kept while the layers keep their `kernel_args` tuples and their
-        pairs their compiled objects (a replaced array drops one of them; `check_consistency`
-        checks that the kept object holds the layers' arrays)."""
-        ep, sm = self.episodic, self.semantic
-        k = self._frame_kept
-        if (k is None or ep._args is not k[0] or sm._args is not k[1] or ep.trans_._ref is not k[2]
-                or sm.trans_._ref is not k[3] or ep.drives_._ref is not k[4]):
-            E, S = ep.kernel_ref(), sm.kernel_ref()
-            ET, ST, ED = ep.pairs_ref(), sm.pairs_ref(), ep.drives_ref()
-            F = _irkm._kernels.frame_ref(E, S, ET, ST, ED, ep._input, ep.view_, ep.anchor)
-            k = self._frame_kept = (ep._args, sm._args, ET, ST, ED, F)
-        return k[5]
-
-    def _check_frame_ref(self) -> None:
-        """The `FrameRef` the next frame takes (`_frame_ref`: the kept one, or one built again)
-        holds the layers' own arrays. Only where the frame kernels have run (one is kept)."""
-        if self._frame_kept is None:
-            return
-        ep, sm = self.episodic, self.semantic
-        e, s, et, st, ed, x, view, anchor = _irkm._kernels.frame_arrays(self._frame_ref())
-        mine = (ep._fresh_kernel_args(), sm._fresh_kernel_args(), ep.trans_.fields(), sm.trans_.fields(),
-                ep.drives_.fields())
-        for held, have in zip((e, s, et, st, ed), mine):
-            assert all(a is b for a, b in zip(held, have) if isinstance(b, np.ndarray)), "kept frame object holds other arrays"
-        assert x is ep._input and view is ep.view_ and anchor is ep.anchor, "kept frame object holds other arrays"
-
-    def _pairs_room(self) -> None:
-        """A free entry again in every row of the layers' pairs (the compiled frame filled one)."""
-        self.episodic.trans_.keep_room()
-        self.semantic.trans_.keep_room()
-        self.episodic.drives_.keep_room()
-
-    def _kernel_call(self, name: str, args: tuple):
-        """The compiled kernel `name` (a frame kernel, the features' peak, the replay queue) called on `args`, through
-        the entry point kept for this memory (`_direct_call`)."""
-        call = self._direct.get(name)
-        if call is None:
-            call = self._direct_call(name, args)
-        return call(*args)
-
-    def _direct_call(self, name: str, args: tuple):
-        """`_kernels.direct` for the compiled kernel `name` on these arguments (the first frame's),
-        kept for this memory's later frames: their argument types are the same (the layers' arrays
-        keep their dtypes and layouts, `_check_frame` gives C-contiguous writeable features). Where
-        `CompiledPaths.direct_calls` is off, the dispatcher itself."""
-        fn = getattr(_irkm._kernels, name)
-        if not self.paths.direct_calls:
-            return fn
-        call = _irkm._kernels.direct(fn, args)
-        if call is not fn:  # (none compiled for these types yet: the dispatcher compiles it now)
-            self._direct[name] = call
-        return call
-
-    def __getstate__(self):  # (copy, pickle) the entry points are this process's machine code
-        state = self.__dict__.copy()
-        state["_direct"] = {}
-        state["_frame_kept"] = None
-        return state
-
-    def __setstate__(self, state):
-        self.__dict__.update(state)
-        self.__dict__.setdefault("_direct", {})  # (a memory pickled before the entry points)
-        self._frame_kept = None
+        return self.engine.step_layers(self.episodic, self.semantic, self.replay_queue,
+                                       (g, norm, pose, z, p.label_margin, motion), fold,
+                                       (self.n_frames_ + 1, p.batch_size, p.replay_budget, p.replay_semantic_insertion))
 
     def _estimate(self, e: int, ea: float, s: int, sa: float, inserted: bool, pose: np.ndarray,
                   confidence: float, localized: bool, region_col: int | None = None,
@@ -952,27 +828,20 @@ class Memory:
         })
 
     # ------------------------------------------------------------ consolidation
+    @property
+    def recent_(self) -> list[int]:
+        """EPMN winners (slots) of the current mini-batch, which its replay starts from."""
+        return self.replay_queue.recent
+
+    @recent_.setter
+    def recent_(self, slots: list[int]) -> None:
+        self.replay_queue.recent = list(slots)
+
     def replay_starts(self) -> list[int]:
         """EPMN slots whose sequences the next replay feeds, by the configured schedule."""
-        recent, drawn = self._replay_starts()
+        p = self.params
+        recent, drawn = self.replay_queue.starts(self.episodic, p.replay, p.replay_random, self.rng_)
         return recent + drawn
-
-    def _replay_starts(self) -> tuple[list[int], list[int]]:
-        """The next replay's start slots: (every node or the last mini-batch's winners, the
-        random extra starts of the recent schedule)."""
-        ep = self.episodic
-        if ep is None or self.params.replay == "off":
-            return [], []
-        if self.params.replay == "paper":
-            return [int(s) for s in ep.live_slots()], []
-        starts = list(dict.fromkeys(s for s in self.recent_ if ep.alive_[s]))
-        return starts, self._drawn_starts().tolist()
-
-    def _drawn_starts(self) -> np.ndarray:
-        """The recent schedule's random extra start slots (int64), drawn from the seeded RNG."""
-        ep = self.episodic
-        k = min(self.params.replay_random, ep.n_nodes)
-        return draw_live(self.rng_, ep.alive_, ep.high_, k) if k else _NO_SLOTS
 
     def replay(self) -> int:
         """Eq. 17-18: feed remembered sequences to both layers (learning on, insertion off): what
@@ -984,135 +853,38 @@ class Memory:
         return self._replay_some(None)
 
     def _queue_replay(self) -> None:
-        """Owe the replay of the mini-batch that just ended: its sequences join `pending_`. The
-        recent schedule on the compiled engines queues them in one compiled call
-        (`_kernels.queue_owed`, with `CompiledPaths.queue_compiled`); the code below is its reference."""
-        ep, p = self.episodic, self.params
-        depth = p.replay_depth
-        drawn_depth = depth if p.replay_random_depth < 0 else p.replay_random_depth
-        drawn_alone = p.replay_random_layers == "semantic"  # (drawn sequences feed the SMN alone)
-        if self.paths.queue_compiled and p.replay == "recent" and ep is not None and ep._compiled:
-            drawn = self._drawn_starts()
-            recent = np.array(self.recent_, dtype=np.int64)
-            self.recent_ = []
-            if ep.n_nodes < 2:
-                return
-            out = self._kernel_call("queue_owed", (
-                recent, ep.alive_, ep.succ_slots_, ep.ids_, depth, drawn, drawn_depth, drawn_alone, self._owed_ids,
-                self._owed_slots, self._owed_first, self._owed_through, self._owed_head))
-            if out[4]:
-                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through = out[:4]
-                self._owed_head = 0
-            return
-        recent, drawn = self._replay_starts()
-        self.recent_ = []
-        if ep.n_nodes < 2:  # one place: nothing to consolidate, and no region to add
-            return
-        if not recent and not drawn:
-            return
-        flat, lengths = ep.replay_sequences(recent, depth)
-        ep.replay_sequences(drawn, drawn_depth, flat, lengths)
-        alone = [False] * len(recent) + [drawn_alone] * len(drawn)
-        slots = np.array(flat, dtype=np.int64)
-        self._owe(ep.ids_[slots], slots, lengths, alone)
+        """Owe the replay of the mini-batch that just ended (`ReplayQueue.queue_batch`; on the
+        compiled engines with `CompiledPaths.queue_compiled`, in one compiled call)."""
+        ep = self.episodic
+        compiled = self.paths.queue_compiled and ep is not None and ep.compiled
+        self.replay_queue.queue_batch(ep, self.params, self.rng_,
+                                      (lambda args: self.engine.call("queue_owed", args)) if compiled else None)
 
-    def _owe(self, ids: np.ndarray, slots: np.ndarray, lengths: list[int], alone: list[bool]) -> None:
-        """Append sequences (flat `ids` and `slots`, their `lengths`, and per sequence whether it
-        feeds the SMN alone) to the replay owed."""
-        n_seq = np.array(lengths, dtype=np.int64)  # (every sequence holds its start: lengths >= 1)
-        first_a = np.zeros(int(n_seq.sum()), dtype=np.bool_)
-        first_a[np.cumsum(n_seq) - n_seq] = True
-        through_a = np.repeat(~np.array(alone, dtype=np.bool_), n_seq)
-        h = self._owed_head
-        ids, slots = ids.astype(np.int64, copy=False), slots.astype(np.int64, copy=False)
-        if h >= self._owed_ids.size:  # (the common case: nothing is still owed)
-            self._owed_ids, self._owed_slots = ids, slots
-            self._owed_first, self._owed_through = first_a, through_a
-        else:
-            self._owed_ids = np.concatenate((self._owed_ids[h:], ids))
-            self._owed_slots = np.concatenate((self._owed_slots[h:], slots))
-            self._owed_first = np.concatenate((self._owed_first[h:], first_a))
-            self._owed_through = np.concatenate((self._owed_through[h:], through_a))
-        self._owed_head = 0
+    def _replay_some(self, budget: int | None) -> int:
+        """Feed whole owed sequences, oldest first, up to `budget` inputs (None: all): returns the
+        inputs fed (`FrameEngine.replay_some`)."""
+        return self.engine.replay_some(self.episodic, self.semantic, self.replay_queue, budget,
+                                       self.params.replay_semantic_insertion)
+
+    def _replay_quota(self) -> int | None:
+        """Replay inputs for this frame, counted already (`ReplayQueue.quota`; None: all)."""
+        p = self.params
+        return self.replay_queue.quota(self.n_frames_, p.batch_size, p.replay_budget)
 
     @property
     def pending_(self) -> list[list[int]]:
         """The replay sequences owed, as EPMN node ids, oldest first."""
-        h = self._owed_head
-        ids = self._owed_ids[h:]
-        if not ids.size:
-            return []
-        return [seq.tolist() for seq in np.split(ids, np.flatnonzero(self._owed_first[h:])[1:])]
+        return self.replay_queue.pending()
 
     @property
     def pending_semantic_(self) -> list[bool]:
         """Per owed sequence: True where it feeds the SMN alone (MemoryParams.replay_random_layers)."""
-        h = self._owed_head
-        return (~self._owed_through[h:][self._owed_first[h:]]).tolist()
+        return self.replay_queue.pending_semantic()
 
     def set_pending(self, seqs: list[list[int]], alone: list[bool]) -> None:
         """Replace the replay owed by these sequences of EPMN node ids (a loaded map's; empty ones
         are dropped), with per sequence whether it feeds the SMN alone."""
-        if len(seqs) != len(alone):
-            raise ValueError(f"{len(seqs)} owed sequences but {len(alone)} flags of their layers")
-        keep = [(list(seq), bool(a)) for seq, a in zip(seqs, alone) if len(seq)]
-        lookup = self.episodic.id_to_slot_ if self.episodic is not None else {}
-        ids = np.array([int(i) for seq, _ in keep for i in seq], dtype=np.int64)
-        slots = np.array([lookup.get(int(i), -1) for i in ids.tolist()], dtype=np.int64)
-        self._owed_head = self._owed_ids.size  # nothing owed before these
-        self._owe(ids, slots, [len(seq) for seq, _ in keep], [a for _, a in keep])
-
-    def _replay_quota(self, frames: int | None = None) -> int | None:
-        """Replay inputs for this frame (`_schedule.replay_quota`; None: all that is owed).
-        `frames`: the frames learned once this one is counted (default: n_frames_, counted already)."""
-        p = self.params
-        q = replay_quota(self.n_frames_ if frames is None else frames, p.batch_size,
-                         self._owed_ids.size - self._owed_head, p.replay_budget)
-        return None if q < 0 else q
-
-    def _replay_some(self, budget: int | None) -> int:
-        """Feed whole pending sequences, oldest first, up to `budget` inputs (at least one sequence;
-        None: all). Nodes pruned since a sequence was queued are skipped. Returns inputs fed."""
-        ep, sm = self.episodic, self.semantic
-        if self._owed_head >= self._owed_ids.size:
-            return 0
-        if ep._compiled and ep.n_seen_ >= 2 and sm.n_seen_ >= 2:
-            return self._feed_compiled(-1 if budget is None else budget)
-        # the reference: the same sequences, fed input by input
-        ids, first, through = self._owed_ids, self._owed_first, self._owed_through
-        n, pos, fed = ids.size, self._owed_head, 0
-        seqs, alone = [], []
-        while pos < n:
-            q = pos + 1
-            while q < n and not first[q]:
-                q += 1
-            if budget is not None and fed > 0 and fed + (q - pos) > budget:
-                break
-            seq = [ep.id_to_slot_.get(i) for i in ids[pos:q].tolist()]
-            seqs.append(seq)
-            alone.append(not through[pos])
-            fed += len(seq) - seq.count(None)
-            pos = q
-        self._owed_head = pos
-        saved = self._recurrence()  # recurrence_kept's save and restore, without a generator a frame
-        try:
-            self._feed(seqs, alone)
-        finally:
-            self._restore_recurrence(saved)
-        return fed
-
-    def _recurrence(self) -> tuple:
-        """Both layers' recurrent state: (EPMN K, EPMN last winner, SMN K, SMN last winner)."""
-        ep, sm = self.episodic, self.semantic
-        return ep.kernel_[: ep.high_].copy(), ep.prev_winner_, sm.kernel_[: sm.high_].copy(), sm.prev_winner_
-
-    def _restore_recurrence(self, saved: tuple) -> None:
-        """Put back what `_recurrence` saved; nodes added since keep theirs (the state goes back
-        into the old prefix)."""
-        ep, sm = self.episodic, self.semantic
-        ek, ep.prev_winner_, sk, sm.prev_winner_ = saved
-        ep.kernel_[: ek.size] = ek
-        sm.kernel_[: sk.size] = sk
+        self.replay_queue.set_pending(seqs, alone, self.episodic.id_to_slot_ if self.episodic is not None else {})
 
     @contextmanager
     def recurrence_kept(self, fresh: bool = False):
@@ -1123,115 +895,8 @@ class Memory:
         if self.episodic is None:  # nothing learned yet: no recurrent state
             yield self
             return
-        saved = self._recurrence()
-        if fresh:
-            self.episodic.reset_context()
-            self.semantic.reset_context()
-        try:
+        with self.engine.recurrence_kept(self.episodic, self.semantic, fresh):
             yield self
-        finally:
-            self._restore_recurrence(saved)
-
-    def _feed(self, seqs: list[list[int | None]], alone: list[bool]) -> None:
-        """Replay sequences of EPMN slots (None: pruned since queued) through both layers, input
-        by input (the reference; `_feed_compiled` does the same in one compiled call). A sequence
-        marked in `alone` feeds the SMN alone: each node's own weight, which is what the EPMN's
-        step would pass on (a node's weight as the input makes that node the EPMN's winner, and
-        insertion is off), without the EPMN's learning (MemoryParams.replay_random_layers)."""
-        ep, sm = self.episodic, self.semantic
-        dim, insert = ep.dim, self.params.replay_semantic_insertion
-        for seq, semantic_only in zip(seqs, alone):
-            ep.reset_context()
-            sm.reset_context()
-            for u in seq:
-                if u is None:
-                    continue
-                z = ep.label_of(u)
-                # the inputs are node weights, read before the step writes anything. The node's own
-                # label goes to the SMN (SPEC 2: "through it, to the SMN with each node's winning
-                # label"), not back into the node's counts: that would only repeat its argmax, several
-                # times a frame, until no labelled frame could change it (a room put to a new use kept
-                # its old name for good: docs/lifelong.md)
-                w = u if semantic_only else ep.step_checked(ep.state_[u, :dim], -1, insert=False, temporal=False).winner
-                sm.step_checked(ep.state_[w, :dim], z, insert=insert, temporal=False)
-
-    def _feed_compiled(self, budget: int) -> int:
-        """`_replay_some` in calls of `_kernels.replay` (budget < 0: all that is owed): one, unless an
-        edge row fills (the edge arrays widen) or the slots reserved for new regions run out (more
-        are reserved). The kernel keeps the live recurrence; the previous winners are put back
-        here. Returns the inputs fed."""
-        ep, sm = self.episodic, self.semantic
-        i = self._owed_head
-        end, fed = _irkm._kernels.owed_end(self._owed_ids, self._owed_slots, self._owed_first, i, budget, ep.ids_,
-                                           ep.alive_, ep.high_)
-        e_live, s_live = ep.prev_winner_, sm.prev_winner_
-        saved_e, saved_s = self._recurrence_buffers(ep.high_, sm.high_)
-        self._replay_from(i, i, end, e_live, s_live, True, saved_e, saved_s, ep.high_, sm.high_)
-        self._owed_head = end
-        ep.prev_winner_, sm.prev_winner_ = e_live, s_live
-        return fed
-
-    def _region_slots(self, n: int) -> np.ndarray:
-        """The next n slots new regions may take, in the order IRKM._new_node would take them (the
-        free ones, ascending, then the unused ones), with room for them."""
-        sm = self.semantic
-        # the last frame's, while no region was made or removed (read-only to the kernels)
-        kept = self._kept_slots
-        if kept is not None and kept[0] == sm.high_ and kept[1] == n and kept[2] == sm.free_ and kept[3] <= sm.state_.shape[0]:
-            return kept[4]
-        if sm.free_:
-            free = sorted(sm.free_)[:n]
-            slots = np.array(free + list(range(sm.high_, sm.high_ + n - len(free))), dtype=np.int64)
-        else:  # (no region was removed)
-            slots = np.arange(sm.high_, sm.high_ + n, dtype=np.int64)
-        need = int(slots[-1]) + 1
-        sm._ensure_capacity(need)  # ascending: free slots lie below high_
-        self._kept_slots = (sm.high_, n, list(sm.free_), need, slots)
-        return slots
-
-    def _replay_from(self, start: int, i: int, end: int, e_prev: int, s_prev: int, save: bool, saved_e: np.ndarray,
-                     saved_s: np.ndarray, n_e0: int, n_s0: int) -> None:
-        """Owed inputs i .. end-1 of the replay of start .. end-1 in calls of `_kernels.replay`, from
-        the previous winners given (`save`: this is the replay's first call, i == start, which keeps
-        the live recurrence of the layers' first n_e0 and n_s0 slots in `saved_e` and `saved_s`;
-        the last call puts it back)."""
-        ep, sm = self.episodic, self.semantic
-        k = _irkm._kernels
-        insert = self.params.replay_semantic_insertion
-        while i < end:
-            # a few slots at a time: replay seldom adds a region, and reserved rows are memory kept
-            new_slots = self._region_slots(REPLAY_SLOTS)
-            out = k.replay(
-                self._owed_ids, self._owed_slots, self._owed_first, self._owed_through, start, i, end, save, saved_e, saved_s,
-                n_e0, n_s0, ep.ids_, insert, new_slots, 0, e_prev, s_prev, ep.high_, sm.high_, ep.kernel_ref(),
-                sm.kernel_ref(), ep._zero, ep._mirror, ep._bound, sm._bound)
-            save = False
-            i, e_prev, s_prev = self._replayed(out, new_slots, 0)
-
-    def _replayed(self, out: tuple, new_slots: np.ndarray, used0: int) -> tuple[int, int, int]:
-        """The Python side of one call of `_kernels.replay` (its 5 values `out`, from `new_slots[used0]`
-        on): the new regions' ids, wider edge rows when one filled (the steps counted themselves).
-        Returns (next input, EPMN previous winner, SMN previous winner)."""
-        ep, sm = self.episodic, self.semantic
-        i, e_prev, s_prev, used, full = out
-        if used > used0:  # (seldom: replay adds few regions)
-            for slot in new_slots[used0:used].tolist():
-                sm.adopt_new_slot(slot)
-        if full:
-            ep._widen()
-            sm._widen()
-        return i, e_prev, s_prev
-
-    def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:
-        """Room for n_e EPMN and n_s SMN values of K, where the compiled replay keeps the live
-        recurrence (kept between frames, doubled when a layer outgrows it)."""
-        e, s = self._saved_k
-        if e.size < n_e:
-            e = np.empty(max(n_e, 2 * e.size))
-        if s.size < n_s:
-            s = np.empty(max(n_s, 2 * s.size))
-        self._saved_k = (e, s)
-        return e, s
 
     def prune(self) -> tuple[list[int], list[int]]:
         """Eq. 11 in both layers. Returns the removed (episodic ids, semantic ids)."""
@@ -1478,7 +1143,5 @@ class Memory:
             self.semantic.check_consistency()
             live = self.episodic.id_to_slot_
             assert all(a in live and b in live and a < b for a, b in self.blocked_), "blocked pair of a removed place"
-            self._check_frame_ref()
-        owed = (self._owed_ids, self._owed_slots, self._owed_first, self._owed_through)
-        assert len({a.size for a in owed}) == 1 and 0 <= self._owed_head <= self._owed_ids.size, "owed replay arrays disagree"
-        assert self._owed_head == self._owed_ids.size or self._owed_first[self._owed_head], "owed replay starts mid-sequence"
+            self.engine.check_frame_ref(self.episodic, self.semantic)
+        self.replay_queue.check_consistency()

@@ -109,15 +109,18 @@ def count(out, vals, deg, src, sdeg, best, inc, prev, cur):
 
 
 @_jit
-def drive(out, vals, deg, src, sdeg, inc, anchor, prev, winner, x, y, heading, time, odometer):
+def drive(pairs, inc, anchor, prev, winner, motion):
     """The driven action of a transition prev -> winner (the EPMN's procedural link, SPEC 2),
     measured from the anchor (the frame that entered prev: the first frame at prev since
     the robot came there) to this frame (x, y, heading, time, the odometer reading `odometer`, m),
     the first at winner: the link's sums take (1, duration, distance, dx, dy in the anchor's frame,
     sin and cos of the turn), and this frame becomes the anchor. At the same place the anchor
     stays; without one (the first frame, or after `EpisodicLayer.break_motion`) this frame becomes
-    it and no link is taken. `inc` is scratch for the seven sums. Returns whether a row it added to
-    is now full."""
+    it and no link is taken. `pairs` is the links' (out, vals, deg, src, sdeg), `motion` the frame's
+    (x, y, heading, time, odometer); `inc` is scratch for the seven sums. Returns whether a row it
+    added to is now full."""
+    out, vals, deg, src, sdeg = pairs
+    x, y, heading, time, odometer = motion
     if prev == winner and anchor[_ASET] != 0.0:
         return False  # still at the same place: the anchor stays
     grew = False
@@ -185,6 +188,11 @@ class Pairs:
         """The arrays in the order the functions above take them (out, vals, deg, src, sdeg,
         best, inc)."""
         return self.out, self.vals, self.deg, self.src, self.sdeg, self.best, self.inc
+
+    @property
+    def kept_ref(self):
+        """The compiled object `ref` keeps (None until built, and after an array is replaced)."""
+        return self._ref
 
     def ref(self, make):
         """The compiled object of `fields` (`make` builds it: `_kernels.pairs_ref`), kept until an

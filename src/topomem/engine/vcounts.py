@@ -10,7 +10,7 @@ dense argmax breaks them.
 
 As `_edges`, the functions are plain Python over NumPy arrays: the NumPy engine calls them as
 they are, `_kernels` compiles the same functions for the compiled step. A step adds at most one
-count to one row; the caller keeps a free entry in every row (`IRKM._widen`: `full` says a row
+count to one row; the caller keeps a free entry in every row (`IRKM.widen`: `full` says a row
 has none left).
 """
 
@@ -82,7 +82,7 @@ def count(v, s, label, phi_plus, phi_minus):
         x = 0.0 - phi_minus
         x += phi_minus + phi_plus
         if x > 0.0:
-            if m >= k:  # (the caller keeps a free entry: IRKM._widen)
+            if m >= k:  # (the caller keeps a free entry: IRKM.widen)
                 raise IndexError("a label row is full")
             v[s, 1 + m] = label
             v[s, 1 + k + m] = x

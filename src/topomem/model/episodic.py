@@ -13,8 +13,7 @@ import numpy as np
 
 from topomem.engine import rows as _rows
 from topomem.engine import threads
-from topomem.model import irkm as _irkm
-from topomem.model.irkm import IRKM
+from topomem.model.irkm import IRKM, kernels
 from topomem.engine import BOX_GROUP
 from topomem.params import LayerParams
 
@@ -29,13 +28,13 @@ class EpisodicLayer(IRKM):
     _label_test = True  # the compiled step applies LayerParams.rho_label as label_inserts does
 
     def __init__(self, params: LayerParams, n_features: int, position_scale_m: float, n_labels: int = 0,
-                 engine: str | None = None):
+                 engine: str | None = None, bounds: tuple[bool, bool] = (True, True)):
         dim = n_features + 2
         context_dims = {"all": dim, "features": n_features, "none": 0}[params.context]
-        super().__init__(params, dim, context_dims, n_labels, low_dims=n_features, engine=engine)
+        super().__init__(params, dim, context_dims, n_labels, low_dims=n_features, engine=engine, bounds=bounds)
         self.n_features = int(n_features)
         self.position_scale_m = float(position_scale_m)
-        self._input = np.zeros(dim)  # a live frame's encoded input, written by _kernels.frame
+        self._input = np.zeros(dim)  # a live frame's encoded input, written by kernels.frame
         # the driven links m -> n, each with the running sums of LINK_FIELDS, as arrays (`_rows`;
         # `links_` reads them as {(m, n): sums}, `links_from_` and `links_to_` as slot sets)
         self.drives_ = _rows.Pairs(self.state_.shape[0], len(LINK_FIELDS))
@@ -56,6 +55,11 @@ class EpisodicLayer(IRKM):
         self.last_pose_: tuple[float, ...] | None = None
 
     @property
+    def input_buffer(self) -> np.ndarray:
+        """The buffer the compiled frame writes a live frame's encoded input into."""
+        return self._input
+
+    @property
     def links_(self) -> _rows.PairView:
         """The driven links as {(m, n): the running sums of LINK_FIELDS} (read-only)."""
         return _rows.PairView(self.drives_)
@@ -72,7 +76,7 @@ class EpisodicLayer(IRKM):
 
     def drives_ref(self):
         """The driven links' arrays (`drives_`) as one `_kernels.PairsRef`, for the compiled frame."""
-        return self.drives_.ref(_irkm._kernels.pairs_ref)
+        return self.drives_.ref(kernels().pairs_ref)
 
     @property
     def anchor_(self) -> tuple[float, ...] | None:
@@ -102,7 +106,7 @@ class EpisodicLayer(IRKM):
     def move_places(self, slots: np.ndarray, xy: np.ndarray) -> None:
         """Set the stored positions (metres) of the given slots, e.g. after a loop closure."""
         self.state_[slots, self.n_features : self.dim] = np.asarray(xy, float) / self.position_scale_m
-        self._refresh_norm(slots)
+        self.refresh_norm(slots)
 
     def appearance(self, features: np.ndarray) -> np.ndarray:
         """Cosine between unit-norm `features` and each slot's stored features, slots [0, high_)
@@ -113,13 +117,13 @@ class EpisodicLayer(IRKM):
         dots = np.empty(n)
         if self._mirror and self.low_.shape[1] == nf and self.context_dims == 0:
             # the compiled pass over the float32 feature copy: no BLAS, no thread fights
-            _irkm._kernels._dots(self.low_, features.astype(np.float32), n, np.float32(0.0), dots)
+            kernels().dots(self.low_, features.astype(np.float32), n, np.float32(0.0), dots)
             sq = self.lown_[:n] / self.params.alpha1
         else:
             q = np.zeros(self.state_.shape[1])
             q[:nf] = features
             if self._compiled:
-                _irkm._kernels._dots(self.state_, q, n, 0.0, dots)
+                kernels().dots(self.state_, q, n, 0.0, dots)
             else:
                 with threads.limit(self.threads):
                     dots = self.state_[:n] @ q
@@ -153,9 +157,9 @@ class EpisodicLayer(IRKM):
         self.born_[slot] = frame
         self.born_m_[slot] = self.odometer_m_
 
-    def _ensure_capacity(self, n: int) -> None:
+    def ensure_capacity(self, n: int) -> None:
         cap = self.state_.shape[0]
-        super()._ensure_capacity(n)
+        super().ensure_capacity(n)
         new = self.state_.shape[0]
         if new > cap and hasattr(self, "view_"):
             view = np.zeros((new, 2))
@@ -176,8 +180,8 @@ class EpisodicLayer(IRKM):
         at winner (`_rows.drive`, which the compiled frame calls itself: `odometer_after`, then
         `moved` around it)."""
         odometer = self.odometer_after(x, y)
-        if _rows.drive(*self.drives_.fields()[:5], self.drives_.inc, self.anchor, prev, winner, x, y, heading, time,
-                       odometer):
+        if _rows.drive(self.drives_.fields()[:5], self.drives_.inc, self.anchor, prev, winner,
+                       (x, y, heading, time, odometer)):
             self.drives_.keep_room()
         self.moved(x, y, heading, time, odometer)
 
