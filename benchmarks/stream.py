@@ -105,8 +105,8 @@ def main() -> None:
                 for layer_name, layer in (("epmn", mem.episodic), ("smn", mem.semantic)):
                     # share of the slots the compiled passes computed (the position bound skips the rest)
                     share = layer.scan_rows_ / np.maximum(layer.scan_slots_, 1)
-                    shares[f"{layer_name}_computed_live"] = round(float(share[0]), 3) if layer._compiled else None
-                    shares[f"{layer_name}_computed_replay"] = round(float(share[1]), 3) if layer._compiled else None
+                    shares[f"{layer_name}_computed_live"] = round(float(share[0]), 3) if layer.compiled else None
+                    shares[f"{layer_name}_computed_replay"] = round(float(share[1]), 3) if layer.compiled else None
                 best[name] = (cpu, ts, flush, shares)
             mem = None
     rows = []

@@ -134,9 +134,9 @@ def test_drawn_replay_starts_take_their_own_depth():
         mem = Memory(MemoryParams(replay="recent", replay_random=5, replay_depth=3, replay_random_depth=drawn_depth,
                                   batch_size=1000))
         feed(mem, frames)
-        recent, drawn = mem._replay_starts()
+        recent, drawn = mem.replay_queue.starts(mem.episodic, "recent", 5, mem.rng_)
         assert len(drawn) == 5 and recent
-        mem._queue_replay()
+        mem.replay_queue.queue_batch(mem.episodic, mem.params, mem.rng_)
         seqs = mem.pending_
         assert len(seqs) == len(recent) + len(drawn)
         lengths[drawn_depth] = [len(q) for q in seqs[len(recent):]]

@@ -112,3 +112,101 @@ def test_replay_feeds_everything_owed_and_says_how_much(engine):
     fed = mem.replay()
     assert fed >= total and mem.pending_ == []
     mem.check_consistency()
+
+
+# ----------------------------------------------------------------- the replay queue on its own
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from topomem.model.replay import ReplayQueue  # noqa: E402
+
+BATCH = st.lists(st.tuples(st.lists(st.integers(0, 50), min_size=1, max_size=5), st.booleans()), max_size=6)
+
+
+def owe(queue, batch):
+    """Owe a batch of (sequence of ids, feeds the SMN alone) with slot = id."""
+    flat = np.array([i for seq, _ in batch for i in seq], dtype=np.int64)
+    queue.owe(flat, flat, [len(seq) for seq, _ in batch], [a for _, a in batch])
+
+
+@settings(max_examples=60, deadline=None)
+@given(batches=st.lists(BATCH, min_size=1, max_size=4), budgets=st.lists(st.sampled_from([None, 0, 1, 3, 7]),
+                                                                        min_size=1, max_size=6))
+def test_a_queue_fed_batches_owes_them_oldest_first_and_hands_out_whole_sequences(batches, budgets):
+    """Batches owed one after another are owed in that order (what is left of older ones first);
+    `take` hands out whole sequences, oldest first, within the budget but at least one; after
+    get_state / set_state the queue owes the same and hands out the same."""
+    queue, want = ReplayQueue(), []
+    for batch in batches:
+        owe(queue, batch)
+        want += [(seq, a) for seq, a in batch]
+        assert queue.pending() == [s for s, _ in want]
+        assert queue.pending_semantic() == [a for _, a in want]
+        queue.check_consistency()
+        arrays, meta = queue.get_state()
+        copy = ReplayQueue()
+        copy.set_state(arrays, meta)
+        assert copy.pending() == queue.pending() and copy.pending_semantic() == queue.pending_semantic()
+        for budget in budgets:
+            seqs, alone, fed = queue.take(budget, {i: i for i in range(51)})
+            got = copy.take(budget, {i: i for i in range(51)})
+            assert (seqs, alone, fed) == got
+            assert seqs == [s for s, _ in want[: len(seqs)]] and alone == [a for _, a in want[: len(seqs)]]
+            assert fed == sum(len(s) for s in seqs)
+            if want:
+                assert seqs, "at least one sequence whenever something is owed"
+                if budget is not None and len(seqs) > 1:
+                    assert fed <= budget
+                if budget is not None and len(seqs) < len(want):  # the next one would not fit
+                    assert fed + len(want[len(seqs)][0]) > budget
+            want = want[len(seqs):]
+            assert queue.pending() == [s for s, _ in want]
+
+
+def test_a_pruned_id_is_handed_out_as_none_and_not_counted():
+    queue = ReplayQueue()
+    owe(queue, [([1, 2, 3], False), ([4], True)])
+    seqs, alone, fed = queue.take(None, {1: 10, 3: 30, 4: 40})  # 2 is gone
+    assert seqs == [[10, None, 30], [40]] and alone == [False, True] and fed == 3
+    assert not queue.owing() and queue.pending() == []
+
+
+def test_the_quota_spreads_what_is_owed_over_the_frames_left():
+    queue = ReplayQueue()
+    owe(queue, [([i, i + 1], False) for i in range(0, 20, 2)])  # 20 inputs
+    assert queue.n_owed() == 20
+    assert queue.quota(11, 10, 0) == 2  # the first frame of a mini-batch of 10: 20 over 10 frames
+    assert queue.quota(15, 10, 0) == 4  # 20 over the 6 frames left, rounded up
+    assert queue.quota(15, 10, 3) == 3  # capped by the budget
+    assert queue.quota(20, 10, 0) is None  # the mini-batch's last frame: all of it
+
+
+def test_set_pending_maps_ids_to_slots_and_drops_empty_sequences():
+    queue = ReplayQueue()
+    queue.set_pending([[5, 6], [], [7]], [False, True, True], {5: 0, 7: 2})
+    assert queue.pending() == [[5, 6], [7]] and queue.pending_semantic() == [False, True]
+    assert queue.owed().slots.tolist() == [0, -1, 2]
+    with pytest.raises(ValueError, match="flags"):
+        queue.set_pending([[1]], [], {})
+
+
+def test_set_state_refuses_arrays_that_disagree():
+    queue = ReplayQueue()
+    owe(queue, [([1, 2], False)])
+    arrays, meta = queue.get_state()
+    with pytest.raises(ValueError, match="shape"):
+        ReplayQueue().set_state(dict(arrays, slots=arrays["slots"][:1]), meta)
+    with pytest.raises(ValueError, match="start"):
+        ReplayQueue().set_state(dict(arrays, first=np.zeros(2, dtype=bool)), meta)
+
+
+def test_a_memory_saved_mid_debt_keeps_its_queue(tmp_path):
+    """The queue a map file keeps (`pending_`, `pending_semantic_`, `recent_`) is the one the
+    memory had; the loaded memory's queue get_state equals the saved one's."""
+    mem = memory(replay_depth=2, replay_random=3)
+    feed(mem, 0, 24)
+    assert mem.pending_ and mem.recent_
+    mem.save(tmp_path / "m.db")
+    back = Memory.load(tmp_path / "m.db")
+    (a, ma), (b, mb) = mem.replay_queue.get_state(), back.replay_queue.get_state()
+    assert ma == mb and a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)

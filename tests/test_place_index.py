@@ -48,7 +48,7 @@ def test_slots_within_is_every_live_place_in_the_rectangle(x0, y0, w, h, moves, 
         ep.move_places(pick, ep.positions(pick) + rng.normal(0, 2.0, (pick.size, 2)))
     for _ in range(removes):
         ep.remove(int(rng.choice(ep.live_slots())))
-    assert ep._bound  # the default engine keeps the boxes: the index is what is tested
+    assert ep.use_bound  # the default engine keeps the boxes: the index is what is tested
     lo, hi = (x0, y0), (x0 + w, y0 + h)
     got = ep.slots_within(lo, hi)
     live = ep.live_slots()

@@ -7,6 +7,7 @@ import pytest
 
 from topomem import CompiledPaths, Memory, MemoryParams
 from topomem.engine import threads
+from topomem.engine.frames import FrameEngine
 from topomem.model.irkm import IRKM
 
 from test_memory import assert_same_map, loop_frame
@@ -24,6 +25,18 @@ def fed_per_frame(mem, n, start=0):
         mem.observe(f, p, heading=h, label=z, time=0.2 * i)
         fed.append(mem.semantic.n_seen_ - seen - 1)
     return fed, owed_before
+
+
+def feed_owed(mem):
+    """Feed everything the memory owes (and not the current mini-batch's replay, as `replay`
+    would): the frame engine's `replay_some` on the memory's replay queue."""
+    return mem.engine.replay_some(mem.episodic, mem.semantic, mem.replay_queue, None,
+                                  mem.params.replay_semantic_insertion)
+
+
+def queue_batch(mem):
+    """Owe the current mini-batch's replay (the replay queue's `queue_batch`, through the compiled queue)."""
+    mem.replay_queue.queue_batch(mem.episodic, mem.params, mem.rng_, lambda args: mem.engine.call("queue_owed", args))
 
 
 def test_replay_is_spread_over_the_next_mini_batch():
@@ -83,7 +96,7 @@ def test_pending_sequence_with_a_pruned_node_skips_it():
     ep.remove(ep.slot(victim))
     n = sum(len(s) for s in mem.pending_)
     gone = sum(s.count(victim) for s in mem.pending_)
-    assert mem._replay_some(None) == n - gone
+    assert feed_owed(mem) == n - gone
     mem.check_consistency()
 
 
@@ -105,7 +118,7 @@ def test_an_owed_input_whose_slot_a_new_place_took_is_skipped(monkeypatch, engin
     before = ep.state_[slot].copy()
     n = sum(len(s) for s in mem.pending_)
     gone = sum(s.count(victim) for s in mem.pending_)
-    assert mem._replay_some(None) == n - gone
+    assert feed_owed(mem) == n - gone
     assert mem.pending_ == []
     # the new place, far from every replayed weight, was not fed: its weight did not move
     assert np.array_equal(ep.state_[slot, : ep.dim], before[: ep.dim])
@@ -137,12 +150,12 @@ def test_drawn_sequences_feed_the_smn_alone_unless_both_layers_are_asked(layers)
     fed_per_frame(mem, 60)
     mem.replay()  # nothing owed
     ep, sm = mem.episodic, mem.semantic
-    mem._queue_replay()  # recent_ is empty now: six drawn sequences alone
+    queue_batch(mem)  # recent_ is empty now: six drawn sequences alone
     assert len(mem.pending_) == 6 and mem.pending_semantic_ == [layers == "semantic"] * 6
     inputs = sum(len(s) for s in mem.pending_)
     before = copy.deepcopy(mem)
     e_seen, s_seen = ep.n_seen_, sm.n_seen_
-    assert mem._replay_some(None) == inputs
+    assert feed_owed(mem) == inputs
     assert sm.n_seen_ == s_seen + inputs
     assert not np.array_equal(sm.state_, before.semantic.state_)
     same = (np.array_equal(ep.state_, before.episodic.state_) and np.array_equal(ep.regularity_, before.episodic.regularity_)
@@ -267,10 +280,10 @@ def loaded():
 
 rng = np.random.default_rng(1)
 feats = rng.normal(size=(300, 16))
-mem = Memory(MemoryParams(batch_size=5))
+# (one reserved region slot: replay calls that run out of them and go on in calls of their own)
+mem = Memory(MemoryParams(batch_size=5), paths=M.CompiledPaths(replay_slots=1))
 mem.observe(feats[0], np.zeros(2), label="a")
 before = loaded()
-M.REPLAY_SLOTS = 1  # replay calls that run out of region slots and go on in calls of their own
 for i in range(1, 150):  # labels that change, so that replay adds regions
     mem.observe(feats[i], np.array([0.2 * i, 0.0]), label="abc"[(i // 3) % 3])
 mem.localize(feats[5], np.array([1.0, 0.0]))
@@ -314,7 +327,7 @@ def test_no_compiled_kernel_is_first_loaded_after_the_first_frame():
        replay=st.sampled_from(["recent", "off", "paper"]))
 def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(seed, batch, replay):
     """`Memory` calls the frame kernels through the entry points compiled for the first frame's
-    argument types (`_kernels.direct`), which check no type. Over a stream of every kind of input
+    argument types (`kernels.direct`, `FrameEngine.entry`), which check no type. Over a stream of every kind of input
     the checks let through (lists, float32, non-contiguous and read-only arrays, zero features,
     huge and tiny values, int positions, new labels, none), every call's arguments have exactly
     those types; and the map is the one the dispatchers give."""
@@ -345,9 +358,13 @@ def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(see
 
     kept, calls, entry = {}, [], {}
 
-    class Checked(Memory):
-        def _direct_call(self, name, args):
-            call = super()._direct_call(name, args)
+    wrapped = {}
+
+    class Checked(FrameEngine):
+        def entry(self, name, args):
+            if name in wrapped:
+                return wrapped[name]
+            call = super().entry(name, args)
             disp = getattr(_kernels, name)
             kept[name] = tuple(disp.typeof_pyval(a) for a in args)
             entry[name] = call is not disp
@@ -355,10 +372,11 @@ def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(see
             def checked(*a):
                 calls.append((name, tuple(disp.typeof_pyval(v) for v in a)))
                 return call(*a)
-            self._direct[name] = checked
+            wrapped[name] = checked
             return checked
 
-    mem = Checked(MemoryParams(batch_size=batch, replay=replay), seed=1)
+    mem = Memory(MemoryParams(batch_size=batch, replay=replay), seed=1)
+    mem.engine = Checked()
     ref = Memory(MemoryParams(batch_size=batch, replay=replay), seed=1, paths=CompiledPaths(direct_calls=False))
     for f, p, h, z in frames:
         a = mem.observe(f, p, heading=h, label=z)
@@ -367,5 +385,5 @@ def test_every_frame_kernel_call_has_the_types_its_entry_point_was_taken_for(see
     assert "frame" in kept and all(entry.values())  # (the calls went through entry points)
     for name, types in calls:
         assert types == kept[name], name
-    assert not ref._direct
+    assert not ref.engine.entry_points()
     assert_same_map(mem, ref)

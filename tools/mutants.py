@@ -31,7 +31,7 @@ MUTANTS = {
     "pruning never called": (
         "memory.py", "                self._replay_some(None)\n            self.prune()\n", "                self._replay_some(None)\n"),
     "Gamma context not adapted": (
-        "model/irkm.py", "rows += rates[:, None] * (np.concatenate((x, context)) - rows)",
+        "model/reference.py", "rows += rates[:, None] * (np.concatenate((x, context)) - rows)",
         "rows[:, : self.dim] += rates[:, None] * (x - rows[:, : self.dim])"),
     "beta and 1 - beta swapped": (
         "model/irkm.py", "return beta * self.state_[b, : self.context_dims] + (1.0 - beta) * self.state_[b, self.dim :]",
@@ -39,11 +39,11 @@ MUTANTS = {
     "SMN fed the input, not the EPMN winner's weight": (
         "memory.py", "sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)", "sres = sm.step_checked(ep.encode(f, p), z)"),
     "SMN fed the input, not the EPMN winner's weight (compiled frame)": (
-        "engine/kernels.py", "learn_step(state[ew, :dim], label", "learn_step(x, label"),
+        "engine/frame.py", "learn_step(state[ew, :dim], label", "learn_step(x, label"),
     "turn sign of recorded actions flipped": (
         "engine/rows.py", "inc[5] = math.sin(turn)", "inc[5] = -math.sin(turn)"),
     "insertion allowed at activity == rho_a": (
-        "engine/kernels.py", "activity < pf[P_RHO_A]", "activity <= pf[P_RHO_A]"),
+        "engine/learn.py", "activity < pf[P_RHO_A]", "activity <= pf[P_RHO_A]"),
     "one-frame glitches never judged": (
         "model/irkm.py", "self.pending_[new] = -2 if back and new not in (best, second) else -1", "self.pending_[new] = -1"),
     # --- the parts around the model (issue 28): at least three in each, caught by tests/test_parts_*.py
@@ -98,19 +98,25 @@ MUTANTS = {
         "memory.py", "self.expected_, self.expected_won_ = jid, False", "self.expected_ = jid"),
     "forgetting: removed places stay in the blocked links": (
         "memory.py", "            self.blocked_ = {p for p in self.blocked_ if pid not in p}\n", ""),
-    # replay queue (memory.py _queue_replay, _owe, _replay_some; _schedule.py)
+    # replay queue (model/replay.py ReplayQueue: queue_batch, owe, take, get_state; engine/schedule.py)
     "replay queue: quota spread over one frame fewer": (
         "engine/schedule.py", "left = batch_size - done + 1", "left = batch_size - done"),
     "replay queue: sequences marked at their ends": (
-        "memory.py", "first_a[np.cumsum(n_seq) - n_seq] = True", "first_a[np.cumsum(n_seq) - 1] = True"),
+        "model/replay.py", "first[np.cumsum(n_seq) - n_seq] = True", "first[np.cumsum(n_seq) - 1] = True"),
     "replay queue: a budget below a sequence feeds none": (
-        "memory.py", "if budget is not None and fed > 0 and fed + (q - pos) > budget:",
+        "model/replay.py", "if budget is not None and fed > 0 and fed + (q - pos) > budget:",
         "if budget is not None and fed >= 0 and fed + (q - pos) > budget:"),
     "replay queue: drawn sequences at the recent depth": (
-        "memory.py", "ep.replay_sequences(drawn, drawn_depth, flat, lengths)", "ep.replay_sequences(drawn, depth, flat, lengths)"),
+        "model/replay.py", "layer.replay_sequences(drawn, drawn_depth, flat, lengths)",
+        "layer.replay_sequences(drawn, depth, flat, lengths)"),
     "replay queue: which layers a sequence feeds inverted": (
-        "memory.py", "through_a = np.repeat(~np.array(alone, dtype=np.bool_), n_seq)",
-        "through_a = np.repeat(np.array(alone, dtype=np.bool_), n_seq)"),
+        "model/replay.py", "through = np.repeat(~np.array(alone, dtype=np.bool_), n_seq)",
+        "through = np.repeat(np.array(alone, dtype=np.bool_), n_seq)"),
+    "replay queue: what is still owed dropped when a batch is owed": (
+        "model/replay.py", "            self._ids = np.concatenate((self._ids[h:], ids))\n",
+        "            self._ids = ids\n            h = self._ids.size\n"),
+    "replay queue: the head not saved with the rest (get_state from index 0)": (
+        "model/replay.py", "        h = self._head\n        arrays = {", "        h = 0\n        arrays = {"),
     # store (store.py)
     "store: distance since a match saved, not loaded": (
         "io/store.py", '            mem.since_match_m_ = float(mp["since_match_m"])\n', ""),

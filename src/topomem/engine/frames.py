@@ -62,16 +62,23 @@ class FrameEngine:
 
     # ------------------------------------------------------------ kernel calls
     def call(self, name: str, args: tuple):
-        """The compiled kernel `name` called on `args`, through the entry point kept for this
-        memory's argument types (taken on the first call: later calls must pass the same types)."""
+        """The compiled kernel `name` called on `args`, through `entry`."""
+        return self.entry(name, args)(*args)
+
+    def entry(self, name: str, args: tuple):
+        """What `call` calls for kernel `name`: the entry point kept for this memory's argument
+        types, taken on the first call (later calls must pass the same types: the layers keep
+        their arrays' dtypes and layouts, and the frame checks give C-contiguous writeable
+        features); the dispatcher itself without `direct_calls` or where none is compiled yet
+        (it compiles one on this call)."""
         fn = self._direct.get(name)
         if fn is None:
             fn = getattr(_kernels(), name)
             if self.direct_calls:
                 call = _kernels().direct(fn, args)
-                if call is not fn:  # (none compiled for these types yet: the dispatcher compiles it now)
-                    self._direct[name] = call
-        return fn(*args)
+                if call is not fn:
+                    self._direct[name] = fn = call
+        return fn
 
     def entry_points(self) -> list[str]:
         """The kernels called through a kept entry point so far."""
