@@ -224,13 +224,13 @@ def test_map_refuses_to_replace_a_map_without_force(log, tmp_path):
 
 
 def test_an_interrupted_map_leaves_the_folder_marked_incomplete(log, tmp_path, monkeypatch):
-    import topomem.cli as cli
+    import topomem.cli.runs as runs
 
     def interrupted(*a, **k):
         (tmp_path / "o" / "map.db").write_bytes(b"half")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_run", interrupted)
+    monkeypatch.setattr(runs, "run", interrupted)
     r = runner.invoke(app, ["map", str(log), "--out", str(tmp_path / "o")])
     assert r.exit_code != 0
     assert (tmp_path / "o" / "INCOMPLETE").is_file()

@@ -131,7 +131,7 @@ MUTANTS = {
         "io/folderlock.py", "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)",
         ["tests/test_lifelong_commit.py"]),
     "resume ignores its options": (
-        "cli.py", "            _check_resumed(run.params_dict(), given, _given_options(ctx))\n", "",
+        "cli/lifelong.py", "            check_resumed(run.params_dict(), given, o.given() | {\"world\"})\n", "",
         ["tests/test_lifelong_commit.py"]),
     "lifelong.json taken unchecked": (
         "eval/lifelong.py", "copy = _read_state_file(f) if f.is_file() else None",
@@ -159,7 +159,7 @@ MUTANTS = {
         "io/untrusted.py", "return repr(v) if len(v) <= SHOWN_CHARS else", "return repr(v) if True else",
         ["tests/test_untrusted.py"]),
     "map's sqlite errors not caught": (
-        "cli.py", "except sqlite3.Error as e:  # (a full disk", "except ZeroDivisionError as e:  # (a full disk",
+        "cli/runs.py", "except sqlite3.Error as e:  # (a full disk", "except ZeroDivisionError as e:  # (a full disk",
         ["tests/test_diskfull.py"]),
     "position off the map accepted": (
         "nav/planner.py", "if off is not None and off > max_offset_m:", "if False:", ["tests/test_nav_offsets.py"]),
