@@ -70,6 +70,22 @@ def check_rrd(rrd: str | None) -> None:
         fail(f"--rrd {rrd!r}: give a file in an existing folder")
 
 
+def open_recorder(rrd: str | None, view: bool, name: str):
+    """The rerun recorder of a run (topomem.eval.view) for --rrd and/or --view; None for neither."""
+    if rrd is None and not view:
+        return None
+    from topomem.eval.view import Recorder, ViewerError
+
+    try:
+        return Recorder(rrd, name=name, view=view)
+    except ImportError as e:
+        fail(str(e))
+    except ViewerError as e:
+        fail(f"--view: {e}")
+    except (RuntimeError, OSError) as e:  # rerun reports a file it cannot create as RuntimeError
+        fail(f"cannot write --rrd {rrd}: {e}")
+
+
 def check_out(out: str | None, what: str = "an output folder") -> None:
     if out is not None and not out.strip():
         fail(f"--out is empty: give {what}")

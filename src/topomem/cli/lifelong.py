@@ -8,9 +8,9 @@ from typing import Optional
 
 import typer
 
-from topomem.cli.common import (check_camera, check_common, check_condition, check_out, console, fail, finish_out,
-                                prepare_out, stdout)
-from topomem.cli.options import CAMERA, CONFIG, FORCE, SENSORS, Options, command, json_flag, param, seed
+from topomem.cli.common import (check_camera, check_common, check_condition, check_out, check_rrd, console, fail,
+                                finish_out, open_recorder, prepare_out, stdout)
+from topomem.cli.options import CAMERA, CONFIG, FORCE, RRD, SENSORS, VIEW, Options, command, json_flag, param, seed
 
 
 def register(app: typer.Typer) -> None:
@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
             param("resume", bool, typer.Option(False, "--resume", help="continue the run saved in --out from its "
                                                "last lap")),
             json_flag('print {"laps": [...], "change": {...}} on stdout'),
-            CAMERA, FORCE, SENSORS, CONFIG(), config="params")(lifelong)
+            CAMERA, FORCE, SENSORS, RRD, VIEW, CONFIG(), config="params")(lifelong)
 
 
 def lifelong(o: Options) -> None:
@@ -48,8 +48,10 @@ def lifelong(o: Options) -> None:
     check_common(o.seed, o.odometry_noise, "auto", o.sensors)
     check_camera(o.camera)
     check_out(o.out)
+    check_rrd(o.rrd)
     out = o.out
     held = ExitStack()
+    recorder = open_recorder(o.rrd, o.view, o.world)  # (a viewer that cannot start: refused before anything)
 
     def lock() -> None:
         try:
@@ -93,7 +95,11 @@ def lifelong(o: Options) -> None:
             path = prepare_out(out, o.force)
             for name in ("laps.csv", "frames.csv", "lifelong.json"):
                 (path / name).unlink(missing_ok=True)
-        lifelong_laps(run, path, out, o.world, o.as_json, figure_laps)
+        try:
+            lifelong_laps(run, path, out, o.world, o.as_json, figure_laps, recorder)
+        finally:
+            if recorder is not None:
+                recorder.finish(run.memory_)
 
 
 def check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
@@ -110,7 +116,7 @@ def check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
                  f"options, or start a new run in another folder")
 
 
-def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps) -> None:
+def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps, recorder=None) -> None:
     """Run the laps into `path`, printing a line a lap, then the summary."""
     import sqlite3
 
@@ -123,7 +129,8 @@ def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_l
                       f"{row['ms_per_frame_median']:.2f} ms/frame median", highlight=False)
 
     try:
-        result = run.run(path, on_lap=show)
+        result = run.run(path, on_lap=show,
+                         on_frame=None if recorder is None else (lambda k: live(recorder, run, k)))
         (path / "result.json").write_text(json.dumps(result, indent=1))
         figure_laps(result["laps"], path / "figures" / "lifelong.png", title=f"{world}: {run.lap_} laps")
     except FolderLocked as e:
@@ -145,3 +152,13 @@ def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_l
                          f"{ch['laps_to_learn_new_room']} laps; {ch['stale_places_left']} stale places left; "
                          f"forgotten in {ch['laps_to_forget']} laps")
         stdout.print(f"wrote {out}/laps.csv, frames.csv, result.json, map.db, figures/lifelong.png")
+
+
+def live(recorder, run, k: int) -> None:
+    """Frame `k` of a lifelong run to the rerun recorder: the memory's estimate and particles,
+    and the map as it grows."""
+    mem = run.memory_
+    xy = mem.map_pose_[:2] if mem.last_odometry_ is not None else mem.last_position_
+    if xy is not None:
+        recorder.pose(k, xy, mem)
+    recorder.learning(k, mem)

@@ -8,7 +8,7 @@ import typer
 
 from topomem.cli.common import (check_camera, check_common, check_condition, check_odometry, fail, load_map,
                                 prepare_out, stdout)
-from topomem.cli.options import BAG, CAMERA, CONFIG, FORCE, RRD, SENSORS, Options, command, param, seed
+from topomem.cli.options import BAG, CAMERA, CONFIG, FORCE, RRD, SENSORS, VIEW, Options, command, param, seed
 from topomem.cli.runs import RunSpec, print_table, run_into
 
 
@@ -30,7 +30,7 @@ def register(app: typer.Typer) -> None:
             param("odometry_noise", float, typer.Option(0.0, help="simulated wheel-odometry drift level "
                                                         "(0 = recorded pose)")),
             param("features", str, typer.Option("auto", help="auto, camera, laser or both")),
-            *BAG, RRD,
+            *BAG, RRD, VIEW,
             seed(0, "seed"), CAMERA, FORCE, SENSORS, config="params")(map_cmd)
     command(app, "eval",
             param("source", str, typer.Argument(..., help="the run to localize")),
@@ -42,7 +42,7 @@ def register(app: typer.Typer) -> None:
             param("start", str, typer.Option("known", help="known: the run starts at its true pose; unknown: its "
                                              "odometry is moved by a seeded random rigid transform and only the "
                                              "images can place it")),
-            *BAG, RRD,
+            *BAG, RRD, VIEW,
             seed(1, "seed of this run's sensor noise and of the unknown start"),
             CAMERA, SENSORS, CONFIG("JSON or YAML file of command options (the memory parameters are the map's; docs/cli.md)"))(eval_cmd)
 
@@ -64,7 +64,8 @@ def map_cmd(o: Options) -> None:
     check_camera(o.camera)
     path = prepare_out(o.out, o.force)
     spec = RunSpec(seed=o.seed, condition=o.condition, odometry_noise=o.odometry_noise, features=o.features,
-                   topics=_topics(o), camera=o.camera, sensors=o.sensors, odometry=o.odometry, rrd=o.rrd)
+                   topics=_topics(o), camera=o.camera, sensors=o.sensors, odometry=o.odometry, rrd=o.rrd,
+                   view=o.view)
     print_table(run_into(path, o.source, o.memory_params, spec))
 
 
@@ -80,5 +81,5 @@ def eval_cmd(o: Options) -> None:
     path = prepare_out(o.out, writes_map=False)
     spec = RunSpec(seed=o.seed, condition=o.condition, odometry_noise=o.odometry_noise, features=o.features,
                    topics=_topics(o), start=o.start, camera=o.camera, sensors=o.sensors, odometry=o.odometry,
-                   rrd=o.rrd)
+                   rrd=o.rrd, view=o.view)
     print_table(run_into(path, o.source, mem.params, spec, mem=mem))

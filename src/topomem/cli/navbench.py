@@ -7,11 +7,12 @@ import math
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.progress import Progress
 
-from topomem.cli.common import check_camera, check_common, check_out, console, fail, stdout
-from topomem.cli.options import CAMERA, CONFIG, SENSORS, Options, command, json_flag, param, seed
+from topomem.cli.common import check_camera, check_common, check_out, check_rrd, console, fail, open_recorder, stdout
+from topomem.cli.options import CAMERA, CONFIG, RRD, SENSORS, VIEW, Options, command, json_flag, param, seed
 
 MAX_TASKS = 10_000
 
@@ -30,7 +31,7 @@ def register(app: typer.Typer) -> None:
             json_flag("print the result as JSON on stdout"),
             param("out", Optional[str], typer.Option(None, help="folder for routes.png (planned and driven "
                                                      "routes)")),
-            CAMERA, SENSORS, CONFIG("JSON or YAML file of command options (docs/cli.md)"))(navigate_bench_cmd)
+            CAMERA, SENSORS, RRD, VIEW, CONFIG("JSON or YAML file of command options (docs/cli.md)"))(navigate_bench_cmd)
 
 
 def navigate_bench_cmd(o: Options) -> None:
@@ -46,12 +47,14 @@ def navigate_bench_cmd(o: Options) -> None:
     if not (math.isfinite(o.radius) and 0.0 < o.radius <= 1.0):
         fail(f"--radius must be a number of metres in (0, 1], got {o.radius}")
     check_out(o.out)
+    check_rrd(o.rrd)
     table = None
     if o.behaviours is not None:
         try:
             table = BehaviourTable.load(o.behaviours)
         except (FileNotFoundError, ValueError) as e:
             fail(str(e))
+    recorder = open_recorder(o.rrd, o.view, o.world)
     try:
         with Progress(console=console, transient=True) as bar:
             t = bar.add_task(f"learning {o.world}", total=None)
@@ -63,6 +66,7 @@ def navigate_bench_cmd(o: Options) -> None:
                                                        progress=lambda k: bar.advance(t, k), sensors=o.sensors)
     except (FileNotFoundError, ValueError) as e:
         fail(str(e))
+    record(recorder, learned, outcomes)
     if o.out is not None:
         from topomem.nav.figures import figure_navigation
 
@@ -82,3 +86,15 @@ def navigate_bench_cmd(o: Options) -> None:
                  f"{result['replans']} replans, {result['ms_per_step']:.2f} ms per step (controller)")
     for f in result["failures"]:
         stdout.print(f"  task {f['task']} (goal {f['goal']}): {f['reason']}")
+
+
+def record(recorder, learned, outcomes) -> None:
+    """The learned map, the world's walls and, per task (the `task` timeline), the routes planned
+    and the path driven, to the rerun recorder (None: nothing)."""
+    if recorder is None:
+        return
+    recorder.walls(learned.world)
+    for k, oc in enumerate(outcomes):
+        for r in oc.routes or [np.zeros((0, 2))]:
+            recorder.route(r, task=k, driven=oc.truth)
+    recorder.finish(learned.memory)

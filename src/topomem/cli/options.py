@@ -93,6 +93,8 @@ BAG = [
 ]
 RRD = param("rrd", Optional[str], typer.Option(None, metavar="FILE.rrd", help="record the run for the rerun viewer "
                                                "(needs the view extra)"))
+VIEW = param("view", bool, typer.Option(False, "--view", help="stream the run live to a rerun viewer (spawned, "
+                                       "or the one running; $TOPOMEM_VIEWER: its address); needs the view extra"))
 FORCE = param("force", bool, typer.Option(False, "--force", help="replace a map.db already in --out"))
 CAMERA = param("camera", str, typer.Option("easy", "--camera", help="simulated camera: easy, hard (rooms of a type "
                                            "alike, people, exposure drift, blur) or blind (one fixed image); "

@@ -13,7 +13,7 @@ from rich.progress import Progress
 from rich.table import Table
 
 from topomem import __version__
-from topomem.cli.common import console, fail, finish_out, stdout, undo_untouched
+from topomem.cli.common import console, fail, finish_out, open_recorder, stdout, undo_untouched
 from topomem.memory import Memory
 from topomem.params import MemoryParams
 
@@ -34,6 +34,7 @@ class RunSpec:
     sensors: str | None = None
     odometry: str = "recorded"
     rrd: str | None = None
+    view: bool = False
 
 
 def run_into(out: Path, source_spec: str, params: MemoryParams, spec: RunSpec, mem: Memory | None = None) -> dict:
@@ -84,16 +85,9 @@ def run(source_spec: str, out: Path, params: MemoryParams, spec: RunSpec, mem: M
     # --sensors camera: the frames lose their scans before anything reads them
     source, sensor_use = with_sensors(source, sensors)
     learning = mem is None
-    recorder = None
-    if rrd is not None:
-        from topomem.eval.view import Recorder
-
-        try:
-            recorder = Recorder(rrd, name=source.name)
-        except ImportError as e:
-            fail(str(e))
-        except (RuntimeError, OSError) as e:  # rerun reports a file it cannot create as RuntimeError
-            fail(f"cannot write --rrd {rrd}: {e}")
+    recorder = open_recorder(rrd, spec.view, source.name)
+    if recorder is not None:  # the current camera frame, as the frames are read
+        source = recorder.frames(source)
     fov = source.info.get("laser_fov_deg")
     if learning and fov is not None and fov != params.localizer.laser_fov_deg:
         # the bag's own scan geometry (docs/ros.md); the map keeps it for later runs
@@ -118,7 +112,9 @@ def run(source_spec: str, out: Path, params: MemoryParams, spec: RunSpec, mem: M
             if learning:
                 task = bar.add_task(f"learning {source.name}", total=source.n_frames)
                 learned = learn_pass(mem, source, featurizer, use_odo, progress=lambda k: bar.advance(task, k),
-                                     growth=lambda i, e, s: growth.write((i, e, s)), trusted_odometry=trusted)
+                                     growth=lambda i, e, s: (growth.write((i, e, s)),
+                                                             recorder is not None and recorder.learning(i, mem)),
+                                     trusted_odometry=trusted)
                 growth.close()
             task = bar.add_task(f"scoring {source.name}", total=source.n_frames)
             truth = node_truth(learned) if (learned and use_odo) else None
