@@ -15,24 +15,30 @@ import dataclasses
 import math
 from pathlib import Path
 
-import click
-
 from topomem.cli.common import fail
 from topomem.params import MemoryParams
 
 _PARAM_NAMES = frozenset(f.name for f in dataclasses.fields(MemoryParams))
 
 
-def apply_config(o, command: str, params_mode: str | None) -> None:
+def apply_config(o, command: str, params_mode: str | None, declared) -> None:
     """Fill `o` from `o.config`: the options not on the command line, and `o.memory_params`
     (MemoryParams; `o.params_given` says whether the file set any). `params_mode` "params": the
-    command learns a memory and takes its parameters; None: memory parameters are an error."""
+    command learns a memory and takes its parameters; None: memory parameters are an error.
+    `declared`: the command's inspect.Parameters (topomem.cli.options)."""
     o.memory_params, o.params_given, o.from_config_ = MemoryParams(), False, set()
     path = o.config
     if path is None:
         return
     data = read_config(path)
-    options = {p.name: p for p in o.ctx.command.params if isinstance(p, click.Option) and p.name != "config"}
+    import typer.models
+
+    options, flags = {}, {}  # by key (the flag's name, or the Python name), and each one's flag
+    for p in declared:
+        if isinstance(p.default, typer.models.OptionInfo) and p.name != "config":
+            flag = next((d for d in (p.default.param_decls or ()) if d.startswith("--")), "--" + p.name.replace("_", "-"))
+            flags[p.name] = flag
+            options[flag[2:].replace("-", "_")] = options[p.name] = p
     on_line = o.on_command_line()
     memory: dict = {}
     if "params" in data and "version" in data:  # a run's metrics.json given back: its parameters
@@ -57,13 +63,14 @@ def apply_config(o, command: str, params_mode: str | None) -> None:
                 memory[key] = value
             continue
         if name not in options:
-            known = ", ".join(sorted(n.replace("_", "-") for n in options))
+            known = ", ".join(sorted(f[2:] for f in flags.values()))
             fail(f"bad config {path}: unknown key {key!r} (the options of {command}: {known}"
                  + ("; and memory parameters" if params_mode else "") + ")")
-        if name in on_line:
+        p = options[name]
+        if p.name in on_line:
             continue  # the command line wins
-        setattr(o, name, _value(path, key, value, options[name]))
-        o.from_config_.add(name)
+        setattr(o, p.name, _value(path, key, value, p, flags[p.name]))
+        o.from_config_.add(p.name)
     if memory:
         try:
             params = MemoryParams.from_dict(memory)
@@ -89,29 +96,29 @@ def read_config(path: Path) -> dict:
     return data
 
 
-def _value(path: Path, key: str, value, option: click.Option):
-    """`value` for `option`, of the option's own type (no quiet conversions: "3" is not 3)."""
+def _value(path: Path, key: str, value, option, flag: str):
+    """`value` for `option` (an inspect.Parameter with a typer Option as default), of the option's
+    own type (no quiet conversions: "3" is not 3)."""
+    import typing
+
     from topomem.io.untrusted import show
 
-    flag = "--" + option.name.replace("_", "-")
-    if value is None:
-        if option.default is None:
+    kind, args = option.annotation, typing.get_args(option.annotation)
+    if type(None) in args:  # Optional[X]
+        kind = next(a for a in args if a is not type(None))
+        if value is None:
             return None
+    if value is None:
         fail(f"bad config {path}: {key} ({flag}) cannot be null")
-    t = option.type
-    if option.is_flag or isinstance(t, click.types.BoolParamType):
+    if kind is bool:
         ok, what = isinstance(value, bool), "true or false"
-    elif isinstance(t, click.types.IntParamType):
+    elif kind is int:
         ok, what = isinstance(value, int) and not isinstance(value, bool), "an integer"
-    elif isinstance(t, click.types.FloatParamType):
+    elif kind is float:
         ok, what = isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isnan(value), "a number"
         value = float(value) if ok else value
     else:
         ok, what = isinstance(value, str), "text"
-    if option.count:
-        ok, what = isinstance(value, int) and not isinstance(value, bool) and value >= 0, "a count >= 0"
     if not ok:
         fail(f"bad config {path}: {key} ({flag}) must be {what}, got {show(value)}")
-    if isinstance(t, click.Path) or (isinstance(option.default, Path)):
-        return Path(value)
-    return value
+    return Path(value) if kind is Path else value

@@ -57,7 +57,7 @@ def command(app: typer.Typer, name: str | None, *params: inspect.Parameter,
             ctx = values.pop("ctx")
             o = Options(ctx, values)
             if "config" in values:
-                apply_config(o, name or body.__name__, config)
+                apply_config(o, (name or body.__name__).replace("_", "-"), config, params)
             return body(o)
 
         callback.__signature__ = inspect.Signature([ctx_param, *params])
