@@ -76,7 +76,8 @@ def plot(map_file: Path = typer.Argument(..., help="a map.db"),
     g = mem.to_networkx()
     path = np.array([[d["x"], d["y"]] for _, d in g.nodes(data=True)])
     try:
-        files = figure_run(mem, path, None, None, None, Path(out), title=str(map_file))
+        files = figure_run(mem, path, None, None, None, Path(out), title=str(map_file),
+                           path_is="the places in the order they were made")
     except OSError as e:
         fail(f"cannot write to --out {out}: {e.strerror or e}")
     stdout.print("wrote " + ", ".join(str(f) for f in files))

@@ -182,9 +182,10 @@ def run(source_spec: str, out: Path, params: MemoryParams, spec: RunSpec, mem: M
         (out / "figures").mkdir(parents=True, exist_ok=True)
         figure_camera_strip([s[1] for s in learned.snapshots], out / "figures" / "camera_strip.png",
                             [f"frame {s[0]}: {s[2]}" for s in learned.snapshots])
+    path_is = "true path (ground truth)" if has_truth else "path: the input odometry (no ground truth)"
     figure_run(mem, path, source.world, learned.nodes_over_time if learned else None,
                learned.tqe_over_time if learned else None, out / "figures", title=source.name,
-               to_world=source.to_world)
+               to_world=source.to_world, path_is=path_is)
     if use_odo:
         figure_localization(mem, cols, source.world, out / "figures" / "localization.png",
                             title=f"{source.name}: odometry noise {odometry_noise}, start {start}",

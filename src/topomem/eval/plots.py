@@ -42,12 +42,35 @@ def _node_xy(g, to_world) -> tuple[list, np.ndarray]:
     return ids, to_world(xy)
 
 
-def plot_path(ax, path: np.ndarray, world: World | None = None) -> None:
-    """The robot's path (N x 2, m, in the world's frame) over the occupancy map."""
+def plot_path(ax, path: np.ndarray, world: World | None = None, what: str = "path") -> None:
+    """The robot's path (N x 2, m, in the world's frame) over the occupancy map; `what` says
+    which path it is (the truth, the input odometry)."""
     draw_world(ax, world, rooms=True)
     ax.plot(path[:, 0], path[:, 1], "-", color="tab:red", lw=0.8)
-    ax.plot(*path[0], "go", ms=5, label="start")
-    ax.set(title="path", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+    ax.plot(*path[0], "go", ms=5)
+    ax.set(title=f"{what} (green: start)", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+
+
+def draw_hits(ax, mem: Memory, to_world=_identity) -> bool:
+    """The memory's laser hit grid (the walls as the robot saw them), where it has one."""
+    field = getattr(mem, "field_", None)
+    if field is None or not len(field):
+        return False
+    xy = to_world((field.cells() + 0.5) * field.res_m)
+    ax.scatter(xy[:, 0], xy[:, 1], s=2.0, marker="s", c="0.45", linewidths=0, zorder=1)
+    return True
+
+
+def _layout(lo: np.ndarray, hi: np.ndarray, panels: int, legend: bool = False):
+    """(rows, columns, figsize) in which `panels` maps of the extent lo..hi fill the figure: side
+    by side for a tall or square extent, stacked for a wide one; room on the right for a legend."""
+    w, h = max(hi[0] - lo[0], 1.0), max(hi[1] - lo[1], 1.0)
+    aspect = h / w
+    if aspect < 0.75:  # wide: one above the other
+        width = 12.0
+        return panels, 1, (width + (2.6 if legend else 0.0), panels * (width * aspect + 0.9) + 0.6)
+    height = 6.0
+    return 1, panels, (panels * (height / aspect + 0.6) + (2.6 if legend else 0.0), height + 1.0)
 
 
 def plot_episodic(ax, mem: Memory, world: World | None = None, to_world=_identity) -> None:
@@ -59,8 +82,8 @@ def plot_episodic(ax, mem: Memory, world: World | None = None, to_world=_identit
     ids, pts = _node_xy(g, to_world)
     row = {n: i for i, n in enumerate(ids)}
     segs = [(pts[row[a]], pts[row[b]]) for a, b, d in g.edges(data=True) if d["age"] is not None and a < b]
-    ax.add_collection(LineCollection(segs, colors="tab:gray", linewidths=0.5))
-    ax.scatter(pts[:, 0], pts[:, 1], s=4, c="tab:orange", zorder=3)
+    ax.scatter(pts[:, 0], pts[:, 1], s=3, c="tab:orange", linewidths=0, zorder=3)
+    ax.add_collection(LineCollection(segs, colors="tab:cyan", linewidths=0.6, alpha=0.9, zorder=4))
     ax.set(title=f"EPMN: {g.number_of_nodes()} places, {mem.episodic.n_edges} edges", xlabel="x (m)",
            ylabel="y (m)", aspect="equal")
 
@@ -85,29 +108,38 @@ def plot_semantic(ax, mem: Memory, world: World | None = None, to_world=_identit
         ax.scatter(pts[here, 0], pts[here, 1], s=2, color=c)
         mine = np.array([l == lab for l in slabels], bool)
         ax.scatter(spts[mine, 0], spts[mine, 1], s=40, color=c, edgecolors="k", label=lab, zorder=3)
-    if colours:
-        ax.legend(fontsize=6, loc="best", markerscale=0.6)
+    if colours:  # beside the map, where it covers nothing
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), markerscale=0.6, borderaxespad=0.0,
+                  ncol=1 + len(colours) // 24, title="region label", title_fontsize=7)
     ax.set(title=f"SMN: {sg.number_of_nodes()} regions", xlabel="x (m)", ylabel="y (m)", aspect="equal")
 
 
 def figure_run(mem: Memory, path: np.ndarray, world: World | None, nodes_over_time, tqe_over_time,
-               out_dir: str | Path, title: str = "", to_world=None) -> list[Path]:
+               out_dir: str | Path, title: str = "", to_world=None, path_is: str = "path") -> list[Path]:
     """Write map.png (path, EPMN, SMN) and growth.png (node counts and TQE over time) to out_dir.
-    `to_world` maps the frames' positions into the world's frame (COLD: places.lst -> map)."""
+    `to_world` maps the frames' positions into the world's frame (COLD: places.lst -> map);
+    `path_is` names the path (its panel's title: the ground truth, or the input odometry)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     to_world = to_world or _identity
     path = to_world(path)
-    fig, axes = plt.subplots(1, 3, figsize=(18, 6.5))
-    plot_path(axes[0], path, world)
+    lo, hi = path.min(axis=0) - 1.0, path.max(axis=0) + 1.0
+    if world is not None:  # the whole building, so that no room's name is cut at the edge
+        x0, x1, y0, y1 = world.extent
+        lo, hi = np.minimum(lo, [x0, y0]), np.maximum(hi, [x1, y1])
+    rows, cols, size = _layout(lo, hi, 3, legend=True)
+    fig, axes = plt.subplots(rows, cols, figsize=size, layout="constrained")
+    axes = np.ravel(axes)
+    if world is None:
+        for ax in axes:
+            draw_hits(ax, mem, to_world)
+    plot_path(axes[0], path, world, path_is)
     plot_episodic(axes[1], mem, world, to_world)
     plot_semantic(axes[2], mem, world, to_world)
-    lo, hi = path.min(axis=0) - 1.0, path.max(axis=0) + 1.0
     for ax in axes:
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
     fig.suptitle(title)
-    fig.tight_layout()
     files = [out / "map.png"]
     fig.savefig(files[0], dpi=110)
     plt.close(fig)
@@ -238,23 +270,28 @@ def plot_route(ax, mem: Memory, plan, world: World | None = None, to_world=_iden
         ax.set_title(f"route to {what}: {len(plan.path)} places, {plan.length_m:.2f} m")
     else:
         ax.set_title(f"no route to {what}", fontsize=9)
-    ax.legend(fontsize=6, loc="best")
+    ax.scatter([], [], s=6, c="tab:orange", label="places")
+    ax.plot([], [], "-", c="tab:cyan", lw=0.6, alpha=0.9, label="edges")
 
 
 def figure_route(mem: Memory, plan, out_file: str | Path, world: World | None = None, title: str = "",
                  to_world=None) -> Path:
     """Write the plan over the map (`plot_route`) to out_file (a PNG)."""
     to_world = to_world or _identity
-    fig, ax = plt.subplots(figsize=(8, 7))
-    plot_route(ax, mem, plan, world, to_world)
     pts = to_world(mem.place_positions())
+    lo, hi = (pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0) if len(pts) else (np.zeros(2), np.ones(2))
+    _, _, size = _layout(lo, hi, 1, legend=True)
+    fig, ax = plt.subplots(figsize=size, layout="constrained")
+    walls = world is not None or draw_hits(ax, mem, to_world)
+    plot_route(ax, mem, plan, world, to_world)
+    if walls:
+        ax.scatter([], [], s=8, marker="s", c="0.35", label="walls (laser hits)" if world is None else "walls")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if len(pts):
-        lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     fig.savefig(out_file, dpi=110)
     plt.close(fig)
     return Path(out_file)
