@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from topomem.cli import _map_world, _world_of
+from topomem.cli.runs import map_world as _map_world, world_of as _world_of
 from topomem.memory import Memory
 from topomem.io.store import MapFileError
 

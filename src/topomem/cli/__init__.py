@@ -22,7 +22,6 @@ from topomem.cli import mapping as _mapping_cmds
 from topomem.cli import maps as _maps_cmds
 from topomem.cli import navbench as _navbench_cmds
 from topomem.cli.common import console, stdout
-from topomem.cli.runs import map_world as _map_world, world_of as _world_of  # (their old names, for tests)
 
 app = typer.Typer(add_completion=False, help="topomem: a lifelong topological memory for mobile robots.",
                   rich_markup_mode=None,
@@ -78,13 +77,13 @@ def _global(ctx: typer.Context,
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logger = logging.getLogger("topomem")
     logger.setLevel(level)
-    if not any(getattr(h, "_topomem", False) for h in logger.handlers):
+    if not any(getattr(h, "topomem_cli", False) for h in logger.handlers):
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("%(message)s"))
-        handler._topomem = True
+        handler.topomem_cli = True
         logger.addHandler(handler)
     for h in logger.handlers:
-        if getattr(h, "_topomem", False):
+        if getattr(h, "topomem_cli", False):
             h.stream = sys.stderr  # the stream of this invocation (a test runner swaps it)
     set_default_key(key)
     ctx.call_on_close(lambda: set_default_key(None))  # for this command only (several may run in one process)

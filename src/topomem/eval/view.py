@@ -18,7 +18,9 @@ What it holds (entity paths), on the `frame` timeline unless static:
 
 from __future__ import annotations
 
+import logging
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,8 @@ MAP_EVERY = 50  # frames between two pictures of a growing map
 CAMERA_EVERY = 5  # frames between two camera images
 VIEWER_ENV = "TOPOMEM_VIEWER"
 VIEWER_PORT = 9876  # rerun's own default
+VIEWER_SETTLE_S = 1.5  # seconds a spawned viewer gets to show it stays up
+log = logging.getLogger("topomem")
 
 
 def _rerun():
@@ -67,6 +71,12 @@ def viewer_sink(rr, rec):
         raise ViewerError(f"no rerun viewer could be started ({first}); install the viewer (pip install "
                           f"'topomem[view]' brings it), or set ${VIEWER_ENV} to a running viewer's address, or "
                           f"record with --rrd FILE instead") from None
+    time.sleep(VIEWER_SETTLE_S)  # a viewer without a display quits at once: ask again
+    try:
+        _check_reachable(f"rerun+http://127.0.0.1:{VIEWER_PORT}/relay")
+    except ViewerError:
+        raise ViewerError("the rerun viewer started but quit at once (no display?); set $TOPOMEM_VIEWER to a "
+                          "running viewer's address, or record with --rrd FILE instead") from None
     return rr.GrpcSink(f"rerun+http://127.0.0.1:{VIEWER_PORT}/relay")
 
 
@@ -222,8 +232,11 @@ class Recorder:
             rec.log("run/truth_path", rr.LineStrips2D([self.truth], colors=[[40, 160, 60]]), static=True)
         if mem is not None:
             self.map(mem, static=True)
-        rec.flush()
-        rec.disconnect()
+        try:
+            rec.flush()
+            rec.disconnect()
+        except RuntimeError as e:  # a viewer gone during the run: the run itself and its files stand
+            log.warning("the rerun viewer went away: %s", " ".join(str(e).split())[:200])
         return self.path
 
 
