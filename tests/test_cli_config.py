@@ -68,6 +68,7 @@ def test_eval_takes_options_but_not_memory_parameters(log, tmp_path):
     ["navigate-bench", "sim:office", "--tasks", "1", "--out", "OUT"],
     ["lifelong", "sim:office", "--laps", "1", "--out", "OUT"],
     ["bench", "sim:office:seed=1", "--out", "OUT"],
+    ["navigate", "OUT/none.db", "--to", "kitchen", "--out", "OUT"],
 ])
 @pytest.mark.parametrize("text, needles", [
     ('{"sead": 3}', ["unknown key 'sead'", "the options of"]),
@@ -81,8 +82,12 @@ def test_bad_keys_and_values_in_every_command(tmp_path, command, text, needles):
     if command[0] == "bench" and "seed" in text:
         text = text.replace("seed", "starts").replace("(--starts", "(--starts")
         needles = [n.replace("seed", "starts") for n in needles]
-    if command[0] == "demo" and "odometry_noise" in text:
-        pytest.skip("demo has no --odometry-noise")
+    if command[0] in ("demo", "navigate") and "odometry_noise" in text:
+        pytest.skip(f"{command[0]} has no --odometry-noise")
+    if command[0] == "navigate" and ("seed" in text or "camera" in text):
+        text, needles = text.replace("seed", "max-offset").replace("camera", "by"), [
+            n.replace("seed (--seed)", "max-offset (--max-offset)").replace("an integer", "a number").replace(
+                "camera (--camera)", "by (--by)") for n in needles]
     cfg = tmp_path / "c.json"
     cfg.write_text(text)
     out = tmp_path / "o"
@@ -125,3 +130,13 @@ def test_lifelong_takes_its_options_and_memory_parameters(tmp_path):
     r = runner.invoke(app, ["lifelong", "sim:office", "--laps", "2", "--out", str(tmp_path / "l"), "--resume",
                             "--config", str(cfg)])
     one_line_error(r, "--features differs from the saved run's")
+
+
+def test_navigate_takes_its_options_from_the_file(log, tmp_path):
+    assert runner.invoke(app, ["map", str(log), "--out", str(tmp_path / "m")]).exit_code == 0
+    cfg = tmp_path / "n.yaml"
+    cfg.write_text("from: node:0\njson: true\nundriven-penalty: .inf\n")
+    r = runner.invoke(app, ["navigate", str(tmp_path / "m" / "map.db"), "--to", "node:3", "--config", str(cfg)])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["start"] == 0 and d["path"][-1] == 3

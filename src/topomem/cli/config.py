@@ -48,7 +48,7 @@ def apply_config(o, command: str, params_mode: str | None, declared) -> None:
         if key == "params" or key in _PARAM_NAMES:
             if params_mode is None:
                 fail(f"bad config {path}: {key!r} is a memory parameter; {command} takes the memory parameters "
-                     f"{'of the map' if command == 'eval' else 'of its own'}, not from --config")
+                     f"{'of the map' if command in ('eval', 'navigate') else 'of its own'}, not from --config")
             if key == "params":
                 if not isinstance(value, dict):
                     fail(f"bad config {path}: expected a mapping of parameter names to values under params, got "

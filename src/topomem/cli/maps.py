@@ -11,12 +11,30 @@ import numpy as np
 import typer
 
 from topomem.cli.common import console, fail, load_map, stdout
+from topomem.cli.options import CONFIG, Options, command, json_flag, param
 from topomem.memory import Memory
 
 
 def register(app: typer.Typer) -> None:
-    for f in (info, export, plot, navigate):
+    for f in (info, export, plot):
         app.command()(f)
+    command(app, None,
+            param("map_file", Path, typer.Argument(..., help="a map.db")),
+            param("to", str, typer.Option(..., "--to", help="goal: a LABEL (label:NAME if it looks like the "
+                                          "others), X,Y in metres (the place nearest it) or node:N (a place id)")),
+            param("from_", Optional[str], typer.Option(None, "--from", help="start: X,Y (the place nearest it) or "
+                                                       "node:N; default: the place the map last recognized")),
+            json_flag("print the plan as JSON on stdout"),
+            param("out", Optional[str], typer.Option(None, help="folder for route.png, the plan over the map")),
+            param("undriven_penalty", float, typer.Option(1.5, help="cost per metre of a GWR edge the robot never "
+                                                          "drove, relative to a driven metre (>= 1; inf leaves them "
+                                                          "out)")),
+            param("by", str, typer.Option("region", help="the places of a label: region (their SMN region's label) "
+                                          "or place (their own)")),
+            param("max_offset", float, typer.Option(2.0, "--max-offset", help="metres a --from or --to position "
+                                                    "may lie from the nearest place of the map (beyond: no "
+                                                    "route)")),
+            CONFIG("JSON or YAML file of command options (docs/cli.md)"))(navigate)
 
 
 def info(map_file: Path = typer.Argument(..., metavar="MAP", help="a map.db"),
@@ -105,22 +123,12 @@ def navigation_start(mem: Memory, text: Optional[str]):
     return start["place"] if start["kind"] == "place" else tuple(start["position"])
 
 
-def navigate(map_file: Path = typer.Argument(..., help="a map.db"),
-             to: str = typer.Option(..., "--to", help="goal: a LABEL (label:NAME if it looks like the others), "
-                                    "X,Y in metres (the place nearest it) or node:N (a place id)"),
-             from_: Optional[str] = typer.Option(None, "--from", help="start: X,Y (the place nearest it) or node:N; "
-                                                 "default: the place the map last recognized"),
-             as_json: bool = typer.Option(False, "--json", help="print the plan as JSON on stdout"),
-             out: Optional[str] = typer.Option(None, help="folder for route.png, the plan over the map"),
-             undriven_penalty: float = typer.Option(1.5, help="cost per metre of a GWR edge the robot never drove, "
-                                                    "relative to a driven metre (>= 1; inf leaves them out)"),
-             by: str = typer.Option("region", help="the places of a label: region (their SMN region's label) "
-                                    "or place (their own)"),
-             max_offset: float = typer.Option(2.0, "--max-offset", help="metres a --from or --to position may lie "
-                                              "from the nearest place of the map (beyond: no route)")) -> None:
+def navigate(o: Options) -> None:
     """Plan a route on a saved map to a label, a position or a place. Exit 1 when there is no route."""
     from topomem.nav import plan as make_plan
 
+    map_file, to, from_, as_json, out = o.map_file, o.to, o.from_, o.as_json, o.out
+    undriven_penalty, by, max_offset = o.undriven_penalty, o.by, o.max_offset
     if out is not None and not out.strip():
         fail("--out is empty: give an output folder")
     try:
