@@ -77,6 +77,7 @@ def test_eval_takes_options_but_not_memory_parameters(log, tmp_path):
     ('{"odometry_noise": [1]}', ["odometry_noise (--odometry-noise) must be a number, got a list of 1"]),
     ('{"camera": 3}', ["camera (--camera) must be text, got 3"]),
     ('[1, 2]', ["expected a mapping"]),
+    ('{"' + "k" * 5000 + '": 1}', ["unknown key 'kkkk", "(5000 characters)"]),
 ])
 def test_bad_keys_and_values_in_every_command(tmp_path, command, text, needles):
     if command[0] == "bench" and "seed" in text:
@@ -92,8 +93,9 @@ def test_bad_keys_and_values_in_every_command(tmp_path, command, text, needles):
     cfg.write_text(text)
     out = tmp_path / "o"
     args = [a.replace("OUT", str(out)) for a in command] + ["--config", str(cfg)]
-    one_line_error(runner.invoke(app, args), *needles)
-    assert not out.exists()
+    r = runner.invoke(app, args)
+    one_line_error(r, *needles)
+    assert len(r.output) < 700 and not out.exists()
 
 
 def test_values_out_of_range_are_the_options_own_errors(tmp_path):

@@ -64,7 +64,9 @@ def apply_config(o, command: str, params_mode: str | None, declared) -> None:
             continue
         if name not in options:
             known = ", ".join(sorted(f[2:] for f in flags.values()))
-            fail(f"bad config {path}: unknown key {key!r} (the options of {command}: {known}"
+            from topomem.io.untrusted import show
+
+            fail(f"bad config {path}: unknown key {show(key)} (the options of {command}: {known}"
                  + ("; and memory parameters" if params_mode else "") + ")")
         p = options[name]
         if p.name in on_line:
