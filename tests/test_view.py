@@ -29,7 +29,8 @@ def test_rrd_of_a_bag_run(tmp_path, monkeypatch):
                                  "--rrd", str(tmp_path / "run.rrd")])
     assert r.exit_code == 0, r.output
     got = read_recording(tmp_path / "run.rrd", static=False)  # on the frame timeline
-    end = read_recording(tmp_path / "run.rrd", static=True)  # the map as it ended, the whole paths
+    end = read_recording(tmp_path / "run.rrd", static=True)  # the whole paths
+    end.update({k: v[-1:] for k, v in got.items() if k.startswith("/map/")})  # the map as it ended, last
     mem = Memory.load(tmp_path / "o" / "map.db")
     n = json.loads((tmp_path / "o" / "metrics.json").read_text())["frames"]
     assert len(got["/run/estimate:Points2D:positions"]) == n == len(got["/run/truth:Points2D:positions"])
@@ -44,7 +45,7 @@ def test_rrd_of_a_bag_run(tmp_path, monkeypatch):
     # the current camera frame every CAMERA_EVERY frames (and the learning pass's snapshots)
     assert len(got["/camera:Image:buffer"]) >= n // CAMERA_EVERY
     # the map as it grew: a picture every MAP_EVERY (here 10) frames of the learning pass
-    growing = [len(p) for p in got["/map/places:Points2D:positions"]]
+    growing = [len(p) for p in got["/map/places:Points2D:positions"]][:-1]  # (the last: the map as it ended)
     assert len(growing) == -(-n // 10) and growing[0] == 1 and growing == sorted(growing) and growing[-1] > 1
     # the estimate logged is the one frames.csv holds
     last = (tmp_path / "o" / "frames.csv").read_text().splitlines()
@@ -139,8 +140,7 @@ def test_lifelong_and_navigate_bench_record(tmp_path):
     frames = (tmp_path / "l" / "frames.csv").read_text().count("\n") - 1
     assert len(got["/run/estimate:Points2D:positions"]) == frames > 0
     mem = Memory.load(tmp_path / "l" / "map.db")
-    assert len(read_recording(tmp_path / "l.rrd", static=True)["/map/places:Points2D:positions"][0]) == \
-        mem.episodic.n_nodes
+    assert len(got["/map/places:Points2D:positions"][-1]) == mem.episodic.n_nodes  # the map as it ended
     r = CliRunner().invoke(app, ["navigate-bench", "sim:office", "--tasks", "2", "--rrd", str(tmp_path / "n.rrd"),
                                  "--json"])
     assert r.exit_code == 0, r.output

@@ -9,7 +9,8 @@ What it holds (entity paths), on the `frame` timeline unless static:
   simulator knows them (static);
 - `map/places`, `map/edges`: the EPMN places (coloured by their region's label) and their edges;
 - `map/regions`: the SMN regions, coloured and named by label; the three as the map grows
-  (every MAP_EVERY frames of a learning run) and as it ended (static);
+  (every MAP_EVERY frames of a learning run) and as it ended (after the last frame; static for
+  a map that does not change during the run: eval, navigate-bench);
 - `run/estimate` and `run/truth` (one point each), `run/particles` (the localizer's particles, at
   most MAX_PARTICLES, when it runs), `camera` (the current camera frame, every CAMERA_EVERY
   frames), `run/route` (the planned route: navigate-bench's, per task on the `task` timeline);
@@ -114,6 +115,7 @@ class Recorder:
         self.sinks = sinks
         self.est: list[tuple[float, float]] = []
         self.truth: list[tuple[float, float]] = []
+        self.last_map: int | None = None  # the frame of the last picture of a growing map
 
     def frame(self, row: dict, mem=None) -> None:
         rr, rec = self.rr, self.rec
@@ -169,6 +171,7 @@ class Recorder:
         if index % MAP_EVERY == 0 and mem.episodic is not None:
             self.rec.set_time("frame", sequence=int(index))
             self.map(mem, static=False)
+            self.last_map = int(index)
 
     def route(self, xy: np.ndarray, task: int | None = None, driven: np.ndarray | None = None) -> None:
         """A planned route (N x 2, map frame), on the `task` timeline when `task` is given; and
@@ -231,7 +234,11 @@ class Recorder:
         if self.truth:
             rec.log("run/truth_path", rr.LineStrips2D([self.truth], colors=[[40, 160, 60]]), static=True)
         if mem is not None:
-            self.map(mem, static=True)
+            # a map that grew ends on the timeline (static data would hide its growth); a frozen
+            # map (eval, navigate-bench) holds for the whole run
+            if self.last_map is not None:
+                self.rec.set_time("frame", sequence=max(self.last_map + 1, len(self.est)))
+            self.map(mem, static=self.last_map is None)
         try:
             rec.flush()
             rec.disconnect()
