@@ -146,10 +146,10 @@ def test_a_saved_map_continues_the_scan_odometry_exactly(office_drive, tmp_path)
     b = feed(again, 120, 240)
     np.testing.assert_array_equal(np.array(a[120:]), np.array(b))
     # a damaged keyframe is refused with a clear error
-    state = again.scan_.get_state()
+    state = again.odometry.scan_.get_state()
     state["keyframe_pose"] = [0.0, float("nan"), 0.0]
     with pytest.raises(ValueError, match="keyframe_pose"):
-        again.scan_.set_state(state)
+        again.odometry.scan_.set_state(state)
 
 
 @pytest.fixture(scope="module")
@@ -173,8 +173,8 @@ def test_back_on_old_ground_the_banked_keyframes_take_out_the_drift(office_two_l
     assert e_rev[lap:].max() <= e_rev[:lap].max() + 0.05
     assert e_rev[lap:].max() < e_plain[lap:].max()
     # the bank holds the ground covered, not the frames: a second lap adds few keyframes
-    banked_lap1 = int((so._bank_frames <= lap).sum())
-    assert len(so._bank_frames) < 1.2 * banked_lap1
+    banked_lap1 = int((so.bank_frames <= lap).sum())
+    assert len(so.bank_frames) < 1.2 * banked_lap1
 
 
 def test_the_bank_survives_a_state_round_trip(office_two_laps):
@@ -200,8 +200,8 @@ def test_a_scanner_with_another_beam_count_starts_a_new_bank(office_drive):
     so = ScanOdometry()
     for o, s in zip(wheels[:200], scans[:200]):
         so.update(o, s)
-    assert len(so._bank) > 0
+    assert len(so.bank_beams) > 0
     for o, s in zip(wheels[200:260], scans[200:260, ::2]):  # every other beam: 90 over the same field
         p = so.update(o, s)
     assert np.all(np.isfinite(p))
-    assert all(k.ranges.size == 90 for k in so._bank)
+    assert all(n == 90 for n in so.bank_beams)

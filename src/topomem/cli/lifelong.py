@@ -158,7 +158,7 @@ def live(recorder, run, k: int) -> None:
     """Frame `k` of a lifelong run to the rerun recorder: the memory's estimate and particles,
     and the map as it grows."""
     mem = run.memory_
-    xy = mem.map_pose_[:2] if mem.last_odometry_ is not None else mem.last_position_
+    xy = mem.odometry.pose_[:2] if mem.last_odometry_ is not None else mem.last_position_
     if xy is not None:
         recorder.pose(k, xy, mem)
     recorder.learning(k, mem)

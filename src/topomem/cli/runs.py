@@ -246,8 +246,8 @@ def without_truth(result: dict, mem: Memory) -> None:
     for k in _LOC_NEED_TRUTH:
         if k in loc:
             loc[k] = None
-    loc["loop_closures"] = int(mem.n_closures_)
-    loc["scan_corrections"] = int(mem.n_hit_matches_)
+    loc["loop_closures"] = int(mem.loops.n_closures_)
+    loc["scan_corrections"] = int(mem.odometry.n_hit_matches_)
     result["scored_against"] = "nothing: the source has no ground truth (give --truth TOPIC or FILE.tum)"
 
 

@@ -137,7 +137,7 @@ class Recorder:
         self.particles(mem)
 
     def particles(self, mem) -> None:
-        loc = getattr(mem, "localizer_", None) if mem is not None else None
+        loc = mem.tracker.localizer_ if mem is not None else None
         if loc is not None and getattr(mem, "last_odometry_", None) is not None:
             p = loc.particles_
             if len(p):
