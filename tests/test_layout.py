@@ -24,17 +24,10 @@ PUBLIC_UNDERSCORE = {"_replace", "_make", "_asdict", "_fields", "_field_defaults
 KNOWN: set[tuple[str, str]] = {
     ('class lines', 'eval/lifelong.py:Lifelong'),
     ('class lines', 'slam/localize.py:Localizer'),
-    ('module lines', 'cli.py'),
     ('module lines', 'eval/lifelong.py'),
-    ('parameters', 'cli.py:_run'),
-    ('parameters', 'cli.py:bench'),
-    ('parameters', 'cli.py:eval_cmd'),
-    ('parameters', 'cli.py:lifelong'),
-    ('parameters', 'cli.py:map_cmd'),
     ('parameters', 'eval/lifelong.py:__init__'),
     ('parameters', 'nav/controller.py:__init__'),
-    ('private access', 'cli.py: ._topomem'),
-    ('private access', 'cli.py: ._usage_display_name'),
+    ('private access', 'cli/__init__.py: ._usage_display_name'),
     ('private access', 'engine/refs.py: ._getvalue'),
 }
 
@@ -129,8 +122,6 @@ TESTS = Path(__file__).resolve().parent
 KNOWN_TESTS: set[str] = {
     'test_consistency_checks.py: ._bound',
     'test_lifelong.py: import _frozen_labels from topomem.eval.lifelong',
-    'test_map_world.py: import _map_world from topomem.cli',
-    'test_map_world.py: import _world_of from topomem.cli',
 }
 
 
