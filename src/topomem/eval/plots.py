@@ -61,7 +61,7 @@ def draw_hits(ax, mem: Memory, to_world=_identity) -> bool:
     return True
 
 
-def _layout(lo: np.ndarray, hi: np.ndarray, panels: int, legend: bool = False):
+def fit_layout(lo: np.ndarray, hi: np.ndarray, panels: int, legend: bool = False):
     """(rows, columns, figsize) in which `panels` maps of the extent lo..hi fill the figure: side
     by side for a tall or square extent, stacked for a wide one; room on the right for a legend."""
     w, h = max(hi[0] - lo[0], 1.0), max(hi[1] - lo[1], 1.0)
@@ -127,7 +127,7 @@ def figure_run(mem: Memory, path: np.ndarray, world: World | None, nodes_over_ti
     if world is not None:  # the whole building, so that no room's name is cut at the edge
         x0, x1, y0, y1 = world.extent
         lo, hi = np.minimum(lo, [x0, y0]), np.maximum(hi, [x1, y1])
-    rows, cols, size = _layout(lo, hi, 3, legend=True)
+    rows, cols, size = fit_layout(lo, hi, 3, legend=True)
     fig, axes = plt.subplots(rows, cols, figsize=size, layout="constrained")
     axes = np.ravel(axes)
     if world is None:
@@ -280,7 +280,7 @@ def figure_route(mem: Memory, plan, out_file: str | Path, world: World | None = 
     to_world = to_world or _identity
     pts = to_world(mem.place_positions())
     lo, hi = (pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0) if len(pts) else (np.zeros(2), np.ones(2))
-    _, _, size = _layout(lo, hi, 1, legend=True)
+    _, _, size = fit_layout(lo, hi, 1, legend=True)
     fig, ax = plt.subplots(figsize=size, layout="constrained")
     walls = world is not None or draw_hits(ax, mem, to_world)
     plot_route(ax, mem, plan, world, to_world)

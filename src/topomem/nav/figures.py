@@ -17,11 +17,13 @@ def figure_navigation(learned, outcomes, out_file: str | Path, behaviours: Behav
     """Write a PNG: the occupancy grid, every place coloured by its region's behaviour, and for
     the first `max_tasks` tasks the routes planned (dashed, each replan) and driven (solid, true
     pose), start (circle) and stop (square; green arrived in the goal, red not)."""
-    from topomem.eval.plots import draw_world, plt
+    from topomem.eval.plots import draw_world, fit_layout, plt
 
     table = behaviours or BehaviourTable()
     mem = learned.memory
-    fig, ax = plt.subplots(figsize=(11, 7))
+    x0, x1, y0, y1 = learned.world.extent
+    _, _, size = fit_layout(np.array([x0, y0]), np.array([x1, y1]), 1, legend=True)
+    fig, ax = plt.subplots(figsize=size, layout="constrained")
     draw_world(ax, learned.world)
     ids = mem.place_ids()
     xy = mem.place_positions()
@@ -43,12 +45,12 @@ def figure_navigation(learned, outcomes, out_file: str | Path, behaviours: Behav
         ax.plot(*t[0, :2], "o", color=c, ms=6, zorder=5)
         ax.plot(*t[-1, :2], "s", color="green" if o.success else "red", ms=6, zorder=5)
     ax.set_aspect("equal")
-    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.plot([], [], "--", color="0.3", lw=0.9, label="planned (each plan)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     if title:
         ax.set_title(title + " (dashed: planned, solid: driven)")
-    fig.tight_layout()
     fig.savefig(out_file, dpi=110)
     plt.close(fig)
     return Path(out_file)
