@@ -105,10 +105,11 @@ def test_view_streams_what_the_recording_holds(tmp_path, monkeypatch):
 def test_view_without_a_viewer_is_one_line_and_exit_2(tmp_path, monkeypatch):
     b = bag(tmp_path, n=45)
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no rerun viewer executable to spawn
-    r = CliRunner().invoke(app, ["map", str(b), "--out", str(tmp_path / "o"), "--view"])
+    r = CliRunner().invoke(app, ["map", str(b), "--out", str(tmp_path / "o"), "--view", "--rrd",
+                                 str(tmp_path / "run.rrd")])
     assert r.exit_code == 2 and r.output.startswith("error: --view: no rerun viewer could be started"), r.output
     assert len(r.output.strip().splitlines()) == 1
-    assert not (tmp_path / "o").exists()  # nothing written
+    assert not (tmp_path / "o").exists() and not (tmp_path / "run.rrd").exists()  # nothing written
     import socket
 
     s = socket.socket()

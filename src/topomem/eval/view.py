@@ -106,11 +106,9 @@ class Recorder:
         self.rr = rr
         self.path = None if path is None else Path(path)
         self.rec = rr.RecordingStream("topomem", recording_id=str(name))
-        sinks = []
+        sinks = [viewer_sink(rr, self.rec)] if view else []  # (first: no file is begun for a view that fails)
         if self.path is not None:
             sinks.append(rr.FileSink(str(self.path)))
-        if view:
-            sinks.append(viewer_sink(rr, self.rec))
         self.rec.set_sinks(*sinks)
         self.sinks = sinks
         self.est: list[tuple[float, float]] = []
