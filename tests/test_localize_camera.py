@@ -2,6 +2,7 @@
 belief and it says so until the corridor between them decides; a blind camera never localizes."""
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -60,12 +61,13 @@ def run(mem, truth, feats, start="unknown", move=Rigid2D(1.0, 30.0, -20.0)):
     return np.array([o[0] for o in out]), np.array([o[1] for o in out])
 
 
-def test_two_identical_rooms_are_not_localized_until_the_corridor_decides():
+@pytest.mark.parametrize("phase", [0.0, 0.5])
+def test_two_identical_rooms_are_not_localized_until_the_corridor_decides(phase):
     poses = tour()
     mem = learned(poses, [view(*p) for p in poses])
     # kidnapped in room B: a lap and a half of its circle (it looks just like A), then out along the
     # corridor towards A, whose views are the corridor's own
-    circ = circle(ROOMS[1], laps=1.5, phase=0.5)  # starts at (10.5, 0), facing -y
+    circ = circle(ROOMS[1], laps=1.5, phase=phase)  # phase 0.5: starts at (10.5, 0), facing -y
     out = line(10.5, 3.0)
     truth = np.vstack([circ, out])
     err, loc = run(mem, truth, [view(*p) for p in truth])
@@ -81,19 +83,25 @@ def test_two_identical_rooms_are_not_localized_until_the_corridor_decides():
     assert not np.any(loc & (err > 0.5))
 
 
-def test_without_the_distinctiveness_test_the_aliased_rooms_are_falsely_localized():
-    """The planted bug: without the camera-only tests the same run says localized in the wrong room
-    (so the test above can fail)."""
+@pytest.mark.parametrize("bins", [0, 4])
+def test_without_the_distinctiveness_test_the_aliased_rooms_are_falsely_localized(bins):
+    """The planted bug: without the camera-only tests the same starts say localized in the wrong
+    room (so the test above can fail). The rooms look alike, so which one the belief settles in is
+    a coin flip per start: of eight starts (either room, four points of its circle), some go wrong
+    (with the view memory or without it)."""
     poses = tour()
     feats = [view(*p) for p in poses]
     p = MemoryParams()
-    off = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, camera_checks=False))
+    off = dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, camera_checks=False, view_bins=bins))
     mem = Memory(off, seed=0)
     for i, (q, f) in enumerate(zip(poses, feats)):
         mem.observe(f, q[:2], heading=q[2], time=0.2 * i)
-    circ = circle(ROOMS[1], laps=1.5, phase=0.5)
-    err, loc = run(mem, circ, [view(*q) for q in circ])
-    assert np.any(loc & (err > 0.5))
+    wrong = 0
+    for room, phase in itertools.product(ROOMS, (0.0, 0.25, 0.5, 0.75)):
+        circ = circle(room, laps=1.5, phase=phase)
+        err, loc = run(mem, circ, [view(*q) for q in circ])
+        wrong += int(np.sum(loc & (err > 0.5)))
+    assert wrong > 0
 
 
 @pytest.mark.parametrize("start", ["known", "unknown"])

@@ -20,6 +20,7 @@ from topomem.slam.geometry import beam_angles, compose, relative_pose, wrap_angl
 from topomem.model.mapview import MapView
 from topomem.model.labels import LabelSet
 from topomem.slam.localize import Candidates, Localizer
+from topomem.slam.views import ViewMemory
 from topomem.slam.scanfield import HitGrid, scan_points
 from topomem.engine.schedule import replay_quota
 from topomem.params import MemoryParams
@@ -203,6 +204,7 @@ class Memory:
         self.last_heading_ = 0.0
         # odometry input (observe/localize with odometry=True): the belief over the robot's pose
         self.localizer_ = Localizer(params.localizer, seed=self.seed)
+        self.views_ = ViewMemory(params.localizer.view_bins, params.localizer.view_rate)  # views by heading (camera only)
         self.last_odometry_: np.ndarray | None = None  # the previous frame's odometry pose
         self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
         self.graph_ = PlaceGraph(params.localizer)  # places learned from odometry, for loop closure
@@ -402,6 +404,7 @@ class Memory:
             self._close_loops(f, prev, res.winner, res.inserted, pose, np.array((x, y, h)))
         if not fused:
             sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
+        self.views_.learn_one(res.winner, int(ep.ids_[res.winner]), g, float(pose[2]))
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.recent_.append(res.winner)
@@ -653,7 +656,7 @@ class Memory:
             pts = scan_points(scan, self._beam_angles(scan.size), lp.laser_max_range_m, lp.field_beams)
             field = self.field_
         extra = self.params.localizer.lost_candidates if (loc.lost_ and pts is not None) else 0
-        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_, extra), pts, field)
+        loc.correct(self._candidates(f, None if loc.lost_ else loc.pose_, extra, views=scan is None), pts, field)
         return loc.estimate(self._place_near)
 
     def _place_near(self, xy, radius_m: float) -> bool:
@@ -729,7 +732,7 @@ class Memory:
             v = ep.view_[slots]
             ep.view_[slots] = np.column_stack((c * v[:, 0] - s_ * v[:, 1], s_ * v[:, 0] + c * v[:, 1]))
 
-    def _candidates(self, f: np.ndarray, near: np.ndarray | None, extra: int = 0) -> Candidates | None:
+    def _candidates(self, f: np.ndarray, near: np.ndarray | None, extra: int = 0, views: bool = False) -> Candidates | None:
         """The places that look most like this frame, and the places nearest the last estimate
         `near` (so that the tracked hypothesis is weighed by what its own surroundings look like
         even when aliased places elsewhere look better), and `extra` places drawn at random (a lost
@@ -741,10 +744,12 @@ class Memory:
         lp = self.params.localizer
         if near is not None and not extra and 0 <= lp.index_min_places <= ep.n_nodes \
                 and self.localizer_.frames_ % lp.global_every != 0:
-            cand = self._indexed_candidates(f, near)
+            cand = self._indexed_candidates(f, near, views)
             if cand is not None:
                 return cand
         cos = ep.appearance(f)
+        # camera only (`views`): each place by its views in the heading sectors it was seen in
+        cos, rows = self.views_.appearance(f, ep.ids_[: cos.size], cos) if views else (cos, None)
         k = min(lp.candidates, cos.size)
         top = np.argpartition(-cos, k - 1)[:k]
         if near is not None and lp.local_candidates:
@@ -759,9 +764,10 @@ class Memory:
         if top.size == 0:
             return None
         # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
-        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
+        return Candidates(*self.views_.candidates(None if rows is None else rows[top], ep.positions(top), ep.view_[top],
+                                                  cos[top], self.views_.directions(top), lp.appearance_kappa))
 
-    def _indexed_candidates(self, f: np.ndarray, near: np.ndarray) -> Candidates | None:
+    def _indexed_candidates(self, f: np.ndarray, near: np.ndarray, views: bool = False) -> Candidates | None:
         """`_candidates` of a tracking belief on a large map (LocalizerParams.index_min_places)
         from a spatial index over the places (`EpisodicLayer.slots_within`): the places within
         index_radius_m of the box of the hypotheses, the best-looking of them and the nearest to
@@ -774,6 +780,7 @@ class Memory:
         if slots.size == 0:
             return None
         cos = ep.appearance_of(f, slots)
+        cos, rows = self.views_.appearance(f, ep.ids_[slots], cos, slots) if views else (cos, None)
         k = min(lp.candidates, slots.size)
         top = np.argpartition(-cos, k - 1)[:k]
         if lp.local_candidates:
@@ -785,7 +792,8 @@ class Memory:
         if top.size == 0:
             return None
         s = slots[top]
-        return Candidates(ep.positions(s), ep.view_[s], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
+        return Candidates(*self.views_.candidates(None if rows is None else rows[top], ep.positions(s), ep.view_[s],
+                                                  cos[top], self.views_.directions(s), lp.appearance_kappa))
 
     def _frame_time(self, time) -> float:
         if time is not None:

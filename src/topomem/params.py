@@ -30,7 +30,7 @@ MAX_INT_PARAM = 10**9
 INT_BOUNDS = {"n_particles": 100_000, "candidates": 10_000, "local_candidates": 10_000, "lost_candidates": 10_000,
               "closure_iterations": 100, "field_beams": 100_000, "field_headings": 36_000,
               "field_tracking_poses": 100_000, "map_match_beams": 100_000, "a_max": 1_000_000, "threads": 1024,
-              "max_labels": 100_000}
+              "max_labels": 100_000, "view_bins": 16}
 
 
 MAX_FLOAT_PARAM = 1e6  # every number parameter (metres, seconds, weights) at most this in size
@@ -264,6 +264,11 @@ class LocalizerParams:
     # of the hypotheses is redrawn around the track at the mean weight every frame, so that the belief
     # can come back to it where the views there are recognized again (0: none)
     track_keep: float = 0.2
+    # camera only: each place is compared by its views in view_bins heading sectors, learned while
+    # mapping (topomem.slam.views; a running mean at view_rate after the first 1 / view_rate
+    # frames); 0: by its own features, as with a laser
+    view_bins: int = 4
+    view_rate: float = 0.1
     # maps of at least this many places (-1: none) offer a tracking belief the places within
     # index_radius_m of its hypotheses (a spatial index over the places), not every place: the
     # appearance of those only, and every global_every-th corrected frame the best-looking places
@@ -301,6 +306,8 @@ class LocalizerParams:
                      "map_match_step_m", "map_match_step_rad", "track_contra_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"LocalizerParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.view_rate <= 1:
+            raise ValueError(f"LocalizerParams.view_rate must lie in (0, 1], got {self.view_rate!r}")
         for name in ("track_keep", "distinct_rate", "support_min", "support_rate", "resample_ess", "alpha_slow", "alpha_fast", "inject_floor", "inject_max", "inject_lost", "confident",
                      "rival_share",
                      "field_rand", "map_match_rand", "map_match_overlap", "field_fit_share"):

@@ -1,0 +1,225 @@
+"""What each place looked like from each way it was faced: a view memory beside the place map.
+
+A place of the EPMN is a position with one set of features, learned mostly from the first way the
+robot drove past it. A corridor driven back the other way then looks, to the localizer, less like
+its own places than like aliased places elsewhere that were learned facing the current way. The
+view memory (kept apart from the places, as OpenRatSLAM keeps its view templates apart from its
+experience map) holds per place up to `view_bins` views, one per heading sector: the running mean
+of the unit features of the frames the place won while the robot faced that sector, and the mean
+direction of those frames.
+
+The localizer (camera only) then compares the current frame with the view of a place seen in about
+the robot's heading: each stored view is one candidate, at the place's position, with its own
+viewing direction. A place never seen in some heading offers no view there: a hypothesis facing
+that way is weighed by the place's other views only through the heading term, and the estimate's
+checks ask only the views that face about its way.
+
+Storage is by the places' slots; each slot remembers the id of the place its views belong to, so a
+slot reused by a new place starts with no views (nothing else needs to tell this module when a
+place is removed). Per frame the work is one product of the frame with the stored views (the same
+order as the places' own appearance), no Python loop over places.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MAX_BINS = 16
+
+
+class ViewMemory:
+    """Per place slot, `bins` views keyed by heading sector (sector b covers headings within
+    pi / bins of 2 pi b / bins).
+
+    views_ : (S, bins, D) float32, running mean of the unit features seen in each sector
+    norm_ : (S, bins) float64, the length of each stored view (0: none)
+    heading_ : (S, bins, 2) float64, running mean of the viewing direction (cos, sin) in each sector
+    count_ : (S, bins) int64, frames learned into each view
+    owner_ : (S,) int64, the id of the place whose views the slot holds (-1: none)
+    """
+
+    def __init__(self, bins: int = 4, rate: float = 0.1):
+        if isinstance(bins, bool) or not isinstance(bins, int) or not 0 <= bins <= MAX_BINS:
+            raise ValueError(f"view bins must be an integer in [0, {MAX_BINS}], got {bins!r}")
+        if not (isinstance(rate, (int, float)) and 0 < rate <= 1):
+            raise ValueError(f"view rate must be in (0, 1], got {rate!r}")
+        self.bins = bins
+        self.rate = float(rate)
+        self.views_ = np.zeros((0, max(bins, 1), 0), dtype=np.float32)
+        self.norm_ = np.zeros((0, max(bins, 1)))
+        self.heading_ = np.zeros((0, max(bins, 1), 2))
+        self.count_ = np.zeros((0, max(bins, 1)), dtype=np.int64)
+        self.owner_ = np.full(0, -1, dtype=np.int64)
+
+    @property
+    def enabled(self) -> bool:
+        return self.bins > 0
+
+    @property
+    def n_views(self) -> int:
+        return int(np.count_nonzero(self.count_))
+
+    def sector(self, heading) -> np.ndarray | int:
+        """The heading sector(s) of `heading` (radians, any range)."""
+        w = 2.0 * math.pi / self.bins
+        b = np.floor((np.asarray(heading, dtype=np.float64) + 0.5 * w) / w).astype(np.int64) % self.bins
+        return int(b) if b.ndim == 0 else b
+
+    def _grow(self, n_slots: int, dim: int) -> None:
+        cap = self.owner_.size
+        if self.views_.shape[2] != dim:
+            if cap and self.views_.shape[2]:
+                raise ValueError(f"view features have length {dim}, the view memory holds {self.views_.shape[2]}")
+            self.views_ = np.zeros((cap, self.bins, dim), dtype=np.float32)
+        if n_slots <= cap:
+            return
+        new = max(n_slots, 2 * cap, 64)
+        pad = new - cap
+        self.views_ = np.concatenate((self.views_, np.zeros((pad, self.bins, dim), dtype=np.float32)))
+        self.norm_ = np.concatenate((self.norm_, np.zeros((pad, self.bins))))
+        self.heading_ = np.concatenate((self.heading_, np.zeros((pad, self.bins, 2))))
+        self.count_ = np.concatenate((self.count_, np.zeros((pad, self.bins), dtype=np.int64)))
+        self.owner_ = np.concatenate((self.owner_, np.full(pad, -1, dtype=np.int64)))
+
+    # ------------------------------------------------------------ learning
+    def learn_one(self, slot: int, place_id: int, features: np.ndarray, heading: float) -> None:
+        """The place `place_id` at `slot` won a frame with `features` (any scale; taken at unit
+        norm) seen facing `heading` (rad): its view in that sector moves toward the frame (the
+        mean of its first 1 / rate frames, then a running mean at `rate`)."""
+        if not self.enabled:
+            return
+        f = np.asarray(features, dtype=np.float64)
+        n = float(np.sqrt(f @ f))
+        if not (math.isfinite(n) and n > 0 and math.isfinite(heading)):
+            return
+        self._grow(slot + 1, f.size)
+        if self.owner_[slot] != place_id:  # a new place in this slot: the old views were another's
+            self.views_[slot] = 0.0
+            self.norm_[slot] = 0.0
+            self.heading_[slot] = 0.0
+            self.count_[slot] = 0
+            self.owner_[slot] = place_id
+        b = self.sector(heading)
+        c = self.count_[slot, b] + 1
+        self.count_[slot, b] = c
+        r = max(1.0 / c, self.rate)
+        v = self.views_[slot, b]
+        v += np.float32(r) * ((f / n).astype(np.float32) - v)
+        self.norm_[slot, b] = float(np.sqrt(np.dot(v, v, out=None)))
+        h = self.heading_[slot, b]
+        h += r * (np.array((math.cos(heading), math.sin(heading))) - h)
+
+    # ------------------------------------------------------------ the localizer's questions
+    def appearance(self, features: np.ndarray, ids: np.ndarray, cos: np.ndarray, slots: np.ndarray | None = None):
+        """The places at `slots` (None: slots 0 .. len(cos) - 1), whose ids are `ids` and whose
+        own appearance (cosine with the unit `features`) is `cos`: (best, rows), best the cosine
+        with each place's best view (its own `cos` where it has no view), rows (len(cos), bins)
+        the cosine with each view (-inf: no view in that sector). (cos, None) without views."""
+        n = cos.size
+        if not self.enabled or n == 0 or self.owner_.size == 0:
+            return cos, None
+        dim = self.views_.shape[2]
+        if features.size != dim:
+            return cos, None
+        if slots is None:
+            self._grow(n, dim)
+            v, cnt, own, nrm = self.views_[:n], self.count_[:n], self.owner_[:n], self.norm_[:n]
+        else:
+            self._grow(int(slots.max()) + 1, dim)
+            v, cnt, own, nrm = self.views_[slots], self.count_[slots], self.owner_[slots], self.norm_[slots]
+        ok = (cnt > 0) & (own == ids)[:, None]
+        dots = (v.reshape(n * self.bins, dim) @ features.astype(np.float32)).reshape(n, self.bins)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rows = np.where(ok, dots / np.maximum(nrm, 1e-12), -np.inf)
+        best = np.where(ok.any(axis=1) & np.isfinite(cos), rows.max(axis=1), cos)
+        return best, rows
+
+    def directions(self, slots: np.ndarray) -> np.ndarray:
+        """(len(slots), bins, 2) the mean viewing direction of each view of the places at `slots`
+        (slots within the last `appearance` call's; None where the memory holds none)."""
+        if not self.enabled or slots.size == 0 or int(slots.max()) >= self.heading_.shape[0]:
+            return None
+        return self.heading_[slots]
+
+    @staticmethod
+    def candidates(rows: np.ndarray | None, xy: np.ndarray, own_heading: np.ndarray, cos: np.ndarray,
+                   headings: np.ndarray | None, kappa: float):
+        """The candidates of some places (their rows of `appearance`'s `rows`, positions `xy`,
+        own viewing directions `own_heading`, `cos` their `appearance` best; `headings` their
+        views' directions, (K, bins, 2)): one for each stored view, at the place's position facing
+        the view's direction, scored by the frame's likeness to that view; a place without views
+        offers its own features and direction. (xy (M, 2), heading (M, 2), score (M,)), the
+        appearance likelihood exp(kappa (cos - 1))."""
+        if rows is None:
+            return xy, own_heading, np.exp(kappa * (cos - 1.0))
+        ok = np.isfinite(rows)
+        place, b = np.nonzero(ok)
+        bare = np.flatnonzero(~ok.any(axis=1))
+        out_xy = np.concatenate((xy[place], xy[bare]))
+        out_h = np.concatenate((headings[place, b], own_heading[bare]))
+        out_c = np.concatenate((rows[place, b], cos[bare]))
+        return out_xy, out_h, np.exp(kappa * (out_c - 1.0))
+
+    # ------------------------------------------------------------ persistence
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The stored views only: `views` (M, D) float64, `view_keys` (M, 4) int64 rows of (slot,
+        place id, sector, count), `view_headings` (M, 2) float64."""
+        slot, b = np.nonzero(self.count_)
+        dim = self.views_.shape[2]
+        return {"views": self.views_[slot, b].astype(np.float64).reshape(-1, dim),
+                "view_keys": np.column_stack((slot, self.owner_[slot], b, self.count_[slot, b])).astype(np.int64).reshape(-1, 4),
+                "view_headings": self.heading_[slot, b].reshape(-1, 2).copy()}
+
+    def set_state(self, arrays: dict[str, np.ndarray]) -> None:
+        """From `get_state`'s arrays (checked: shapes, finite values, ranges); ValueError if damaged.
+        Missing arrays (a map saved before the view memory): it starts empty."""
+        names = ("views", "view_keys", "view_headings")
+        if not any(k in arrays for k in names) or not self.enabled:
+            self.__init__(self.bins, self.rate)
+            return
+        check_view_arrays(arrays, self.bins)
+        v, keys, hd = (np.asarray(arrays[k]) for k in names)
+        self.__init__(self.bins, self.rate)
+        if keys.shape[0] == 0:
+            return
+        slot, owner, b, count = keys.T
+        self._grow(int(slot.max()) + 1, v.shape[1])
+        self.owner_[slot] = owner
+        self.views_[slot, b] = v.astype(np.float32)
+        self.norm_[slot, b] = np.linalg.norm(self.views_[slot, b], axis=1)
+        self.heading_[slot, b] = hd
+        self.count_[slot, b] = count
+
+
+def check_view_arrays(arrays: dict[str, np.ndarray], bins: int, max_slot: int | None = None) -> None:
+    """The view memory's stored arrays: shapes, dtypes, finite values, ranges (ValueError)."""
+    try:
+        v, keys, hd = arrays["views"], arrays["view_keys"], arrays["view_headings"]
+    except KeyError as e:
+        raise ValueError(f"the view memory lacks its array {e}") from None
+    if v.ndim != 2 or v.dtype != np.float64 or keys.shape != (v.shape[0], 4) or keys.dtype != np.int64 \
+            or hd.shape != (v.shape[0], 2) or hd.dtype != np.float64:
+        raise ValueError("the view memory's arrays have the wrong shapes or types: views (M, D) float64, "
+                         "view_keys (M, 4) int64, view_headings (M, 2) float64")
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(hd))):
+        raise ValueError("the view memory holds NaN or inf")
+    if v.size and float(np.abs(v).max()) > 1.0 + 1e-6:
+        raise ValueError("the view memory holds views longer than unit features can make")
+    if hd.size and float(np.hypot(hd[:, 0], hd[:, 1]).max()) > 1.0 + 1e-6:
+        raise ValueError("the view memory holds viewing directions longer than 1")
+    if keys.shape[0] == 0:
+        return
+    slot, owner, b, count = keys.T
+    top = (1 << 40) if max_slot is None else max_slot
+    if slot.min() < 0 or slot.max() >= top or owner.min() < 0 or b.min() < 0 or b.max() >= max(bins, 1) \
+            or count.min() < 1:
+        raise ValueError("the view memory's keys are out of range (slot, place id >= 0, sector < bins, count >= 1)")
+    pair = slot * max(bins, 1) + b
+    if np.unique(pair).size != pair.size:
+        raise ValueError("the view memory holds one sector of a slot twice")
+    first = np.zeros(int(slot.max()) + 1, dtype=np.int64) - 1
+    first[slot] = owner
+    if np.any(first[slot] != owner):
+        raise ValueError("the view memory gives one slot two place ids")
