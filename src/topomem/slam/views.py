@@ -130,7 +130,8 @@ class ViewMemory:
             self._grow(int(slots.max()) + 1, dim)
             v, cnt, own, nrm = self.views_[slots], self.count_[slots], self.owner_[slots], self.norm_[slots]
         ok = (cnt > 0) & (own == ids)[:, None]
-        dots = (v.reshape(n * self.bins, dim) @ features.astype(np.float32)).reshape(n, self.bins)
+        # (einsum: its own loop, no BLAS threads to fight over a busy machine's cores)
+        dots = np.einsum("ij,j->i", v.reshape(n * self.bins, dim), features.astype(np.float32)).reshape(n, self.bins)
         with np.errstate(invalid="ignore", divide="ignore"):
             rows = np.where(ok, dots / np.maximum(nrm, 1e-12), -np.inf)
         best = np.where(ok.any(axis=1) & np.isfinite(cos), rows.max(axis=1), cos)
