@@ -120,11 +120,11 @@ def test_the_camera_checks_state_round_trips_and_damage_is_refused(tmp_path):
     truth = line(3.0, 9.0)
     run(mem, truth, [view(*p) for p in truth], start="known")
     loc = mem.localizer_
-    assert loc.held_ > 0 and loc.distinct_ > 0
+    assert loc.camera_.held_ > 0 and loc.camera_.distinct_ > 0
     mem.save(tmp_path / "m.db")
     back = Memory.load(tmp_path / "m.db").localizer_
-    assert (back.distinct_, back.held_) == (loc.distinct_, loc.held_)
-    np.testing.assert_array_equal(back.held_pose_, loc.held_pose_)
+    assert (back.camera_.distinct_, back.camera_.held_) == (loc.camera_.distinct_, loc.camera_.held_)
+    np.testing.assert_array_equal(back.camera_.held_pose_, loc.camera_.held_pose_)
     arrays, meta = loc.get_state()
     for bad in ({"distinct": float("nan"), "held": 1, "held_pose": None},
                 {"distinct": 0.1, "held": -1, "held_pose": None},

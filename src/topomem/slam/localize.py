@@ -38,6 +38,7 @@ from functools import cached_property
 
 import numpy as np
 
+from topomem.slam.camcheck import CameraCheck
 from topomem.slam.geometry import compose, compose_increment, wrap_angle
 
 
@@ -79,6 +80,40 @@ def _cell_index(key: np.ndarray) -> np.ndarray:
     return inv
 
 
+def _heaviest_cell(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
+    """A cluster: the hypotheses in the heaviest cell of belief, and in its 8 neighbours, of those
+    `among` (None: all)."""
+    if among is None:
+        hit = inv == int(np.argmax(np.bincount(inv, weights=w)))
+    else:
+        hit = among & (inv == int(np.argmax(np.bincount(inv[among], weights=w[among]))))
+    idx = np.flatnonzero(hit)
+    bx, by = cell[int(idx[0]) if idx.size else int(np.flatnonzero(among)[0])]
+    near = (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
+    return near if among is None else near & among
+
+
+def _rival(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, out: np.ndarray) -> float:
+    """The belief of the strongest cluster among the hypotheses `out` of the estimate's, found
+    as the estimate's own cluster is."""
+    return float(w[_heaviest_cell(cell, inv, w, out)].sum()) if out.any() else 0.0
+
+
+def laser_fit(laser, pose, share: float) -> float:
+    """The laser's fit at `pose` (x, y, heading): the RMS distance from the map's hits of the
+    best `share` of the scan end points seen from there; laser = (scan end points in the robot
+    frame, the map's HitGrid), or None (nan: no scan)."""
+    if laser is None:
+        return math.nan
+    scan, field = laser
+    c, s_ = math.cos(pose[2]), math.sin(pose[2])
+    d = field.distance(np.column_stack((pose[0] + c * scan[:, 0] - s_ * scan[:, 1],
+                                        pose[1] + s_ * scan[:, 0] + c * scan[:, 1])))
+    # the best share of the beams: a door shut since, or a person, is not the map
+    k = max(1, int(round(share * d.size)))
+    return math.sqrt(float(np.mean(np.partition(d, k - 1)[:k] ** 2)))
+
+
 class Localizer:
     """A particle belief over the robot's pose in the map frame.
 
@@ -91,7 +126,7 @@ class Localizer:
     frames_ : corrections applied since the one at the belief's (re)start (each after enough motion)
     moved_ : distance (m) and turn (rad) driven since the last correction
     track_, track_fit_, jump_, jump_frames_, jump_contra_ : the `track` guard (`_guard`)
-    distinct_, held_, held_pose_ : the camera-only tests (`_camera_check`)
+    camera_ : the camera-only tests (`topomem.slam.camcheck.CameraCheck`)
     """
 
     def __init__(self, params, seed: int = 0):
@@ -119,11 +154,7 @@ class Localizer:
         self.jump_: np.ndarray | None = None
         self.jump_frames_ = 0
         self.jump_contra_ = 0
-        # camera only: the running distinctiveness of the estimate's view, and for how many frames
-        # in a row the tests held at an estimate moved by the odometry (that estimate, moved since)
-        self.distinct_ = 0.0
-        self.held_ = 0
-        self.held_pose_: np.ndarray | None = None
+        self.camera_ = CameraCheck(params)  # camera only: is the view distinctive, has it held
         self.held_off_ = False  # the last answer was the track, the belief being elsewhere (one frame: not saved)
 
     # ------------------------------------------------------------ starting
@@ -170,7 +201,7 @@ class Localizer:
     def _clear_track(self) -> None:
         self.track_, self.track_fit_ = None, math.nan
         self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
-        self.distinct_, self.held_, self.held_pose_ = 0.0, 0, None
+        self.camera_.reset()
 
     # ------------------------------------------------------------ the filter
     def predict(self, delta, scanned: bool = False) -> None:
@@ -190,8 +221,7 @@ class Localizer:
             self.track_ = compose(self.track_, (dx, dy, dth))
         if self.jump_ is not None:
             self.jump_ = compose(self.jump_, (dx, dy, dth))
-        if self.held_pose_ is not None:
-            self.held_pose_ = compose(self.held_pose_, (dx, dy, dth))
+        self.camera_.moved((dx, dy, dth))
 
     def correct(self, cand: Candidates | None, scan: np.ndarray | None = None, field=None) -> None:
         """Weigh the hypotheses by the appearance of the places near them and, with `scan` (the
@@ -322,19 +352,6 @@ class Localizer:
         self.weights_ /= self.weights_.sum()
 
     # ------------------------------------------------------------ the answer
-    def _fit_at(self, pose) -> float:
-        """The laser's fit at `pose` (x, y, heading): the RMS distance from the map's hits of the
-        best field_fit_share of the last frame's scan end points seen from there (nan: no scan)."""
-        if self.laser_ is None:
-            return math.nan
-        scan, field = self.laser_
-        c, s_ = math.cos(pose[2]), math.sin(pose[2])
-        d = field.distance(np.column_stack((pose[0] + c * scan[:, 0] - s_ * scan[:, 1],
-                                            pose[1] + s_ * scan[:, 0] + c * scan[:, 1])))
-        # the best field_fit_share of the beams: a door shut since, or a person, is not the map
-        k = max(1, int(round(self.params.field_fit_share * d.size)))
-        return math.sqrt(float(np.mean(np.partition(d, k - 1)[:k] ** 2)))
-
     def estimate(self, place_near=None) -> tuple[np.ndarray, float, bool]:
         """(pose x, y, heading; confidence in [0, 1]; localized). The pose is the weighted mean of
         the strongest cluster: the belief is binned into cells of `cluster_m`, the heaviest cell
@@ -346,7 +363,7 @@ class Localizer:
         cell = np.floor(pts[:, :2] / pr.cluster_m).astype(np.int64)
         key = cell[:, 0] * 1_000_003 + cell[:, 1]
         inv = _cell_index(key)
-        near = self._heaviest_cell(cell, inv, w)
+        near = _heaviest_cell(cell, inv, w)
         wn = w[near]
         xy = (pts[near, :2] * wn[:, None]).sum(0) / wn.sum()
         inside = _sq_dist(pts, xy) <= pr.cluster_m**2
@@ -356,7 +373,7 @@ class Localizer:
         heading = math.atan2(float(wi @ np.sin(src[:, 2])), float(wi @ np.cos(src[:, 2])))
         within = _sq_dist(pts, xy) <= pr.cluster_m**2
         confidence = float(w[within].sum())
-        rival = self._rival(cell, inv, w, ~within)
+        rival = _rival(cell, inv, w, ~within)
         # does the map around the estimate look like what the robot sees, as well as the best
         # place anywhere does? (a running mean of that ratio): a tight belief in a place that does
         # not look like the images is not localized
@@ -369,7 +386,7 @@ class Localizer:
         self.support_ += pr.support_rate * (support - self.support_)
         # does the laser, seen from the estimate, fall on the map's hits? (RMS distance, running
         # mean): the camera may be fooled by an aliased corridor, the walls seldom are
-        self.fit_est_ = self._fit_at((xy[0], xy[1], heading))
+        self.fit_est_ = laser_fit(self.laser_, (xy[0], xy[1], heading), pr.field_fit_share)
         if self.laser_ is not None:
             self.fit_run_ = (self.fit_est_ if not math.isfinite(self.fit_run_)
                              else self.fit_run_ + pr.support_rate * (self.fit_est_ - self.fit_run_))
@@ -384,58 +401,13 @@ class Localizer:
             self.lost_ = True
         self.pose_ = np.array([xy[0], xy[1], heading])
         if self.laser_ is None and self.params.camera_checks:  # the camera alone
-            localized = self._camera_check(self.pose_, localized)
+            localized = self.camera_.check(self.cand_, self.pose_, localized)
         out = self.pose_
         self.held_off_ = False
         if pr.track:
             out, localized = self._guard(self.pose_, localized, place_near)
             self.held_off_ = out is self.track_
         return out.copy(), confidence, bool(localized)
-
-    def _camera_check(self, pose: np.ndarray, localized: bool) -> bool:
-        """The camera-only tests (see the module doc): distinctiveness and a run of frames."""
-        pr = self.params
-        cand = self.cand_
-        cap = 2.0  # log units: one frame's say is bounded
-        m = -cap
-        if cand is not None and len(cand.score):
-            d2 = _sq_dist(cand.xy, pose)
-            near = d2 <= pr.cluster_m**2
-            far = d2 > pr.distinct_m**2
-            if near.any():
-                best = float(cand.score[near].max())
-                m = cap if not far.any() else math.log(best / max(float(cand.score[far].max()), 1e-300))
-                m = min(cap, max(-cap, m))
-        self.distinct_ += pr.distinct_rate * (m - self.distinct_)
-        ok = localized and self.distinct_ >= pr.distinct_min
-        if not ok:
-            self.held_, self.held_pose_ = 0, None
-            return False
-        h = self.held_pose_
-        same = (h is not None and math.dist(h[:2], pose[:2]) <= pr.track_m
-                and abs(wrap_angle(float(pose[2] - h[2]))) <= pr.track_rad)
-        self.held_ = self.held_ + 1 if same else 1
-        self.held_pose_ = pose.copy()
-        return self.held_ >= pr.hold_frames
-
-    @staticmethod
-    def _heaviest_cell(cell: np.ndarray, inv: np.ndarray, w: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
-        """A cluster: the hypotheses in the heaviest cell of belief, and in its 8 neighbours, of those
-        `among` (None: all)."""
-        if among is None:
-            hit = inv == int(np.argmax(np.bincount(inv, weights=w)))
-        else:
-            hit = among & (inv == int(np.argmax(np.bincount(inv[among], weights=w[among]))))
-        idx = np.flatnonzero(hit)
-        bx, by = cell[int(idx[0]) if idx.size else int(np.flatnonzero(among)[0])]
-        near = (np.abs(cell[:, 0] - bx) <= 1) & (np.abs(cell[:, 1] - by) <= 1)
-        return near if among is None else near & among
-
-    @classmethod
-    def _rival(cls, cell: np.ndarray, inv: np.ndarray, w: np.ndarray, out: np.ndarray) -> float:
-        """The belief of the strongest cluster among the hypotheses `out` of the estimate's, found
-        as the estimate's own cluster is."""
-        return float(w[cls._heaviest_cell(cell, inv, w, out)].sum()) if out.any() else 0.0
 
     def _guard(self, pose: np.ndarray, localized: bool, place_near=None) -> tuple[np.ndarray, bool]:
         """`track`: the belief may not jump from the track (the last plausible estimate moved by
@@ -461,7 +433,7 @@ class Localizer:
             self.jump_, self.jump_frames_, self.jump_contra_ = None, 0, 0
             return pose, localized
         if self.track_ is not None and self.laser_ is not None:  # held off the estimate: its own fit
-            f = self._fit_at(self.track_)
+            f = laser_fit(self.laser_, self.track_, pr.field_fit_share)
             self.track_fit_ = f if not math.isfinite(self.track_fit_) else self.track_fit_ + pr.support_rate * (f - self.track_fit_)
         contra = (localized and self.track_ is not None and self.track_fit_ > pr.track_contra_m
                   and (place_near is None or place_near(self.track_[:2], pr.track_m)))
@@ -492,8 +464,7 @@ class Localizer:
                           "fit": self.track_fit_ if math.isfinite(self.track_fit_) else None,
                           "jump": None if self.jump_ is None else [float(v) for v in self.jump_],
                           "jump_frames": self.jump_frames_, "jump_contra": self.jump_contra_},
-                "camera": {"distinct": self.distinct_, "held": self.held_,
-                           "held_pose": None if self.held_pose_ is None else [float(v) for v in self.held_pose_]}}
+                "camera": self.camera_.get_state()}
         return arrays, meta
 
     def set_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
@@ -532,12 +503,5 @@ class Localizer:
             self.jump_frames_, self.jump_contra_ = counts
             if self.jump_frames_ < 0 or self.jump_contra_ < 0 or self.jump_contra_ > self.jump_frames_:
                 raise ValueError("localizer track frame counts must be >= 0, the contradicted ones at most all")
-        cam = meta.get("camera")  # absent from maps saved before the camera-only tests: none held yet
-        if cam is not None:
-            d, held = cam.get("distinct"), cam.get("held")
-            if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d):
-                raise ValueError(f"localizer camera distinctiveness must be a finite number, got {d!r}")
-            if isinstance(held, bool) or not isinstance(held, int) or held < 0:
-                raise ValueError(f"localizer camera held frames must be an integer >= 0, got {held!r}")
-            self.distinct_, self.held_ = float(d), held
-            self.held_pose_ = pose3(cam.get("held_pose"))
+        # absent from maps saved before the camera-only tests: none held yet
+        self.camera_.set_state(meta.get("camera"))
