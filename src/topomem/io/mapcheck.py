@@ -16,6 +16,7 @@ import numpy as np
 from topomem.model.checks import MAX_FEATURES  # feature length a map may declare (layers are allocated for it before any row)
 from topomem.model.episodic import LINK_FIELDS
 from topomem.params import MemoryParams
+from topomem.slam.views import VIEW_ARRAYS, check_view_arrays
 
 # dtype strings a map may hold, as written by save (little-endian)
 DTYPES = {"<f8": np.float64, "<i8": np.int64, "|b1": np.bool_}
@@ -297,6 +298,24 @@ def check_localizer(arr: dict[str, np.ndarray], n_particles: int) -> None:
         _fail("localizer/weights must be >= 0 and sum to 1")
     if arr["graph/solved"].shape[0] != arr["graph/initial"].shape[0]:
         _fail("graph/solved and graph/initial differ in length")
+
+
+
+def check_views(arr: dict[str, np.ndarray], params: MemoryParams, layer: dict | None) -> None:
+    """The view memory's arrays (absent from maps saved before it): all three or none; shapes,
+    finite values, ranges; views as long as the features, of slots the place layer has (`layer`:
+    its meta; None: a map without layers holds no views)."""
+    have = [k for k in VIEW_ARRAYS if f"localizer/{k}" in arr]
+    if not have:
+        return
+    try:
+        check_view_arrays({k: arr.get(f"localizer/{k}") for k in VIEW_ARRAYS}, params.localizer.view_bins,
+                          0 if layer is None else layer["high"])
+    except (ValueError, AttributeError) as e:
+        _fail(f"localizer/views: {e}")
+    v = arr["localizer/views"]
+    if v.shape[0] and v.shape[1] != layer["n_features"]:
+        _fail(f"localizer/views hold views of length {v.shape[1]}, the map's features have length {layer['n_features']}")
 
 
 # ------------------------------------------------------------------ every value, before use

@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from topomem import __version__
-from topomem.io.mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer,
+from topomem.io.mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer, check_views,
                        check_meta, check_values)
 from topomem.params import MemoryParams
+from topomem.slam.views import VIEW_ARRAYS
 from topomem.io.signing import map_key, sign, verify
 
 FORMAT_VERSION = 2  # 2: label counts as sparse rows, arrays in chunks (version 1 maps still load)
@@ -106,6 +107,8 @@ def _collect(memory, copy: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
                           "expected_won": memory.expected_won_, "forgotten": memory.n_forgotten_,
                           "pose": None if memory.forget_pose_ is None else memory.forget_pose_.tolist()}
     arrays.update({f"localizer/{k}": v for k, v in larr.items()})
+    if memory.views_.n_views:  # the view memory (absent from maps without one)
+        arrays.update({f"localizer/{k}": v for k, v in memory.views_.get_state().items()})
     arrays.update({f"graph/{k}": v for k, v in memory.graph_.get_state().items()})
     if memory.field_ is not None and memory.field_.ready:  # absent from maps learned without a laser
         arrays["localizer/hits"] = memory.field_.get_state()
@@ -444,6 +447,7 @@ def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list, ex
         split["localizer"] = {k: v for k, v in arrays.items() if k.startswith(("localizer/", "graph/"))}
         if "localizer" in meta:
             check_localizer(split["localizer"], params.localizer.n_particles)
+            check_views(split["localizer"], params, layers["episodic"] if layers else None)
             check_history(split["localizer"], params)
         check_values(meta, arrays, params)
         stray = [k for k in arrays if not k.startswith(("episodic/", "semantic/", "localizer/", "graph/"))] + \
@@ -504,6 +508,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
             mem.localizer_.set_state({k[len("localizer/"):]: v for k, v in loc.items() if k.startswith("localizer/")},
                                      meta["localizer"])
             mem.graph_.set_state({k[len("graph/"):]: v for k, v in loc.items() if k.startswith("graph/")})
+            mem.views_.set_state({k: loc[f"localizer/{k}"] for k in VIEW_ARRAYS if f"localizer/{k}" in loc})
             if "localizer/hits" in loc and mem.field_ is not None:
                 mem.field_.set_state(loc["localizer/hits"], loc.get("localizer/hit_sectors"))
             mem.n_closures_ = int(meta["closures"])

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 MAX_BINS = 16
+VIEW_ARRAYS = ("views", "view_keys", "view_headings")  # the arrays `get_state` gives
 
 
 class ViewMemory:
@@ -176,7 +177,7 @@ class ViewMemory:
     def set_state(self, arrays: dict[str, np.ndarray]) -> None:
         """From `get_state`'s arrays (checked: shapes, finite values, ranges); ValueError if damaged.
         Missing arrays (a map saved before the view memory): it starts empty."""
-        names = ("views", "view_keys", "view_headings")
+        names = VIEW_ARRAYS
         if not any(k in arrays for k in names) or not self.enabled:
             self.__init__(self.bins, self.rate)
             return
@@ -196,10 +197,10 @@ class ViewMemory:
 
 def check_view_arrays(arrays: dict[str, np.ndarray], bins: int, max_slot: int | None = None) -> None:
     """The view memory's stored arrays: shapes, dtypes, finite values, ranges (ValueError)."""
-    try:
-        v, keys, hd = arrays["views"], arrays["view_keys"], arrays["view_headings"]
-    except KeyError as e:
-        raise ValueError(f"the view memory lacks its array {e}") from None
+    missing = [k for k in VIEW_ARRAYS if arrays.get(k) is None]
+    if missing:
+        raise ValueError(f"the view memory lacks its arrays {missing}")
+    v, keys, hd = (arrays[k] for k in VIEW_ARRAYS)
     if v.ndim != 2 or v.dtype != np.float64 or keys.shape != (v.shape[0], 4) or keys.dtype != np.int64 \
             or hd.shape != (v.shape[0], 2) or hd.dtype != np.float64:
         raise ValueError("the view memory's arrays have the wrong shapes or types: views (M, D) float64, "
