@@ -107,9 +107,10 @@ def drive(x0, x1, step=0.05):
     return np.column_stack([xs, np.zeros(n), np.full(n, 0.0 if x1 > x0 else math.pi)])
 
 
-def learned(bins):
+def learned(bins, index_min_places=5000):
     p = MemoryParams()
-    mem = Memory(dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, view_bins=bins)), seed=0)
+    lp = dataclasses.replace(p.localizer, view_bins=bins, index_min_places=index_min_places)
+    mem = Memory(dataclasses.replace(p, localizer=lp), seed=0)
     poses = np.vstack([drive(0.0, 20.0), drive(20.0, 0.0)])
     for i, q in enumerate(poses):
         mem.observe(corridor_view(q[0], q[2]), q[:2], heading=q[2], time=0.2 * i)
@@ -127,16 +128,17 @@ def track(mem, truth):
     return np.array(err), np.array(loc)
 
 
-def test_a_corridor_driven_back_is_recognized_by_its_views_of_that_way():
+@pytest.mark.parametrize("index_min_places", [5000, 0])  # every place offered, or the spatial index's
+def test_a_corridor_driven_back_is_recognized_by_its_views_of_that_way(index_min_places):
     back = drive(18.0, 2.0)
-    with_views = learned(4)
+    with_views = learned(4, index_min_places)
     assert with_views.views_.n_views > with_views.episodic.n_nodes  # places seen both ways have two
     err, loc = track(with_views, back)
     assert np.mean(err <= 0.25) >= 0.9 and loc[-100:].mean() >= 0.8
     assert not np.any(loc & (err > 0.5))
     # the planted bug: without the view memory the places, learned mostly facing east, look too
     # much like the aliased ones: the same drive is reported localized on far fewer frames
-    err0, loc0 = track(learned(0), back)
+    err0, loc0 = track(learned(0, index_min_places), back)
     assert loc0.mean() < loc.mean() - 0.3
 
 
