@@ -46,7 +46,7 @@ def test_a_slot_taken_by_a_new_place_forgets_the_old_views_and_stale_ids_are_not
     vm = ViewMemory(bins=4)
     vm.learn_one(0, 1, np.ones(8), 0.0)
     vm.learn_one(0, 2, -np.ones(8), math.pi)  # slot 0 now holds place 2
-    assert vm.n_views == 1
+    assert vm.n_views == 1 and vm.high_ == 1  # (the freed row is reused)
     _, rows = vm.appearance(unit(np.ones(8)), np.array([2]), np.array([0.0]))
     assert np.isneginf(rows[0, vm.sector(0.0)]) and rows[0, vm.sector(math.pi)] == pytest.approx(-1.0, abs=1e-6)
     # the layer says slot 0 holds place 5 (place 2 was removed): its views are not 5's

@@ -31,14 +31,15 @@ VIEW_ARRAYS = ("views", "view_keys", "view_headings")  # the arrays `get_state` 
 
 
 class ViewMemory:
-    """Per place slot, `bins` views keyed by heading sector (sector b covers headings within
-    pi / bins of 2 pi b / bins).
+    """Per place slot, up to `bins` views keyed by heading sector (sector b covers headings within
+    pi / bins of 2 pi b / bins). The views are rows of their own, made as places are first seen
+    in a sector (a slot holds rows only for the sectors it was seen in), and reused once freed.
 
-    views_ : (S, bins, D) float32, running mean of the unit features seen in each sector
-    norm_ : (S, bins) float64, the length of each stored view (0: none)
-    heading_ : (S, bins, 2) float64, running mean of the viewing direction (cos, sin) in each sector
-    count_ : (S, bins) int64, frames learned into each view
+    index_ : (S, bins) int64, the row of each slot's view in each sector (-1: none)
     owner_ : (S,) int64, the id of the place whose views the slot holds (-1: none)
+    rows_ : (R, D) float32, running mean of the unit features seen (a view a row)
+    norm_ : (R,) float64, the length of each row; heading_ : (R, 2) float64, running mean of the
+    viewing direction (cos, sin); count_ : (R,) int64, frames learned into it (0: a free row)
     """
 
     def __init__(self, bins: int = 4, rate: float = 0.1):
@@ -48,11 +49,14 @@ class ViewMemory:
             raise ValueError(f"view rate must be in (0, 1], got {rate!r}")
         self.bins = bins
         self.rate = float(rate)
-        self.views_ = np.zeros((0, max(bins, 1), 0), dtype=np.float32)
-        self.norm_ = np.zeros((0, max(bins, 1)))
-        self.heading_ = np.zeros((0, max(bins, 1), 2))
-        self.count_ = np.zeros((0, max(bins, 1)), dtype=np.int64)
+        self.index_ = np.full((0, max(bins, 1)), -1, dtype=np.int64)
         self.owner_ = np.full(0, -1, dtype=np.int64)
+        self.rows_ = np.zeros((0, 0), dtype=np.float32)
+        self.norm_ = np.zeros(0)
+        self.heading_ = np.zeros((0, 2))
+        self.count_ = np.zeros(0, dtype=np.int64)
+        self.high_ = 0  # rows [0, high_) have been used
+        self.free_: list[int] = []  # rows freed since (a slot taken by a new place)
 
     @property
     def enabled(self) -> bool:
@@ -60,7 +64,7 @@ class ViewMemory:
 
     @property
     def n_views(self) -> int:
-        return int(np.count_nonzero(self.count_))
+        return int(np.count_nonzero(self.count_[: self.high_]))
 
     def sector(self, heading) -> np.ndarray | int:
         """The heading sector(s) of `heading` (radians, any range)."""
@@ -68,21 +72,38 @@ class ViewMemory:
         b = np.floor((np.asarray(heading, dtype=np.float64) + 0.5 * w) / w).astype(np.int64) % self.bins
         return int(b) if b.ndim == 0 else b
 
-    def _grow(self, n_slots: int, dim: int) -> None:
+    def _grow_slots(self, n_slots: int) -> None:
         cap = self.owner_.size
-        if self.views_.shape[2] != dim:
-            if cap and self.views_.shape[2]:
-                raise ValueError(f"view features have length {dim}, the view memory holds {self.views_.shape[2]}")
-            self.views_ = np.zeros((cap, self.bins, dim), dtype=np.float32)
         if n_slots <= cap:
             return
-        new = max(n_slots, 2 * cap, 64)
-        pad = new - cap
-        self.views_ = np.concatenate((self.views_, np.zeros((pad, self.bins, dim), dtype=np.float32)))
-        self.norm_ = np.concatenate((self.norm_, np.zeros((pad, self.bins))))
-        self.heading_ = np.concatenate((self.heading_, np.zeros((pad, self.bins, 2))))
-        self.count_ = np.concatenate((self.count_, np.zeros((pad, self.bins), dtype=np.int64)))
+        pad = max(n_slots, 2 * cap, 64) - cap
+        self.index_ = np.concatenate((self.index_, np.full((pad, self.index_.shape[1]), -1, dtype=np.int64)))
         self.owner_ = np.concatenate((self.owner_, np.full(pad, -1, dtype=np.int64)))
+
+    def _new_row(self, dim: int) -> int:
+        if self.rows_.shape[1] != dim:
+            if self.high_:
+                raise ValueError(f"view features have length {dim}, the view memory holds {self.rows_.shape[1]}")
+            self.rows_ = np.zeros((self.rows_.shape[0], dim), dtype=np.float32)
+        if self.free_:
+            return self.free_.pop()
+        r = self.high_
+        if r >= self.rows_.shape[0]:
+            pad = max(2 * r, 64) - r
+            self.rows_ = np.concatenate((self.rows_, np.zeros((pad, dim), dtype=np.float32)))
+            self.norm_ = np.concatenate((self.norm_, np.zeros(pad)))
+            self.heading_ = np.concatenate((self.heading_, np.zeros((pad, 2))))
+            self.count_ = np.concatenate((self.count_, np.zeros(pad, dtype=np.int64)))
+        self.high_ = r + 1
+        return r
+
+    def _free_slot(self, slot: int) -> None:
+        rows = self.index_[slot]
+        for r in rows[rows >= 0].tolist():
+            self.rows_[r] = 0.0
+            self.norm_[r], self.heading_[r], self.count_[r] = 0.0, 0.0, 0
+            self.free_.append(r)
+        self.index_[slot] = -1
 
     # ------------------------------------------------------------ learning
     def learn_one(self, slot: int, place_id: int, features: np.ndarray, heading: float) -> None:
@@ -95,22 +116,23 @@ class ViewMemory:
         n = float(np.sqrt(f @ f))
         if not (math.isfinite(n) and n > 0 and math.isfinite(heading)):
             return
-        self._grow(slot + 1, f.size)
+        self._grow_slots(slot + 1)
         if self.owner_[slot] != place_id:  # a new place in this slot: the old views were another's
-            self.views_[slot] = 0.0
-            self.norm_[slot] = 0.0
-            self.heading_[slot] = 0.0
-            self.count_[slot] = 0
+            self._free_slot(slot)
             self.owner_[slot] = place_id
         b = self.sector(heading)
-        c = self.count_[slot, b] + 1
-        self.count_[slot, b] = c
-        r = max(1.0 / c, self.rate)
-        v = self.views_[slot, b]
-        v += np.float32(r) * ((f / n).astype(np.float32) - v)
-        self.norm_[slot, b] = float(np.sqrt(np.dot(v, v, out=None)))
-        h = self.heading_[slot, b]
-        h += r * (np.array((math.cos(heading), math.sin(heading))) - h)
+        r = int(self.index_[slot, b])
+        if r < 0:
+            r = self._new_row(f.size)
+            self.index_[slot, b] = r
+        c = self.count_[r] + 1
+        self.count_[r] = c
+        w = max(1.0 / c, self.rate)
+        v = self.rows_[r]
+        v += np.float32(w) * ((f / n).astype(np.float32) - v)
+        self.norm_[r] = float(np.sqrt(np.dot(v, v)))
+        h = self.heading_[r]
+        h += w * (np.array((math.cos(heading), math.sin(heading))) - h)
 
     # ------------------------------------------------------------ the localizer's questions
     def appearance(self, features: np.ndarray, ids: np.ndarray, cos: np.ndarray, slots: np.ndarray | None = None):
@@ -119,31 +141,34 @@ class ViewMemory:
         with each place's best view (its own `cos` where it has no view), rows (len(cos), bins)
         the cosine with each view (-inf: no view in that sector). (cos, None) without views."""
         n = cos.size
-        if not self.enabled or n == 0 or self.owner_.size == 0:
+        if not self.enabled or n == 0 or self.high_ == 0 or features.size != self.rows_.shape[1]:
             return cos, None
-        dim = self.views_.shape[2]
-        if features.size != dim:
-            return cos, None
-        if slots is None:
-            self._grow(n, dim)
-            v, cnt, own, nrm = self.views_[:n], self.count_[:n], self.owner_[:n], self.norm_[:n]
-        else:
-            self._grow(int(slots.max()) + 1, dim)
-            v, cnt, own, nrm = self.views_[slots], self.count_[slots], self.owner_[slots], self.norm_[slots]
-        ok = (cnt > 0) & (own == ids)[:, None]
+        self._grow_slots(n if slots is None else int(slots.max()) + 1)
+        idx = self.index_[:n] if slots is None else self.index_[slots]
+        own = self.owner_[:n] if slots is None else self.owner_[slots]
+        ok = (idx >= 0) & (own == ids)[:, None]
+        q = features.astype(np.float32)
         # (einsum: its own loop, no BLAS threads to fight over a busy machine's cores)
-        dots = np.einsum("ij,j->i", v.reshape(n * self.bins, dim), features.astype(np.float32)).reshape(n, self.bins)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rows = np.where(ok, dots / np.maximum(nrm, 1e-12), -np.inf)
+        if slots is None:  # every row once: the whole map's views
+            d = np.einsum("ij,j->i", self.rows_[: self.high_], q)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                d /= np.maximum(self.norm_[: self.high_], 1e-12)
+            rows = np.where(ok, d[np.maximum(idx, 0)], -np.inf)
+        else:  # the rows of these slots only
+            r = idx[ok]
+            rows = np.full(idx.shape, -np.inf)
+            rows[ok] = np.einsum("ij,j->i", self.rows_[r], q) / np.maximum(self.norm_[r], 1e-12)
         best = np.where(ok.any(axis=1) & np.isfinite(cos), rows.max(axis=1), cos)
         return best, rows
 
-    def directions(self, slots: np.ndarray) -> np.ndarray:
+    def directions(self, slots: np.ndarray) -> np.ndarray | None:
         """(len(slots), bins, 2) the mean viewing direction of each view of the places at `slots`
-        (slots within the last `appearance` call's; None where the memory holds none)."""
-        if not self.enabled or slots.size == 0 or int(slots.max()) >= self.heading_.shape[0]:
+        (zeros where none; None where the memory holds none)."""
+        if not self.enabled or slots.size == 0 or self.high_ == 0:
             return None
-        return self.heading_[slots]
+        self._grow_slots(int(slots.max()) + 1)
+        idx = self.index_[slots]
+        return np.where((idx >= 0)[..., None], self.heading_[np.maximum(idx, 0)], 0.0)
 
     @staticmethod
     def candidates(rows: np.ndarray | None, xy: np.ndarray, own_heading: np.ndarray, cos: np.ndarray,
@@ -154,7 +179,7 @@ class ViewMemory:
         the view's direction, scored by the frame's likeness to that view; a place without views
         offers its own features and direction. (xy (M, 2), heading (M, 2), score (M,)), the
         appearance likelihood exp(kappa (cos - 1))."""
-        if rows is None:
+        if rows is None or headings is None:
             return xy, own_heading, np.exp(kappa * (cos - 1.0))
         ok = np.isfinite(rows)
         place, b = np.nonzero(ok)
@@ -167,32 +192,34 @@ class ViewMemory:
     # ------------------------------------------------------------ persistence
     def get_state(self) -> dict[str, np.ndarray]:
         """The stored views only: `views` (M, D) float64, `view_keys` (M, 4) int64 rows of (slot,
-        place id, sector, count), `view_headings` (M, 2) float64."""
-        slot, b = np.nonzero(self.count_)
-        dim = self.views_.shape[2]
-        return {"views": self.views_[slot, b].astype(np.float64).reshape(-1, dim),
-                "view_keys": np.column_stack((slot, self.owner_[slot], b, self.count_[slot, b])).astype(np.int64).reshape(-1, 4),
-                "view_headings": self.heading_[slot, b].reshape(-1, 2).copy()}
+        place id, sector, count), `view_headings` (M, 2) float64; by slot, then sector."""
+        slot, b = np.nonzero(self.index_ >= 0)
+        r = self.index_[slot, b]
+        dim = self.rows_.shape[1]
+        return {"views": self.rows_[r].astype(np.float64).reshape(-1, dim),
+                "view_keys": np.column_stack((slot, self.owner_[slot], b, self.count_[r])).astype(np.int64).reshape(-1, 4),
+                "view_headings": self.heading_[r].reshape(-1, 2).copy()}
 
     def set_state(self, arrays: dict[str, np.ndarray]) -> None:
         """From `get_state`'s arrays (checked: shapes, finite values, ranges); ValueError if damaged.
         Missing arrays (a map saved before the view memory): it starts empty."""
-        names = VIEW_ARRAYS
-        if not any(k in arrays for k in names) or not self.enabled:
-            self.__init__(self.bins, self.rate)
+        self.__init__(self.bins, self.rate)
+        if not any(k in arrays for k in VIEW_ARRAYS) or not self.enabled:
             return
         check_view_arrays(arrays, self.bins)
-        v, keys, hd = (np.asarray(arrays[k]) for k in names)
-        self.__init__(self.bins, self.rate)
-        if keys.shape[0] == 0:
+        v, keys, hd = (np.asarray(arrays[k]) for k in VIEW_ARRAYS)
+        m = keys.shape[0]
+        if m == 0:
             return
         slot, owner, b, count = keys.T
-        self._grow(int(slot.max()) + 1, v.shape[1])
+        self._grow_slots(int(slot.max()) + 1)
+        self.rows_ = v.astype(np.float32)
+        self.norm_ = np.linalg.norm(self.rows_.astype(np.float64), axis=1)
+        self.heading_ = hd.astype(np.float64).copy()
+        self.count_ = count.copy()
+        self.high_ = m
         self.owner_[slot] = owner
-        self.views_[slot, b] = v.astype(np.float32)
-        self.norm_[slot, b] = np.linalg.norm(self.views_[slot, b], axis=1)
-        self.heading_[slot, b] = hd
-        self.count_[slot, b] = count
+        self.index_[slot, b] = np.arange(m)
 
 
 def check_view_arrays(arrays: dict[str, np.ndarray], bins: int, max_slot: int | None = None) -> None:
