@@ -76,6 +76,7 @@ def test_the_state_round_trips_and_damage_is_refused():
         {**st, "view_keys": st["view_keys"] * np.array([1, 1, 0, 1]) + np.array([0, 0, 4, 0])},  # sector 4 of 4
         {**st, "view_keys": np.vstack([st["view_keys"][:1], st["view_keys"][:-1]])},  # a sector twice
         {**st, "view_headings": st["view_headings"] * 3.0},
+        {**st, "view_keys": st["view_keys"] + np.array([[0, 0, 0, 0]] * (len(st["views"]) - 1) + [[0, 1, 0, 0]])},
         {k: v for k, v in st.items() if k != "view_headings"},
         {**st, "views": st["views"][:, :5]},
     ]

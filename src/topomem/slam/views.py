@@ -248,7 +248,7 @@ def check_view_arrays(arrays: dict[str, np.ndarray], bins: int, max_slot: int | 
     pair = slot * max(bins, 1) + b
     if np.unique(pair).size != pair.size:
         raise ValueError("the view memory holds one sector of a slot twice")
-    first = np.zeros(int(slot.max()) + 1, dtype=np.int64) - 1
-    first[slot] = owner
-    if np.any(first[slot] != owner):
+    order = np.lexsort((owner, slot))  # (sorted: no array as long as the largest slot)
+    same = slot[order][1:] == slot[order][:-1]
+    if np.any(same & (owner[order][1:] != owner[order][:-1])):
         raise ValueError("the view memory gives one slot two place ids")
