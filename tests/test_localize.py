@@ -409,7 +409,10 @@ def test_a_still_robot_adds_no_evidence_with_the_motion_gate():
     """A robot standing in corridor B where A's place looks a little better: frame after frame the
     same view would pile onto A; with update_min_m / update_min_rad it counts once."""
     poses, feats, na = two_corridors()
+    # the places' own features (no view memory): there A's place looks a little better than B's,
+    # which this case needs; B's view memory would offer B's own view of this way, as good as A's
     base = MemoryParams()
+    base = dataclasses.replace(base, localizer=dataclasses.replace(base.localizer, view_bins=0))
     gated = dataclasses.replace(base, localizer=dataclasses.replace(base.localizer, update_min_m=0.02,
                                                                      update_min_rad=0.02))
     out = {}
@@ -783,9 +786,10 @@ def test_a_rival_cluster_keeps_an_aliased_belief_from_counting_as_localized():
     wrong = {}
     for share in (1.0, LocalizerParams().rival_share):
         p = MemoryParams()
-        # (the camera-only tests off: they alone would keep this belief from counting as localized)
+        # (the camera-only tests off: they alone would keep this belief from counting as localized;
+        # and the places' own features, no view memory: with it this split seldom tips at all)
         mem = learned(poses, feats, dataclasses.replace(p, localizer=dataclasses.replace(p.localizer, rival_share=share,
-                                                                                          camera_checks=False)))
+                                                                                          camera_checks=False, view_bins=0)))
         mem.reset_context()
         mem.relocalize(None)
         ests = [mem.localize(corridor_features(x, y, distinct=x > 8), o[:2], o[2], odometry=True)
