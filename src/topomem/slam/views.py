@@ -30,6 +30,11 @@ MAX_BINS = 16
 VIEW_ARRAYS = ("views", "view_keys", "view_headings")  # the arrays `get_state` gives
 
 
+def _length(v: np.ndarray) -> float:
+    """The length of one stored view (float32), as learning and loading both compute it."""
+    return float(np.sqrt(np.dot(v, v)))
+
+
 class ViewMemory:
     """Per place slot, up to `bins` views keyed by heading sector (sector b covers headings within
     pi / bins of 2 pi b / bins). The views are rows of their own, made as places are first seen
@@ -130,7 +135,7 @@ class ViewMemory:
         w = max(1.0 / c, self.rate)
         v = self.rows_[r]
         v += np.float32(w) * ((f / n).astype(np.float32) - v)
-        self.norm_[r] = float(np.sqrt(np.dot(v, v)))
+        self.norm_[r] = _length(v)
         h = self.heading_[r]
         h += w * (np.array((math.cos(heading), math.sin(heading))) - h)
 
@@ -214,7 +219,8 @@ class ViewMemory:
         slot, owner, b, count = keys.T
         self._grow_slots(int(slot.max()) + 1)
         self.rows_ = v.astype(np.float32)
-        self.norm_ = np.linalg.norm(self.rows_.astype(np.float64), axis=1)
+        # (row by row as learning computes it, so that a loaded map continues exactly; once a load)
+        self.norm_ = np.array([_length(v) for v in self.rows_])
         self.heading_ = hd.astype(np.float64).copy()
         self.count_ = count.copy()
         self.high_ = m
