@@ -169,7 +169,7 @@ def _empty_layers_with(n_features):
                 d, s, _ = a[k]
                 s = [0] + s[1:] if k.split("/")[1] not in ("state",) else [0, n_features + 2]
                 a[k] = (d, s, b"")
-            if k.startswith("graph/"):
+            if k.startswith(("graph/", "localizer/view")):  # (the view memory's rows are the places')
                 d, s, _ = a[k]
                 a[k] = (d, [0] + s[1:], b"")
     return edit_meta, edit_arrays
