@@ -179,7 +179,7 @@ def test_loop_closer_refuses_a_heading_that_is_not_finite(learned):
 
 def test_the_memory_names_its_parts_and_saves_each(learned, tmp_path):
     parts = learned.parts()
-    assert set(parts) == {"tracker", "loops", "odometry", "field", "forgetting"}
+    assert set(parts) == {"tracker", "loops", "odometry", "field", "views", "forgetting"}
     learned.save(tmp_path / "m.db")
     back = Memory.load(tmp_path / "m.db")
     for name, part in parts.items():
