@@ -187,7 +187,7 @@ NEW_TESTS = [
     # the parts around the model, each on its own (issue 28): fast, and first, so that a part's mutant stops early
     "tests/test_parts_tracker.py", "tests/test_parts_planner.py", "tests/test_parts_odometry.py",
     "tests/test_parts_posegraph.py", "tests/test_parts_forget.py", "tests/test_parts_replay.py",
-    "tests/test_parts_store.py",
+    "tests/test_parts_store.py", "tests/test_parts_state.py",
     "tests/test_equations.py", "tests/test_planted.py", "tests/test_memory.py", "tests/test_contract.py",
     "tests/test_pruning.py", "tests/test_inputs.py", "tests/test_store.py"]
 OLD_TESTS = ["tests/test_equations.py", "tests/test_memory.py"]  # the model's tests before issue 8
