@@ -23,7 +23,6 @@ PUBLIC_UNDERSCORE = {"_replace", "_make", "_asdict", "_fields", "_field_defaults
 # (rule, where): what still breaks a rule today. Remove an entry when its offender is fixed.
 KNOWN: set[tuple[str, str]] = {
     ('class lines', 'eval/lifelong.py:Lifelong'),
-    ('class lines', 'slam/localize.py:Localizer'),
     ('module lines', 'eval/lifelong.py'),
     ('parameters', 'eval/lifelong.py:__init__'),
     ('parameters', 'nav/controller.py:__init__'),

@@ -21,6 +21,7 @@ from topomem.model.labels import LabelSet
 from topomem.slam.loops import LoopCloser
 from topomem.slam.mapodometry import MapOdometry
 from topomem.slam.tracking import Tracker
+from topomem.slam.views import ViewMemory, ViewsState
 from topomem.slam.scanfield import FieldState, HitGrid
 from topomem.model.replay import ReplayQueue
 from topomem.params import MemoryParams
@@ -140,7 +141,8 @@ class Memory(MapReads):
         # graph, forgetting
         lp = params.localizer
         self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
-        self.tracker = Tracker(lp, seed=self.seed)
+        self.views = ViewMemory(lp.view_bins, lp.view_rate)  # what each place looks like each way (camera only)
+        self.tracker = Tracker(lp, seed=self.seed, views=self.views)
         self.odometry = MapOdometry(lp, self.field_)
         self.loops = LoopCloser(lp)
         self.forgetting = Forgetting(params.forget)
@@ -250,6 +252,7 @@ class Memory(MapReads):
             self.odometry.moved_places()
         if not fused:
             sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
+        self.views.learn_one(res.winner, int(ep.ids_[res.winner]), g, float(pose[2]))
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.replay_queue.recent.append(res.winner)
@@ -471,8 +474,8 @@ class Memory(MapReads):
     def parts(self) -> dict:
         """The parts whose state a map file holds beside the layers' and the memory's own, by name;
         each has `get_state() -> (arrays, meta)` in the file's layout and `set_state(arrays, meta)`."""
-        return {"tracker": self.tracker, "loops": self.loops, "odometry": self.odometry,
-                "field": FieldState(self.field_), "forgetting": self.forgetting}
+        return {"tracker": self.tracker, "loops": self.loops, "odometry": self.odometry, "field": FieldState(self.field_),
+                "views": ViewsState(self.views), "forgetting": self.forgetting}
 
     # ------------------------------------------------------------ queries
     def label_names(self) -> list[str]:

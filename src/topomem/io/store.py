@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from topomem import __version__
-from topomem.io.mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer,
+from topomem.io.mapcheck import (DTYPES, MapContentError, array_layout, check_history, check_layer, check_localizer, check_views,
                        check_meta, check_values)
 from topomem.params import MemoryParams
 from topomem.io.signing import map_key, sign, verify
@@ -425,6 +425,7 @@ def _load_checked(path: Path, con: sqlite3.Connection, meta: dict, raw: list, ex
         split["localizer"] = {k: v for k, v in arrays.items() if k.startswith(("localizer/", "graph/"))}
         if "localizer" in meta:
             check_localizer(split["localizer"], params.localizer.n_particles)
+            check_views(split["localizer"], params, layers["episodic"] if layers else None)
             check_history(split["localizer"], params)
         check_values(meta, arrays, params)
         stray = [k for k in arrays if not k.startswith(("episodic/", "semantic/", "localizer/", "graph/"))] + \
@@ -482,7 +483,7 @@ def _build_memory(meta: dict, params: MemoryParams, split: dict):
         mem.start_ = start if isinstance(start, str) else np.array(start, dtype=float)
         parts = mem.parts()
         try:
-            for name in ("tracker", "loops", "odometry", "field"):
+            for name in ("tracker", "loops", "odometry", "field", "views"):
                 parts[name].set_state(split["localizer"], meta)
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"its localizer state is damaged: {e}") from None

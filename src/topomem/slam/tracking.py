@@ -13,16 +13,20 @@ import numpy as np
 from topomem.slam.geometry import beam_angles, relative_pose
 from topomem.slam.localize import Candidates, Localizer
 from topomem.slam.scanfield import scan_points
+from topomem.slam.views import ViewMemory
 
 
 class Tracker:
     """The belief over the robot's pose on the map and the places it is weighed by.
 
-    Parameters: `params`, the memory's LocalizerParams; `seed`. Learned state: `localizer_`.
+    Parameters: `params`, the memory's LocalizerParams; `seed`; `views`, the memory's view memory
+    (what each place looked like from each way it was faced; a frame without a scan is weighed by
+    it). Learned state: `localizer_`.
     """
 
-    def __init__(self, params, seed: int = 0):
+    def __init__(self, params, seed: int = 0, views: ViewMemory | None = None):
         self.params = params
+        self.views = ViewMemory(0) if views is None else views
         self.localizer_ = Localizer(params, seed=seed)
 
     def step(self, ep, f: np.ndarray, odo: np.ndarray, last: np.ndarray | None, start, scanned: bool,
@@ -46,7 +50,8 @@ class Tracker:
             pts = scan_points(laser[0], beam_angles(laser[0].size, lp.laser_fov_deg), lp.laser_max_range_m, lp.field_beams)
             field = laser[1]
         extra = self.params.lost_candidates if (loc.lost_ and pts is not None) else 0
-        loc.correct(self.candidates(ep, f, None if loc.lost_ else loc.pose_, extra), pts, field)
+        camera_only = laser is None or laser[0] is None
+        loc.correct(self.candidates(ep, f, None if loc.lost_ else loc.pose_, extra, camera_only), pts, field)
         return loc.estimate(lambda xy, r: self.place_near(ep, xy, r))
 
     def place_near(self, ep, xy, radius_m: float) -> bool:
@@ -61,20 +66,24 @@ class Tracker:
         d2 = ep.sq_distances(xy)
         return bool(np.any((d2 <= radius_m**2) & ep.alive_[: ep.high_]))
 
-    def candidates(self, ep, f: np.ndarray, near: np.ndarray | None, extra: int = 0) -> Candidates | None:
+    def candidates(self, ep, f: np.ndarray, near: np.ndarray | None, extra: int = 0,
+                   views: bool = False) -> Candidates | None:
         """The places of `ep` that look most like this frame, and the places nearest the last
         estimate `near` (so that the tracked hypothesis is weighed by what its own surroundings
         look like even when aliased places elsewhere look better), and `extra` places drawn at
-        random (a lost robot with a laser: the laser can tell a place that looks only fair)."""
+        random (a lost robot with a laser: the laser can tell a place that looks only fair).
+        With `views` (camera only) each place is weighed by its views in the heading sectors it
+        was seen in (`ViewMemory`), each view a candidate of its own."""
         if ep is None or ep.n_nodes == 0:
             return None
         lp, loc = self.params, self.localizer_
         if near is not None and not extra and 0 <= lp.index_min_places <= ep.n_nodes \
                 and loc.frames_ % lp.global_every != 0:
-            cand = self.indexed_candidates(ep, f, near)
+            cand = self.indexed_candidates(ep, f, near, views)
             if cand is not None:
                 return cand
         cos = ep.appearance(f)
+        cos, rows = self.views.appearance(f, ep.ids_[: cos.size], cos) if views else (cos, None)
         k = min(lp.candidates, cos.size)
         top = np.argpartition(-cos, k - 1)[:k]
         if near is not None and lp.local_candidates:
@@ -89,9 +98,10 @@ class Tracker:
         if top.size == 0:
             return None
         # absolute, not relative to the best: a poor best match is no evidence (new ground, or aliasing)
-        return Candidates(ep.positions(top), ep.view_[top], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
+        return Candidates(*self.views.candidates(None if rows is None else rows[top], ep.positions(top), ep.view_[top],
+                                                 cos[top], self.views.directions(top), lp.appearance_kappa))
 
-    def indexed_candidates(self, ep, f: np.ndarray, near: np.ndarray) -> Candidates | None:
+    def indexed_candidates(self, ep, f: np.ndarray, near: np.ndarray, views: bool = False) -> Candidates | None:
         """`candidates` of a tracking belief on a large map (LocalizerParams.index_min_places) from
         a spatial index over the places (`EpisodicLayer.slots_within`): the places within
         index_radius_m of the box of the hypotheses, the best-looking of them and the nearest to
@@ -103,6 +113,7 @@ class Tracker:
         if slots.size == 0:
             return None
         cos = ep.appearance_of(f, slots)
+        cos, rows = self.views.appearance(f, ep.ids_[slots], cos, slots) if views else (cos, None)
         k = min(lp.candidates, slots.size)
         top = np.argpartition(-cos, k - 1)[:k]
         if lp.local_candidates:
@@ -114,7 +125,8 @@ class Tracker:
         if top.size == 0:
             return None
         s = slots[top]
-        return Candidates(ep.positions(s), ep.view_[s], np.exp(lp.appearance_kappa * (cos[top] - 1.0)))
+        return Candidates(*self.views.candidates(None if rows is None else rows[top], ep.positions(s), ep.view_[s],
+                                                 cos[top], self.views.directions(s), lp.appearance_kappa))
 
     # ------------------------------------------------------------ state
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
