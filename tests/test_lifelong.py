@@ -162,7 +162,7 @@ def test_lap_labels_are_scored_on_the_frozen_map_and_the_pass_changes_nothing(un
     frame's label was counted). The frozen pass leaves every learned and carried array as it was."""
     import copy
 
-    from topomem.eval.lifelong import _frozen_labels
+    from topomem.eval.lifelong import frozen_labels
     from test_memory import assert_same_map
 
     _, run, result = uninterrupted
@@ -174,7 +174,7 @@ def test_lap_labels_are_scored_on_the_frozen_map_and_the_pass_changes_nothing(un
     xy = mem.place_positions()[:40]
     poses = np.column_stack([xy, rng.uniform(-3, 3, len(xy))])
     feats = rng.normal(size=(len(xy), mem.n_features))
-    named = _frozen_labels(mem, feats, poses)
+    named = frozen_labels(mem, feats, poses)
     assert len(named) == len(xy) and all(n is None or isinstance(n, str) for n in named)
     assert_same_map(before, mem)
     for a, b in ((before.episodic, mem.episodic), (before.semantic, mem.semantic)):

@@ -15,6 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 import topomem.eval.lifelong as lifelong
+import topomem.eval.lifelong_commit as lifelong_commit
 from topomem.io import store
 from topomem.cli import app
 from topomem.io.folderlock import FolderLocked, folder_lock
@@ -60,7 +61,7 @@ def runs(tmp_path_factory):
     return whole, lap1
 
 
-WRITES = [(os, "replace"), (os, "fsync"), (sqlite3, "connect"), (lifelong, "open")]
+WRITES = [(os, "replace"), (os, "fsync"), (sqlite3, "connect"), (lifelong, "open"), (lifelong_commit, "open")]
 
 
 def _crashing(monkeypatch, at, calls):

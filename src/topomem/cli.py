@@ -861,7 +861,8 @@ def lifelong(ctx: typer.Context,
             path = _prepare_out(out, force)
             for name in ("laps.csv", "frames.csv", "lifelong.json"):
                 (path / name).unlink(missing_ok=True)
-        _lifelong_laps(run, path, out, world, as_json, figure_laps)
+        _lifelong_laps(run, path, out, world, as_json, figure_laps,
+                       progress=not (as_json or ctx.find_root().params.get("quiet")))  # (-q, --json: none)
 
 
 def _given_options(ctx) -> set[str]:
@@ -884,7 +885,7 @@ def _check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
                   f"options, or start a new run in another folder")
 
 
-def _lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps) -> None:
+def _lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps, progress: bool = True) -> None:
     import sqlite3
 
     from topomem.io.folderlock import FolderLocked
@@ -895,8 +896,11 @@ def _lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_
                       f"regions, {100 * row['accuracy_0.1m']:.1f} % within 0.1 m, labels {lab}, "
                       f"{row['ms_per_frame_median']:.2f} ms/frame median", highlight=False)
 
+    from topomem.eval.lifelong_progress import lap_progress
+
     try:
-        result = run.run(path, on_lap=show)
+        with lap_progress(console, show=progress) as (started, framed):  # the frames of the lap being run
+            result = run.run(path, on_lap=show, on_lap_start=started, on_frame=framed)
         (path / "result.json").write_text(json.dumps(result, indent=1))
         figure_laps(result["laps"], path / "figures" / "lifelong.png", title=f"{world}: {run.lap_} laps")
     except FolderLocked as e:

@@ -15,42 +15,38 @@ bumper. Per frame results go to `frames.csv` as they are made; per lap a row goe
 what is kept in memory per frame is one lap's timing array, dropped when the lap ends.
 """
 
+
 from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from topomem.slam.geometry import compose, relative_pose
+from topomem.eval.lifelong_commit import (append_lap_row, commit_lap, read_saved, rewrite_laps,
+                                          write_state_copy)
+from topomem.eval.lifelong_score import FRAME_COLUMNS, STALE_M, LapScore, frozen_labels
+from topomem.eval.lifelong_state import (LAP_COLUMNS, MAX_LAPS, MAX_STATE_BYTES, RUN_KEY, check_state,
+                                         read_state_file, same_run, write_durably)
+from topomem.eval.lifelong_tour import (BLOCKED_CLEARANCE_M, RATE_HZ, STOP_CLEARANCE_M, LapWorld, Tour,
+                                        blocked_at, open_world)
 from topomem.memory import Memory
-from topomem.params import ForgetParams, MemoryParams
-from topomem.sim.changes import Change, distance_to_segment, grid_change, office_change
-from topomem.sim.motion import GridPlanner, drive_path
+from topomem.params import MemoryParams
+from topomem.sim.changes import Change
+from topomem.slam.geometry import compose, relative_pose
 from topomem.sim.sensors import CAMERA_MODES, CONDITIONS, Camera, Laser, Odometry, cast_rays, frame_rng
-from topomem.sim.world import World
+
+# (every name here before the module was split stays importable from it)
+__all__ = ["BLOCKED_CLEARANCE_M", "FRAME_COLUMNS", "LAP_COLUMNS", "LASER", "LIFELONG_RHO_LABEL", "MAX_LAPS",
+           "MAX_STATE_BYTES", "RATE_HZ", "RUN_KEY", "STALE_M", "STOP_CLEARANCE_M", "LapScore",
+           "LapWorld", "Lifelong", "Tour", "blocked_at", "check_state", "cheap_features", "figure_laps",
+           "frozen_labels", "lifelong_params", "open_world", "read_state_file", "same_run", "write_durably"]
 
 LASER = Laser()  # the simulator's scanner
-
-LAP_COLUMNS = ["lap", "condition", "episodic_nodes", "semantic_nodes", "episodic_edges", "semantic_edges",
-               "memory_bytes", "accuracy_0.1m", "accuracy_0.25m", "label_accuracy", "ms_per_frame_median",
-               "ms_per_frame_p99", "label_accuracy_learning"]
-FRAME_COLUMNS = ["lap", "frame", "time", "true_x", "true_y", "true_heading", "label", "episodic_node",
-                 "predicted_label", "node_x", "node_y", "est_x", "est_y", "position_error_m", "pose_error_m",
-                 "ms", "bump"]
-STALE_M = 0.25  # a place within this distance of the walled-up doorway is a place of the closed passage
-BLOCKED_CLEARANCE_M = 0.2  # an old path this near a wall of the changed world goes through it
-STOP_CLEARANCE_M = 0.3  # where the robot stops, meeting the wall
-RATE_HZ = 5.0
-MAX_LAPS = 10_000
-
-
 LIFELONG_RHO_LABEL = 1.0  # the EPMN's label test in the lifelong memory (docs/lifelong.md "Labels")
 
 
@@ -87,214 +83,6 @@ def cheap_features(poses: np.ndarray, condition: str, seed: int = 0, dim: int = 
     f = np.cos(q) + light[condition]
     f = np.column_stack((f, 0.5 * np.cos(p[:, 2]), 0.5 * np.sin(p[:, 2])))
     return f / np.linalg.norm(f, axis=1, keepdims=True)
-
-
-# ------------------------------------------------------------------ worlds and laps
-@dataclass
-class _Place:
-    """A world and how a lap goes through it: a list of goals (office) or a recorded path (COLD)."""
-
-    world: World
-    planner: GridPlanner
-    goals: list[np.ndarray] | None = None
-    recorded: np.ndarray | None = None  # N x 3 world-frame poses of the recorded run
-    recorded_labels: list[str] | None = None
-
-
-def _open_world(spec: str):
-    """(world, change function, recorded poses, recorded labels) of a WORLD argument."""
-    if spec.startswith("sim:building"):
-        from topomem.io.datasets.sources import open_building
-
-        # a building's laps are --laps
-        return open_building(spec, allowed=("seed", "rooms"))[0], office_change, None, None
-    if spec.startswith("sim:"):
-        parts = spec.split(":")
-        if len(parts) < 2 or parts[1] != "office":
-            raise ValueError(f"unknown simulated world {spec!r}: the simulated ones are sim:office[:seed=N] and "
-                             f"sim:building:seed=N[:rooms=R]")
-        seed = 0
-        for p in parts[2:]:
-            k, _, v = p.partition("=")
-            if k != "seed" or not v.isdigit():
-                raise ValueError(f"bad option {p!r} of {spec}: lifelong takes only seed=N (the laps are --laps)")
-            seed = int(v)
-        from topomem.sim.office import build_office
-
-        return build_office(seed), office_change, None, None
-    path = Path(spec)
-    if not path.is_dir() or not (path / "places.lst").is_file():
-        raise FileNotFoundError(f"WORLD {spec} is neither sim:office nor a COLD folder with places.lst")
-    for need in ("map/map.yaml", "map/labels.json", "align.json"):
-        if not (path / need).is_file():
-            raise FileNotFoundError(f"COLD folder {path} has no {need}: lifelong drives its map")
-    from topomem.slam.geometry import Rigid2D
-    from topomem.sim.motion import read_places_lst
-    from topomem.sim.world import load_ros_map
-
-    world = load_ros_map(path / "map" / "map.yaml", path / "map" / "labels.json")
-    _, raw, labels, _ = read_places_lst(path / "places.lst")
-    align = Rigid2D.from_align_json(path / "align.json")
-    world.anchor = align.inverse()  # the camera's textures live in the lab's shared frame
-    poses = align.poses(raw)
-    return world, grid_change, poses, labels
-
-
-def _blocked_at(world: World, path: np.ndarray, before: World) -> int:
-    """Index of the first point of `path` that lies in reach of a wall of `world` that `before`
-    did not have (a recorded path may pass near old walls), -1 if none."""
-    near = world.clearance_at(path) < BLOCKED_CLEARANCE_M
-    bad = np.flatnonzero(near & (before.clearance_at(path) >= BLOCKED_CLEARANCE_M))
-    return int(bad[0]) if bad.size else -1
-
-
-def _frozen_labels(mem: Memory, feats, poses: np.ndarray) -> list[str | None]:
-    """The room the map, frozen at the end of a lap, names for each of the lap's frames, none of
-    them told its label: the lap run through the map again in inference (SPEC 5: recurrence from a
-    fresh start, no learning) at the poses the memory put the frames at. The live recurrent state
-    is put back afterwards, so that the run continues as if this pass had not happened."""
-    with mem.recurrence_kept(fresh=True):
-        return [mem.localize(f, p[:2], heading=float(p[2])).label for f, p in zip(feats, poses)]
-
-
-# -------------------------------------------------------------- the run's state on disk
-RUN_KEY = "lifelong"  # the meta entry of map.db that holds the run's state
-MAX_STATE_BYTES = 256 << 20  # lifelong.json larger than this is not a run's state
-_PARAM_TYPES = {"world": (str,), "laps": (int,), "conditions": (list,), "odometry_noise": (int, float),
-                "change_at": (int, type(None)), "seed": (int,), "features": (str,), "forget": (bool,),
-                "camera": (str,), "sensors": (str, type(None))}
-# keys a run saved by an older topomem may lack, with the values it ran with
-_PARAM_DEFAULTS = {"forget": True, "camera": "easy", "sensors": None}
-_STATE_KEYS = {"params", "memory_params", "lap", "frames", "pose", "odometry", "rows", "change_rows", "truth"}
-_CHANGE_KEYS = {"lap", "new_room_frames", "new_room_label_accuracy", "new_room_label_accuracy_learning",
-                "stale_places", "blocked_links", "bumps", "places_forgotten"}
-_COUNT_COLUMNS = ("episodic_nodes", "semantic_nodes", "episodic_edges", "semantic_edges", "memory_bytes")
-_SHARE_COLUMNS = ("accuracy_0.1m", "accuracy_0.25m", "label_accuracy", "label_accuracy_learning")
-
-
-def _int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _share(v, optional: bool = True) -> bool:
-    return (v is None and optional) or (_num(v) and 0.0 <= v <= 1.0)
-
-
-def check_state(state, where: str) -> dict:
-    """A run's saved state (lifelong.json or map.db's copy) checked for keys, types, ranges and
-    the agreement of its parts; returns it, or raises ValueError naming `where` and the fault.
-    Values are named by their key, never echoed (they are untrusted)."""
-    def bad(msg: str):
-        raise ValueError(f"{where} is damaged: {msg}")
-
-    if not isinstance(state, dict) or set(state) != _STATE_KEYS:
-        bad(f"expected an object with keys {sorted(_STATE_KEYS)}")
-    p = state["params"]
-    if not isinstance(p, dict) or set(p) - set(_PARAM_DEFAULTS) != set(_PARAM_TYPES) - set(_PARAM_DEFAULTS) \
-            or not set(p) <= set(_PARAM_TYPES):
-        bad(f"'params' must be an object with keys {sorted(_PARAM_TYPES)}")
-    for k, v in _PARAM_DEFAULTS.items():  # (runs saved before these were kept)
-        p.setdefault(k, v)
-    for k, types in _PARAM_TYPES.items():
-        if not isinstance(p[k], types) or (bool not in types and isinstance(p[k], bool)):
-            bad(f"params '{k}' has the wrong type ({type(p[k]).__name__})")
-    if not all(isinstance(c, str) for c in p["conditions"]):
-        bad("params 'conditions' must be a list of names")
-    if not isinstance(state["memory_params"], dict):
-        bad("'memory_params' must be an object")
-    lap, frames = state["lap"], state["frames"]
-    if not (_int(lap) and 1 <= lap <= MAX_LAPS):
-        bad(f"'lap' must be a whole number in [1, {MAX_LAPS}]")
-    if not (_int(frames) and lap <= frames <= 10**12):
-        bad("'frames' must be a whole number of at least one a lap")
-    for k in ("pose", "odometry"):
-        v = state[k]
-        if not (isinstance(v, list) and len(v) == 3 and all(_num(x) and abs(x) <= 1e6 for x in v)):
-            bad(f"'{k}' must be three finite numbers")
-    rows = state["rows"]
-    if not (isinstance(rows, list) and len(rows) == lap):
-        bad("'rows' must be a list of one row per lap done")
-    for i, r in enumerate(rows):
-        # (rows of runs saved before label_accuracy_learning was kept lack it)
-        if not (isinstance(r, dict) and set(LAP_COLUMNS) - {"label_accuracy_learning"} <= set(r) <= set(LAP_COLUMNS)):
-            bad(f"'rows' entry {i} must be an object with the laps.csv columns")
-        if r["lap"] != i + 1 or not _int(r["lap"]) or r["condition"] not in CONDITIONS:
-            bad(f"'rows' entry {i} has a wrong lap or condition")
-        if not all(_int(r[c]) and r[c] >= 0 for c in _COUNT_COLUMNS):
-            bad(f"'rows' entry {i} has a count that is not a whole number >= 0")
-        if not all(_share(r.get(c), optional=c.startswith("label")) for c in _SHARE_COLUMNS):
-            bad(f"'rows' entry {i} has an accuracy outside [0, 1]")
-        if not all(_num(r[c]) and r[c] >= 0 for c in ("ms_per_frame_median", "ms_per_frame_p99")):
-            bad(f"'rows' entry {i} has a time that is not a finite number >= 0")
-    ch = state["change_rows"]
-    if not (isinstance(ch, list) and len(ch) <= lap):
-        bad("'change_rows' must be a list of at most one row per lap")
-    for i, r in enumerate(ch):
-        if not (isinstance(r, dict) and set(r) == _CHANGE_KEYS and _int(r["lap"]) and 1 <= r["lap"] <= lap
-                and all(_int(r[c]) and r[c] >= 0 for c in _CHANGE_KEYS if c.startswith(("new_room_f", "stale", "blocked",
-                                                                                      "bumps", "places")))
-                and _share(r["new_room_label_accuracy"]) and _share(r["new_room_label_accuracy_learning"])):
-            bad(f"'change_rows' entry {i} is malformed")
-    truth = state["truth"]
-    if not isinstance(truth, list):
-        bad("'truth' must be a list")
-    ids = set()
-    for t in truth:
-        if not (isinstance(t, list) and len(t) == 4 and _int(t[0]) and t[0] >= 0 and _num(t[1]) and _num(t[2])
-                and _int(t[3]) and t[3] >= 0 and t[0] not in ids):
-            bad("'truth' must be distinct [place id, sum x, sum y, count] entries")
-        ids.add(t[0])
-    return state
-
-
-def _same_run(p: dict) -> dict:
-    """A run's parameters but the planned laps (--resume --laps N extends a run)."""
-    return {k: v for k, v in p.items() if k != "laps"}
-
-
-def _no_constant(name: str):
-    raise ValueError(f"it holds {name}, which is not a JSON number")
-
-
-def _read_state_file(f: Path) -> dict:
-    """lifelong.json, size-capped, strict JSON (no NaN or Infinity), checked."""
-    try:
-        size = f.stat().st_size
-        if size > MAX_STATE_BYTES:
-            raise ValueError(f"{f} is {size} bytes, more than a run's state ({MAX_STATE_BYTES})")
-        state = json.loads(f.read_bytes(), parse_constant=_no_constant)
-    except (ValueError, RecursionError, UnicodeError) as e:
-        raise ValueError(f"{f} is damaged: {' '.join(str(e).split())[:200]}") from None
-    return check_state(state, str(f))
-
-
-def _write_durably(path: Path, text: str) -> None:
-    """`text` into `path` by a synced temporary of a unique name and a rename, then the folder synced."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 class Lifelong:
@@ -359,38 +147,18 @@ class Lifelong:
         self.rows_: list[dict] = []
         self.change_rows_: list[dict] = []
         self.truth_: dict[int, list] = {}  # scoring only: place id -> sum of true x, y of its frames, count
-        self._copy_lap: int | None = None  # the lap lifelong.json holds, where it was read
+        self.state_copy_lap_: int | None = None  # the lap lifelong.json holds, where it was read
         self._setup()
 
     # -------------------------------------------------------------- set-up
     def _setup(self) -> None:
-        world, change_fn, recorded, labels = _open_world(self.world)
-        self._before = self._place(world, recorded, labels)
-        self._after: _Place | None = None
-        self.change_: Change | None = None
-        if self.change_at is not None:
-            changed, self.change_ = change_fn(world) if recorded is None else change_fn(world, recorded)
-            self._after = self._place(changed, recorded, labels, goals=self._before.goals)
-            if recorded is not None:
-                # the room's own name in the recorded labels: the commonest among its frames
-                room = next(i for i, r in enumerate(changed.rooms) if r.label == self.change_.new_label)
-                inside = changed.room_index(recorded[:, :2]) == room
-                names = [lab for lab, hit in zip(labels, inside.tolist()) if hit]
-                self._recorded_old = max(sorted(set(names)), key=names.count)
+        self.tour = Tour(self.world, self.change_at)  # the world, its laps, and the change after change_at
+        self.change_: Change | None = self.tour.change
         if self.features == "camera":
             from topomem.io.features import RandomCNN
 
             self._camera = Camera(mode=self.camera)
             self._cnn = RandomCNN(dim=256, seed=self.seed)
-
-    def _place(self, world: World, recorded, labels, goals=None) -> _Place:
-        planner = GridPlanner(world)
-        if recorded is not None:
-            return _Place(world, planner, recorded=recorded, recorded_labels=labels)
-        if goals is None:
-            goals = [planner.room_goal(r.outline) for r in world.rooms]
-            goals = [goals[i] for i in sorted(range(len(goals)), key=lambda i: (goals[i][0], goals[i][1]))]
-        return _Place(world, planner, goals=goals)
 
     def params_dict(self) -> dict:
         return {"world": self.world, "laps": self.laps, "conditions": list(self.conditions),
@@ -399,85 +167,9 @@ class Lifelong:
                 "sensors": self.sensors}
 
     # -------------------------------------------------------------- one lap's path
-    def _drive(self, place: _Place, start: np.ndarray, goal: np.ndarray, old: _Place | None,
-               pieces: list, bumps: list) -> np.ndarray:
-        """Drive from `start` to `goal` in place.world; with `old`, first along the path planned on
-        the old layout, up to where it meets the new wall (a bump), then replanned."""
-        pose = start
-        if old is not None:
-            path = old.planner.path(pose[:2], goal)
-            k = _blocked_at(place.world, path, old.world)
-            if k >= 0:
-                stop = np.flatnonzero(place.world.clearance_at(path[: k + 1]) >= STOP_CLEARANCE_M)
-                if stop.size and stop[-1] > 0:
-                    piece = drive_path(place.world, np.vstack((pose[:2], path[1 : stop[-1] + 1])), start_heading=pose[2],
-                                       rate_hz=RATE_HZ)
-                    # face the way it meant to go, as it stops at the wall
-                    ahead = path[min(k + 2, len(path) - 1)] - piece[-1, :2]
-                    face = piece[-1].copy()
-                    face[2] = math.atan2(ahead[1], ahead[0])
-                    piece = np.vstack((piece, face))
-                    pieces.append(piece[1:])
-                    bumps.append(sum(len(p) for p in pieces) - 1)
-                    pose = piece[-1]
-        path = place.planner.path(pose[:2], goal)
-        piece = drive_path(place.world, np.vstack((pose[:2], path[1:])), start_heading=pose[2], rate_hz=RATE_HZ)
-        pieces.append(piece[1:])
-        return piece[-1]
-
-    def _lap_path(self, lap: int) -> tuple[np.ndarray, list[str | None], list[int], _Place]:
+    def _lap_path(self, lap: int) -> tuple[np.ndarray, list[str | None], list[int], LapWorld]:
         """True poses, labels and bump frames (indices into the lap) of lap `lap` (1-based)."""
-        changed = self.change_at is not None and lap > self.change_at
-        place = self._after if changed else self._before
-        old = self._before if (changed and lap == self.change_at + 1) else None
-        pieces: list[np.ndarray] = []
-        bumps: list[int] = []
-        if place.recorded is not None:
-            rec = place.recorded
-            labels: list[str | None] = []
-            pose = self.pose_
-            if pose is not None:
-                # the drive from where the last lap ended back to the recorded start
-                self._drive(place, pose, rec[0, :2], old, pieces, bumps)
-                # off the recorded run no label is known (the map's polygons name rooms otherwise)
-                labels += [None] * sum(len(piece) for piece in pieces)
-            k = _blocked_at(place.world, rec[:, :2], self._before.world) if changed else -1
-            if k < 0:
-                pieces.append(rec)
-                labels += list(place.recorded_labels)
-            else:
-                # the recorded run goes through the closed doorway: it is driven up to there,
-                # the robot meets the wall, and drives the rest planned from there
-                stop = np.flatnonzero(place.world.clearance_at(rec[: k + 1, :2]) >= STOP_CLEARANCE_M)
-                cut = int(stop[-1]) + 1 if stop.size else 1
-                # it faces the way the recorded run went on, and meets the wall
-                ahead = rec[min(k + 2, len(rec) - 1), :2] - rec[cut - 1, :2]
-                face = rec[cut - 1].copy()
-                face[2] = math.atan2(ahead[1], ahead[0])
-                pieces.append(np.vstack((rec[:cut], face)))
-                labels += list(place.recorded_labels[:cut]) + [place.recorded_labels[cut - 1]]
-                n = sum(len(p) for p in pieces)
-                bumps.append(n - 1)
-                after = [p for p in range(cut, len(rec)) if place.world.clearance_at(rec[p, :2]) >= STOP_CLEARANCE_M
-                         and place.planner.reachable(rec[cut - 1, :2])[place.planner.nearest_cell(rec[p, :2])]]
-                if after:
-                    self._drive(place, face, rec[after[0], :2], None, pieces, bumps)
-                    labels += [None] * (sum(len(p) for p in pieces) - n)
-                    pieces.append(rec[after[0]:])
-                    labels += list(place.recorded_labels[after[0]:])
-            poses = np.vstack(pieces)
-            if changed:  # the recorded labels know the room by its old use
-                labels = [self.change_.new_label if lab == self._recorded_old else lab for lab in labels]
-            return poses, labels, bumps, place
-        goals = place.goals
-        pose = self.pose_ if self.pose_ is not None else np.array([goals[0][0], goals[0][1], 0.0])
-        if self.pose_ is None:
-            pieces.append(pose[None, :])
-        for g in goals[1:] + goals[:1]:
-            pose = self._drive(place, pose, g, old, pieces, bumps)
-        poses = np.vstack(pieces)
-        labels = [place.world.label_at(p[:2]) for p in poses]
-        return poses, labels, bumps, place
+        return self.tour.lap(lap, self.pose_)
 
     def _odometry(self, lap: int, poses: np.ndarray) -> np.ndarray:
         """The odometry of a lap, continuing from where the last lap's ended."""
@@ -490,7 +182,7 @@ class Lifelong:
         run = odo.run(np.vstack((self.pose_, poses)), rng)
         return np.array([compose(self.odometry_, relative_pose(run[0], q)) for q in run[1:]])
 
-    def _features(self, place: _Place, poses: np.ndarray, condition: str) -> np.ndarray:
+    def _features(self, place: LapWorld, poses: np.ndarray, condition: str) -> np.ndarray:
         if self.features == "cheap":
             return cheap_features(poses, condition, self.seed)
         out = np.empty((len(poses), self._cnn.dim))
@@ -503,32 +195,33 @@ class Lifelong:
 
     # -------------------------------------------------------------- running
     def run(self, out: str | Path | None = None, on_lap: Callable[[dict], None] | None = None,
-            on_frame: Callable[[int], None] | None = None, stop_after: int | None = None) -> dict:
+            on_frame: Callable[[int], None] | None = None, stop_after: int | None = None,
+            on_lap_start: Callable[[int, int], None] | None = None) -> dict:
         """Run the laps not yet done (all of them on a fresh run). With `out`, frames.csv and
         laps.csv are appended to as frames and laps end, and map.db + lifelong.json are saved
-        after every lap (`Lifelong.load(out)` continues from there). `on_lap(row)` after each
-        lap, `on_frame(frames done)` after each frame, `stop_after` laps at most this call.
-        Returns {"laps": rows, "change": ...}."""
+        after every lap (`Lifelong.load(out)` continues from there). `on_lap_start(lap, frames
+        in the lap)` before each lap, `on_frame(frames done)` after each frame, `on_lap(row)`
+        after each lap, `stop_after` laps at most this call. Returns {"laps": rows, "change": ...}."""
         out = None if out is None else Path(out)
         if self.memory_ is None:
             self.memory_ = Memory(self.params, seed=self.seed)
         if out is None:
-            return self._run_laps(None, on_lap, on_frame, stop_after)
+            return self._run_laps(None, on_lap, (on_lap_start, on_frame), stop_after)
         from topomem.io.folderlock import folder_lock
 
         out.mkdir(parents=True, exist_ok=True)
         with folder_lock(out):  # one writer per folder (FolderLocked for a second one)
             self._rewrite_laps(out)
-            if self.lap_ > 0 and self._copy_lap != self.lap_:
+            if self.lap_ > 0 and self.state_copy_lap_ != self.lap_:
                 # a copy a kill left a lap behind map.db's (or none) is brought up to date
-                _write_durably(out / "lifelong.json", json.dumps(self.state_dict(), indent=1))
-                self._copy_lap = self.lap_
-            return self._run_laps(out, on_lap, on_frame, stop_after)
+                write_state_copy(self.state_dict(), out)
+                self.state_copy_lap_ = self.lap_
+            return self._run_laps(out, on_lap, (on_lap_start, on_frame), stop_after)
 
-    def _run_laps(self, out, on_lap, on_frame, stop_after) -> dict:
+    def _run_laps(self, out, on_lap, on_frames, stop_after) -> dict:
         done = 0
         while self.lap_ < self.laps and (stop_after is None or done < stop_after):
-            self._run_lap(out, on_frame)
+            self._run_lap(out, *on_frames)
             done += 1
             if out is not None:
                 self.save(out)
@@ -537,20 +230,19 @@ class Lifelong:
                 on_lap(self.rows_[-1])
         return self.result()
 
-    def _run_lap(self, out: Path | None, on_frame) -> None:
+    def _run_lap(self, out: Path | None, on_lap_start, on_frame) -> None:
         lap = self.lap_ + 1
         condition = self.conditions[(lap - 1) % len(self.conditions)]
         poses, labels, bumps, place = self._lap_path(lap)
+        if on_lap_start:
+            on_lap_start(lap, len(poses))
         odo = self._odometry(lap, poses)
         feats = self._features(place, poses, condition)
         mem = self.memory_
         use_odo = self.odometry_noise > 0
         n = len(poses)
-        ms = np.empty(n)
-        est_poses = np.empty((n, 3))  # where the memory put each frame, for the frozen-map pass
-        hit01 = hit025 = lab_n = lab_ok = 0
-        new_n = new_ok = 0
         new_label = self.change_.new_label if (self.change_ is not None and lap > self.change_at) else None
+        score = LapScore(self.truth_, n, new_label)
         bump_set = set(bumps)
         fh = open(out / "frames.csv", "a", newline="") if out is not None else None
         try:
@@ -567,61 +259,24 @@ class Lifelong:
                                   time=(self.frames_ + i) / RATE_HZ, odometry=use_odo, laser=scan)
                 if i in bump_set:  # the laser's beam straight ahead measures the wall met
                     mem.blocked_ahead(float(cast_rays(place.world, poses[i, :2], np.array([poses[i, 2]]), 2.0)[0]))
-                ms[i] = 1e3 * (time.perf_counter() - t0)
-                est_poses[i] = est.pose
-                # scoring (ground truth from here on): the place recognized against where the frames
-                # it won before truly were (a place seen for the first time is no recognition)
-                seen = self.truth_.get(est.episodic_node)
-                if seen is None:
-                    err = math.inf
-                    seen = self.truth_[est.episodic_node] = [0.0, 0.0, 0]
-                else:
-                    err = math.hypot(seen[0] / seen[2] - poses[i, 0], seen[1] / seen[2] - poses[i, 1])
-                seen[0] += poses[i, 0]
-                seen[1] += poses[i, 1]
-                seen[2] += 1
-                perr = math.hypot(est.pose[0] - poses[i, 0], est.pose[1] - poses[i, 1])
-                hit01 += err <= 0.1
-                hit025 += err <= 0.25
-                if labels[i] is not None:
-                    lab_n += 1
-                    lab_ok += est.label == labels[i]
-                    if labels[i] == new_label:
-                        new_n += 1
-                        new_ok += est.label == new_label
+                ms = 1e3 * (time.perf_counter() - t0)
+                # scoring (ground truth from here on)
+                err, perr = score.frame(i, est, poses[i], labels[i], ms)
                 if w is not None:
                     w.writerow([lap, self.frames_ + i, f"{(self.frames_ + i) / RATE_HZ:.1f}", f"{poses[i, 0]:.4f}",
                                 f"{poses[i, 1]:.4f}", f"{poses[i, 2]:.4f}", labels[i] or "", est.episodic_node,
                                 est.label or "", f"{est.position[0]:.4f}", f"{est.position[1]:.4f}",
                                 f"{est.pose[0]:.4f}", f"{est.pose[1]:.4f}", f"{err:.4f}", f"{perr:.4f}",
-                                f"{ms[i]:.3f}", int(i in bump_set)])
+                                f"{ms:.3f}", int(i in bump_set)])
                 if on_frame:
                     on_frame(self.frames_ + i + 1)
         finally:
             if fh is not None:
                 fh.close()
-        from topomem.io.store import state_bytes
-
-        frozen = _frozen_labels(mem, feats, est_poses)
-        told = [(i, lab) for i, lab in enumerate(labels) if lab is not None]
-        named = sum(frozen[i] == lab for i, lab in told)
-        ep, sm = mem.episodic, mem.semantic
-        row = {"lap": lap, "condition": condition, "episodic_nodes": ep.n_nodes, "semantic_nodes": sm.n_nodes,
-               "episodic_edges": ep.n_edges, "semantic_edges": sm.n_edges, "memory_bytes": state_bytes(mem),
-               "accuracy_0.1m": hit01 / n, "accuracy_0.25m": hit025 / n,
-               "label_accuracy": named / len(told) if told else None,
-               "ms_per_frame_median": float(np.median(ms)), "ms_per_frame_p99": float(np.percentile(ms, 99)),
-               "label_accuracy_learning": lab_ok / lab_n if lab_n else None}
+        frozen = frozen_labels(mem, feats, score.est_poses)
+        row = score.row(lap, condition, mem, frozen, labels)
         if self.change_ is not None and lap > self.change_at:
-            xy = mem.place_positions()
-            stale = int(np.sum(distance_to_segment(xy, self.change_.closed) <= STALE_M)) if len(xy) else 0
-            new_frames = [i for i, lab in told if lab == new_label]
-            new_named = sum(frozen[i] == new_label for i in new_frames)
-            self.change_rows_.append({"lap": lap, "new_room_frames": new_n,
-                                      "new_room_label_accuracy": new_named / len(new_frames) if new_frames else None,
-                                      "new_room_label_accuracy_learning": new_ok / new_n if new_n else None,
-                                      "stale_places": stale, "blocked_links": int(len(mem.blocked_links())),
-                                      "bumps": len(bumps), "places_forgotten": mem.n_forgotten_})
+            self.change_rows_.append(score.change_row(lap, mem, self.change_, frozen, labels, len(bumps)))
         live = set(mem.place_ids().tolist())
         self.truth_ = {k: v for k, v in self.truth_.items() if k in live}  # bounded by the map
         self.pose_ = poses[-1].copy()
@@ -633,32 +288,12 @@ class Lifelong:
     def _append_lap_row(self, out: Path) -> None:
         """The last lap's row into laps.csv, once the lap is committed (a failed save leaves
         laps.csv as it was; a resume rewrites it from the committed state anyway)."""
-        new = not (out / "laps.csv").exists()
-        with open(out / "laps.csv", "a", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=LAP_COLUMNS)
-            if new:
-                w.writeheader()
-            w.writerow(self.rows_[-1])
+        append_lap_row(out, self.rows_[-1])
 
     def _rewrite_laps(self, out: Path) -> None:
         """laps.csv as the saved state knows it (a lap cut short by an interrupt is dropped),
         and frames.csv cut back to the frames of those laps."""
-        with open(out / "laps.csv", "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=LAP_COLUMNS)
-            w.writeheader()
-            w.writerows(self.rows_)
-        frames = out / "frames.csv"
-        if frames.exists() and self.lap_ == 0:
-            frames.unlink()
-        elif frames.exists():
-            keep = out / "frames.csv.tmp"
-            with open(frames, newline="") as src, open(keep, "w", newline="") as dst:
-                r, w = csv.reader(src), csv.writer(dst)
-                w.writerow(next(r, FRAME_COLUMNS))
-                for rec in r:
-                    if len(rec) == len(FRAME_COLUMNS) and rec[0].isdigit() and int(rec[0]) <= self.lap_:
-                        w.writerow(rec)
-            keep.replace(frames)
+        rewrite_laps(out, self.rows_, FRAME_COLUMNS)
 
     # -------------------------------------------------------------- results
     def change_summary(self) -> dict | None:
@@ -693,44 +328,17 @@ class Lifelong:
         """The lap's commit: map.db with this run's state inside its meta table (one atomic, synced
         replace: the map and the run's state can never disagree), then lifelong.json, a readable
         copy of the state (synced and renamed too; a resume trusts map.db's copy)."""
-        from topomem.io.store import save_memory
-
-        out = Path(out)
-        state = self.state_dict()
-        save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})
-        _write_durably(out / "lifelong.json", json.dumps(state, indent=1))
-        self._copy_lap = self.lap_
+        commit_lap(self.memory_, self.state_dict(), Path(out))
+        self.state_copy_lap_ = self.lap_
 
     @classmethod
     def load(cls, out: str | Path) -> "Lifelong":
         """The run saved in `out`, ready to continue with `run(out)`. Everything is checked before
-        anything in `out` changes; a damaged or mismatched state raises ValueError naming it.
-
-        The state is map.db's own copy (written in the map's commit); lifelong.json must agree with
-        it or lag behind it by the laps a kill between the two writes lost. A map saved before the
-        state went into map.db is resumed from lifelong.json, which must then match its frames."""
-        from topomem.io.store import load_memory
-
+        anything in `out` changes; a damaged or mismatched state raises ValueError naming it
+        (`lifelong_commit.read_saved`: map.db's copy of the state, which lifelong.json must agree
+        with or lag behind)."""
         out = Path(out)
-        f, db = out / "lifelong.json", out / "map.db"
-        if not f.is_file() and not db.is_file():
-            raise FileNotFoundError(f"{out} holds no lifelong.json and no map.db: not a lifelong run's folder")
-        copy = _read_state_file(f) if f.is_file() else None
-        if not db.is_file():
-            raise ValueError(f"{out} holds lifelong.json but no map.db: the run's map is missing")
-        extra: dict = {}
-        mem = load_memory(db, extra=extra)
-        if RUN_KEY in extra:
-            state = check_state(extra[RUN_KEY], f"{db}'s run state")
-            if copy is not None and _same_run(copy["params"]) != _same_run(state["params"]):
-                raise ValueError(f"{f} and {db} belong to different runs (their parameters differ)")
-            if copy is not None and copy["lap"] > state["lap"]:
-                raise ValueError(f"{f} says lap {copy['lap']} but {db} holds lap {state['lap']}: "
-                                 "the files are of different runs")
-        elif copy is None:
-            raise ValueError(f"{db} holds no lifelong run state and {out} has no lifelong.json")
-        else:
-            state = copy
+        state, mem, copy_lap = read_saved(out)
         p = state["params"]
         try:
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
@@ -754,7 +362,7 @@ class Lifelong:
         if not set(run.truth_) <= live:
             raise ValueError(f"the run state in {out} scores places map.db does not hold")
         run.memory_ = mem
-        run._copy_lap = None if copy is None else copy["lap"]
+        run.state_copy_lap_ = copy_lap
         return run
 
     def extend(self, laps: int) -> None:
