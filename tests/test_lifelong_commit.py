@@ -142,6 +142,7 @@ def test_a_second_writer_is_refused_with_one_line(tmp_path):
         assert holder.stdout.readline().strip() == "held"
         r = runner.invoke(app, ["lifelong", "sim:office", "--laps", "1", "--features", "cheap", "--out", str(out)])
         assert r.exit_code == 2 and r.output.startswith("error:") and "another topomem run" in r.output, r.output
+        assert f"(process {holder.pid})" in r.output  # who holds it
         assert len(r.output.strip().splitlines()) == 1
         assert sorted(p.name for p in out.iterdir()) == [".topomem.lock"]  # nothing written
         with pytest.raises(FolderLocked):

@@ -210,3 +210,36 @@ def test_a_legal_pose_graph_history_still_replays(odo_map, tmp_path):
     back = Memory.load(odo_map)
     it = back.graph_.get_state()["batches"][:, 2]
     assert set(it.tolist()) <= {1, back.params.localizer.closure_iterations} and back.n_closures_ >= 1
+
+
+def _every_update_at(iterations):
+    """The pose graph history crafted to ask the most of a load: every update run `iterations`
+    times and each reading the estimate."""
+    return _array("graph/batches", lambda x: np.column_stack((x[:, :2], np.full(len(x), iterations), np.ones(len(x)))))
+
+
+def test_the_work_a_crafted_pose_graph_history_asks_of_a_load_is_capped(odo_map, tmp_path):
+    """Item 7 (a crafted history made load take 62 s instead of 0.4 s): the iterations of every
+    update are the parameters' (1 or closure_iterations, itself at most INT_BOUNDS'), and the
+    updates at most the graph's factors plus places; the worst a crafted map can ask is that bound,
+    which loads the same places; anything beyond is refused before any update is replayed."""
+    from topomem.params import INT_BOUNDS
+
+    top = INT_BOUNDS["closure_iterations"]
+    plain = Memory.load(odo_map)
+    worst = _edited(odo_map, tmp_path, _meta("params", "localizer", "closure_iterations", value=top),
+                    _every_update_at(top))
+    mem = Memory.load(worst)
+    g = mem.graph_
+    it = g.get_state()["batches"][:, 2]
+    assert set(it.tolist()) == {top}
+    assert int(it.sum()) <= top * (len(g.factors_) + len(g.initial_))  # the cap on the replayed updates
+    assert np.array_equal(mem.place_ids(), plain.place_ids())
+    assert np.allclose(mem.place_positions(), plain.place_positions())
+    over = _edited(odo_map, tmp_path, _meta("params", "localizer", "closure_iterations", value=top + 1),
+                   _every_update_at(top + 1))
+    with pytest.raises(MapFileError, match="closure_iterations must be at most"):
+        Memory.load(over)
+    for crafted in (1000, top):  # the parameters say 2: neither 1 iteration nor closure_iterations
+        with pytest.raises(MapFileError, match="neither 1 iteration nor closure_iterations"):
+            Memory.load(_edited(odo_map, tmp_path, None, _every_update_at(crafted)))

@@ -125,20 +125,30 @@ MUTANTS = {
         "io/store.py", '            mem.pinned_ = int(mp.get("pinned", -1))  # (maps from before it was kept: none)\n', ""),
     # issue 29 (the fourth element: the test files that guard the part; run alone for speed)
     "lifelong state not in the map's commit": (
-        "eval/lifelong.py", 'save_memory(self.memory_, out / "map.db", extra={RUN_KEY: state})',
-        'save_memory(self.memory_, out / "map.db")', ["tests/test_lifelong_commit.py"]),
+        "eval/lifelong_commit.py", 'save_memory(memory, out / "map.db", extra={RUN_KEY: state})',
+        'save_memory(memory, out / "map.db")', ["tests/test_lifelong_commit.py"]),
     "folder lock shared, not exclusive": (
         "io/folderlock.py", "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)",
+        ["tests/test_lifelong_commit.py"]),
+    "folder lock: another thread of the process let in": (
+        "io/folderlock.py", "            if entry[2] != me:\n", "            if False:\n", ["tests/test_lifelong_commit.py"]),
+    "folder lock: released as soon as it is taken": (
+        "io/folderlock.py", "    with _guard:\n        _held[key] = [fd, 1, me]\n",
+        "    os.close(fd)\n    with _guard:\n        _held[key] = [fd, 1, me]\n", ["tests/test_lifelong_commit.py"]),
+    "folder lock: the holder's process not written": (
+        "io/folderlock.py", '        os.write(fd, f"{os.getpid()}\\n".encode())\n', "        pass\n",
         ["tests/test_lifelong_commit.py"]),
     "resume ignores its options": (
         "cli.py", "            _check_resumed(run.params_dict(), given, _given_options(ctx))\n", "",
         ["tests/test_lifelong_commit.py"]),
     "lifelong.json taken unchecked": (
-        "eval/lifelong.py", "copy = _read_state_file(f) if f.is_file() else None",
+        "eval/lifelong_commit.py", "copy = read_state_file(f) if f.is_file() else None",
         "copy = json.loads(f.read_text()) if f.is_file() else None", ["tests/test_lifelong_commit.py"]),
     "lap row written before the commit": (
         "eval/lifelong.py", "                self.save(out)\n                self._append_lap_row(out)\n",
         "                self._append_lap_row(out)\n                self.save(out)\n", ["tests/test_diskfull.py"]),
+    "lifelong memory keeps loop closure (the slow decay)": (
+        "eval/lifelong.py", "map_match=False, loop_closure=False)", "map_match=False)", ["tests/test_lifelong_decay.py"]),
     "episodic/motion not checked": (
         "io/mapcheck.py", "if not (math.isfinite(motion[0]) and motion[0] >= 0 and blocks_ok", "if not (True",
         ["tests/test_mapvalues.py"]),
