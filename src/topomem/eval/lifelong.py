@@ -92,9 +92,10 @@ class Lifelong:
     cycling; odometry_noise: the wheel-odometry level (0: the memory gets the recorded pose);
     change_at: the lap after which the world changes (None: never); seed: sensors, odometry and
     memory; features: "camera" (rendered images through the random CNN) or "cheap"
-    (`cheap_features`); camera: the simulated camera's mode (easy, hard or blind, `sim.Camera`);
-    params: the memory's; forget: turn its forgetting on (`lifelong_params`;
-    False runs the same experiment with the given parameters as they are, for comparison).
+    (`cheap_features`); params: the memory's; forget: turn its forgetting on (`lifelong_params`;
+    False runs the same experiment with the given parameters as they are, for comparison); by
+    keyword only, camera: the simulated camera's mode (easy, hard or blind, `sim.Camera`) and
+    sensors: camera or camera+laser (None: camera+laser).
 
     Learned state: memory_ (the Memory), lap_ (laps done), frames_ (frames done), pose_ and
     odometry_ (the true and odometry pose at the end of the last lap), rows_ (the laps.csv rows),
@@ -105,7 +106,13 @@ class Lifelong:
     def __init__(self, world: str = "sim:office", laps: int = 20, conditions: tuple[str, ...] = CONDITIONS,
                  odometry_noise: float = 0.0, change_at: int | None = None, seed: int = 0,
                  features: str = "camera", params: MemoryParams | None = None, forget: bool = True,
-                 camera: str = "easy", sensors: str | None = None):
+                 **sensing):
+        # sensing: camera="easy" (the simulated camera's mode) and sensors=None (camera+laser), by
+        # keyword (kept apart so that the constructor stays within ten parameters)
+        unknown = sorted(set(sensing) - {"camera", "sensors"})
+        if unknown:
+            raise TypeError(f"Lifelong() got unexpected keyword arguments {unknown}")
+        camera, sensors = sensing.get("camera", "easy"), sensing.get("sensors")
         if isinstance(laps, bool) or not isinstance(laps, int) or not 1 <= laps <= MAX_LAPS:
             raise ValueError(f"laps must be an integer in [1, {MAX_LAPS}], got {laps!r}")
         conditions = tuple(conditions)
@@ -343,7 +350,7 @@ class Lifelong:
         try:
             run = cls(p["world"], p["laps"], tuple(p["conditions"]), p["odometry_noise"], p["change_at"], p["seed"],
                       p["features"], MemoryParams.from_dict(state["memory_params"]), p["forget"],
-                      p["camera"], p["sensors"])
+                      camera=p["camera"], sensors=p["sensors"])
         except (ValueError, TypeError) as e:
             raise ValueError(f"the run state in {out} is damaged: {e}") from None
         if run.params.to_dict() != mem.params.to_dict():
