@@ -26,13 +26,13 @@ def test_the_lifelong_memory_maps_without_loop_closure():
 def test_six_laps_under_drift_keep_the_map_flat_and_the_accuracy_up():
     run = Lifelong(WORLD, laps=6, odometry_noise=2.0, features="cheap", seed=0)
     rows = run.run()["laps"]
-    assert run.memory_.n_closures_ == 0
+    assert run.memory_.loops.n_closures_ == 0
     assert rows[5]["memory_bytes"] <= 1.1 * rows[1]["memory_bytes"], [r["memory_bytes"] for r in rows]
     assert rows[5]["semantic_nodes"] <= 1.1 * rows[1]["semantic_nodes"]
     later = float(np.mean([r["accuracy_0.1m"] for r in rows[2:6]]))
     assert later >= 0.94, [round(r["accuracy_0.1m"], 3) for r in rows]
     # the map learned grows no pose graph: nothing a late closure could re-solve
-    assert len(run.memory_.graph_.factors_) == 0
+    assert len(run.memory_.loops.graph_.factors_) == 0
 
 
 def test_forget_false_runs_the_given_parameters_as_they_are():

@@ -5,7 +5,6 @@ loads and then fails in `observe` or makes the next save unloadable; sizes and w
 import json
 import math
 import random
-import time
 
 import numpy as np
 import pytest
@@ -208,8 +207,8 @@ def test_integer_parameters_have_upper_bounds():
 def test_a_legal_pose_graph_history_still_replays(odo_map, tmp_path):
     """The history check lets through what save writes: 1 iteration, or closure_iterations at a closure."""
     back = Memory.load(odo_map)
-    it = back.graph_.get_state()["batches"][:, 2]
-    assert set(it.tolist()) <= {1, back.params.localizer.closure_iterations} and back.n_closures_ >= 1
+    it = back.loops.graph_.get_state()["batches"][:, 2]
+    assert set(it.tolist()) <= {1, back.params.localizer.closure_iterations} and back.loops.n_closures_ >= 1
 
 
 def _every_update_at(iterations):
@@ -230,7 +229,7 @@ def test_the_work_a_crafted_pose_graph_history_asks_of_a_load_is_capped(odo_map,
     worst = _edited(odo_map, tmp_path, _meta("params", "localizer", "closure_iterations", value=top),
                     _every_update_at(top))
     mem = Memory.load(worst)
-    g = mem.graph_
+    g = mem.loops.graph_
     it = g.get_state()["batches"][:, 2]
     assert set(it.tolist()) == {top}
     assert int(it.sum()) <= top * (len(g.factors_) + len(g.initial_))  # the cap on the replayed updates

@@ -91,4 +91,4 @@ class LapScore:
                 "new_room_label_accuracy": new_named / len(new_frames) if new_frames else None,
                 "new_room_label_accuracy_learning": self.new_ok / self.new_n if self.new_n else None,
                 "stale_places": stale, "blocked_links": int(len(mem.blocked_links())),
-                "bumps": bumps, "places_forgotten": mem.n_forgotten_}
+                "bumps": bumps, "places_forgotten": mem.forgetting.n_forgotten_}
