@@ -22,9 +22,6 @@ PUBLIC_UNDERSCORE = {"_replace", "_make", "_asdict", "_fields", "_field_defaults
 
 # (rule, where): what still breaks a rule today. Remove an entry when its offender is fixed.
 KNOWN: set[tuple[str, str]] = {
-    ('class lines', 'eval/lifelong.py:Lifelong'),
-    ('module lines', 'eval/lifelong.py'),
-    ('parameters', 'eval/lifelong.py:__init__'),
     ('parameters', 'nav/controller.py:__init__'),
     ('private access', 'cli/__init__.py: ._usage_display_name'),
     ('private access', 'engine/refs.py: ._getvalue'),
@@ -120,7 +117,6 @@ TESTS = Path(__file__).resolve().parent
 # tests that still reach into the package's underscore names (tests use factories or public API)
 KNOWN_TESTS: set[str] = {
     'test_consistency_checks.py: ._bound',
-    'test_lifelong.py: import _frozen_labels from topomem.eval.lifelong',
 }
 
 

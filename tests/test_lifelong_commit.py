@@ -15,6 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 import topomem.eval.lifelong as lifelong
+import topomem.eval.lifelong_commit as lifelong_commit
 from topomem.io import store
 from topomem.cli import app
 from topomem.io.folderlock import FolderLocked, folder_lock
@@ -60,7 +61,7 @@ def runs(tmp_path_factory):
     return whole, lap1
 
 
-WRITES = [(os, "replace"), (os, "fsync"), (sqlite3, "connect"), (lifelong, "open")]
+WRITES = [(os, "replace"), (os, "fsync"), (sqlite3, "connect"), (lifelong, "open"), (lifelong_commit, "open")]
 
 
 def _crashing(monkeypatch, at, calls):
@@ -141,6 +142,7 @@ def test_a_second_writer_is_refused_with_one_line(tmp_path):
         assert holder.stdout.readline().strip() == "held"
         r = runner.invoke(app, ["lifelong", "sim:office", "--laps", "1", "--features", "cheap", "--out", str(out)])
         assert r.exit_code == 2 and r.output.startswith("error:") and "another topomem run" in r.output, r.output
+        assert f"(process {holder.pid})" in r.output  # who holds it
         assert len(r.output.strip().splitlines()) == 1
         assert sorted(p.name for p in out.iterdir()) == [".topomem.lock"]  # nothing written
         with pytest.raises(FolderLocked):

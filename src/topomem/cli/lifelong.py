@@ -96,7 +96,9 @@ def lifelong(o: Options) -> None:
             for name in ("laps.csv", "frames.csv", "lifelong.json"):
                 (path / name).unlink(missing_ok=True)
         try:
-            lifelong_laps(run, path, out, o.world, o.as_json, figure_laps, recorder)
+            quiet = bool(o.ctx.find_root().params.get("quiet")) if o.ctx is not None else False
+            lifelong_laps(run, path, out, o.world, o.as_json, figure_laps, recorder,
+                          progress=not (o.as_json or quiet))  # (-q, --json: no progress bar)
         finally:
             if recorder is not None:
                 recorder.finish(run.memory_)
@@ -116,8 +118,10 @@ def check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
                  f"options, or start a new run in another folder")
 
 
-def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps, recorder=None) -> None:
-    """Run the laps into `path`, printing a line a lap, then the summary."""
+def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps, recorder=None,
+                  progress: bool = True) -> None:
+    """Run the laps into `path`, printing a line a lap (and with `progress` a bar of the lap's
+    frames), then the summary."""
     import sqlite3
 
     from topomem.io.folderlock import FolderLocked
@@ -128,9 +132,13 @@ def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_l
                       f"regions, {100 * row['accuracy_0.1m']:.1f} % within 0.1 m, labels {lab}, "
                       f"{row['ms_per_frame_median']:.2f} ms/frame median", highlight=False)
 
+    from topomem.eval.lifelong_progress import lap_progress
+
     try:
-        result = run.run(path, on_lap=show,
-                         on_frame=None if recorder is None else (lambda k: live(recorder, run, k)))
+        with lap_progress(console, show=progress) as (started, framed):  # the frames of the lap being run
+            hooks = [h for h in (framed, None if recorder is None else (lambda k: live(recorder, run, k))) if h]
+            on_frame = None if not hooks else (lambda k: [h(k) for h in hooks])
+            result = run.run(path, on_lap=show, on_lap_start=started, on_frame=on_frame)
         (path / "result.json").write_text(json.dumps(result, indent=1))
         figure_laps(result["laps"], path / "figures" / "lifelong.png", title=f"{world}: {run.lap_} laps")
     except FolderLocked as e:
