@@ -20,23 +20,26 @@ from pathlib import Path
 import numpy as np
 
 from topomem.io.datasets.sources import Source
-from topomem.io.features import RandomCNN, laser_features
+from topomem.io.features import IMAGE_DESCRIPTORS, image_descriptor, laser_features
 from topomem.model.frame import Frame
 from topomem.slam.geometry import Rigid2D, align_rigid
 from topomem.memory import Memory
 
 THRESHOLDS_M = (0.1, 0.25, 0.5)
+# --features: auto, camera (the random CNN), laser, both, or another image descriptor
+FEATURE_CHOICES = ("auto", "camera", "laser", "both") + tuple(d for d in IMAGE_DESCRIPTORS if d != "cnn")
 
 
 class Featurizer:
     """Frame -> feature vector: the random CNN on the image, laser features on the scan, or both
-    (each block unit-norm, then joined; the memory rescales the whole to unit norm)."""
+    (each block unit-norm, then joined; the memory rescales the whole to unit norm). `hog` and
+    `gist` take the image through another descriptor instead of the CNN (docs/features.md)."""
 
     def __init__(self, use: str = "auto", seed: int = 0, dim: int = 256):
-        if use not in ("auto", "camera", "laser", "both"):
-            raise ValueError(f"features must be auto, camera, laser or both, got {use!r}")
+        if use not in FEATURE_CHOICES:
+            raise ValueError(f"features must be one of {', '.join(FEATURE_CHOICES)}, got {use!r}")
         self.use = use
-        self.cnn = RandomCNN(dim=dim, seed=seed)
+        self.cnn = image_descriptor("cnn" if use in ("auto", "camera", "laser", "both") else use, dim=dim, seed=seed)
 
     def batch(self, frames: list[Frame]) -> np.ndarray:
         f0 = frames[0]
@@ -47,7 +50,7 @@ class Featurizer:
         if use == "auto":
             use = "camera" if f0.image is not None else "laser"
         parts = []
-        if use in ("camera", "both"):
+        if use in ("camera", "both") or use in IMAGE_DESCRIPTORS:
             if f0.image is None:
                 raise ValueError("this source has no camera images; use --features laser")
             parts.append(self.cnn(np.stack([f.image for f in frames])))

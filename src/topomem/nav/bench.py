@@ -56,10 +56,10 @@ class LearnedWorld:
 
 
 def learn_world(spec: str, seed: int = 0, progress=None, camera: str = "easy",
-                sensors: str | None = None) -> LearnedWorld:
+                sensors: str | None = None, features: str = "auto") -> LearnedWorld:
     """Learn `spec` (sim:office[:seed=K], sim:building:seed=N or a COLD folder with map/ and
     align.json) from its exploration run, seen through the camera mode `camera`. `sensors`:
-    camera keeps every scan from the memory (topomem.io.sensing).
+    camera keeps every scan from the memory (topomem.io.sensing). `features`: eval.metrics.Featurizer's.
     FileNotFoundError / ValueError name what is wrong."""
     from topomem.io.sensing import with_sensors
     from topomem.sim.sensors import CAMERA_MODES, Camera
@@ -93,7 +93,7 @@ def learn_world(spec: str, seed: int = 0, progress=None, camera: str = "easy",
                         lambda: simulate(world, t, poses, labels, camera=Camera(mode=camera), seed=seed), world, {})
     source, use = with_sensors(source, sensors)
     mem = Memory(seed=seed)
-    featurizer = Featurizer("auto", seed=mem.seed)
+    featurizer = Featurizer(features, seed=mem.seed)
     learned = learn_pass(mem, source, featurizer, False, progress=progress)
     explored = np.array([r.pose for r in learned.records])
     labels = [r.label for r in learned.records]
