@@ -39,7 +39,7 @@ RELOC_FRAMES = 30  # an unknown start counts as relocalized within this many fra
 MAX_WORLDS = 10_000
 
 # the columns of worlds.csv, in order
-COLUMNS = ("world", "camera", "sensors", "odometry_noise", "frames", "places", "epmn_accuracy_0.1m",
+COLUMNS = ("world", "camera", "sensors", "features", "odometry_noise", "frames", "places", "epmn_accuracy_0.1m",
            "smn_label_accuracy", "track_accuracy_0.25m", "track_false_localized", "starts", "reloc_within_30",
            "reloc_median_frames", "reloc_false_localized", "reloc_localized_share", "run2_frames",
            "run2_accuracy_0.5m_on_map", "run2_false_localized", "run2_localized_share", "nav_tasks", "nav_success",
@@ -69,11 +69,16 @@ class BenchConfig:
     seed: int = 0
     max_frames: int | None = None
     nav_steps: int | None = None
+    features: str = "auto"  # eval.metrics.Featurizer: auto, camera (the random CNN), hog, gist, ...
 
     def validate(self) -> None:
-        from topomem.io.sensing import check_sensors
+        from topomem.eval.metrics import FEATURE_CHOICES
+        from topomem.io.sensing import check_features, check_sensors
 
         check_sensors(self.sensors)
+        if self.features not in FEATURE_CHOICES:
+            raise ValueError(f"features must be one of {', '.join(FEATURE_CHOICES)}, got {self.features!r}")
+        check_features(self.sensors, self.features)
         if not (math.isfinite(self.odometry_noise) and 0 <= self.odometry_noise <= 100):
             raise ValueError(f"odometry noise must be in [0, 100], got {self.odometry_noise}")
         for name in ("tasks", "starts"):
@@ -169,7 +174,7 @@ def bench_world(spec: str, cfg: BenchConfig) -> dict:
     t0 = time.perf_counter()
     source, use = _open(spec, cfg, cfg.seed)
     mem = Memory(seed=cfg.seed)
-    featurizer = Featurizer("auto", seed=mem.seed)
+    featurizer = Featurizer(cfg.features, seed=mem.seed)
     learned = learn_pass(mem, source, featurizer, False)
     try:
         paper, _ = inference_pass(mem, source, learned, featurizer, False)
@@ -179,7 +184,7 @@ def bench_world(spec: str, cfg: BenchConfig) -> dict:
     ep = mem.episodic
     nodes = ep.positions(ep.live_slots())
     row: dict = {"world": spec, "camera": cfg.camera or source.info.get("camera", "easy"),
-                 "sensors": use.name or cfg.sensors, "odometry_noise": cfg.odometry_noise,
+                 "sensors": use.name or cfg.sensors, "features": cfg.features, "odometry_noise": cfg.odometry_noise,
                  "frames": len(records), "places": paper["epmn"]["nodes"],
                  "epmn_accuracy_0.1m": paper["epmn"]["accuracy_0.1m"],
                  "smn_label_accuracy": paper["smn"]["label_accuracy"]}
