@@ -118,7 +118,7 @@ def _load_params(config: Optional[Path]) -> MemoryParams:
     return params
 
 
-FEATURES = ("auto", "camera", "laser", "both")
+FEATURES = ("auto", "camera", "laser", "both", "hog", "gist")  # hog, gist: docs/features.md
 MAX_ODOMETRY_NOISE = 100.0
 INCOMPLETE = "INCOMPLETE"  # present while a command writes its output folder
 
@@ -518,7 +518,7 @@ def map_cmd(source: str = typer.Argument(..., help="COLD folder, CARMEN log, ROS
             config: Optional[Path] = typer.Option(None, help="JSON or YAML file of memory parameters"),
             condition: str = typer.Option("cloudy", help="simulated light: cloudy, sunny or night"),
             odometry_noise: float = typer.Option(0.0, help="simulated wheel-odometry drift level (0 = recorded pose)"),
-            features: str = typer.Option("auto", help="auto, camera, laser or both"),
+            features: str = typer.Option("auto", help="auto, camera, laser, both, hog or gist"),
             odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
             scan_topic: Optional[str] = SCAN_TOPIC, label_topic: Optional[str] = LABEL_TOPIC,
             odom_frame: Optional[str] = ODOM_FRAME, base_frame: Optional[str] = BASE_FRAME,
@@ -544,7 +544,7 @@ def eval_cmd(source: str = typer.Argument(..., help="the run to localize"),
              out: str = typer.Option(..., help="output folder"),
              condition: str = typer.Option("cloudy", help="simulated light"),
              odometry_noise: float = typer.Option(0.0, help="simulated odometry drift level"),
-             features: str = typer.Option("auto", help="auto, camera, laser or both"),
+             features: str = typer.Option("auto", help="auto, camera, laser, both, hog or gist"),
              start: str = typer.Option("known", help="known: the run starts at its true pose; unknown: its odometry "
                                        "is moved by a seeded random rigid transform and only the images can place it"),
              odom_topic: Optional[str] = ODOM_TOPIC, image_topic: Optional[str] = IMAGE_TOPIC,
@@ -938,13 +938,14 @@ def bench(worlds: list[str] = typer.Argument(..., help="worlds: sim:office:seed=
                                          "(the control row)"),
           max_frames: Optional[int] = typer.Option(None, help="score only the first N frames of each run (small benches)"),
           nav_steps: Optional[int] = typer.Option(None, help="step budget of a navigation task (default 1200)"),
+          features: str = typer.Option("auto", help="auto, camera (the random CNN), hog or gist (docs/features.md)"),
           as_json: bool = typer.Option(False, "--json", help="print rows and summary as JSON on stdout"),
           out: Optional[str] = typer.Option(None, help="folder for worlds.csv and bench.json")) -> None:
     """Per world: the paper protocol, localization (same run, unknown starts, a second run) and
     navigation; one row a world and a summary (docs/vision.md)."""
     from topomem.eval.bench import BenchConfig, run_bench, write_outputs
 
-    _check_common(0, odometry_noise, "auto", sensors)
+    _check_common(0, odometry_noise, features, sensors)
     if camera is not None and camera not in ("easy", "hard", "blind"):
         _fail(f"--camera must be one of easy, hard, blind, got {camera!r}")
     if not 1 <= jobs <= 256:
@@ -952,7 +953,7 @@ def bench(worlds: list[str] = typer.Argument(..., help="worlds: sim:office:seed=
     if out is not None and not out.strip():
         _fail("--out is empty: give an output folder")
     cfg = BenchConfig(camera=camera, sensors=sensors, odometry_noise=odometry_noise, tasks=tasks, starts=starts,
-                      max_frames=max_frames, nav_steps=nav_steps)
+                      max_frames=max_frames, nav_steps=nav_steps, features=features)
     try:
         cfg.validate()
         from topomem.eval.bench import expand_worlds
