@@ -4,7 +4,11 @@
 command (v, w). Each frame it
 
 1. relocalizes: `Memory.localize(features, odometry, odometry=True)` (the particle localizer on
-   the learned map) gives the pose estimate and the region label (the semantic winner);
+   the learned map) gives the pose estimate and the region label (the semantic winner). It steers
+   by that estimate while the localizer says `localized`; while it does not, it steers by dead
+   reckoning: the wheel odometry since the last localized frame (or the known start), composed
+   onto the pose of that frame (`dead_reckoning`; an estimate the localizer itself does not
+   trust wanders towards places that merely look alike);
 2. reads the region's `Behaviour` (`nav.behaviours`): speed, lookahead, berth, wall following;
 3. follows the plan (`nav.plan`): the plan's places, in order, are where the playback of its
    links' actions lands; the controller steers at the point `lookahead_m` further along that
@@ -12,7 +16,9 @@ command (v, w). Each frame it
    frame's relocalization corrects the playback;
 4. checks the way with the laser: the free distance of a tube as wide as the body and the berth
    along candidate headings; it takes the free heading nearest the wanted one and slows for what
-   is ahead; in corridors it keeps to the middle between the side walls;
+   is ahead; in corridors it keeps to the middle between the side walls. Once it turns aside
+   (or on the spot) one way it keeps to that side until the way it wants is free again, so a
+   robot facing a wall does not swing left and right for ever;
 5. replans when it was lost (`lost_frames_replan` frames not localized) and finds itself again, when the estimate strays more than
    `off_route_m` from the route, or when the way is blocked (no progress along the route for
    `stuck_s`): the plan's edges near what the laser sees ahead are then left out;
@@ -31,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from topomem.slam.geometry import wrap_angle
+from topomem.slam.geometry import compose, relative_pose, wrap_angle
 from topomem.nav.behaviours import Behaviour, BehaviourTable
 from topomem.nav.planner import DEFAULT_UNDRIVEN_PENALTY, Plan, as_goal, place_graph, plan
 
@@ -70,7 +76,9 @@ class Controller:
     slow with obstacle avoidance). radius_m: the body. rate_hz: the frame rate (for the turn
     rate). laser_angles: beam angles relative to the heading (rad); laser_max_m: the range.
     memory_laser: whether the scans reach the memory (False: camera and wheels alone place the robot;
-    the laser still checks the way ahead)."""
+    the laser still checks the way ahead). dead_reckoning: while the localizer is not localized,
+    steer by the odometry since its last localized frame (False: by its estimate, localized or not).
+    aside_s: how long a turn aside keeps to its side before the robot may turn back."""
 
     def __init__(self, memory, goal, featurizer, behaviours: BehaviourTable | None = None, radius_m: float = 0.1,
                  rate_hz: float = 5.0, laser_angles: np.ndarray | None = None, laser_max_m: float = 10.0,
@@ -78,7 +86,8 @@ class Controller:
                  goal_depth_m: float = 1.2, max_turn_rps: float = 1.2,
                  undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
                  lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8,
-                 cooldown_s: float = 10.0, memory_laser: bool = True):
+                 cooldown_s: float = 10.0, memory_laser: bool = True, dead_reckoning: bool = True,
+                 aside_s: float = 20.0):
         self.memory = memory
         self.goal = as_goal(goal)
         self.featurizer = featurizer
@@ -103,6 +112,8 @@ class Controller:
         self.block_points = block_points
         self.cooldown_s = cooldown_s
         self.memory_laser = bool(memory_laser)  # False: the memory never sees a scan (--sensors camera)
+        self.dead_reckoning = bool(dead_reckoning)
+        self.aside_s = aside_s
         # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
         self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
         self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
@@ -132,6 +143,10 @@ class Controller:
         self.goal_xy_: np.ndarray | None = None
         self.log_: list[Step] = []
         self.estimate_ = None
+        self.anchor_: tuple[np.ndarray, np.ndarray] | None = None  # (map pose, odometry pose) last trusted
+        self.side_ = 0.0  # the side (+1 left, -1 right) a turn aside keeps to; 0: none
+        self.aside_frames_ = 0  # frames since the turn aside began
+        self.spin_ = 0.0  # the way a turn on the spot goes
 
     @property
     def done(self) -> bool:
@@ -299,7 +314,7 @@ class Controller:
         est = mem.localize(f, odo[:2], float(odo[2]), odometry=True,
                            laser=frame.laser if self.memory_laser else None)
         self.estimate_ = est
-        pose = np.asarray(est.pose, float)
+        pose = self._pose(est, odo)
         beh = self.behaviours(est.region_label)  # region behaviours: the semantic winner
         event = None
         if self.plan_ is None:
@@ -367,22 +382,58 @@ class Controller:
         v, w = self._command(scan, want, half, beh, to_goal, est.localized)
         return self._log(pose, est, beh, v, w, event)
 
+    def _pose(self, est, odo) -> np.ndarray:
+        """The pose to steer by: the estimate when localized (it becomes the anchor), else the
+        odometry since the anchor composed onto it (the first frame anchors at the estimate: the
+        known start)."""
+        pose = np.asarray(est.pose, float)
+        odo = np.asarray(odo, float)
+        if not self.dead_reckoning:
+            return pose
+        if est.localized or self.anchor_ is None:
+            self.anchor_ = (pose.copy(), odo.copy())
+            return pose
+        at, odo0 = self.anchor_
+        return compose(at, relative_pose(odo0, odo))
+
     def _command(self, scan, want: float, half: float, beh: Behaviour, to_goal: float, localized: bool):
         dt = 1.0 / self.rate_hz
-        if abs(want) > math.pi / 2:  # the way lies behind: turn on the spot
+        behind = abs(want) > math.pi / 2
+        if behind and not self.side_:  # the way lies behind: turn on the spot
             self.last_free_m_ = math.inf
-            return 0.0, math.copysign(self.max_turn_rps, want)
+            # nearly straight behind, the sign of `want` flips with every wobble of the estimate:
+            # keep turning the way the turn began
+            if not (self.spin_ and abs(want) > math.pi - 0.6):
+                self.spin_ = math.copysign(1.0, want)
+            return 0.0, self.spin_ * self.max_turn_rps
+        self.spin_ = 0.0
+        aim = float(np.clip(want, -math.pi / 2, math.pi / 2))
         free = self._free(scan, half, self._phi)
         need = min(0.8, to_goal + 0.1)
-        at_want = float(self._free(scan, half, np.array([want]))[0])
+        at_want = float(self._free(scan, half, np.array([aim]))[0])
         self.last_free_m_ = at_want
-        heading = want
-        if at_want < need:
+        heading = aim
+        if at_want < need or behind:
+            # turned aside: keep to that side (the obstacle on the other), even once the way
+            # lies behind, until the way wanted is free again or the turn has lasted too long
+            self.aside_frames_ += 1
+            if self.aside_frames_ > self.aside_s * self.rate_hz:
+                self.side_, self.aside_frames_ = 0.0, 0
             ok = free >= need
             if not ok.any():
                 ok = free >= free.max() - 1e-9
             cand = np.flatnonzero(ok)
-            heading = float(self._phi[cand[np.argmin(np.abs(self._phi[cand] - want))]])
+            if self.side_:
+                same = cand[self._phi[cand] * self.side_ >= 0]
+                if same.size:
+                    cand = same
+                else:  # no way on that side: turn on further the same way rather than back
+                    return 0.0, self.side_ * self.max_turn_rps
+            heading = float(self._phi[cand[np.argmin(np.abs(self._phi[cand] - aim))]])
+            if heading:
+                self.side_ = math.copysign(1.0, heading)
+        else:
+            self.side_, self.aside_frames_ = 0.0, 0
         w = float(np.clip(heading / dt, -self.max_turn_rps, self.max_turn_rps))
         v = beh.speed_mps * max(0.0, math.cos(heading)) ** 2 if abs(heading) < 1.2 else 0.0
         if not localized:
