@@ -301,3 +301,61 @@ def test_no_command_stream_drives_the_robot_into_a_wall(commands, radius):
             assert np.array_equal(robot.pose_[:2], before[:2])
         else:
             assert np.hypot(*(robot.pose_[:2] - before[:2])) == pytest.approx(abs(v) * 0.2, abs=1e-9)
+
+
+# ------------------------------------------------------------------ steering while not localized
+def _blind_drive(ring, steps, offset=(0.0, 0.0), start=(3.5, 0.8, 0.0), **kw):
+    """Drive `steps` frames to the lab, camera-only with the blind camera (the localizer can
+    never say localized), the odometry shifted by `offset` (a planted error in where the
+    controller believes it starts). (controller, true poses, odometries, commands)."""
+    from topomem.sim.sensors import blind_image
+
+    robot = Robot(ring.world, start, seed=4)
+    ctl = Controller(copy.deepcopy(ring.memory), "lab", ring.featurizer, memory_laser=False, **kw)
+    ctl.start()
+    ctl.localizer_poses = []  # the memory's own estimates, frame by frame
+    frame, truth, odos, cmds, said = robot.frame(), [], [], [], []
+    for _ in range(steps):
+        f = dataclasses.replace(frame, pose=np.full(3, np.nan), label=None,
+                                image=blind_image(*frame.image.shape[:2]),
+                                odometry=frame.odometry + np.array([offset[0], offset[1], 0.0]))
+        v, w = ctl(f)
+        said.append(ctl.estimate_.localized)
+        ctl.localizer_poses.append(np.asarray(ctl.estimate_.pose, float))
+        truth.append(robot.pose_.copy()), odos.append(f.odometry), cmds.append((v, w))
+        if ctl.done:
+            break
+        frame = robot.step(v, w, 0.2)
+    assert not any(said)  # blind and without scans: never localized
+    return ctl, np.array(truth), np.array(odos), np.array(cmds)
+
+
+def test_while_not_localized_it_steers_by_dead_reckoning(ring):
+    """Not localized, the pose the controller steers by is the odometry since the start composed
+    onto the start; with dead_reckoning off it is the localizer's wandering estimate."""
+    from topomem.slam.geometry import compose, relative_pose
+
+    ctl, truth, odos, _ = _blind_drive(ring, 40)
+    steered = np.array([s.estimate for s in ctl.log_])
+    dr = np.array([compose(steered[0], relative_pose(odos[0], o)) for o in odos])
+    assert np.allclose(steered, dr, atol=1e-9)
+    assert np.linalg.norm(steered[-1, :2] - truth[-1, :2]) < 0.05  # exact wheels: exact steering
+    # the start's pose is the localizer's; steered by it only while localized
+    assert np.allclose(steered[0], ctl.localizer_poses[0])
+    off, _, _, _ = _blind_drive(ring, 40, dead_reckoning=False)
+    assert np.allclose(np.array([s.estimate for s in off.log_]), np.array(off.localizer_poses))
+    far = _blind_drive(ring, 40, offset=(0.0, 0.0), dead_reckoning=True)[0]
+    assert not np.allclose(np.array([s.estimate for s in far.log_]), np.array(far.localizer_poses), atol=1e-6)
+
+
+def test_a_robot_that_believes_itself_beside_the_way_does_not_swing_on_the_spot(ring):
+    """Believing itself 1.2 m east of where it stands in the west corridor (inside the block),
+    the way it wants lies to its left, through the corridor's west wall. A turn aside keeps to
+    its side: the robot moves on along the corridor instead of turning left and right on the
+    spot frame after frame."""
+    ctl, truth, _, cmds = _blind_drive(ring, 150, offset=(1.2, 0.0), start=(0.8, 3.0, math.pi / 2))
+    w = cmds[:, 1]
+    full = np.abs(w) >= ctl.max_turn_rps - 1e-9
+    swings = np.count_nonzero(full[1:] & full[:-1] & (np.sign(w[1:]) != np.sign(w[:-1])) & (cmds[1:, 0] < 0.05))
+    assert swings <= 5
+    assert np.ptp(truth[:, 1]) > 1.0  # it moved along the corridor
