@@ -331,18 +331,18 @@ def _blind_drive(ring, steps, offset=(0.0, 0.0), start=(3.5, 0.8, 0.0), **kw):
 
 
 def test_while_not_localized_it_steers_by_dead_reckoning(ring):
-    """Not localized, the pose the controller steers by is the odometry since the start composed
-    onto the start; with dead_reckoning off it is the localizer's wandering estimate."""
+    """With dead_reckoning, while not localized, the pose the controller steers by is the odometry
+    since the start composed onto the start; without (the default) it is the localizer's estimate."""
     from topomem.slam.geometry import compose, relative_pose
 
-    ctl, truth, odos, _ = _blind_drive(ring, 40)
+    ctl, truth, odos, _ = _blind_drive(ring, 40, dead_reckoning=True)
     steered = np.array([s.estimate for s in ctl.log_])
     dr = np.array([compose(steered[0], relative_pose(odos[0], o)) for o in odos])
     assert np.allclose(steered, dr, atol=1e-9)
     assert np.linalg.norm(steered[-1, :2] - truth[-1, :2]) < 0.05  # exact wheels: exact steering
     # the start's pose is the localizer's; steered by it only while localized
     assert np.allclose(steered[0], ctl.localizer_poses[0])
-    off, _, _, _ = _blind_drive(ring, 40, dead_reckoning=False)
+    off, _, _, _ = _blind_drive(ring, 40)
     assert np.allclose(np.array([s.estimate for s in off.log_]), np.array(off.localizer_poses))
     far = _blind_drive(ring, 40, offset=(0.0, 0.0), dead_reckoning=True)[0]
     assert not np.allclose(np.array([s.estimate for s in far.log_]), np.array(far.localizer_poses), atol=1e-6)

@@ -4,11 +4,11 @@
 command (v, w). Each frame it
 
 1. relocalizes: `Memory.localize(features, odometry, odometry=True)` (the particle localizer on
-   the learned map) gives the pose estimate and the region label (the semantic winner). It steers
-   by that estimate while the localizer says `localized`; while it does not, it steers by dead
-   reckoning: the wheel odometry since the last localized frame (or the known start), composed
-   onto the pose of that frame (`dead_reckoning`; an estimate the localizer itself does not
-   trust wanders towards places that merely look alike);
+   the learned map) gives the pose estimate and the region label (the semantic winner). With
+   `dead_reckoning` on, it steers by that estimate only while the localizer says `localized`,
+   and otherwise by the wheel odometry since the last localized frame (or the known start),
+   composed onto the pose of that frame (off by default: at odometry noise 1 it lost more tasks
+   on development buildings than it won);
 2. reads the region's `Behaviour` (`nav.behaviours`): speed, lookahead, berth, wall following;
 3. follows the plan (`nav.plan`): the plan's places, in order, are where the playback of its
    links' actions lands; the controller steers at the point `lookahead_m` further along that
@@ -86,7 +86,7 @@ class Controller:
                  goal_depth_m: float = 1.2, max_turn_rps: float = 1.2,
                  undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
                  lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8,
-                 cooldown_s: float = 10.0, memory_laser: bool = True, dead_reckoning: bool = True,
+                 cooldown_s: float = 10.0, memory_laser: bool = True, dead_reckoning: bool = False,
                  aside_s: float = 20.0):
         self.memory = memory
         self.goal = as_goal(goal)
