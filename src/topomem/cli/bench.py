@@ -33,6 +33,8 @@ def register(app: typer.Typer) -> None:
                                                             "(small benches)")),
             param("nav_steps", Optional[int], typer.Option(None, help="step budget of a navigation task "
                                                            "(default 1200)")),
+            param("features", str, typer.Option("auto", help="auto, camera (the random CNN), hog or gist "
+                                                "(docs/features.md)")),
             json_flag("print rows and summary as JSON on stdout"),
             param("out", Optional[str], typer.Option(None, help="folder for worlds.csv and bench.json")),
             CONFIG("JSON or YAML file of command options (docs/cli.md)"))(bench)
@@ -43,14 +45,14 @@ def bench(o: Options) -> None:
     navigation; one row a world and a summary (docs/vision.md)."""
     from topomem.eval.bench import BenchConfig, expand_worlds, run_bench, write_outputs
 
-    check_common(0, o.odometry_noise, "auto", o.sensors)
+    check_common(0, o.odometry_noise, o.features, o.sensors)
     if o.camera is not None and o.camera not in ("easy", "hard", "blind"):
         fail(f"--camera must be one of easy, hard, blind, got {o.camera!r}")
     if not 1 <= o.jobs <= 256:
         fail(f"--jobs must be 1..256, got {o.jobs}")
     check_out(o.out)
     cfg = BenchConfig(camera=o.camera, sensors=o.sensors, odometry_noise=o.odometry_noise, tasks=o.tasks,
-                      starts=o.starts, max_frames=o.max_frames, nav_steps=o.nav_steps)
+                      starts=o.starts, max_frames=o.max_frames, nav_steps=o.nav_steps, features=o.features)
     try:
         cfg.validate()
         n = len(expand_worlds(o.worlds)) * (2 if o.blind_row else 1)

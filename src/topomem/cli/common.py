@@ -15,7 +15,7 @@ from topomem.memory import Memory
 console = Console(stderr=True, emoji=False)
 stdout = Console(emoji=False, soft_wrap=True)
 
-FEATURES = ("auto", "camera", "laser", "both")
+FEATURES = ("auto", "camera", "laser", "both", "hog", "gist")  # hog, gist: docs/features.md
 MAX_ODOMETRY_NOISE = 100.0
 INCOMPLETE = "INCOMPLETE"  # present while a command writes its output folder
 

@@ -29,7 +29,7 @@ def register(app: typer.Typer) -> None:
             param("condition", str, typer.Option("cloudy", help="simulated light: cloudy, sunny or night")),
             param("odometry_noise", float, typer.Option(0.0, help="simulated wheel-odometry drift level "
                                                         "(0 = recorded pose)")),
-            param("features", str, typer.Option("auto", help="auto, camera, laser or both")),
+            param("features", str, typer.Option("auto", help="auto, camera, laser, both, hog or gist")),
             *BAG, RRD, VIEW,
             seed(0, "seed"), CAMERA, FORCE, SENSORS, config="params")(map_cmd)
     command(app, "eval",
@@ -38,7 +38,7 @@ def register(app: typer.Typer) -> None:
             param("out", str, typer.Option(..., help="output folder")),
             param("condition", str, typer.Option("cloudy", help="simulated light")),
             param("odometry_noise", float, typer.Option(0.0, help="simulated odometry drift level")),
-            param("features", str, typer.Option("auto", help="auto, camera, laser or both")),
+            param("features", str, typer.Option("auto", help="auto, camera, laser, both, hog or gist")),
             param("start", str, typer.Option("known", help="known: the run starts at its true pose; unknown: its "
                                              "odometry is moved by a seeded random rigid transform and only the "
                                              "images can place it")),
