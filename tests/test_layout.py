@@ -22,7 +22,6 @@ PUBLIC_UNDERSCORE = {"_replace", "_make", "_asdict", "_fields", "_field_defaults
 
 # (rule, where): what still breaks a rule today. Remove an entry when its offender is fixed.
 KNOWN: set[tuple[str, str]] = {
-    ('parameters', 'nav/controller.py:__init__'),
     ('private access', 'cli/__init__.py: ._usage_display_name'),
     ('private access', 'engine/refs.py: ._getvalue'),
 }

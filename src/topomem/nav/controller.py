@@ -32,6 +32,7 @@ frame's true pose and label are never read (a test hands it frames whose pose is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -65,6 +66,31 @@ class Status:
     reasons: list[str] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class DriveParams:
+    """How the controller drives (the `Controller` docstring says what each means); any of them may
+    also be given to `Controller` by name."""
+
+    radius_m: float = 0.1
+    rate_hz: float = 5.0
+    laser_angles: object = None
+    laser_max_m: float = 10.0
+    off_route_m: float = 1.0
+    stuck_s: float = 6.0
+    goal_radius_m: float = 0.35
+    goal_depth_m: float = 1.2
+    max_turn_rps: float = 1.2
+    undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY
+    max_replans: int = 20
+    lost_frames_replan: int = 10
+    block_tol_m: float = 0.15
+    block_points: int = 8
+    cooldown_s: float = 10.0
+    memory_laser: bool = True
+    dead_reckoning: bool = False
+    aside_s: float = 20.0
+
+
 class Controller:
     """Drive a robot to `goal` (a label, a place id, (x, y), or text as `nav.parse_goal`) on a
     learned `memory`. Call `start()` once the robot stands at its start (the memory's recurrent
@@ -80,40 +106,22 @@ class Controller:
     steer by the odometry since its last localized frame (False: by its estimate, localized or not).
     aside_s: how long a turn aside keeps to its side before the robot may turn back."""
 
-    def __init__(self, memory, goal, featurizer, behaviours: BehaviourTable | None = None, radius_m: float = 0.1,
-                 rate_hz: float = 5.0, laser_angles: np.ndarray | None = None, laser_max_m: float = 10.0,
-                 off_route_m: float = 1.0, stuck_s: float = 6.0, goal_radius_m: float = 0.35,
-                 goal_depth_m: float = 1.2, max_turn_rps: float = 1.2,
-                 undriven_penalty: float = DEFAULT_UNDRIVEN_PENALTY, max_replans: int = 20,
-                 lost_frames_replan: int = 10, block_tol_m: float = 0.15, block_points: int = 8,
-                 cooldown_s: float = 10.0, memory_laser: bool = True, dead_reckoning: bool = False,
-                 aside_s: float = 20.0):
+    def __init__(self, memory, goal, featurizer, behaviours: BehaviourTable | None = None,
+                 params: DriveParams | None = None, **settings):
+        p = DriveParams(**settings) if params is None else dataclasses.replace(params, **settings)
         self.memory = memory
         self.goal = as_goal(goal)
         self.featurizer = featurizer
         self.behaviours = behaviours or BehaviourTable()
-        self.radius_m = radius_m
-        self.rate_hz = rate_hz
-        if laser_angles is None:
+        for f in dataclasses.fields(DriveParams):  # (read as attributes: self.radius_m, ...)
+            setattr(self, f.name, getattr(p, f.name))
+        if p.laser_angles is None:
             from topomem.sim.sensors import Laser
 
-            laser_angles = Laser().angles
-        self.laser_angles = np.asarray(laser_angles, float)
-        self.laser_max_m = laser_max_m
-        self.off_route_m = off_route_m
-        self.stuck_s = stuck_s
-        self.goal_radius_m = goal_radius_m
-        self.goal_depth_m = goal_depth_m
-        self.max_turn_rps = max_turn_rps
-        self.undriven_penalty = undriven_penalty
-        self.max_replans = max_replans
-        self.lost_frames_replan = lost_frames_replan
-        self.block_tol_m = block_tol_m
-        self.block_points = block_points
-        self.cooldown_s = cooldown_s
-        self.memory_laser = bool(memory_laser)  # False: the memory never sees a scan (--sensors camera)
-        self.dead_reckoning = bool(dead_reckoning)
-        self.aside_s = aside_s
+            self.laser_angles = Laser().angles
+        self.laser_angles = np.asarray(self.laser_angles, float)
+        self.memory_laser = bool(p.memory_laser)  # False: the memory never sees a scan (--sensors camera)
+        self.dead_reckoning = bool(p.dead_reckoning)
         # candidate headings and the beams' unit vectors, fixed: per frame one (beams x headings) pass
         self._phi = np.linspace(-math.pi / 2, math.pi / 2, N_HEADINGS)
         self._cos_b, self._sin_b = np.cos(self.laser_angles), np.sin(self.laser_angles)
