@@ -74,7 +74,7 @@ def box_moved(layer):
 def test_each_planted_damage_is_caught(plant, message, layer):
     mem = copy.deepcopy(MAP)
     target = getattr(mem, layer)
-    if plant is box_moved and not target._bound:
+    if plant is box_moved and not target.use_bound:
         pytest.skip("this engine keeps no boxes")
     plant(target)
     with pytest.raises(AssertionError, match=message):

@@ -115,7 +115,6 @@ TESTS = Path(__file__).resolve().parent
 
 # tests that still reach into the package's underscore names (tests use factories or public API)
 KNOWN_TESTS: set[str] = {
-    'test_consistency_checks.py: ._bound',
 }
 
 
