@@ -368,10 +368,11 @@ def test_bounded_scan_matches_the_full_pass_on_random_layers():
             out = []
             for on, row_test in ((False, False), (True, False), (True, True)):
                 kern = net.kernel_.copy()
-                args = dict(zip(k_.LAYER_FIELDS, net.kernel_args()), kernel=kern)
+                # (every group marked as holding K != 0: the kernel given is another array)
+                args = dict(zip(k_.LAYER_FIELDS, net.kernel_args()), kernel=kern, kdirty=np.ones_like(net.kernel_args()[-1]))
                 pf = args["pf"]
                 consts = (p.beta, pf[k_.P_C_IN], pf[k_.P_C_REC], k_.BOUND_T)
-                r = k_.scan(x, prev, tuple(args.values()), net.high_, net.zero, consts, on, row_test)
+                r = k_.scan(x, prev, tuple(args.values()), net.high_, net.zero, consts, on, row_test, False)
                 out.append((r, kern))
             (r0, k0), (r1, k1), (r2, k2) = out
             assert r0[:3] == r1[:3] == r2[:3]

@@ -190,12 +190,13 @@ def energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, box, nb, ranked):
+def settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, box, nb, ranked, fresh):
     """The bounded pass's fallback when the nodes below the bound do not settle the best two:
     the skipped blocks in ascending order of their bound, computed (T into `tarr`, K written as
     `energy_k` does, their `skip` and their group's `gskip` cleared) until the next block's bound
     exceeds the second T so far. A block left has every T above the second's, so no node of it can
-    be winner or second, ties included. Returns the rows computed."""
+    be winner or second, ties included. With `fresh`, a row's K(t-1) is 1 (written just before its
+    energy is: `scan`'s fresh recurrence). Returns the rows computed."""
     qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t = en
     best, second, t_best, t_second = ranked
     lbs = np.empty(nb)
@@ -217,6 +218,8 @@ def settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, box, nb, r
         end = min(4 * b + 4, n)
         for j in range(4 * b, end):
             if alive[j]:
+                if fresh:
+                    kernel[j] = 1.0
                 t = energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
                 tarr[j] = t
                 best, second, t_best, t_second = rank_two(j, t, best, second, t_best, t_second)
@@ -240,9 +243,10 @@ def high_sum(j, hi, q, hi_cols, alpha):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def gathered(low, qlow, rows, m, zero, en, tarr, ranked, rank):
+def gathered(low, qlow, rows, m, zero, en, tarr, ranked, rank, fresh):
     """T (into `tarr`) and K(t) of the m <= 4 live rows listed in `rows`, their dot products in one
-    `dot4_rows` pass (a short list padded with its first row), ranked (`rank_any`) with `rank`."""
+    `dot4_rows` pass (a short list padded with its first row), ranked (`rank_any`) with `rank`;
+    with `fresh`, each row's K(t-1) is 1 (`settle`)."""
     qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t = en
     best, second, t_best, t_second = ranked
     j0 = rows[0]
@@ -253,6 +257,8 @@ def gathered(low, qlow, rows, m, zero, en, tarr, ranked, rank):
     for r in range(m):
         j = rows[r]
         dot = d0 if r == 0 else (d1 if r == 1 else (d2 if r == 2 else d3))
+        if fresh:
+            kernel[j] = 1.0
         t = energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
         tarr[j] = t
         if rank:

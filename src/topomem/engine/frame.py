@@ -55,9 +55,9 @@ def frame_step(f, norm, live, flags, F, x, view, anchor):
     x[nf + 1] = py / scale
     Ef, Sf = borrowed(E), borrowed(S)
     state, dim = Ef[6], Ef[1]
-    e = learn_step(x, label, (True, True, True, False), e_new, e_prev, e_n, Ef, (zero, mirror, e_bound))
+    e = learn_step(x, label, (True, True, True, False, False), e_new, e_prev, e_n, Ef, (zero, mirror, e_bound))
     ew = e[0]
-    sm = learn_step(state[ew, :dim], label, (True, True, True, True), s_new, s_prev, s_n, Sf, (zero, mirror, s_bound))
+    sm = learn_step(state[ew, :dim], label, (True, True, True, True, False), s_new, s_prev, s_n, Sf, (zero, mirror, s_bound))
     sw = sm[0]
     region = label_of(Sf[14], sw)
     own = agreed_label(Ef[14], ew, margin)

@@ -224,6 +224,8 @@ class FrameEngine:
         ek, ep.prev_winner_, sk, sm.prev_winner_ = saved
         ep.kernel_[: ek.size] = ek
         sm.kernel_[: sk.size] = sk
+        ep.kernel_written()
+        sm.kernel_written()
 
     @contextmanager
     def recurrence_kept(self, ep, sm, fresh: bool = False):

@@ -204,20 +204,20 @@ def learn_step(x, label, mode, new_slot, prev, n, layer, flags):
     Counts into `counts` (`IRKM._counts`): the input learned [0], the rows the pass computed
     [1] (live: `temporal`) or [2] (replayed), the slots it covered [3] or [4].
 
-    `mode` is (learn, insert, temporal, semantic); `layer` the layer's kernel arguments in
+    `mode` is (learn, insert, temporal, semantic, fresh: K(t-1) a fresh recurrence's, `scan`); `layer` the layer's kernel arguments in
     `refs.LAYER_FIELDS` order; `flags` (the float32 or float64 zero, mirror, use_bound).
 
     Returns (winner, best, second, activity, inserted, rows computed, full); `full` says a row of
     the edge arrays or of the label counts (`_vcounts`) has no free entry left (the caller widens
     them: `IRKM.widen`)."""
-    learn, insert, temporal, semantic = mode
+    learn, insert, temporal, semantic, fresh = mode
     (pf, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, regularity, sqnorm, labels, pending,
-     nbr, age, deg, box, q, qlow, scratch, tarr, skip, counts) = layer
+     nbr, age, deg, box, q, qlow, scratch, tarr, skip, counts, kdirty) = layer
     zero, mirror, use_bound = flags
     # the row test: pf[P_ROW_TEST] 1 for live inputs, 2 for replayed ones too (IRKM.replay_row_test)
     row_test = pf[P_ROW_TEST] >= (1.0 if temporal else 2.0)
     consts = (pf[P_BETA], pf[P_C_IN], pf[P_C_REC], pf[P_ZERO_T])
-    best, second, t_best, rows = scan(x, prev, layer, n, zero, consts, use_bound, row_test)
+    best, second, t_best, rows = scan(x, prev, layer, n, zero, consts, use_bound, row_test, fresh)
     replayed = 0 if temporal else 1
     counts[1 + replayed] += rows
     counts[3 + replayed] += n
@@ -252,6 +252,7 @@ def learn_step(x, label, mode, new_slot, prev, n, layer, flags):
         one[0] = w
         refresh(state, one, alpha, low_cols, hi_cols, sqnorm, mirror, low, lown, hi, alive, box)
         kernel[w] = activity
+        kdirty[w >> 6] = True  # (its group may hold a K != 0 now: `scan`)
         regularity[w] = 1.0
         alive[w] = True
         _vcounts.clear(labels, w)

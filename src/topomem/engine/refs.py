@@ -14,7 +14,7 @@ from numba.extending import intrinsic
 # once per `IRKM.kernel_args` tuple, so that a call passes each layer as one argument.
 LAYER_FIELDS = ("pf", "dim", "nctx", "alpha", "low_cols", "hi_cols", "state", "low", "lown", "hi", "alive", "kernel",
                 "reg", "sqnorm", "labels", "pending", "nbr", "age", "deg", "box", "q", "qlow", "scratch", "tarr", "skip",
-                "counts")
+                "counts", "kdirty")
 
 
 class _StructType(types.StructRef):
@@ -50,7 +50,8 @@ def fields(L):
     again (measured: 4.7 % of a default frame when each step read them). From Python, the arrays
     come back as the layer's own objects (`IRKM.check_consistency` compares them)."""
     return (L.pf, L.dim, L.nctx, L.alpha, L.low_cols, L.hi_cols, L.state, L.low, L.lown, L.hi, L.alive, L.kernel, L.reg,
-            L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip, L.counts)
+            L.sqnorm, L.labels, L.pending, L.nbr, L.age, L.deg, L.box, L.q, L.qlow, L.scratch, L.tarr, L.skip, L.counts,
+            L.kdirty)
 
 
 @intrinsic
@@ -83,7 +84,7 @@ def borrowed(L):
             borrow(L.low), borrow(L.lown), borrow(L.hi), borrow(L.alive), borrow(L.kernel), borrow(L.reg),
             borrow(L.sqnorm), borrow(L.labels), borrow(L.pending), borrow(L.nbr), borrow(L.age), borrow(L.deg),
             borrow(L.box), borrow(L.q), borrow(L.qlow), borrow(L.scratch), borrow(L.tarr), borrow(L.skip),
-            borrow(L.counts))
+            borrow(L.counts), borrow(L.kdirty))
 
 
 # A layer's directed pairs (`_rows.Pairs`: the temporal counts, the driven links) in one object, as

@@ -17,10 +17,20 @@ def step(x, label, mode, new_slot, prev, n, L, flags):
 
 
 @njit(cache=True)
-def fresh_kernel(kernel, alive, n):
-    """A fresh recurrent state's K: 1 on live slots, 0 elsewhere (IRKM.reset_context)."""
-    for j in range(n):
+def fresh_kernel(kernel, alive, lo, hi, kdirty):
+    """A fresh recurrent state's K on slots [lo, hi): 1 on live slots, 0 elsewhere
+    (IRKM.reset_context); their groups marked as holding K != 0 (`kdirty`)."""
+    for j in range(lo, hi):
         kernel[j] = 1.0 if alive[j] else 0.0
+    for g in range(lo >> 6, (hi + 63) >> 6):
+        kdirty[g] = True
+
+
+@njit(cache=True)
+def mark_written(kdirty, n):
+    """Every group of slots [0, n) marked as holding K != 0 (K written there from outside `scan`)."""
+    for g in range((n + 63) >> 6):
+        kdirty[g] = True
 
 
 @njit(cache=True)
@@ -95,11 +105,15 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
         for j in range(n_s0):
             saved_s[j] = s_kernel[j]
     full = False
+    e_fresh = False
+    s_fresh = False
     while i < end and not full and used < new_slots.size:
         if first[i]:
-            if through[i]:  # (a sequence to the SMN alone never reads the EPMN's K: left as it is)
-                fresh_kernel(e_kernel, e_alive, e_n)
-            fresh_kernel(s_kernel, s_alive, s_n)
+            # a fresh recurrence (K = 1 on every live slot) for the sequence's first step of each
+            # layer, written only on the rows that step computes (`scan`'s fresh); a sequence to
+            # the SMN alone never reads the EPMN's K: left as it is
+            e_fresh = through[i]
+            s_fresh = True
             e_prev = -1
             s_prev = -1
         live = owed_live(ids, slots, i, e_ids, e_alive, e_n)
@@ -111,24 +125,34 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
         w = u
         f1 = False
         if through[i - 1]:
-            w, _, _, _, _, _, f1 = learn_step(e_state[u, :e_dim], -1, (True, False, False, False), -1, e_prev, e_n,
+            w, _, _, _, _, _, f1 = learn_step(e_state[u, :e_dim], -1, (True, False, False, False, e_fresh), -1, e_prev, e_n,
                                               Ef, (zero, mirror, e_bound))
             e_prev = w
+            e_fresh = False
         slot = new_slots[used]
-        r, _, _, _, ins, _, f2 = learn_step(e_state[w, :e_dim], z, (True, insert, False, True), slot, s_prev, s_n,
+        r, _, _, _, ins, _, f2 = learn_step(e_state[w, :e_dim], z, (True, insert, False, True, s_fresh), slot, s_prev, s_n,
                                             Sf, (zero, mirror, s_bound))
         if ins:
             used += 1
             if slot >= s_n:
                 s_n = slot + 1
         s_prev = r
+        s_fresh = False
         full = f1 or f2
     if i >= end:
+        # a sequence that started and fed a layer nothing since: its fresh recurrence, which the
+        # nodes made during the replay keep (the older ones get the live K back below)
+        if e_fresh:
+            fresh_kernel(e_kernel, e_alive, n_e0, e_n, Ef[26])
+        if s_fresh:
+            fresh_kernel(s_kernel, s_alive, n_s0, s_n, Sf[26])
         if e_touched:
             for j in range(n_e0):
                 e_kernel[j] = saved_e[j]
+            mark_written(Ef[26], n_e0)
         for j in range(n_s0):
             s_kernel[j] = saved_s[j]
+        mark_written(Sf[26], n_s0)
     return i, e_prev, s_prev, used, full
 
 

@@ -14,7 +14,7 @@ from topomem.engine.dots import (FASTMATH, GROUP, LB_SHRINK, block_bound, block_
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
+def scan(x, prev, layer, n, zero, consts, use_bound, row_test, fresh):
     """One step's pass over slots [0, n). Writes q = [x ; C(t)] and K(t) into `kernel`, K(t) = 0.0
     where T >= `zero_t` (BOUND_T: no later energy can tell) except for the winner, whose K is its
     activity. Returns (best, second, T_best, rows computed); second is -1 when fewer than two
@@ -22,6 +22,10 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
     the state, compact; `scratch` and `tarr` at least n floats, `skip` at least n / 4 flags (all
     of them in `layer`, the layer's kernel arguments in `refs.LAYER_FIELDS` order); `consts` is
     (beta, c_in, c_rec, zero_t).
+
+    With `fresh`, K(t-1) is a fresh recurrence's (1 on every live slot, `IRKM.reset_context`)
+    without it written over the layer: each live row's K is written 1 just before its energy is
+    computed (the rows not computed are written 0, or are 0 already, as without it).
 
     With `use_bound`, a block of four slots whose box of high columns (`box`, see `box_block`)
     puts every node's T at or above `zero_t` is not computed: its K(t) is written as 0.0, as the
@@ -40,7 +44,7 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
     Rows are then ranked by T and then slot (`rank_any`), which is the full pass's order
     whatever the order they are met in."""
     (_, dim, nctx, alpha, low_cols, hi_cols, state, low, lown, hi, alive, kernel, _, _, _, _, _, _, _, box, q, qlow,
-     scratch, tarr, skip, _) = layer
+     scratch, tarr, skip, _, kdirty) = layer
     beta, c_in, c_rec, zero_t = consts
     for k in range(dim):
         q[k] = x[k]
@@ -65,10 +69,14 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
             if not alive[j]:
                 kernel[j] = 0.0
                 continue
+            if fresh:
+                kernel[j] = 1.0
             t = energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
             best, second, t_best, t_second = rank_two(j, t, best, second, t_best, t_second)
         if best >= 0:  # the winner's K is its activity: exact, however small
             kernel[best] = _exp(-t_best)
+        for g in range((n + 63) >> 6):  # (K written everywhere: any group may hold a K != 0)
+            kdirty[g] = True
         return best, second, t_best, n
     en = (qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)  # (energy_k's terms)
     nb = (n + 3) // 4
@@ -131,6 +139,8 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
                     if not alive[j]:
                         kernel[j] = 0.0
                     else:
+                        if fresh:
+                            kernel[j] = 1.0
                         t = energy_k(j, scratch[j], qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t)
                         tarr[j] = t
                         best, second, t_best, t_second = rank_any(j, t, best, second, t_best, t_second)
@@ -149,11 +159,11 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
                     rows += 1
                     if nbuf == 4:
                         best, second, t_best, t_second = gathered(low, qlow, buf, 4, zero, en, tarr,
-                                                                   (best, second, t_best, t_second), True)
+                                                                   (best, second, t_best, t_second), True, fresh)
                         nbuf = 0
     if nbuf > 0:
         best, second, t_best, t_second = gathered(low, qlow, buf, nbuf, zero, en, tarr,
-                                                   (best, second, t_best, t_second), True)
+                                                   (best, second, t_best, t_second), True, fresh)
     if npassed > 0:
         if second < 0 or t_second >= min(min_row, min_skip):
             # the rows computed do not settle the best two: the rows passed over are computed too,
@@ -169,7 +179,7 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
                 for r in range(m):
                     buf[r] = passed[order[i + r]]
                 best, second, t_best, t_second = gathered(low, qlow, buf, m, zero, en, tarr,
-                                                           (best, second, t_best, t_second), True)
+                                                           (best, second, t_best, t_second), True, fresh)
                 rows += m
                 i += m
             for r in range(i, npassed):  # (T >= their bound >= zero_t: K(t) = 0)
@@ -184,18 +194,26 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test):
         # bound first, until every block left has a bound above the second's T (none of its nodes
         # can be winner or second, ties included), then rank all computed rows in slot order
         rows += settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, box, nb,
-                        (best, second, t_best, t_second))
+                        (best, second, t_best, t_second), fresh)
         best, second, t_best, t_second = select(n, alive, tarr, skip)
     # K = 0 on the skipped blocks, one slice per run of them (slices: a third of the time of the
-    # same stores one by one, and a run of skipped blocks or groups is one slice)
+    # same stores one by one, and a run of skipped blocks or groups is one slice). A skipped group
+    # whose K are all 0 already (`kdirty` False: nothing wrote a K != 0 there since it was last
+    # written 0) is not written again: the map's far places cost a flag a group, not a store a slot
     run = -1  # the first block of the current run of skipped blocks
     for g in range(ng):
         b0 = g * GROUP
         b1 = min(b0 + GROUP, nb)
         if gskip[g]:
-            if run < 0:
-                run = b0
+            if kdirty[g]:
+                kdirty[g] = False
+                if run < 0:
+                    run = b0
+            elif run >= 0:
+                kernel[4 * run:4 * b0] = 0.0
+                run = -1
             continue
+        kdirty[g] = True  # (rows computed: K != 0 may be there)
         for b in range(b0, b1):
             if skip[b]:
                 if run < 0:

@@ -91,6 +91,15 @@ class CompiledLayer:
         """Whether the compiled pass skips the blocks the position bound puts at K = 0."""
         return self._bound
 
+    def kernel_written(self, slot: int = -1) -> None:
+        """Say that K (`kernel_`) was written from outside the compiled step at `slot` (-1: anywhere):
+        the compiled pass then writes K = 0 again where it skips those slots. (It writes K = 0 only
+        on the groups of 64 slots that may hold K != 0; `check_consistency` checks the others.)"""
+        if slot < 0:
+            self._kdirty[:] = True
+        else:
+            self._kdirty[slot >> 6] = True
+
     @property
     def kept_kernel_args(self):
         """The kept `kernel_args` tuple (None once an array was replaced): the same object while
@@ -142,6 +151,9 @@ class CompiledLayer:
         self.box_ = box
         self._tarr = np.zeros(new)
         self._skip = np.zeros(new // 4, dtype=bool)
+        kd = np.ones((new + 63) // 64, dtype=bool)
+        kd[: self._kdirty.size] = self._kdirty
+        self._kdirty = kd
         self._args = None
 
     def _ensure_degree(self, n: int) -> None:
@@ -184,7 +196,7 @@ class CompiledLayer:
         indexes (a new node's id, the free slots, the temporal count)."""
         new_slot = self.new_slot()
         prev = self.prev_winner_
-        out = kernels().step(x, label, (learn, insert, temporal, self._semantic), new_slot, prev, self.high_,
+        out = kernels().step(x, label, (learn, insert, temporal, self._semantic, False), new_slot, prev, self.high_,
                              self.kernel_ref(), (self._zero, self._mirror, self._bound))
         return self.stepped(prev, out, learn, temporal)
 
@@ -241,7 +253,7 @@ class CompiledLayer:
         return (self._step_params(), self.dim, self.context_dims, self._norm_weights, self._low_cols, self._hi_cols,
                 self.state_, low, lown, self.hi_, self.alive_, self.kernel_, self.regularity_, self.sqnorm_,
                 self.vcounts_, self.pending_, self.nbr_, self.age_, self.deg_, self.box_, self._q, self._qlow,
-                self._scratch, self._tarr, self._skip, self._counts)
+                self._scratch, self._tarr, self._skip, self._counts, self._kdirty)
 
     def stepped(self, prev: int, out: tuple, learn: bool, temporal: bool, counted: bool = False) -> StepResult:
         """The Python side of a compiled step that `prev` won before: `out` is `learn_step`'s

@@ -183,6 +183,9 @@ class IRKM(LayerViews, ReferenceStep, LayerState, CompiledLayer):
         self.box_ = empty_boxes(cap, self._hi_cols.size)
         self._tarr = np.zeros(cap)  # per-slot energies of the bounded pass
         self._skip = np.zeros(cap // 4, dtype=bool)
+        # per group of 64 slots: whether a K != 0 may be there (False: every K of the group is 0,
+        # and the bounded pass that skips the group need not write them 0 again)
+        self._kdirty = np.ones((cap + 63) // 64, dtype=bool)
         self._pf, self._pf_for = None, None  # the compiled step's float parameters, and for which params
         self._args = None  # kernel_args, kept until an array is replaced (_ensure_capacity and the like)
         self._ref, self._ref_for = None, None  # kernel_ref, and the kernel_args tuple it holds
@@ -224,6 +227,7 @@ class IRKM(LayerViews, ReferenceStep, LayerState, CompiledLayer):
         self.state_[slot, self.dim :] = context
         self.refresh_norm(slot)
         self.kernel_[slot] = kernel
+        self.kernel_written(slot)
         self.regularity_[slot] = 1.0
         self.alive_[slot] = True
         _vcounts.clear(self.vcounts_, slot)
@@ -266,6 +270,7 @@ class IRKM(LayerViews, ReferenceStep, LayerState, CompiledLayer):
         """Fresh recurrent state: C = 0 and every K = 1 (SPEC 5, inference from a fresh start)."""
         self.prev_winner_ = -1
         self.kernel_[: self.high_] = np.where(self.alive_[: self.high_], 1.0, 0.0)
+        self.kernel_written()
 
 
     def check_input(self, x, label: int = -1) -> None:

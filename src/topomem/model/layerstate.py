@@ -51,6 +51,8 @@ class LayerState:
         assert np.all(r <= 1.0 + 1e-12) and np.all(r >= lo - 1e-9), "regularity out of range"
         if self._bound:
             self._check_boxes()
+            clean = np.repeat(~self._kdirty, 64)[: self.kernel_.size]
+            assert not self.kernel_[clean].any(), "a K != 0 in a group of slots marked as all 0 (kernel_written not said)"
         if self._args is not None and self._args[0] is self._pf:
             kept = self._args
             assert all(a is b for a, b in zip(kept, self.fresh_kernel_args())), "kept kernel arguments are stale"
@@ -140,6 +142,7 @@ class LayerState:
         self.high_ = n
         self.state_[:n] = arrays["state"]
         self.kernel_[:n] = arrays["kernel"]
+        self.kernel_written()
         self.regularity_[:n] = arrays["regularity"]
         self.alive_[:n] = arrays["alive"]
         self.ids_[:n] = arrays["ids"]
