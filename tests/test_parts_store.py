@@ -65,7 +65,7 @@ def contents(path):
 
 def test_the_memory_saved_uses_every_part(run):
     run, last = run
-    assert run.n_closures_ >= 1
+    assert run.loops.n_closures_ >= 1
     assert run.pending_ and run.blocked_links().size
     assert len(run.label_names()) == 2
     assert last.confidence < 1.0  # driven on since the last match: the distance is saved too
@@ -121,7 +121,7 @@ def _resign(path, edit):
     con.execute("DELETE FROM meta")
     con.execute("DELETE FROM arrays")
     con.executemany("INSERT INTO meta VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
-    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(store._checksum(meta, decoded)),))
+    con.execute("INSERT INTO meta VALUES ('checksum', ?)", (json.dumps(store.map_checksum(meta, decoded)),))
     con.executemany("INSERT INTO arrays VALUES (?, ?, ?, ?)", [(n, d, json.dumps(s), b) for n, (d, s, b) in arrays.items()])
     con.commit()
     con.close()

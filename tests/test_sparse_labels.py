@@ -58,7 +58,7 @@ def test_sparse_counts_equal_dense_counts_on_random_streams(stream, phis, margin
         else:
             d[s] = 0.0
             _vcounts.clear(v, s)
-        if _vcounts.full(v, s):  # as IRKM._widen keeps a free entry
+        if _vcounts.full(v, s):  # as IRKM.widen keeps a free entry
             v = _vcounts.widened(v, 2 * _vcounts.entries(v))
         assert np.array_equal(_vcounts.dense(v, np.arange(rows), cols), d)  # bit for bit
         for r in range(rows):

@@ -42,7 +42,7 @@ def owed_live(ids, slots, j, e_ids, e_alive, e_n):
 
 @njit(cache=True)
 def owed_end(ids, slots, first, i, budget, e_ids, e_alive, e_n):
-    """The end of the owed inputs a replay from i feeds, as `Memory._replay_some` takes them:
+    """The end of the owed inputs a replay from i feeds, as `FrameEngine.replay_some` takes them:
     whole sequences (`first` marks their starts), oldest first, while the live inputs taken stay
     within `budget` (< 0: all), and at least one sequence. Returns (end, live inputs taken)."""
     n = ids.size
@@ -159,7 +159,7 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
 @njit(cache=True)
 def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone, old_ids, old_slots, old_first,
                old_through, head):
-    """`Memory._queue_replay` on the recent schedule, in one call: the sequences a mini-batch owes,
+    """`ReplayQueue.queue_batch` on the recent schedule, in one call: the sequences a mini-batch owes,
     after the owed inputs from `head` on. The starts are the batch's winners (`recent`: the live
     ones, each once, in the order of their first win), then the drawn starts `drawn`; each start
     is followed by up to `depth` (drawn: `drawn_depth`) kept successors (`succ`: Eq. 13's argmax
