@@ -85,7 +85,7 @@ def frame_replay(F, f, norm, live, flags, owed, head, sched, saved, e_ids, inser
     feeds it after the frame (`owed_end` from `head` within this frame's quota,
     `schedule.replay_quota` of `sched` = (frames learned with this one, the mini-batch size,
     MemoryParams.replay_budget); then `replay` with `save`, its live recurrence kept in `saved` =
-    (saved_e, saved_s)), so that a frame that replays pays one call. `owed` is the replay queue's
+    (saved_e, saved_s, dirty_e, dirty_s)), so that a frame that replays pays one call. `owed` is the replay queue's
     (ids, slots, first, through). `new_slots[0]` is the SMN's new slot: the regions the replay
     makes take the slots after it when the live step made one there. The replay is left to the
     caller (none done: the returned end is `head`) when the live step filled an edge row, which
@@ -112,7 +112,7 @@ def frame_replay(F, f, norm, live, flags, owed, head, sched, saved, e_ids, inser
     frames, batch, cap = sched
     ids, slots, first, _ = owed
     end, _ = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive, e_n)
-    r = replay(owed, (head, head, end), True, (saved[0], saved[1], e_n, s_n), e_ids, insert, new_slots, used0,
+    r = replay(owed, (head, head, end), True, (saved[0], saved[1], e_n, s_n, saved[2], saved[3]), e_ids, insert, new_slots, used0,
                (ew, sw, e_n, s_n), E, S, flags)
     return out, (r, end, used0, r[0] == end and r[3] == used0 and not r[4])
 

@@ -48,7 +48,9 @@ class FrameEngine:
         self._direct: dict = {}  # the kernels' entry points for this memory's argument types
         self._frame_kept = None  # frame_ref's object, and what it was built from
         self._kept_slots = None  # _new_region_slots' last slots, and what they were taken from
-        self._saved_k = (np.empty(0), np.empty(0))  # where the compiled replay keeps the live K
+        # where the compiled replay keeps the live K (per layer: the values, and per group of 64
+        # slots whether it held K != 0)
+        self._saved_k = (np.empty(0), np.empty(0), np.empty(0, dtype=np.bool_), np.empty(0, dtype=np.bool_))
 
     def __getstate__(self):  # (copy, pickle) the entry points are this process's machine code
         state = self.__dict__.copy()
@@ -135,9 +137,9 @@ class FrameEngine:
         scale = ep.position_scale_m
         if fold:  # (before the layers' refs are taken: room for the new regions may grow the SMN)
             new_slots = self._new_region_slots(sm, self.region_slots + 1)  # [0] is s_new
-            saved_e, saved_s = self._saved_k
-            if saved_e.size <= ep.high_ or saved_s.size <= sm.high_:
-                saved_e, saved_s = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
+            saved = self._saved_k
+            if saved[0].size <= ep.high_ or saved[1].size <= sm.high_:
+                saved = self._recurrence_buffers(ep.high_ + 1, sm.high_ + 1)
         k = _kernels()
         px, py, heading = pose.tolist()
         live = (px, py, heading, scale, z, margin, e_new, e_prev, ep.high_, s_new, s_prev, sm.high_) + motion
@@ -154,7 +156,7 @@ class FrameEngine:
         owed = queue.owed()
         head = queue.head
         raw = self.call("frame_replay", (F, g, norm, live, flags, tuple(owed), head, (frames, batch, budget),
-                                         (saved_e, saved_s), ep.ids_, insert, new_slots))
+                                         saved, ep.ids_, insert, new_slots))
         out, rep = k.FrameOut(*raw[0]), k.FoldOut(*raw[1])
         if out.filled:
             self._pairs_room(ep, sm)
@@ -169,7 +171,8 @@ class FrameEngine:
         n_e0, n_s0 = ep.high_, sm.high_  # the recurrence the kernel kept (before the replay's regions)
         i, e_prev, s_prev = self._replayed(ep, sm, k.ReplayOut(*rep.replay), new_slots, rep.used0)
         if i < rep.end:
-            self._replay_from(ep, sm, owed, (head, i, rep.end), e_prev, s_prev, False, (saved_e, saved_s, n_e0, n_s0),
+            self._replay_from(ep, sm, owed, (head, i, rep.end), e_prev, s_prev, False,
+                              (saved[0], saved[1], n_e0, n_s0, saved[2], saved[3]),
                               insert)
         queue.advance(rep.end)
         ep.prev_winner_, sm.prev_winner_ = res.winner, sres.winner
@@ -249,8 +252,8 @@ class FrameEngine:
         owed, i = queue.owed(), queue.head
         end, fed = k.owed_end(owed.ids, owed.slots, owed.first, i, budget, ep.ids_, ep.alive_, ep.high_)
         e_live, s_live = ep.prev_winner_, sm.prev_winner_
-        saved_e, saved_s = self._recurrence_buffers(ep.high_, sm.high_)
-        self._replay_from(ep, sm, owed, (i, i, end), e_live, s_live, True, (saved_e, saved_s, ep.high_, sm.high_),
+        se, ss, de, ds = self._recurrence_buffers(ep.high_, sm.high_)
+        self._replay_from(ep, sm, owed, (i, i, end), e_live, s_live, True, (se, ss, ep.high_, sm.high_, de, ds),
                           insert)
         queue.advance(end)
         ep.prev_winner_, sm.prev_winner_ = e_live, s_live
@@ -278,7 +281,8 @@ class FrameEngine:
         """Owed inputs i .. end-1 of the replay of start .. end-1 (`span`: start, i, end) in calls
         of the compiled `replay`, from the previous winners given (`save`: the replay's first
         call, i == start, which keeps the live recurrence of the layers' first n_e0 and n_s0
-        slots in `saved` = (saved_e, saved_s, n_e0, n_s0); the last call puts it back)."""
+        slots in `saved` = (saved_e, saved_s, n_e0, n_s0, and per group of 64 slots whether it held
+        K != 0, dirty_e, dirty_s); the last call puts it back)."""
         k = _kernels()
         start, i, end = span
         flags = (ep.zero, ep.mirror, ep.use_bound, sm.use_bound)
@@ -303,13 +307,18 @@ class FrameEngine:
             sm.widen()
         return out.next, out.e_prev, out.s_prev
 
-    def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:
-        """Room for n_e EPMN and n_s SMN values of K, where the compiled replay keeps the live
-        recurrence (kept between frames, doubled when a layer outgrows it)."""
-        e, s = self._saved_k
+    def _recurrence_buffers(self, n_e: int, n_s: int) -> tuple:
+        """Room for n_e EPMN and n_s SMN values of K and their groups' flags, where the compiled
+        replay keeps the live recurrence (kept between frames, doubled when a layer outgrows it):
+        (saved_e, saved_s, dirty_e, dirty_s)."""
+        e, s, de, ds = self._saved_k
         if e.size < n_e:
             e = np.empty(max(n_e, 2 * e.size))
         if s.size < n_s:
             s = np.empty(max(n_s, 2 * s.size))
-        self._saved_k = (e, s)
-        return e, s
+        if de.size < (e.size + 63) // 64:
+            de = np.zeros((e.size + 63) // 64, dtype=np.bool_)
+        if ds.size < (s.size + 63) // 64:
+            ds = np.zeros((s.size + 63) // 64, dtype=np.bool_)
+        self._saved_k = (e, s, de, ds)
+        return self._saved_k

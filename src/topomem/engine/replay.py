@@ -27,10 +27,34 @@ def fresh_kernel(kernel, alive, lo, hi, kdirty):
 
 
 @njit(cache=True)
-def mark_written(kdirty, n):
-    """Every group of slots [0, n) marked as holding K != 0 (K written there from outside `scan`)."""
+def keep_live(kernel, kdirty, n, saved, dirty):
+    """Keep the live K of slots [0, n) in `saved`, and per group of 64 slots whether it may hold
+    K != 0 in `dirty`: only those groups' values are copied (the others' K are all 0)."""
     for g in range((n + 63) >> 6):
-        kdirty[g] = True
+        d = kdirty[g]
+        dirty[g] = d
+        if d:
+            for j in range(g << 6, min((g << 6) + 64, n)):
+                saved[j] = kernel[j]
+
+
+@njit(cache=True)
+def put_back_live(kernel, kdirty, n, saved, dirty):
+    """Put back what `keep_live` kept on slots [0, n): a group that held K != 0 takes its values
+    (and may hold K != 0 again), a group whose K were all 0 is written 0 where the replay made it
+    hold K != 0; slots from n on (nodes made since) keep theirs."""
+    for g in range((n + 63) >> 6):
+        lo = g << 6
+        hi = min(lo + 64, n)
+        if dirty[g]:
+            for j in range(lo, hi):
+                kernel[j] = saved[j]
+            kdirty[g] = True
+        elif kdirty[g]:
+            for j in range(lo, hi):
+                kernel[j] = 0.0
+            if lo + 64 <= n:  # (a group that runs past n holds nodes made since: it stays marked)
+                kdirty[g] = False
 
 
 @njit(cache=True)
@@ -80,14 +104,14 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
     Stops after the input that leaves an edge row full, and before an input when every slot of
     `new_slots` has been taken (the caller reserves more, and calls again from the returned i).
     The arguments in groups: `owed` (ids, slots, first, through), `span` (start, i, end), `saved`
-    (saved_e, saved_s, n_e0, n_s0), `prevs` (e_prev, s_prev, e_n, s_n: the previous winners and
+    (saved_e, saved_s, n_e0, n_s0, dirty_e, dirty_s: `keep_live`), `prevs` (e_prev, s_prev, e_n, s_n: the previous winners and
     the used ranges), `flags` (zero, mirror, e_bound, s_bound).
 
     Returns (next i, EPMN previous winner, SMN previous winner, new regions so far, full); the
     steps count themselves (`learn_step`'s `counts`)."""
     ids, slots, first, through = owed
     start, i, end = span
-    saved_e, saved_s, n_e0, n_s0 = saved
+    saved_e, saved_s, n_e0, n_s0, dirty_e, dirty_s = saved
     e_prev, s_prev, e_n, s_n = prevs
     zero, mirror, e_bound, s_bound = flags
     Ef, Sf = borrowed(E), borrowed(S)
@@ -100,10 +124,8 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
             break
     if save:
         if e_touched:
-            for j in range(n_e0):
-                saved_e[j] = e_kernel[j]
-        for j in range(n_s0):
-            saved_s[j] = s_kernel[j]
+            keep_live(e_kernel, Ef[26], n_e0, saved_e, dirty_e)
+        keep_live(s_kernel, Sf[26], n_s0, saved_s, dirty_s)
     full = False
     e_fresh = False
     s_fresh = False
@@ -147,12 +169,8 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
         if s_fresh:
             fresh_kernel(s_kernel, s_alive, n_s0, s_n, Sf[26])
         if e_touched:
-            for j in range(n_e0):
-                e_kernel[j] = saved_e[j]
-            mark_written(Ef[26], n_e0)
-        for j in range(n_s0):
-            s_kernel[j] = saved_s[j]
-        mark_written(Sf[26], n_s0)
+            put_back_live(e_kernel, Ef[26], n_e0, saved_e, dirty_e)
+        put_back_live(s_kernel, Sf[26], n_s0, saved_s, dirty_s)
     return i, e_prev, s_prev, used, full
 
 
