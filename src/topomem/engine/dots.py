@@ -166,17 +166,23 @@ def rank_any(j, t, best, second, t_best, t_second):
 
 
 @njit(cache=True)
-def select(n, alive, tarr, skip):
+def select(n, alive, tarr, skip, gskip):
     """Winner and second by T over rows [0, n) in ascending order (strict <: the lowest slot on
-    ties), rows of skipped blocks left out."""
+    ties), rows of skipped blocks left out (a group skipped whole, `gskip`, at one test)."""
     best = -1
     second = -1
     t_best = np.inf
     t_second = np.inf
-    for j in range(n):
-        if not alive[j] or skip[j >> 2]:
+    nb = (n + 3) // 4
+    for g in range(gskip.size):
+        if gskip[g]:
             continue
-        best, second, t_best, t_second = rank_two(j, tarr[j], best, second, t_best, t_second)
+        for b in range(g * GROUP, min(g * GROUP + GROUP, nb)):
+            if skip[b]:
+                continue
+            for j in range(4 * b, min(4 * b + 4, n)):
+                if alive[j]:
+                    best, second, t_best, t_second = rank_two(j, tarr[j], best, second, t_best, t_second)
     return best, second, t_best, t_second
 
 
@@ -190,23 +196,30 @@ def energy_k(j, dot, qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, box, nb, ranked, fresh):
+def settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, glb, box, nb, ranked, fresh):
     """The bounded pass's fallback when the nodes below the bound do not settle the best two:
     the skipped blocks in ascending order of their bound, computed (T into `tarr`, K written as
     `energy_k` does, their `skip` and their group's `gskip` cleared) until the next block's bound
     exceeds the second T so far. A block left has every T above the second's, so no node of it can
-    be winner or second, ties included. With `fresh`, a row's K(t-1) is 1 (written just before its
+    be winner or second, ties included. A block whose bound, or whose group's (`glb`), already
+    exceeds the second T at the start is never computed: it is not even ranked. With `fresh`, a row's K(t-1) is 1 (written just before its
     energy is: `scan`'s fresh recurrence). Returns the rows computed."""
     qn, lown, hi, q, hi_cols, alpha, c_in, c_rec, kernel, zero_t = en
     best, second, t_best, t_second = ranked
     lbs = np.empty(nb)
     order = np.empty(nb, dtype=np.int64)
     cnt = 0
-    for b in range(nb):
-        if skip[b]:
-            lbs[cnt] = block_bound(box, b, q, hi_cols, alpha, c_in)
-            order[cnt] = b
-            cnt += 1
+    for g in range(gskip.size):
+        if gskip[g] and second >= 0 and glb[g] > t_second:
+            continue  # (each block's bound >= its group's)
+        for b in range(g * GROUP, min(g * GROUP + GROUP, nb)):
+            if skip[b]:
+                lb = block_bound(box, b, q, hi_cols, alpha, c_in)
+                if second >= 0 and lb > t_second:
+                    continue
+                lbs[cnt] = lb
+                order[cnt] = b
+                cnt += 1
     rank = np.argsort(lbs[:cnt])
     rows = 0
     for r in range(cnt):

@@ -83,6 +83,7 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test, fresh):
     nblk = alive.size // 4
     ng = (nb + GROUP - 1) // GROUP
     gskip = np.empty(ng, dtype=np.bool_)
+    glb = np.empty(ng)  # the groups' bounds (`settle`)
     min_skip = np.inf
     rows = 0
     best = -1
@@ -105,6 +106,7 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test, fresh):
             lb = block_bound2(box, nblk + g, v0, v1, a0, a1, c_in)
         else:
             lb = block_bound(box, nblk + g, q, hi_cols, alpha, c_in)
+        glb[g] = lb
         gskip[g] = lb >= zero_t
         if gskip[g]:  # every block of the group lies at or beyond the bound (each block's >= the group's)
             for b in range(b0, b1):
@@ -193,9 +195,9 @@ def scan(x, prev, layer, n, zero, consts, use_bound, row_test, fresh):
         # the nodes below the bound do not settle the best two: compute skipped blocks nearest
         # bound first, until every block left has a bound above the second's T (none of its nodes
         # can be winner or second, ties included), then rank all computed rows in slot order
-        rows += settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, box, nb,
+        rows += settle(low, qlow, n, zero, scratch, en, alive, tarr, skip, gskip, glb, box, nb,
                         (best, second, t_best, t_second), fresh)
-        best, second, t_best, t_second = select(n, alive, tarr, skip)
+        best, second, t_best, t_second = select(n, alive, tarr, skip, gskip)
     # K = 0 on the skipped blocks, one slice per run of them (slices: a third of the time of the
     # same stores one by one, and a run of skipped blocks or groups is one slice). A skipped group
     # whose K are all 0 already (`kdirty` False: nothing wrote a K != 0 there since it was last
