@@ -7,17 +7,21 @@ bookkeeping around the winner. The edges live in arrays too (`nbr_`, `age_`, `de
 them as {slot: {neighbour: age}}).
 
 Two engines run the step. "numba" and "numba32" (the default when numba imports) run the whole
-step in one compiled call (`_kernels.learn_step`: the fused pass for distances, kernel recursion,
-winner and second, then edges, insertion, Eq. 9-10 and the label counts; the GWR edges are arrays,
-`_edges`), and Python keeps only the ids and the free slots; the temporal counts live in arrays too
-(`trans_`, `_rows.Pairs`; `next_` reads them as {m: {n: count}}), counted by the compiled frame
-(`_kernels.frame`) or by `_rows.count` after a step; "numba32" reads
-the feature columns from a float32 copy. "numpy" is the
-reference: the same equations as NumPy array operations (one BLAS matrix-vector product per step).
-Choose with the `engine` argument or the TOPOMEM_ENGINE environment variable. The compiled
-engines write K = 0 where T >= 40 (K < 2^-57 changes no later energy, `_kernels.BOUND_T`), and
-numba32 skips the blocks of slots whose positions put them there (the position bound,
-`_kernels.scan`; bit for bit the pass over all slots).
+step in one compiled call (`engine.learn.learn_step`: the fused pass for distances, kernel
+recursion, winner and second, then edges, insertion, Eq. 9-10 and the label counts; the GWR edges
+are arrays, `engine.edges`), and Python keeps only the ids and the free slots; the temporal counts
+live in arrays too (`trans_`, `engine.rows.Pairs`; `next_` reads them as {m: {n: count}}), counted
+by the compiled frame (`engine.frame`) or by `rows.count` after a step; "numba32" reads the feature
+columns from a float32 copy. "numpy" is the reference: the same equations as NumPy array
+operations (one BLAS matrix-vector product per step, `model.reference`). Choose with the `engine`
+argument or the TOPOMEM_ENGINE environment variable. The compiled engines write K = 0 where
+T >= 40 (K < 2^-57 changes no later energy, `kernels.BOUND_T`), and numba32 skips the blocks of
+slots whose positions put them there (the position bound, `engine.scan`; bit for bit the pass over
+all slots).
+
+The class is put together from mixins, one module each: `LayerViews` (read-only views),
+`ReferenceStep` (the NumPy step), `LayerState` (checks, get_state / set_state) and
+`CompiledLayer` (the compiled engine's arguments, its step's Python side, array growth).
 """
 
 from __future__ import annotations
