@@ -22,9 +22,7 @@ PUBLIC_UNDERSCORE = {"_replace", "_make", "_asdict", "_fields", "_field_defaults
 
 # (rule, where): what still breaks a rule today. Remove an entry when its offender is fixed.
 KNOWN: set[tuple[str, str]] = {
-    ('private access', 'engine/refs.py: ._getvalue'),
     ('class lines', 'eval/lifelong.py:Lifelong'),
-    ('class lines', 'memory.py:Memory'),
     ('class lines', 'slam/localize.py:Localizer'),
     ('module lines', 'cli.py'),
     ('module lines', 'eval/lifelong.py'),
@@ -37,6 +35,7 @@ KNOWN: set[tuple[str, str]] = {
     ('parameters', 'nav/controller.py:__init__'),
     ('private access', 'cli.py: ._topomem'),
     ('private access', 'cli.py: ._usage_display_name'),
+    ('private access', 'engine/refs.py: ._getvalue'),
 }
 
 
@@ -132,7 +131,6 @@ KNOWN_TESTS: set[str] = {
     'test_lifelong.py: import _frozen_labels from topomem.eval.lifelong',
     'test_map_world.py: import _map_world from topomem.cli',
     'test_map_world.py: import _world_of from topomem.cli',
-    'test_realtime.py: ._fast_frame',
 }
 
 

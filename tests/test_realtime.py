@@ -247,8 +247,7 @@ def test_fast_frame_check_gives_what_the_full_checks_give(seed, scale, bad):
     fast = Memory(MemoryParams(batch_size=7), seed=1)
     a = stream(fast)
     rng.bit_generator.state = seed_rng
-    full = Memory(MemoryParams(batch_size=7), seed=1)
-    full._fast_frame = lambda features, position: None
+    full = Memory(MemoryParams(batch_size=7), seed=1, paths=CompiledPaths(fast_checks=False))
     b = stream(full)
     for x, y in zip(a, b):
         if isinstance(x, str):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from topomem.engine.sync import lock_of, serialized
-from topomem.model.checks import MAX_FEATURES, check_laser, check_time_order, checked_frame
+from topomem.model.checks import MAX_FEATURES, check_laser, check_time_order, checked_frame, frame_heading, frame_time
 from topomem.engine.frames import FrameEngine
 from topomem.engine import threads
 from topomem.model.episodic import EpisodicLayer
@@ -84,6 +83,8 @@ class CompiledPaths:
     reserved, and the call goes on, when they run out).
     position_bound: numba32 skips the blocks of slots the position bound puts at K = 0 (bit-exact).
     replay_row_test: the region layer's replayed inputs bounded row by row as its live ones are.
+    fast_checks: the common frame (float64 arrays, features neither huge nor tiny) checked in a
+    few operations; off, every frame takes the full checks (`checks.checked_frame`).
     """
 
     fuse_layers: bool = True
@@ -93,6 +94,21 @@ class CompiledPaths:
     replay_slots: int = 16
     position_bound: bool = True
     replay_row_test: bool = True
+    fast_checks: bool = True
+
+
+def _checked_arguments(params, seed, paths) -> tuple[MemoryParams, CompiledPaths]:
+    """Memory's arguments checked (ValueError naming the bad one), with their defaults."""
+    params = MemoryParams() if params is None else params
+    if not isinstance(params, MemoryParams):
+        raise ValueError(f"params must be a MemoryParams, got {type(params).__name__}")
+    params.validate()
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    paths = CompiledPaths() if paths is None else paths
+    if not isinstance(paths, CompiledPaths):
+        raise ValueError(f"paths must be a CompiledPaths, got {type(paths).__name__}")
+    return params, paths
 
 
 class Memory(MapReads):
@@ -103,15 +119,7 @@ class Memory(MapReads):
     """
 
     def __init__(self, params: MemoryParams | None = None, seed: int = 0, paths: CompiledPaths | None = None):
-        params = MemoryParams() if params is None else params
-        if not isinstance(params, MemoryParams):
-            raise ValueError(f"params must be a MemoryParams, got {type(params).__name__}")
-        params.validate()
-        if not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-        paths = CompiledPaths() if paths is None else paths
-        if not isinstance(paths, CompiledPaths):
-            raise ValueError(f"paths must be a CompiledPaths, got {type(paths).__name__}")
+        params, paths = _checked_arguments(params, seed, paths)
         self.params = params
         self.paths = paths
         self.seed = int(seed)
@@ -120,21 +128,16 @@ class Memory(MapReads):
         self.episodic: EpisodicLayer | None = None
         self.semantic: SemanticLayer | None = None
         self.n_frames_ = 0
-        # the replay owed and the current mini-batch's winners (`pending_`, `recent_`)
-        self.replay_queue = ReplayQueue()
-        # both layers stepped and the replay fed through the compiled kernels (or the reference)
-        self.engine = FrameEngine(paths.replay_slots, paths.direct_calls)
+        self.replay_queue = ReplayQueue()  # the replay owed and this mini-batch's winners
+        self.engine = FrameEngine(paths.replay_slots, paths.direct_calls)  # steps both layers, feeds the replay
         self.last_time_: float | None = None
         self.last_position_: np.ndarray | None = None
         self.last_heading_ = 0.0
         self.last_odometry_: np.ndarray | None = None  # the previous frame's odometry pose
         self.start_: str | np.ndarray = "odometry"  # how the next run starts: see relocalize()
-        # where the map was learned (the CLI sets it: source spec, world seed), so that a later run
-        # of a simulated world localizes in the same one; None: not recorded
-        self.world_: dict | None = None
-        # the parts: the laser's hits at the poses frames were learned at (the localizer's field),
-        # the belief over the pose on the map, the mapping pose from odometry, the pose graph of
-        # places (loop closure), forgetting and blocked ways
+        self.world_: dict | None = None  # where the map was learned (source, world seed; set by the CLI)
+        # the parts: the laser's hits (the localizer's field), the belief, map odometry, the pose
+        # graph, forgetting
         lp = params.localizer
         self.field_ = HitGrid(lp.field_res_m, lp.field_max_m) if lp.laser_field else None
         self.tracker = Tracker(lp, seed=self.seed)
@@ -150,7 +153,7 @@ class Memory(MapReads):
     def _check_frame(self, features, position, heading, time):
         """`checks.checked_frame` for this memory (the compiled peak where the kernels are loaded)."""
         peak = self._peak_abs if self.episodic is not None and self.episodic.compiled else None
-        return checked_frame(features, position, heading, time, self.n_features, peak)
+        return checked_frame(features, position, heading, time, self.n_features, peak, self.paths.fast_checks)
 
     def _peak_abs(self, features) -> float:
         return self.engine.call("peak_abs", (features,))
@@ -204,9 +207,9 @@ class Memory(MapReads):
             if z >= ep.n_label_columns or z >= sm.n_label_columns:
                 ep.ensure_label_columns(z + 1)
                 sm.ensure_label_columns(z + 1)
-        t = self._frame_time(time)
+        t = frame_time(time, self.last_time_, self.params.frame_interval_s)
         x, y = p.tolist()  # (p: two float64s)
-        h = self._frame_heading(x, y, heading)
+        h = frame_heading((x, y), heading, self.last_position_, self.last_heading_)
         if odometry:
             pose, conf, self.last_odometry_ = self.odometry.step(ep, f, np.array((x, y, h)), self.last_odometry_,
                                                                  self.start_, self.n_frames_, scan)
@@ -242,7 +245,7 @@ class Memory(MapReads):
             ep.record_motion(prev, res.winner, x, y, h, t)
         if scan is not None and self.field_ is not None:
             lp = self.params.localizer
-            self.field_.add(pose, scan, self._beam_angles(scan.size), lp.laser_max_range_m, self.n_frames_)
+            self.field_.add(pose, scan, beam_angles(scan.size, lp.laser_fov_deg), lp.laser_max_range_m, self.n_frames_)
         if closing and self.loops.step(ep, f, (prev, res.winner, res.inserted), pose, np.array((x, y, h)), self.n_frames_):
             self.odometry.moved_places()
         if not fused:
@@ -308,52 +311,26 @@ class Memory(MapReads):
             self.episodic.break_motion()
         self.last_position_ = None
         self.last_time_ = None
-        self.last_odometry_ = None
-        self.start_ = "odometry"
-        self.loops.new_run()
-        self.odometry.new_run()  # a new run's odometry: the old corrections do not apply
+        self._new_run("odometry", revisits=True)
 
     @serialized
     def relocalize(self, pose=None) -> None:
         """Restart the belief over the robot's pose. With `pose` (x, y, heading in the map frame)
         the next odometry frame is taken to be there; with None the robot may be anywhere on the
         map (a kidnapped robot): the belief starts uniform and converges from what it sees."""
-        if pose is not None:
-            q = np.asarray(pose, dtype=np.float64)
-            if q.shape != (3,) or not np.all(np.isfinite(q)):
-                raise ValueError(f"pose must be three finite numbers (x, y, heading), got {pose!r}")
-            self.start_ = q.copy()
-        else:
-            self.start_ = "unknown"
-        self.last_odometry_ = None
-        self.loops.new_run()
-        self.odometry.new_run(revisits=False)
+        q = None if pose is None else np.array(pose, dtype=np.float64)
+        if q is not None and (q.shape != (3,) or not np.all(np.isfinite(q))):
+            raise ValueError(f"pose must be three finite numbers (x, y, heading), got {pose!r}")
+        self._new_run("unknown" if q is None else q, revisits=False)
         if self.episodic is not None:
             self.episodic.break_motion()
 
-    # ------------------------------------------------------------ the localizer
-    def _beam_angles(self, n: int) -> np.ndarray:
-        """The bearings of a scan's n beams over `laser_fov_deg` (geometry.beam_angles)."""
-        return beam_angles(n, self.params.localizer.laser_fov_deg)
-
-    def _frame_time(self, time) -> float:
-        if time is not None:
-            return float(time)
-        if self.last_time_ is None:
-            return 0.0
-        return self.last_time_ + self.params.frame_interval_s
-
-    def _frame_heading(self, x: float, y: float, heading) -> float:
-        if heading is not None:
-            return float(heading)
-        # No compass: take the direction of motion, and keep the last one while standing still.
-        last = self.last_position_
-        if last is not None:
-            lx, ly = last.tolist()
-            dx, dy = x - lx, y - ly  # (p - last, as floats)
-            if math.hypot(dx, dy) > 1e-3:
-                return math.atan2(dy, dx)
-        return self.last_heading_
+    def _new_run(self, start, revisits: bool) -> None:
+        """The next odometry frame starts a run at `start`: the old corrections do not apply."""
+        self.start_ = start
+        self.last_odometry_ = None
+        self.loops.new_run()
+        self.odometry.new_run(revisits)
 
     def _step_layers(self, g: np.ndarray, norm: float, pose: np.ndarray, z: int, fold: bool, motion: tuple):
         """A live frame's steps of both layers in one compiled call (`FrameEngine.step_layers`), with
@@ -479,16 +456,9 @@ class Memory(MapReads):
         far side; within contact_width_m to either side of the heading) are removed. Places
         further beyond are left alone. Uses the pose estimate of the last observed frame.
         Returns {"blocked": place id pairs [a, b] still in the map, "removed": place ids}."""
-        fp = self.params.forget
-        r = fp.range_m if range_m is None else range_m
-        if isinstance(r, bool) or not isinstance(r, (int, float, np.number)) or not math.isfinite(r) or r <= 0:
-            raise ValueError(f"range_m must be a finite number > 0 metres, got {range_m!r}")
         ep = self.episodic
-        pose = self.forgetting.pose_ if self.forgetting.pose_ is not None else (
-            None if self.last_position_ is None else np.array([*self.last_position_, self.last_heading_]))
-        if ep is None or ep.n_nodes == 0 or pose is None:
-            raise ValueError("this memory has no pose to be blocked at: observe frames first")
-        new, doomed = self.forgetting.blocked_ahead(ep, pose, float(r))
+        last = None if self.last_position_ is None else np.array([*self.last_position_, self.last_heading_])
+        new, doomed = self.forgetting.blocked_ahead(ep, last, range_m)
         removed = self.forget_places(doomed)
         gone = set(removed)
         return {"blocked": sorted([list(pr) for pr in new if not (set(pr) & gone)]), "removed": sorted(removed)}

@@ -121,14 +121,16 @@ def _number_or_none(v) -> bool:
     return v is None or (isinstance(v, float) and math.isfinite(v))
 
 
-def checked_frame(features, position, heading, time, n_features: int | None = None, peak_abs=None):
+def checked_frame(features, position, heading, time, n_features: int | None = None, peak_abs=None,
+                  fast: bool = True):
     """A frame's features and position checked for a memory built on `n_features` (None: not yet
     built): (g, norm, position), the unit features being g / norm. g is a C-contiguous writeable
     float64 array, the caller's own (then not written) or a fresh one (with norm 1.0). ValueError
-    naming what is wrong."""
-    fast = _common_frame(features, position, n_features, peak_abs)
-    if fast is not None and _number_or_none(heading) and _number_or_none(time):
-        return fast
+    naming what is wrong. With `fast` the common frame takes a shorter check first, which gives
+    the same result."""
+    common = _common_frame(features, position, n_features, peak_abs) if fast else None
+    if common is not None and _number_or_none(heading) and _number_or_none(time):
+        return common
     f = real_array(features, "features", "a 1-D array of numbers")
     if f.ndim != 1 or f.size == 0:
         raise ValueError(f"features must be a non-empty 1-D array, got shape {f.shape}")
@@ -152,3 +154,23 @@ def checked_frame(features, position, heading, time, n_features: int | None = No
                               or not math.isfinite(v)):
             raise ValueError(f"{name} must be a finite real number or None, got {v!r}")
     return np.array(unit_norm(f), order="C"), 1.0, p
+
+
+def frame_time(time, last_time: float | None, interval_s: float) -> float:
+    """A frame's time: its own, else one interval after the last frame's (0 for the first)."""
+    if time is not None:
+        return float(time)
+    return 0.0 if last_time is None else last_time + interval_s
+
+
+def frame_heading(xy: tuple[float, float], heading, last_position: np.ndarray | None, last_heading: float) -> float:
+    """A frame's heading: its own; without a compass, the direction of motion since the last
+    position, and the last heading while standing still (within 1 mm)."""
+    if heading is not None:
+        return float(heading)
+    if last_position is not None:
+        lx, ly = last_position.tolist()
+        dx, dy = xy[0] - lx, xy[1] - ly  # (p - last, as floats)
+        if math.hypot(dx, dy) > 1e-3:
+            return math.atan2(dy, dx)
+    return last_heading

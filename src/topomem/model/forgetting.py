@@ -111,12 +111,21 @@ class Forgetting:
         if self.expected_ == place_id:
             self.expected_, self.expected_won_ = -1, False
 
-    def blocked_ahead(self, ep, pose: np.ndarray, range_m: float) -> tuple[set[tuple[int, int]], list[int]]:
-        """A wall `range_m` straight ahead of `pose`: every GWR edge and driven link of `ep` whose
-        straight line crosses the wall's face (contact_width_m to either side) is blocked from now
-        on; returns (the pairs newly blocked, the slots of the places that stand where nothing can
-        stand now: from wall_band_m before the face to wall_depth_m + wall_band_m beyond it,
-        within contact_width_m of the heading; the last winner excepted)."""
+    def blocked_ahead(self, ep, last_pose: np.ndarray | None, range_m=None) -> tuple[set[tuple[int, int]], list[int]]:
+        """A wall `range_m` (default params.range_m) straight ahead of the last pose judged (else
+        `last_pose`, the last frame's): every GWR edge and driven link of `ep` whose straight line
+        crosses the wall's face (contact_width_m to either side) is blocked from now on; returns
+        (the pairs newly blocked, the slots of the places that stand where nothing can stand now:
+        from wall_band_m before the face to wall_depth_m + wall_band_m beyond it, within
+        contact_width_m of the heading; the last winner excepted). ValueError for a bad range or
+        no pose to be blocked at."""
+        r = self.params.range_m if range_m is None else range_m
+        if isinstance(r, bool) or not isinstance(r, (int, float, np.number)) or not math.isfinite(r) or r <= 0:
+            raise ValueError(f"range_m must be a finite number > 0 metres, got {range_m!r}")
+        range_m = float(r)
+        pose = self.pose_ if self.pose_ is not None else last_pose
+        if ep is None or ep.n_nodes == 0 or pose is None:
+            raise ValueError("this memory has no pose to be blocked at: observe frames first")
         fp = self.params
         p, u = pose[:2], np.array([math.cos(pose[2]), math.sin(pose[2])])
         across = np.array([-u[1], u[0]])
