@@ -55,9 +55,9 @@ def frame_step(f, norm, live, flags, F, x, view, anchor):
     x[nf + 1] = py / scale
     Ef, Sf = borrowed(E), borrowed(S)
     state, dim = Ef[6], Ef[1]
-    e = learn_step(x, label, (True, True, True, False), e_new, e_prev, e_n, Ef, (zero, mirror, e_bound))
+    e = learn_step(x, label, (True, True, True, False, False), e_new, e_prev, e_n, Ef, (zero, mirror, e_bound))
     ew = e[0]
-    sm = learn_step(state[ew, :dim], label, (True, True, True, True), s_new, s_prev, s_n, Sf, (zero, mirror, s_bound))
+    sm = learn_step(state[ew, :dim], label, (True, True, True, True, False), s_new, s_prev, s_n, Sf, (zero, mirror, s_bound))
     sw = sm[0]
     region = label_of(Sf[14], sw)
     own = agreed_label(Ef[14], ew, margin)
@@ -85,7 +85,7 @@ def frame_replay(F, f, norm, live, flags, owed, head, sched, saved, e_ids, inser
     feeds it after the frame (`owed_end` from `head` within this frame's quota,
     `schedule.replay_quota` of `sched` = (frames learned with this one, the mini-batch size,
     MemoryParams.replay_budget); then `replay` with `save`, its live recurrence kept in `saved` =
-    (saved_e, saved_s)), so that a frame that replays pays one call. `owed` is the replay queue's
+    (saved_e, saved_s, dirty_e, dirty_s)), so that a frame that replays pays one call. `owed` is the replay queue's
     (ids, slots, first, through). `new_slots[0]` is the SMN's new slot: the regions the replay
     makes take the slots after it when the live step made one there. The replay is left to the
     caller (none done: the returned end is `head`) when the live step filled an edge row, which
@@ -112,7 +112,7 @@ def frame_replay(F, f, norm, live, flags, owed, head, sched, saved, e_ids, inser
     frames, batch, cap = sched
     ids, slots, first, _ = owed
     end, _ = owed_end(ids, slots, first, head, replay_quota(frames, batch, ids.size - head, cap), e_ids, E.alive, e_n)
-    r = replay(owed, (head, head, end), True, (saved[0], saved[1], e_n, s_n), e_ids, insert, new_slots, used0,
+    r = replay(owed, (head, head, end), True, (saved[0], saved[1], e_n, s_n, saved[2], saved[3]), e_ids, insert, new_slots, used0,
                (ew, sw, e_n, s_n), E, S, flags)
     return out, (r, end, used0, r[0] == end and r[3] == used0 and not r[4])
 

@@ -17,10 +17,44 @@ def step(x, label, mode, new_slot, prev, n, L, flags):
 
 
 @njit(cache=True)
-def fresh_kernel(kernel, alive, n):
-    """A fresh recurrent state's K: 1 on live slots, 0 elsewhere (IRKM.reset_context)."""
-    for j in range(n):
+def fresh_kernel(kernel, alive, lo, hi, kdirty):
+    """A fresh recurrent state's K on slots [lo, hi): 1 on live slots, 0 elsewhere
+    (IRKM.reset_context); their groups marked as holding K != 0 (`kdirty`)."""
+    for j in range(lo, hi):
         kernel[j] = 1.0 if alive[j] else 0.0
+    for g in range(lo >> 6, (hi + 63) >> 6):
+        kdirty[g] = True
+
+
+@njit(cache=True)
+def keep_live(kernel, kdirty, n, saved, dirty):
+    """Keep the live K of slots [0, n) in `saved`, and per group of 64 slots whether it may hold
+    K != 0 in `dirty`: only those groups' values are copied (the others' K are all 0)."""
+    for g in range((n + 63) >> 6):
+        d = kdirty[g]
+        dirty[g] = d
+        if d:
+            for j in range(g << 6, min((g << 6) + 64, n)):
+                saved[j] = kernel[j]
+
+
+@njit(cache=True)
+def put_back_live(kernel, kdirty, n, saved, dirty):
+    """Put back what `keep_live` kept on slots [0, n): a group that held K != 0 takes its values
+    (and may hold K != 0 again), a group whose K were all 0 is written 0 where the replay made it
+    hold K != 0; slots from n on (nodes made since) keep theirs."""
+    for g in range((n + 63) >> 6):
+        lo = g << 6
+        hi = min(lo + 64, n)
+        if dirty[g]:
+            for j in range(lo, hi):
+                kernel[j] = saved[j]
+            kdirty[g] = True
+        elif kdirty[g]:
+            for j in range(lo, hi):
+                kernel[j] = 0.0
+            if lo + 64 <= n:  # (a group that runs past n holds nodes made since: it stays marked)
+                kdirty[g] = False
 
 
 @njit(cache=True)
@@ -32,7 +66,7 @@ def owed_live(ids, slots, j, e_ids, e_alive, e_n):
 
 @njit(cache=True)
 def owed_end(ids, slots, first, i, budget, e_ids, e_alive, e_n):
-    """The end of the owed inputs a replay from i feeds, as `Memory._replay_some` takes them:
+    """The end of the owed inputs a replay from i feeds, as `FrameEngine.replay_some` takes them:
     whole sequences (`first` marks their starts), oldest first, while the live inputs taken stay
     within `budget` (< 0: all), and at least one sequence. Returns (end, live inputs taken)."""
     n = ids.size
@@ -70,14 +104,14 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
     Stops after the input that leaves an edge row full, and before an input when every slot of
     `new_slots` has been taken (the caller reserves more, and calls again from the returned i).
     The arguments in groups: `owed` (ids, slots, first, through), `span` (start, i, end), `saved`
-    (saved_e, saved_s, n_e0, n_s0), `prevs` (e_prev, s_prev, e_n, s_n: the previous winners and
+    (saved_e, saved_s, n_e0, n_s0, dirty_e, dirty_s: `keep_live`), `prevs` (e_prev, s_prev, e_n, s_n: the previous winners and
     the used ranges), `flags` (zero, mirror, e_bound, s_bound).
 
     Returns (next i, EPMN previous winner, SMN previous winner, new regions so far, full); the
     steps count themselves (`learn_step`'s `counts`)."""
     ids, slots, first, through = owed
     start, i, end = span
-    saved_e, saved_s, n_e0, n_s0 = saved
+    saved_e, saved_s, n_e0, n_s0, dirty_e, dirty_s = saved
     e_prev, s_prev, e_n, s_n = prevs
     zero, mirror, e_bound, s_bound = flags
     Ef, Sf = borrowed(E), borrowed(S)
@@ -90,16 +124,18 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
             break
     if save:
         if e_touched:
-            for j in range(n_e0):
-                saved_e[j] = e_kernel[j]
-        for j in range(n_s0):
-            saved_s[j] = s_kernel[j]
+            keep_live(e_kernel, Ef[26], n_e0, saved_e, dirty_e)
+        keep_live(s_kernel, Sf[26], n_s0, saved_s, dirty_s)
     full = False
+    e_fresh = False
+    s_fresh = False
     while i < end and not full and used < new_slots.size:
         if first[i]:
-            if through[i]:  # (a sequence to the SMN alone never reads the EPMN's K: left as it is)
-                fresh_kernel(e_kernel, e_alive, e_n)
-            fresh_kernel(s_kernel, s_alive, s_n)
+            # a fresh recurrence (K = 1 on every live slot) for the sequence's first step of each
+            # layer, written only on the rows that step computes (`scan`'s fresh); a sequence to
+            # the SMN alone never reads the EPMN's K: left as it is
+            e_fresh = through[i]
+            s_fresh = True
             e_prev = -1
             s_prev = -1
         live = owed_live(ids, slots, i, e_ids, e_alive, e_n)
@@ -111,31 +147,37 @@ def replay(owed, span, save, saved, e_ids, insert, new_slots, used, prevs, E, S,
         w = u
         f1 = False
         if through[i - 1]:
-            w, _, _, _, _, _, f1 = learn_step(e_state[u, :e_dim], -1, (True, False, False, False), -1, e_prev, e_n,
+            w, _, _, _, _, _, f1 = learn_step(e_state[u, :e_dim], -1, (True, False, False, False, e_fresh), -1, e_prev, e_n,
                                               Ef, (zero, mirror, e_bound))
             e_prev = w
+            e_fresh = False
         slot = new_slots[used]
-        r, _, _, _, ins, _, f2 = learn_step(e_state[w, :e_dim], z, (True, insert, False, True), slot, s_prev, s_n,
+        r, _, _, _, ins, _, f2 = learn_step(e_state[w, :e_dim], z, (True, insert, False, True, s_fresh), slot, s_prev, s_n,
                                             Sf, (zero, mirror, s_bound))
         if ins:
             used += 1
             if slot >= s_n:
                 s_n = slot + 1
         s_prev = r
+        s_fresh = False
         full = f1 or f2
     if i >= end:
+        # a sequence that started and fed a layer nothing since: its fresh recurrence, which the
+        # nodes made during the replay keep (the older ones get the live K back below)
+        if e_fresh:
+            fresh_kernel(e_kernel, e_alive, n_e0, e_n, Ef[26])
+        if s_fresh:
+            fresh_kernel(s_kernel, s_alive, n_s0, s_n, Sf[26])
         if e_touched:
-            for j in range(n_e0):
-                e_kernel[j] = saved_e[j]
-        for j in range(n_s0):
-            s_kernel[j] = saved_s[j]
+            put_back_live(e_kernel, Ef[26], n_e0, saved_e, dirty_e)
+        put_back_live(s_kernel, Sf[26], n_s0, saved_s, dirty_s)
     return i, e_prev, s_prev, used, full
 
 
 @njit(cache=True)
 def queue_owed(recent, alive, succ, ids, depth, drawn, drawn_depth, drawn_alone, old_ids, old_slots, old_first,
                old_through, head):
-    """`Memory._queue_replay` on the recent schedule, in one call: the sequences a mini-batch owes,
+    """`ReplayQueue.queue_batch` on the recent schedule, in one call: the sequences a mini-batch owes,
     after the owed inputs from `head` on. The starts are the batch's winners (`recent`: the live
     ones, each once, in the order of their first win), then the drawn starts `drawn`; each start
     is followed by up to `depth` (drawn: `drawn_depth`) kept successors (`succ`: Eq. 13's argmax
