@@ -114,8 +114,7 @@ def all_offences() -> set[tuple[str, str]]:
 TESTS = Path(__file__).resolve().parent
 
 # tests that still reach into the package's underscore names (tests use factories or public API)
-KNOWN_TESTS: set[str] = {
-}
+KNOWN_TESTS: set[str] = set()
 
 
 def private_names_in_tests() -> set[str]:

@@ -8,6 +8,7 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 import topomem.cli as cli
+import topomem.cli.lifelong as cli_lifelong
 from topomem.eval.lifelong import Lifelong
 from topomem.eval.lifelong_progress import lap_progress
 
@@ -55,8 +56,9 @@ def test_lap_progress_off_draws_nothing():
 @pytest.mark.parametrize("before, after, drawn", [([], [], True), (["-q"], [], False), ([], ["--json"], False)])
 def test_the_lifelong_command_shows_progress_within_a_lap(tmp_path, monkeypatch, before, after, drawn):
     console, buf = terminal()
-    monkeypatch.setattr(cli, "console", console)
+    monkeypatch.setattr(cli_lifelong, "console", console)  # (the console the lifelong command prints on)
     r = CliRunner().invoke(cli.app, [*before, "lifelong", WORLD, "--laps", "1", "--features", "cheap",
                                      "--out", str(tmp_path / "run"), *after])
     assert r.exit_code == 0, r.output
     assert (BAR in buf.getvalue()) == drawn, buf.getvalue()[-500:]
+    assert ("lap 1 (" in buf.getvalue()) == ("-q" not in before)  # -q: errors only, no line a lap either

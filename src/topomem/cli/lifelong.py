@@ -98,7 +98,7 @@ def lifelong(o: Options) -> None:
         try:
             quiet = bool(o.ctx.find_root().params.get("quiet")) if o.ctx is not None else False
             lifelong_laps(run, path, out, o.world, o.as_json, figure_laps, recorder,
-                          progress=not (o.as_json or quiet))  # (-q, --json: no progress bar)
+                          progress=not (o.as_json or quiet), quiet=quiet)  # (-q, --json: no progress bar)
         finally:
             if recorder is not None:
                 recorder.finish(run.memory_)
@@ -119,14 +119,16 @@ def check_resumed(saved: dict, given: dict, explicit: set[str]) -> None:
 
 
 def lifelong_laps(run, path: Path, out: str, world: str, as_json: bool, figure_laps, recorder=None,
-                  progress: bool = True) -> None:
-    """Run the laps into `path`, printing a line a lap (and with `progress` a bar of the lap's
-    frames), then the summary."""
+                  progress: bool = True, quiet: bool = False) -> None:
+    """Run the laps into `path`, printing a line a lap (not when `quiet`; and with `progress` a bar
+    of the lap's frames), then the summary."""
     import sqlite3
 
     from topomem.io.folderlock import FolderLocked
 
     def show(row: dict) -> None:
+        if quiet:  # (-q: errors only)
+            return
         lab = "n/a" if row["label_accuracy"] is None else f"{100 * row['label_accuracy']:.1f} %"
         console.print(f"lap {row['lap']} ({row['condition']}): {row['episodic_nodes']} places, {row['semantic_nodes']} "
                       f"regions, {100 * row['accuracy_0.1m']:.1f} % within 0.1 m, labels {lab}, "

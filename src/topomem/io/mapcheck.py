@@ -19,7 +19,7 @@ from topomem.params import MemoryParams
 from topomem.slam.views import VIEW_ARRAYS, check_view_arrays
 
 # dtype strings a map may hold, as written by save (little-endian)
-DTYPES = {"<f8": np.float64, "<i8": np.int64, "|b1": np.bool_}
+DTYPES = {"<f8": np.float64, "<f4": np.float32, "<i8": np.int64, "|b1": np.bool_}  # (<f4: the view memory's rows)
 MAX_ID = 2**62
 
 

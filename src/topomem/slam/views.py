@@ -25,14 +25,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 MAX_BINS = 16
 VIEW_ARRAYS = ("views", "view_keys", "view_headings")  # the arrays `get_state` gives
 
 
+@njit(cache=True)
 def _length(v: np.ndarray) -> float:
     """The length of one stored view (float32), as learning and loading both compute it."""
-    return float(np.sqrt(np.dot(v, v)))
+    s = np.float32(0.0)
+    for i in range(v.size):
+        s += v[i] * v[i]
+    return math.sqrt(s)
+
+
+@njit(cache=True)
+def _blend(v: np.ndarray, f: np.ndarray, n: float, w: float) -> float:
+    """v (float32) moves toward the unit frame f / n by the weight w, as float32 arithmetic;
+    returns its new length (`_length`)."""
+    wf = np.float32(w)
+    for i in range(v.size):
+        v[i] += wf * (np.float32(f[i] / n) - v[i])
+    return _length(v)
 
 
 class ViewMemory:
@@ -117,15 +132,16 @@ class ViewMemory:
         mean of its first 1 / rate frames, then a running mean at `rate`)."""
         if not self.enabled:
             return
-        f = np.asarray(features, dtype=np.float64)
-        n = float(np.sqrt(f @ f))
+        f = features if type(features) is np.ndarray and features.dtype == np.float64 else np.asarray(features, np.float64)
+        n = math.sqrt(float(f @ f))
         if not (math.isfinite(n) and n > 0 and math.isfinite(heading)):
             return
         self._grow_slots(slot + 1)
         if self.owner_[slot] != place_id:  # a new place in this slot: the old views were another's
             self._free_slot(slot)
             self.owner_[slot] = place_id
-        b = self.sector(heading)
+        w = 2.0 * math.pi / self.bins  # (the sector, as `sector` computes it, without arrays)
+        b = int(math.floor((heading + 0.5 * w) / w)) % self.bins
         r = int(self.index_[slot, b])
         if r < 0:
             r = self._new_row(f.size)
@@ -133,11 +149,10 @@ class ViewMemory:
         c = self.count_[r] + 1
         self.count_[r] = c
         w = max(1.0 / c, self.rate)
-        v = self.rows_[r]
-        v += np.float32(w) * ((f / n).astype(np.float32) - v)
-        self.norm_[r] = _length(v)
+        self.norm_[r] = _blend(self.rows_[r], f, n, w)
         h = self.heading_[r]
-        h += w * (np.array((math.cos(heading), math.sin(heading))) - h)
+        h[0] += w * (math.cos(heading) - h[0])
+        h[1] += w * (math.sin(heading) - h[1])
 
     # ------------------------------------------------------------ the localizer's questions
     def appearance(self, features: np.ndarray, ids: np.ndarray, cos: np.ndarray, slots: np.ndarray | None = None):
@@ -196,12 +211,12 @@ class ViewMemory:
 
     # ------------------------------------------------------------ persistence
     def get_state(self) -> dict[str, np.ndarray]:
-        """The stored views only: `views` (M, D) float64, `view_keys` (M, 4) int64 rows of (slot,
+        """The stored views only: `views` (M, D) float32, `view_keys` (M, 4) int64 rows of (slot,
         place id, sector, count), `view_headings` (M, 2) float64; by slot, then sector."""
         slot, b = np.nonzero(self.index_ >= 0)
         r = self.index_[slot, b]
         dim = self.rows_.shape[1]
-        return {"views": self.rows_[r].astype(np.float64).reshape(-1, dim),
+        return {"views": self.rows_[r].reshape(-1, dim),  # (float32, as held: no wider copy)
                 "view_keys": np.column_stack((slot, self.owner_[slot], b, self.count_[r])).astype(np.int64).reshape(-1, 4),
                 "view_headings": self.heading_[r].reshape(-1, 2).copy()}
 
@@ -234,9 +249,9 @@ def check_view_arrays(arrays: dict[str, np.ndarray], bins: int, max_slot: int | 
     if missing:
         raise ValueError(f"the view memory lacks its arrays {missing}")
     v, keys, hd = (arrays[k] for k in VIEW_ARRAYS)
-    if v.ndim != 2 or v.dtype != np.float64 or keys.shape != (v.shape[0], 4) or keys.dtype != np.int64 \
+    if v.ndim != 2 or v.dtype != np.float32 or keys.shape != (v.shape[0], 4) or keys.dtype != np.int64 \
             or hd.shape != (v.shape[0], 2) or hd.dtype != np.float64:
-        raise ValueError("the view memory's arrays have the wrong shapes or types: views (M, D) float64, "
+        raise ValueError("the view memory's arrays have the wrong shapes or types: views (M, D) float32, "
                          "view_keys (M, 4) int64, view_headings (M, 2) float64")
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(hd))):
         raise ValueError("the view memory holds NaN or inf")
