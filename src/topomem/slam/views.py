@@ -41,6 +41,27 @@ def _length(v: np.ndarray) -> float:
 
 
 @njit(cache=True)
+def _learn(index, owner, rows, norm, hd, count, slot, place_id, f, n, heading, rate, bins) -> bool:
+    """The view of place `place_id` at `slot` in the sector of `heading` moves toward the unit
+    frame f / n, if the slot holds that place and a view in that sector (False: nothing done).
+    index .. count: the view memory's arrays (flat: a call types each argument)."""
+    if owner[slot] != place_id:
+        return False
+    w = 2.0 * math.pi / bins
+    b = int(math.floor((heading + 0.5 * w) / w)) % bins
+    r = index[slot, b]
+    if r < 0:
+        return False
+    c = count[r] + 1
+    count[r] = c
+    w = max(1.0 / c, rate)
+    norm[r] = _blend(rows[r], f, n, w)
+    hd[r, 0] += w * (math.cos(heading) - hd[r, 0])
+    hd[r, 1] += w * (math.sin(heading) - hd[r, 1])
+    return True
+
+
+@njit(cache=True)
 def _blend(v: np.ndarray, f: np.ndarray, n: float, w: float) -> float:
     """v (float32) moves toward the unit frame f / n by the weight w, as float32 arithmetic;
     returns its new length (`_length`)."""
@@ -136,23 +157,19 @@ class ViewMemory:
         n = math.sqrt(float(f @ f))
         if not (math.isfinite(n) and n > 0 and math.isfinite(heading)):
             return
+        held = (self.index_, self.owner_, self.rows_, self.norm_, self.heading_, self.count_)
+        args = (slot, place_id, f, n, float(heading), self.rate, self.bins)
+        if slot < self.owner_.size and _learn(*held, *args):
+            return  # (the common case: the place's view in this sector exists, compiled in one call)
         self._grow_slots(slot + 1)
         if self.owner_[slot] != place_id:  # a new place in this slot: the old views were another's
             self._free_slot(slot)
             self.owner_[slot] = place_id
-        w = 2.0 * math.pi / self.bins  # (the sector, as `sector` computes it, without arrays)
+        w = 2.0 * math.pi / self.bins  # (the sector, as `_learn` computes it)
         b = int(math.floor((heading + 0.5 * w) / w)) % self.bins
-        r = int(self.index_[slot, b])
-        if r < 0:
-            r = self._new_row(f.size)
-            self.index_[slot, b] = r
-        c = self.count_[r] + 1
-        self.count_[r] = c
-        w = max(1.0 / c, self.rate)
-        self.norm_[r] = _blend(self.rows_[r], f, n, w)
-        h = self.heading_[r]
-        h[0] += w * (math.cos(heading) - h[0])
-        h[1] += w * (math.sin(heading) - h[1])
+        if self.index_[slot, b] < 0:
+            self.index_[slot, b] = self._new_row(f.size)
+        _learn(self.index_, self.owner_, self.rows_, self.norm_, self.heading_, self.count_, *args)
 
     # ------------------------------------------------------------ the localizer's questions
     def appearance(self, features: np.ndarray, ids: np.ndarray, cos: np.ndarray, slots: np.ndarray | None = None):
