@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import fft as sfft
 
+from topomem.io.features.batch import image_batch, projected
+
 
 def gabor_bank(shape: tuple[int, int], scales: int = 4, orientations: int = 8) -> np.ndarray:
     """(scales * orientations) x H x W transfer functions: Gaussians on the log of the radial
@@ -67,15 +69,5 @@ class GistFeatures:
         return blocks.reshape(len(images), -1).astype(np.float64)
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
-        x = np.asarray(images)
-        single = x.ndim == 3
-        if single:
-            x = x[None]
-        if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1:3] != self.image_shape:
-            raise ValueError(f"images must be {self.image_shape[0]} x {self.image_shape[1]} x 3, "
-                             f"got shape {np.asarray(images).shape}")
-        r = self.raw(x)
-        r -= r.mean(axis=1, keepdims=True)
-        f = r @ self.projection
-        f /= np.linalg.norm(f, axis=1, keepdims=True) + 1e-12
-        return f[0] if single else f
+        x, single = image_batch(images, self.image_shape)
+        return projected(self.raw(x), self.projection, single)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from topomem.io.features.batch import image_batch, projected
+
 
 def _hog():
     try:
@@ -44,15 +46,6 @@ class HOGFeatures:
                         cells_per_block=(2, 2), block_norm="L2-Hys", channel_axis=-1, feature_vector=True)
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
-        x = np.asarray(images)
-        single = x.ndim == 3
-        if single:
-            x = x[None]
-        if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1:3] != self.image_shape:
-            raise ValueError(f"images must be {self.image_shape[0]} x {self.image_shape[1]} x 3, "
-                             f"got shape {np.asarray(images).shape}")
+        x, single = image_batch(images, self.image_shape)
         h = np.stack([self.raw(im.astype(np.float32) / np.float32(255.0)) for im in x])
-        h -= h.mean(axis=1, keepdims=True)
-        f = h @ self.projection
-        f /= np.linalg.norm(f, axis=1, keepdims=True) + 1e-12
-        return f[0] if single else f
+        return projected(h, self.projection, single)
