@@ -252,7 +252,7 @@ class Memory(MapReads):
             self.odometry.moved_places()
         if not fused:
             sres = sm.step_checked(ep.state_[res.winner, : ep.dim], z)
-        self.views.learn_one(res.winner, int(ep.ids_[res.winner]), g, float(pose[2]))
+        self.views.learn_one(res.winner, int(ep.ids_[res.winner]), g, float(pose[2]), norm)  # (g / norm: unit)
         self.n_frames_ += 1
         self.last_time_, self.last_position_, self.last_heading_ = t, p, h
         self.replay_queue.recent.append(res.winner)

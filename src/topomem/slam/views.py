@@ -147,14 +147,16 @@ class ViewMemory:
         self.index_[slot] = -1
 
     # ------------------------------------------------------------ learning
-    def learn_one(self, slot: int, place_id: int, features: np.ndarray, heading: float) -> None:
+    def learn_one(self, slot: int, place_id: int, features: np.ndarray, heading: float,
+                  norm: float | None = None) -> None:
         """The place `place_id` at `slot` won a frame with `features` (any scale; taken at unit
-        norm) seen facing `heading` (rad): its view in that sector moves toward the frame (the
-        mean of its first 1 / rate frames, then a running mean at `rate`)."""
+        norm, `norm` where the caller knows it) seen facing `heading` (rad): its view in that
+        sector moves toward the frame (the mean of its first 1 / rate frames, then a running mean
+        at `rate`)."""
         if not self.enabled:
             return
         f = features if type(features) is np.ndarray and features.dtype == np.float64 else np.asarray(features, np.float64)
-        n = math.sqrt(float(f @ f))
+        n = math.sqrt(float(f @ f)) if norm is None else float(norm)
         if not (math.isfinite(n) and n > 0 and math.isfinite(heading)):
             return
         held = (self.index_, self.owner_, self.rows_, self.norm_, self.heading_, self.count_)
@@ -165,8 +167,7 @@ class ViewMemory:
         if self.owner_[slot] != place_id:  # a new place in this slot: the old views were another's
             self._free_slot(slot)
             self.owner_[slot] = place_id
-        w = 2.0 * math.pi / self.bins  # (the sector, as `_learn` computes it)
-        b = int(math.floor((heading + 0.5 * w) / w)) % self.bins
+        b = self.sector(heading)  # (as `_learn` computes it)
         if self.index_[slot, b] < 0:
             self.index_[slot, b] = self._new_row(f.size)
         _learn(self.index_, self.owner_, self.rows_, self.norm_, self.heading_, self.count_, *args)
